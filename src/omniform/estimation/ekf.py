@@ -1,0 +1,183 @@
+"""Extended Kalman filter for the leader-follower system (Sec. III-E, eqs. 15-16).
+
+The paper's filter has state ``s in R^{3q}``. Its model is block diagonal: follower ``i``'s
+dynamics depend on ``s_i`` and known inputs only, the output ``y_i = (psi_i, beta_i)`` on ``s_i``
+only, and ``P(0|-1)``, ``Q``, ``R`` are block diagonal. The blocks therefore never couple and the
+3q-dimensional filter is exactly ``q`` independent 3-dimensional filters. Every function here
+works on one block per entry of the leading batch axes, e.g. ``(trials, followers)``.
+
+Discretisation (Sec. III-E): ``s(k+1) = s(k) + T_c G(s(k)) u(k) + T_c z``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import wrap_angle
+from ..models.leader_follower import discrete_transition, discrete_transition_jacobian
+
+__all__ = [
+    "MEASUREMENT_MATRIX",
+    "process_noise_per_step",
+    "ekf_predict",
+    "ekf_update",
+    "UpdateResult",
+]
+
+#: ``C`` of eq. (16): the output selects ``(psi, beta)`` from ``(rho, psi, beta)``.
+MEASUREMENT_MATRIX = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+
+#: States that are angles (wrapped after each step): ``psi`` and ``beta``.
+_ANGLE_STATES = (1, 2)
+
+
+def process_noise_per_step(Q, dt, convention="per-step"):
+    """Per-step process noise covariance from the scenario's ``Q``.
+
+    The paper (Sec. III-E) writes ``s(k+1) = Gamma(s(k), u(k)) + T_c z`` and gives a matrix ``Q``
+    without saying whether it is the covariance of ``z`` or of the per-step increment.
+
+    Parameters
+    ----------
+    Q : ndarray, shape (..., 3, 3)
+    dt : float
+        ``T_c`` in seconds.
+    convention : {"per-step", "of-z"}
+        ``"per-step"``: ``Q`` is the covariance added at each step. ``"of-z"``: ``Q`` is the
+        covariance of ``z``, so the per-step covariance is ``T_c**2 Q``.
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+    """
+    Q = np.asarray(Q, dtype=float)
+    if convention == "per-step":
+        return Q
+    if convention == "of-z":
+        return dt**2 * Q
+    raise ValueError(f"process noise convention must be 'per-step' or 'of-z', got {convention!r}")
+
+
+def _wrap_state(s):
+    s = np.array(s, dtype=float, copy=True)
+    s[..., 1] = wrap_angle(s[..., 1])
+    s[..., 2] = wrap_angle(s[..., 2])
+    return s
+
+
+def _symmetrize(P):
+    return 0.5 * (P + np.swapaxes(P, -1, -2))
+
+
+def ekf_predict(s, P, u_f, u_l, d, dt, Qd):
+    """EKF time update through the Euler-discretised model.
+
+    Parameters
+    ----------
+    s : ndarray, shape (..., 3)
+        Posterior estimate ``s(k|k)``.
+    P : ndarray, shape (..., 3, 3)
+        Posterior covariance ``P(k|k)``.
+    u_f : ndarray, shape (..., 2)
+        Follower input applied over the step.
+    u_l : ndarray, shape (..., 2)
+        Leader input over the step (broadcast against ``u_f``).
+    d : float or ndarray
+        Marker offset in metres.
+    dt : float
+        ``T_c`` in seconds.
+    Qd : ndarray, shape (..., 3, 3)
+        Per-step process noise covariance (see :func:`process_noise_per_step`).
+
+    Returns
+    -------
+    s_pred : ndarray, shape (..., 3)
+        ``s(k+1|k) = Gamma(s(k|k), u(k))`` with angles wrapped.
+    P_pred : ndarray, shape (..., 3, 3)
+        ``A P A^T + Qd`` with ``A = dGamma/ds``.
+    """
+    A = discrete_transition_jacobian(s, u_f, u_l, d, dt)
+    s_pred = _wrap_state(discrete_transition(s, u_f, u_l, d, dt))
+    P_pred = A @ P @ np.swapaxes(A, -1, -2) + Qd
+    return s_pred, _symmetrize(P_pred)
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """Output of :func:`ekf_update`.
+
+    Attributes
+    ----------
+    s : ndarray, shape (..., 3)
+        Posterior estimate ``s(k|k)``.
+    P : ndarray, shape (..., 3, 3)
+        Posterior covariance ``P(k|k)`` (Joseph form).
+    innovation : ndarray, shape (..., 2)
+        Wrapped innovation ``y - C s(k|k-1)``; 0 where the measurement is missing.
+    S : ndarray, shape (..., 2, 2)
+        Innovation covariance of the components that were used.
+    nis : ndarray, shape (...)
+        Normalised innovation squared over the components present (0 if none).
+    used : ndarray of bool, shape (..., 2)
+        Which measurement components entered the update.
+    """
+
+    s: np.ndarray
+    P: np.ndarray
+    innovation: np.ndarray
+    S: np.ndarray
+    nis: np.ndarray
+    used: np.ndarray
+
+
+def ekf_update(s, P, y, R):
+    """EKF measurement update with ``y = C s + v`` (eq. 16).
+
+    Angle innovations are wrapped to ``(-pi, pi]``; the covariance update is in Joseph form,
+    ``(I - K C) P (I - K C)^T + K R K^T``. A NaN component of ``y`` is missing: its row of ``C``
+    and its innovation are dropped, which is the same as updating with the present components
+    alone; with both missing the estimate is the prediction.
+
+    Parameters
+    ----------
+    s : ndarray, shape (..., 3)
+        Prior ``s(k|k-1)``.
+    P : ndarray, shape (..., 3, 3)
+        Prior covariance.
+    y : ndarray, shape (..., 2)
+        Measured ``(psi, beta)``, NaN where missing.
+    R : ndarray, shape (..., 2, 2)
+        Measurement noise covariance.
+
+    Returns
+    -------
+    UpdateResult
+    """
+    s = np.asarray(s, dtype=float)
+    P = np.asarray(P, dtype=float)
+    y = np.asarray(y, dtype=float)
+    used = ~np.isnan(y)
+    m = used.astype(float)
+    # C with the rows of missing components zeroed; R with their couplings removed.
+    C = MEASUREMENT_MATRIX * m[..., :, None]
+    mm = m[..., :, None] * m[..., None, :]
+    R = np.asarray(R, dtype=float)
+    R_eff = R * mm + np.eye(2) * (1.0 - m[..., :, None]) * (1.0 - m[..., None, :])
+    nu = wrap_angle(np.where(used, y, 0.0) - s[..., 1:3]) * m
+
+    PCt = P @ np.swapaxes(C, -1, -2)  # (..., 3, 2)
+    S = C @ PCt + R_eff
+    # Closed-form 2x2 inverse: cheaper than a batched LAPACK call for millions of blocks.
+    a, b, c, e = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
+    det = a * e - b * c
+    S_inv = np.stack([np.stack([e, -b], -1), np.stack([-c, a], -1)], -2) / det[..., None, None]
+    K = PCt @ S_inv
+    s_post = _wrap_state(s + (K @ nu[..., None])[..., 0])
+    IKC = np.eye(3) - K @ C
+    P_post = IKC @ P @ np.swapaxes(IKC, -1, -2) + K @ R_eff @ np.swapaxes(K, -1, -2)
+    nis = (nu[..., None, :] @ S_inv @ nu[..., :, None])[..., 0, 0]
+    return UpdateResult(
+        s=s_post, P=_symmetrize(P_post), innovation=nu, S=S, nis=nis, used=used
+    )

@@ -1,0 +1,19 @@
+"""Scenarios: validated configuration of a run, and the scenario files shipped with omniform."""
+
+from .config import (
+    Scenario,
+    ScenarioError,
+    load_scenario,
+    builtin_scenarios,
+    scenario_path,
+    apply_overrides,
+)
+
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "load_scenario",
+    "builtin_scenarios",
+    "scenario_path",
+    "apply_overrides",
+]

@@ -1,0 +1,291 @@
+"""Scenario configuration: frozen, validated models loaded from YAML files.
+
+A scenario holds every parameter of a run: timing, the leader's input, the formation, the
+controller, the estimator, the sensor, the truth model and the Monte Carlo settings including
+the seed. Numbers may be written as arithmetic expressions of ``pi`` (``3*pi/4``). Validation
+happens on load, before anything runs, and each error names the field and what it allows.
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+
+from .expr import evaluate
+
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "load_scenario",
+    "builtin_scenarios",
+    "scenario_path",
+    "apply_overrides",
+]
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override is invalid; the message names each bad field."""
+
+
+def _number(value):
+    if isinstance(value, str):
+        return evaluate(value)
+    return value
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError("must be a finite number (no NaN or infinity)")
+    return value
+
+
+Num = Annotated[float, BeforeValidator(_number)]
+FiniteNum = Annotated[float, BeforeValidator(lambda v: _finite(float(_number(v))))]
+PositiveNum = Annotated[FiniteNum, Field(gt=0)]
+NonNegNum = Annotated[FiniteNum, Field(ge=0)]
+Triple = Annotated[list[FiniteNum], Field(min_length=3, max_length=3)]
+Pair = Annotated[list[FiniteNum], Field(min_length=2, max_length=2)]
+PositiveTriple = Annotated[list[PositiveNum], Field(min_length=3, max_length=3)]
+PositivePair = Annotated[list[PositiveNum], Field(min_length=2, max_length=2)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+
+
+class LeaderSegment(_Model):
+    """One tract of the leader's piecewise-constant input, held up to and including ``until``."""
+
+    until: PositiveNum = Field(description="end time of the tract, s")
+    v: FiniteNum = Field(description="linear velocity v_L, m/s")
+    omega: FiniteNum = Field(description="angular velocity omega_L, rad/s")
+
+
+class Leader(_Model):
+    """The leader's initial pose and input (Sec. V-A)."""
+
+    initial_pose: Triple = Field(default=[0.0, 0.0, 0.0], description="(x, y, theta), m and rad")
+    segments: list[LeaderSegment] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _increasing(self):
+        ends = [seg.until for seg in self.segments]
+        if any(b <= a for a, b in zip(ends, ends[1:])):
+            raise ValueError(f"segments[].until must increase strictly, got {ends}")
+        return self
+
+
+class Followers(_Model):
+    """The followers: marker offsets, initial and desired polar states (eq. 2, eq. 20)."""
+
+    d: list[PositiveNum] = Field(min_length=1, description="marker offset per follower, m")
+    s0: list[Triple] = Field(min_length=1, description="true (rho, psi, beta) at t = 0 per follower")
+    s_des: list[Pair] = Field(min_length=1, description="desired (rho, psi) per follower")
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        q = len(self.s0)
+        for name in ("d", "s_des"):
+            n = len(getattr(self, name))
+            if n not in (1, q):
+                raise ValueError(f"{name} must have 1 or {q} entries (one per follower), got {n}")
+        for i, row in enumerate(self.s0):
+            if not row[0] > 0:
+                raise ValueError(f"s0[{i}][0] (rho) must be > 0 m, got {row[0]}")
+        for i, row in enumerate(self.s_des):
+            if not row[0] > 0:
+                raise ValueError(f"s_des[{i}][0] (rho) must be > 0 m, got {row[0]}")
+        return self
+
+
+class Controller(_Model):
+    """Feedback-linearizing controller of eqs. (19)-(20)."""
+
+    k: list[PositivePair] = Field(min_length=1, description="(k1, k2) per follower, 1/s")
+    v_max: PositiveNum | None = Field(default=None, description="saturation of |v_F|, m/s")
+    omega_max: PositiveNum | None = Field(default=None, description="saturation of |omega_F|, rad/s")
+
+
+class Estimator(_Model):
+    """EKF of Sec. III-E. Covariances are diagonal, given per follower or once for all."""
+
+    initial_range_scale: PositiveNum = Field(
+        default=1.5, description="s_hat(0|-1) is the true s(0) with rho multiplied by this"
+    )
+    P0_diag: list[PositiveTriple] = Field(min_length=1, description="diag of P(0|-1) per follower")
+    Q_diag: list[PositiveTriple] = Field(min_length=1, description="diag of Q per follower")
+    R_diag: list[PositivePair] = Field(min_length=1, description="diag of R per follower, rad^2")
+    process_noise_convention: Literal["per-step", "of-z"] = Field(
+        default="per-step",
+        description="'per-step': Q is added each step; 'of-z': Q is cov(z), per step T_c^2 Q",
+    )
+
+
+class Sensor(_Model):
+    """Measurement model: noisy view angles (eq. 3)."""
+
+    kind: Literal["angles"] = "angles"
+    sigma: Triple = Field(description="std of (xi, psi, eta) in rad")
+
+    @model_validator(mode="after")
+    def _nonneg(self):
+        if any(s < 0 for s in self.sigma):
+            raise ValueError(f"sigma entries must be >= 0 rad, got {self.sigma}")
+        return self
+
+
+class Truth(_Model):
+    """How the simulated truth moves."""
+
+    process_noise: bool = Field(
+        default=False,
+        description="if true, the true polar state receives the estimator's per-step process noise",
+    )
+
+
+class Scenario(_Model):
+    """A complete, validated run configuration."""
+
+    name: str
+    description: str = ""
+    duration: PositiveNum = Field(description="simulated time, s")
+    dt: PositiveNum = Field(description="sampling time T_c, s")
+    trials: Annotated[int, Field(ge=1)] = 15
+    seed: Annotated[int, Field(ge=0)] = 0
+    leader: Leader
+    followers: Followers
+    controller: Controller
+    estimator: Estimator
+    sensor: Sensor
+    truth: Truth = Truth()
+
+    @model_validator(mode="after")
+    def _shapes(self):
+        q = len(self.followers.s0)
+        for path, rows in (
+            ("controller.k", self.controller.k),
+            ("estimator.P0_diag", self.estimator.P0_diag),
+            ("estimator.Q_diag", self.estimator.Q_diag),
+            ("estimator.R_diag", self.estimator.R_diag),
+        ):
+            if len(rows) not in (1, q):
+                raise ValueError(f"{path} must have 1 or {q} rows (one per follower), got {len(rows)}")
+        if self.dt > self.duration:
+            raise ValueError(f"dt ({self.dt} s) must not exceed duration ({self.duration} s)")
+        return self
+
+    # ------------------------------------------------------------------ derived arrays
+    @property
+    def q(self) -> int:
+        """Number of followers."""
+        return len(self.followers.s0)
+
+    @property
+    def steps(self) -> int:
+        """Number of samples ``K`` (``t_k = k T_c``, ``k = 0 .. K-1``)."""
+        return int(round(self.duration / self.dt)) + 1
+
+    def per_follower(self, rows) -> np.ndarray:
+        """Broadcast a one-row-or-q-rows list to an array with leading axis ``q``."""
+        a = np.asarray(rows, dtype=float)
+        return np.broadcast_to(a, (self.q,) + a.shape[1:]).copy() if a.shape[0] == 1 else a
+
+    def to_dict(self) -> dict:
+        """Plain-data form, as written to ``scenario.yaml`` next to results."""
+        return self.model_dump(mode="json")
+
+
+def builtin_scenarios() -> dict[str, Path]:
+    """Names and paths of the scenario files shipped with omniform."""
+    root = resources.files(__package__)
+    return {
+        Path(p.name).stem: Path(str(p))
+        for p in sorted(root.iterdir(), key=lambda p: p.name)
+        if p.name.endswith(".yaml")
+    }
+
+
+def scenario_path(name_or_path: str) -> Path:
+    """Resolve a built-in scenario name or a path to a scenario file."""
+    builtin = builtin_scenarios()
+    if name_or_path in builtin:
+        return builtin[name_or_path]
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    raise ScenarioError(
+        f"no scenario {name_or_path!r}: not a built-in name ({', '.join(builtin)}) nor a file"
+    )
+
+
+def _format_errors(err: ValidationError, source: str) -> str:
+    lines = [f"invalid scenario {source}:"]
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"])
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        lines.append(f"  {loc or '(top level)'}: {msg}" + (f" (got {e['input']!r})" if e["type"] != "extra_forbidden" and not isinstance(e.get("input"), dict) else ""))
+    return "\n".join(lines)
+
+
+def _set_path(data: dict, dotted: str, value):
+    keys = dotted.split(".")
+    node = data
+    for i, key in enumerate(keys[:-1]):
+        if isinstance(node, list):
+            node = node[int(key)]
+        else:
+            if key not in node:
+                raise ScenarioError(f"--set {dotted}: no field {'.'.join(keys[: i + 1])!r}")
+            node = node[key]
+    last = keys[-1]
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply ``path.to.field=value`` overrides; values are parsed as YAML (``[1, 2]``, ``true``)."""
+    for item in overrides:
+        if "=" not in item:
+            raise ScenarioError(f"--set expects path.to.field=value, got {item!r}")
+        key, raw = item.split("=", 1)
+        _set_path(data, key.strip(), yaml.safe_load(raw))
+    return data
+
+
+def load_scenario(name_or_path: str = "paper-sim", overrides: list[str] | None = None) -> Scenario:
+    """Load, override and validate a scenario.
+
+    Parameters
+    ----------
+    name_or_path : str
+        A built-in name (see :func:`builtin_scenarios`) or a path to a YAML file.
+    overrides : list of str, optional
+        ``path.to.field=value`` items applied before validation.
+
+    Raises
+    ------
+    ScenarioError
+        With one line per invalid field.
+    """
+    path = scenario_path(name_or_path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"scenario {path} is not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ScenarioError(f"scenario {path} must be a mapping of fields")
+    data = apply_overrides(data, list(overrides or []))
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(_format_errors(exc, str(path))) from None
