@@ -1,0 +1,121 @@
+"""The figures of Sec. V-A (Fig. 4) from a :class:`~omniform.simulation.SimulationResult`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Polygon  # noqa: E402
+
+__all__ = ["draw_run_figures", "fig_trajectories", "fig_nees", "fig_det_j", "shade_straight"]
+
+FOLLOWER_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
+LEADER_COLOUR = "tab:red"
+
+
+def _colour(i):
+    return FOLLOWER_COLOURS[i % len(FOLLOWER_COLOURS)]
+
+
+def shade_straight(ax, result, label=True):
+    """Shade the leader's straight tracts (where the state is not observable)."""
+    first = True
+    for seg in result.segments():
+        if seg["kind"] == "straight":
+            ax.axvspan(seg["t0"], seg["t1"], color="0.85", zorder=0,
+                       label="leader straight" if (first and label) else None)
+            first = False
+
+
+def _robot_triangle(x, y, th, size):
+    pts = np.array([[1.0, 0.0], [-0.6, 0.5], [-0.6, -0.5]]) * size
+    c, s = np.cos(th), np.sin(th)
+    rot = np.array([[c, -s], [s, c]])
+    return pts @ rot.T + np.array([x, y])
+
+
+def fig_trajectories(result, trial=0, every=2.0, ax=None):
+    """Fig. 4(a): paths of the leader and followers, robots drawn every ``every`` seconds."""
+    fig = None
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(7, 6))
+    t = result.t
+    L = result.leader_pose[trial]
+    F = result.follower_pose[trial]
+    ax.plot(L[:, 0], L[:, 1], color=LEADER_COLOUR, lw=1.5, label="leader")
+    for i in range(result.q):
+        ax.plot(F[:, i, 0], F[:, i, 1], color=_colour(i), lw=1.0, label=f"follower {i + 1}")
+    step = max(1, int(round(every / result.dt)))
+    size = 0.06
+    for k in range(0, t.size, step):
+        ax.add_patch(Polygon(_robot_triangle(*L[k], size), closed=True, fc=LEADER_COLOUR, ec="k", lw=0.4, alpha=0.8))
+        for i in range(result.q):
+            ax.add_patch(Polygon(_robot_triangle(*F[k, i], size), closed=True, fc=_colour(i), ec="k", lw=0.4, alpha=0.8))
+    ax.plot(*L[0, :2], "k.", ms=4)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"Trajectories (trial {trial}; robots every {every:g} s)")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig or ax.figure
+
+
+def fig_nees(result, ax=None):
+    """Fig. 4(b): average NEES over the trials with its two-sided 95 % band."""
+    fig = None
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+    lo, hi = result.nees_band
+    shade_straight(ax, result)
+    ax.semilogy(result.t, result.nees, color="k", lw=1.0, label=f"NEES (N = {result.trials})")
+    ax.axhline(lo, color="tab:red", ls="--", lw=1.0, label=f"95 % band [{lo:.2f}, {hi:.2f}]")
+    ax.axhline(hi, color="tab:red", ls="--", lw=1.0)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("average NEES")
+    ax.set_xlim(result.t[0], result.t[-1])
+    ax.set_title("Consistency of the EKF")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return fig or ax.figure
+
+
+def fig_det_j(result, follower=0, trial=0, ax=None):
+    """Fig. 4(c): ``det J_bar`` of one follower along the run (true and estimated state)."""
+    fig = None
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+    shade_straight(ax, result)
+    ax.plot(result.t, result.det_j[trial, :, follower], color="k", lw=1.0, label="true state")
+    ax.plot(result.t, result.det_j_est[trial, :, follower], color="tab:orange", lw=0.8, alpha=0.8,
+            label="estimated state")
+    ax.axhline(0.0, color="0.4", lw=0.6)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$\det \bar J$ [1/(m s)]")
+    ax.set_xlim(result.t[0], result.t[-1])
+    ax.set_title(f"Observability index, follower {follower + 1} (trial {trial})")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig or ax.figure
+
+
+def draw_run_figures(result, out_dir) -> list[Path]:
+    """Write ``fig4a_trajectories.png``, ``fig4b_nees.png`` and ``fig4c_det_j.png``."""
+    out = Path(out_dir)
+    paths = []
+    for name, maker in (
+        ("fig4a_trajectories.png", fig_trajectories),
+        ("fig4b_nees.png", fig_nees),
+        ("fig4c_det_j.png", fig_det_j),
+    ):
+        fig = maker(result)
+        fig.tight_layout()
+        path = out / name
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+    return paths

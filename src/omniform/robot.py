@@ -1,0 +1,116 @@
+"""On-robot API: the estimator and controller of one leader, step by step.
+
+:class:`FormationNode` is a thin stateful shell over the pure functions of
+:mod:`omniform.simulation.step`, the very ones the simulation runs. On a real leader, call
+:meth:`FormationNode.step` once per camera frame with the measured view angles and the leader's
+own velocity; send the returned commands to the followers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scenarios import Scenario
+from .sensing import beta_from_view_angles
+from .simulation.params import LoopParams
+from .simulation.step import LoopState, closed_loop_predict, closed_loop_update
+
+__all__ = ["FormationNode", "NodeOutput"]
+
+
+@dataclass(frozen=True)
+class NodeOutput:
+    """What one step returns.
+
+    Attributes
+    ----------
+    u_follower : ndarray, shape (q, 2)
+        Commands ``(v_F, omega_F)`` to send to each follower, m/s and rad/s.
+    s : ndarray, shape (q, 3)
+        Current estimate ``s(k|k)`` = ``(rho, psi, beta)`` per follower.
+    P : ndarray, shape (q, 3, 3)
+        Its covariance.
+    nis : ndarray, shape (q,)
+        Normalised innovation squared of this step's measurement per follower.
+    """
+
+    u_follower: np.ndarray
+    s: np.ndarray
+    P: np.ndarray
+    nis: np.ndarray
+
+
+class FormationNode:
+    """Estimator and formation controller running on the leader.
+
+    Parameters
+    ----------
+    params : LoopParams
+        Sampling time, marker offsets, noise covariances, desired formation and gains.
+    s0 : array_like, shape (q, 3)
+        Initial estimate ``s(0|-1)``.
+    P0 : array_like, shape (q, 3, 3)
+        Its covariance ``P(0|-1)``.
+
+    Examples
+    --------
+    >>> from omniform.scenarios import load_scenario
+    >>> node = FormationNode.from_scenario(load_scenario("paper-sim"))
+    >>> out = node.step(y=[[2.18, 1.05], [-1.88, 0.52]], u_leader=[0.3, 0.0])
+    >>> out.u_follower.shape
+    (2, 2)
+    """
+
+    def __init__(self, params: LoopParams, s0, P0):
+        self.params = params
+        s0 = np.array(s0, dtype=float)
+        P0 = np.array(P0, dtype=float)
+        q = params.q
+        if s0.shape != (q, 3) or P0.shape != (q, 3, 3):
+            raise ValueError(f"s0 must have shape ({q}, 3) and P0 ({q}, 3, 3); got {s0.shape}, {P0.shape}")
+        self._prior = LoopState(s=s0, P=P0)
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario) -> "FormationNode":
+        """A node with the scenario's parameters and its EKF start ``s(0|-1), P(0|-1)``."""
+        from .simulation.closed_loop import initial_state
+
+        params = LoopParams.from_scenario(sc)
+        _, _, prior = initial_state(sc, params, 1)
+        return cls(params, prior.s[0], prior.P[0])
+
+    @property
+    def prior(self) -> LoopState:
+        """The prediction ``s(k|k-1), P(k|k-1)`` the next step will update."""
+        return self._prior
+
+    def step(self, y, u_leader) -> NodeOutput:
+        """Fuse one frame's measurement, compute commands and predict to the next frame.
+
+        Parameters
+        ----------
+        y : array_like, shape (q, 2)
+            Measured ``(psi, beta)`` per follower, rad; NaN for a follower not seen.
+        u_leader : array_like, shape (2,)
+            The leader's ``(v_L, omega_L)`` for the coming period ``T_c``.
+        """
+        y = np.asarray(y, dtype=float)
+        u_l = np.asarray(u_leader, dtype=float)
+        upd, u_f = closed_loop_update(self._prior, y, u_l, self.params)
+        self._prior = closed_loop_predict(upd, u_f, u_l, self.params)
+        return NodeOutput(u_follower=u_f, s=upd.s, P=upd.P, nis=upd.nis)
+
+    def step_from_angles(self, xi, psi, eta, u_leader) -> NodeOutput:
+        """As :meth:`step`, from the raw view angles of the two cameras (eq. 3).
+
+        Parameters
+        ----------
+        xi, psi : array_like, shape (q,)
+            Leader camera: view angles of each follower's centre and marker, rad.
+        eta : array_like, shape (q,)
+            Each follower camera's view angle of the leader, rad.
+        """
+        beta = beta_from_view_angles(xi, eta)
+        return self.step(np.stack([np.asarray(psi, dtype=float), beta], axis=-1), u_leader)

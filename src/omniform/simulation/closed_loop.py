@@ -1,0 +1,175 @@
+"""Monte Carlo simulation of the closed loop of Sec. V-A, batched over trials and followers."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from ..estimation import nees
+from ..geometry import follower_poses_from_polar, polar_from_poses
+from ..models import det_jbar, unicycle_step
+from ..scenarios import Scenario
+from ..sensing import AngleSensor
+from .params import LoopParams, leader_inputs
+from .result import SimulationResult
+from .step import LoopState, closed_loop_predict, closed_loop_update
+
+__all__ = ["simulate", "trial_seed_sequence", "make_sensor", "initial_state"]
+
+#: Steps of noise drawn at once from each trial's generators. Draws are sequential, so the
+#: numbers a trial sees do not depend on this value.
+NOISE_CHUNK = 256
+
+
+def trial_seed_sequence(seed: int, trial: int) -> np.random.SeedSequence:
+    """Seed sequence of trial ``trial`` of a run seeded with ``seed``.
+
+    Equal to ``np.random.SeedSequence(seed).spawn(N)[trial]`` for any ``N > trial``, so a trial
+    can be replayed alone. Each trial spawns two streams: measurement noise, then process noise.
+    """
+    return np.random.SeedSequence(entropy=seed, spawn_key=(trial,))
+
+
+def make_sensor(sc: Scenario, params: LoopParams):
+    """The sensor named by the scenario."""
+    if sc.sensor.kind == "angles":
+        return AngleSensor(d=params.d, sigma=tuple(sc.sensor.sigma))
+    raise ValueError(f"unknown sensor kind {sc.sensor.kind!r}")
+
+
+def initial_state(sc: Scenario, params: LoopParams, n_trials: int):
+    """True initial poses and the EKF prior ``s(0|-1), P(0|-1)`` for ``n_trials`` trials."""
+    s0 = np.asarray(sc.followers.s0, dtype=float)
+    leader = np.broadcast_to(np.asarray(sc.leader.initial_pose, float), (n_trials, 3)).copy()
+    followers = follower_poses_from_polar(leader, np.broadcast_to(s0, (n_trials,) + s0.shape), params.d)
+    s_hat = s0.copy()
+    s_hat[:, 0] *= sc.estimator.initial_range_scale
+    P0 = np.stack([np.diag(r) for r in sc.per_follower(sc.estimator.P0_diag)])
+    prior = LoopState(
+        s=np.broadcast_to(s_hat, (n_trials,) + s_hat.shape).copy(),
+        P=np.broadcast_to(P0, (n_trials,) + P0.shape).copy(),
+    )
+    return leader, followers, prior
+
+
+class _NoiseStreams:
+    """Per-trial standard-normal streams, drawn in chunks of :data:`NOISE_CHUNK` steps."""
+
+    def __init__(self, seqs, q, dims):
+        self.gens = [[np.random.Generator(np.random.PCG64(c)) for c in s.spawn(len(dims))] for s in seqs]
+        self.q, self.dims = q, dims
+        self.buf = [None] * len(dims)
+        self.start = -1
+
+    def get(self, k):
+        """Standard normals for step ``k``: a list with one (N, q, dim) array per stream."""
+        if self.start < 0 or k >= self.start + NOISE_CHUNK:
+            self.start = k
+            self.buf = [
+                np.stack([g[j].standard_normal((NOISE_CHUNK, self.q, dim)) for g in self.gens], 0)
+                if dim
+                else None
+                for j, dim in enumerate(self.dims)
+            ]
+        i = k - self.start
+        return [b[:, i] if b is not None else None for b in self.buf]
+
+
+def simulate(
+    sc: Scenario,
+    trials: int | None = None,
+    seed: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    trial_indices=None,
+) -> SimulationResult:
+    """Run the closed loop of the scenario over Monte Carlo trials.
+
+    Each step ``k`` (``t_k = k T_c``): the sensor measures ``y(k)`` on the true poses; the EKF
+    updates ``s(k|k-1) -> s(k|k)``; the controller (19)-(20) computes ``u_F(k)`` on
+    ``s(k|k)``; the world moves every robot exactly along its arc for ``T_c``
+    (:func:`~omniform.models.unicycle_step`); the EKF predicts ``s(k+1|k)``.
+
+    Parameters
+    ----------
+    sc : Scenario
+    trials : int, optional
+        Number of trials ``N`` (default: the scenario's).
+    seed : int, optional
+        Root seed (default: the scenario's). Trial ``i`` uses :func:`trial_seed_sequence`.
+    progress : callable, optional
+        Called as ``progress(k, K)`` every few hundred steps.
+    trial_indices : sequence of int, optional
+        Run only these trial numbers of the ``seed`` (e.g. ``[437]`` to replay trial 437 alone).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    n_trials = sc.trials if trials is None else int(trials)
+    seed = sc.seed if seed is None else int(seed)
+    indices = np.arange(n_trials) if trial_indices is None else np.asarray(trial_indices, dtype=int)
+    N = len(indices)
+    params = LoopParams.from_scenario(sc)
+    sensor = make_sensor(sc, params)
+    q, K, dt = params.q, sc.steps, sc.dt
+    t = np.arange(K) * dt
+    u_leader = leader_inputs(sc, t)
+
+    leader, followers, prior = initial_state(sc, params, N)
+    seqs = [trial_seed_sequence(seed, int(i)) for i in indices]
+    streams = _NoiseStreams(seqs, q, [sensor.noise_dim, 3 if sc.truth.process_noise else 0])
+    chol_Qd = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else None
+
+    out = dict(
+        leader_pose=np.empty((N, K, 3)),
+        follower_pose=np.empty((N, K, q, 3)),
+        s_true=np.empty((N, K, q, 3)),
+        s_est=np.empty((N, K, q, 3)),
+        P=np.empty((N, K, q, 3, 3)),
+        y=np.empty((N, K, q, 2)),
+        u_follower=np.empty((N, K, q, 2)),
+        nis=np.empty((N, K, q)),
+    )
+    report_every = max(1, K // 50)
+    for k in range(K):
+        meas_noise, proc_noise = streams.get(k)
+        meas = sensor.measure(leader, followers, meas_noise)
+        u_l = np.broadcast_to(u_leader[k], (N, 2))
+        upd, u_f = closed_loop_update(prior, meas.y, u_l, params)
+        out["leader_pose"][:, k] = leader
+        out["follower_pose"][:, k] = followers
+        out["s_true"][:, k] = polar_from_poses(leader, followers, params.d)
+        out["s_est"][:, k] = upd.s
+        out["P"][:, k] = upd.P
+        out["y"][:, k] = meas.y
+        out["u_follower"][:, k] = u_f
+        out["nis"][:, k] = upd.nis
+        if k + 1 < K:
+            prior = closed_loop_predict(upd, u_f, u_l, params)
+            leader = unicycle_step(leader, u_l[:, 0], u_l[:, 1], dt)
+            followers = unicycle_step(followers, u_f[..., 0], u_f[..., 1], dt)
+            if chol_Qd is not None:
+                s = polar_from_poses(leader, followers, params.d)
+                s = s + (chol_Qd @ proc_noise[..., None])[..., 0]
+                followers = follower_poses_from_polar(leader, s, params.d)
+        if progress is not None and (k % report_every == 0 or k == K - 1):
+            progress(k + 1, K)
+
+    u_l_b = u_leader[None, :, None, :]
+    det_j = det_jbar(out["s_true"], out["u_follower"], u_l_b, params.d)
+    det_j_est = det_jbar(out["s_est"], out["u_follower"], u_l_b, params.d)
+    nees_k = nees(out["s_true"], out["s_est"], out["P"]).sum(axis=-1).mean(axis=0)
+    return SimulationResult(
+        scenario=sc.to_dict(),
+        seed=seed,
+        trial_indices=indices,
+        t=t,
+        u_leader=u_leader,
+        d=params.d,
+        dt=dt,
+        nees=nees_k,
+        det_j=det_j,
+        det_j_est=det_j_est,
+        **out,
+    )

@@ -1,0 +1,96 @@
+"""Arrays a run needs, derived once from a validated :class:`~omniform.scenarios.Scenario`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control import ControlGains
+from ..estimation import process_noise_per_step
+from ..scenarios import Scenario
+
+__all__ = ["LoopParams", "leader_inputs", "leader_segments"]
+
+
+@dataclass(frozen=True)
+class LoopParams:
+    """Parameters of the estimator-controller loop for ``q`` followers.
+
+    Attributes
+    ----------
+    dt : float
+        Sampling time ``T_c``, s.
+    d : ndarray, shape (q,)
+        Marker offsets, m.
+    Qd : ndarray, shape (q, 3, 3)
+        Per-step process noise covariance used by the EKF.
+    R : ndarray, shape (q, 2, 2)
+        Measurement noise covariance of ``(psi, beta)``, rad^2.
+    s_r_des : ndarray, shape (q, 2)
+        Desired ``(rho, psi)`` per follower.
+    gains : ControlGains
+    """
+
+    dt: float
+    d: np.ndarray
+    Qd: np.ndarray
+    R: np.ndarray
+    s_r_des: np.ndarray
+    gains: ControlGains
+
+    @property
+    def q(self) -> int:
+        return self.d.shape[0]
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario) -> "LoopParams":
+        d = sc.per_follower([[x] for x in sc.followers.d])[:, 0]
+        Q = np.stack([np.diag(r) for r in sc.per_follower(sc.estimator.Q_diag)])
+        R = np.stack([np.diag(r) for r in sc.per_follower(sc.estimator.R_diag)])
+        gains = ControlGains(
+            k=sc.per_follower(sc.controller.k),
+            d=d,
+            v_max=sc.controller.v_max,
+            omega_max=sc.controller.omega_max,
+        )
+        return cls(
+            dt=sc.dt,
+            d=d,
+            Qd=process_noise_per_step(Q, sc.dt, sc.estimator.process_noise_convention),
+            R=R,
+            s_r_des=sc.per_follower(sc.followers.s_des),
+            gains=gains,
+        )
+
+
+def leader_segments(sc: Scenario) -> list[dict]:
+    """The leader's tracts as ``{t0, t1, kind, v, omega}``; ``kind`` is ``"straight"`` when
+    ``omega == 0`` and ``"arc"`` otherwise. The last tract is cut at the scenario's duration."""
+    out, t0 = [], 0.0
+    for seg in sc.leader.segments:
+        if t0 >= sc.duration:
+            break
+        t1 = min(seg.until, sc.duration)
+        out.append(
+            dict(t0=t0, t1=t1, kind="straight" if seg.omega == 0 else "arc", v=seg.v, omega=seg.omega)
+        )
+        t0 = t1
+    return out
+
+
+def leader_inputs(sc: Scenario, t: np.ndarray) -> np.ndarray:
+    """Leader input ``(v_L, omega_L)`` at times ``t``.
+
+    Tract ``i`` holds on ``(until_{i-1}, until_i]`` (the first also at ``t = 0``); after the last
+    tract the last input is held.
+
+    Returns
+    -------
+    ndarray, shape (K, 2)
+    """
+    ends = np.array([seg.until for seg in sc.leader.segments])
+    table = np.array([[seg.v, seg.omega] for seg in sc.leader.segments])
+    # Tolerance of a millionth of a step so that k * dt landing on a boundary counts as inside.
+    idx = np.searchsorted(ends, np.asarray(t) - 1e-6 * sc.dt, side="left")
+    return table[np.minimum(idx, len(ends) - 1)]

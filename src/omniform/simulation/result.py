@@ -1,0 +1,225 @@
+"""Result of a simulated (or replayed) run: named arrays, summaries, save and load."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..estimation import nees_band
+from ..estimation.consistency import estimation_error
+
+__all__ = ["SimulationResult", "segment_summary", "SUMMARY_VERSION"]
+
+SUMMARY_VERSION = 1
+
+_ARRAYS = (
+    "t",
+    "leader_pose",
+    "follower_pose",
+    "s_true",
+    "s_est",
+    "P",
+    "y",
+    "u_follower",
+    "u_leader",
+    "nees",
+    "nis",
+    "det_j",
+    "det_j_est",
+    "d",
+    "trial_indices",
+)
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Everything a run produced, with shapes ``N`` trials, ``K`` samples, ``q`` followers.
+
+    Attributes
+    ----------
+    scenario : dict
+        The resolved scenario (plain data).
+    seed : int
+        Root seed; trial ``i`` used ``SeedSequence(seed, spawn_key=(i,))``.
+    trial_indices : ndarray, shape (N,)
+        The trial numbers that were run.
+    t : ndarray, shape (K,)
+        Sample times, s.
+    leader_pose : ndarray, shape (N, K, 3)
+    follower_pose : ndarray, shape (N, K, q, 3)
+        World poses ``(x, y, theta)``.
+    s_true, s_est : ndarray, shape (N, K, q, 3)
+        True polar state and EKF posterior ``s(k|k)``, ``(rho, psi, beta)``.
+    P : ndarray, shape (N, K, q, 3, 3)
+        Posterior covariance per follower (the 3q covariance is block diagonal).
+    y : ndarray, shape (N, K, q, 2)
+        Measurements ``(psi, beta)``, NaN where missing.
+    u_follower : ndarray, shape (N, K, q, 2)
+        Applied follower commands ``(v_F, omega_F)``.
+    u_leader : ndarray, shape (K, 2)
+        Leader input ``(v_L, omega_L)``.
+    nees : ndarray, shape (K,)
+        Average over trials of the 3q-state NEES.
+    nis : ndarray, shape (N, K, q)
+    det_j, det_j_est : ndarray, shape (N, K, q)
+        ``det J_bar`` (eq. 13) on the true and on the estimated state, 1/(m s).
+    d : ndarray, shape (q,)
+    dt : float
+    extra : dict
+        Sensor-specific statistics (e.g. of the vision front end), JSON-serialisable.
+    """
+
+    scenario: dict
+    seed: int
+    trial_indices: np.ndarray
+    t: np.ndarray
+    leader_pose: np.ndarray
+    follower_pose: np.ndarray
+    s_true: np.ndarray
+    s_est: np.ndarray
+    P: np.ndarray
+    y: np.ndarray
+    u_follower: np.ndarray
+    u_leader: np.ndarray
+    nees: np.ndarray
+    nis: np.ndarray
+    det_j: np.ndarray
+    det_j_est: np.ndarray
+    d: np.ndarray
+    dt: float
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def trials(self) -> int:
+        return self.s_true.shape[0]
+
+    @property
+    def q(self) -> int:
+        return self.s_true.shape[2]
+
+    @property
+    def nees_band(self) -> tuple[float, float]:
+        """Two-sided 95 % band of the average NEES (Appendix)."""
+        return nees_band(self.trials, 3 * self.q)
+
+    @property
+    def s_r_des(self) -> np.ndarray:
+        """Desired ``(rho, psi)`` per follower, shape (q, 2)."""
+        des = np.asarray(self.scenario["followers"]["s_des"], dtype=float)
+        return np.broadcast_to(des, (self.q, 2))
+
+    def segments(self) -> list[dict]:
+        """The leader's tracts ``{t0, t1, kind}`` from the scenario."""
+        out, t0 = [], 0.0
+        duration = float(self.t[-1])
+        for seg in self.scenario["leader"]["segments"]:
+            if t0 >= duration - 1e-9:
+                break
+            t1 = min(float(seg["until"]), duration)
+            out.append(dict(t0=t0, t1=t1, kind="straight" if seg["omega"] == 0 else "arc"))
+            t0 = t1
+        return out
+
+    def summary(self) -> dict:
+        """The ``summary.json`` content: run identity, NEES band and per-tract metrics."""
+        lo, hi = self.nees_band
+        return {
+            "version": SUMMARY_VERSION,
+            "scenario": self.scenario["name"],
+            "trials": self.trials,
+            "followers": self.q,
+            "seed": self.seed,
+            "steps": int(self.t.size),
+            "dt": self.dt,
+            "nees_band": [lo, hi],
+            "nees_in_band": float(np.mean((self.nees >= lo) & (self.nees <= hi))),
+            "segments": segment_summary(self),
+            **self.extra,
+        }
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, out_dir) -> Path:
+        """Write ``timeseries.npz``, ``summary.json`` and ``scenario.yaml`` to ``out_dir``.
+
+        Files are written to temporary names and renamed, so a crash leaves no half files.
+        """
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
+        arrays["dt"] = np.asarray(self.dt)
+        arrays["seed"] = np.asarray(self.seed)
+        tmp = out / "timeseries.tmp.npz"
+        np.savez_compressed(tmp, **arrays)
+        tmp.replace(out / "timeseries.npz")
+        _atomic_write(out / "scenario.yaml", yaml.safe_dump(self.scenario, sort_keys=False))
+        _atomic_write(out / "extra.json", json.dumps(self.extra, indent=2))
+        _atomic_write(out / "summary.json", json.dumps(self.summary(), indent=2))
+        return out
+
+    @classmethod
+    def load(cls, run_dir) -> "SimulationResult":
+        """Load a result saved by :meth:`save`."""
+        run = Path(run_dir)
+        missing = [f for f in ("timeseries.npz", "scenario.yaml") if not (run / f).is_file()]
+        if missing:
+            raise FileNotFoundError(f"{run} is not a saved run: missing {', '.join(missing)}")
+        with np.load(run / "timeseries.npz") as z:
+            arrays = {name: z[name] for name in _ARRAYS}
+            dt = float(z["dt"])
+            seed = int(z["seed"])
+        scenario = yaml.safe_load((run / "scenario.yaml").read_text())
+        extra_path = run / "extra.json"
+        extra = json.loads(extra_path.read_text()) if extra_path.is_file() else {}
+        return cls(scenario=scenario, seed=seed, dt=dt, extra=extra, **arrays)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def segment_summary(res: SimulationResult) -> list[dict]:
+    """Per-tract metrics of a run.
+
+    For each tract ``(t0, t1]`` of the leader's path (the first includes ``t = 0``):
+
+    * ``rho_error_rms``: RMS of ``rho - rho_hat`` over trials, followers and samples, m;
+    * ``formation_error_rms``: RMS of ``rho - rho_des`` (true range), m;
+    * ``nees_in_band``: fraction of samples whose average NEES lies in the 95 % band
+      (``nees_above_band``, ``nees_below_band``: the fractions outside it on either side);
+    * ``det_j_median_abs``: median ``|det J_bar|`` of follower 1 on the true state, 1/(m s).
+    """
+    lo, hi = res.nees_band
+    err = estimation_error(res.s_true, res.s_est)
+    rho_err = err[..., 0]
+    form_err = res.s_true[..., 0] - res.s_r_des[:, 0]
+    rows = []
+    for i, seg in enumerate(res.segments()):
+        sel = (res.t > seg["t0"] + 1e-9) & (res.t <= seg["t1"] + 1e-9)
+        if i == 0:
+            sel |= res.t <= seg["t0"] + 1e-9
+        if not sel.any():
+            continue
+        nees_seg = res.nees[sel]
+        rows.append(
+            {
+                "t0": seg["t0"],
+                "t1": seg["t1"],
+                "kind": seg["kind"],
+                "rho_error_rms": float(np.sqrt(np.mean(rho_err[:, sel] ** 2))),
+                "formation_error_rms": float(np.sqrt(np.mean(form_err[:, sel] ** 2))),
+                "nees_in_band": float(np.mean((nees_seg >= lo) & (nees_seg <= hi))),
+                "nees_above_band": float(np.mean(nees_seg > hi)),
+                "nees_below_band": float(np.mean(nees_seg < lo)),
+                "nees_median": float(np.median(nees_seg)),
+                "det_j_median_abs": float(np.median(np.abs(res.det_j[:, sel, 0]))),
+            }
+        )
+    return rows
+
+
