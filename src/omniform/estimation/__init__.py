@@ -3,6 +3,7 @@
 from .ekf import (
     MEASUREMENT_MATRIX,
     ekf_predict,
+    linearized_predict,
     ekf_update,
     UpdateResult,
     process_noise_per_step,
@@ -12,6 +13,7 @@ from .consistency import nees, nees_band, chi2_band, nis
 __all__ = [
     "MEASUREMENT_MATRIX",
     "ekf_predict",
+    "linearized_predict",
     "ekf_update",
     "UpdateResult",
     "process_noise_per_step",

@@ -21,6 +21,7 @@ from ..models.leader_follower import discrete_transition, discrete_transition_ja
 __all__ = [
     "MEASUREMENT_MATRIX",
     "process_noise_per_step",
+    "linearized_predict",
     "ekf_predict",
     "ekf_update",
     "UpdateResult",
@@ -71,8 +72,31 @@ def _symmetrize(P):
     return 0.5 * (P + np.swapaxes(P, -1, -2))
 
 
+def linearized_predict(s_pred, A, P, Qd):
+    """Covariance time update of a (linearised) Kalman filter: ``A P A^T + Qd``.
+
+    Model-independent: the caller supplies the predicted mean ``s_pred`` and the transition
+    Jacobian ``A``. With a linear model ``s_pred = A s`` this is the Kalman filter's prediction.
+
+    Parameters
+    ----------
+    s_pred : ndarray, shape (..., n)
+    A : ndarray, shape (..., n, n)
+    P : ndarray, shape (..., n, n)
+    Qd : ndarray, shape (..., n, n)
+
+    Returns
+    -------
+    s_pred : ndarray, shape (..., n)
+    P_pred : ndarray, shape (..., n, n)
+        Symmetrised.
+    """
+    P_pred = A @ P @ np.swapaxes(A, -1, -2) + Qd
+    return s_pred, _symmetrize(P_pred)
+
+
 def ekf_predict(s, P, u_f, u_l, d, dt, Qd):
-    """EKF time update through the Euler-discretised model.
+    """EKF time update through the Euler-discretised model (Sec. III-E).
 
     Parameters
     ----------
@@ -100,8 +124,7 @@ def ekf_predict(s, P, u_f, u_l, d, dt, Qd):
     """
     A = discrete_transition_jacobian(s, u_f, u_l, d, dt)
     s_pred = _wrap_state(discrete_transition(s, u_f, u_l, d, dt))
-    P_pred = A @ P @ np.swapaxes(A, -1, -2) + Qd
-    return s_pred, _symmetrize(P_pred)
+    return linearized_predict(s_pred, A, P, Qd)
 
 
 @dataclass(frozen=True)
