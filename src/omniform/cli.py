@@ -33,7 +33,7 @@ if not out_console.is_terminal:
 
 
 def _fail(message: str, code: int = EXIT_BAD_INPUT):
-    console.print(f"[bold red]error:[/] {message}", highlight=False)
+    console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
