@@ -151,7 +151,7 @@ def _register_extensions() -> None:
     """Add the commands that live beside their subsystems."""
     import importlib
 
-    for module in ("omniform.observability.cli",):
+    for module in ("omniform.observability.cli", "omniform.io.cli", "omniform.campaigns.cli"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:
