@@ -38,8 +38,10 @@ def wrap_angle(angle):
         Wrapped angles, same shape.
     """
     a = np.asarray(angle, dtype=float)
-    wrapped = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
-    return wrapped
+    # a - 2 pi rint(a / 2 pi) leaves angles already in range untouched (bit for bit); only
+    # -pi itself (and its odd multiples) must still be moved to +pi.
+    w = a - (2.0 * np.pi) * np.rint(a / (2.0 * np.pi))
+    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
 
 
 def marker_position(pose, d):

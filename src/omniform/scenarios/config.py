@@ -104,6 +104,26 @@ class Followers(_Model):
         return self
 
 
+class Formation(_Model):
+    """Generated formation shape, used when the number of followers is set at run time
+    (``omniform campaign --followers q``). Positions are those of the markers ``P`` in the
+    leader's frame; every follower's desired ``beta`` is zero (same heading as the leader)."""
+
+    shape: Literal["wedge", "line", "circle"] = Field(
+        default="wedge",
+        description="wedge: a V behind the leader; line: a column behind it; circle: around it",
+    )
+    spacing: PositiveNum = Field(default=0.3, description="distance between neighbours, m")
+    half_angle: Annotated[FiniteNum, Field(gt=0, lt=math.pi / 2)] = Field(
+        default=math.pi / 4, description="wedge half-angle from the leader's rear axis, rad"
+    )
+    d: PositiveNum = Field(default=0.1, description="marker offset of every follower, m")
+    initial_offset: Triple = Field(
+        default=[0.05, 0.1, 0.0],
+        description="s(0) - s_des of every follower: (rho [m], psi [rad], beta [rad])",
+    )
+
+
 class Controller(_Model):
     """Feedback-linearizing controller of eqs. (19)-(20)."""
 
@@ -164,6 +184,7 @@ class Scenario(_Model):
     estimator: Estimator
     sensor: Sensor
     truth: Truth = Truth()
+    formation: Formation = Formation()
 
     @model_validator(mode="after")
     def _shapes(self):

@@ -53,7 +53,7 @@ def initial_state(sc: Scenario, params: LoopParams, n_trials: int):
     return leader, followers, prior
 
 
-class _NoiseStreams:
+class NoiseStreams:
     """Per-trial standard-normal streams, drawn in chunks of :data:`NOISE_CHUNK` steps."""
 
     def __init__(self, seqs, q, dims):
@@ -62,16 +62,18 @@ class _NoiseStreams:
         self.buf = [None] * len(dims)
         self.start = -1
 
+    def chunk(self, steps):
+        """The next ``steps`` steps of every stream: one (N, steps, q, dim) array (or None)."""
+        return [
+            np.stack([g[j].standard_normal((steps, self.q, dim)) for g in self.gens], 0) if dim else None
+            for j, dim in enumerate(self.dims)
+        ]
+
     def get(self, k):
         """Standard normals for step ``k``: a list with one (N, q, dim) array per stream."""
         if self.start < 0 or k >= self.start + NOISE_CHUNK:
             self.start = k
-            self.buf = [
-                np.stack([g[j].standard_normal((NOISE_CHUNK, self.q, dim)) for g in self.gens], 0)
-                if dim
-                else None
-                for j, dim in enumerate(self.dims)
-            ]
+            self.buf = self.chunk(NOISE_CHUNK)
         i = k - self.start
         return [b[:, i] if b is not None else None for b in self.buf]
 
@@ -118,7 +120,7 @@ def simulate(
 
     leader, followers, prior = initial_state(sc, params, N)
     seqs = [trial_seed_sequence(seed, int(i)) for i in indices]
-    streams = _NoiseStreams(seqs, q, [sensor.noise_dim, 3 if sc.truth.process_noise else 0])
+    streams = NoiseStreams(seqs, q, [sensor.noise_dim, 3 if sc.truth.process_noise else 0])
     chol_Qd = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else None
 
     out = dict(

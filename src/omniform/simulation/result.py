@@ -192,7 +192,8 @@ def segment_summary(res: SimulationResult) -> list[dict]:
     * ``formation_error_rms``: RMS of ``rho - rho_des`` (true range), m;
     * ``nees_in_band``: fraction of samples whose average NEES lies in the 95 % band
       (``nees_above_band``, ``nees_below_band``: the fractions outside it on either side);
-    * ``det_j_median_abs``: median ``|det J_bar|`` of follower 1 on the true state, 1/(m s).
+    * ``det_j_median_abs``: median over trials of each trial's median ``|det J_bar|`` of
+      follower 1 on the true state, 1/(m s) (a statistic a streaming campaign can compute too).
     """
     lo, hi = res.nees_band
     err = estimation_error(res.s_true, res.s_est)
@@ -217,7 +218,7 @@ def segment_summary(res: SimulationResult) -> list[dict]:
                 "nees_above_band": float(np.mean(nees_seg > hi)),
                 "nees_below_band": float(np.mean(nees_seg < lo)),
                 "nees_median": float(np.median(nees_seg)),
-                "det_j_median_abs": float(np.median(np.abs(res.det_j[:, sel, 0]))),
+                "det_j_median_abs": float(np.median(np.median(np.abs(res.det_j[:, sel, 0]), axis=1))),
             }
         )
     return rows

@@ -1,0 +1,113 @@
+"""``omniform campaign``: Monte Carlo campaigns from the command line."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+import yaml
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``campaign`` command to the ``omniform`` app."""
+    from ..cli import EXIT_BAD_INPUT, _fail, _progress, out_console, print_segments
+
+    @app.command()
+    def campaign(
+        out: Path = typer.Option(..., "--out", "-o", help="output directory"),
+        scenario: str = typer.Option("paper-sim", "--scenario", "-s", help="built-in name or YAML file"),
+        trials: Optional[int] = typer.Option(None, "--trials", "-n", min=1, help="number of trials"),
+        followers: Optional[int] = typer.Option(
+            None, "--followers", "-q", min=1,
+            help="place this many followers on the scenario's generated formation shape",
+        ),
+        shape: Optional[str] = typer.Option(None, "--shape", help="formation shape: wedge, line or circle"),
+        seed: Optional[int] = typer.Option(None, "--seed", min=0, help="root seed"),
+        trial: list[int] = typer.Option([], "--trial", help="replay only this trial (repeatable)"),
+        batch_size: int = typer.Option(1024, "--batch-size", min=1, help="trials per batch (unit of saving)"),
+        record_every: int = typer.Option(
+            0, "--record-every", min=0, help="also save every M-th sample of the time series (0: summaries only)"
+        ),
+        set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value"),
+        resume: bool = typer.Option(False, "--resume", help="continue an interrupted campaign in --out"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="discard what --out holds"),
+        quiet: bool = typer.Option(False, "--quiet", help="print nothing but errors"),
+        as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+    ):
+        """Run a Monte Carlo campaign with the compiled closed loop (noisy-angle sensor).
+
+        Writes OUT/summary.json (trials, follower-steps, wall time, per-tract aggregates),
+        OUT/trials.csv (one row per trial, with its seed), OUT/nees.npz and OUT/scenario.yaml;
+        with --record-every, OUT/timeseries.npz. Batches are saved as they finish, so an
+        interrupted campaign continues with --resume and ends with identical results.
+        """
+        from ..scenarios import ScenarioError, load_scenario
+        from ..scenarios.formation import with_followers
+        from .engine import run_campaign
+
+        try:
+            sc = load_scenario(scenario, set_)
+            if followers is not None or shape is not None:
+                sc = with_followers(sc, followers or sc.q, shape)
+        except (ScenarioError, ValueError) as exc:
+            _fail(str(exc))
+        if sc.sensor.kind != "angles":
+            _fail("campaigns run the noisy-angle sensor; use `omniform simulate` for this scenario")
+        if out.exists() and any(out.iterdir()):
+            if overwrite:
+                shutil.rmtree(out)
+            elif not resume:
+                _fail(f"output directory {out} exists and is not empty; pass --resume to continue "
+                      "the campaign in it or --overwrite to discard it")
+        out.mkdir(parents=True, exist_ok=True)
+        n = len(trial) if trial else (trials or sc.trials)
+        try:
+            with _progress(quiet or as_json) as prog:
+                task = prog.add_task(f"campaign {sc.name} (q = {sc.q})", total=n)
+                res = run_campaign(
+                    sc, trials=trials, seed=seed, batch_size=batch_size, record_every=record_every,
+                    trial_indices=trial or None, out_dir=out, resume=resume,
+                    progress=lambda k, total: prog.update(task, completed=k),
+                )
+        except KeyboardInterrupt:
+            done = len(list((out / "batches").glob("batch-*.npz")))
+            typer.echo(
+                f"interrupted: {done} finished batch(es) are saved in {out}; "
+                "run the same command with --resume to continue", err=True
+            )
+            raise typer.Exit(130)
+        except ValueError as exc:
+            _fail(str(exc), EXIT_BAD_INPUT)
+        _write_results(out, sc, res)
+        if as_json:
+            out_console.print_json(json.dumps(res.summary))
+        elif not quiet:
+            s = res.summary
+            print_segments(
+                s,
+                f"{sc.name}: {s['trials']} trials × {s['followers']} followers, "
+                f"{s['wall_time_s']:.2f} s ({s['ns_per_follower_step']:.0f} ns per follower-step)",
+            )
+            out_console.print(f"results in {out}")
+
+
+def _write_results(out: Path, sc, res) -> None:
+    def atomic(name, write):
+        tmp = out / (name + ".tmp")
+        write(tmp)
+        tmp.replace(out / name)
+
+    atomic("scenario.yaml", lambda p: p.write_text(yaml.safe_dump(sc.to_dict(), sort_keys=False)))
+    atomic("trials.csv", lambda p: p.write_text(res.trials_csv()))
+    with open(out / "nees.tmp.npz", "wb") as fh:
+        np.savez(fh, t=np.arange(res.nees.size) * sc.dt, nees=res.nees)
+    (out / "nees.tmp.npz").replace(out / "nees.npz")
+    if res.timeseries is not None:
+        with open(out / "timeseries.tmp.npz", "wb") as fh:
+            np.savez_compressed(fh, **res.timeseries)
+        (out / "timeseries.tmp.npz").replace(out / "timeseries.npz")
+    atomic("summary.json", lambda p: p.write_text(json.dumps(res.summary, indent=2)))

@@ -1,0 +1,304 @@
+"""Campaign engine: trials in batches through :func:`~omniform.campaigns.kernel.run_chunk`.
+
+Memory stays bounded: a batch holds its state, one chunk of noise and one row of ``det J_bar``
+per trial; per-trial summaries are kept for every trial, full time series only when asked for
+and decimated. Trial ``i`` draws its noise from ``SeedSequence(seed, spawn_key=(i,))``
+exactly as :func:`omniform.simulation.simulate` does, so any trial can be replayed alone,
+bit for bit, by either path.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..estimation import nees_band
+from ..scenarios import Scenario
+from ..simulation.closed_loop import NOISE_CHUNK, NoiseStreams, initial_state, trial_seed_sequence
+from ..simulation.params import LoopParams, leader_inputs, leader_segments
+from .kernel import KernelParams, run_chunk
+
+__all__ = ["CampaignResult", "run_campaign", "TRIAL_COLUMNS", "kernel_inputs"]
+
+#: Per-trial columns independent of the tracts (``nees_mean``: time average of the trial's
+#: 3q-state NEES; ``*_final``: RMS over followers at the last sample, m); then per tract ``j``:
+#: ``rho_rms_j``, ``formation_rms_j`` (m), ``det_j_median_abs_j`` (follower 1, 1/(m s)).
+TRIAL_COLUMNS = ("trial", "seed", "nees_mean", "rho_error_final", "formation_error_final")
+
+
+@dataclass
+class CampaignResult:
+    """Outcome of a campaign.
+
+    Attributes
+    ----------
+    summary : dict
+        Run identity, counts, wall time and the per-tract aggregates (as in ``simulate``).
+    trials : dict of ndarray
+        Per-trial table: :data:`TRIAL_COLUMNS` and the per-tract columns.
+    nees : ndarray, shape (K,)
+        Average NEES over all trials at every step.
+    timeseries : dict of ndarray or None
+        Decimated time series when ``record_every > 0``.
+    """
+
+    summary: dict
+    trials: dict
+    nees: np.ndarray
+    timeseries: dict | None = None
+    columns: list = field(default_factory=list)
+
+    def trials_csv(self) -> str:
+        """The per-trial table as CSV text."""
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(self.columns)
+        n = len(self.trials["trial"])
+        cols = [self.trials[c] for c in self.columns]
+        for r in range(n):
+            w.writerow([repr(float(c[r])) if c.dtype.kind == "f" else int(c[r]) for c in cols])
+        return buf.getvalue()
+
+
+def kernel_inputs(sc: Scenario, params: LoopParams):
+    """Arrays the kernel needs that do not change within a run."""
+    K = sc.steps
+    t = np.arange(K) * sc.dt
+    u_leader = np.ascontiguousarray(leader_inputs(sc, t))
+    segs = leader_segments(sc)
+    seg_of_step = np.zeros(K, dtype=np.int64)
+    for j, seg in enumerate(segs):
+        sel = (t > seg["t0"] + 1e-9) & (t <= seg["t1"] + 1e-9)
+        if j == 0:
+            sel |= t <= seg["t0"] + 1e-9
+        seg_of_step[sel] = j
+    g = params.gains
+    fpar = np.zeros(KernelParams.SIZE)
+    fpar[KernelParams.DT] = sc.dt
+    fpar[KernelParams.RHO_MIN] = g.rho_min
+    fpar[KernelParams.V_MAX] = g.v_max or 0.0
+    fpar[KernelParams.OMEGA_MAX] = g.omega_max or 0.0
+    fpar[KernelParams.SAT_V] = float(g.v_max is not None)
+    fpar[KernelParams.SAT_W] = float(g.omega_max is not None)
+    fpar[KernelParams.SIG_XI : KernelParams.SIG_ETA + 1] = sc.sensor.sigma
+    return t, u_leader, segs, seg_of_step, fpar
+
+
+def _config_hash(sc: Scenario, seed: int, indices, batch_size: int, record_every: int) -> str:
+    blob = json.dumps(
+        {"scenario": sc.to_dict(), "seed": seed, "trials": np.asarray(indices).tolist(),
+         "batch_size": batch_size, "record_every": record_every},
+        sort_keys=True,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _run_batch(sc, params, static, seed, idx, record_every):
+    """Run one batch of trials; returns a dict of arrays (what a batch file holds)."""
+    t, u_leader, segs, seg_of_step, fpar, chol, d, Qd, R, s_des, gains = static
+    q, K, S = params.q, sc.steps, len(segs)
+    B = len(idx)
+    leader, followers, prior = initial_state(sc, params, B)
+    s_prior, P_prior = np.ascontiguousarray(prior.s), np.ascontiguousarray(prior.P)
+    streams = NoiseStreams([trial_seed_sequence(seed, int(i)) for i in idx], q,
+                           [3, 3 if sc.truth.process_noise else 0])
+    det_j1 = np.zeros((B, K))
+    ar, af, an, fin = np.zeros((B, S)), np.zeros((B, S)), np.zeros(B), np.zeros((B, 2))
+    nees_sum = np.zeros(K)
+    Kr = (K - 1) // record_every + 1 if record_every > 0 else 1
+    Br = B if record_every > 0 else 0
+    rec = dict(
+        s_true=np.zeros((Br, Kr, q, 3)), s_est=np.zeros((Br, Kr, q, 3)),
+        P=np.zeros((Br, Kr, q, 3, 3)), u_follower=np.zeros((Br, Kr, q, 2)),
+        leader_pose=np.zeros((Br, Kr, 3)), follower_pose=np.zeros((Br, Kr, q, 3)),
+    )
+    empty_noise = np.zeros((0, 1, 1, 3))
+    empty_mask = np.zeros((0, 1, 1, 2), dtype=np.bool_)
+    for k0 in range(0, K, NOISE_CHUNK):
+        steps = min(NOISE_CHUNK, K - k0)
+        meas, proc = streams.chunk(steps)
+        run_chunk(
+            k0, u_leader, seg_of_step, leader, followers, s_prior, P_prior,
+            meas, chol, proc if proc is not None else empty_noise,
+            d, Qd, R, s_des, gains, fpar, ar, af, an, fin, nees_sum, det_j1,
+            record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u_follower"],
+            rec["leader_pose"], rec["follower_pose"], empty_mask,
+        )
+    det_med = np.stack([np.median(np.abs(det_j1[:, seg_of_step == j]), axis=1) for j in range(S)], 1)
+    out = dict(
+        trial=np.asarray(idx, dtype=np.int64), acc_rho=ar, acc_form=af, acc_nees=an,
+        final_sq=fin, det_med=det_med, nees_sum=nees_sum,
+    )
+    if record_every > 0:
+        out.update({f"rec_{k}": v for k, v in rec.items()})
+    return out
+
+
+def _save_batch(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, **data)
+    tmp.replace(path)
+
+
+def run_campaign(
+    sc: Scenario,
+    trials: int | None = None,
+    seed: int | None = None,
+    batch_size: int = 1024,
+    record_every: int = 0,
+    trial_indices=None,
+    progress: Callable[[int, int], None] | None = None,
+    out_dir=None,
+    resume: bool = False,
+) -> CampaignResult:
+    """Run Monte Carlo trials of ``sc`` with the compiled closed loop.
+
+    Parameters
+    ----------
+    sc : Scenario
+        Must use the noisy-angle sensor.
+    trials, seed : int, optional
+        Default to the scenario's.
+    batch_size : int
+        Trials held in memory at once (and the unit of saving and resuming).
+    record_every : int
+        Keep every ``record_every``-th sample of the time series (0: summaries only).
+    trial_indices : sequence of int, optional
+        Run only these trials of ``seed`` (replay).
+    progress : callable, optional
+        ``progress(done_trials, total_trials)`` after each batch.
+    out_dir : path, optional
+        Directory for the batch files ``batches/batch-NNNNN.npz``, each written atomically
+        when its batch ends, so an interrupted campaign loses at most the running batch.
+    resume : bool
+        Reuse the batch files already in ``out_dir`` (the campaign's configuration must be the
+        same: it is checked against ``out_dir/campaign.json``). The result is identical to that
+        of an uninterrupted run.
+    """
+    if sc.sensor.kind != "angles":
+        raise ValueError("campaigns run the noisy-angle sensor; use `omniform simulate` for vision")
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    n = sc.trials if trials is None else int(trials)
+    seed = sc.seed if seed is None else int(seed)
+    indices = np.arange(n) if trial_indices is None else np.asarray(trial_indices, dtype=np.int64)
+    N = len(indices)
+    params = LoopParams.from_scenario(sc)
+    q, K = params.q, sc.steps
+    t, u_leader, segs, seg_of_step, fpar = kernel_inputs(sc, params)
+    S = len(segs)
+    chol = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else np.zeros((0, 3, 3))
+    static = (t, u_leader, segs, seg_of_step, fpar, chol, np.ascontiguousarray(params.d),
+              np.ascontiguousarray(params.Qd), np.ascontiguousarray(params.R),
+              np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.gains.k))
+    seg_steps = np.bincount(seg_of_step, minlength=S).astype(float)
+
+    batch_dir = None
+    if out_dir is not None:
+        out = Path(out_dir)
+        batch_dir = out / "batches"
+        batch_dir.mkdir(parents=True, exist_ok=True)
+        manifest = {"config": _config_hash(sc, seed, indices, batch_size, record_every),
+                    "trials": int(N), "batch_size": int(batch_size), "seed": seed}
+        mpath = out / "campaign.json"
+        if mpath.is_file():
+            old = json.loads(mpath.read_text())
+            if old.get("config") != manifest["config"]:
+                raise ValueError(
+                    f"{out} holds a campaign with another configuration; "
+                    "use a new --out directory (or --overwrite to discard it)"
+                )
+            if not resume and any(batch_dir.iterdir()):
+                raise ValueError(f"{out} holds a partial campaign; pass --resume to continue it")
+        tmp = mpath.with_name("campaign.json.tmp")
+        tmp.write_text(json.dumps(manifest, indent=2))
+        tmp.replace(mpath)
+
+    t_start = time.perf_counter()
+    batches = []
+    resumed = 0
+    for bi, b0 in enumerate(range(0, N, batch_size)):
+        idx = indices[b0 : b0 + batch_size]
+        path = batch_dir / f"batch-{bi:05d}.npz" if batch_dir is not None else None
+        if resume and path is not None and path.is_file():
+            with np.load(path) as z:
+                data = {k: z[k] for k in z.files}
+            resumed += 1
+        else:
+            data = _run_batch(sc, params, static, seed, idx, record_every)
+            if path is not None:
+                _save_batch(path, data)
+        batches.append(data)
+        if progress is not None:
+            progress(b0 + len(idx), N)
+    wall = time.perf_counter() - t_start
+
+    cat = {k: np.concatenate([b[k] for b in batches]) for k in
+           ("trial", "acc_rho", "acc_form", "acc_nees", "final_sq", "det_med")}
+    nees_sum = np.zeros(K)
+    for b in batches:  # batch order, as in an uninterrupted run
+        nees_sum += b["nees_sum"]
+    nees_mean_k = nees_sum / N
+    lo, hi = nees_band(N, 3 * q)
+    seg_rows = []
+    for j, seg in enumerate(segs):
+        count = seg_steps[j] * q
+        nk = nees_mean_k[seg_of_step == j]
+        seg_rows.append(
+            {
+                "t0": seg["t0"], "t1": seg["t1"], "kind": seg["kind"],
+                "rho_error_rms": float(np.sqrt(cat["acc_rho"][:, j].sum() / (N * count))),
+                "formation_error_rms": float(np.sqrt(cat["acc_form"][:, j].sum() / (N * count))),
+                "nees_in_band": float(np.mean((nk >= lo) & (nk <= hi))),
+                "nees_above_band": float(np.mean(nk > hi)),
+                "nees_below_band": float(np.mean(nk < lo)),
+                "nees_median": float(np.median(nk)),
+                "det_j_median_abs": float(np.median(cat["det_med"][:, j])),
+            }
+        )
+    trials_tab = {
+        "trial": cat["trial"],
+        "seed": np.full(N, seed, dtype=np.int64),
+        "nees_mean": cat["acc_nees"] / K,
+        "rho_error_final": np.sqrt(cat["final_sq"][:, 0] / q),
+        "formation_error_final": np.sqrt(cat["final_sq"][:, 1] / q),
+    }
+    columns = list(TRIAL_COLUMNS)
+    for j in range(S):
+        count = seg_steps[j] * q
+        for name, arr in (("rho_rms", np.sqrt(cat["acc_rho"][:, j] / count)),
+                          ("formation_rms", np.sqrt(cat["acc_form"][:, j] / count)),
+                          ("det_j_median_abs", cat["det_med"][:, j])):
+            key = f"{name}_{j}"
+            trials_tab[key] = arr
+            columns.append(key)
+    ts = None
+    if record_every > 0:
+        ts = {"t": t[::record_every]}
+        for k in ("s_true", "s_est", "P", "u_follower", "leader_pose", "follower_pose"):
+            ts[k] = np.concatenate([b[f"rec_{k}"] for b in batches])
+    summary = {
+        "scenario": sc.name,
+        "trials": N,
+        "followers": q,
+        "seed": seed,
+        "steps": K,
+        "dt": sc.dt,
+        "batch_size": batch_size,
+        "batches_resumed": resumed,
+        "follower_steps": int(N) * int(K) * int(q),
+        "wall_time_s": wall,
+        "ns_per_follower_step": wall / max(1, N * K * q) * 1e9,
+        "nees_band": [lo, hi],
+        "nees_in_band": float(np.mean((nees_mean_k >= lo) & (nees_mean_k <= hi))),
+        "segments": seg_rows,
+    }
+    return CampaignResult(summary=summary, trials=trials_tab, nees=nees_mean_k, timeseries=ts, columns=columns)

@@ -1,0 +1,391 @@
+"""Compiled closed loop for Monte Carlo campaigns (numba).
+
+The kernel performs, for a block of trials and a chunk of steps, exactly the operations of the
+reference loop :func:`omniform.simulation.simulate` with the noisy-angle sensor — view angles
+(eq. 3), the masked EKF update with wrapped innovations and Joseph form, the controller of
+eqs. (19)-(20), the EKF prediction of Sec. III-E and the exact unicycle step (eq. 1) — written
+as scalar loops so that nothing is allocated per step. ``tests/test_campaigns.py`` checks that
+it reproduces the reference path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+__all__ = ["run_chunk", "KernelParams"]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+#: Reassociation and contraction only: no assumption that values are finite, so NaN and
+#: infinity still propagate as in the reference path.
+_FASTMATH = False
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _wrap(a):
+    # omniform.geometry.wrap_angle, with a fast exit for angles already in (-pi, pi]
+    if a > -_PI and a <= _PI:
+        return a
+    w = a - _TWO_PI * np.rint(a / _TWO_PI)
+    if w <= -_PI:
+        w += _TWO_PI
+    return w
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _sinc_half(dth):
+    # np.sinc(dth / (2 pi)) as numpy evaluates it: sin(pi x)/(pi x), x = dth / (2 pi).
+    x = dth / _TWO_PI
+    if x == 0.0:
+        x = 1.0e-20
+    y = _PI * x
+    return math.sin(y) / y
+
+
+class KernelParams:
+    """Names of the float parameters packed into the kernel's ``fpar`` vector."""
+
+    DT, RHO_MIN, V_MAX, OMEGA_MAX, SAT_V, SAT_W, SIG_XI, SIG_PSI, SIG_ETA = range(9)
+    SIZE = 9
+
+
+@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def run_chunk(
+    k0,
+    u_leader,
+    seg_of_step,
+    leader,
+    followers,
+    s_prior,
+    P_prior,
+    meas_noise,
+    proc_chol,
+    proc_noise,
+    d,
+    Qd,
+    R,
+    s_des,
+    gains,
+    fpar,
+    acc_rho,
+    acc_form,
+    acc_nees,
+    final_sq,
+    nees_sum,
+    det_j1,
+    rec_every,
+    rec_s_true,
+    rec_s_est,
+    rec_P,
+    rec_u,
+    rec_leader,
+    rec_follower,
+    y_mask,
+):
+    """Advance a block of trials by ``meas_noise.shape[1]`` steps starting at step ``k0``.
+
+    State arrays are updated in place: ``leader`` (B, 3), ``followers`` (B, q, 3),
+    ``s_prior`` (B, q, 3), ``P_prior`` (B, q, 3, 3) hold the world and the EKF prior of the next
+    step. ``meas_noise`` (B, C, q, 3) are standard normals of ``(xi, psi, eta)``;
+    ``proc_noise`` (B, C, q, 3) those of the truth's process noise when ``proc_chol`` (q, 3, 3)
+    is non-empty. ``y_mask`` (B, C, q, 2), when non-empty, marks measurements that are missing
+    (True = drop). Accumulators per trial and tract: ``acc_rho``, ``acc_form`` (B, S) sums of
+    squared ``rho - rho_hat`` and ``rho - rho_des``; ``acc_nees`` (B,) the sum over steps of each
+    trial's NEES; ``final_sq`` (B, 2) the sums over followers of the squared range and
+    formation errors at the last step; ``nees_sum`` (K,) sum over the block of the 3q-state NEES; ``det_j1`` (B, K) ``det J_bar``
+    of follower 1. Every ``rec_every``-th step (``rec_every > 0``) the state is recorded into
+    the ``rec_*`` arrays at index ``k // rec_every``.
+    """
+    B = leader.shape[0]
+    C = meas_noise.shape[1]
+    q = followers.shape[1]
+    dt = fpar[0]
+    rho_min = fpar[1]
+    v_max = fpar[2]
+    w_max = fpar[3]
+    sat_v = fpar[4] > 0.5
+    sat_w = fpar[5] > 0.5
+    sig_xi = fpar[6]
+    sig_psi = fpar[7]
+    sig_eta = fpar[8]
+    K_total = u_leader.shape[0]
+    has_proc = proc_chol.shape[0] > 0
+    has_mask = y_mask.shape[0] > 0
+    Pp = np.empty((3, 3))
+    IKC = np.empty((3, 3))
+    T = np.empty((3, 3))
+    A = np.empty((3, 3))
+    Kg = np.empty((3, 2))
+    uf = np.empty((q, 2))
+    for b in range(B):
+        for c in range(C):
+            k = k0 + c
+            if k >= K_total:
+                break
+            vl = u_leader[k, 0]
+            wl = u_leader[k, 1]
+            lx = leader[b, 0]
+            ly = leader[b, 1]
+            lth = leader[b, 2]
+            cl = math.cos(lth)
+            sl = math.sin(lth)
+            seg = seg_of_step[k]
+            nees_b = 0.0
+            rec = rec_every > 0 and k % rec_every == 0
+            r_idx = k // rec_every if rec_every > 0 else 0
+            for i in range(q):
+                fx = followers[b, i, 0]
+                fy = followers[b, i, 1]
+                fth = followers[b, i, 2]
+                cf = math.cos(fth)
+                sf = math.sin(fth)
+                di = d[i]
+                px = fx + di * cf
+                py = fy + di * sf
+                # true polar state (geometry.polar_from_poses)
+                ddx = px - lx
+                ddy = py - ly
+                bx = cl * ddx + sl * ddy
+                by = -sl * ddx + cl * ddy
+                rho_t = math.sqrt(bx * bx + by * by)
+                psi_t = math.atan2(by, bx)
+                beta_t = _wrap(lth - fth)
+                # measured view angles (sensing.true_view_angles + noise). The true psi is the
+                # bearing of P; the true eta follows from xi and the headings:
+                # theta_F + eta = theta_L + xi + pi.
+                xi_t = _wrap(math.atan2(fy - ly, fx - lx) - lth)
+                eta_t = _wrap(xi_t + beta_t + _PI)
+                xi = _wrap(xi_t + meas_noise[b, c, i, 0] * sig_xi)
+                psi_m = _wrap(psi_t + meas_noise[b, c, i, 1] * sig_psi)
+                eta = _wrap(eta_t + meas_noise[b, c, i, 2] * sig_eta)
+                y0 = psi_m
+                y1 = _wrap(-xi + eta + _PI)
+                m0 = 1.0
+                m1 = 1.0
+                if has_mask:
+                    if y_mask[b, c, i, 0]:
+                        m0 = 0.0
+                    if y_mask[b, c, i, 1]:
+                        m1 = 0.0
+                # ---- EKF update (estimation.ekf_update) ----
+                s0 = s_prior[b, i, 0]
+                s1 = s_prior[b, i, 1]
+                s2 = s_prior[b, i, 2]
+                for r in range(3):
+                    for cc in range(3):
+                        Pp[r, cc] = P_prior[b, i, r, cc]
+                R00 = R[i, 0, 0] * m0 + (1.0 - m0)
+                R01 = R[i, 0, 1] * m0 * m1
+                R10 = R[i, 1, 0] * m0 * m1
+                R11 = R[i, 1, 1] * m1 + (1.0 - m1)
+                S00 = m0 * Pp[1, 1] * m0 + R00
+                S01 = m0 * Pp[1, 2] * m1 + R01
+                S10 = m1 * Pp[2, 1] * m0 + R10
+                S11 = m1 * Pp[2, 2] * m1 + R11
+                det = S00 * S11 - S01 * S10
+                i00 = S11 / det
+                i01 = -S01 / det
+                i10 = -S10 / det
+                i11 = S00 / det
+                nu0 = _wrap((y0 if m0 > 0.0 else 0.0) - s1) * m0
+                nu1 = _wrap((y1 if m1 > 0.0 else 0.0) - s2) * m1
+                for r in range(3):
+                    a0 = Pp[r, 1] * m0
+                    a1 = Pp[r, 2] * m1
+                    Kg[r, 0] = a0 * i00 + a1 * i10
+                    Kg[r, 1] = a0 * i01 + a1 * i11
+                s0 = s0 + (Kg[0, 0] * nu0 + Kg[0, 1] * nu1)
+                s1 = _wrap(s1 + (Kg[1, 0] * nu0 + Kg[1, 1] * nu1))
+                s2 = _wrap(s2 + (Kg[2, 0] * nu0 + Kg[2, 1] * nu1))
+                # Joseph form
+                for r in range(3):
+                    for cc in range(3):
+                        IKC[r, cc] = (1.0 if r == cc else 0.0)
+                    IKC[r, 1] -= Kg[r, 0] * m0
+                    IKC[r, 2] -= Kg[r, 1] * m1
+                for r in range(3):
+                    for cc in range(3):
+                        acc = 0.0
+                        for j in range(3):
+                            acc += IKC[r, j] * Pp[j, cc]
+                        T[r, cc] = acc
+                for r in range(3):
+                    for cc in range(3):
+                        acc = 0.0
+                        for j in range(3):
+                            acc += T[r, j] * IKC[cc, j]
+                        kr0 = Kg[r, 0] * R00 + Kg[r, 1] * R10
+                        kr1 = Kg[r, 0] * R01 + Kg[r, 1] * R11
+                        acc += kr0 * Kg[cc, 0] + kr1 * Kg[cc, 1]
+                        A[r, cc] = acc
+                for r in range(3):
+                    for cc in range(3):
+                        Pp[r, cc] = 0.5 * (A[r, cc] + A[cc, r])
+                # ---- NEES of this block (consistency.nees) ----
+                e0 = rho_t - s0
+                e1 = _wrap(psi_t - s1)
+                e2 = _wrap(beta_t - s2)
+                c00 = Pp[1, 1] * Pp[2, 2] - Pp[1, 2] * Pp[2, 1]
+                c01 = -(Pp[1, 0] * Pp[2, 2] - Pp[1, 2] * Pp[2, 0])
+                c02 = Pp[1, 0] * Pp[2, 1] - Pp[1, 1] * Pp[2, 0]
+                c11 = Pp[0, 0] * Pp[2, 2] - Pp[0, 2] * Pp[2, 0]
+                c12 = -(Pp[0, 0] * Pp[2, 1] - Pp[0, 1] * Pp[2, 0])
+                c22 = Pp[0, 0] * Pp[1, 1] - Pp[0, 1] * Pp[1, 0]
+                detP = Pp[0, 0] * c00 + Pp[0, 1] * c01 + Pp[0, 2] * c02
+                quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
+                        + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
+                nees_b += quad / detP
+                # ---- control (control.formation_control) ----
+                rho_c = s0 if s0 > rho_min else rho_min
+                g = s1 + s2
+                cg = math.cos(g)
+                sg = math.sin(g)
+                cp = math.cos(s1)
+                sp = math.sin(s1)
+                e_rho = rho_c - s_des[i, 0]
+                e_psi = _wrap(s1 - s_des[i, 1])
+                w_rho = -gains[i, 0] * e_rho + vl * cp
+                w_psi = -gains[i, 1] * e_psi - vl * sp / rho_c + wl
+                vf = cg * w_rho - rho_c * sg * w_psi
+                wf = (sg * w_rho + rho_c * cg * w_psi) / di
+                if sat_v:
+                    vf = min(max(vf, -v_max), v_max)
+                if sat_w:
+                    wf = min(max(wf, -w_max), w_max)
+                uf[i, 0] = vf
+                uf[i, 1] = wf
+                # ---- metrics ----
+                # det J_bar on the true state; sin/cos of psi_t and beta_t from the geometry
+                cpt = bx / rho_t
+                spt = by / rho_t
+                cbt = cl * cf + sl * sf
+                sbt = sl * cf - cl * sf
+                sgt = sbt * cpt + cbt * spt
+                cgt = cbt * cpt - sbt * spt
+                dj = (-vf * sgt + di * wf * cgt + vl * spt) / (rho_t * rho_t)
+                if i == 0:
+                    det_j1[b, k] = dj
+                er = rho_t - s0
+                ef = rho_t - s_des[i, 0]
+                acc_rho[b, seg] += er * er
+                acc_form[b, seg] += ef * ef
+                if k == K_total - 1:
+                    final_sq[b, 0] += er * er
+                    final_sq[b, 1] += ef * ef
+                if rec:
+                    rec_s_true[b, r_idx, i, 0] = rho_t
+                    rec_s_true[b, r_idx, i, 1] = psi_t
+                    rec_s_true[b, r_idx, i, 2] = beta_t
+                    rec_s_est[b, r_idx, i, 0] = s0
+                    rec_s_est[b, r_idx, i, 1] = s1
+                    rec_s_est[b, r_idx, i, 2] = s2
+                    for r in range(3):
+                        for cc in range(3):
+                            rec_P[b, r_idx, i, r, cc] = Pp[r, cc]
+                    rec_u[b, r_idx, i, 0] = vf
+                    rec_u[b, r_idx, i, 1] = wf
+                    rec_follower[b, r_idx, i, 0] = fx
+                    rec_follower[b, r_idx, i, 1] = fy
+                    rec_follower[b, r_idx, i, 2] = fth
+                # ---- EKF prediction (estimation.ekf_predict) ----
+                if k + 1 < K_total:
+                    # the posterior's rho is used as is (no floor) in the model, as in
+                    # ekf_predict; cos/sin of gamma and psi are the controller's
+                    a = -vf * sg + di * wf * cg
+                    bb = -vf * cg - di * wf * sg
+                    num = a + vl * sp
+                    rho_dot = vf * cg + di * wf * sg - vl * cp
+                    psi_dot = num / s0 - wl
+                    beta_dot = wl - wf
+                    A[0, 0] = 1.0
+                    A[0, 1] = dt * (a + vl * sp)
+                    A[0, 2] = dt * a
+                    A[1, 0] = dt * (-num / (s0 * s0))
+                    A[1, 1] = 1.0 + dt * ((bb + vl * cp) / s0)
+                    A[1, 2] = dt * (bb / s0)
+                    A[2, 0] = 0.0
+                    A[2, 1] = 0.0
+                    A[2, 2] = 1.0
+                    for r in range(3):
+                        for cc in range(3):
+                            acc = 0.0
+                            for j in range(3):
+                                acc += A[r, j] * Pp[j, cc]
+                            T[r, cc] = acc
+                    for r in range(3):
+                        for cc in range(3):
+                            acc = 0.0
+                            for j in range(3):
+                                acc += T[r, j] * A[cc, j]
+                            IKC[r, cc] = acc + Qd[i, r, cc]
+                    for r in range(3):
+                        for cc in range(3):
+                            P_prior[b, i, r, cc] = 0.5 * (IKC[r, cc] + IKC[cc, r])
+                    s_prior[b, i, 0] = s0 + dt * rho_dot
+                    s_prior[b, i, 1] = _wrap(s1 + dt * psi_dot)
+                    s_prior[b, i, 2] = _wrap(s2 + dt * beta_dot)
+            nees_sum[k] += nees_b
+            acc_nees[b] += nees_b
+            if rec:
+                rec_leader[b, r_idx, 0] = lx
+                rec_leader[b, r_idx, 1] = ly
+                rec_leader[b, r_idx, 2] = lth
+            # ---- world step (models.unicycle_step) ----
+            if k + 1 < K_total:
+                dth = wl * dt
+                chord = vl * dt * _sinc_half(dth)
+                mid = lth + 0.5 * dth
+                leader[b, 0] = lx + chord * math.cos(mid)
+                leader[b, 1] = ly + chord * math.sin(mid)
+                leader[b, 2] = _wrap(lth + dth)
+                for i in range(q):
+                    fth = followers[b, i, 2]
+                    dth = uf[i, 1] * dt
+                    h = 0.5 * dth
+                    ch = math.cos(h)
+                    sh = math.sin(h)
+                    chord = uf[i, 0] * dt * (sh / h if h != 0.0 else 1.0)
+                    # cos/sin of the mid heading fth + h by the addition formulas
+                    cf = math.cos(fth)
+                    sf = math.sin(fth)
+                    followers[b, i, 0] = followers[b, i, 0] + chord * (cf * ch - sf * sh)
+                    followers[b, i, 1] = followers[b, i, 1] + chord * (sf * ch + cf * sh)
+                    followers[b, i, 2] = _wrap(fth + dth)
+                if has_proc:
+                    _truth_process_noise(b, c, leader, followers, d, proc_chol, proc_noise)
+
+
+@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _truth_process_noise(b, c, leader, followers, d, chol, noise):
+    """Perturb the true polar state by ``chol @ w`` and rebuild the follower poses."""
+    lx = leader[b, 0]
+    ly = leader[b, 1]
+    lth = leader[b, 2]
+    cl = math.cos(lth)
+    sl = math.sin(lth)
+    for i in range(followers.shape[1]):
+        fx = followers[b, i, 0]
+        fy = followers[b, i, 1]
+        fth = followers[b, i, 2]
+        px = fx + d[i] * math.cos(fth) - lx
+        py = fy + d[i] * math.sin(fth) - ly
+        bx = cl * px + sl * py
+        by = -sl * px + cl * py
+        s = np.empty(3)
+        s[0] = math.hypot(bx, by)
+        s[1] = math.atan2(by, bx)
+        s[2] = _wrap(lth - fth)
+        for r in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += chol[i, r, j] * noise[b, c, i, j]
+            s[r] += acc
+        thf = lth - s[2]
+        mx = lx + s[0] * math.cos(lth + s[1])
+        my = ly + s[0] * math.sin(lth + s[1])
+        followers[b, i, 0] = mx - d[i] * math.cos(thf)
+        followers[b, i, 1] = my - d[i] * math.sin(thf)
+        followers[b, i, 2] = _wrap(thf)

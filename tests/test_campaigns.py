@@ -1,0 +1,113 @@
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from omniform.campaigns import run_campaign
+from omniform.cli import EXIT_BAD_INPUT, app
+from omniform.estimation.consistency import estimation_error
+from omniform.scenarios import load_scenario
+from omniform.scenarios.formation import formation_targets, with_followers
+from omniform.simulation import simulate
+
+runner = CliRunner()
+
+
+def _short(paper, duration=8.0, **upd):
+    return paper.model_copy(update={"duration": duration, **upd})
+
+
+@pytest.mark.parametrize("process_noise", [False, True])
+def test_fast_path_equals_reference_path(paper, process_noise):
+    sc = _short(paper, truth=paper.truth.model_copy(update={"process_noise": process_noise}))
+    ref = simulate(sc, trials=4, seed=3)
+    fast = run_campaign(sc, trials=4, seed=3, record_every=1)
+    ts = fast.timeseries
+    np.testing.assert_allclose(estimation_error(ts["s_true"], ref.s_true), 0, atol=1e-9)
+    np.testing.assert_allclose(estimation_error(ts["s_est"], ref.s_est), 0, atol=1e-9)
+    np.testing.assert_allclose(ts["P"], ref.P, atol=1e-12)
+    np.testing.assert_allclose(ts["u_follower"], ref.u_follower, atol=1e-8)
+    np.testing.assert_allclose(ts["leader_pose"], ref.leader_pose, atol=1e-12)
+    np.testing.assert_allclose(fast.nees, ref.nees, rtol=1e-8)
+    for a, b in zip(fast.summary["segments"], ref.summary()["segments"], strict=True):
+        assert a["kind"] == b["kind"]
+        for key in ("rho_error_rms", "formation_error_rms", "det_j_median_abs", "nees_median"):
+            assert a[key] == pytest.approx(b[key], rel=1e-8, abs=1e-12)
+        for key in ("nees_in_band", "nees_above_band"):
+            assert a[key] == pytest.approx(b[key], abs=2 / 800)  # at most a sample on a band edge
+
+
+def test_fast_path_with_many_followers_equals_reference(paper):
+    sc = with_followers(_short(paper, duration=3.0), 7, "circle")
+    ref = simulate(sc, trials=2, seed=1)
+    fast = run_campaign(sc, trials=2, seed=1, record_every=10)
+    np.testing.assert_allclose(estimation_error(fast.timeseries["s_est"], ref.s_est[:, ::10]), 0, atol=1e-9)
+
+
+def test_batches_do_not_change_results_and_trials_replay_alone(paper):
+    sc = _short(paper, duration=4.0)
+    one = run_campaign(sc, trials=9, seed=5, batch_size=100)
+    many = run_campaign(sc, trials=9, seed=5, batch_size=2)
+    for col in one.columns:
+        np.testing.assert_array_equal(one.trials[col], many.trials[col])
+    alone = run_campaign(sc, seed=5, trial_indices=[6])
+    for col in one.columns:
+        assert alone.trials[col][0] == one.trials[col][6]
+
+
+def test_formation_shapes():
+    w = formation_targets("wedge", 4, 0.3)
+    np.testing.assert_allclose(w[:, 0], [0.3, 0.3, 0.6, 0.6])
+    np.testing.assert_allclose(np.abs(w[:, 1]), 3 * np.pi / 4)
+    assert np.sign(w[0, 1]) != np.sign(w[1, 1])
+    line = formation_targets("line", 3, 0.5)
+    np.testing.assert_allclose(line, [[0.5, np.pi], [1.0, np.pi], [1.5, np.pi]])
+    c = formation_targets("circle", 40, 0.3)
+    pts = c[:, :1] * np.column_stack([np.cos(c[:, 1]), np.sin(c[:, 1])])
+    gaps = np.linalg.norm(np.diff(np.vstack([pts, pts[:1]]), axis=0), axis=1)
+    assert gaps.min() >= 0.3 * 0.99
+    with pytest.raises(ValueError, match="shape"):
+        formation_targets("star", 3, 0.3)
+
+
+def test_generated_formation_scales(paper):
+    for q in (1, 16):
+        sc = with_followers(paper, q)
+        assert sc.q == q
+        res = run_campaign(sc.model_copy(update={"duration": 2.0}), trials=3, seed=0)
+        assert res.summary["follower_steps"] == 3 * 201 * q
+        assert np.isfinite(res.nees).all()
+
+
+def test_campaign_cli(tmp_path):
+    out = tmp_path / "c"
+    r = runner.invoke(app, ["campaign", "--out", str(out), "-n", "5", "--followers", "3", "--set", "duration=3"])
+    assert r.exit_code == 0, r.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["trials"] == 5 and s["followers"] == 3 and s["follower_steps"] == 5 * 301 * 3
+    assert s["wall_time_s"] > 0 and len(s["segments"]) == 1
+    rows = (out / "trials.csv").read_text().strip().splitlines()
+    assert len(rows) == 6 and rows[0].startswith("trial,seed,")
+    # existing output is never overwritten silently
+    r = runner.invoke(app, ["campaign", "--out", str(out), "-n", "5", "--set", "duration=3"])
+    assert r.exit_code == EXIT_BAD_INPUT and "--resume" in r.output
+
+
+def test_resume_gives_identical_results(paper, tmp_path):
+    sc = _short(paper, duration=3.0)
+    full = run_campaign(sc, trials=6, seed=2, batch_size=2)
+    out = tmp_path / "r"
+    run_campaign(sc, trials=6, seed=2, batch_size=2, out_dir=out)
+    # simulate an interruption after the first batch: remove the others
+    for p in sorted((out / "batches").glob("batch-*.npz"))[1:]:
+        p.unlink()
+    with pytest.raises(ValueError, match="--resume"):
+        run_campaign(sc, trials=6, seed=2, batch_size=2, out_dir=out)
+    resumed = run_campaign(sc, trials=6, seed=2, batch_size=2, out_dir=out, resume=True)
+    assert resumed.summary["batches_resumed"] == 1
+    for col in full.columns:
+        np.testing.assert_array_equal(resumed.trials[col], full.trials[col])
+    np.testing.assert_array_equal(resumed.nees, full.nees)
+    with pytest.raises(ValueError, match="another configuration"):
+        run_campaign(sc, trials=6, seed=3, batch_size=2, out_dir=out, resume=True)
