@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-__all__ = ["draw_run_figures", "fig_trajectories", "fig_nees", "fig_det_j", "shade_straight"]
+__all__ = ["draw_run_figures", "fig_trajectories", "fig_nees", "fig_det_j", "fig_range_error", "shade_straight"]
 
 FOLLOWER_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
 LEADER_COLOUR = "tab:red"
@@ -103,19 +103,70 @@ def fig_det_j(result, follower=0, trial=0, ax=None):
     return fig or ax.figure
 
 
-def draw_run_figures(result, out_dir) -> list[Path]:
-    """Write ``fig4a_trajectories.png``, ``fig4b_nees.png`` and ``fig4c_det_j.png``."""
-    out = Path(out_dir)
-    paths = []
-    for name, maker in (
+def fig_range_error(result, follower=0, trial=0, kind="estimate", ax=None):
+    """Fig. 7(a) ``rho - rho_hat`` (``kind="estimate"``) or Fig. 7(b) ``rho_des - rho_hat``
+    (``kind="formation"``) along the run, with the EKF's 3-sigma bound for the former."""
+    fig = None
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 3.2))
+    shade_straight(ax, result)
+    rho_hat = result.s_est[trial, :, follower, 0]
+    if kind == "estimate":
+        err = result.s_true[trial, :, follower, 0] - rho_hat
+        sig = 3 * np.sqrt(result.P[trial, :, follower, 0, 0])
+        ax.fill_between(result.t, -sig, sig, color="tab:blue", alpha=0.15, label=r"$\pm 3\sigma$ (EKF)")
+        ax.plot(result.t, err, color="k", lw=1.0, label=r"$\rho - \hat\rho$")
+        ax.set_title(f"Range estimation error, follower {follower + 1}")
+    else:
+        err = result.s_r_des[follower, 0] - rho_hat
+        ax.plot(result.t, err, color="k", lw=1.0, label=r"$\rho^{des} - \hat\rho$")
+        ax.set_title(f"Formation error on the estimate, follower {follower + 1}")
+    ax.axhline(0.0, color="0.4", lw=0.6)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[m]")
+    ax.set_xlim(result.t[0], result.t[-1])
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig or ax.figure
+
+
+FIGURE_SETS = {
+    "fig4": (
         ("fig4a_trajectories.png", fig_trajectories),
         ("fig4b_nees.png", fig_nees),
         ("fig4c_det_j.png", fig_det_j),
-    ):
+    ),
+    "fig6-7": (
+        ("fig6a_trajectory.png", fig_trajectories),
+        ("fig7a_rho_error.png", lambda r: fig_range_error(r, kind="estimate")),
+        ("fig7b_formation_error.png", lambda r: fig_range_error(r, kind="formation")),
+        ("fig7c_det_j.png", fig_det_j),
+        ("fig_nees.png", fig_nees),
+    ),
+}
+
+
+def draw_run_figures(result, out_dir) -> list[Path]:
+    """Write the scenario's figure set: ``fig4a_trajectories.png``, ``fig4b_nees.png``,
+    ``fig4c_det_j.png`` (Sec. V-A) or ``fig6a_trajectory.png``, ``fig7a_rho_error.png``,
+    ``fig7b_formation_error.png``, ``fig7c_det_j.png`` (Sec. V-B); plus ``fig_frames.png``
+    when the run kept camera frames."""
+    out = Path(out_dir)
+    paths = []
+    figure_set = result.scenario.get("figure_set", "fig4")
+    for name, maker in FIGURE_SETS[figure_set]:
         fig = maker(result)
         fig.tight_layout()
         path = out / name
         fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+    if result.frames:
+        from .frames import fig_frames
+
+        fig = fig_frames(result)
+        path = out / "fig_frames.png"
+        fig.savefig(path, dpi=110)
         plt.close(fig)
         paths.append(path)
     return paths

@@ -147,11 +147,60 @@ class Estimator(_Model):
     )
 
 
-class Sensor(_Model):
-    """Measurement model: noisy view angles (eq. 3)."""
+class CameraConfig(_Model):
+    """A central catadioptric camera (unified sphere model). Only the principal point is known
+    to the detector; the other parameters shape the images and the estimator never sees them."""
 
-    kind: Literal["angles"] = "angles"
-    sigma: Triple = Field(description="std of (xi, psi, eta) in rad")
+    xi: Annotated[FiniteNum, Field(ge=0, le=1)] = Field(default=0.9, description="mirror parameter")
+    fx: PositiveNum = Field(default=66.0, description="generalised focal length, px")
+    fy: PositiveNum = Field(default=66.0, description="generalised focal length, px")
+    principal_point: Pair = Field(default=[159.48, 123.70], description="(c_u, c_v), px")
+    skew: FiniteNum = Field(default=0.0, description="px")
+    mounting_yaw: FiniteNum = Field(default=0.0, description="camera x-axis bearing in the body frame, rad")
+    height: PositiveNum = Field(default=0.20, description="viewpoint height above the floor, m")
+
+
+class RenderConfig(_Model):
+    """Image formation options of the renderer."""
+
+    noise_sigma: NonNegNum = Field(default=0.0, description="pixel noise std, grey levels")
+    blur_sigma: NonNegNum = Field(default=0.0, description="Gaussian blur std, px")
+    brightness: PositiveNum = Field(default=1.0, description="global lighting gain")
+    brightness_jitter: NonNegNum = Field(default=0.0, description="std of log per-frame gain")
+    gradient: NonNegNum = Field(default=0.0, description="relative amplitude of a lighting ramp")
+
+
+class VisionConfig(_Model):
+    """Vision in the loop: render every robot's panoramic image and detect the colour blobs."""
+
+    leader_camera: CameraConfig = CameraConfig()
+    follower_camera: CameraConfig = CameraConfig(principal_point=[172.89, 126.53])
+    render: RenderConfig = RenderConfig()
+    hue_tolerance: Annotated[FiniteNum, Field(gt=0, le=90)] = Field(
+        default=14.0, description="half-width of each colour's hue interval, degrees"
+    )
+    body_shape: Literal["cylinder", "box"] = Field(default="cylinder", description="robot body model")
+    snapshot_times: list[NonNegNum] = Field(
+        default=[], description="times (s) at which trial 0's camera frames are saved"
+    )
+
+
+class Sensor(_Model):
+    """Measurement model: noisy view angles (eq. 3), or vision in the loop."""
+
+    kind: Literal["angles", "vision"] = Field(
+        default="angles", description="'angles': true view angles plus noise; 'vision': render -> detect"
+    )
+    sigma: Triple = Field(
+        description="std of (xi, psi, eta) in rad (for 'vision': extra noise added to the detections)"
+    )
+    vision: VisionConfig | None = Field(default=None, description="required when kind is 'vision'")
+
+    @model_validator(mode="after")
+    def _vision_present(self):
+        if self.kind == "vision" and self.vision is None:
+            raise ValueError("sensor.vision must be given when sensor.kind is 'vision'")
+        return self
 
     @model_validator(mode="after")
     def _nonneg(self):
@@ -185,6 +234,10 @@ class Scenario(_Model):
     sensor: Sensor
     truth: Truth = Truth()
     formation: Formation = Formation()
+    figure_set: Literal["fig4", "fig6-7"] = Field(
+        default="fig4",
+        description="'fig4': the figures of Sec. V-A; 'fig6-7': those of Sec. V-B (experiment)",
+    )
 
     @model_validator(mode="after")
     def _shapes(self):

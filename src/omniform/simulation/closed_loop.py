@@ -32,10 +32,72 @@ def trial_seed_sequence(seed: int, trial: int) -> np.random.SeedSequence:
 
 
 def make_sensor(sc: Scenario, params: LoopParams):
-    """The sensor named by the scenario."""
+    """The sensor named by the scenario: noisy angles, or render -> detect."""
     if sc.sensor.kind == "angles":
         return AngleSensor(d=params.d, sigma=tuple(sc.sensor.sigma))
+    if sc.sensor.kind == "vision":
+        from dataclasses import replace
+
+        from ..sensing.camera import CatadioptricCamera, RenderOptions, default_looks
+        from ..vision import VisionSensor
+
+        v = sc.sensor.vision
+
+        def camera(cfg):
+            data = cfg.model_dump()
+            data["principal_point"] = tuple(data["principal_point"])
+            return CatadioptricCamera(**data)
+
+        looks = tuple(replace(lk, body_shape=v.body_shape) for lk in default_looks(params.q))
+        return VisionSensor(
+            d=params.d,
+            leader_camera=camera(v.leader_camera),
+            follower_cameras=(camera(v.follower_camera),),
+            looks=looks,
+            render_options=RenderOptions(**v.render.model_dump()),
+            hue_tolerance=v.hue_tolerance,
+            angle_sigma=tuple(sc.sensor.sigma),
+        )
     raise ValueError(f"unknown sensor kind {sc.sensor.kind!r}")
+
+
+def render_generators(seed: int, indices) -> list[np.random.Generator]:
+    """Per-trial generators of the image noise (third stream of each trial)."""
+    return [
+        np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy=seed, spawn_key=(int(i), 2))))
+        for i in indices
+    ]
+
+
+class VisionStats:
+    """Running statistics of the vision front end: bearing errors and detection counts."""
+
+    NAMES = ("xi", "psi", "eta")
+
+    def __init__(self):
+        self.err = []
+        self.found = []
+
+    def add(self, meas) -> None:
+        self.err.append(np.asarray(meas.error))
+        self.found.append(np.asarray(meas.detected))
+
+    def summary(self) -> dict:
+        err = np.degrees(np.stack(self.err, 1))  # (N, K, q, 3)
+        found = np.stack(self.found, 1)
+        out = {"frames": int(found.shape[0] * found.shape[1] * (1 + found.shape[2]))}
+        for j, name in enumerate(self.NAMES + ("all",)):
+            e = err[..., j] if j < 3 else err
+            f = found[..., j] if j < 3 else found
+            e = e[np.isfinite(e)]
+            out[name] = {
+                "bias_deg": float(e.mean()) if e.size else None,
+                "rms_deg": float(np.sqrt(np.mean(e**2))) if e.size else None,
+                "max_abs_deg": float(np.abs(e).max()) if e.size else None,
+                "detection_rate": float(f.mean()),
+                "missing": int((~f).sum()),
+            }
+        return out
 
 
 def initial_state(sc: Scenario, params: LoopParams, n_trials: int):
@@ -120,6 +182,20 @@ def simulate(
 
     leader, followers, prior = initial_state(sc, params, N)
     seqs = [trial_seed_sequence(seed, int(i)) for i in indices]
+    is_vision = sc.sensor.kind == "vision"
+    rngs = render_generators(seed, indices) if is_vision else None
+    stats = VisionStats() if is_vision else None
+    snap_steps = (
+        {int(round(ts / dt)): ts for ts in sc.sensor.vision.snapshot_times if ts <= sc.duration + 1e-9}
+        if is_vision
+        else {}
+    )
+    snap_sensor = None
+    if snap_steps:
+        from dataclasses import replace
+
+        snap_sensor = replace(sensor, keep_frames=True)
+    frames = {}
     streams = NoiseStreams(seqs, q, [sensor.noise_dim, 3 if sc.truth.process_noise else 0])
     chol_Qd = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else None
 
@@ -136,7 +212,13 @@ def simulate(
     report_every = max(1, K // 50)
     for k in range(K):
         meas_noise, proc_noise = streams.get(k)
-        meas = sensor.measure(leader, followers, meas_noise)
+        if k in snap_steps:
+            meas = snap_sensor.measure(leader, followers, meas_noise, rngs)
+            frames[snap_steps[k]] = meas.frames[0]
+        else:
+            meas = sensor.measure(leader, followers, meas_noise, rngs)
+        if stats is not None:
+            stats.add(meas)
         u_l = np.broadcast_to(u_leader[k], (N, 2))
         upd, u_f = closed_loop_update(prior, meas.y, u_l, params)
         out["leader_pose"][:, k] = leader
@@ -173,5 +255,7 @@ def simulate(
         nees=nees_k,
         det_j=det_j,
         det_j_est=det_j_est,
+        extra={"vision": stats.summary()} if stats is not None else {},
+        frames=frames or None,
         **out,
     )

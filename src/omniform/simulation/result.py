@@ -71,6 +71,9 @@ class SimulationResult:
     dt : float
     extra : dict
         Sensor-specific statistics (e.g. of the vision front end), JSON-serialisable.
+    frames : dict or None
+        Camera frames of trial 0 kept by the vision sensor: time (s) -> list of ``1 + q`` BGR
+        images, leader first. Saved as PNG files under ``frames/``.
     """
 
     scenario: dict
@@ -92,6 +95,7 @@ class SimulationResult:
     d: np.ndarray
     dt: float
     extra: dict = field(default_factory=dict)
+    frames: dict | None = None
 
     @property
     def trials(self) -> int:
@@ -157,6 +161,15 @@ class SimulationResult:
         tmp.replace(out / "timeseries.npz")
         _atomic_write(out / "scenario.yaml", yaml.safe_dump(self.scenario, sort_keys=False))
         _atomic_write(out / "extra.json", json.dumps(self.extra, indent=2))
+        if self.frames:
+            import cv2
+
+            fdir = out / "frames"
+            fdir.mkdir(exist_ok=True)
+            for ts, imgs in self.frames.items():
+                for j, img in enumerate(imgs):
+                    who = "leader" if j == 0 else f"follower{j}"
+                    cv2.imwrite(str(fdir / f"t{ts:07.2f}_{who}.png"), img)
         _atomic_write(out / "summary.json", json.dumps(self.summary(), indent=2))
         return out
 
@@ -174,7 +187,21 @@ class SimulationResult:
         scenario = yaml.safe_load((run / "scenario.yaml").read_text())
         extra_path = run / "extra.json"
         extra = json.loads(extra_path.read_text()) if extra_path.is_file() else {}
-        return cls(scenario=scenario, seed=seed, dt=dt, extra=extra, **arrays)
+        frames = None
+        fdir = run / "frames"
+        if fdir.is_dir():
+            import cv2
+
+            frames = {}
+            for path in sorted(fdir.glob("t*_leader.png")):
+                ts = float(path.name[1:].split("_")[0])
+                imgs = [cv2.imread(str(path))]
+                j = 1
+                while (fdir / f"t{ts:07.2f}_follower{j}.png").is_file():
+                    imgs.append(cv2.imread(str(fdir / f"t{ts:07.2f}_follower{j}.png")))
+                    j += 1
+                frames[ts] = imgs
+        return cls(scenario=scenario, seed=seed, dt=dt, extra=extra, frames=frames, **arrays)
 
 
 def _atomic_write(path: Path, text: str) -> None:

@@ -1,0 +1,63 @@
+"""Panel of the camera frames a vision run kept, with the detections drawn on them."""
+
+from __future__ import annotations
+
+import cv2
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["fig_frames", "annotate_frame"]
+
+
+def annotate_frame(img, blobs, principal_point, labels):
+    """Copy of ``img`` with the principal point, each found blob's centroid and the ray from the
+    principal point through it."""
+    out = img.copy()
+    c = tuple(int(round(x)) for x in principal_point)
+    cv2.drawMarker(out, c, (255, 255, 255), cv2.MARKER_CROSS, 8, 1)
+    for (u, v), found, lab in zip(blobs.centroid, blobs.found, labels):
+        if not found:
+            continue
+        p = (int(round(u)), int(round(v)))
+        cv2.line(out, c, p, (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.circle(out, p, 5, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(out, lab, (p[0] + 5, p[1] - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
+    return out
+
+
+def fig_frames(result):
+    """Leader's and followers' frames at each kept time, detections overlaid (like Fig. 6b-e)."""
+    from ..scenarios import Scenario
+    from ..simulation.closed_loop import make_sensor
+    from ..simulation.params import LoopParams
+    from ..vision import detect_blobs
+
+    sc = Scenario.model_validate(result.scenario)
+    sensor = make_sensor(sc, LoopParams.from_scenario(sc))
+    leader_classes, follower_classes = sensor._classes
+    params = sensor._detector_params
+    times = sorted(result.frames)
+    ncol = len(result.frames[times[0]])
+    fig, axes = plt.subplots(len(times), ncol, figsize=(3.2 * ncol, 2.5 * len(times)), squeeze=False)
+    for r, ts in enumerate(times):
+        for j, img in enumerate(result.frames[ts]):
+            cam = sensor.cameras[j]
+            if j == 0:
+                classes = leader_classes
+                labels = [s for i in range(sensor.q) for s in (f"C{i + 1} (xi)", f"P{i + 1} (psi)")]
+                who = "leader"
+            else:
+                classes = follower_classes
+                labels = ["L (eta)"]
+                who = f"follower {j}"
+            blobs = detect_blobs(img, classes, cam.principal_point, cam.mounting_yaw, params[j])
+            ax = axes[r, j]
+            ax.imshow(cv2.cvtColor(annotate_frame(img, blobs, cam.principal_point, labels), cv2.COLOR_BGR2RGB))
+            ax.set_title(f"t = {ts:g} s, {who}", fontsize=9)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.tight_layout()
+    return fig
