@@ -97,6 +97,8 @@ def simulate(
     no_figures: bool = typer.Option(False, "--no-figures", help="skip drawing the figures"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as JSON instead of a table"),
+    log: bool = typer.Option(True, "--log/--no-log", help="write DIR/log.mcap (MCAP, opens in Foxglove) for trial 0"),
+    log_trials: Optional[str] = typer.Option(None, "--log-trials", help="trials to log, e.g. 0,3 or 0-4 (default 0)"),
 ):
     """Run the closed loop of a scenario (default: the paper's simulation, Sec. V-A / Fig. 4)."""
     from .plots import draw_run_figures
@@ -120,6 +122,10 @@ def simulate(
     result.save(out)
     if not no_figures:
         draw_run_figures(result, out)
+    if log:
+        from .io.cli import write_logs_for_run
+
+        write_logs_for_run(result, out, log_trials, quiet or as_json)
     summary = result.summary()
     if as_json:
         out_console.print_json(json.dumps({**summary, "out": str(out), "wall_time_s": wall}))

@@ -1,0 +1,302 @@
+"""Commands for scenarios, logs, replay and animations, added to the ``omniform`` app.
+
+``omniform scenarios``, ``omniform scenario show NAME`` / ``check FILE``,
+``omniform log RUN_DIR``, ``omniform estimate LOG`` and ``omniform animate RUN_DIR``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+__all__ = ["register", "parse_trials"]
+
+
+def parse_trials(text: str | None) -> list[int]:
+    """``"0,3,7"`` or ``"0-4"`` (or a mix) -> trial numbers; ``None`` -> ``[0]``."""
+    if text is None or not str(text).strip():
+        return [0]
+    out = []
+    for part in str(text).split(","):
+        part = part.strip()
+        try:
+            if "-" in part:
+                a, b = (int(x) for x in part.split("-", 1))
+                if b < a:
+                    raise ValueError
+                out += list(range(a, b + 1))
+            else:
+                out.append(int(part))
+        except ValueError:
+            raise ValueError(f"trials must be like 0,3,7 or 0-4, got {text!r}") from None
+    if any(i < 0 for i in out):
+        raise ValueError(f"trial numbers must be >= 0, got {text!r}")
+    return list(dict.fromkeys(out))
+
+
+def register(app: typer.Typer) -> None:
+    """Add this module's commands to ``app``."""
+    from .. import cli as base
+    from ..scenarios import ScenarioError, builtin_scenarios, load_scenario
+
+    fail, progress, out_console = base._fail, base._progress, base.out_console
+
+    # ------------------------------------------------------------------ scenarios
+    @app.command("scenarios")
+    def scenarios_cmd(as_json: bool = typer.Option(False, "--json", help="print as JSON")):
+        """List the built-in scenarios (use one with --scenario NAME; copy one with `scenario show`)."""
+        rows = []
+        for name, path in builtin_scenarios().items():
+            try:
+                sc = load_scenario(name)
+                rows.append(dict(name=name, followers=sc.q, duration=sc.duration, dt=sc.dt,
+                                 trials=sc.trials, description=sc.description, path=str(path)))
+            except ScenarioError as exc:
+                rows.append(dict(name=name, error=str(exc), path=str(path)))
+        if as_json:
+            out_console.print_json(json.dumps(rows))
+            return
+        table = Table(title="built-in scenarios")
+        for col in ("name", "followers", "duration [s]", "T_c [s]", "trials", "description"):
+            table.add_column(col)
+        for r in rows:
+            if "error" in r:
+                table.add_row(r["name"], "", "", "", "", f"[red]invalid: {r['error']}[/]")
+            else:
+                table.add_row(r["name"], str(r["followers"]), f"{r['duration']:g}", f"{r['dt']:g}",
+                              str(r["trials"]), r["description"])
+        out_console.print(table)
+        out_console.print("copy one: omniform scenario show NAME > my.yaml; run it: omniform simulate --scenario my.yaml")
+
+    scenario_app = typer.Typer(help="Show or check scenario files.", no_args_is_help=True)
+    app.add_typer(scenario_app, name="scenario")
+
+    @scenario_app.command("show")
+    def scenario_show(
+        name: str = typer.Argument(..., help="built-in scenario name or path to a YAML file"),
+        set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
+        resolved: bool = typer.Option(False, "--resolved", help="print every field as validated "
+                                      "(defaults filled in, expressions evaluated) instead of the file"),
+    ):
+        """Print a scenario file to copy and edit (`omniform scenario show paper-sim > my.yaml`).
+
+        Without --set or --resolved the file is printed as it is, with its comments; it is
+        validated first.
+        """
+        import yaml
+
+        from ..scenarios import scenario_path
+
+        try:
+            sc = load_scenario(name, set_)
+            path = scenario_path(name)
+        except ScenarioError as exc:
+            fail(str(exc))
+        if resolved or set_:
+            text = yaml.safe_dump(sc.to_dict(), sort_keys=False)
+        else:
+            text = path.read_text()
+        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+
+    @scenario_app.command("check")
+    def scenario_check(
+        name: str = typer.Argument(..., help="built-in scenario name or path to a YAML file"),
+        set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
+    ):
+        """Validate a scenario file; every invalid field is named (exit code 3 if any)."""
+        try:
+            sc = load_scenario(name, set_)
+        except ScenarioError as exc:
+            fail(str(exc))
+        out_console.print(f"{name}: valid ({sc.q} followers, {sc.steps} samples of {sc.dt:g} s, {sc.trials} trials)")
+
+    # ------------------------------------------------------------------ log
+    @app.command("log")
+    def log_cmd(
+        run_dir: Path = typer.Argument(..., help="directory written by `omniform simulate`"),
+        trials: Optional[str] = typer.Option(None, "--trials", "-t", help="trials to log, e.g. 0,3 or 0-4 (default 0)"),
+        fmt: str = typer.Option("mcap", "--format", "-f", help="mcap or csv"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+        as_json: bool = typer.Option(False, "--json", help="print the written paths as JSON"),
+    ):
+        """Write the log of a saved run: RUN_DIR/log.mcap for trial 0, log-trial-N.mcap for others."""
+        from ..simulation import SimulationResult
+        from . import LogError, write_run_logs
+
+        try:
+            result = SimulationResult.load(run_dir)
+        except (FileNotFoundError, KeyError, ValueError) as exc:
+            fail(str(exc))
+        try:
+            wanted = parse_trials(trials)
+            t0 = time.perf_counter()
+            with progress(quiet or as_json) as prog:
+                task = prog.add_task("writing logs", total=len(wanted) * result.t.size)
+                paths = write_run_logs(result, run_dir, wanted, fmt,
+                                       progress=lambda k, K: prog.update(task, completed=k, total=K))
+        except (LogError, ValueError) as exc:
+            fail(str(exc))
+        _report_paths(paths, time.perf_counter() - t0, quiet, as_json, out_console)
+
+    # ------------------------------------------------------------------ estimate
+    @app.command("estimate")
+    def estimate_cmd(
+        log: Path = typer.Argument(..., help="an MCAP log (.mcap) or a CSV log (see docs/logs.md)"),
+        scenario: Optional[str] = typer.Option(None, "--scenario", "-s", help="scenario for the estimator: "
+                                               "built-in name or file (default: the one stored in an MCAP log, "
+                                               "or scenario.yaml beside a CSV log)"),
+        set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
+        out: Optional[Path] = typer.Option(None, "--out", "-o", help="write replay.npz, summary.json, "
+                                           "scenario.yaml and replay.png here"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="allow writing into a non-empty --out"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+        as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+    ):
+        """Run the EKF and the observability index over the recorded angles and velocities of a log.
+
+        No simulation: the estimator fuses the logged measurements y = (psi, beta) and predicts with
+        the logged leader input and follower commands, exactly as on the robot.
+        """
+        import yaml
+
+        from ..scenarios import Scenario, apply_overrides
+        from . import LogError, read_log, replay
+        from .replay_plot import draw_replay_figure
+
+        if not log.is_file():
+            fail(f"{log}: no such log file")
+        try:
+            if scenario is not None:
+                sc = load_scenario(scenario, set_)
+                rec = read_log(log, sc.to_dict())
+            else:
+                rec = read_log(log)
+                data = rec.scenario
+                if data is None:
+                    beside = log.parent / "scenario.yaml"
+                    if not beside.is_file():
+                        fail(f"{log} carries no scenario and there is no scenario.yaml beside it; pass --scenario NAME|FILE")
+                    data = yaml.safe_load(beside.read_text())
+                sc = Scenario.model_validate(apply_overrides(dict(data), list(set_)))
+        except LogError as exc:
+            fail(str(exc))
+        except ScenarioError as exc:
+            fail(str(exc))
+        except Exception as exc:  # pydantic ValidationError of a stored scenario
+            if type(exc).__name__ == "ValidationError":
+                fail(f"the scenario stored with {log} is invalid: {exc}")
+            raise
+        t0 = time.perf_counter()
+        try:
+            with progress(quiet or as_json) as prog:
+                task = prog.add_task(f"replaying {log.name}", total=rec.K)
+                result = replay(rec, sc, progress=lambda k, K: prog.update(task, completed=k))
+        except (LogError, ValueError) as exc:
+            fail(str(exc))
+        wall = time.perf_counter() - t0
+        summary = result.summary()
+        if out is not None:
+            out = base._prepare_out(out, overwrite)
+            result.save(out)
+            draw_replay_figure(result, out / "replay.png")
+        if as_json:
+            out_console.print_json(json.dumps({**summary, "out": None if out is None else str(out), "wall_time_s": wall}))
+        elif not quiet:
+            _print_replay(summary, wall, out_console)
+            if out is not None:
+                out_console.print(f"results in {out}")
+
+    # ------------------------------------------------------------------ animate
+    @app.command("animate")
+    def animate_cmd(
+        run_dir: Path = typer.Argument(..., help="directory written by `omniform simulate`"),
+        trial: int = typer.Option(0, "--trial", "-t", min=0, help="trial to show"),
+        fps: float = typer.Option(15.0, "--fps", min=1.0, max=60.0, help="frames per second of video"),
+        speed: float = typer.Option(2.0, "--speed", min=0.05, help="seconds of run per second of video"),
+        fmt: str = typer.Option("auto", "--format", "-f", help="auto (MP4 if an encoder is available, else GIF), mp4 or gif"),
+        out: Optional[Path] = typer.Option(None, "--out", "-o", help="output file (default RUN_DIR/animation.mp4 or .gif)"),
+        still: Optional[float] = typer.Option(None, "--still", help="write only the frame at this time (s) as a PNG"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+        as_json: bool = typer.Option(False, "--json", help="print what was written as JSON"),
+    ):
+        """Animate a saved run: robots, markers, 95 % ellipses of the estimates, observability-coloured path."""
+        from ..plots.animation import animate, save_frame
+        from ..simulation import SimulationResult
+
+        try:
+            result = SimulationResult.load(run_dir)
+        except (FileNotFoundError, KeyError, ValueError) as exc:
+            fail(str(exc))
+        if fmt not in ("auto", "mp4", "gif"):
+            fail(f"--format must be auto, mp4 or gif, got {fmt!r}")
+        t0 = time.perf_counter()
+        try:
+            if still is not None:
+                path = save_frame(result, still, out or run_dir / f"frame-{still:g}s.png", trial=trial)
+                info = {"path": str(path), "format": "png", "frames": 1}
+            else:
+                with progress(quiet or as_json) as prog:
+                    task = prog.add_task("animating", total=None)
+                    a = animate(result, out or run_dir / "animation.mp4", trial=trial, fps=fps, speed=speed, fmt=fmt,
+                                progress=lambda n, N: prog.update(task, completed=n, total=N))
+                info = {"path": str(a.path), "format": a.format, "frames": a.frames, "fps": a.fps, "speed": a.speed}
+        except ValueError as exc:
+            fail(str(exc))
+        info["wall_time_s"] = time.perf_counter() - t0
+        if as_json:
+            out_console.print_json(json.dumps(info))
+        elif not quiet:
+            out_console.print(f"{info['path']} ({info['format']}, {info['frames']} frame(s), {info['wall_time_s']:.1f} s)")
+
+
+def _report_paths(paths, wall, quiet, as_json, console):
+    if as_json:
+        console.print_json(json.dumps({"logs": [str(p) for p in paths], "wall_time_s": wall}))
+    elif not quiet:
+        for p in paths:
+            console.print(f"{p} ({p.stat().st_size / 1e6:.1f} MB)")
+
+
+def _print_replay(summary: dict, wall: float, console) -> None:
+    truth = any("rho_error_rms" in r for r in summary["tracts"])
+    table = Table(title=f"replay of {summary['source']}: {summary['samples']} samples, "
+                        f"{summary['followers']} followers, {wall:.2f} s")
+    cols = ["tract [s]", "kind", "σ_ρ at end [m]", "median |det J̄(ŝ)|"]
+    if truth:
+        cols += ["RMS ρ−ρ̂ [m]", "median NEES"]
+    for c in cols:
+        table.add_column(c, justify="right")
+    for r in summary["tracts"]:
+        row = [f"{r['t0']:.2f}–{r['t1']:.2f}", r["kind"], f"{r['sigma_rho_end']:.4f}", f"{r['det_j_median_abs']:.3f}"]
+        if truth:
+            row += [f"{r['rho_error_rms']:.4f}", f"{r['nees_median']:.2f}"]
+        table.add_row(*row)
+    console.print(table)
+    finals = ", ".join(f"F{i + 1}: ρ̂ = {f['rho']:.3f} ± {f['sigma_rho']:.3f} m" for i, f in enumerate(summary["final"]))
+    console.print(f"final estimates: {finals}")
+    if "online_s_max_abs_diff" in summary:
+        console.print(f"against the estimates in the log: max |Δs| = {summary['online_s_max_abs_diff']:.2e}"
+                      + (f", max |ΔP| = {summary['online_P_max_abs_diff']:.2e}" if "online_P_max_abs_diff" in summary else ""))
+    if not summary["uniform_dt"]:
+        console.print("sampling is not uniform at the scenario's T_c: each step used its own interval")
+
+
+def write_logs_for_run(result, out_dir, trials: str | None, quiet: bool) -> list:
+    """Write the MCAP logs of a run just simulated (``omniform simulate --log``)."""
+    from .. import cli as base
+    from . import LogError, write_run_logs
+
+    try:
+        wanted = parse_trials(trials)
+        with base._progress(quiet) as prog:
+            task = prog.add_task("writing log", total=len(wanted) * result.t.size)
+            return write_run_logs(result, out_dir, wanted, "mcap",
+                                  progress=lambda k, K: prog.update(task, completed=k, total=K))
+    except (LogError, ValueError) as exc:
+        base._fail(str(exc))
