@@ -34,12 +34,21 @@ class NodeOutput:
         Its covariance.
     nis : ndarray, shape (q,)
         Normalised innovation squared of this step's measurement per follower.
+    rejected : ndarray of bool, shape (q,)
+        Measurement refused by the NIS gate (if the gate is on).
+    lost : ndarray of bool, shape (q,)
+        Follower unseen for longer than the timeout: the estimate is coasting.
+    diverging : ndarray of bool, shape (q,)
+        The running NIS says the filter no longer explains the measurements.
     """
 
     u_follower: np.ndarray
     s: np.ndarray
     P: np.ndarray
     nis: np.ndarray
+    rejected: np.ndarray
+    lost: np.ndarray
+    diverging: np.ndarray
 
 
 class FormationNode:
@@ -100,7 +109,10 @@ class FormationNode:
         u_l = np.asarray(u_leader, dtype=float)
         upd, u_f = closed_loop_update(self._prior, y, u_l, self.params)
         self._prior = closed_loop_predict(upd, u_f, u_l, self.params)
-        return NodeOutput(u_follower=u_f, s=upd.s, P=upd.P, nis=upd.nis)
+        return NodeOutput(
+            u_follower=u_f, s=upd.s, P=upd.P, nis=upd.nis,
+            rejected=upd.rejected, lost=upd.lost, diverging=upd.diverging,
+        )
 
     def step_from_angles(self, xi, psi, eta, u_leader) -> NodeOutput:
         """As :meth:`step`, from the raw view angles of the two cameras (eq. 3).

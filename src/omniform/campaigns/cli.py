@@ -55,8 +55,11 @@ def register(app: typer.Typer) -> None:
                 sc = with_followers(sc, followers or sc.q, shape)
         except (ScenarioError, ValueError) as exc:
             _fail(str(exc))
-        if sc.sensor.kind != "angles":
-            _fail("campaigns run the noisy-angle sensor; use `omniform simulate` for this scenario")
+        from .engine import check_campaign_scenario
+
+        why = check_campaign_scenario(sc)
+        if why:
+            _fail(why)
         if out.exists() and any(out.iterdir()):
             if overwrite:
                 shutil.rmtree(out)

@@ -68,6 +68,22 @@ class CampaignResult:
         return buf.getvalue()
 
 
+def check_campaign_scenario(sc: Scenario) -> str | None:
+    """Why the compiled loop cannot run ``sc`` (``None`` if it can).
+
+    The kernel implements the paper's loop with the noisy-angle sensor, the range floor and
+    saturation; sensor faults, the NIS gate and the vision sensor run in the reference loop
+    (``omniform simulate``).
+    """
+    if sc.sensor.kind != "angles":
+        return "campaigns run the noisy-angle sensor; use `omniform simulate` for the vision sensor"
+    if sc.faults.active:
+        return "campaigns do not inject sensor faults; use `omniform simulate --trials N` for them"
+    if sc.estimator.nis_gate is not None:
+        return "campaigns do not gate measurements (estimator.nis_gate); use `omniform simulate`"
+    return None
+
+
 def kernel_inputs(sc: Scenario, params: LoopParams):
     """Arrays the kernel needs that do not change within a run."""
     K = sc.steps
@@ -89,6 +105,7 @@ def kernel_inputs(sc: Scenario, params: LoopParams):
     fpar[KernelParams.SAT_V] = float(g.v_max is not None)
     fpar[KernelParams.SAT_W] = float(g.omega_max is not None)
     fpar[KernelParams.SIG_XI : KernelParams.SIG_ETA + 1] = sc.sensor.sigma
+    fpar[KernelParams.RHO_FLOOR] = params.rho_floor
     return t, u_leader, segs, seg_of_step, fpar
 
 
@@ -183,8 +200,9 @@ def run_campaign(
         same: it is checked against ``out_dir/campaign.json``). The result is identical to that
         of an uninterrupted run.
     """
-    if sc.sensor.kind != "angles":
-        raise ValueError("campaigns run the noisy-angle sensor; use `omniform simulate` for vision")
+    unsupported = check_campaign_scenario(sc)
+    if unsupported:
+        raise ValueError(unsupported)
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     n = sc.trials if trials is None else int(trials)

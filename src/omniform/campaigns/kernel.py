@@ -48,8 +48,8 @@ def _sinc_half(dth):
 class KernelParams:
     """Names of the float parameters packed into the kernel's ``fpar`` vector."""
 
-    DT, RHO_MIN, V_MAX, OMEGA_MAX, SAT_V, SAT_W, SIG_XI, SIG_PSI, SIG_ETA = range(9)
-    SIZE = 9
+    DT, RHO_MIN, V_MAX, OMEGA_MAX, SAT_V, SAT_W, SIG_XI, SIG_PSI, SIG_ETA, RHO_FLOOR = range(10)
+    SIZE = 10
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
@@ -111,6 +111,7 @@ def run_chunk(
     sig_xi = fpar[6]
     sig_psi = fpar[7]
     sig_eta = fpar[8]
+    rho_floor = fpar[9]
     K_total = u_leader.shape[0]
     has_proc = proc_chol.shape[0] > 0
     has_mask = y_mask.shape[0] > 0
@@ -198,6 +199,8 @@ def run_chunk(
                     Kg[r, 0] = a0 * i00 + a1 * i10
                     Kg[r, 1] = a0 * i01 + a1 * i11
                 s0 = s0 + (Kg[0, 0] * nu0 + Kg[0, 1] * nu1)
+                if s0 < rho_floor:
+                    s0 = rho_floor
                 s1 = _wrap(s1 + (Kg[1, 0] * nu0 + Kg[1, 1] * nu1))
                 s2 = _wrap(s2 + (Kg[2, 0] * nu0 + Kg[2, 1] * nu1))
                 # Joseph form

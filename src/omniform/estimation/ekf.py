@@ -142,9 +142,12 @@ class UpdateResult:
     S : ndarray, shape (..., 2, 2)
         Innovation covariance of the components that were used.
     nis : ndarray, shape (...)
-        Normalised innovation squared over the components present (0 if none).
+        Normalised innovation squared over the components present (0 if none), whether or
+        not the gate accepted them.
     used : ndarray of bool, shape (..., 2)
         Which measurement components entered the update.
+    rejected : ndarray of bool, shape (...)
+        Measurements that were present but refused by the NIS gate.
     """
 
     s: np.ndarray
@@ -153,15 +156,19 @@ class UpdateResult:
     S: np.ndarray
     nis: np.ndarray
     used: np.ndarray
+    rejected: np.ndarray
 
 
-def ekf_update(s, P, y, R):
+def ekf_update(s, P, y, R, gate=None, force=None):
     """EKF measurement update with ``y = C s + v`` (eq. 16).
 
     Angle innovations are wrapped to ``(-pi, pi]``; the covariance update is in Joseph form,
     ``(I - K C) P (I - K C)^T + K R K^T``. A NaN component of ``y`` is missing: its row of ``C``
     and its innovation are dropped, which is the same as updating with the present components
     alone; with both missing the estimate is the prediction.
+
+    With a ``gate``, a measurement whose NIS exceeds the threshold for its number of present
+    components is refused (the estimate is the prediction) and flagged in ``rejected``.
 
     Parameters
     ----------
@@ -173,6 +180,11 @@ def ekf_update(s, P, y, R):
         Measured ``(psi, beta)``, NaN where missing.
     R : ndarray, shape (..., 2, 2)
         Measurement noise covariance.
+    gate : sequence of 3 float, optional
+        NIS thresholds indexed by the number of present components (entry 0 unused), e.g.
+        ``chi2.ppf(0.999, [1, 1, 2])``. ``None`` accepts every measurement.
+    force : ndarray of bool, shape (...), optional
+        Blocks that bypass the gate (a lost follower being re-acquired).
 
     Returns
     -------
@@ -201,6 +213,18 @@ def ekf_update(s, P, y, R):
     IKC = np.eye(3) - K @ C
     P_post = IKC @ P @ np.swapaxes(IKC, -1, -2) + K @ R_eff @ np.swapaxes(K, -1, -2)
     nis = (nu[..., None, :] @ S_inv @ nu[..., :, None])[..., 0, 0]
+    P_post = _symmetrize(P_post)
+    n_used = used.sum(axis=-1)
+    if gate is None:
+        rejected = np.zeros(n_used.shape, dtype=bool)
+    else:
+        rejected = (n_used > 0) & (nis > np.asarray(gate, dtype=float)[n_used])
+        if force is not None:
+            rejected &= ~np.asarray(force, dtype=bool)
+        if rejected.any():
+            s_post = np.where(rejected[..., None], _wrap_state(s), s_post)
+            P_post = np.where(rejected[..., None, None], P, P_post)
+            used = used & ~rejected[..., None]
     return UpdateResult(
-        s=s_post, P=_symmetrize(P_post), innovation=nu, S=S, nis=nis, used=used
+        s=s_post, P=P_post, innovation=nu, S=S, nis=nis, used=used, rejected=rejected
     )

@@ -46,7 +46,14 @@ def _finite(value: float) -> float:
 
 
 Num = Annotated[float, BeforeValidator(_number)]
-FiniteNum = Annotated[float, BeforeValidator(lambda v: _finite(float(_number(v))))]
+def _finite_number(value) -> float:
+    value = _number(value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"must be a number, got {type(value).__name__}")
+    return _finite(float(value))
+
+
+FiniteNum = Annotated[float, BeforeValidator(_finite_number)]
 PositiveNum = Annotated[FiniteNum, Field(gt=0)]
 NonNegNum = Annotated[FiniteNum, Field(ge=0)]
 Triple = Annotated[list[FiniteNum], Field(min_length=3, max_length=3)]
@@ -145,6 +152,25 @@ class Estimator(_Model):
         default="per-step",
         description="'per-step': Q is added each step; 'of-z': Q is cov(z), per step T_c^2 Q",
     )
+    nis_gate: Annotated[FiniteNum, Field(gt=0, lt=1)] | None = Field(
+        default=None,
+        description="refuse a measurement whose NIS exceeds this chi-square quantile (null: off)",
+    )
+    lost_timeout: PositiveNum = Field(
+        default=2.0,
+        description="s without an accepted measurement after which a follower is flagged lost; "
+        "a lost follower's next measurement bypasses the gate",
+    )
+    on_lost: Literal["coast", "stop"] = Field(
+        default="coast",
+        description="a lost follower keeps its control on the prediction ('coast') or is stopped",
+    )
+    rho_floor: PositiveNum = Field(default=1.0e-3, description="smallest rho_hat kept, m")
+    eigenvalue_floor: PositiveNum = Field(default=1.0e-12, description="smallest covariance eigenvalue")
+    nis_window: Annotated[int, Field(ge=1)] = Field(default=50, description="steps of the running NIS")
+    nis_alarm_probability: Annotated[FiniteNum, Field(gt=0, lt=1)] = Field(
+        default=0.999, description="quantile above which the running NIS flags divergence"
+    )
 
 
 class CameraConfig(_Model):
@@ -170,6 +196,49 @@ class RenderConfig(_Model):
     gradient: NonNegNum = Field(default=0.0, description="relative amplitude of a lighting ramp")
 
 
+#: Named colours a scenario may give robots and markers (BGR, saturated so that hue finds them).
+COLOURS = {
+    "red": (0, 0, 210),
+    "orange": (0, 130, 255),
+    "yellow": (0, 220, 230),
+    "green": (40, 200, 0),
+    "cyan": (210, 210, 0),
+    "blue": (220, 60, 0),
+    "purple": (200, 0, 120),
+    "magenta": (220, 0, 220),
+}
+
+Colour = Annotated[str, Field(description="one of " + ", ".join(COLOURS))]
+
+
+def _check_colour(name: str, where: str) -> None:
+    if name not in COLOURS:
+        raise ValueError(f"{where}: unknown colour {name!r}; allowed: {', '.join(COLOURS)}")
+
+
+class Colours(_Model):
+    """Colours of the leader's body and of each follower's body and marker."""
+
+    leader: Colour = "red"
+    followers: list[Annotated[list[Colour], Field(min_length=2, max_length=2)]] = Field(
+        default=[["blue", "yellow"], ["green", "magenta"], ["cyan", "orange"]],
+        description="[body, marker] per follower",
+    )
+
+    @model_validator(mode="after")
+    def _known_and_distinct(self):
+        _check_colour(self.leader, "leader")
+        used = [self.leader]
+        for i, pair in enumerate(self.followers):
+            for part, name in zip(("body", "marker"), pair):
+                _check_colour(name, f"followers[{i}] {part}")
+                used.append(name)
+        dup = sorted({c for c in used if used.count(c) > 1})
+        if dup:
+            raise ValueError(f"each robot and marker needs its own colour; repeated: {', '.join(dup)}")
+        return self
+
+
 class VisionConfig(_Model):
     """Vision in the loop: render every robot's panoramic image and detect the colour blobs."""
 
@@ -180,6 +249,7 @@ class VisionConfig(_Model):
         default=14.0, description="half-width of each colour's hue interval, degrees"
     )
     body_shape: Literal["cylinder", "box"] = Field(default="cylinder", description="robot body model")
+    colours: Colours = Colours()
     snapshot_times: list[NonNegNum] = Field(
         default=[], description="times (s) at which trial 0's camera frames are saved"
     )
@@ -209,6 +279,31 @@ class Sensor(_Model):
         return self
 
 
+class Faults(_Model):
+    """Sensor faults injected after the sensor, per trial from its own random stream."""
+
+    drop_probability: Annotated[FiniteNum, Field(ge=0, le=1)] = Field(
+        default=0.0, description="probability that a camera frame is dropped (its angles missing)"
+    )
+    blob_loss: list[Annotated[list[NonNegNum], Field(min_length=3, max_length=3)]] = Field(
+        default=[], description="[follower (1-based), t0 s, duration s]: that follower unseen"
+    )
+    spurious_probability: Annotated[FiniteNum, Field(ge=0, le=1)] = Field(
+        default=0.0,
+        description="probability per view angle that a spurious blob of the same colour is taken "
+        "instead (a uniformly random bearing)",
+    )
+    outlier_probability: Annotated[FiniteNum, Field(ge=0, le=1)] = Field(
+        default=0.0, description="probability per view angle of an outlier"
+    )
+    outlier_sigma: NonNegNum = Field(default=0.35, description="std of an outlier's error, rad")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.drop_probability or self.blob_loss or self.spurious_probability
+                    or self.outlier_probability)
+
+
 class Truth(_Model):
     """How the simulated truth moves."""
 
@@ -233,6 +328,7 @@ class Scenario(_Model):
     estimator: Estimator
     sensor: Sensor
     truth: Truth = Truth()
+    faults: Faults = Faults()
     formation: Formation = Formation()
     figure_set: Literal["fig4", "fig6-7"] = Field(
         default="fig4",
@@ -252,6 +348,14 @@ class Scenario(_Model):
                 raise ValueError(f"{path} must have 1 or {q} rows (one per follower), got {len(rows)}")
         if self.dt > self.duration:
             raise ValueError(f"dt ({self.dt} s) must not exceed duration ({self.duration} s)")
+        if self.sensor.vision is not None and len(self.sensor.vision.colours.followers) < q:
+            raise ValueError(
+                f"sensor.vision.colours.followers gives {len(self.sensor.vision.colours.followers)} "
+                f"[body, marker] pairs; {q} followers need {q}"
+            )
+        for i, (f, _, _) in enumerate(self.faults.blob_loss):
+            if f != int(f) or not 1 <= f <= q:
+                raise ValueError(f"faults.blob_loss[{i}][0] must be a follower number 1..{q}, got {f}")
         return self
 
     # ------------------------------------------------------------------ derived arrays
@@ -316,9 +420,13 @@ def _set_path(data: dict, dotted: str, value):
         if isinstance(node, list):
             node = node[int(key)]
         else:
-            if key not in node:
-                raise ScenarioError(f"--set {dotted}: no field {'.'.join(keys[: i + 1])!r}")
+            # sections left out of the file take their defaults: create them; unknown names
+            # are reported by validation with the allowed fields
+            if node.get(key) is None:
+                node[key] = {}
             node = node[key]
+            if not isinstance(node, (dict, list)):
+                raise ScenarioError(f"--set {dotted}: {'.'.join(keys[: i + 1])!r} is not a section")
     last = keys[-1]
     if isinstance(node, list):
         node[int(last)] = value

@@ -17,6 +17,9 @@ from .step import LoopState, closed_loop_predict, closed_loop_update
 
 __all__ = ["simulate", "trial_seed_sequence", "make_sensor", "initial_state"]
 
+#: Bits of :attr:`SimulationResult.health`.
+HEALTH_REJECTED, HEALTH_LOST, HEALTH_DIVERGING, HEALTH_REPAIRED = 1, 2, 4, 8
+
 #: Steps of noise drawn at once from each trial's generators. Draws are sequential, so the
 #: numbers a trial sees do not depend on this value.
 NOISE_CHUNK = 256
@@ -36,9 +39,8 @@ def make_sensor(sc: Scenario, params: LoopParams):
     if sc.sensor.kind == "angles":
         return AngleSensor(d=params.d, sigma=tuple(sc.sensor.sigma))
     if sc.sensor.kind == "vision":
-        from dataclasses import replace
-
-        from ..sensing.camera import CatadioptricCamera, RenderOptions, default_looks
+        from ..scenarios.config import COLOURS
+        from ..sensing.camera import CatadioptricCamera, RenderOptions, RobotLook
         from ..vision import VisionSensor
 
         v = sc.sensor.vision
@@ -48,7 +50,10 @@ def make_sensor(sc: Scenario, params: LoopParams):
             data["principal_point"] = tuple(data["principal_point"])
             return CatadioptricCamera(**data)
 
-        looks = tuple(replace(lk, body_shape=v.body_shape) for lk in default_looks(params.q))
+        looks = (RobotLook(body_bgr=COLOURS[v.colours.leader], body_shape=v.body_shape),) + tuple(
+            RobotLook(body_bgr=COLOURS[body], marker_bgr=COLOURS[marker], body_shape=v.body_shape)
+            for body, marker in v.colours.followers[: params.q]
+        )
         return VisionSensor(
             d=params.d,
             leader_camera=camera(v.leader_camera),
@@ -196,6 +201,11 @@ def simulate(
 
         snap_sensor = replace(sensor, keep_frames=True)
     frames = {}
+    injector = None
+    if sc.faults.active:
+        from ..sensing.faults import FaultInjector, fault_generators
+
+        injector = FaultInjector(sc.faults, q, fault_generators(seed, indices))
     streams = NoiseStreams(seqs, q, [sensor.noise_dim, 3 if sc.truth.process_noise else 0])
     chol_Qd = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else None
 
@@ -208,6 +218,7 @@ def simulate(
         y=np.empty((N, K, q, 2)),
         u_follower=np.empty((N, K, q, 2)),
         nis=np.empty((N, K, q)),
+        health=np.zeros((N, K, q), dtype=np.uint8),
     )
     report_every = max(1, K // 50)
     for k in range(K):
@@ -219,6 +230,8 @@ def simulate(
             meas = sensor.measure(leader, followers, meas_noise, rngs)
         if stats is not None:
             stats.add(meas)
+        if injector is not None:
+            meas = injector.apply(meas, t[k])
         u_l = np.broadcast_to(u_leader[k], (N, 2))
         upd, u_f = closed_loop_update(prior, meas.y, u_l, params)
         out["leader_pose"][:, k] = leader
@@ -229,6 +242,10 @@ def simulate(
         out["y"][:, k] = meas.y
         out["u_follower"][:, k] = u_f
         out["nis"][:, k] = upd.nis
+        out["health"][:, k] = (
+            upd.rejected * HEALTH_REJECTED + upd.lost * HEALTH_LOST
+            + upd.diverging * HEALTH_DIVERGING + upd.repaired * HEALTH_REPAIRED
+        )
         if k + 1 < K:
             prior = closed_loop_predict(upd, u_f, u_l, params)
             leader = unicycle_step(leader, u_l[:, 0], u_l[:, 1], dt)
@@ -255,7 +272,10 @@ def simulate(
         nees=nees_k,
         det_j=det_j,
         det_j_est=det_j_est,
-        extra={"vision": stats.summary()} if stats is not None else {},
+        extra={
+            **({"vision": stats.summary()} if stats is not None else {}),
+            **({"faults": injector.counts} if injector is not None else {}),
+        },
         frames=frames or None,
         **out,
     )

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..control import ControlGains
 from ..estimation import process_noise_per_step
+from ..estimation.health import nis_alarm_table, nis_gate_thresholds
 from ..scenarios import Scenario
 
 __all__ = ["LoopParams", "leader_inputs", "leader_segments"]
@@ -30,7 +31,26 @@ class LoopParams:
     s_r_des : ndarray, shape (q, 2)
         Desired ``(rho, psi)`` per follower.
     gains : ControlGains
+    gate : ndarray, shape (3,), or None
+        NIS gate thresholds by number of present components (see
+        :func:`~omniform.estimation.health.nis_gate_thresholds`); ``None``: no gate.
+    lost_timeout : float
+        Seconds without an accepted measurement after which a follower is lost.
+    on_lost : {"coast", "stop"}
+        Control of a lost follower: on the prediction, or zero.
+    rho_floor : float
+        Smallest ``rho_hat`` kept, m.
+    eigenvalue_floor : float
+        Smallest covariance eigenvalue kept.
+    nis_window : int
+        Steps of the running NIS.
+    nis_alarm : ndarray, shape (2 nis_window + 1,)
+        Alarm thresholds by summed degrees of freedom.
     """
+
+    def __post_init__(self):
+        if self.nis_alarm is None:
+            object.__setattr__(self, "nis_alarm", nis_alarm_table(0.999, 2 * self.nis_window))
 
     dt: float
     d: np.ndarray
@@ -38,6 +58,13 @@ class LoopParams:
     R: np.ndarray
     s_r_des: np.ndarray
     gains: ControlGains
+    gate: np.ndarray | None = None
+    lost_timeout: float = 2.0
+    on_lost: str = "coast"
+    rho_floor: float = 1.0e-3
+    eigenvalue_floor: float = 1.0e-12
+    nis_window: int = 50
+    nis_alarm: np.ndarray | None = None
 
     @property
     def q(self) -> int:
@@ -61,6 +88,13 @@ class LoopParams:
             R=R,
             s_r_des=sc.per_follower(sc.followers.s_des),
             gains=gains,
+            gate=nis_gate_thresholds(sc.estimator.nis_gate),
+            lost_timeout=sc.estimator.lost_timeout,
+            on_lost=sc.estimator.on_lost,
+            rho_floor=sc.estimator.rho_floor,
+            eigenvalue_floor=sc.estimator.eigenvalue_floor,
+            nis_window=sc.estimator.nis_window,
+            nis_alarm=nis_alarm_table(sc.estimator.nis_alarm_probability, 2 * sc.estimator.nis_window),
         )
 
 

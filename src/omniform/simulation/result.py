@@ -32,6 +32,7 @@ _ARRAYS = (
     "det_j_est",
     "d",
     "trial_indices",
+    "health",
 )
 
 
@@ -65,6 +66,9 @@ class SimulationResult:
     nees : ndarray, shape (K,)
         Average over trials of the 3q-state NEES.
     nis : ndarray, shape (N, K, q)
+    health : ndarray of uint8, shape (N, K, q)
+        Bit flags per follower and step: 1 measurement refused by the NIS gate, 2 follower
+        lost (unseen past the timeout), 4 running-NIS divergence alarm, 8 covariance repaired.
     det_j, det_j_est : ndarray, shape (N, K, q)
         ``det J_bar`` (eq. 13) on the true and on the estimated state, 1/(m s).
     d : ndarray, shape (q,)
@@ -94,6 +98,7 @@ class SimulationResult:
     det_j_est: np.ndarray
     d: np.ndarray
     dt: float
+    health: np.ndarray = None
     extra: dict = field(default_factory=dict)
     frames: dict | None = None
 
@@ -142,7 +147,19 @@ class SimulationResult:
             "nees_band": [lo, hi],
             "nees_in_band": float(np.mean((self.nees >= lo) & (self.nees <= hi))),
             "segments": segment_summary(self),
+            "health": self.health_summary(),
             **self.extra,
+        }
+
+    def health_summary(self) -> dict:
+        """Counts of the health flags over all trials, steps and followers."""
+        h = np.zeros(self.nis.shape, np.uint8) if self.health is None else self.health
+        return {
+            "rejected_measurements": int(np.count_nonzero(h & 1)),
+            "lost_follower_steps": int(np.count_nonzero(h & 2)),
+            "diverging_follower_steps": int(np.count_nonzero(h & 4)),
+            "repaired_covariances": int(np.count_nonzero(h & 8)),
+            "missing_measurements": int(np.isnan(self.y).any(axis=-1).sum()),
         }
 
     # ------------------------------------------------------------------ persistence
@@ -181,7 +198,7 @@ class SimulationResult:
         if missing:
             raise FileNotFoundError(f"{run} is not a saved run: missing {', '.join(missing)}")
         with np.load(run / "timeseries.npz") as z:
-            arrays = {name: z[name] for name in _ARRAYS}
+            arrays = {name: z[name] for name in _ARRAYS if name in z.files}
             dt = float(z["dt"])
             seed = int(z["seed"])
         scenario = yaml.safe_load((run / "scenario.yaml").read_text())

@@ -1,7 +1,9 @@
 """One step of the on-board loop: EKF update on the new angles, control, EKF prediction.
 
-The simulation and the on-robot API (:class:`omniform.robot.FormationNode`) both run exactly
-these two functions.
+The simulation, the replay of logs and the on-robot API (:class:`omniform.robot.FormationNode`)
+all run exactly these two functions. Besides the paper's filter and controller they keep the
+filter healthy: an optional NIS gate, a lost-follower timeout, a floor on ``rho_hat``, a repair
+of non-positive-definite covariances and a running-NIS divergence alarm.
 """
 
 from __future__ import annotations
@@ -12,14 +14,15 @@ import numpy as np
 
 from ..control import formation_control
 from ..estimation import UpdateResult, ekf_predict, ekf_update
+from ..estimation.health import floor_range, repair_covariance
 from .params import LoopParams
 
-__all__ = ["LoopState", "closed_loop_update", "closed_loop_predict"]
+__all__ = ["LoopState", "LoopUpdate", "closed_loop_update", "closed_loop_predict"]
 
 
 @dataclass(frozen=True)
 class LoopState:
-    """Prior of the EKF for the coming step.
+    """Prior of the EKF for the coming step, and the loop's health bookkeeping.
 
     Attributes
     ----------
@@ -27,10 +30,46 @@ class LoopState:
         ``s(k|k-1)``.
     P : ndarray, shape (..., q, 3, 3)
         ``P(k|k-1)``.
+    unseen : ndarray of int, shape (..., q), optional
+        Steps since each follower's last accepted measurement (zeros if omitted); counted in
+        steps, not summed seconds, so that the timeout does not depend on rounding.
+    nis_ring, dof_ring : ndarray, shape (..., q, W), optional
+        The last ``W`` NIS values and their degrees of freedom (zeros if omitted).
+    step : int
+        Number of updates done so far.
     """
 
     s: np.ndarray
     P: np.ndarray
+    unseen: np.ndarray | None = None
+    nis_ring: np.ndarray | None = None
+    dof_ring: np.ndarray | None = None
+    step: int = 0
+
+
+@dataclass(frozen=True)
+class LoopUpdate(UpdateResult):
+    """:class:`~omniform.estimation.UpdateResult` of the loop, with its health flags.
+
+    Attributes
+    ----------
+    lost : ndarray of bool, shape (..., q)
+        No measurement accepted for longer than ``lost_timeout``.
+    diverging : ndarray of bool, shape (..., q)
+        The running NIS over the last ``nis_window`` steps exceeds its chi-square quantile.
+    repaired : ndarray of bool, shape (..., q)
+        The posterior covariance had to be lifted to positive definiteness.
+    unseen, nis_ring, dof_ring, step :
+        Bookkeeping carried into the next :class:`LoopState`.
+    """
+
+    lost: np.ndarray = None
+    diverging: np.ndarray = None
+    repaired: np.ndarray = None
+    unseen: np.ndarray = None
+    nis_ring: np.ndarray = None
+    dof_ring: np.ndarray = None
+    step: int = 0
 
 
 def closed_loop_update(prior: LoopState, y, u_l, params: LoopParams):
@@ -47,18 +86,52 @@ def closed_loop_update(prior: LoopState, y, u_l, params: LoopParams):
 
     Returns
     -------
-    update : UpdateResult
-        Posterior ``s(k|k), P(k|k)``, innovations and NIS.
+    update : LoopUpdate
+        Posterior ``s(k|k), P(k|k)``, innovations, NIS and health flags.
     u_f : ndarray, shape (..., q, 2)
-        Follower commands ``(v_F, omega_F)`` of eqs. (19)-(20) on the posterior.
+        Follower commands ``(v_F, omega_F)`` of eqs. (19)-(20) on the posterior (zero for a
+        lost follower when ``on_lost`` is ``"stop"``).
     """
-    upd: UpdateResult = ekf_update(prior.s, prior.P, y, params.R)
-    u_f = formation_control(upd.s, params.s_r_des, u_l, params.gains)
-    return upd, u_f
+    batch = prior.s.shape[:-1]
+    W = params.nis_window
+    unseen = np.zeros(batch, dtype=np.int64) if prior.unseen is None else prior.unseen
+    nis_ring = np.zeros(batch + (W,)) if prior.nis_ring is None else prior.nis_ring
+    dof_ring = np.zeros(batch + (W,), dtype=np.int64) if prior.dof_ring is None else prior.dof_ring
+    was_lost = unseen * params.dt > params.lost_timeout
+
+    upd: UpdateResult = ekf_update(prior.s, prior.P, y, params.R, gate=params.gate, force=was_lost)
+    s = floor_range(upd.s, params.rho_floor)
+    P, repaired = repair_covariance(upd.P, params.eigenvalue_floor)
+
+    accepted = upd.used.any(axis=-1)
+    unseen = np.where(accepted, 0, unseen + 1)
+    lost = unseen * params.dt > params.lost_timeout
+    slot = prior.step % W
+    nis_ring = nis_ring.copy()
+    dof_ring = dof_ring.copy()
+    nis_ring[..., slot] = np.where(accepted, upd.nis, 0.0)
+    dof_ring[..., slot] = upd.used.sum(axis=-1)
+    diverging = nis_ring.sum(axis=-1) > params.nis_alarm[dof_ring.sum(axis=-1)]
+
+    u_f = formation_control(s, params.s_r_des, u_l, params.gains)
+    if params.on_lost == "stop":
+        u_f = np.where(lost[..., None], 0.0, u_f)
+    out = LoopUpdate(
+        s=s, P=P, innovation=upd.innovation, S=upd.S, nis=upd.nis, used=upd.used,
+        rejected=upd.rejected, lost=lost, diverging=diverging, repaired=repaired,
+        unseen=unseen, nis_ring=nis_ring, dof_ring=dof_ring, step=prior.step + 1,
+    )
+    return out, u_f
 
 
 def closed_loop_predict(update: UpdateResult, u_f, u_l, params: LoopParams) -> LoopState:
     """EKF prediction to the next sample with the inputs that were applied."""
     u_l = np.asarray(u_l, dtype=float)[..., None, :]
     s, P = ekf_predict(update.s, update.P, u_f, u_l, params.d, params.dt, params.Qd)
-    return LoopState(s=s, P=P)
+    return LoopState(
+        s=s, P=P,
+        unseen=getattr(update, "unseen", None),
+        nis_ring=getattr(update, "nis_ring", None),
+        dof_ring=getattr(update, "dof_ring", None),
+        step=getattr(update, "step", 0),
+    )
