@@ -236,3 +236,16 @@ def test_interrupted_campaign_says_how_to_resume(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130
     assert "--resume" in err
+
+
+def test_fault_table_example_runs():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "examples" / "fault_injection.py"
+    spec = importlib.util.spec_from_file_location("fault_injection", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rows = mod.fault_table(trials=2, seed=0, extra=["duration=3"])
+    assert len(rows) == 2 * len(mod.FAULTS)
+    assert all(r[2] <= r[3] == 2 for r in rows)

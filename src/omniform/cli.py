@@ -161,7 +161,7 @@ def _register_extensions() -> None:
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:
-            if exc.name != module:
+            if not module.startswith(str(exc.name)):
                 raise
             continue
         mod.register(app)

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+from scipy.special import chdtri
 
 from ..geometry import wrap_angle
 
-__all__ = ["estimation_error", "nees", "nis", "chi2_band", "nees_band"]
+__all__ = ["estimation_error", "nees", "nis", "chi2_ppf", "chi2_band", "nees_band"]
 
 
 def estimation_error(s_true, s_est):
@@ -43,10 +43,16 @@ def nis(innovation, S):
     return np.einsum("...i,...i->...", nu, x)
 
 
+def chi2_ppf(probability, dof):
+    """Quantile of the chi-square distribution (``scipy.stats.chi2.ppf``, through the lighter
+    ``scipy.special.chdtri``, the inverse of the upper tail)."""
+    return chdtri(dof, 1.0 - np.asarray(probability, dtype=float))
+
+
 def chi2_band(dof, probability=0.95):
     """Two-sided ``probability`` interval of a chi-square variable with ``dof`` degrees of freedom."""
     alpha = 1.0 - probability
-    return float(stats.chi2.ppf(alpha / 2, dof)), float(stats.chi2.ppf(1 - alpha / 2, dof))
+    return float(chi2_ppf(alpha / 2, dof)), float(chi2_ppf(1 - alpha / 2, dof))
 
 
 def nees_band(trials, state_dim, probability=0.95):

@@ -4,7 +4,7 @@ divergence alarm from the running NIS (NEES needs the truth; the NIS does not)."
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+from .consistency import chi2_ppf
 
 __all__ = ["floor_range", "repair_covariance", "nis_gate_thresholds", "nis_alarm_table"]
 
@@ -57,7 +57,7 @@ def nis_gate_thresholds(probability):
     """Gate thresholds by number of present components (index 0 unused): ``chi2.ppf(p, m)``."""
     if probability is None:
         return None
-    return np.array([np.inf, stats.chi2.ppf(probability, 1), stats.chi2.ppf(probability, 2)])
+    return np.array([np.inf, chi2_ppf(probability, 1), chi2_ppf(probability, 2)])
 
 
 def nis_alarm_table(probability, max_dof):
@@ -69,5 +69,5 @@ def nis_alarm_table(probability, max_dof):
     """
     dof = np.arange(max_dof + 1)
     table = np.full(max_dof + 1, np.inf)
-    table[1:] = stats.chi2.ppf(probability, dof[1:])
+    table[1:] = chi2_ppf(probability, dof[1:])
     return table
