@@ -15,6 +15,7 @@ import numpy as np
 from .scenarios import Scenario
 from .sensing import beta_from_view_angles
 from .simulation.params import LoopParams
+from .compiled import node_step, pack_params
 from .simulation.step import LoopState, closed_loop_predict, closed_loop_update
 
 __all__ = ["FormationNode", "NodeOutput"]
@@ -62,6 +63,10 @@ class FormationNode:
         Initial estimate ``s(0|-1)``.
     P0 : array_like, shape (q, 3, 3)
         Its covariance ``P(0|-1)``.
+    compiled : bool
+        Run the step through the compiled :func:`omniform.compiled.node_step` (default, a few
+        microseconds) or through the numpy functions of :mod:`omniform.simulation.step` that
+        the simulation runs; the two are tested equal.
 
     Examples
     --------
@@ -72,28 +77,45 @@ class FormationNode:
     (2, 2)
     """
 
-    def __init__(self, params: LoopParams, s0, P0):
+    def __init__(self, params: LoopParams, s0, P0, compiled: bool = True):
         self.params = params
         s0 = np.array(s0, dtype=float)
         P0 = np.array(P0, dtype=float)
         q = params.q
         if s0.shape != (q, 3) or P0.shape != (q, 3, 3):
             raise ValueError(f"s0 must have shape ({q}, 3) and P0 ({q}, 3, 3); got {s0.shape}, {P0.shape}")
-        self._prior = LoopState(s=s0, P=P0)
+        self.compiled = compiled
+        W = params.nis_window
+        self._s = np.ascontiguousarray(s0)
+        self._P = np.ascontiguousarray(P0)
+        self._unseen = np.zeros(q, dtype=np.int64)
+        self._nis_ring = np.zeros((q, W))
+        self._dof_ring = np.zeros((q, W), dtype=np.int64)
+        self._step = 0
+        if compiled:
+            self._fpar = pack_params(params)
+            self._gate = np.empty(0) if params.gate is None else np.asarray(params.gate, dtype=float)
+            self._arrays = tuple(
+                np.ascontiguousarray(a, dtype=float)
+                for a in (params.R, params.Qd, params.s_r_des, params.gains.k, params.d)
+            )
 
     @classmethod
-    def from_scenario(cls, sc: Scenario) -> "FormationNode":
+    def from_scenario(cls, sc: Scenario, compiled: bool = True) -> "FormationNode":
         """A node with the scenario's parameters and its EKF start ``s(0|-1), P(0|-1)``."""
         from .simulation.closed_loop import initial_state
 
         params = LoopParams.from_scenario(sc)
         _, _, prior = initial_state(sc, params, 1)
-        return cls(params, prior.s[0], prior.P[0])
+        return cls(params, prior.s[0], prior.P[0], compiled=compiled)
 
     @property
     def prior(self) -> LoopState:
-        """The prediction ``s(k|k-1), P(k|k-1)`` the next step will update."""
-        return self._prior
+        """The prediction ``s(k|k-1), P(k|k-1)`` the next step will update, with the health
+        bookkeeping (copies)."""
+        return LoopState(s=self._s.copy(), P=self._P.copy(), unseen=self._unseen.copy(),
+                         nis_ring=self._nis_ring.copy(), dof_ring=self._dof_ring.copy(),
+                         step=self._step)
 
     def step(self, y, u_leader) -> NodeOutput:
         """Fuse one frame's measurement, compute commands and predict to the next frame.
@@ -105,14 +127,36 @@ class FormationNode:
         u_leader : array_like, shape (2,)
             The leader's ``(v_L, omega_L)`` for the coming period ``T_c``.
         """
+        if self.compiled:
+            return self._step_compiled(y, u_leader)
         y = np.asarray(y, dtype=float)
         u_l = np.asarray(u_leader, dtype=float)
-        upd, u_f = closed_loop_update(self._prior, y, u_l, self.params)
-        self._prior = closed_loop_predict(upd, u_f, u_l, self.params)
+        upd, u_f = closed_loop_update(self.prior, y, u_l, self.params)
+        nxt = closed_loop_predict(upd, u_f, u_l, self.params)
+        self._s, self._P, self._unseen = nxt.s, nxt.P, nxt.unseen
+        self._nis_ring, self._dof_ring, self._step = nxt.nis_ring, nxt.dof_ring, nxt.step
         return NodeOutput(
             u_follower=u_f, s=upd.s, P=upd.P, nis=upd.nis,
             rejected=upd.rejected, lost=upd.lost, diverging=upd.diverging,
         )
+
+    def _step_compiled(self, y, u_leader) -> NodeOutput:
+        q, p = self.params.q, self.params
+        y = np.ascontiguousarray(y, dtype=float).reshape(q, 2)
+        vl, wl = (float(v) for v in np.asarray(u_leader, dtype=float).reshape(2))
+        R, Qd, s_des, k, d = self._arrays
+        s, P, u_f = np.empty((q, 3)), np.empty((q, 3, 3)), np.empty((q, 2))
+        nis = np.empty(q)
+        rejected, lost, diverging, repaired = (np.empty(q, dtype=np.bool_) for _ in range(4))
+        node_step(
+            self._s, self._P, y, vl, wl, R, Qd, s_des, k, d, self._fpar, self._gate,
+            self._unseen, self._nis_ring, self._dof_ring, self._step, p.nis_alarm,
+            p.lost_timeout, p.on_lost == "stop", p.eigenvalue_floor,
+            s, P, u_f, nis, rejected, lost, diverging, repaired,
+        )
+        self._step += 1
+        return NodeOutput(u_follower=u_f, s=s, P=P, nis=nis, rejected=rejected, lost=lost,
+                          diverging=diverging)
 
     def step_from_angles(self, xi, psi, eta, u_leader) -> NodeOutput:
         """As :meth:`step`, from the raw view angles of the two cameras (eq. 3).

@@ -24,7 +24,8 @@ from ..estimation import nees_band
 from ..scenarios import Scenario
 from ..simulation.closed_loop import NOISE_CHUNK, NoiseStreams, initial_state, trial_seed_sequence
 from ..simulation.params import LoopParams, leader_inputs, leader_segments
-from .kernel import KernelParams, run_chunk
+from ..compiled import pack_params
+from .kernel import run_chunk
 
 __all__ = ["CampaignResult", "run_campaign", "TRIAL_COLUMNS", "kernel_inputs"]
 
@@ -96,16 +97,7 @@ def kernel_inputs(sc: Scenario, params: LoopParams):
         if j == 0:
             sel |= t <= seg["t0"] + 1e-9
         seg_of_step[sel] = j
-    g = params.gains
-    fpar = np.zeros(KernelParams.SIZE)
-    fpar[KernelParams.DT] = sc.dt
-    fpar[KernelParams.RHO_MIN] = g.rho_min
-    fpar[KernelParams.V_MAX] = g.v_max or 0.0
-    fpar[KernelParams.OMEGA_MAX] = g.omega_max or 0.0
-    fpar[KernelParams.SAT_V] = float(g.v_max is not None)
-    fpar[KernelParams.SAT_W] = float(g.omega_max is not None)
-    fpar[KernelParams.SIG_XI : KernelParams.SIG_ETA + 1] = sc.sensor.sigma
-    fpar[KernelParams.RHO_FLOOR] = params.rho_floor
+    fpar = pack_params(params, sc.sensor.sigma)
     return t, u_leader, segs, seg_of_step, fpar
 
 

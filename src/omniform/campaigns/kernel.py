@@ -15,44 +15,16 @@ import math
 import numba as nb
 import numpy as np
 
+from ..compiled import KernelParams, control_block, predict_block, update_block
+from ..compiled import wrap as _wrap
+
 __all__ = ["run_chunk", "KernelParams"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-#: Reassociation and contraction only: no assumption that values are finite, so NaN and
-#: infinity still propagate as in the reference path.
-_FASTMATH = False
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _wrap(a):
-    # omniform.geometry.wrap_angle, with a fast exit for angles already in (-pi, pi]
-    if a > -_PI and a <= _PI:
-        return a
-    w = a - _TWO_PI * np.rint(a / _TWO_PI)
-    if w <= -_PI:
-        w += _TWO_PI
-    return w
-
-
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _sinc_half(dth):
-    # np.sinc(dth / (2 pi)) as numpy evaluates it: sin(pi x)/(pi x), x = dth / (2 pi).
-    x = dth / _TWO_PI
-    if x == 0.0:
-        x = 1.0e-20
-    y = _PI * x
-    return math.sin(y) / y
-
-
-class KernelParams:
-    """Names of the float parameters packed into the kernel's ``fpar`` vector."""
-
-    DT, RHO_MIN, V_MAX, OMEGA_MAX, SAT_V, SAT_W, SIG_XI, SIG_PSI, SIG_ETA, RHO_FLOOR = range(10)
-    SIZE = 10
-
-
-@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+@nb.njit(cache=True, error_model="numpy")
 def run_chunk(
     k0,
     u_leader,
@@ -121,6 +93,7 @@ def run_chunk(
     A = np.empty((3, 3))
     Kg = np.empty((3, 2))
     uf = np.empty((q, 2))
+    no_gate = np.empty(0)
     for b in range(B):
         for c in range(C):
             k = k0 + c
@@ -172,61 +145,14 @@ def run_chunk(
                     if y_mask[b, c, i, 1]:
                         m1 = 0.0
                 # ---- EKF update (estimation.ekf_update) ----
-                s0 = s_prior[b, i, 0]
-                s1 = s_prior[b, i, 1]
-                s2 = s_prior[b, i, 2]
                 for r in range(3):
                     for cc in range(3):
                         Pp[r, cc] = P_prior[b, i, r, cc]
-                R00 = R[i, 0, 0] * m0 + (1.0 - m0)
-                R01 = R[i, 0, 1] * m0 * m1
-                R10 = R[i, 1, 0] * m0 * m1
-                R11 = R[i, 1, 1] * m1 + (1.0 - m1)
-                S00 = m0 * Pp[1, 1] * m0 + R00
-                S01 = m0 * Pp[1, 2] * m1 + R01
-                S10 = m1 * Pp[2, 1] * m0 + R10
-                S11 = m1 * Pp[2, 2] * m1 + R11
-                det = S00 * S11 - S01 * S10
-                i00 = S11 / det
-                i01 = -S01 / det
-                i10 = -S10 / det
-                i11 = S00 / det
-                nu0 = _wrap((y0 if m0 > 0.0 else 0.0) - s1) * m0
-                nu1 = _wrap((y1 if m1 > 0.0 else 0.0) - s2) * m1
-                for r in range(3):
-                    a0 = Pp[r, 1] * m0
-                    a1 = Pp[r, 2] * m1
-                    Kg[r, 0] = a0 * i00 + a1 * i10
-                    Kg[r, 1] = a0 * i01 + a1 * i11
-                s0 = s0 + (Kg[0, 0] * nu0 + Kg[0, 1] * nu1)
+                s0, s1, s2, _nis, _rej = update_block(
+                    s_prior[b, i], Pp, y0, y1, m0, m1, R[i], no_gate, False, IKC, T, A, Kg
+                )
                 if s0 < rho_floor:
                     s0 = rho_floor
-                s1 = _wrap(s1 + (Kg[1, 0] * nu0 + Kg[1, 1] * nu1))
-                s2 = _wrap(s2 + (Kg[2, 0] * nu0 + Kg[2, 1] * nu1))
-                # Joseph form
-                for r in range(3):
-                    for cc in range(3):
-                        IKC[r, cc] = (1.0 if r == cc else 0.0)
-                    IKC[r, 1] -= Kg[r, 0] * m0
-                    IKC[r, 2] -= Kg[r, 1] * m1
-                for r in range(3):
-                    for cc in range(3):
-                        acc = 0.0
-                        for j in range(3):
-                            acc += IKC[r, j] * Pp[j, cc]
-                        T[r, cc] = acc
-                for r in range(3):
-                    for cc in range(3):
-                        acc = 0.0
-                        for j in range(3):
-                            acc += T[r, j] * IKC[cc, j]
-                        kr0 = Kg[r, 0] * R00 + Kg[r, 1] * R10
-                        kr1 = Kg[r, 0] * R01 + Kg[r, 1] * R11
-                        acc += kr0 * Kg[cc, 0] + kr1 * Kg[cc, 1]
-                        A[r, cc] = acc
-                for r in range(3):
-                    for cc in range(3):
-                        Pp[r, cc] = 0.5 * (A[r, cc] + A[cc, r])
                 # ---- NEES of this block (consistency.nees) ----
                 e0 = rho_t - s0
                 e1 = _wrap(psi_t - s1)
@@ -242,22 +168,10 @@ def run_chunk(
                         + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
                 nees_b += quad / detP
                 # ---- control (control.formation_control) ----
-                rho_c = s0 if s0 > rho_min else rho_min
-                g = s1 + s2
-                cg = math.cos(g)
-                sg = math.sin(g)
-                cp = math.cos(s1)
-                sp = math.sin(s1)
-                e_rho = rho_c - s_des[i, 0]
-                e_psi = _wrap(s1 - s_des[i, 1])
-                w_rho = -gains[i, 0] * e_rho + vl * cp
-                w_psi = -gains[i, 1] * e_psi - vl * sp / rho_c + wl
-                vf = cg * w_rho - rho_c * sg * w_psi
-                wf = (sg * w_rho + rho_c * cg * w_psi) / di
-                if sat_v:
-                    vf = min(max(vf, -v_max), v_max)
-                if sat_w:
-                    wf = min(max(wf, -w_max), w_max)
+                vf, wf, cg, sg, cp, sp = control_block(
+                    s0, s1, s2, s_des[i, 0], s_des[i, 1], gains[i, 0], gains[i, 1], di, vl, wl,
+                    rho_min, v_max, w_max, sat_v, sat_w,
+                )
                 uf[i, 0] = vf
                 uf[i, 1] = wf
                 # ---- metrics ----
@@ -295,41 +209,8 @@ def run_chunk(
                     rec_follower[b, r_idx, i, 2] = fth
                 # ---- EKF prediction (estimation.ekf_predict) ----
                 if k + 1 < K_total:
-                    # the posterior's rho is used as is (no floor) in the model, as in
-                    # ekf_predict; cos/sin of gamma and psi are the controller's
-                    a = -vf * sg + di * wf * cg
-                    bb = -vf * cg - di * wf * sg
-                    num = a + vl * sp
-                    rho_dot = vf * cg + di * wf * sg - vl * cp
-                    psi_dot = num / s0 - wl
-                    beta_dot = wl - wf
-                    A[0, 0] = 1.0
-                    A[0, 1] = dt * (a + vl * sp)
-                    A[0, 2] = dt * a
-                    A[1, 0] = dt * (-num / (s0 * s0))
-                    A[1, 1] = 1.0 + dt * ((bb + vl * cp) / s0)
-                    A[1, 2] = dt * (bb / s0)
-                    A[2, 0] = 0.0
-                    A[2, 1] = 0.0
-                    A[2, 2] = 1.0
-                    for r in range(3):
-                        for cc in range(3):
-                            acc = 0.0
-                            for j in range(3):
-                                acc += A[r, j] * Pp[j, cc]
-                            T[r, cc] = acc
-                    for r in range(3):
-                        for cc in range(3):
-                            acc = 0.0
-                            for j in range(3):
-                                acc += T[r, j] * A[cc, j]
-                            IKC[r, cc] = acc + Qd[i, r, cc]
-                    for r in range(3):
-                        for cc in range(3):
-                            P_prior[b, i, r, cc] = 0.5 * (IKC[r, cc] + IKC[cc, r])
-                    s_prior[b, i, 0] = s0 + dt * rho_dot
-                    s_prior[b, i, 1] = _wrap(s1 + dt * psi_dot)
-                    s_prior[b, i, 2] = _wrap(s2 + dt * beta_dot)
+                    predict_block(s0, s1, s2, Pp, vf, wf, vl, wl, di, dt, cg, sg, cp, sp, Qd[i],
+                                  s_prior[b, i], P_prior[b, i], T, A)
             nees_sum[k] += nees_b
             acc_nees[b] += nees_b
             if rec:
@@ -339,7 +220,8 @@ def run_chunk(
             # ---- world step (models.unicycle_step) ----
             if k + 1 < K_total:
                 dth = wl * dt
-                chord = vl * dt * _sinc_half(dth)
+                h = 0.5 * dth
+                chord = vl * dt * (math.sin(h) / h if h != 0.0 else 1.0)
                 mid = lth + 0.5 * dth
                 leader[b, 0] = lx + chord * math.cos(mid)
                 leader[b, 1] = ly + chord * math.sin(mid)
@@ -361,7 +243,7 @@ def run_chunk(
                     _truth_process_noise(b, c, leader, followers, d, proc_chol, proc_noise)
 
 
-@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+@nb.njit(cache=True, error_model="numpy")
 def _truth_process_noise(b, c, leader, followers, d, chol, noise):
     """Perturb the true polar state by ``chol @ w`` and rebuild the follower poses."""
     lx = leader[b, 0]

@@ -1,0 +1,307 @@
+"""Compiled building blocks of the loop (numba), shared by the campaign kernel and the on-robot
+step.
+
+Each block does for one follower what the batched numpy functions do for many:
+
+* :func:`update_block` -- :func:`omniform.estimation.ekf_update` (masked components, wrapped
+  innovations, Joseph form, optional NIS gate);
+* :func:`control_block` -- :func:`omniform.control.formation_control` (eqs. 19-20);
+* :func:`predict_block` -- :func:`omniform.estimation.ekf_predict` (Sec. III-E);
+* :func:`node_step` -- :func:`omniform.simulation.closed_loop_update` followed by
+  :func:`~omniform.simulation.closed_loop_predict` for the ``q`` followers of one leader,
+  with the loop's health logic (range floor, covariance repair, lost-follower timeout,
+  running-NIS alarm).
+
+``tests/test_compiled.py`` and ``tests/test_campaigns.py`` check them against the numpy
+reference.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+__all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step", "KernelParams",
+           "pack_params"]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_JIT = dict(cache=True, error_model="numpy")
+
+
+class KernelParams:
+    """Names of the float parameters packed into the kernels' ``fpar`` vector."""
+
+    DT, RHO_MIN, V_MAX, OMEGA_MAX, SAT_V, SAT_W, SIG_XI, SIG_PSI, SIG_ETA, RHO_FLOOR = range(10)
+    SIZE = 10
+
+
+def pack_params(params, sigma=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """The ``fpar`` vector of a :class:`~omniform.simulation.LoopParams` (and sensor noise)."""
+    g = params.gains
+    fpar = np.zeros(KernelParams.SIZE)
+    fpar[KernelParams.DT] = params.dt
+    fpar[KernelParams.RHO_MIN] = g.rho_min
+    fpar[KernelParams.V_MAX] = g.v_max or 0.0
+    fpar[KernelParams.OMEGA_MAX] = g.omega_max or 0.0
+    fpar[KernelParams.SAT_V] = float(g.v_max is not None)
+    fpar[KernelParams.SAT_W] = float(g.omega_max is not None)
+    fpar[KernelParams.SIG_XI : KernelParams.SIG_ETA + 1] = sigma
+    fpar[KernelParams.RHO_FLOOR] = params.rho_floor
+    return fpar
+
+
+@nb.njit(inline="always", **_JIT)
+def wrap(a):
+    """:func:`omniform.geometry.wrap_angle` for one angle (fast exit when already in range)."""
+    if a > -_PI and a <= _PI:
+        return a
+    w = a - _TWO_PI * np.rint(a / _TWO_PI)
+    if w <= -_PI:
+        w += _TWO_PI
+    return w
+
+
+@nb.njit(inline="always", **_JIT)
+def update_block(s, P, y0, y1, m0, m1, R, gate, force, IKC, T, A, Kg):
+    """EKF update of one follower. ``P`` (3, 3) is overwritten with the posterior.
+
+    Parameters: prior ``s`` (3,), prior ``P`` (3, 3), measurement ``(y0, y1)`` with presence
+    ``(m0, m1)`` in {0, 1}, ``R`` (2, 2), ``gate`` (3,) thresholds by present components (empty:
+    no gate), ``force`` bypasses the gate; ``IKC, T, A`` (3, 3) and ``Kg`` (3, 2) are scratch.
+
+    Returns ``(s0, s1, s2, nis, rejected)``: the posterior state, the NIS and whether the
+    gate refused the measurement (then the posterior is the wrapped prior and ``P`` the prior).
+    """
+    s0 = s[0]
+    s1 = s[1]
+    s2 = s[2]
+    R00 = R[0, 0] * m0 + (1.0 - m0)
+    R01 = R[0, 1] * m0 * m1
+    R10 = R[1, 0] * m0 * m1
+    R11 = R[1, 1] * m1 + (1.0 - m1)
+    S00 = m0 * P[1, 1] * m0 + R00
+    S01 = m0 * P[1, 2] * m1 + R01
+    S10 = m1 * P[2, 1] * m0 + R10
+    S11 = m1 * P[2, 2] * m1 + R11
+    det = S00 * S11 - S01 * S10
+    i00 = S11 / det
+    i01 = -S01 / det
+    i10 = -S10 / det
+    i11 = S00 / det
+    nu0 = wrap((y0 if m0 > 0.0 else 0.0) - s1) * m0
+    nu1 = wrap((y1 if m1 > 0.0 else 0.0) - s2) * m1
+    nis = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i10 * nu0 + i11 * nu1)
+    n_used = int(m0 + m1)
+    if gate.shape[0] > 0 and n_used > 0 and not force and nis > gate[n_used]:
+        return s0, wrap(s1), wrap(s2), nis, True
+    for r in range(3):
+        a0 = P[r, 1] * m0
+        a1 = P[r, 2] * m1
+        Kg[r, 0] = a0 * i00 + a1 * i10
+        Kg[r, 1] = a0 * i01 + a1 * i11
+    s0 = s0 + (Kg[0, 0] * nu0 + Kg[0, 1] * nu1)
+    s1 = wrap(s1 + (Kg[1, 0] * nu0 + Kg[1, 1] * nu1))
+    s2 = wrap(s2 + (Kg[2, 0] * nu0 + Kg[2, 1] * nu1))
+    for r in range(3):
+        for c in range(3):
+            IKC[r, c] = 1.0 if r == c else 0.0
+        IKC[r, 1] -= Kg[r, 0] * m0
+        IKC[r, 2] -= Kg[r, 1] * m1
+    for r in range(3):
+        for c in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += IKC[r, j] * P[j, c]
+            T[r, c] = acc
+    for r in range(3):
+        for c in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += T[r, j] * IKC[c, j]
+            kr0 = Kg[r, 0] * R00 + Kg[r, 1] * R10
+            kr1 = Kg[r, 0] * R01 + Kg[r, 1] * R11
+            acc += kr0 * Kg[c, 0] + kr1 * Kg[c, 1]
+            A[r, c] = acc
+    for r in range(3):
+        for c in range(3):
+            P[r, c] = 0.5 * (A[r, c] + A[c, r])
+    return s0, s1, s2, nis, False
+
+
+@nb.njit(inline="always", **_JIT)
+def control_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w):
+    """Feedback-linearizing control (eqs. 19-20) of one follower on its estimate.
+
+    Returns ``(v_F, omega_F, cos g, sin g, cos psi, sin psi)``; the trigonometric values are
+    reused by the prediction.
+    """
+    rho_c = s0 if s0 > rho_min else rho_min
+    g = s1 + s2
+    cg = math.cos(g)
+    sg = math.sin(g)
+    cp = math.cos(s1)
+    sp = math.sin(s1)
+    e_rho = rho_c - rho_des
+    e_psi = wrap(s1 - psi_des)
+    w_rho = -k1 * e_rho + vl * cp
+    w_psi = -k2 * e_psi - vl * sp / rho_c + wl
+    vf = cg * w_rho - rho_c * sg * w_psi
+    wf = (sg * w_rho + rho_c * cg * w_psi) / d
+    if sat_v:
+        vf = min(max(vf, -v_max), v_max)
+    if sat_w:
+        wf = min(max(wf, -w_max), w_max)
+    return vf, wf, cg, sg, cp, sp
+
+
+@nb.njit(inline="always", **_JIT)
+def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_s, out_P, T, A):
+    """EKF prediction of one follower through the Euler model; writes ``out_s``, ``out_P``."""
+    a = -vf * sg + d * wf * cg
+    bb = -vf * cg - d * wf * sg
+    num = a + vl * sp
+    rho_dot = vf * cg + d * wf * sg - vl * cp
+    psi_dot = num / s0 - wl
+    beta_dot = wl - wf
+    A[0, 0] = 1.0
+    A[0, 1] = dt * (a + vl * sp)
+    A[0, 2] = dt * a
+    A[1, 0] = dt * (-num / (s0 * s0))
+    A[1, 1] = 1.0 + dt * ((bb + vl * cp) / s0)
+    A[1, 2] = dt * (bb / s0)
+    A[2, 0] = 0.0
+    A[2, 1] = 0.0
+    A[2, 2] = 1.0
+    for r in range(3):
+        for c in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += A[r, j] * P[j, c]
+            T[r, c] = acc
+    for r in range(3):
+        for c in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += T[r, j] * A[c, j]
+            out_P[r, c] = acc + Qd[r, c]
+    for r in range(3):
+        for c in range(r + 1, 3):
+            m = 0.5 * (out_P[r, c] + out_P[c, r])
+            out_P[r, c] = m
+            out_P[c, r] = m
+    out_s[0] = s0 + dt * rho_dot
+    out_s[1] = wrap(s1 + dt * psi_dot)
+    out_s[2] = wrap(s2 + dt * beta_dot)
+
+
+@nb.njit(**_JIT)
+def _repair(P, floor):
+    """:func:`omniform.estimation.health.repair_covariance` for one block; returns repaired?"""
+    finite = True
+    for r in range(3):
+        for c in range(3):
+            if not math.isfinite(P[r, c]):
+                finite = False
+    if finite:
+        m1 = P[0, 0]
+        m2 = P[0, 0] * P[1, 1] - P[0, 1] * P[1, 0]
+        m3 = (P[0, 0] * (P[1, 1] * P[2, 2] - P[1, 2] * P[2, 1])
+              - P[0, 1] * (P[1, 0] * P[2, 2] - P[1, 2] * P[2, 0])
+              + P[0, 2] * (P[1, 0] * P[2, 1] - P[1, 1] * P[2, 0]))
+        if m1 > floor and m2 > floor * floor and m3 > floor * floor * floor:
+            return False
+    for r in range(3):
+        for c in range(3):
+            v = P[r, c]
+            if math.isnan(v):
+                P[r, c] = floor
+            elif math.isinf(v):
+                P[r, c] = 1.0 / floor if v > 0 else 0.0
+    w, V = np.linalg.eigh(P)
+    for j in range(3):
+        if w[j] < floor:
+            w[j] = floor
+    for r in range(3):
+        for c in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += V[r, j] * w[j] * V[c, j]
+            P[r, c] = acc
+    return True
+
+
+@nb.njit(**_JIT)
+def node_step(
+    s_prior, P_prior, y, vl, wl, R, Qd, s_des, gains, d, fpar, gate,
+    unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, eig_floor,
+    s_post, P_post, u_f, nis, rejected, lost, diverging, repaired,
+):
+    """One on-robot step for ``q`` followers: update, health, control, prediction.
+
+    ``s_prior`` (q, 3), ``P_prior`` (q, 3, 3), ``unseen`` (q,), ``nis_ring`` and ``dof_ring``
+    (q, W) are updated in place (the prior becomes that of the next step); the posterior, the
+    commands and the flags are written to ``s_post``, ``P_post``, ``u_f``, ``nis``,
+    ``rejected``, ``lost``, ``diverging``, ``repaired``. ``fpar`` is the campaign kernel's
+    parameter vector (:class:`omniform.campaigns.kernel.KernelParams`).
+    """
+    q = s_prior.shape[0]
+    W = nis_ring.shape[1]
+    dt = fpar[0]
+    rho_min = fpar[1]
+    v_max = fpar[2]
+    w_max = fpar[3]
+    sat_v = fpar[4] > 0.5
+    sat_w = fpar[5] > 0.5
+    rho_floor = fpar[9]
+    IKC = np.empty((3, 3))
+    T = np.empty((3, 3))
+    A = np.empty((3, 3))
+    Kg = np.empty((3, 2))
+    slot = step % W
+    for i in range(q):
+        m0 = 0.0 if math.isnan(y[i, 0]) else 1.0
+        m1 = 0.0 if math.isnan(y[i, 1]) else 1.0
+        was_lost = unseen[i] * dt > lost_timeout
+        Pi = P_post[i]
+        for r in range(3):
+            for c in range(3):
+                Pi[r, c] = P_prior[i, r, c]
+        s0, s1, s2, nis_i, rej = update_block(
+            s_prior[i], Pi, y[i, 0], y[i, 1], m0, m1, R[i], gate, was_lost, IKC, T, A, Kg
+        )
+        if s0 < rho_floor:
+            s0 = rho_floor
+        repaired[i] = _repair(Pi, eig_floor)
+        used = 0 if rej else int(m0 + m1)
+        if used > 0:
+            unseen[i] = 0
+        else:
+            unseen[i] += 1
+        lost[i] = unseen[i] * dt > lost_timeout
+        nis_ring[i, slot] = nis_i if used > 0 else 0.0
+        dof_ring[i, slot] = used
+        total = 0.0
+        dof = 0
+        for j in range(W):
+            total += nis_ring[i, j]
+            dof += dof_ring[i, j]
+        diverging[i] = total > alarm[dof]
+        nis[i] = nis_i
+        rejected[i] = rej
+        vf, wf, cg, sg, cp, sp = control_block(
+            s0, s1, s2, s_des[i, 0], s_des[i, 1], gains[i, 0], gains[i, 1], d[i], vl, wl,
+            rho_min, v_max, w_max, sat_v, sat_w,
+        )
+        if stop_lost and lost[i]:
+            vf = 0.0
+            wf = 0.0
+        u_f[i, 0] = vf
+        u_f[i, 1] = wf
+        s_post[i, 0] = s0
+        s_post[i, 1] = s1
+        s_post[i, 2] = s2
+        predict_block(s0, s1, s2, Pi, vf, wf, vl, wl, d[i], dt, cg, sg, cp, sp, Qd[i],
+                      s_prior[i], P_prior[i], T, A)
