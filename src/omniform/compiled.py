@@ -105,29 +105,34 @@ def update_block(s, P, y0, y1, m0, m1, R, gate, force, IKC, T, A, Kg):
     s0 = s0 + (Kg[0, 0] * nu0 + Kg[0, 1] * nu1)
     s1 = wrap(s1 + (Kg[1, 0] * nu0 + Kg[1, 1] * nu1))
     s2 = wrap(s2 + (Kg[2, 0] * nu0 + Kg[2, 1] * nu1))
+    # Joseph form (I - K C) P (I - K C)^T + K R K^T with C selecting (psi, beta): only the
+    # columns 1, 2 of K C are non-zero, which the products below exploit.
+    k00 = Kg[0, 0] * m0
+    k10 = Kg[1, 0] * m0
+    k20 = Kg[2, 0] * m0
+    k01 = Kg[0, 1] * m1
+    k11 = Kg[1, 1] * m1
+    k21 = Kg[2, 1] * m1
+    for c in range(3):  # T = (I - K C) P
+        p1 = P[1, c]
+        p2 = P[2, c]
+        T[0, c] = P[0, c] - k00 * p1 - k01 * p2
+        T[1, c] = P[1, c] - k10 * p1 - k11 * p2
+        T[2, c] = P[2, c] - k20 * p1 - k21 * p2
+    for r in range(3):  # A = T (I - K C)^T + K R K^T, upper triangle
+        t1 = T[r, 1]
+        t2 = T[r, 2]
+        kr0 = Kg[r, 0] * R00 + Kg[r, 1] * R10
+        kr1 = Kg[r, 0] * R01 + Kg[r, 1] * R11
+        for c in range(r, 3):
+            kc0 = Kg[c, 0] * m0
+            kc1 = Kg[c, 1] * m1
+            A[r, c] = T[r, c] - t1 * kc0 - t2 * kc1 + kr0 * Kg[c, 0] + kr1 * Kg[c, 1]
     for r in range(3):
-        for c in range(3):
-            IKC[r, c] = 1.0 if r == c else 0.0
-        IKC[r, 1] -= Kg[r, 0] * m0
-        IKC[r, 2] -= Kg[r, 1] * m1
-    for r in range(3):
-        for c in range(3):
-            acc = 0.0
-            for j in range(3):
-                acc += IKC[r, j] * P[j, c]
-            T[r, c] = acc
-    for r in range(3):
-        for c in range(3):
-            acc = 0.0
-            for j in range(3):
-                acc += T[r, j] * IKC[c, j]
-            kr0 = Kg[r, 0] * R00 + Kg[r, 1] * R10
-            kr1 = Kg[r, 0] * R01 + Kg[r, 1] * R11
-            acc += kr0 * Kg[c, 0] + kr1 * Kg[c, 1]
-            A[r, c] = acc
-    for r in range(3):
-        for c in range(3):
-            P[r, c] = 0.5 * (A[r, c] + A[c, r])
+        P[r, r] = A[r, r]
+        for c in range(r + 1, 3):
+            P[r, c] = A[r, c]
+            P[c, r] = A[r, c]
     return s0, s1, s2, nis, False
 
 
@@ -166,32 +171,35 @@ def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_
     rho_dot = vf * cg + d * wf * sg - vl * cp
     psi_dot = num / s0 - wl
     beta_dot = wl - wf
-    A[0, 0] = 1.0
-    A[0, 1] = dt * (a + vl * sp)
-    A[0, 2] = dt * a
-    A[1, 0] = dt * (-num / (s0 * s0))
-    A[1, 1] = 1.0 + dt * ((bb + vl * cp) / s0)
-    A[1, 2] = dt * (bb / s0)
-    A[2, 0] = 0.0
-    A[2, 1] = 0.0
-    A[2, 2] = 1.0
-    for r in range(3):
-        for c in range(3):
-            acc = 0.0
-            for j in range(3):
-                acc += A[r, j] * P[j, c]
-            T[r, c] = acc
-    for r in range(3):
-        for c in range(3):
-            acc = 0.0
-            for j in range(3):
-                acc += T[r, j] * A[c, j]
-            out_P[r, c] = acc + Qd[r, c]
-    for r in range(3):
-        for c in range(r + 1, 3):
-            m = 0.5 * (out_P[r, c] + out_P[c, r])
-            out_P[r, c] = m
-            out_P[c, r] = m
+    # A = I + dt ds'/ds has rows (1, a01, a02), (a10, a11, a12), (0, 0, 1)
+    a01 = dt * (a + vl * sp)
+    a02 = dt * a
+    a10 = dt * (-num / (s0 * s0))
+    a11 = 1.0 + dt * ((bb + vl * cp) / s0)
+    a12 = dt * (bb / s0)
+    for c in range(3):  # T = A P
+        p0 = P[0, c]
+        p1 = P[1, c]
+        p2 = P[2, c]
+        T[0, c] = p0 + a01 * p1 + a02 * p2
+        T[1, c] = a10 * p0 + a11 * p1 + a12 * p2
+        T[2, c] = p2
+    for r in range(3):  # out_P = T A^T + Qd, upper triangle mirrored
+        n0 = T[r, 0] + a01 * T[r, 1] + a02 * T[r, 2]
+        n1 = a10 * T[r, 0] + a11 * T[r, 1] + a12 * T[r, 2]
+        n2 = T[r, 2]
+        if r == 0:
+            out_P[0, 0] = n0 + Qd[0, 0]
+            out_P[0, 1] = n1 + 0.5 * (Qd[0, 1] + Qd[1, 0])
+            out_P[0, 2] = n2 + 0.5 * (Qd[0, 2] + Qd[2, 0])
+        elif r == 1:
+            out_P[1, 1] = n1 + Qd[1, 1]
+            out_P[1, 2] = n2 + 0.5 * (Qd[1, 2] + Qd[2, 1])
+        else:
+            out_P[2, 2] = n2 + Qd[2, 2]
+    out_P[1, 0] = out_P[0, 1]
+    out_P[2, 0] = out_P[0, 2]
+    out_P[2, 1] = out_P[1, 2]
     out_s[0] = s0 + dt * rho_dot
     out_s[1] = wrap(s1 + dt * psi_dot)
     out_s[2] = wrap(s2 + dt * beta_dot)

@@ -24,6 +24,19 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
 
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _cos_sin_sinc(h):
+    """``cos h, sin h, sin(h)/h``; Taylor series for the small half-turns of one step (the
+    truncation error is below 1e-17 for ``|h| < 0.05``), the library otherwise."""
+    if abs(h) < 0.05:
+        h2 = h * h
+        sinc = 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0 * (1.0 - h2 / 42.0 * (1.0 - h2 / 72.0)))
+        c = 1.0 - h2 / 2.0 * (1.0 - h2 / 12.0 * (1.0 - h2 / 30.0 * (1.0 - h2 / 56.0 * (1.0 - h2 / 90.0))))
+        return c, h * sinc, sinc
+    s = math.sin(h)
+    return math.cos(h), s, s / h
+
+
 @nb.njit(cache=True, error_model="numpy")
 def run_chunk(
     k0,
@@ -93,6 +106,7 @@ def run_chunk(
     A = np.empty((3, 3))
     Kg = np.empty((3, 2))
     uf = np.empty((q, 2))
+    csf = np.empty((q, 2))
     no_gate = np.empty(0)
     for b in range(B):
         for c in range(C):
@@ -116,6 +130,8 @@ def run_chunk(
                 fth = followers[b, i, 2]
                 cf = math.cos(fth)
                 sf = math.sin(fth)
+                csf[i, 0] = cf
+                csf[i, 1] = sf
                 di = d[i]
                 px = fx + di * cf
                 py = fy + di * sf
@@ -230,12 +246,12 @@ def run_chunk(
                     fth = followers[b, i, 2]
                     dth = uf[i, 1] * dt
                     h = 0.5 * dth
-                    ch = math.cos(h)
-                    sh = math.sin(h)
-                    chord = uf[i, 0] * dt * (sh / h if h != 0.0 else 1.0)
-                    # cos/sin of the mid heading fth + h by the addition formulas
-                    cf = math.cos(fth)
-                    sf = math.sin(fth)
+                    ch, sh, sinc = _cos_sin_sinc(h)
+                    chord = uf[i, 0] * dt * sinc
+                    # cos/sin of the mid heading fth + h by the addition formulas, with the
+                    # cos/sin of fth computed for the marker at the start of the step
+                    cf = csf[i, 0]
+                    sf = csf[i, 1]
                     followers[b, i, 0] = followers[b, i, 0] + chord * (cf * ch - sf * sh)
                     followers[b, i, 1] = followers[b, i, 1] + chord * (sf * ch + cf * sh)
                     followers[b, i, 2] = _wrap(fth + dth)
