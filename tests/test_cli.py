@@ -62,3 +62,13 @@ def test_json_output(tmp_path):
 def test_plot_of_missing_run(tmp_path):
     r = runner.invoke(app, ["plot", str(tmp_path)])
     assert r.exit_code == EXIT_BAD_INPUT and "not a saved run" in r.output
+
+
+def test_trial_replays_alone(tmp_path):
+    a, b = tmp_path / "all", tmp_path / "one"
+    common = ["--seed", "3", "--set", "duration=1", "--no-figures", "--no-log", "-q"]
+    assert runner.invoke(app, ["simulate", "-n", "4", "-o", str(a), *common]).exit_code == 0
+    assert runner.invoke(app, ["simulate", "--trial", "2", "-o", str(b), *common]).exit_code == 0
+    with np.load(a / "timeseries.npz") as za, np.load(b / "timeseries.npz") as zb:
+        np.testing.assert_array_equal(zb["s_est"][0], za["s_est"][2])
+        assert zb["trial_indices"].tolist() == [2]

@@ -91,6 +91,7 @@ def simulate(
     scenario: str = typer.Option("paper-sim", "--scenario", "-s", help="built-in scenario name or path to a YAML file"),
     trials: Optional[int] = typer.Option(None, "--trials", "-n", min=1, help="Monte Carlo trials (default: the scenario's)"),
     seed: Optional[int] = typer.Option(None, "--seed", min=0, help="root seed (default: the scenario's)"),
+    trial: list[int] = typer.Option([], "--trial", min=0, help="run only this trial of the seed, e.g. to replay it alone (repeatable)"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="output directory (default runs/<scenario>-<timestamp>)"),
     set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
     overwrite: bool = typer.Option(False, "--overwrite", help="allow writing into a non-empty --out"),
@@ -114,7 +115,8 @@ def simulate(
         task = prog.add_task(f"simulating {sc.name}", total=sc.steps)
         try:
             result = run_simulation(
-                sc, trials=trials, seed=seed, progress=lambda k, K: prog.update(task, completed=k)
+                sc, trials=trials, seed=seed, trial_indices=trial or None,
+                progress=lambda k, K: prog.update(task, completed=k),
             )
         except ValueError as exc:
             _fail(str(exc))
