@@ -124,6 +124,10 @@ def simulate(
     result.save(out)
     if not no_figures:
         draw_run_figures(result, out)
+    # the observability monitor along the run: observability.{npz,json}, fig_observability.png
+    from .observability.monitor import monitor_run_dir
+
+    monitor_run_dir(out, figure=not no_figures)
     if log:
         from .io.cli import write_logs_for_run
 
@@ -157,16 +161,12 @@ def plot(
 
 def _register_extensions() -> None:
     """Add the commands that live beside their subsystems."""
-    import importlib
+    from .campaigns.cli import register as register_campaign
+    from .io.cli import register as register_io
+    from .observability.cli import register as register_observability
 
-    for module in ("omniform.observability.cli", "omniform.io.cli", "omniform.campaigns.cli"):
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if not module.startswith(str(exc.name)):
-                raise
-            continue
-        mod.register(app)
+    for register in (register_observability, register_io, register_campaign):
+        register(app)
 
 
 _register_extensions()

@@ -85,7 +85,7 @@ def register(app: typer.Typer) -> None:
                 cases = leader_follower_operating_points(followers)
         except (FileNotFoundError, ValueError, TypeError, SyntaxError) as exc:
             typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(2)
+            raise typer.Exit(3)
         analysis = analyse(model, input_derivatives=input_derivatives,
                            use_blocks=not no_blocks, seed=seed)
         render = to_json if as_json else to_latex if latex else to_text
@@ -102,7 +102,7 @@ def register(app: typer.Typer) -> None:
                                       weak_fraction=weak_fraction)
         except (FileNotFoundError, KeyError, ValueError) as exc:
             typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(2)
+            raise typer.Exit(3)
         summary.pop("results")
         if as_json:
             from .report import to_dict

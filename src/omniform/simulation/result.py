@@ -174,7 +174,7 @@ class SimulationResult:
         arrays["dt"] = np.asarray(self.dt)
         arrays["seed"] = np.asarray(self.seed)
         tmp = out / "timeseries.tmp.npz"
-        np.savez_compressed(tmp, **arrays)
+        np.savez(tmp, **arrays)  # float data barely compresses; writing it plain is 10x faster
         tmp.replace(out / "timeseries.npz")
         _atomic_write(out / "scenario.yaml", yaml.safe_dump(self.scenario, sort_keys=False))
         _atomic_write(out / "extra.json", json.dumps(self.extra, indent=2))
