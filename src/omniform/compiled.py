@@ -54,6 +54,14 @@ def pack_params(params, sigma=(0.0, 0.0, 0.0)) -> np.ndarray:
 
 
 @nb.njit(inline="always", **_JIT)
+def unpack_params(fpar):
+    """``(dt, rho_min, v_max, omega_max, saturate_v, saturate_omega, sigma_xi, sigma_psi,
+    sigma_eta, rho_floor)`` from a :func:`pack_params` vector."""
+    return (fpar[0], fpar[1], fpar[2], fpar[3], fpar[4] > 0.5, fpar[5] > 0.5,
+            fpar[6], fpar[7], fpar[8], fpar[9])
+
+
+@nb.njit(inline="always", **_JIT)
 def wrap(a):
     """:func:`omniform.geometry.wrap_angle` for one angle (fast exit when already in range)."""
     if a > -_PI and a <= _PI:
@@ -253,17 +261,11 @@ def node_step(
     (q, W) are updated in place (the prior becomes that of the next step); the posterior, the
     commands and the flags are written to ``s_post``, ``P_post``, ``u_f``, ``nis``,
     ``rejected``, ``lost``, ``diverging``, ``repaired``. ``fpar`` is the campaign kernel's
-    parameter vector (:class:`omniform.campaigns.kernel.KernelParams`).
+    parameter vector (:class:`KernelParams`).
     """
     q = s_prior.shape[0]
     W = nis_ring.shape[1]
-    dt = fpar[0]
-    rho_min = fpar[1]
-    v_max = fpar[2]
-    w_max = fpar[3]
-    sat_v = fpar[4] > 0.5
-    sat_w = fpar[5] > 0.5
-    rho_floor = fpar[9]
+    dt, rho_min, v_max, w_max, sat_v, sat_w, _, _, _, rho_floor = unpack_params(fpar)
     IKC = np.empty((3, 3))
     T = np.empty((3, 3))
     A = np.empty((3, 3))

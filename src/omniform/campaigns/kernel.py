@@ -15,10 +15,10 @@ import math
 import numba as nb
 import numpy as np
 
-from ..compiled import KernelParams, control_block, predict_block, update_block
+from ..compiled import control_block, predict_block, unpack_params, update_block
 from ..compiled import wrap as _wrap
 
-__all__ = ["run_chunk", "KernelParams"]
+__all__ = ["run_chunk"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -87,16 +87,7 @@ def run_chunk(
     B = leader.shape[0]
     C = meas_noise.shape[1]
     q = followers.shape[1]
-    dt = fpar[0]
-    rho_min = fpar[1]
-    v_max = fpar[2]
-    w_max = fpar[3]
-    sat_v = fpar[4] > 0.5
-    sat_w = fpar[5] > 0.5
-    sig_xi = fpar[6]
-    sig_psi = fpar[7]
-    sig_eta = fpar[8]
-    rho_floor = fpar[9]
+    dt, rho_min, v_max, w_max, sat_v, sat_w, sig_xi, sig_psi, sig_eta, rho_floor = unpack_params(fpar)
     K_total = u_leader.shape[0]
     has_proc = proc_chol.shape[0] > 0
     has_mask = y_mask.shape[0] > 0
