@@ -7,7 +7,7 @@ import pytest
 import omniform.simulation.closed_loop as closed_loop
 from omniform.estimation import nees_band
 from omniform.scenarios import load_scenario
-from omniform.simulation import SimulationResult, leader_inputs, simulate
+from omniform.simulation import SimulationResult, leader_inputs, simulate, trial_seed_sequence
 
 GOLDEN = Path(__file__).parent / "golden" / "paper_sim_short.json"
 
@@ -151,3 +151,15 @@ def test_ekf_consistent_when_truth_matches_model(paper):
     # without process noise in the truth the same filter is conservative: NEES below the band
     sc2 = sc.model_copy(update={"truth": sc.truth.model_copy(update={"process_noise": False})})
     assert simulate(sc2, trials=30, seed=123).nees[res.t > 10.0].mean() < lo
+
+
+def test_trial_streams_are_the_children_of_the_trial_seed():
+    from omniform.simulation.closed_loop import STREAM_FAULTS, stream_generators
+
+    children = trial_seed_sequence(11, 5).spawn(4)
+    for stream in range(4):
+        a = stream_generators(11, [5], stream)[0].standard_normal(8)
+        b = np.random.Generator(np.random.PCG64(children[stream])).standard_normal(8)
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(stream_generators(11, [5], STREAM_FAULTS)[0].random(4),
+                              stream_generators(11, [6], STREAM_FAULTS)[0].random(4))

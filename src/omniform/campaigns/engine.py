@@ -23,7 +23,8 @@ import numpy as np
 from ..estimation import nees_band
 from ..scenarios import Scenario
 from ..simulation.closed_loop import NOISE_CHUNK, NoiseStreams, initial_state, trial_seed_sequence
-from ..simulation.params import LoopParams, leader_inputs, leader_segments
+from ..simulation.params import LoopParams, leader_inputs, leader_segments, tract_index
+from ..simulation.result import tract_row
 from ..compiled import pack_params
 from .kernel import run_chunk
 
@@ -91,12 +92,7 @@ def kernel_inputs(sc: Scenario, params: LoopParams):
     t = np.arange(K) * sc.dt
     u_leader = np.ascontiguousarray(leader_inputs(sc, t))
     segs = leader_segments(sc)
-    seg_of_step = np.zeros(K, dtype=np.int64)
-    for j, seg in enumerate(segs):
-        sel = (t > seg["t0"] + 1e-9) & (t <= seg["t1"] + 1e-9)
-        if j == 0:
-            sel |= t <= seg["t0"] + 1e-9
-        seg_of_step[sel] = j
+    seg_of_step = tract_index(t, [seg["t1"] for seg in segs], sc.dt).astype(np.int64)
     fpar = pack_params(params, sc.sensor.sigma)
     return t, u_leader, segs, seg_of_step, fpar
 
@@ -261,18 +257,14 @@ def run_campaign(
     seg_rows = []
     for j, seg in enumerate(segs):
         count = seg_steps[j] * q
-        nk = nees_mean_k[seg_of_step == j]
+        if count == 0:
+            continue
         seg_rows.append(
-            {
-                "t0": seg["t0"], "t1": seg["t1"], "kind": seg["kind"],
-                "rho_error_rms": float(np.sqrt(cat["acc_rho"][:, j].sum() / (N * count))),
-                "formation_error_rms": float(np.sqrt(cat["acc_form"][:, j].sum() / (N * count))),
-                "nees_in_band": float(np.mean((nk >= lo) & (nk <= hi))),
-                "nees_above_band": float(np.mean(nk > hi)),
-                "nees_below_band": float(np.mean(nk < lo)),
-                "nees_median": float(np.median(nk)),
-                "det_j_median_abs": float(np.median(cat["det_med"][:, j])),
-            }
+            tract_row(
+                seg, nees_mean_k[seg_of_step == j], (lo, hi),
+                cat["acc_rho"][:, j].sum() / (N * count), cat["acc_form"][:, j].sum() / (N * count),
+                cat["det_med"][:, j],
+            )
         )
     trials_tab = {
         "trial": cat["trial"],

@@ -8,7 +8,7 @@ from .ekf import (
     UpdateResult,
     process_noise_per_step,
 )
-from .consistency import nees, nees_band, chi2_band, nis
+from .consistency import nees, nees_band, chi2_band
 
 __all__ = [
     "MEASUREMENT_MATRIX",
@@ -20,5 +20,4 @@ __all__ = [
     "nees",
     "nees_band",
     "chi2_band",
-    "nis",
 ]

@@ -1,4 +1,5 @@
-"""Consistency of an estimator (paper Appendix): NEES, NIS and chi-square bands."""
+"""Consistency of an estimator (paper Appendix): NEES and chi-square bands (the NIS is computed
+by :func:`omniform.estimation.ekf_update`)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from scipy.special import chdtri
 
 from ..geometry import wrap_angle
 
-__all__ = ["estimation_error", "nees", "nis", "chi2_ppf", "chi2_band", "nees_band"]
+__all__ = ["estimation_error", "nees", "chi2_ppf", "chi2_band", "nees_band"]
 
 
 def estimation_error(s_true, s_est):
@@ -34,13 +35,6 @@ def nees(s_true, s_est, P):
     e = estimation_error(s_true, s_est)
     x = np.linalg.solve(P, e[..., None])[..., 0]
     return np.einsum("...i,...i->...", e, x)
-
-
-def nis(innovation, S):
-    """Normalised innovation squared ``nu^T S^-1 nu``, shape (...)."""
-    nu = np.asarray(innovation, dtype=float)
-    x = np.linalg.solve(S, nu[..., None])[..., 0]
-    return np.einsum("...i,...i->...", nu, x)
 
 
 def chi2_ppf(probability, dof):

@@ -22,7 +22,6 @@ __all__ = [
     "G_matrix",
     "polar_rates",
     "polar_rates_jacobian_state",
-    "polar_rates_jacobian_input",
     "discrete_transition",
     "discrete_transition_jacobian",
     "det_jbar",
@@ -37,7 +36,8 @@ def _split(s, u_f, u_l):
 
 
 def G_matrix(s, d):
-    """Input matrix ``G(s)`` of eq. (2) for each follower.
+    """Input matrix ``G(s)`` of eq. (2) for each follower; the model is affine in the input, so
+    this is also the Jacobian ``d(s')/du``.
 
     Parameters
     ----------
@@ -113,11 +113,6 @@ def polar_rates_jacobian_state(s, u_f, u_l, d):
         [zero, zero, zero],
     ]
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
-
-
-def polar_rates_jacobian_input(s, d):
-    """Jacobian ``d(s')/du = G(s)`` (the model is affine in the input)."""
-    return G_matrix(s, d)
 
 
 def discrete_transition(s, u_f, u_l, d, dt):

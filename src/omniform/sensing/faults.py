@@ -8,21 +8,14 @@ import numpy as np
 from ..geometry import wrap_angle
 from .angles import Measurement, beta_from_view_angles
 
-__all__ = ["FaultInjector", "fault_generators"]
+__all__ = ["FaultInjector"]
 
 FAULT_KINDS = ("dropped", "lost", "spurious", "outlier")
 
 
-def fault_generators(seed: int, indices) -> list[np.random.Generator]:
-    """Per-trial generators of the fault stream (fourth stream of each trial)."""
-    return [
-        np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy=seed, spawn_key=(int(i), 3))))
-        for i in indices
-    ]
-
-
 class FaultInjector:
-    """Apply a scenario's :class:`~omniform.scenarios.config.Faults` to measurements.
+    """Apply a scenario's :class:`~omniform.scenarios.config.Faults` to measurements, with one
+    generator per trial (the simulation gives each trial's fault stream).
 
     * dropped frame: the leader's frame (all ``xi, psi``) or a follower's frame (its ``eta``)
       is missing with probability ``drop_probability`` each step;

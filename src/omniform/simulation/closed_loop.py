@@ -34,6 +34,22 @@ def trial_seed_sequence(seed: int, trial: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(entropy=seed, spawn_key=(trial,))
 
 
+#: The random streams of a trial, by their index among the trial's children: measurement
+#: noise and the truth's process noise (drawn by :class:`NoiseStreams`), image noise of the
+#: vision sensor, injected sensor faults.
+STREAM_MEASUREMENT, STREAM_PROCESS, STREAM_RENDER, STREAM_FAULTS = 0, 1, 2, 3
+
+
+def stream_generators(seed: int, indices, stream: int) -> list[np.random.Generator]:
+    """One generator per trial of ``indices`` for the trial's child stream ``stream``
+    (``SeedSequence(seed, spawn_key=(trial, stream))``, the ``stream``-th child of
+    :func:`trial_seed_sequence`)."""
+    return [
+        np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy=seed, spawn_key=(int(i), stream))))
+        for i in indices
+    ]
+
+
 def make_sensor(sc: Scenario, params: LoopParams):
     """The sensor named by the scenario: noisy angles, or render -> detect."""
     if sc.sensor.kind == "angles":
@@ -64,14 +80,6 @@ def make_sensor(sc: Scenario, params: LoopParams):
             angle_sigma=tuple(sc.sensor.sigma),
         )
     raise ValueError(f"unknown sensor kind {sc.sensor.kind!r}")
-
-
-def render_generators(seed: int, indices) -> list[np.random.Generator]:
-    """Per-trial generators of the image noise (third stream of each trial)."""
-    return [
-        np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy=seed, spawn_key=(int(i), 2))))
-        for i in indices
-    ]
 
 
 class VisionStats:
@@ -188,7 +196,7 @@ def simulate(
     leader, followers, prior = initial_state(sc, params, N)
     seqs = [trial_seed_sequence(seed, int(i)) for i in indices]
     is_vision = sc.sensor.kind == "vision"
-    rngs = render_generators(seed, indices) if is_vision else None
+    rngs = stream_generators(seed, indices, STREAM_RENDER) if is_vision else None
     stats = VisionStats() if is_vision else None
     snap_steps = (
         {int(round(ts / dt)): ts for ts in sc.sensor.vision.snapshot_times if ts <= sc.duration + 1e-9}
@@ -203,9 +211,9 @@ def simulate(
     frames = {}
     injector = None
     if sc.faults.active:
-        from ..sensing.faults import FaultInjector, fault_generators
+        from ..sensing.faults import FaultInjector
 
-        injector = FaultInjector(sc.faults, q, fault_generators(seed, indices))
+        injector = FaultInjector(sc.faults, q, stream_generators(seed, indices, STREAM_FAULTS))
     streams = NoiseStreams(seqs, q, [sensor.noise_dim, 3 if sc.truth.process_noise else 0])
     chol_Qd = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else None
 

@@ -11,7 +11,7 @@ from ..estimation import process_noise_per_step
 from ..estimation.health import nis_alarm_table, nis_gate_thresholds
 from ..scenarios import Scenario
 
-__all__ = ["LoopParams", "leader_inputs", "leader_segments"]
+__all__ = ["LoopParams", "leader_inputs", "leader_segments", "tracts", "tract_index"]
 
 
 @dataclass(frozen=True)
@@ -98,33 +98,46 @@ class LoopParams:
         )
 
 
-def leader_segments(sc: Scenario) -> list[dict]:
-    """The leader's tracts as ``{t0, t1, kind, v, omega}``; ``kind`` is ``"straight"`` when
-    ``omega == 0`` and ``"arc"`` otherwise. The last tract is cut at the scenario's duration."""
+def tracts(segments, duration: float) -> list[dict]:
+    """The leader's tracts ``{t0, t1, kind, v, omega}`` from its segments (each a mapping with
+    ``until``, ``v``, ``omega``); ``kind`` is ``"straight"`` when ``omega == 0`` and ``"arc"``
+    otherwise. The last tract is cut at ``duration``."""
     out, t0 = [], 0.0
-    for seg in sc.leader.segments:
-        if t0 >= sc.duration:
+    for seg in segments:
+        if t0 >= duration:
             break
-        t1 = min(seg.until, sc.duration)
-        out.append(
-            dict(t0=t0, t1=t1, kind="straight" if seg.omega == 0 else "arc", v=seg.v, omega=seg.omega)
-        )
+        t1 = min(float(seg["until"]), duration)
+        kind = "straight" if seg["omega"] == 0 else "arc"
+        out.append(dict(t0=t0, t1=t1, kind=kind, v=float(seg["v"]), omega=float(seg["omega"])))
         t0 = t1
     return out
 
 
-def leader_inputs(sc: Scenario, t: np.ndarray) -> np.ndarray:
-    """Leader input ``(v_L, omega_L)`` at times ``t``.
+def tract_index(t, ends, dt: float) -> np.ndarray:
+    """Index of the tract holding each time of ``t``.
 
-    Tract ``i`` holds on ``(until_{i-1}, until_i]`` (the first also at ``t = 0``); after the last
-    tract the last input is held.
+    Tract ``i`` holds on ``(ends[i-1], ends[i]]``, the first also at ``t = 0``; times past the
+    last end belong to the last tract. A tolerance of a millionth of a step makes a sample
+    ``k dt`` that lands on a boundary count as inside the earlier tract, whatever its rounding.
+    """
+    ends = np.asarray(ends, dtype=float)
+    idx = np.searchsorted(ends, np.asarray(t, dtype=float) - 1e-6 * dt, side="left")
+    return np.minimum(idx, len(ends) - 1)
+
+
+def leader_segments(sc: Scenario) -> list[dict]:
+    """The scenario's tracts, see :func:`tracts`."""
+    return tracts([seg.model_dump() for seg in sc.leader.segments], sc.duration)
+
+
+def leader_inputs(sc: Scenario, t: np.ndarray) -> np.ndarray:
+    """Leader input ``(v_L, omega_L)`` at times ``t``, tract by tract (:func:`tract_index`);
+    after the last tract the last input is held.
 
     Returns
     -------
     ndarray, shape (K, 2)
     """
-    ends = np.array([seg.until for seg in sc.leader.segments])
+    ends = [seg.until for seg in sc.leader.segments]
     table = np.array([[seg.v, seg.omega] for seg in sc.leader.segments])
-    # Tolerance of a millionth of a step so that k * dt landing on a boundary counts as inside.
-    idx = np.searchsorted(ends, np.asarray(t) - 1e-6 * sc.dt, side="left")
-    return table[np.minimum(idx, len(ends) - 1)]
+    return table[tract_index(t, ends, sc.dt)]

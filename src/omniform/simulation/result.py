@@ -11,6 +11,7 @@ import yaml
 
 from ..estimation import nees_band
 from ..estimation.consistency import estimation_error
+from .params import tract_index, tracts
 
 __all__ = ["SimulationResult", "segment_summary", "SUMMARY_VERSION"]
 
@@ -122,16 +123,12 @@ class SimulationResult:
         return np.broadcast_to(des, (self.q, 2))
 
     def segments(self) -> list[dict]:
-        """The leader's tracts ``{t0, t1, kind}`` from the scenario."""
-        out, t0 = [], 0.0
-        duration = float(self.t[-1])
-        for seg in self.scenario["leader"]["segments"]:
-            if t0 >= duration - 1e-9:
-                break
-            t1 = min(float(seg["until"]), duration)
-            out.append(dict(t0=t0, t1=t1, kind="straight" if seg["omega"] == 0 else "arc"))
-            t0 = t1
-        return out
+        """The leader's tracts ``{t0, t1, kind, v, omega}`` from the scenario."""
+        return tracts(self.scenario["leader"]["segments"], float(self.scenario["duration"]))
+
+    def tract_of_sample(self) -> np.ndarray:
+        """Index into :meth:`segments` of every sample, shape (K,)."""
+        return tract_index(self.t, [seg["t1"] for seg in self.segments()], self.dt)
 
     def summary(self) -> dict:
         """The ``summary.json`` content: run identity, NEES band and per-tract metrics."""
@@ -227,6 +224,37 @@ def _atomic_write(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
+def tract_row(seg, nees_seg, band, rho_ms, form_ms, det_j_medians) -> dict:
+    """The summary of one tract, shared by :func:`segment_summary` and the campaign engine.
+
+    Parameters
+    ----------
+    seg : dict
+        The tract ``{t0, t1, kind, ...}``.
+    nees_seg : ndarray
+        Average NEES at the tract's samples.
+    band : tuple of float
+        NEES band.
+    rho_ms, form_ms : float
+        Mean squares of ``rho - rho_hat`` and ``rho - rho_des`` over trials, followers, samples.
+    det_j_medians : ndarray
+        Each trial's median ``|det J_bar|`` of follower 1 over the tract.
+    """
+    lo, hi = band
+    return {
+        "t0": seg["t0"],
+        "t1": seg["t1"],
+        "kind": seg["kind"],
+        "rho_error_rms": float(np.sqrt(rho_ms)),
+        "formation_error_rms": float(np.sqrt(form_ms)),
+        "nees_in_band": float(np.mean((nees_seg >= lo) & (nees_seg <= hi))),
+        "nees_above_band": float(np.mean(nees_seg > hi)),
+        "nees_below_band": float(np.mean(nees_seg < lo)),
+        "nees_median": float(np.median(nees_seg)),
+        "det_j_median_abs": float(np.median(det_j_medians)),
+    }
+
+
 def segment_summary(res: SimulationResult) -> list[dict]:
     """Per-tract metrics of a run.
 
@@ -239,32 +267,20 @@ def segment_summary(res: SimulationResult) -> list[dict]:
     * ``det_j_median_abs``: median over trials of each trial's median ``|det J_bar|`` of
       follower 1 on the true state, 1/(m s) (a statistic a streaming campaign can compute too).
     """
-    lo, hi = res.nees_band
     err = estimation_error(res.s_true, res.s_est)
     rho_err = err[..., 0]
     form_err = res.s_true[..., 0] - res.s_r_des[:, 0]
+    idx = res.tract_of_sample()
     rows = []
-    for i, seg in enumerate(res.segments()):
-        sel = (res.t > seg["t0"] + 1e-9) & (res.t <= seg["t1"] + 1e-9)
-        if i == 0:
-            sel |= res.t <= seg["t0"] + 1e-9
+    for j, seg in enumerate(res.segments()):
+        sel = idx == j
         if not sel.any():
             continue
-        nees_seg = res.nees[sel]
         rows.append(
-            {
-                "t0": seg["t0"],
-                "t1": seg["t1"],
-                "kind": seg["kind"],
-                "rho_error_rms": float(np.sqrt(np.mean(rho_err[:, sel] ** 2))),
-                "formation_error_rms": float(np.sqrt(np.mean(form_err[:, sel] ** 2))),
-                "nees_in_band": float(np.mean((nees_seg >= lo) & (nees_seg <= hi))),
-                "nees_above_band": float(np.mean(nees_seg > hi)),
-                "nees_below_band": float(np.mean(nees_seg < lo)),
-                "nees_median": float(np.median(nees_seg)),
-                "det_j_median_abs": float(np.median(np.median(np.abs(res.det_j[:, sel, 0]), axis=1))),
-            }
+            tract_row(
+                seg, res.nees[sel], res.nees_band,
+                np.mean(rho_err[:, sel] ** 2), np.mean(form_err[:, sel] ** 2),
+                np.median(np.abs(res.det_j[:, sel, 0]), axis=1),
+            )
         )
     return rows
-
-
