@@ -27,6 +27,7 @@ from ..simulation.params import LoopParams, leader_inputs, leader_segments, trac
 from ..simulation.result import tract_row
 from ..compiled import pack_params
 from .kernel import run_chunk
+from .soa import HEALTH_COUNTS, RNG_MODES, default_threads, run_soa_batch, soa_refusal, soa_static
 
 __all__ = ["CampaignResult", "run_campaign", "TRIAL_COLUMNS", "kernel_inputs"]
 
@@ -71,12 +72,15 @@ class CampaignResult:
 
 
 def check_campaign_scenario(sc: Scenario) -> str | None:
-    """Why the compiled loop cannot run ``sc`` (``None`` if it can).
+    """Why no compiled loop can run ``sc`` (``None`` if one can): see :func:`select_kernel`."""
+    if soa_refusal(sc) is None:
+        return None
+    return _scalar_refusal(sc)
 
-    The kernel implements the paper's loop with the noisy-angle sensor, the range floor and
-    saturation; sensor faults, the NIS gate and the vision sensor run in the reference loop
-    (``omniform simulate``).
-    """
+
+def _scalar_refusal(sc: Scenario) -> str | None:
+    """Why the scalar kernel cannot run ``sc``: it implements the paper's loop with the
+    noisy-angle sensor, the range floor and saturation, without faults or the NIS gate."""
     if sc.sensor.kind != "angles":
         return "campaigns run the noisy-angle sensor; use `omniform simulate` for the vision sensor"
     if sc.faults.active:
@@ -84,6 +88,39 @@ def check_campaign_scenario(sc: Scenario) -> str | None:
     if sc.estimator.nis_gate is not None:
         return "campaigns do not gate measurements (estimator.nis_gate); use `omniform simulate`"
     return None
+
+
+#: Campaign kernels: the vectorised structure-of-arrays kernel and the scalar one.
+KERNELS = ("auto", "soa", "scalar")
+
+
+def select_kernel(sc: Scenario, kernel: str = "auto", rng: str = "exact") -> tuple[str, str, list]:
+    """The kernel and noise mode that run ``sc``, and notes on any substitution.
+
+    ``auto`` takes the structure-of-arrays kernel when it has a block for every component the
+    scenario names (:data:`omniform.campaigns.soa.BLOCKS`), the scalar kernel otherwise. The
+    scalar kernel draws only the exact streams: asked for counter-based noise it says so in
+    the notes rather than change the numbers silently. Raises ``ValueError`` naming what no
+    kernel can run.
+    """
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
+    if rng not in RNG_MODES:
+        raise ValueError(f"rng must be one of {', '.join(RNG_MODES)}, got {rng!r}")
+    why_soa = soa_refusal(sc)
+    notes = []
+    if kernel in ("auto", "soa") and why_soa is None:
+        return "soa", rng, notes
+    if kernel == "soa":
+        raise ValueError(why_soa)
+    why = _scalar_refusal(sc)
+    if why:
+        raise ValueError(why_soa if kernel == "auto" and why_soa else why)
+    if kernel == "auto":
+        notes.append(f"scalar kernel: {why_soa}")
+    if rng != "exact":
+        notes.append("the scalar kernel draws the exact streams (rng = exact)")
+    return "scalar", "exact", notes
 
 
 def kernel_inputs(sc: Scenario, params: LoopParams):
@@ -97,10 +134,12 @@ def kernel_inputs(sc: Scenario, params: LoopParams):
     return t, u_leader, segs, seg_of_step, fpar
 
 
-def _config_hash(sc: Scenario, seed: int, indices, batch_size: int, record_every: int) -> str:
+def _config_hash(sc: Scenario, seed: int, indices, batch_size: int, record_every: int,
+                 rng: str = "exact") -> str:
     blob = json.dumps(
         {"scenario": sc.to_dict(), "seed": seed, "trials": np.asarray(indices).tolist(),
-         "batch_size": batch_size, "record_every": record_every},
+         "batch_size": batch_size, "record_every": record_every,
+         **({"rng": rng} if rng != "exact" else {})},
         sort_keys=True,
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -163,6 +202,9 @@ def run_campaign(
     progress: Callable[[int, int], None] | None = None,
     out_dir=None,
     resume: bool = False,
+    rng: str = "exact",
+    kernel: str = "auto",
+    threads: int | None = None,
 ) -> CampaignResult:
     """Run Monte Carlo trials of ``sc`` with the compiled closed loop.
 
@@ -187,10 +229,16 @@ def run_campaign(
         Reuse the batch files already in ``out_dir`` (the campaign's configuration must be the
         same: it is checked against ``out_dir/campaign.json``). The result is identical to that
         of an uninterrupted run.
+    rng : {"exact", "counter"}
+        ``exact``: each trial's numpy streams, the numbers of ``simulate``; ``counter``: the
+        counter-based generator of :mod:`omniform.campaigns.rng`, drawn in place (faster).
+    kernel : {"auto", "soa", "scalar"}
+        See :func:`select_kernel`.
+    threads : int, optional
+        Threads over trial blocks (default: every core this process may use); results do not
+        depend on it.
     """
-    unsupported = check_campaign_scenario(sc)
-    if unsupported:
-        raise ValueError(unsupported)
+    kernel, rng, notes = select_kernel(sc, kernel, rng)
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     n = sc.trials if trials is None else int(trials)
@@ -206,13 +254,15 @@ def run_campaign(
               np.ascontiguousarray(params.Qd), np.ascontiguousarray(params.R),
               np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.gains.k))
     seg_steps = np.bincount(seg_of_step, minlength=S).astype(float)
+    if kernel == "soa":
+        static = static + soa_static(sc, params, u_leader, t)
 
     batch_dir = None
     if out_dir is not None:
         out = Path(out_dir)
         batch_dir = out / "batches"
         batch_dir.mkdir(parents=True, exist_ok=True)
-        manifest = {"config": _config_hash(sc, seed, indices, batch_size, record_every),
+        manifest = {"config": _config_hash(sc, seed, indices, batch_size, record_every, rng),
                     "trials": int(N), "batch_size": int(batch_size), "seed": seed}
         mpath = out / "campaign.json"
         if mpath.is_file():
@@ -228,6 +278,9 @@ def run_campaign(
         tmp.write_text(json.dumps(manifest, indent=2))
         tmp.replace(mpath)
 
+    if threads is not None and threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    n_threads = (threads or default_threads()) if kernel == "soa" else 1
     t_start = time.perf_counter()
     batches = []
     resumed = 0
@@ -239,7 +292,11 @@ def run_campaign(
                 data = {k: z[k] for k in z.files}
             resumed += 1
         else:
-            data = _run_batch(sc, params, static, seed, idx, record_every)
+            if kernel == "soa":
+                data = run_soa_batch(sc, params, static, seed, idx, record_every, rng,
+                                     threads=n_threads)
+            else:
+                data = _run_batch(sc, params, static, seed, idx, record_every)
             if path is not None:
                 _save_batch(path, data)
         batches.append(data)
@@ -282,6 +339,11 @@ def run_campaign(
             key = f"{name}_{j}"
             trials_tab[key] = arr
             columns.append(key)
+    if all("health" in b for b in batches):
+        health = np.concatenate([b["health"] for b in batches])
+        for j, name in enumerate(HEALTH_COUNTS):
+            trials_tab[f"{name}_steps"] = health[:, j].astype(np.int64)
+            columns.append(f"{name}_steps")
     ts = None
     if record_every > 0:
         ts = {"t": t[::record_every]}
@@ -296,6 +358,10 @@ def run_campaign(
         "dt": sc.dt,
         "batch_size": batch_size,
         "batches_resumed": resumed,
+        "kernel": kernel,
+        "rng": rng,
+        "threads": n_threads,
+        **({"notes": notes} if notes else {}),
         "follower_steps": int(N) * int(K) * int(q),
         "wall_time_s": wall,
         "ns_per_follower_step": wall / max(1, N * K * q) * 1e9,

@@ -1,0 +1,193 @@
+"""The structure-of-arrays kernel: equal to ``simulate`` in exact mode for every angle-sensor
+feature, Monte Carlo agreement in counter mode, thread and batch independence, and the
+vectorisable elementary functions against numpy."""
+
+import numba as nb
+import numpy as np
+import pytest
+
+from omniform.campaigns import run_campaign
+from omniform.campaigns.engine import select_kernel
+from omniform.campaigns.soa import soa_refusal
+from omniform.campaigns.vmath import vatan2, vlog, vsincos, vwrap
+from omniform.estimation.consistency import estimation_error
+from omniform.geometry import wrap_angle
+from omniform.scenarios import load_scenario
+from omniform.simulation import simulate
+from omniform.simulation.closed_loop import HEALTH_DIVERGING, HEALTH_LOST, HEALTH_REJECTED, HEALTH_REPAIRED
+
+# ---------------------------------------------------------------- elementary functions
+
+
+@nb.njit(error_model="numpy")
+def _apply(x, y, out):
+    for i in range(x.shape[0]):
+        s, c = vsincos(x[i])
+        out[0, i] = s
+        out[1, i] = c
+        out[2, i] = vatan2(y[i], x[i])
+        out[3, i] = vwrap(x[i])
+        out[4, i] = vlog(abs(y[i]))
+
+
+def _ulps(ref, got):
+    return np.abs(ref - got) / np.spacing(np.abs(ref))
+
+
+def test_polynomial_functions_match_numpy_to_a_few_ulp():
+    rng = np.random.default_rng(12)
+    k = np.arange(-4096, 4097)
+    quarter = k * (np.pi / 2)
+    x = np.concatenate([
+        rng.uniform(-1e6, 1e6, 200_000), rng.uniform(-8, 8, 200_000), rng.uniform(-1e-3, 1e-3, 10_000),
+        quarter, np.nextafter(quarter, np.inf), np.nextafter(quarter, -np.inf),  # quadrant edges
+        k * np.pi, np.nextafter(k * np.pi, np.inf), np.nextafter(k * np.pi, -np.inf),  # wrap points
+        [0.0, -0.0, 1e-300, np.pi / 4, -np.pi / 4],
+    ])
+    y = np.concatenate([rng.uniform(-1e3, 1e3, x.size - 8), [1e-300, 1.0, 2.0, 0.5, 1e300, 3.0, 7.0, 1e-5]])
+    out = np.empty((5, x.size))
+    _apply(x, y, out)
+    # sin, cos: a few ulp of the result, or of 1 near their zeros
+    for ref, got in ((np.sin(x), out[0]), (np.cos(x), out[1])):
+        err = np.abs(ref - got)
+        assert (err <= 4 * np.spacing(np.maximum(np.abs(ref), 2**-20))).all()
+    assert _ulps(np.arctan2(y, x), out[2]).max() <= 4
+    np.testing.assert_array_equal(out[3], wrap_angle(x))  # bit for bit
+    assert _ulps(np.log(np.abs(y)), out[4]).max() <= 4
+
+
+def test_atan2_on_axes_and_signed_zeros():
+    ys = np.array([0.0, 0.0, -0.0, -0.0, 1.0, -1.0, 1.0, -1.0, 3.0, -3.0])
+    xs = np.array([1.0, -1.0, 1.0, -1.0, 0.0, 0.0, 1.0, -1.0, -1e-300, -1e-300])
+    out = np.empty((5, ys.size))
+    _apply(xs, ys, out)
+    ref = np.arctan2(ys, xs)
+    np.testing.assert_array_max_ulp(out[2], ref, maxulp=1)
+    np.testing.assert_array_equal(np.signbit(out[2]), np.signbit(ref))
+
+
+# ---------------------------------------------------------------- exact mode == simulate
+
+
+def _compare(sc, trials=3, seed=4, health=True):
+    ref = simulate(sc, trials=trials, seed=seed)
+    res = run_campaign(sc, trials=trials, seed=seed, record_every=1, rng="exact", kernel="soa")
+    assert res.summary["kernel"] == "soa" and res.summary["rng"] == "exact"
+    ts = res.timeseries
+    np.testing.assert_allclose(estimation_error(ts["s_true"], ref.s_true), 0, atol=1e-9)
+    np.testing.assert_allclose(estimation_error(ts["s_est"], ref.s_est), 0, atol=1e-9)
+    np.testing.assert_allclose(ts["P"], ref.P, atol=1e-9, rtol=1e-9)
+    np.testing.assert_allclose(ts["u_follower"], ref.u_follower, atol=1e-9)
+    np.testing.assert_allclose(ts["follower_pose"][..., :2], ref.follower_pose[..., :2], atol=1e-9)
+    np.testing.assert_allclose(ts["leader_pose"], ref.leader_pose, atol=1e-12)
+    np.testing.assert_allclose(res.nees, ref.nees, rtol=1e-9)
+    for a, b in zip(res.summary["segments"], ref.summary()["segments"], strict=True):
+        for key in ("rho_error_rms", "formation_error_rms", "det_j_median_abs", "nees_median"):
+            assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-12)
+    if health:
+        for bit, name in ((HEALTH_REJECTED, "rejected"), (HEALTH_LOST, "lost"),
+                          (HEALTH_DIVERGING, "diverging"), (HEALTH_REPAIRED, "repaired")):
+            np.testing.assert_array_equal(res.trials[f"{name}_steps"],
+                                          ((ref.health & bit) > 0).sum(axis=(1, 2)), err_msg=name)
+    return res, ref
+
+
+def _sc(*overrides, duration=8.0):
+    return load_scenario("paper-sim", [f"duration={duration}", *overrides])
+
+
+def test_nominal_and_truth_process_noise_equal_simulate():
+    _compare(_sc())
+    _compare(_sc("truth.process_noise=true"))
+
+
+def test_gate_and_every_fault_equal_simulate():
+    res, ref = _compare(_sc("estimator.nis_gate=0.99", "faults.outlier_probability=0.03",
+                            "faults.spurious_probability=0.02", "faults.drop_probability=0.05",
+                            "faults.blob_loss=[[2, 2, 1.5]]"))
+    assert res.trials["rejected_steps"].sum() > 0  # the gate did refuse measurements
+    assert np.isnan(ref.y).any()
+
+
+def test_lost_follower_timeout_coast_and_stop_equal_simulate():
+    res, _ = _compare(_sc("faults.blob_loss=[[1, 2, 4]]", "estimator.lost_timeout=1.0",
+                          "estimator.nis_gate=0.999"))
+    assert (res.trials["lost_steps"] > 0).all()
+    res, ref = _compare(_sc("faults.blob_loss=[[2, 1, 3]]", "estimator.lost_timeout=0.5",
+                            "estimator.on_lost=stop"))
+    lost = (ref.health[..., 1] & HEALTH_LOST) > 0
+    assert lost.any() and (ref.u_follower[..., 1, :][lost] == 0).all()
+
+
+def test_covariance_repair_and_saturation_equal_simulate():
+    # a floor above the filter's smallest eigenvalue makes the repair run at every step
+    res, _ = _compare(_sc("estimator.eigenvalue_floor=1e-3", duration=3.0))
+    assert (res.trials["repaired_steps"] > 0).all()
+    res, ref = _compare(_sc("controller.v_max=0.35", "controller.omega_max=0.8"))
+    assert np.abs(ref.u_follower[..., 0]).max() == pytest.approx(0.35)
+
+
+def test_many_followers_equal_simulate():
+    from omniform.scenarios.formation import with_followers
+
+    _compare(with_followers(_sc(duration=3.0), 5, "circle"), trials=2, seed=1)
+
+
+# ---------------------------------------------------------------- counter mode
+
+
+@pytest.mark.slow
+def test_counter_mode_agrees_with_simulate_within_monte_carlo_noise():
+    """Per-tract RMS errors of 200 counter-mode trials against 200 exact ones: the difference
+    of two independent estimates of the same mean square, judged by their sample spread."""
+    sc = _sc(duration=20.0)
+    n = 200
+    a = run_campaign(sc, trials=n, seed=11, rng="counter")
+    b = run_campaign(sc, trials=n, seed=11, rng="exact")
+    for j, (sa, sb) in enumerate(zip(a.summary["segments"], b.summary["segments"], strict=True)):
+        for col in ("rho_rms", "formation_rms"):
+            xa = a.trials[f"{col}_{j}"] ** 2
+            xb = b.trials[f"{col}_{j}"] ** 2
+            se = np.sqrt(xa.var(ddof=1) / n + xb.var(ddof=1) / n)
+            assert abs(xa.mean() - xb.mean()) < 4.5 * se, (j, col)
+    # the NEES of the 6-state filter: means of two samples of 200 trials agree
+    za, zb = a.trials["nees_mean"], b.trials["nees_mean"]
+    assert abs(za.mean() - zb.mean()) < 4.5 * np.sqrt(za.var(ddof=1) / n + zb.var(ddof=1) / n)
+
+
+def test_counter_mode_is_independent_of_batch_threads_and_replays_alone():
+    sc = _sc("faults.outlier_probability=0.05", "estimator.nis_gate=0.99", "truth.process_noise=true",
+             duration=2.0)
+    one = run_campaign(sc, trials=150, seed=3, rng="counter", batch_size=1000, threads=1)
+    many = run_campaign(sc, trials=150, seed=3, rng="counter", batch_size=70, threads=2)
+    for col in one.columns:
+        np.testing.assert_array_equal(one.trials[col], many.trials[col], err_msg=col)
+    alone = run_campaign(sc, seed=3, trial_indices=[137], rng="counter")
+    for col in one.columns:
+        assert alone.trials[col][0] == one.trials[col][137]
+    np.testing.assert_allclose(one.nees, many.nees, rtol=1e-12)
+
+
+def test_exact_mode_is_independent_of_threads():
+    sc = _sc(duration=2.0)
+    one = run_campaign(sc, trials=130, seed=2, rng="exact", threads=1)
+    two = run_campaign(sc, trials=130, seed=2, rng="exact", threads=2)
+    for col in one.columns:
+        np.testing.assert_array_equal(one.trials[col], two.trials[col], err_msg=col)
+
+
+# ---------------------------------------------------------------- kernel choice
+
+
+def test_kernel_choice_follows_declared_blocks():
+    sc = _sc()
+    assert soa_refusal(sc) is None
+    assert select_kernel(sc, "auto", "counter") == ("soa", "counter", [])
+    kernel, rng, notes = select_kernel(sc, "scalar", "counter")
+    assert (kernel, rng) == ("scalar", "exact") and "exact" in notes[0]
+    with pytest.raises(ValueError, match="rng"):
+        select_kernel(sc, "auto", "fast")
+    gated = _sc("estimator.nis_gate=0.99")
+    with pytest.raises(ValueError, match="gate"):
+        select_kernel(gated, "scalar")
+    assert select_kernel(gated)[0] == "soa"
