@@ -14,7 +14,7 @@ import yaml
 
 def register(app: typer.Typer) -> None:
     """Add the ``campaign`` command to the ``omniform`` app."""
-    from ..cli import EXIT_BAD_INPUT, _fail, _progress, out_console, print_segments
+    from ..cli.common import EXIT_BAD_INPUT, EXIT_INTERRUPTED, fail, print_json, print_segments, progress, say
 
     @app.command()
     def campaign(
@@ -54,22 +54,22 @@ def register(app: typer.Typer) -> None:
             if followers is not None or shape is not None:
                 sc = with_followers(sc, followers or sc.q, shape)
         except (ScenarioError, ValueError) as exc:
-            _fail(str(exc))
+            fail(str(exc))
         from .engine import check_campaign_scenario
 
         why = check_campaign_scenario(sc)
         if why:
-            _fail(why)
+            fail(why)
         if out.exists() and any(out.iterdir()):
             if overwrite:
                 shutil.rmtree(out)
             elif not resume:
-                _fail(f"output directory {out} exists and is not empty; pass --resume to continue "
+                fail(f"output directory {out} exists and is not empty; pass --resume to continue "
                       "the campaign in it or --overwrite to discard it")
         out.mkdir(parents=True, exist_ok=True)
         n = len(trial) if trial else (trials or sc.trials)
         try:
-            with _progress(quiet or as_json) as prog:
+            with progress(quiet or as_json) as prog:
                 task = prog.add_task(f"campaign {sc.name} (q = {sc.q})", total=n)
                 res = run_campaign(
                     sc, trials=trials, seed=seed, batch_size=batch_size, record_every=record_every,
@@ -82,12 +82,12 @@ def register(app: typer.Typer) -> None:
                 f"interrupted: {done} finished batch(es) are saved in {out}; "
                 "run the same command with --resume to continue", err=True
             )
-            raise typer.Exit(130)
+            raise typer.Exit(EXIT_INTERRUPTED)
         except ValueError as exc:
-            _fail(str(exc), EXIT_BAD_INPUT)
+            fail(str(exc), EXIT_BAD_INPUT)
         _write_results(out, sc, res)
         if as_json:
-            out_console.print_json(json.dumps(res.summary))
+            print_json(res.summary)
         elif not quiet:
             s = res.summary
             print_segments(
@@ -95,7 +95,7 @@ def register(app: typer.Typer) -> None:
                 f"{sc.name}: {s['trials']} trials × {s['followers']} followers, "
                 f"{s['wall_time_s']:.2f} s ({s['ns_per_follower_step']:.0f} ns per follower-step)",
             )
-            out_console.print(f"results in {out}")
+            say(f"results in {out}")
 
 
 def _write_results(out: Path, sc, res) -> None:

@@ -6,14 +6,13 @@
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.table import Table
+from rich.text import Text
 
 __all__ = ["register", "parse_trials"]
 
@@ -42,10 +41,8 @@ def parse_trials(text: str | None) -> list[int]:
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
-    from .. import cli as base
+    from ..cli.common import fail, prepare_out, print_json, print_table, progress, say
     from ..scenarios import ScenarioError, builtin_scenarios, load_scenario
-
-    fail, progress, out_console = base._fail, base._progress, base.out_console
 
     # ------------------------------------------------------------------ scenarios
     @app.command("scenarios")
@@ -60,19 +57,16 @@ def register(app: typer.Typer) -> None:
             except ScenarioError as exc:
                 rows.append(dict(name=name, error=str(exc), path=str(path)))
         if as_json:
-            out_console.print_json(json.dumps(rows))
+            print_json(rows)
             return
-        table = Table(title="built-in scenarios")
-        for col in ("name", "followers", "duration [s]", "T_c [s]", "trials", "description"):
-            table.add_column(col)
-        for r in rows:
-            if "error" in r:
-                table.add_row(r["name"], "", "", "", "", f"[red]invalid: {r['error']}[/]")
-            else:
-                table.add_row(r["name"], str(r["followers"]), f"{r['duration']:g}", f"{r['dt']:g}",
-                              str(r["trials"]), r["description"])
-        out_console.print(table)
-        out_console.print("copy one: omniform scenario show NAME > my.yaml; run it: omniform simulate --scenario my.yaml")
+        print_table(
+            "built-in scenarios", ("name", "followers", "duration [s]", "T_c [s]", "trials", "description"),
+            [(r["name"], "", "", "", "", Text(f"invalid: {r['error']}", style="red")) if "error" in r
+             else (r["name"], r["followers"], f"{r['duration']:g}", f"{r['dt']:g}", r["trials"], r["description"])
+             for r in rows],
+            justify="left",
+        )
+        say("copy one: omniform scenario show NAME > my.yaml; run it: omniform simulate --scenario my.yaml")
 
     scenario_app = typer.Typer(help="Show or check scenario files.", no_args_is_help=True)
     app.add_typer(scenario_app, name="scenario")
@@ -114,7 +108,7 @@ def register(app: typer.Typer) -> None:
             sc = load_scenario(name, set_)
         except ScenarioError as exc:
             fail(str(exc))
-        out_console.print(f"{name}: valid ({sc.q} followers, {sc.steps} samples of {sc.dt:g} s, {sc.trials} trials)")
+        say(f"{name}: valid ({sc.q} followers, {sc.steps} samples of {sc.dt:g} s, {sc.trials} trials)")
 
     # ------------------------------------------------------------------ log
     @app.command("log")
@@ -142,7 +136,7 @@ def register(app: typer.Typer) -> None:
                                        progress=lambda k, K: prog.update(task, completed=k, total=K))
         except (LogError, ValueError) as exc:
             fail(str(exc))
-        _report_paths(paths, time.perf_counter() - t0, quiet, as_json, out_console)
+        _report_paths(paths, time.perf_counter() - t0, quiet, as_json)
 
     # ------------------------------------------------------------------ estimate
     @app.command("estimate")
@@ -202,15 +196,15 @@ def register(app: typer.Typer) -> None:
         wall = time.perf_counter() - t0
         summary = result.summary()
         if out is not None:
-            out = base._prepare_out(out, overwrite)
+            out = prepare_out(out, overwrite)
             result.save(out)
             draw_replay_figure(result, out / "replay.png")
         if as_json:
-            out_console.print_json(json.dumps({**summary, "out": None if out is None else str(out), "wall_time_s": wall}))
+            print_json({**summary, "out": None if out is None else str(out), "wall_time_s": wall})
         elif not quiet:
-            _print_replay(summary, wall, out_console)
+            _print_replay(summary, wall)
             if out is not None:
-                out_console.print(f"results in {out}")
+                say(f"results in {out}")
 
     # ------------------------------------------------------------------ animate
     @app.command("animate")
@@ -250,53 +244,55 @@ def register(app: typer.Typer) -> None:
             fail(str(exc))
         info["wall_time_s"] = time.perf_counter() - t0
         if as_json:
-            out_console.print_json(json.dumps(info))
+            print_json(info)
         elif not quiet:
-            out_console.print(f"{info['path']} ({info['format']}, {info['frames']} frame(s), {info['wall_time_s']:.1f} s)")
+            say(f"{info['path']} ({info['format']}, {info['frames']} frame(s), {info['wall_time_s']:.1f} s)")
 
 
-def _report_paths(paths, wall, quiet, as_json, console):
+def _report_paths(paths, wall, quiet, as_json):
+    from ..cli.common import print_json, say
+
     if as_json:
-        console.print_json(json.dumps({"logs": [str(p) for p in paths], "wall_time_s": wall}))
+        print_json({"logs": [str(p) for p in paths], "wall_time_s": wall})
     elif not quiet:
         for p in paths:
-            console.print(f"{p} ({p.stat().st_size / 1e6:.1f} MB)")
+            say(f"{p} ({p.stat().st_size / 1e6:.1f} MB)")
 
 
-def _print_replay(summary: dict, wall: float, console) -> None:
+def _print_replay(summary: dict, wall: float) -> None:
+    from ..cli.common import print_table, say
+
     truth = any("rho_error_rms" in r for r in summary["tracts"])
-    table = Table(title=f"replay of {summary['source']}: {summary['samples']} samples, "
-                        f"{summary['followers']} followers, {wall:.2f} s")
     cols = ["tract [s]", "kind", "σ_ρ at end [m]", "median |det J̄(ŝ)|"]
     if truth:
         cols += ["RMS ρ−ρ̂ [m]", "median NEES"]
-    for c in cols:
-        table.add_column(c, justify="right")
+    rows = []
     for r in summary["tracts"]:
         row = [f"{r['t0']:.2f}–{r['t1']:.2f}", r["kind"], f"{r['sigma_rho_end']:.4f}", f"{r['det_j_median_abs']:.3f}"]
         if truth:
             row += [f"{r['rho_error_rms']:.4f}", f"{r['nees_median']:.2f}"]
-        table.add_row(*row)
-    console.print(table)
+        rows.append(row)
+    print_table(f"replay of {summary['source']}: {summary['samples']} samples, "
+                f"{summary['followers']} followers, {wall:.2f} s", cols, rows)
     finals = ", ".join(f"F{i + 1}: ρ̂ = {f['rho']:.3f} ± {f['sigma_rho']:.3f} m" for i, f in enumerate(summary["final"]))
-    console.print(f"final estimates: {finals}")
+    say(f"final estimates: {finals}")
     if "online_s_max_abs_diff" in summary:
-        console.print(f"against the estimates in the log: max |Δs| = {summary['online_s_max_abs_diff']:.2e}"
-                      + (f", max |ΔP| = {summary['online_P_max_abs_diff']:.2e}" if "online_P_max_abs_diff" in summary else ""))
+        say(f"against the estimates in the log: max |Δs| = {summary['online_s_max_abs_diff']:.2e}"
+            + (f", max |ΔP| = {summary['online_P_max_abs_diff']:.2e}" if "online_P_max_abs_diff" in summary else ""))
     if not summary["uniform_dt"]:
-        console.print("sampling is not uniform at the scenario's T_c: each step used its own interval")
+        say("sampling is not uniform at the scenario's T_c: each step used its own interval")
 
 
 def write_logs_for_run(result, out_dir, trials: str | None, quiet: bool) -> list:
     """Write the MCAP logs of a run just simulated (``omniform simulate --log``)."""
-    from .. import cli as base
+    from ..cli.common import fail, progress
     from . import LogError, write_run_logs
 
     try:
         wanted = parse_trials(trials)
-        with base._progress(quiet) as prog:
+        with progress(quiet) as prog:
             task = prog.add_task("writing log", total=len(wanted) * result.t.size)
             return write_run_logs(result, out_dir, wanted, "mcap",
                                   progress=lambda k, K: prog.update(task, completed=k, total=K))
     except (LogError, ValueError) as exc:
-        base._fail(str(exc))
+        fail(str(exc))

@@ -47,6 +47,7 @@ def load_user_model(path):
 
 def register(app: typer.Typer) -> None:
     """Add the ``observability`` command to ``app``."""
+    from ..cli.common import fail
 
     @app.command("observability")
     def observability(
@@ -84,8 +85,7 @@ def register(app: typer.Typer) -> None:
                 model = leader_follower_model(followers)
                 cases = leader_follower_operating_points(followers)
         except (FileNotFoundError, ValueError, TypeError, SyntaxError) as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(3)
+            fail(str(exc))
         analysis = analyse(model, input_derivatives=input_derivatives,
                            use_blocks=not no_blocks, seed=seed)
         render = to_json if as_json else to_latex if latex else to_text
@@ -101,8 +101,7 @@ def register(app: typer.Typer) -> None:
             summary = monitor_run_dir(run_dir, gramian_window=gramian_window,
                                       weak_fraction=weak_fraction)
         except (FileNotFoundError, KeyError, ValueError) as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(3)
+            fail(str(exc))
         summary.pop("results")
         if as_json:
             from .report import to_dict

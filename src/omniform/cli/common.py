@@ -1,0 +1,123 @@
+"""Helpers shared by every ``omniform`` command: messages, exit codes, progress, tables, outputs.
+
+The command modules (``omniform.cli``, ``omniform.campaigns.cli``, ``omniform.io.cli``,
+``omniform.observability.cli``) import from here and from nowhere else in the CLI, so no
+command module depends on another.
+
+Everything user-supplied (paths, scenario names, descriptions, error messages that quote a
+value) is printed as plain text: it is never interpreted as Rich markup, so a path such as
+``runs/[/x]`` prints as it is.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from pathlib import Path
+from typing import Iterable, NoReturn, Sequence
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+from rich.text import Text
+
+__all__ = [
+    "EXIT_OK", "EXIT_FAILURE", "EXIT_USAGE", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED",
+    "console", "out_console", "fail", "warn", "say", "progress", "print_table",
+    "print_segments", "print_json", "default_out", "prepare_out",
+]
+
+#: Exit codes shared by every command: success, a run that failed (e.g. diverged), a usage
+#: error (typer's own), bad input (a field, a file, a path; the message names it), Ctrl-C.
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+#: Messages and progress go to stderr; tables, paths and JSON to stdout.
+console = Console(stderr=True)
+out_console = Console()
+if not out_console.is_terminal:
+    out_console.width = 110
+
+
+def fail(message: str, code: int = EXIT_BAD_INPUT) -> NoReturn:
+    """Print ``error: message`` on stderr (as plain text) and exit with ``code``."""
+    console.print(Text.assemble(("error: ", "bold red"), str(message)), highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def warn(message: str) -> None:
+    """Print ``warning: message`` on stderr, as plain text."""
+    console.print(Text.assemble(("warning: ", "bold yellow"), str(message)), highlight=False,
+                  soft_wrap=True)
+
+
+def say(message: str) -> None:
+    """Print a line on stdout as plain text (no markup, no highlighting)."""
+    out_console.print(Text(str(message)), highlight=False, soft_wrap=True)
+
+
+def progress(quiet: bool) -> Progress:
+    """A transient progress bar on stderr (disabled when ``quiet``)."""
+    return Progress(
+        TextColumn("{task.description}", markup=False),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        disable=quiet,
+        transient=True,
+    )
+
+
+def print_table(title: str, columns: Sequence[str], rows: Iterable[Sequence[object]],
+                justify: str = "right") -> None:
+    """Print a table on stdout; every cell (and the title) is plain text."""
+    table = Table(title=Text(str(title)))
+    for col in columns:
+        table.add_column(Text(str(col)), justify=justify)
+    for row in rows:
+        table.add_row(*(c if isinstance(c, Text) else Text(str(c)) for c in row))
+    out_console.print(table)
+
+
+def print_segments(summary: dict, title: str) -> None:
+    """Print the per-tract table of a run's summary (``segments``, ``nees_band``)."""
+
+    def num(x, fmt):
+        return "—" if x is None else format(x, fmt)
+
+    rows = [
+        (f"{s['t0']:.1f}–{s['t1']:.1f}", s["kind"], num(s["rho_error_rms"], ".4f"),
+         num(s["formation_error_rms"], ".4f"),
+         "—" if s["nees_in_band"] is None else f"{100 * s['nees_in_band']:.0f} %",
+         "—" if s["nees_above_band"] is None else f"{100 * s['nees_above_band']:.0f} %",
+         num(s["det_j_median_abs"], ".3f"))
+        for s in summary["segments"]
+    ]
+    print_table(title, ("tract [s]", "kind", "RMS ρ−ρ̂ [m]", "RMS ρ−ρ_des [m]", "NEES in band",
+                        "NEES above", "median |det J̄|"), rows)
+    lo, hi = summary["nees_band"]
+    say(f"NEES band (95 %, N = {summary['trials']}, 3q = {3 * summary['followers']}): "
+        f"[{lo:.2f}, {hi:.2f}]")
+
+
+def print_json(obj) -> None:
+    """Print ``obj`` on stdout as strictly valid JSON (non-finite numbers become ``null``)."""
+    from ..files import dumps_json
+
+    out_console.print_json(dumps_json(obj))
+
+
+def default_out(name: str) -> Path:
+    """``runs/<name>-<timestamp>``: the default output directory of a run."""
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{name}-{stamp}"
+
+
+def prepare_out(out: Path, overwrite: bool) -> Path:
+    """Create ``out`` for a command's outputs; refuse a non-empty one without ``overwrite``."""
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        fail(f"output directory {out} exists and is not empty; pass --overwrite or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
