@@ -490,11 +490,9 @@ def soa_chunk(
                     dof_ring[i, slot, b] = used
                     nis_run[i, b] = nr
                     dof_run[i, b] = dr
-                    diverging = nr > nis_alarm[int(dr + 0.5)]
                     bad = not covariance_ok(q00, q01, q02, q11, q12, q22, eig_floor)
                     health[0, b] += 1.0 if rej else 0.0
                     health[1, b] += 1.0 if lost else 0.0
-                    health[2, b] += 1.0 if diverging else 0.0
                     X[_X_S0, j] = s0
                     X[_X_S1, j] = s1
                     X[_X_S2, j] = s2
@@ -506,8 +504,10 @@ def soa_chunk(
                     X[_X_P22, j] = q22
                     X[_X_BAD, j] = 1.0 if bad else 0.0
                     X[_X_LOST, j] = 1.0 if lost else 0.0
-                # ---- the rare covariance repair, lane by lane ----
+                # ---- running-NIS alarm (a table look-up) and the rare covariance repair ----
                 for b in range(b0, b1):
+                    if nis_run[i, b] > nis_alarm[int(dof_run[i, b] + 0.5)]:
+                        health[2, b] += 1.0
                     if X[_X_BAD, b - b0] > 0.5:
                         _repair_lane(X, b - b0, eig_floor)
                         health[3, b] += 1.0
