@@ -37,6 +37,16 @@ def register(app: typer.Typer) -> None:
         overwrite: bool = typer.Option(False, "--overwrite", help="discard what --out holds"),
         quiet: bool = typer.Option(False, "--quiet", help="print nothing but errors"),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+        rng: str = typer.Option(
+            "counter", "--rng",
+            help="noise: counter (counter-based, drawn in place) or exact (simulate's streams)",
+        ),
+        kernel: str = typer.Option("auto", "--kernel", help="auto, soa (vectorised) or scalar"),
+        threads: Optional[int] = typer.Option(None, "--threads", min=1, help="threads (default: all cores)"),
+        scheduler: Optional[str] = typer.Option(
+            None, "--scheduler", help="run the trials as tasks on this Dask scheduler (tcp://host:8786)"
+        ),
+        block: int = typer.Option(256, "--block", min=1, help="trials per task with --scheduler"),
     ):
         """Run a Monte Carlo campaign with the compiled closed loop (noisy-angle sensor).
 
@@ -68,6 +78,12 @@ def register(app: typer.Typer) -> None:
                       "the campaign in it or --overwrite to discard it")
         out.mkdir(parents=True, exist_ok=True)
         n = len(trial) if trial else (trials or sc.trials)
+        if scheduler:
+            if trial:
+                fail("--trial replays run locally; drop --scheduler")
+            _distributed_campaign(out, scenario, set_, sc, n, seed, rng, block, scheduler, resume,
+                                  quiet, as_json)
+            return
         try:
             with progress(quiet or as_json) as prog:
                 task = prog.add_task(f"campaign {sc.name} (q = {sc.q})", total=n)
@@ -75,6 +91,7 @@ def register(app: typer.Typer) -> None:
                     sc, trials=trials, seed=seed, batch_size=batch_size, record_every=record_every,
                     trial_indices=trial or None, out_dir=out, resume=resume,
                     progress=lambda k, total: prog.update(task, completed=k),
+                    rng=rng, kernel=kernel, threads=threads,
                 )
         except KeyboardInterrupt:
             done = len(list((out / "batches").glob("batch-*.npz")))
@@ -95,7 +112,126 @@ def register(app: typer.Typer) -> None:
                 f"{sc.name}: {s['trials']} trials × {s['followers']} followers, "
                 f"{s['wall_time_s']:.2f} s ({s['ns_per_follower_step']:.0f} ns per follower-step)",
             )
+            for note in s.get("notes", []):
+                say(f"note: {note}")
             say(f"results in {out}")
+
+    @app.command()
+    def sweep(
+        out: Path = typer.Option(..., "--out", "-o", help="output directory"),
+        grid: list[str] = typer.Option(..., "--grid", help="axis: path.to.field=v1,v2,... (repeatable)"),
+        scenario: str = typer.Option("paper-sim", "--scenario", "-s", help="built-in name or YAML file"),
+        trials: int = typer.Option(200, "--trials", "-n", min=1, help="trials per grid point"),
+        seed: Optional[int] = typer.Option(None, "--seed", min=0, help="root seed"),
+        set_: list[str] = typer.Option([], "--set", help="override a field at every point: path=value"),
+        rng: str = typer.Option("counter", "--rng", help="noise: counter or exact"),
+        block: int = typer.Option(256, "--block", min=1, help="trials per task (unit of saving)"),
+        scheduler: Optional[str] = typer.Option(
+            None, "--scheduler", help="address of a running Dask scheduler (default: a local cluster)"
+        ),
+        workers: Optional[int] = typer.Option(None, "--workers", min=1, help="local cluster processes (default: cores)"),
+        resume: bool = typer.Option(False, "--resume", help="continue an interrupted sweep in --out"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="discard what --out holds"),
+        quiet: bool = typer.Option(False, "--quiet", help="print nothing but errors"),
+        as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+    ):
+        """Run a campaign at every point of a parameter grid, as tasks on a Dask cluster.
+
+        Writes OUT/sweep.parquet and OUT/sweep.csv (one row per grid point: the axis values,
+        whole-run and per-tract metrics), OUT/sweep.json (the same with every tract's row) and
+        OUT/sweep.png (heat maps for two axes, lines for one). Finished tasks are saved in
+        OUT/tasks as they end; an interrupted sweep continues with --resume.
+        """
+        from ..scenarios import ScenarioError
+        from .sweep import parse_grid, run_sweep, write_sweep
+
+        try:
+            axes = parse_grid(grid)
+            from .sweep import sweep_points
+
+            sweep_points(scenario, set_, axes)  # validate every point before starting
+        except (ScenarioError, ValueError) as exc:
+            fail(str(exc))
+        _prepare(out, overwrite, resume, "sweep")
+        try:
+            with progress(quiet or as_json) as prog:
+                task = prog.add_task(f"sweep {scenario}", total=None)
+                res = run_sweep(
+                    scenario, axes, trials, out, overrides=set_, seed=seed, rng=rng, block=block,
+                    scheduler=scheduler, workers=workers, resume=resume,
+                    progress=lambda k, total: prog.update(task, completed=k, total=total),
+                )
+        except KeyboardInterrupt:
+            done = len(list((out / "tasks").glob("*.npz")))
+            typer.echo(f"interrupted: {done} finished task(s) are saved in {out}; "
+                       "run the same command with --resume to continue", err=True)
+            raise typer.Exit(EXIT_INTERRUPTED)
+        except (ScenarioError, ValueError, OSError) as exc:
+            fail(str(exc), EXIT_BAD_INPUT)
+        write_sweep(out, res)
+        if as_json:
+            print_json(res.summary)
+        elif not quiet:
+            from ..cli.common import print_table
+            from .sweep import METRICS
+
+            cols = [k for k, _ in axes] + list(METRICS)
+            print_table(
+                f"{res.summary['grid_points']} grid points × {trials} trials, "
+                f"{res.summary['tasks']} tasks ({res.summary['tasks_resumed']} resumed), "
+                f"{res.summary['wall_time_s']:.1f} s",
+                cols, [[_cell(res.table[c][r]) for c in cols] for r in range(len(res.points))],
+            )
+            say(f"results in {out}")
+
+    def _prepare(out: Path, overwrite: bool, resume: bool, what: str) -> None:
+        if out.exists() and any(out.iterdir()):
+            if overwrite:
+                shutil.rmtree(out)
+            elif not resume:
+                fail(f"output directory {out} exists and is not empty; pass --resume to continue "
+                     f"the {what} in it or --overwrite to discard it")
+        out.mkdir(parents=True, exist_ok=True)
+
+    def _distributed_campaign(out, scenario, set_, sc, n, seed, rng, block, scheduler, resume, quiet, as_json):
+        from ..scenarios import ScenarioError
+        from .sweep import run_sweep
+
+        try:
+            with progress(quiet or as_json) as prog:
+                task = prog.add_task(f"campaign {sc.name} on {scheduler}", total=None)
+                res = run_sweep(
+                    scenario, [], n, out, overrides=set_, seed=seed, rng=rng, block=block,
+                    scheduler=scheduler, resume=resume,
+                    progress=lambda k, total: prog.update(task, completed=k, total=total),
+                )
+        except KeyboardInterrupt:
+            typer.echo(f"interrupted: finished tasks are saved in {out}; run the same command "
+                       "with --resume to continue", err=True)
+            raise typer.Exit(EXIT_INTERRUPTED)
+        except (ScenarioError, ValueError, OSError) as exc:
+            fail(str(exc), EXIT_BAD_INPUT)
+        point = res.points[0]["summary"]
+        summary = {"scenario": sc.name, "seed": res.summary["seed"], "rng": rng,
+                   "scheduler": scheduler, **{k: v for k, v in res.summary.items() if k not in ("axes",)},
+                   **point}
+        tab = res.trials[0]
+        cols = list(tab)
+        lines = [",".join(cols)] + [
+            ",".join(repr(float(tab[c][r])) if tab[c].dtype.kind == "f" else str(int(tab[c][r])) for c in cols)
+            for r in range(len(tab["trial"]))
+        ]
+        (out / "trials.csv").write_text("\n".join(lines) + "\n")
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        if as_json:
+            print_json(summary)
+        elif not quiet:
+            print_segments(summary, f"{sc.name}: {n} trials on {scheduler}, {res.summary['wall_time_s']:.1f} s")
+            say(f"results in {out}")
+
+
+def _cell(v):
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
 def _write_results(out: Path, sc, res) -> None:

@@ -1,0 +1,169 @@
+"""Sweeps on a real Dask cluster of two worker processes: results equal to local campaigns,
+survival of a killed worker, resume after an interruption, files and figure."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from omniform.campaigns import run_campaign
+from omniform.campaigns.sweep import parse_grid, run_sweep, sweep_points
+from omniform.cli import EXIT_BAD_INPUT, app
+
+pytestmark = pytest.mark.slow
+
+runner = CliRunner()
+GRID = ["followers.d.0=0.05,0.2", "estimator.initial_range_scale=1.2,2.0"]
+BASE = ["duration=2"]
+TRIALS, BLOCK = 24, 8
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from dask.distributed import Client, LocalCluster
+
+    # compile (or load) the counter-mode kernel once here, so that workers find it cached
+    from omniform.scenarios import load_scenario
+
+    run_campaign(load_scenario("paper-sim", BASE), trials=2, rng="counter")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                      worker_dashboard_address=None, scheduler_port=0) as lc, Client(lc) as client:
+        yield lc, client
+
+
+@pytest.fixture(scope="module")
+def reference(cluster, tmp_path_factory):
+    _, client = cluster
+    return run_sweep("paper-sim", parse_grid(GRID), TRIALS, tmp_path_factory.mktemp("ref"),
+                     overrides=BASE, seed=7, block=BLOCK, client=client)
+
+
+def _same(a, b):
+    assert a.table == b.table
+    for ta, tb in zip(a.trials, b.trials, strict=True):
+        for col in ta:
+            np.testing.assert_array_equal(ta[col], tb[col], err_msg=col)
+
+
+def test_parse_grid_and_bad_input():
+    assert parse_grid(["a.b=1,2.5", "c=x"]) == [("a.b", [1, 2.5]), ("c", ["x"])]
+    for bad in (["nofield"], ["a="], ["a=1", "a=2"]):
+        with pytest.raises(ValueError):
+            parse_grid(bad)
+    r = runner.invoke(app, ["sweep", "--out", "unused", "--grid", "followers.d.0=0.1,-1"])
+    assert r.exit_code == EXIT_BAD_INPUT and "followers.d.0" in r.output
+
+
+def test_grid_points_equal_local_campaigns(reference):
+    res = reference
+    assert res.summary["grid_points"] == 4 and res.summary["tasks"] == 4 * 3
+    points = sweep_points("paper-sim", BASE, parse_grid(GRID))
+    for (values, sc), p, tab in zip(points, res.points, res.trials, strict=True):
+        assert p["values"] == list(values)
+        local = run_campaign(sc, trials=TRIALS, seed=7, rng="counter")
+        for col in local.columns:
+            np.testing.assert_array_equal(tab[col], local.trials[col], err_msg=col)
+        for a, b in zip(p["summary"]["segments"], local.summary["segments"], strict=True):
+            for key in ("rho_error_rms", "formation_error_rms", "det_j_median_abs", "nees_in_band"):
+                assert a[key] == pytest.approx(b[key], rel=1e-12, abs=1e-15)
+    # common random numbers: the same trial sees the same noise at every grid point, so the
+    # larger initial range error costs more at every marker offset
+    t = res.table
+    for d in (0.05, 0.2):
+        rows = [i for i, v in enumerate(t["followers.d.0"]) if v == d]
+        small, large = sorted(rows, key=lambda i: t["estimator.initial_range_scale"][i])
+        assert t["rho_error_rms_0"][large] > t["rho_error_rms_0"][small]
+
+
+def test_a_killed_worker_changes_nothing(cluster, reference, tmp_path):
+    lc, client = cluster
+    pids = list(client.run(os.getpid).values())
+    killed = []
+
+    def kill_one(done, total):
+        if done >= 1 and not killed:
+            os.kill(pids[0], signal.SIGKILL)
+            killed.append(pids[0])
+
+    res = run_sweep("paper-sim", parse_grid(GRID), TRIALS, tmp_path, overrides=BASE, seed=7,
+                    block=BLOCK, client=client, progress=kill_one)
+    assert killed
+    _same(res, reference)
+    client.wait_for_workers(2, timeout=60)  # the nanny restarts it
+
+
+def test_interrupted_sweep_resumes_to_identical_results(cluster, reference, tmp_path):
+    lc, client = cluster
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "omniform.cli", "sweep", "--out", str(out), "--scheduler",
+           lc.scheduler_address, "-n", str(TRIALS), "--block", "2", "--seed", "7", "--quiet",
+           *sum((["--grid", g] for g in GRID), []), *sum((["--set", s] for s in BASE), [])]
+    proc = subprocess.Popen(cmd, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and proc.poll() is None:
+            if len(list((out / "tasks").glob("p*.npz"))) >= 3:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, "the sweep ended before it could be interrupted"
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130 and "--resume" in err
+    saved = len(list((out / "tasks").glob("p*.npz")))
+    assert 3 <= saved < 48
+    r = runner.invoke(app, ["sweep", "--out", str(out), "--grid", GRID[0], "--grid", GRID[1],
+                            "-n", str(TRIALS), "--block", "2", "--seed", "7", "--set", BASE[0]])
+    assert r.exit_code == EXIT_BAD_INPUT and "--resume" in r.output
+    res = run_sweep("paper-sim", parse_grid(GRID), TRIALS, out, overrides=BASE, seed=7, block=2,
+                    client=client, resume=True)
+    assert res.summary["tasks_resumed"] == saved
+    # another task size regroups the same trials: identical per-trial rows
+    _same(res, reference)
+
+
+def test_cli_on_the_default_local_cluster(reference, tmp_path):
+    out = tmp_path / "cli"
+    r = runner.invoke(app, ["sweep", "--out", str(out), "--grid", GRID[0], "--grid", GRID[1],
+                            "-n", str(TRIALS), "--block", str(BLOCK), "--seed", "7", "--set", BASE[0],
+                            "--workers", "2"])
+    assert r.exit_code == 0, r.output
+    for name in ("sweep.parquet", "sweep.csv", "sweep.json", "sweep.png"):
+        assert (out / name).is_file()
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(out / "sweep.parquet").to_pydict()
+    assert table["rho_error_rms_0"] == reference.table["rho_error_rms_0"]
+    doc = json.loads((out / "sweep.json").read_text())
+    assert len(doc["points"]) == 4 and len(doc["points"][0]["summary"]["segments"]) == 1
+    # one axis: a line figure; a distributed campaign with --scheduler is tested above via sweep
+    out1 = tmp_path / "line"
+    res = run_sweep("paper-sim", parse_grid([GRID[1]]), 8, out1, overrides=BASE, seed=7, block=8,
+                    workers=1)
+    from omniform.campaigns.sweep import write_sweep
+
+    assert out1 / "sweep.png" in write_sweep(out1, res)
+
+
+def test_campaign_on_a_scheduler(cluster, tmp_path):
+    lc, _ = cluster
+    out = tmp_path / "camp"
+    r = runner.invoke(app, ["campaign", "--out", str(out), "-n", "20", "--seed", "3", "--set", BASE[0],
+                            "--scheduler", lc.scheduler_address, "--block", "6", "--quiet"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((out / "summary.json").read_text())
+    from omniform.scenarios import load_scenario
+
+    local = run_campaign(load_scenario("paper-sim", BASE), trials=20, seed=3, rng="counter")
+    assert summary["trials"] == 20 and summary["tasks"] == 4
+    for a, b in zip(summary["segments"], local.summary["segments"], strict=True):
+        assert a["rho_error_rms"] == pytest.approx(b["rho_error_rms"], rel=1e-12)
