@@ -32,7 +32,7 @@ def cluster():
     from omniform.scenarios import load_scenario
 
     run_campaign(load_scenario("paper-sim", BASE), trials=2, rng="counter")
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                       worker_dashboard_address=None, scheduler_port=0) as lc, Client(lc) as client:
         yield lc, client
 

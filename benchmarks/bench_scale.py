@@ -1,0 +1,117 @@
+"""Scale benchmark: campaign kernels on one core in both noise modes, two threads, and Dask
+sweep throughput with one and two workers, against the filterpy baseline timed in the same run.
+
+    .venv/bin/python benchmarks/bench_scale.py            # ~3 min on an idle 2-core machine
+    .venv/bin/python benchmarks/bench_scale.py --quick    # smoke run, small sizes
+
+Single-core rows pin the process to core 0 (``sched_setaffinity``, as ``taskset -c 0``) with
+single-threaded numerical libraries; the two-thread and Dask rows use cores 0 and 1. Every row
+prints the wall time and the process's CPU time; costs are from the wall time, best of
+``--runs``. The load average is printed at the start and at the end: on a shared machine the
+ratios between rows measured in one run are the figures to read.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from omniform.campaigns import run_campaign  # noqa: E402
+from omniform.scenarios import load_scenario  # noqa: E402
+
+
+def load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def timed(fn, runs):
+    """(best wall, cpu of that run, result)."""
+    best = None
+    for _ in range(runs):
+        w, c = time.perf_counter(), time.process_time()
+        res = fn()
+        w, c = time.perf_counter() - w, time.process_time() - c
+        if best is None or w < best[0]:
+            best = (w, c, res)
+    return best
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--runs", type=int, default=2)
+    ap.add_argument("--trials", type=int, default=1000)
+    args = ap.parse_args(argv)
+    cores = sorted(os.sched_getaffinity(0))
+    duration = 4.0 if args.quick else 40.0
+    N = 100 if args.quick else args.trials
+    sc = load_scenario("paper-sim", [f"duration={duration}"])
+    q, K = sc.q, sc.steps
+    print(f"load average at start: {load()}; cores {cores}; scenario paper-sim, {duration:g} s, q = {q}")
+    rows = []
+
+    def row(case, n, threads, wall, cpu, fs):
+        rows.append((case, n, threads, wall, cpu, wall / fs * 1e9))
+
+    os.sched_setaffinity(0, {cores[0]})
+    from baseline_filterpy import run_baseline
+
+    nb_ = 2 if not args.quick else 1
+    w, c, _ = timed(lambda: run_baseline(sc, trials=nb_, seed=0), 1)
+    row("baseline: filterpy EKF, Python loops", nb_, 1, w, c, nb_ * K * q)
+    base = rows[-1][-1]
+    for kernel, rng in (("soa", "counter"), ("soa", "exact"), ("scalar", "exact")):
+        run_campaign(sc.model_copy(update={"duration": 0.5}), trials=8, rng=rng, kernel=kernel, threads=1)
+        w, c, _ = timed(lambda: run_campaign(sc, trials=N, seed=0, rng=rng, kernel=kernel, threads=1), args.runs)
+        row(f"campaign {kernel} kernel, rng {rng}", N, 1, w, c, N * K * q)
+    os.sched_setaffinity(0, set(cores))
+    if len(cores) > 1:
+        one = timed(lambda: run_campaign(sc, trials=N, seed=0, rng="counter", threads=1), args.runs)
+        two = timed(lambda: run_campaign(sc, trials=N, seed=0, rng="counter", threads=2), args.runs)
+        row("campaign soa counter, 1 thread (2 cores free)", N, 1, one[0], one[1], N * K * q)
+        row("campaign soa counter, 2 threads", N, 2, two[0], two[1], N * K * q)
+    from omniform.campaigns.sweep import parse_grid, run_sweep
+
+    grid = parse_grid(["estimator.initial_range_scale=1.2,1.5,2.0"])
+    ns = 60 if args.quick else 400
+    sweep_rows = []
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            w0 = time.perf_counter()
+            res = run_sweep("paper-sim", grid, ns, tmp, overrides=[f"duration={min(duration, 20.0)}"],
+                            block=100, workers=workers)
+            total = time.perf_counter() - w0
+        s = res.summary
+        sweep_rows.append((workers, s["tasks"], total, s["wall_time_s"], s["ns_per_follower_step"],
+                           s["overhead_per_task_s"]))
+    print(f"load average at end: {load()}")
+    print()
+    print(f"{'case':48s} {'N':>6s} {'thr':>4s} {'wall s':>8s} {'cpu s':>8s} {'ns/fs':>10s} {'vs baseline':>12s}")
+    for case, n, thr, w, c, ns_fs in rows:
+        print(f"{case:48s} {n:6d} {thr:4d} {w:8.2f} {c:8.2f} {ns_fs:10.1f} {base / ns_fs:11.0f}×")
+    by = {r[0]: r for r in rows}
+    if "campaign soa counter, 2 threads" in by:
+        r1 = by["campaign soa counter, 1 thread (2 cores free)"][-1]
+        r2 = by["campaign soa counter, 2 threads"][-1]
+        print(f"2 threads / 1 thread: {r1 / r2:.2f}×")
+    print()
+    print("Dask sweep, 3 grid points × %d trials, tasks of 100 trials (LocalCluster)" % ns)
+    print(f"{'workers':>7s} {'tasks':>6s} {'with start s':>13s} {'tasks s':>8s} {'ns/fs':>8s} {'overhead/task s':>16s}")
+    for workers, tasks, total, wall, ns_fs, over in sweep_rows:
+        print(f"{workers:7d} {tasks:6d} {total:13.2f} {wall:8.2f} {ns_fs:8.1f} {over:16.3f}")
+    if len(sweep_rows) == 2:
+        print(f"2 workers / 1 worker: {sweep_rows[0][3] / sweep_rows[1][3]:.2f}×")
+
+
+if __name__ == "__main__":
+    main()
