@@ -1,0 +1,403 @@
+"""The observability analysis of a model (Sec. III, Props. 2-3): block structure, the exact
+generic rank with per-coordinate verdicts (:mod:`.exact`), then the symbolic extras under a time
+budget (:mod:`.extras`).
+
+Systems that split into independent subsystems (each output and each state rate depends only on
+the states of its own block) are analysed block by block: the EOJ is then block diagonal up to a
+permutation, its rank is the sum of the block ranks and each block needs derivatives only up to
+its own dimension minus one. The ``q``-follower model of eq. (2) splits into ``q`` blocks of
+three states.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Mapping
+
+import sympy as sp
+
+from .exact import ExactRank, exact_generic_rank, matrix_generic_rank
+from .extras import (
+    Budget,
+    ExtendedOutputJacobian,
+    Minor,
+    RankDrop,
+    certifying_minors,
+    extended_output_jacobian,
+    lie_observability_matrix,
+    minimal_row_sets,
+    rank_drop,
+    row_labels,
+    unobservable_directions,
+)
+from .model import ObservabilityModel, derivative_symbol
+
+__all__ = [
+    "BlockAnalysis",
+    "ObservabilityAnalysis",
+    "analyse",
+    "find_blocks",
+    "rank_on",
+]
+
+#: Default probability that the ranks and verdicts are right (``--certainty``).
+DEFAULT_CERTAINTY = 1 - 1e-9
+
+
+def find_blocks(model: ObservabilityModel) -> list[tuple[tuple[int, ...], tuple[int, ...]]]:
+    """Split the model into independent subsystems.
+
+    States ``s_a`` and ``s_b`` are linked when ``s_b`` appears in ``f_a`` or when both appear in
+    the same output. Each connected component is a block; its outputs are those that depend on
+    its states. Outputs that depend on no state are dropped (they carry no information about
+    ``s``).
+
+    Returns
+    -------
+    list of (state indices, output indices)
+        Ordered by the first state of each block.
+    """
+    n = model.n
+    idx = {s: i for i, s in enumerate(model.states)}
+    parent = list(range(n))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    def union(a, b):
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+
+    for a, fa in enumerate(model.f):
+        for s in fa.free_symbols:
+            if s in idx:
+                union(a, idx[s])
+    out_states = []
+    for hi in model.h:
+        ss = [idx[s] for s in hi.free_symbols if s in idx]
+        out_states.append(ss)
+        for b in ss[1:]:
+            union(ss[0], b)
+    comps: dict[int, list[int]] = {}
+    for a in range(n):
+        comps.setdefault(find(a), []).append(a)
+    blocks = []
+    for root in sorted(comps):
+        st = tuple(comps[root])
+        outs = tuple(i for i, ss in enumerate(out_states) if ss and find(ss[0]) == root)
+        blocks.append((st, outs))
+    return blocks
+
+
+def _sub_model(model: ObservabilityModel, states_idx, outputs_idx) -> ObservabilityModel:
+    states = tuple(model.states[i] for i in states_idx)
+    f = tuple(model.f[i] for i in states_idx)
+    h = tuple(model.h[i] for i in outputs_idx)
+    used = set().union(*(e.free_symbols for e in f + h)) if (f or h) else set()
+    inputs = tuple(u for u in model.inputs if u in used)
+    params = tuple(p for p in model.parameters if p in used)
+    names = tuple(model.output_names[i] for i in outputs_idx)
+    orders = tuple((u, r) for u, r in model.input_orders if u in inputs)
+    ranges = tuple((k, v) for k, v in model.sample_ranges if k in used)
+    if not h:
+        # a block without outputs: keep a placeholder so the dataclass validates
+        return ObservabilityModel(states, inputs, f, (sp.Integer(0),), params, ("none",),
+                                  model.name, ranges, (), orders)
+    return ObservabilityModel(states, inputs, f, h, params, names, model.name, ranges, (),
+                              orders)
+
+
+@dataclass(frozen=True)
+class BlockAnalysis:
+    """Analysis of one independent block of coordinates (states and unknown parameters).
+
+    Attributes
+    ----------
+    states : tuple of sympy.Symbol
+        The block's coordinates (the EOJ columns).
+    outputs : tuple of str
+    rank : int
+        Exact generic rank (:func:`~.exact.exact_generic_rank`).
+    observable : tuple of bool
+        Per coordinate.
+    independent_rows : tuple of str
+        Row labels of a basis of the row space, lowest derivative orders first.
+    directions : tuple of dict or None
+        Basis of the unobservable directions as formulas (nonzero components), or None when the
+        symbolic step was skipped.
+    certifying_minors : tuple of Minor
+        Nonzero ``n x n`` minors with the lowest total derivative order (full-rank blocks).
+    rank_drop : RankDrop or None
+        None when skipped or when the rank is not full.
+    skipped : tuple of str
+        Symbolic steps that ran out of budget.
+    exact : ExactRank or None
+    model : ObservabilityModel
+        The block as a model of its own.
+    """
+
+    states: tuple
+    outputs: tuple
+    rank: int
+    observable: tuple
+    independent_rows: tuple
+    directions: tuple | None
+    certifying_minors: tuple
+    rank_drop: RankDrop | None
+    skipped: tuple
+    exact: ExactRank | None
+    model: ObservabilityModel = field(repr=False, default=None)
+    input_derivatives: bool = False
+
+    @cached_property
+    def eoj(self) -> ExtendedOutputJacobian:
+        """The block's EOJ in closed form, up to order ``len(states) - 1`` (computed on first
+        use; it grows with the order)."""
+        if not self.outputs:
+            return ExtendedOutputJacobian(sp.zeros(0, len(self.states)), (), (), self.states)
+        return extended_output_jacobian(self.model, None, self.input_derivatives)
+
+    @cached_property
+    def lie_rank(self) -> int:
+        """Exact generic rank of the Lie matrix of eq. (6) in closed form (computed on first
+        use)."""
+        if not self.outputs:
+            return 0
+        lie = lie_observability_matrix(self.model, None, self.input_derivatives)
+        return matrix_generic_rank(lie.matrix)
+
+
+@dataclass(frozen=True)
+class ObservabilityAnalysis:
+    """Result of :func:`analyse`.
+
+    Attributes
+    ----------
+    model : ObservabilityModel
+    input_derivatives : bool
+        Every input given derivatives (instead of the model's declared orders).
+    blocks : tuple of BlockAnalysis
+    generic_rank : int
+        Sum of the block ranks.
+    extra_symbols : tuple of sympy.Symbol
+        Input-derivative symbols of the EOJ, if any.
+    seconds : float
+        Wall time of the whole analysis.
+    rank_seconds : float
+        Wall time of the exact ranks and verdicts alone.
+    certainty : float
+        Asked probability of a right answer.
+    error_probability : float
+        Bound on the probability that a rank or a verdict is wrong (summed over blocks).
+    symbolic_budget : float or None
+        Seconds allowed for the symbolic extras.
+    """
+
+    model: ObservabilityModel
+    input_derivatives: bool
+    blocks: tuple
+    generic_rank: int
+    extra_symbols: tuple = ()
+    seconds: float = 0.0
+    rank_seconds: float = 0.0
+    certainty: float = DEFAULT_CERTAINTY
+    error_probability: float = 0.0
+    symbolic_budget: float | None = None
+
+    @property
+    def n(self) -> int:
+        """Number of coordinates: states and unknown parameters."""
+        return len(self.model.coordinates)
+
+    @property
+    def verdicts(self) -> dict:
+        """Coordinate symbol -> True (observable / identifiable) or False."""
+        out = {}
+        for bl in self.blocks:
+            out.update(zip(bl.states, bl.observable))
+        return {s: out[s] for s in self.model.coordinates}
+
+    @property
+    def observable(self) -> bool:
+        """Every state (and unknown parameter) locally weakly observable at generic points
+        (Props. 2-3)."""
+        return self.generic_rank == self.n
+
+    @property
+    def skipped(self) -> tuple:
+        return tuple(s for bl in self.blocks for s in bl.skipped)
+
+
+def analyse(model: ObservabilityModel, input_derivatives: bool = False, use_blocks: bool = True,
+            seed: int = 0, max_minors: int = 3, certainty: float = DEFAULT_CERTAINTY,
+            symbolic_budget: float | None = None, extras: bool = True,
+            n_points: int | None = None) -> ObservabilityAnalysis:
+    """Observability (and identifiability) analysis of ``model`` with the EOJ test (Prop. 3).
+
+    Parameters
+    ----------
+    model : ObservabilityModel
+        Unknown parameters are analysed as constant states.
+    input_derivatives : bool
+        Give every input derivatives up to the needed order (as ``--input-derivatives``);
+        otherwise the model's declared input orders apply (none: constant inputs, the paper).
+    use_blocks : bool
+        Analyse independent subsystems separately (:func:`find_blocks`).
+    seed : int
+        Seed of the random points.
+    max_minors : int
+        Most certifying minors reported per block.
+    certainty : float
+        Wanted probability that ranks and verdicts are right (sets the number of points).
+    symbolic_budget : float or None
+        Seconds for the symbolic extras (certifying minors, rank-drop conditions, directions as
+        formulas); what does not fit is reported as skipped. None: no limit.
+    extras : bool
+        Run the symbolic extras at all.
+    n_points : int, optional
+        Ignored (kept for callers of the former floating-point engine); ``certainty`` sets the
+        number of points.
+
+    Returns
+    -------
+    ObservabilityAnalysis
+    """
+    t0 = time.perf_counter()
+    if not 0.0 < certainty < 1.0:
+        raise ValueError("certainty must lie strictly between 0 and 1")
+    aug = model.augmented()
+    if input_derivatives:
+        aug = aug.with_input_orders(max(aug.n - 1, 0))
+    parts = find_blocks(aug) if use_blocks else [(tuple(range(aug.n)), tuple(range(aug.m)))]
+    nb = max(len(parts), 1)
+    # each block gets an equal share of the allowed error
+    share = 1.0 - (1.0 - certainty) / nb
+    exact = []
+    for b, (si, oi) in enumerate(parts):
+        sub = _sub_model(aug, si, oi)
+        er = exact_generic_rank(sub, seed=seed + 7919 * b, certainty=share) if oi else None
+        exact.append((sub, si, oi, er))
+    t_rank = time.perf_counter() - t0
+    budget = Budget(symbolic_budget)
+    blocks, cache = [], {}
+    for b, (sub, si, oi, er) in enumerate(exact):
+        tag = f"block {b + 1}: " if len(parts) > 1 else ""
+        if er is None:
+            blocks.append(BlockAnalysis(sub.states, (), 0, (False,) * len(si), (),
+                                        tuple({s: sp.Integer(1)} for s in sub.states), (), None,
+                                        (), None, sub, input_derivatives))
+            continue
+        labels = er.row_labels
+        indep = tuple(row_labels(sub, er.independent_rows))
+        minors, drop, directions, before = (), None, None, len(budget.skipped)
+        # Identical blocks up to renaming (the q copies of eq. 2) get their closed forms once.
+        canon, back = _canonical(sub)
+        key = (canon.f, canon.h, er.rank, er.free_columns, er.independent_rows)
+        if extras and key in cache:
+            minors, drop, directions = _rename(cache[key], sub, back)
+        elif extras and er.rank == len(si):
+            sets = minimal_row_sets(er.rows, labels, len(si), max_minors)
+            got = budget.run(tag + "certifying minors", certifying_minors, canon, sets, labels)
+            minors = tuple(got or ())
+            drop = budget.run(tag + "rank-drop conditions", rank_drop, canon, False, seed)
+            if got is not None and drop is not None:
+                cache[key] = (minors, drop, None)
+            minors, drop, directions = _rename((minors, drop, None), sub, back)
+        elif extras:
+            got = budget.run(tag + "unobservable directions", unobservable_directions, canon,
+                             er.independent_rows, er.free_columns)
+            directions = None if got is None else tuple(got)
+            if got is not None:
+                cache[key] = ((), None, directions)
+            minors, drop, directions = _rename(((), None, directions), sub, back)
+        blocks.append(BlockAnalysis(sub.states, sub.output_names, er.rank, er.observable, indep,
+                                    directions, minors, drop, tuple(budget.skipped[before:]), er,
+                                    sub, False))
+    total = sum(bl.rank for bl in blocks)
+    err = sum(bl.exact.error_probability for bl in blocks if bl.exact is not None)
+    extra_syms = tuple(derivative_symbol(str(u), k) for u, r in aug.input_orders
+                       for k in range(1, r + 1))
+    return ObservabilityAnalysis(model, input_derivatives, tuple(blocks), total, extra_syms,
+                                 time.perf_counter() - t0, t_rank, certainty, min(err, 1.0),
+                                 symbolic_budget)
+
+
+def _canonical(sub: ObservabilityModel):
+    """Rename a block's symbols positionally; return the renamed model and the inverse map
+    (which also covers the derivative symbols of its inputs and outputs)."""
+    fwd, back = {}, {}
+    order = sub.n
+
+    def add(actual, canon_name, orders=0):
+        c = sp.Symbol(canon_name, **actual.assumptions0)
+        fwd[actual] = c
+        back[c] = actual
+        for k in range(1, orders + 1):
+            back[derivative_symbol(canon_name, k)] = derivative_symbol(str(actual), k)
+
+    for i, x in enumerate(sub.states):
+        add(x, f"_s{i}")
+    for i, x in enumerate(sub.inputs):
+        add(x, f"_u{i}", order)
+    for i, x in enumerate(sub.parameters):
+        add(x, f"_p{i}")
+    names = tuple(f"_y{i}" for i in range(sub.m))
+    for i, nm in enumerate(names):
+        for k in range(0, order + 1):
+            back[derivative_symbol(nm, k)] = derivative_symbol(sub.output_names[i], k)
+    canon = ObservabilityModel(
+        tuple(fwd[x] for x in sub.states), tuple(fwd[x] for x in sub.inputs),
+        tuple(e.xreplace(fwd) for e in sub.f), tuple(e.xreplace(fwd) for e in sub.h),
+        tuple(fwd[x] for x in sub.parameters), names, sub.name,
+        tuple(sorted(((fwd[k], v) for k, v in sub.sample_ranges if k in fwd),
+                     key=lambda kv: str(kv[0]))), (),
+        tuple((fwd[u], r) for u, r in sub.input_orders))
+    return canon, back
+
+
+def _rename(extras, sub: ObservabilityModel, back: dict):
+    minors, drop, directions = extras
+
+    def r(e):
+        return None if e is None else sp.sympify(e).xreplace(back)
+
+    labels = {f"d({derivative_symbol(f'_y{i}', k)})": f"d({derivative_symbol(nm, k)})"
+              for i, nm in enumerate(sub.output_names) for k in range(sub.n + 1)}
+    minors = tuple(Minor(tuple(labels[x] for x in mi.rows), r(mi.determinant),
+                         r(mi.in_output_derivatives)) for mi in minors)
+    if drop is not None:
+        drop = RankDrop(tuple(r(e) for e in drop.all_of), r(drop.solved_for), r(drop.solution),
+                        tuple(r(e) for e in drop.reduced), drop.never)
+    if directions is not None:
+        directions = tuple({back.get(k, k): r(v) for k, v in vec.items()} for vec in directions)
+    return minors, drop, directions
+
+
+def rank_on(analysis: ObservabilityAnalysis, substitutions: Mapping, seed: int = 0,
+            n_points: int | None = None) -> list[int]:
+    """Exact generic rank of each block's EOJ on the set defined by ``substitutions``.
+
+    The substitutions are applied after differentiation, so they describe an operating point
+    (e.g. ``beta = 0``, ``omega_L = 0``, or follower inputs that hold the formation) rather than
+    changing the model. The block EOJs are formed in closed form here.
+
+    Returns
+    -------
+    list of int
+        One rank per block; their sum is the rank of the whole EOJ there.
+    """
+    subs = {sp.sympify(k): sp.sympify(v) for k, v in dict(substitutions).items()}
+    ranks = []
+    for b, bl in enumerate(analysis.blocks):
+        if not bl.outputs:
+            ranks.append(0)
+            continue
+        m = bl.eoj.matrix.subs(subs)
+        ranks.append(matrix_generic_rank(m, sorted(m.free_symbols, key=str), seed + b))
+    return ranks

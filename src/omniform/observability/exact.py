@@ -1,0 +1,879 @@
+"""Exact generic rank of the observability matrix, without symbolic high-order derivatives.
+
+The rows of the EOJ (eq. 7) with the inputs given as polynomials in time are the gradients,
+with respect to the initial state ``s(0)`` and the unknown parameters, of the Taylor
+coefficients ``y^(k)(0) / k!`` of the output along the solution. This module computes those
+coefficients by Taylor-mode automatic differentiation (the coefficient recurrences of Moore's
+method for every elementary operation), carrying one tangent per coordinate ("dual numbers" of
+truncated power series), and does all of it in exact arithmetic modulo a prime ``p`` at a random
+point. The cost is polynomial in the number of states and in the derivative order; no expression
+grows.
+
+Models with trigonometric functions are made rational: ``sin a`` and ``cos a`` of each argument
+``a`` (after ``sympy.expand_trig``) are the series of ``(s, c)`` with ``s' = c a'``,
+``c' = -s a'``, started at a rational point of the circle ``c = (1 - t^2)/(1 + t^2)``,
+``s = 2t/(1 + t^2)`` with random ``t``; ``exp a`` is the series ``w' = w a'`` from a random
+``w(0)``. This is exact when the arguments are linearly independent over the rationals modulo
+constants (then the values are algebraically independent of everything else, Ax's theorem), which
+is checked. Square roots are roots modulo ``p``; ``atan``, ``atan2`` and ``log`` enter through
+their (rational) derivatives and may only appear additively in the outputs.
+
+Errors are one-sided. The rank modulo ``p`` at any point never exceeds the generic rank over the
+reals; it is lower only if a nonzero polynomial (a maximal minor, times the denominators met on
+the way) vanishes at the random point, which by the Schwartz-Zippel lemma has probability at most
+``D / p`` for a polynomial of degree ``D``. :func:`degree_bound` bounds ``D`` from the degrees of
+the model, and independent points make the probability as small as asked (``certainty``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+import sympy as sp
+
+__all__ = [
+    "PRIME",
+    "ExactRank",
+    "LoweringError",
+    "lower_expression",
+    "lower_model",
+    "taylor_rows",
+    "rank_mod",
+    "nullspace_mod",
+    "degree_bound",
+    "exact_generic_rank",
+    "matrix_generic_rank",
+    "matrix_values_mod",
+]
+
+#: The modulus: the largest prime below 2**28 with ``p % 4 == 3``. Products of two residues fit
+#: 56 bits, so sums of up to 128 of them are exact in int64 (series up to order 127).
+PRIME = 268435399
+_MAX_TERMS = (2**63 - 1) // (PRIME - 1) ** 2
+
+
+class LoweringError(ValueError):
+    """A model expression the exact engine cannot make rational (names the expression)."""
+
+
+def _inv(a: int, p: int = PRIME) -> int:
+    a %= p
+    if a == 0:
+        raise ZeroDivisionError
+    return pow(a, p - 2, p)
+
+
+def _sqrt_mod(a: int, p: int = PRIME) -> int:
+    """A square root modulo ``p`` (``p % 4 == 3``); ZeroDivisionError when there is none."""
+    a %= p
+    if a == 0:
+        raise ZeroDivisionError
+    r = pow(a, (p + 1) // 4, p)
+    if r * r % p != a:
+        raise ZeroDivisionError  # not a residue: the caller draws another point
+    return r
+
+
+def _rational_mod(q: sp.Rational, p: int = PRIME) -> int:
+    q = sp.Rational(q)
+    return int(q.p) % p * _inv(int(q.q), p) % p
+
+
+# --------------------------------------------------------------------------------------------
+# Lowering: sympy expressions -> a straight-line program of rational operations and atoms
+# --------------------------------------------------------------------------------------------
+
+# Node kinds: ("var", name) ("const", residue) ("add", a, b) ("mul", a, b) ("inv", a)
+# ("sin", a, partner) ("cos", a, partner) ("exp", a) ("sqrt", a) ("dlog", a, g) for log/atan:
+# c' = a' g, ("atan2", N, D, P1, P2): c' = N' P1 + D' P2.
+_OPAQUE = ("dlog", "atan2")
+
+
+def _trig_normal(e: sp.Expr) -> sp.Expr:
+    e = e.replace(sp.tan, lambda a: sp.sin(a) / sp.cos(a))
+    e = e.replace(sp.cot, lambda a: sp.cos(a) / sp.sin(a))
+    e = e.replace(sp.sec, lambda a: 1 / sp.cos(a))
+    e = e.replace(sp.csc, lambda a: 1 / sp.sin(a))
+    if e.has(sp.sin, sp.cos):
+        e = sp.expand_trig(e)
+    floats = e.atoms(sp.Float)
+    if floats:
+        e = e.xreplace({x: sp.Rational(str(x)) for x in floats})
+    return e
+
+
+class Program:
+    """A straight-line program shared by the rates and outputs of one model.
+
+    Attributes
+    ----------
+    nodes : list of tuple
+        In topological order.
+    roles : dict of sympy.Symbol to str
+        ``"state"``, ``"unknown"`` (unknown parameter), ``"input"``, ``"param"`` or ``"free"``.
+    """
+
+    def __init__(self, roles: Mapping):
+        self.nodes: list = []
+        self.memo: dict = {}
+        self.roles = dict(roles)
+        self.symbol_node: dict = {}
+        self.trig_args: list = []
+        self.exp_args: list = []
+
+    def _add_node(self, node) -> int:
+        self.nodes.append(node)
+        return len(self.nodes) - 1
+
+    def const(self, q) -> int:
+        key = ("const", _rational_mod(q))
+        if key not in self.memo:
+            self.memo[key] = self._add_node(key)
+        return self.memo[key]
+
+    def lower(self, e: sp.Expr) -> int:
+        if e in self.memo:
+            return self.memo[e]
+        idx = self._lower(e)
+        self.memo[e] = idx
+        return idx
+
+    def _binary(self, kind, args):
+        idx = args[0]
+        for a in args[1:]:
+            idx = self._add_node((kind, idx, a))
+        return idx
+
+    def _power(self, base: int, k: int) -> int:
+        result, sq = None, base
+        while k:
+            if k & 1:
+                result = sq if result is None else self._add_node(("mul", result, sq))
+            k >>= 1
+            if k:
+                sq = self._add_node(("mul", sq, sq))
+        return result
+
+    def _lower(self, e: sp.Expr) -> int:
+        if e.is_Symbol:
+            if e not in self.roles:
+                raise LoweringError(f"symbol {e} is neither a state, an input nor a parameter")
+            idx = self._add_node(("var", e))
+            self.symbol_node[e] = idx
+            return idx
+        if e.is_Rational:
+            return self.const(e)
+        if e.is_number and not e.has(sp.Symbol):
+            if e.is_real is False:
+                raise LoweringError(f"complex constant {e}")
+            if isinstance(e, sp.Pow) and e.exp == sp.Rational(1, 2) and e.base.is_Rational:
+                return self._add_node(("sqrt", self.const(e.base)))
+            # pi, E, ...: a 30-digit rational; a rank that changed with the 31st digit of a
+            # constant would not be generic.
+            return self.const(sp.Rational(str(sp.N(e, 30))))
+        if e.is_Add:
+            return self._binary("add", [self.lower(a) for a in e.args])
+        if e.is_Mul:
+            return self._binary("mul", [self.lower(a) for a in e.args])
+        if e.is_Pow:
+            b, x = e.args
+            if x.is_Integer:
+                k = int(x)
+                base = self.lower(b)
+                if k == 0:
+                    return self.const(1)
+                if k < 0:
+                    base = self._add_node(("inv", base))
+                return self._power(base, abs(k))
+            if x.is_Rational and x.q == 2:
+                root = self._add_node(("sqrt", self.lower(b)))
+                k = int(x.p)
+                if k < 0:
+                    root = self._add_node(("inv", root))
+                return self._power(root, abs(k))
+            raise LoweringError(f"power {e}: only integer and half-integer exponents")
+        if isinstance(e, (sp.sin, sp.cos)):
+            a = e.args[0]
+            key = ("sincos", a)
+            if key not in self.memo:
+                ai = self.lower(a)
+                s = self._add_node(("sin", ai, None))
+                c = self._add_node(("cos", ai, s))
+                self.nodes[s] = ("sin", ai, c)
+                self.memo[key] = (s, c)
+                self.trig_args.append(a)
+            s, c = self.memo[key]
+            return s if isinstance(e, sp.sin) else c
+        if isinstance(e, sp.exp):
+            self.exp_args.append(e.args[0])
+            return self._add_node(("exp", self.lower(e.args[0])))
+        if isinstance(e, sp.log):
+            a = self.lower(e.args[0])
+            g = self._add_node(("inv", a))
+            return self._add_node(("dlog", a, g))
+        if isinstance(e, sp.atan):
+            a = self.lower(e.args[0])
+            g = self._add_node(("inv", self._add_node(("add", self.const(1),
+                                                          self._add_node(("mul", a, a))))))
+            return self._add_node(("dlog", a, g))
+        if isinstance(e, sp.atan2):
+            num, den = self.lower(e.args[0]), self.lower(e.args[1])
+            r2 = self._add_node(("add", self._add_node(("mul", num, num)),
+                                 self._add_node(("mul", den, den))))
+            g = self._add_node(("inv", r2))
+            p1 = self._add_node(("mul", den, g))
+            p2 = self._add_node(("mul", self.const(-1), self._add_node(("mul", num, g))))
+            return self._add_node(("atan2", num, den, p1, p2))
+        raise LoweringError(f"{e}: the exact engine handles + - * /, integer and half-integer "
+                            "powers, sin, cos, tan, exp, log, atan, atan2")
+
+    def check(self):
+        """Linear independence of the trigonometric (and of the exponential) arguments over the
+        rationals modulo constants, which makes their values free on the circle."""
+        for label, args in (("trigonometric", self.trig_args), ("exponential", self.exp_args)):
+            if len(args) < 2:
+                continue
+            keys, rows = [], []
+            for a in args:
+                d = sp.expand(a).as_coefficients_dict()
+                rows.append(d)
+                keys += [k for k in d if k != 1 and k not in keys]
+            mat = sp.Matrix([[sp.nsimplify(r.get(k, 0)) for k in keys] for r in rows])
+            if any(not x.is_Rational for x in mat) or mat.rank() < len(args):
+                raise LoweringError(
+                    f"the {label} arguments {', '.join(map(str, args))} are not independent "
+                    "angles; write them in terms of independent ones (sin(2*x) and sin(x + y) "
+                    "are fine, sin(x/2) beside sin(x) is not)")
+
+
+def _opaque_linear(model_f, model_h, prog: Program, f_idx, h_idx):
+    """Values of atan, atan2 and log are not computed: they must not feed a nonlinear operation.
+    Checked on the program: opaque nodes may reach outputs through ``add`` and multiplication
+    by constants only, and may not reach the rates."""
+    n = len(prog.nodes)
+    tainted = [False] * n
+    linear_ok = [True] * n
+    for i, node in enumerate(prog.nodes):
+        kind = node[0]
+        if kind in _OPAQUE:
+            tainted[i] = True
+            continue
+        if kind == "add":
+            tainted[i] = tainted[node[1]] or tainted[node[2]]
+            linear_ok[i] = linear_ok[node[1]] and linear_ok[node[2]]
+        elif kind == "mul":
+            a, b = node[1], node[2]
+            if tainted[a] or tainted[b]:
+                tainted[i] = True
+                other = b if tainted[a] else a
+                const = prog.nodes[other][0] == "const"
+                linear_ok[i] = linear_ok[a] and linear_ok[b] and const and not (
+                    tainted[a] and tainted[b])
+        elif kind in ("inv", "sin", "cos", "exp", "sqrt"):
+            src = node[1]
+            if tainted[src]:
+                tainted[i] = True
+                linear_ok[i] = False
+    for j, i in enumerate(f_idx):
+        if tainted[i]:
+            raise LoweringError(f"f: rate {model_f[j]} uses atan/atan2/log, whose values the "
+                                "exact engine does not compute; introduce the angle as a state")
+    for j, i in enumerate(h_idx):
+        if tainted[i] and not linear_ok[i]:
+            raise LoweringError(f"h: output {model_h[j]} uses atan/atan2/log nonlinearly; only "
+                                "sums such as atan2(y, x) - theta are supported")
+
+
+@dataclass
+class LoweredModel:
+    """A model as one straight-line program: rate and output node indices."""
+
+    program: Program
+    states: tuple
+    unknown: tuple
+    inputs: tuple
+    input_orders: dict
+    f_nodes: list
+    h_nodes: list
+    f: tuple
+    h: tuple
+
+
+def lower_expression(exprs: Sequence, symbols: Sequence) -> tuple[Program, list]:
+    """Lower plain expressions (no dynamics) whose every symbol is drawn at random."""
+    prog = Program({s: "free" for s in symbols})
+    idx = [prog.lower(_trig_normal(sp.sympify(e))) for e in exprs]
+    prog.check()
+    return prog, idx
+
+
+def lower_model(model) -> LoweredModel:
+    """Lower an :class:`~.model.ObservabilityModel` (its augmented form is used by callers)."""
+    roles = {s: "state" for s in model.states}
+    roles.update({s: "unknown" for s in model.unknown_parameters})
+    roles.update({s: "input" for s in model.inputs})
+    roles.update({s: "param" for s in model.parameters})
+    for e in model.f + model.h:
+        for s in e.free_symbols:
+            roles.setdefault(s, "param")
+    prog = Program(roles)
+    f_nodes = [prog.lower(_trig_normal(e)) for e in model.f]
+    h_nodes = [prog.lower(_trig_normal(e)) for e in model.h]
+    prog.check()
+    _opaque_linear(model.f, model.h, prog, f_nodes, h_nodes)
+    return LoweredModel(prog, tuple(model.states), tuple(model.unknown_parameters),
+                        tuple(model.inputs), dict(model.input_orders), f_nodes, h_nodes,
+                        tuple(model.f), tuple(model.h))
+
+
+# --------------------------------------------------------------------------------------------
+# Taylor-mode arithmetic on dual series modulo p
+# --------------------------------------------------------------------------------------------
+
+
+def _dot(a: np.ndarray, b: np.ndarray, p: int) -> int:
+    """sum(a * b) mod p for residue vectors of any length (chunked to stay inside int64)."""
+    if len(a) <= _MAX_TERMS:
+        return int((a * b).sum() % p)
+    return sum(int((a[i:i + _MAX_TERMS] * b[i:i + _MAX_TERMS]).sum() % p)
+               for i in range(0, len(a), _MAX_TERMS)) % p
+
+
+def _cauchy(A: np.ndarray, B: np.ndarray, p: int) -> np.ndarray:
+    """Dual coefficient ``sum_j A[j] (.) B[-1-j]`` for dual rows ``[value, tangents...]``."""
+    Br = B[::-1]
+    out = np.empty(A.shape[1], dtype=np.int64)
+    out[0] = _dot(A[:, 0], Br[:, 0], p)
+    if A.shape[1] > 1:
+        if len(A) <= _MAX_TERMS:
+            out[1:] = ((A[:, 0] @ Br[:, 1:]) % p + (Br[:, 0] @ A[:, 1:]) % p) % p
+        else:
+            acc = np.zeros(A.shape[1] - 1, dtype=np.int64)
+            for i in range(0, len(A), _MAX_TERMS):
+                a, b = A[i:i + _MAX_TERMS], Br[i:i + _MAX_TERMS]
+                acc = (acc + (a[:, 0] @ b[:, 1:]) % p + (b[:, 0] @ a[:, 1:]) % p) % p
+            out[1:] = acc
+    return out
+
+
+def _dmul(x: np.ndarray, y: np.ndarray, p: int) -> np.ndarray:
+    out = np.empty_like(x)
+    out[0] = x[0] * y[0] % p
+    out[1:] = (x[0] * y[1:] % p + y[0] * x[1:] % p) % p
+    return out
+
+
+def _dscale(x: np.ndarray, c: int, p: int) -> np.ndarray:
+    return x * (c % p) % p
+
+
+def _dinv(x: np.ndarray, p: int) -> np.ndarray:
+    iv = _inv(int(x[0]), p)
+    out = np.empty_like(x)
+    out[0] = iv
+    out[1:] = (p - x[1:]) % p * (iv * iv % p) % p
+    return out
+
+
+@dataclass
+class Point:
+    """A random point modulo p: values of every symbol, circle points, exponential values."""
+
+    values: dict
+    inputs: dict  # symbol -> list of Taylor coefficients u^(j)(0)/j!
+    circles: dict = field(default_factory=dict)  # node index of sin -> (s, c)
+    exps: dict = field(default_factory=dict)
+
+
+def _circle(rng: np.random.Generator, p: int):
+    while True:
+        t = int(rng.integers(0, p))
+        den = (1 + t * t) % p
+        if den:
+            iv = _inv(den, p)
+            return 2 * t % p * iv % p, (1 - t * t) % p * iv % p
+
+
+def random_point(prog: Program, rng: np.random.Generator, inputs=(), orders=None,
+                 p: int = PRIME) -> Point:
+    """Draw every symbol, input coefficient, circle point and exponential value of ``prog``."""
+    orders = orders or {}
+    values = {s: int(rng.integers(1, p)) for s in prog.symbol_node}
+    series = {u: [values.get(u, int(rng.integers(1, p)))]
+              + [int(rng.integers(1, p)) for _ in range(orders.get(u, 0))] for u in inputs}
+    circles, exps = {}, {}
+    for i, node in enumerate(prog.nodes):
+        if node[0] == "sin":
+            circles[i] = _circle(rng, p)
+        elif node[0] == "exp":
+            exps[i] = int(rng.integers(1, p))
+    return Point(values, series, circles, exps)
+
+
+def evaluate_series(low: LoweredModel, point: Point, order: int, p: int = PRIME):
+    """Taylor coefficients ``0..order`` of every node along the solution, with tangents.
+
+    Returns
+    -------
+    S : ndarray, shape (nodes, order + 1, 1 + d), int64
+        ``S[i, k, 0]`` is the ``k``-th coefficient of node ``i``, ``S[i, k, 1:]`` its gradient
+        with respect to the coordinates (states, then unknown parameters).
+
+    Raises
+    ------
+    ZeroDivisionError
+        When the point meets a denominator (or a square root) that vanishes modulo p.
+    """
+    prog = low.program
+    coords = list(low.states) + list(low.unknown)
+    d = len(coords)
+    col = {s: j for j, s in enumerate(coords)}
+    nn = len(prog.nodes)
+    K = order + 1
+    S = np.zeros((nn, K, 1 + d), dtype=np.int64)
+    state_rate = {prog.symbol_node[s]: low.f_nodes[j] for j, s in enumerate(low.states)
+                  if s in prog.symbol_node}
+    weights = np.arange(K, dtype=np.int64)
+    inv_k = [0] + [_inv(k, p) for k in range(1, K)]
+    for i, node in enumerate(prog.nodes):  # constants and inputs are known for every order
+        kind = node[0]
+        if kind == "const":
+            S[i, 0, 0] = node[1]
+        elif kind == "var":
+            s = node[1]
+            role = prog.roles[s]
+            if role == "input":
+                for k, c in enumerate(point.inputs.get(s, [point.values[s]])[:K]):
+                    S[i, k, 0] = c
+            elif role in ("state", "unknown"):
+                S[i, 0, 0] = point.values[s]
+                S[i, 0, 1 + col[s]] = 1
+            else:
+                S[i, 0, 0] = point.values[s]
+    for k in range(K):
+        if k > 0:
+            for vi, fi in state_rate.items():
+                S[vi, k] = _dscale(S[fi, k - 1], inv_k[k], p)
+        for i, node in enumerate(prog.nodes):
+            kind = node[0]
+            if kind in ("const", "var", "cos"):
+                continue
+            if kind == "add":
+                S[i, k] = (S[node[1], k] + S[node[2], k]) % p
+            elif kind == "mul":
+                S[i, k] = _cauchy(S[node[1], :k + 1], S[node[2], :k + 1], p)
+            elif kind == "inv":
+                a = S[node[1]]
+                if k == 0:
+                    S[i, 0] = _dinv(a[0], p)
+                else:
+                    acc = _cauchy(a[1:k + 1], S[i, :k], p)
+                    S[i, k] = _dmul((p - acc) % p, S[i, 0], p)
+            elif kind == "sin":
+                a, c = S[node[1]], node[2]
+                if k == 0:
+                    sv, cv = point.circles[i]
+                    S[i, 0, 0], S[c, 0, 0] = sv, cv
+                    S[i, 0, 1:] = cv * a[0, 1:] % p
+                    S[c, 0, 1:] = (p - sv) * a[0, 1:] % p
+                else:
+                    ja = _dscale_rows(a[1:k + 1], weights[1:k + 1], p)
+                    s_k = _cauchy(ja, S[c, :k], p)
+                    c_k = _cauchy(ja, S[i, :k], p)
+                    S[i, k] = _dscale(s_k, inv_k[k], p)
+                    S[c, k] = _dscale((p - c_k) % p, inv_k[k], p)
+            elif kind == "exp":
+                a = S[node[1]]
+                if k == 0:
+                    w = point.exps[i]
+                    S[i, 0, 0] = w
+                    S[i, 0, 1:] = w * a[0, 1:] % p
+                else:
+                    ja = _dscale_rows(a[1:k + 1], weights[1:k + 1], p)
+                    S[i, k] = _dscale(_cauchy(ja, S[i, :k], p), inv_k[k], p)
+            elif kind == "sqrt":
+                a = S[node[1]]
+                if k == 0:
+                    r = _sqrt_mod(int(a[0, 0]), p)
+                    S[i, 0, 0] = r
+                    S[i, 0, 1:] = a[0, 1:] * _inv(2 * r, p) % p
+                else:
+                    acc = _cauchy(S[i, 1:k], S[i, 1:k], p) if k > 1 else np.zeros(
+                        1 + d, dtype=np.int64)
+                    two_w0 = _dscale(S[i, 0], 2, p)
+                    S[i, k] = _dmul((a[k] - acc) % p, _dinv(two_w0, p), p)
+            elif kind == "dlog":
+                a, g = S[node[1]], S[node[2]]
+                if k == 0:
+                    S[i, 0, 0] = 0  # the value itself is never used (checked when lowering)
+                    S[i, 0, 1:] = g[0, 0] * a[0, 1:] % p
+                else:
+                    ja = _dscale_rows(a[1:k + 1], weights[1:k + 1], p)
+                    S[i, k] = _dscale(_cauchy(ja, g[:k], p), inv_k[k], p)
+            elif kind == "atan2":
+                num, den, p1, p2 = (S[j] for j in node[1:])
+                if k == 0:
+                    S[i, 0, 0] = 0
+                    S[i, 0, 1:] = (p1[0, 0] * num[0, 1:] % p + p2[0, 0] * den[0, 1:] % p) % p
+                else:
+                    jn = _dscale_rows(num[1:k + 1], weights[1:k + 1], p)
+                    jd = _dscale_rows(den[1:k + 1], weights[1:k + 1], p)
+                    acc = (_cauchy(jn, p1[:k], p) + _cauchy(jd, p2[:k], p)) % p
+                    S[i, k] = _dscale(acc, inv_k[k], p)
+            else:  # pragma: no cover - every kind is handled above
+                raise AssertionError(kind)
+    return S
+
+
+def _dscale_rows(A: np.ndarray, w: np.ndarray, p: int) -> np.ndarray:
+    return A * w[:, None] % p
+
+
+def taylor_rows(low: LoweredModel, point: Point, order: int, p: int = PRIME):
+    """Rows of the observability matrix modulo p: gradient of the ``k``-th Taylor coefficient of
+    output ``i`` with respect to the coordinates, ordered output by output as in eq. (7).
+
+    Returns
+    -------
+    rows : ndarray, shape (m * (order + 1), d), int64
+    labels : list of (int, int)
+        ``(output index, order)`` of each row.
+    """
+    S = evaluate_series(low, point, order, p)
+    rows, labels = [], []
+    for i, hi in enumerate(low.h_nodes):
+        for k in range(order + 1):
+            rows.append(S[hi, k, 1:])
+            labels.append((i, k))
+    d = len(low.states) + len(low.unknown)
+    return (np.array(rows, dtype=np.int64).reshape(len(rows), d), labels)
+
+
+# --------------------------------------------------------------------------------------------
+# Linear algebra modulo p
+# --------------------------------------------------------------------------------------------
+
+
+def _echelon(M: np.ndarray, p: int, order=None):
+    """Row echelon form built row by row in ``order``: (reduced basis rows, pivot columns,
+    indices of the rows that were independent of the earlier ones)."""
+    M = np.asarray(M, dtype=np.int64) % p
+    order = range(len(M)) if order is None else order
+    basis, pivots, kept = [], [], []
+    for r in order:
+        v = M[r].copy()
+        for b, c in zip(basis, pivots):
+            if v[c]:
+                v = (v - v[c] * b) % p
+        nz = np.flatnonzero(v)
+        if len(nz):
+            c = int(nz[0])
+            v = v * _inv(int(v[c]), p) % p
+            for j, b in enumerate(basis):  # keep the basis reduced
+                if b[c]:
+                    basis[j] = (b - b[c] * v) % p
+            basis.append(v)
+            pivots.append(c)
+            kept.append(r)
+    return basis, pivots, kept
+
+
+def rank_mod(M: np.ndarray, p: int = PRIME) -> int:
+    """Rank of an integer matrix modulo ``p``."""
+    return len(_echelon(M, p)[1])
+
+
+def nullspace_mod(M: np.ndarray, p: int = PRIME) -> np.ndarray:
+    """A basis of the right kernel of ``M`` modulo ``p``, one vector per free column, with a 1
+    in its free column (shape (d - rank, d))."""
+    M = np.asarray(M, dtype=np.int64)
+    d = M.shape[1]
+    basis, pivots, _ = _echelon(M, p)
+    free = [c for c in range(d) if c not in pivots]
+    out = np.zeros((len(free), d), dtype=np.int64)
+    for j, c in enumerate(free):
+        out[j, c] = 1
+        for b, pc in zip(basis, pivots):
+            out[j, pc] = (-b[c]) % p
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Degree bound and the rank with a stated error probability
+# --------------------------------------------------------------------------------------------
+
+
+def _poly_degree(e: sp.Expr, gens) -> int:
+    if e.is_number:
+        return 0
+    try:
+        return int(sp.Poly(e, *gens).total_degree())
+    except sp.PolynomialError:
+        return int(sp.Poly(sp.expand(e), *gens).total_degree())
+
+
+def degree_bound(model, order: int, rank: int) -> int:
+    """Degree ``D`` of a polynomial whose nonvanishing at the random point certifies ``rank``.
+
+    The model is made polynomial (``sin``/``cos`` of each argument as variables ``s, c``, square
+    roots and ``exp`` as variables, ``atan``, ``atan2`` and ``log`` through their derivatives),
+    written as ``f_i = P_i / Q`` and ``h_j = H_j / R_j`` with numerator and denominator degrees
+    at most ``delta`` and ``eta``. The ``k``-th Lie derivative is then ``A_k / (R^(k+1) Q^(2k))``
+    with ``deg A_k <= eta + k (eta + 2 delta - 1)``, and a row of order ``k`` has entries of
+    numerator degree ``e_k = deg A_k + eta + delta - 1`` over a denominator of degree
+    ``(k + 2) eta + (2k + 1) delta``. A rank-``r`` minor times all denominators has degree at
+    most ``r (e_K + (K + 2) eta + (2K + 1) delta)``. Substituting rational points of the circle
+    doubles it; each square root doubles it again.
+
+    Returns
+    -------
+    int
+    """
+    z = {}
+    counter = [0]
+
+    def fresh():
+        counter[0] += 1
+        return sp.Dummy(f"z{counter[0]}")
+
+    def poly_form(e):
+        e = _trig_normal(e)
+        repl = {}
+        for a in e.atoms(sp.sin, sp.cos, sp.exp, sp.log, sp.atan, sp.atan2):
+            repl[a] = z.setdefault(a, fresh())
+        for a in e.atoms(sp.Pow):
+            if a.exp.is_Rational and not a.exp.is_Integer:
+                base = sp.sqrt(a.base)
+                repl[a] = z.setdefault(base, fresh()) ** int(2 * a.exp)
+        return e.xreplace(repl) if repl else e
+
+    sqrt_count = 0
+    fs = [poly_form(e) for e in model.f]
+    hs = [poly_form(e) for e in model.h]
+    for key in z:
+        if isinstance(key, sp.Pow):
+            sqrt_count += 1
+    gens = sorted(set().union(*(e.free_symbols for e in fs + hs)) | set(z.values()), key=str)
+    if not gens:
+        return 1
+    dens, delta = [], 1
+    for e in fs:
+        num, den = sp.fraction(sp.together(e))
+        dens.append(den)
+        delta = max(delta, _poly_degree(num, gens))
+    q_deg = sum(_poly_degree(d, gens) for d in set(dens))
+    delta = max(delta + q_deg, q_deg, 1)
+    # rates of the auxiliary variables (s' = c a', w' = w a', ...) add one degree
+    delta += 1 if z else 0
+    eta = 1
+    for e in hs:
+        num, den = sp.fraction(sp.together(e))
+        eta = max(eta, _poly_degree(num, gens), _poly_degree(den, gens))
+    K = order
+    a_k = eta + K * (eta + 2 * delta - 1)
+    row = a_k + eta + delta - 1 + (K + 2) * eta + (2 * K + 1) * delta
+    D = max(rank, 1) * row
+    if any(isinstance(k, (sp.sin, sp.cos)) for k in z):
+        D *= 2
+    return int(D * 2**sqrt_count)
+
+
+@dataclass(frozen=True)
+class ExactRank:
+    """Exact generic rank of one (block of a) model, with per-coordinate verdicts.
+
+    Attributes
+    ----------
+    coordinates : tuple of sympy.Symbol
+        States then unknown parameters (the columns).
+    rank : int
+        Largest rank modulo p over the trials (never above the generic rank).
+    order : int
+        Highest derivative order used.
+    observable : tuple of bool
+        Per coordinate: its differential lies in the row space (a verdict of "unobservable" is
+        never wrong when ``rank`` is the generic rank; "observable" fails with probability at
+        most ``error_probability``).
+    kernel : ndarray, shape (d - rank, d)
+        Kernel basis modulo p at the first trial of maximal rank.
+    independent_rows : tuple of (int, int)
+        ``(output, order)`` of rows forming a basis of the row space, lowest orders first.
+    trials : int
+    degree : int
+        Bound ``D`` of :func:`degree_bound`.
+    error_probability : float
+        Bound ``(D / p) ** trials`` on the probability that ``rank`` or a verdict is wrong.
+    prime : int
+    rows : ndarray
+        The rows modulo p at the first trial of maximal rank (for certifying minors).
+    row_labels : tuple of (int, int)
+    points : tuple of Point
+        The points of all trials, in order.
+    """
+
+    coordinates: tuple
+    rank: int
+    order: int
+    observable: tuple
+    kernel: np.ndarray
+    independent_rows: tuple
+    trials: int
+    degree: int
+    error_probability: float
+    prime: int = PRIME
+    rows: np.ndarray = None
+    row_labels: tuple = ()
+    points: tuple = ()
+    free_columns: tuple = ()
+
+
+def trials_for(certainty: float, degree: int, p: int = PRIME) -> int:
+    """Independent points needed for ``P(error) <= 1 - certainty`` given ``D / p`` per point."""
+    if not 0.0 < certainty < 1.0:
+        raise ValueError("certainty must lie strictly between 0 and 1")
+    eps = degree / p
+    if eps >= 1.0:
+        raise ValueError(f"degree bound {degree} exceeds the prime {p}: the model is too large "
+                         "for a stated error probability")
+    return max(1, math.ceil(math.log(1.0 - certainty) / math.log(eps)))
+
+
+def exact_generic_rank(model, seed: int = 0, certainty: float = 1 - 1e-9,
+                       order: int | None = None, max_resample: int = 50) -> ExactRank:
+    """Exact generic rank of the observability matrix of ``model`` (states and unknown
+    parameters as columns) and the verdict of each coordinate.
+
+    Parameters
+    ----------
+    model : ObservabilityModel
+        Its unknown parameters are columns with zero rate.
+    seed : int
+        Seed of the random points (``np.random.default_rng``).
+    certainty : float
+        Wanted probability that the answer is right; sets the number of points.
+    order : int, optional
+        Highest derivative order; by default ``d - 1`` with ``d`` the number of coordinates
+        (Prop. 3). This holds with varying inputs too: the differentials of the input chain
+        ``u, u', ..., u^(r)`` span a space that the Lie derivative maps into itself, so modulo
+        it the row space still grows at most ``d`` times.
+
+    Returns
+    -------
+    ExactRank
+    """
+    low = lower_model(model)
+    coords = tuple(model.states) + tuple(model.unknown_parameters)
+    d = len(coords)
+    if order is None:
+        order = max(d - 1, 0)
+    if order + 1 > 127:
+        raise ValueError(f"derivative order {order} is above the supported 126")
+    rng = np.random.default_rng(seed)
+    D = degree_bound(model, order, d)
+    T = trials_for(certainty, D)
+    best, results, points = -1, [], []
+    for _ in range(T):
+        for _attempt in range(max_resample):
+            pt = random_point(low.program, rng, model.inputs, dict(model.input_orders))
+            try:
+                M, labels = taylor_rows(low, pt, order)
+                break
+            except ZeroDivisionError:
+                continue
+        else:
+            raise RuntimeError(f"{max_resample} random points all met a vanishing denominator")
+        points.append(pt)
+        # rows by increasing order first: the kept rows are the lowest-order basis
+        by_order = sorted(range(len(labels)), key=lambda r: (labels[r][1], labels[r][0]))
+        basis, pivots, kept = _echelon(M, PRIME, by_order)
+        results.append((len(pivots), M, labels, kept, pivots))
+        best = max(best, len(pivots))
+    observable = [True] * d
+    first = None
+    for r, M, labels, kept, pivots in results:
+        if r != best:
+            continue
+        K = nullspace_mod(M)
+        for j in range(d):
+            if K.size and np.any(K[:, j]):
+                observable[j] = False
+        if first is None:
+            first = (M, labels, kept, K, pivots)
+    M, labels, kept, K, pivots = first
+    eps = D / PRIME
+    return ExactRank(coords, best, order, tuple(observable), K,
+                     tuple(labels[r] for r in kept), T, D, float(eps**T), PRIME, M,
+                     tuple(labels), tuple(points),
+                     tuple(c for c in range(d) if c not in set(_echelon(M, PRIME)[1])))
+
+
+def matrix_values_mod(matrix: sp.Matrix, symbols: Sequence, rng: np.random.Generator,
+                      count: int = 1, max_resample: int = 50) -> np.ndarray:
+    """Values modulo p of a sympy matrix at ``count`` random points, shape (count, rows, cols).
+
+    Every free symbol is drawn at random; trigonometric functions become rational points of the
+    circle as in :func:`lower_model`.
+    """
+    matrix = sp.Matrix(matrix)
+    symbols = list(symbols)
+    symbols += sorted(matrix.free_symbols - set(symbols), key=str)
+    prog, idx = lower_expression(list(matrix), symbols)
+    out = []
+    for _ in range(count):
+        for _attempt in range(max_resample):
+            pt = random_point(prog, rng)
+            try:
+                vals = _evaluate_plain(prog, pt)
+                break
+            except ZeroDivisionError:
+                continue
+        else:
+            raise RuntimeError(f"{max_resample} random points all met a vanishing denominator")
+        out.append(np.array([vals[i] for i in idx], dtype=np.int64).reshape(matrix.shape))
+    return np.stack(out)
+
+
+def matrix_generic_rank(matrix: sp.Matrix, symbols: Sequence | None = None, seed: int = 0,
+                        trials: int = 3) -> int:
+    """Exact generic rank of a sympy matrix: the largest rank modulo p at random points.
+
+    Never above the generic rank; lower with probability at most ``(D / p) ** trials`` for a
+    nonzero maximal minor of degree ``D``.
+    """
+    matrix = sp.Matrix(matrix)
+    if matrix.rows == 0 or matrix.cols == 0:
+        return 0
+    vals = matrix_values_mod(matrix, symbols or (), np.random.default_rng(seed), trials)
+    return max(rank_mod(v) for v in vals)
+
+
+def _evaluate_plain(prog: Program, pt: Point, p: int = PRIME) -> list:
+    """Values modulo p of every node of a program without dynamics."""
+    vals = [0] * len(prog.nodes)
+    for i, node in enumerate(prog.nodes):
+        kind = node[0]
+        if kind == "const":
+            vals[i] = node[1]
+        elif kind == "var":
+            vals[i] = pt.values[node[1]]
+        elif kind == "add":
+            vals[i] = (vals[node[1]] + vals[node[2]]) % p
+        elif kind == "mul":
+            vals[i] = vals[node[1]] * vals[node[2]] % p
+        elif kind == "inv":
+            vals[i] = _inv(vals[node[1]], p)
+        elif kind == "sin":
+            vals[i], vals[node[2]] = pt.circles[i]
+        elif kind == "cos":
+            pass
+        elif kind == "exp":
+            vals[i] = pt.exps[i]
+        elif kind == "sqrt":
+            vals[i] = _sqrt_mod(vals[node[1]], p)
+        else:
+            raise LoweringError("atan, atan2 and log values are not computed by the exact "
+                                "engine; differentiate them first")
+    return vals

@@ -1,0 +1,319 @@
+"""Models for the observability engine: :class:`ObservabilityModel`, the user's model file, and
+the paper's leader-follower model of eq. (2).
+
+A model is ``s' = f(s, u, theta)``, ``y = h(s, theta)`` written as sympy expressions (paper
+eq. 5). Its constants are split in two: known ``parameters`` (a marker offset ``d``, a landmark
+position) and ``unknown_parameters``, which the analysis treats as constant states
+(``theta' = 0``), so that the same rank test answers structural identifiability. Inputs are held
+constant unless the model declares how many of their time derivatives may be nonzero.
+"""
+
+from __future__ import annotations
+
+import runpy
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+import sympy as sp
+
+__all__ = [
+    "ObservabilityModel",
+    "derivative_symbol",
+    "load_user_model",
+    "leader_follower_model",
+    "leader_follower_operating_points",
+]
+
+
+def _as_tuple(x) -> tuple:
+    if isinstance(x, sp.MatrixBase):
+        return tuple(x)
+    if isinstance(x, (sp.Basic, str)):
+        return (x,)
+    return tuple(x)
+
+
+@dataclass(frozen=True)
+class ObservabilityModel:
+    """A nonlinear model ``s' = f(s, u)``, ``y = h(s)`` in sympy (paper eq. 5).
+
+    Parameters
+    ----------
+    states : sequence of sympy.Symbol
+        State symbols ``s``, in order; ``n = len(states)``.
+    inputs : sequence of sympy.Symbol
+        Input symbols ``u``.
+    f : sequence of sympy.Expr
+        State rates, ``len(f) == n``.
+    h : sequence of sympy.Expr
+        Outputs, functions of the states and parameters only; ``m = len(h)``.
+    parameters : sequence of sympy.Symbol, optional
+        Known constant parameters. If empty, every free symbol of ``f`` and ``h`` that is not a
+        state, an input or an unknown parameter is taken as a known parameter, sorted by name.
+    output_names : sequence of str, optional
+        Labels of the outputs. By default an output that is a state symbol is named after it and
+        the others ``y1, y2, ...``.
+    name : str
+        Shown in reports.
+    sample_ranges : mapping of sympy.Symbol to (low, high), optional
+        Where real points are drawn for the numeric checks and for the operating sets. Symbols
+        not listed are drawn from ``(0.5, 2)`` if declared positive and from ``(-2, 2)``
+        otherwise. (The exact generic rank is sampled over a prime field, where ranges have no
+        meaning; for analytic models the generic rank on any open set is the same.)
+    unknown_parameters : sequence of sympy.Symbol, optional
+        Constants to identify: treated as states with zero rate, each gets a verdict.
+    input_orders : mapping of sympy.Symbol to int, optional
+        For each input, how many of its time derivatives may be nonzero (``0``: held constant,
+        the paper's setting; inputs not listed are held constant).
+    """
+
+    states: tuple
+    inputs: tuple
+    f: tuple
+    h: tuple
+    parameters: tuple = ()
+    output_names: tuple = ()
+    name: str = "model"
+    sample_ranges: tuple = ()
+    unknown_parameters: tuple = ()
+    input_orders: tuple = ()
+
+    def __post_init__(self):
+        states = _as_tuple(self.states)
+        inputs = _as_tuple(self.inputs)
+        unknown = _as_tuple(self.unknown_parameters)
+        for label, group in (("states", states), ("inputs", inputs),
+                             ("unknown_parameters", unknown)):
+            for s in group:
+                if not isinstance(s, sp.Symbol):
+                    raise ValueError(f"{label}: {s!r} is not a sympy Symbol")
+        f = tuple(sp.sympify(e) for e in _as_tuple(self.f))
+        h = tuple(sp.sympify(e) for e in _as_tuple(self.h))
+        if len(f) != len(states):
+            raise ValueError(f"f has {len(f)} entries but there are {len(states)} states")
+        if not h:
+            raise ValueError("h: the model needs at least one output")
+        for e in h:
+            bad = e.free_symbols & set(inputs)
+            if bad:
+                raise ValueError(f"h: output {e} depends on inputs {sorted(map(str, bad))}; "
+                                 "h must be a function of the states and parameters only")
+        clash = set(unknown) & (set(states) | set(inputs))
+        if clash:
+            raise ValueError(f"unknown_parameters: {sorted(map(str, clash))} are also states "
+                             "or inputs")
+        params = tuple(p for p in _as_tuple(self.parameters) if p not in set(unknown))
+        if not self.parameters:
+            known = set(states) | set(inputs) | set(unknown)
+            free = set().union(*(e.free_symbols for e in f + h)) - known
+            params = tuple(sorted(free, key=str))
+        names = tuple(self.output_names)
+        if not names:
+            names = tuple(str(e) if e in states else f"y{i + 1}" for i, e in enumerate(h))
+        if len(names) != len(h):
+            raise ValueError("output_names: one label per output is needed")
+        ranges = self.sample_ranges
+        if isinstance(ranges, Mapping):
+            ranges = tuple(ranges.items())
+        ranges = tuple((sp.sympify(k), (float(v[0]), float(v[1]))) for k, v in ranges)
+        for k, (lo, hi) in ranges:
+            if not lo < hi:
+                raise ValueError(f"sample_ranges: the range of {k} must have low < high")
+        orders = self.input_orders
+        if isinstance(orders, Mapping):
+            orders = tuple(orders.items())
+        orders = tuple((sp.sympify(k), int(v)) for k, v in orders)
+        for k, v in orders:
+            if k not in inputs:
+                raise ValueError(f"input_derivatives: {k} is not an input")
+            if v < 0:
+                raise ValueError(f"input_derivatives: the order of {k} must be >= 0")
+        object.__setattr__(self, "states", states)
+        object.__setattr__(self, "inputs", inputs)
+        object.__setattr__(self, "f", f)
+        object.__setattr__(self, "h", h)
+        object.__setattr__(self, "parameters", params)
+        object.__setattr__(self, "output_names", names)
+        object.__setattr__(self, "sample_ranges", ranges)
+        object.__setattr__(self, "unknown_parameters", unknown)
+        object.__setattr__(self, "input_orders", orders)
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        """Number of outputs."""
+        return len(self.h)
+
+    @property
+    def coordinates(self) -> tuple:
+        """What the analysis gives a verdict on: the states, then the unknown parameters."""
+        return self.states + self.unknown_parameters
+
+    def augmented(self) -> "ObservabilityModel":
+        """The same model with the unknown parameters as constant states (``theta' = 0``)."""
+        if not self.unknown_parameters:
+            return self
+        return ObservabilityModel(
+            self.coordinates, self.inputs,
+            self.f + tuple(sp.Integer(0) for _ in self.unknown_parameters), self.h,
+            self.parameters, self.output_names, self.name, self.sample_ranges, (),
+            self.input_orders)
+
+    def with_input_orders(self, order: int) -> "ObservabilityModel":
+        """The same model with every input allowed ``order`` nonzero derivatives."""
+        return ObservabilityModel(self.states, self.inputs, self.f, self.h, self.parameters,
+                                  self.output_names, self.name, self.sample_ranges,
+                                  self.unknown_parameters,
+                                  tuple((u, order) for u in self.inputs))
+
+
+def derivative_symbol(name: str, order: int, **assumptions) -> sp.Symbol:
+    """Symbol for the ``order``-th time derivative of ``name``: ``x``, ``x_dot``, ``x_ddot``,
+    ``x_d3``, ..."""
+    if order == 0:
+        return sp.Symbol(name, **assumptions)
+    suffix = {1: "dot", 2: "ddot"}.get(order, f"d{order}")
+    return sp.Symbol(f"{name}_{suffix}")
+
+
+# --------------------------------------------------------------------------------------------
+# The user's model file
+# --------------------------------------------------------------------------------------------
+
+
+def load_user_model(path):
+    """Build an :class:`ObservabilityModel` from a user's Python file.
+
+    The file either defines ``model`` (an ``ObservabilityModel``), or the sympy objects
+    ``states``, ``inputs``, ``f`` and ``h`` (sequences, in order), and optionally
+
+    * ``parameters`` (known constants) and ``unknown_parameters`` (constants to identify);
+    * ``input_derivatives``: an int (every input) or a dict ``{input: order}``, how many time
+      derivatives of the inputs may be nonzero (default: inputs held constant);
+    * ``sample_ranges``: a dict ``{symbol: (low, high)}`` for the numeric checks;
+    * ``output_names``, ``name`` and ``cases`` (a dict of named substitutions, e.g.
+      ``{"at rest": {v: 0}}``, reported with their rank).
+
+    Returns
+    -------
+    model : ObservabilityModel
+    cases : dict
+
+    Raises
+    ------
+    FileNotFoundError, ValueError
+        With a message naming the file and the field at fault.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model file {path} not found")
+    ns = runpy.run_path(str(path), run_name="omniform_user_model")
+    cases = ns.get("cases") or {}
+    if not isinstance(cases, Mapping):
+        raise ValueError(f"{path}: cases must be a dict of name -> substitutions")
+    if isinstance(ns.get("model"), ObservabilityModel):
+        return ns["model"], cases
+    missing = [k for k in ("states", "inputs", "f", "h") if k not in ns]
+    if missing:
+        raise ValueError(f"{path} must define `model` or all of states, inputs, f, h "
+                         f"(missing: {', '.join(missing)})")
+    inputs = tuple(ns["inputs"])
+    orders = ns.get("input_derivatives", {}) or {}
+    if isinstance(orders, bool) or not isinstance(orders, (int, Mapping)):
+        raise ValueError(f"{path}: input_derivatives must be an int or a dict input -> order")
+    if isinstance(orders, int):
+        orders = {u: orders for u in inputs}
+    ranges = ns.get("sample_ranges", {}) or {}
+    if not isinstance(ranges, Mapping):
+        raise ValueError(f"{path}: sample_ranges must be a dict symbol -> (low, high)")
+    try:
+        model = ObservabilityModel(
+            states=tuple(ns["states"]), inputs=inputs, f=tuple(ns["f"]), h=tuple(ns["h"]),
+            parameters=tuple(ns.get("parameters", ())),
+            output_names=tuple(ns.get("output_names", ())), name=ns.get("name", path.stem),
+            sample_ranges=ranges, unknown_parameters=tuple(ns.get("unknown_parameters", ())),
+            input_orders=orders)
+    except (TypeError, sp.SympifyError) as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    return model, cases
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's model
+# --------------------------------------------------------------------------------------------
+
+
+def _lf_symbols(q: int):
+    sfx = (lambda i: "") if q == 1 else (lambda i: f"_{i + 1}")
+    rho = [sp.Symbol(f"rho{sfx(i)}", positive=True) for i in range(q)]
+    psi = [sp.Symbol(f"psi{sfx(i)}") for i in range(q)]
+    beta = [sp.Symbol(f"beta{sfx(i)}") for i in range(q)]
+    v_f = [sp.Symbol(f"v_F{'' if q == 1 else i + 1}") for i in range(q)]
+    w_f = [sp.Symbol(f"omega_F{'' if q == 1 else i + 1}") for i in range(q)]
+    d = [sp.Symbol(f"d{sfx(i)}", positive=True) for i in range(q)]
+    return rho, psi, beta, v_f, w_f, d
+
+
+def leader_follower_model(q: int = 1) -> ObservabilityModel:
+    """The leader-follower polar model of eq. (2) with outputs ``(psi_i, beta_i)`` of eq. (4).
+
+    States ``(rho_1, psi_1, beta_1, ..., rho_q, psi_q, beta_q)``, inputs
+    ``(v_F1, omega_F1, ..., v_Fq, omega_Fq, v_L, omega_L)``, parameters ``d_1 ... d_q`` (marker
+    offsets). For ``q = 1`` the suffixes are dropped (``rho, psi, beta, v_F, omega_F, d``).
+    """
+    if q < 1:
+        raise ValueError("q must be at least 1")
+    rho, psi, beta, v_f, w_f, d = _lf_symbols(q)
+    v_l, w_l = sp.symbols("v_L omega_L")
+    states, inputs, f, h = [], [], [], []
+    for i in range(q):
+        g = beta[i] + psi[i]
+        states += [rho[i], psi[i], beta[i]]
+        inputs += [v_f[i], w_f[i]]
+        f += [
+            v_f[i] * sp.cos(g) + d[i] * w_f[i] * sp.sin(g) - v_l * sp.cos(psi[i]),
+            (-v_f[i] * sp.sin(g) + d[i] * w_f[i] * sp.cos(g) + v_l * sp.sin(psi[i])) / rho[i]
+            - w_l,
+            w_l - w_f[i],
+        ]
+        h += [psi[i], beta[i]]
+    inputs += [v_l, w_l]
+    ranges = {s: (-np.pi, np.pi) for s in psi + beta}
+    return ObservabilityModel(tuple(states), tuple(inputs), tuple(f), tuple(h), tuple(d),
+                              name=f"leader-follower polar model, eq. (2), q = {q}",
+                              sample_ranges=ranges)
+
+
+def leader_follower_operating_points(q: int = 1) -> dict[str, dict]:
+    """Named operating sets of the leader-follower model for :func:`~.extras.rank_on`
+    (Sec. III-B, D).
+
+    * ``"straight, constant relative pose"``: ``omega_L = omega_Fi = 0``, ``v_Fi = v_L``,
+      ``beta_i = 0`` -- every robot on a parallel straight line, the relative pose frozen
+      (Fig. 3, follower 1). Rank ``2`` per follower.
+    * ``"arc, formation held"``: ``omega_L`` free, follower inputs solving ``rho_i' = psi_i' = 0``
+      (what the controller of eqs. 19-20 enforces). Rank ``3`` per follower where
+      ``omega_L != 0``, and there ``det J_bar = omega_L / rho``.
+
+    Returns
+    -------
+    dict of str to dict of sympy.Symbol to sympy.Expr
+    """
+    model = leader_follower_model(q)
+    rho, psi, beta, v_f, w_f, d = _lf_symbols(q)
+    v_l, w_l = sp.symbols("v_L omega_L")
+    straight = {w_l: 0}
+    arc = {}
+    for i in range(q):
+        straight.update({w_f[i]: 0, v_f[i]: v_l, beta[i]: 0})
+        sol = sp.solve([model.f[3 * i], model.f[3 * i + 1]], [v_f[i], w_f[i]], dict=True)[0]
+        arc.update({k: sp.simplify(v) for k, v in sol.items()})
+    return {"straight, constant relative pose": straight, "arc, formation held": arc}
