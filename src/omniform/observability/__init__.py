@@ -1,8 +1,13 @@
 """Observability analysis of Sec. III: the extended output Jacobian (EOJ) test for any
-nonlinear model (:mod:`.symbolic`, sympy) and a numeric monitor along runs (:mod:`.monitor`).
+nonlinear model, and a numeric monitor along runs (:mod:`.monitor`).
 
-Only :mod:`omniform.models` is needed; the symbolic engine is imported lazily so that the
-monitor does not pay for sympy.
+The engine: :mod:`.model` (models, unknown parameters, the model file, the paper's model),
+:mod:`.exact` (exact generic rank by Taylor-mode differentiation modulo a prime),
+:mod:`.analysis` (blocks, per-coordinate verdicts), :mod:`.extras` (closed forms under a time
+budget) and :mod:`.report` (text, LaTeX, JSON). :mod:`.symbolic` keeps the former names.
+
+Only :mod:`omniform.models` is needed; the engine is imported lazily so that the monitor does
+not pay for sympy.
 """
 
 from .monitor import (
@@ -23,27 +28,31 @@ __all__ = [
     "monitor_run_dir",
     "ObservabilityModel",
     "analyse",
+    "exact_generic_rank",
     "extended_output_jacobian",
     "lie_observability_matrix",
     "leader_follower_model",
     "leader_follower_operating_points",
+    "load_user_model",
     "rank_on",
 ]
 
-_SYMBOLIC = {
-    "ObservabilityModel",
-    "analyse",
-    "extended_output_jacobian",
-    "lie_observability_matrix",
-    "leader_follower_model",
-    "leader_follower_operating_points",
-    "rank_on",
+_LAZY = {
+    "ObservabilityModel": "model",
+    "leader_follower_model": "model",
+    "leader_follower_operating_points": "model",
+    "load_user_model": "model",
+    "analyse": "analysis",
+    "rank_on": "analysis",
+    "exact_generic_rank": "exact",
+    "extended_output_jacobian": "extras",
+    "lie_observability_matrix": "extras",
 }
 
 
 def __getattr__(name):
-    if name in _SYMBOLIC:
-        from . import symbolic
+    if name in _LAZY:
+        from importlib import import_module
 
-        return getattr(symbolic, name)
+        return getattr(import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

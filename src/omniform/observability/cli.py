@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import runpy
 from pathlib import Path
 from typing import Optional
 
@@ -12,37 +11,11 @@ __all__ = ["register", "load_user_model"]
 
 
 def load_user_model(path):
-    """Build an :class:`~.symbolic.ObservabilityModel` from a user's Python file.
+    """The user's model file as a model and its cases (:func:`~.model.load_user_model`);
+    imported here lazily so that the CLI starts without sympy."""
+    from .model import load_user_model as load
 
-    The file either defines ``model`` (an ``ObservabilityModel``), or the sympy objects
-    ``states``, ``inputs``, ``f`` and ``h`` (sequences, in order), and optionally
-    ``parameters``, ``output_names``, ``name`` and ``cases`` (a dict of named substitutions,
-    e.g. ``{"at rest": {v: 0}}``, reported with their rank).
-
-    Returns
-    -------
-    model : ObservabilityModel
-    cases : dict
-    """
-    from .symbolic import ObservabilityModel
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"model file {path} not found")
-    ns = runpy.run_path(str(path), run_name="omniform_user_model")
-    cases = ns.get("cases") or {}
-    if isinstance(ns.get("model"), ObservabilityModel):
-        return ns["model"], cases
-    missing = [k for k in ("states", "inputs", "f", "h") if k not in ns]
-    if missing:
-        raise ValueError(f"{path} must define `model` or all of states, inputs, f, h "
-                         f"(missing: {', '.join(missing)})")
-    model = ObservabilityModel(
-        states=tuple(ns["states"]), inputs=tuple(ns["inputs"]), f=tuple(ns["f"]),
-        h=tuple(ns["h"]), parameters=tuple(ns.get("parameters", ())),
-        output_names=tuple(ns.get("output_names", ())), name=ns.get("name", path.stem),
-    )
-    return model, cases
+    return load(path)
 
 
 def register(app: typer.Typer) -> None:
@@ -60,7 +33,14 @@ def register(app: typer.Typer) -> None:
                                       help="Followers q of the built-in model (eq. 2)."),
         input_derivatives: bool = typer.Option(
             False, "--input-derivatives",
-            help="Input derivatives as extra symbols instead of constant inputs."),
+            help="Give every input derivatives (the model file can declare them per input)."),
+        certainty: float = typer.Option(
+            1 - 1e-9, "--certainty",
+            help="Wanted probability that ranks and verdicts are right (0 < c < 1)."),
+        symbolic_budget: Optional[float] = typer.Option(
+            10.0, "--symbolic-budget", min=0.0,
+            help="Seconds for the closed forms (minors, rank-drop conditions, directions); "
+                 "what does not fit is reported as skipped."),
         no_blocks: bool = typer.Option(
             False, "--no-blocks", help="Do not split the model into independent blocks."),
         gramian_window: Optional[float] = typer.Option(
@@ -72,11 +52,16 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="Seed of the random points of the ranks."),
     ):
         """EOJ observability analysis (Sec. III): the paper's model by default, or --model."""
+        from .analysis import analyse
+        from .exact import LoweringError
+        from .model import leader_follower_model, leader_follower_operating_points
         from .report import to_json, to_latex, to_text
-        from .symbolic import analyse, leader_follower_model, leader_follower_operating_points
 
         if latex and as_json:
             raise typer.BadParameter("choose one of --latex and --json")
+        if not 0.0 < certainty < 1.0:
+            typer.echo("error: --certainty must lie strictly between 0 and 1", err=True)
+            raise typer.Exit(3)
         try:
             if model_file is not None:
                 model, cases = load_user_model(model_file)
@@ -86,8 +71,13 @@ def register(app: typer.Typer) -> None:
         except (FileNotFoundError, ValueError, TypeError, SyntaxError) as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(3)
-        analysis = analyse(model, input_derivatives=input_derivatives,
-                           use_blocks=not no_blocks, seed=seed)
+        try:
+            analysis = analyse(model, input_derivatives=input_derivatives,
+                               use_blocks=not no_blocks, seed=seed, certainty=certainty,
+                               symbolic_budget=symbolic_budget)
+        except (LoweringError, ValueError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(3)
         render = to_json if as_json else to_latex if latex else to_text
         if run_dir is None or not as_json:
             typer.echo(render(analysis, cases))

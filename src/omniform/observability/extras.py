@@ -533,11 +533,11 @@ def unobservable_directions(model: ObservabilityModel, independent_rows, free_co
     """Basis of the kernel of the EOJ as vector fields on the coordinates.
 
     The kernel of the whole EOJ is the kernel of any set of rows that spans its row space, so
-    only the rows ``independent_rows`` (``(output, order)``, found exactly) are formed. On the
-    pivot columns ``A`` (all but ``free_columns``) Cramer's rule gives, for each free column
-    ``c``, the vector with ``det A`` in column ``c`` and ``-det A_j(b_c)`` in pivot column
-    ``j``; it is cleared of denominators, reduced with ``sin^2 + cos^2 = 1`` and divided by the
-    common factor of its components.
+    only the rows ``independent_rows`` (``(output, order)``, found exactly) are formed, with
+    ``sin``/``cos`` of each angle as polynomial variables. Their kernel is computed over the
+    field of rational functions (sympy's ``DomainMatrix``); each basis vector is cleared of
+    denominators, reduced with ``sin^2 + cos^2 = 1`` and divided by the common factor of its
+    components. ``free_columns`` is accepted for the dimension check only.
 
     Returns
     -------
@@ -562,23 +562,24 @@ def unobservable_directions(model: ObservabilityModel, independent_rows, free_co
         to_sym[sp.sin(a)], to_sym[sp.cos(a)] = s_sym, c_sym
         back[s_sym], back[c_sym] = sp.sin(a), sp.cos(a)
     mat = mat.xreplace(to_sym).applyfunc(sp.together)
-    pivots = [j for j in range(d) if j not in free_columns]
-    A = mat.extract(list(range(mat.rows)), pivots)
-    det_a = _det(A)
+    from sympy.polys.matrices import DomainMatrix
+
+    dm = DomainMatrix.from_Matrix(mat)
+    kernel = dm.to_field().nullspace().to_Matrix() if dm.domain.is_Exact else None
+    if kernel is None:  # pragma: no cover - every lowered model has an exact domain
+        raise ValueError("inexact entries")
+    if kernel.rows != len(free_columns):
+        raise RuntimeError(f"the closed-form kernel has dimension {kernel.rows}, the exact one "
+                           f"{len(free_columns)}")
     out = []
-    for c in free_columns:
-        comps = {c: det_a}
-        for jj, j in enumerate(pivots):
-            Aj = A.copy()
-            Aj[:, jj] = mat[:, c]
-            comps[j] = -_det(Aj)
+    for row in range(kernel.rows):
+        comps = {k: kernel[row, k] for k in range(d) if kernel[row, k] != 0}
         fr = {k: sp.fraction(sp.together(e)) for k, e in comps.items()}
         den = sp.lcm([dd for _, dd in fr.values()])
         polys = {k: _circle_reduce(sp.cancel(nn * den / dd), circle) for k, (nn, dd) in
                  fr.items()}
         nonzero = {k: e for k, e in polys.items() if e != 0}
-        if not nonzero:
-            out.append({coords[c]: sp.Integer(1)})
+        if not nonzero:  # pragma: no cover - a kernel basis vector is nonzero
             continue
         g = sp.Integer(0)
         for e in nonzero.values():
@@ -587,7 +588,9 @@ def unobservable_directions(model: ObservabilityModel, independent_rows, free_co
         for k in sorted(nonzero):
             e = sp.factor(sp.cancel(nonzero[k] / g)).xreplace(back)
             vec[coords[k]] = tidy(e)
-        if sum(e.could_extract_minus_sign() for e in vec.values()) * 2 > len(vec):
+        neg = sum(e.could_extract_minus_sign() for e in vec.values()) * 2
+        first = next(iter(vec.values()))
+        if neg > len(vec) or (neg == len(vec) and first.could_extract_minus_sign()):
             vec = {k: -e for k, e in vec.items()}
         out.append(vec)
     return out

@@ -1,8 +1,9 @@
-"""Rendering of an :class:`~omniform.observability.symbolic.ObservabilityAnalysis` as readable
+"""Rendering of an :class:`~omniform.observability.analysis.ObservabilityAnalysis` as readable
 text, LaTeX or JSON.
 
-The JSON form is meant for machines: symbol names in order and every expression as a
-sympy-parsable string (``sympy.parse_expr`` with the listed names gives the expression back).
+The JSON form is meant for machines: verdicts by name, symbol names in order and every
+expression as a sympy-parsable string (``sympy.parse_expr`` with the listed names gives the
+expression back).
 """
 
 from __future__ import annotations
@@ -11,36 +12,62 @@ import json
 
 import sympy as sp
 
-from .symbolic import ObservabilityAnalysis, rank_on
+from .analysis import ObservabilityAnalysis, rank_on
+from .exact import PRIME
+from .extras import Budget, row_labels
 
 __all__ = ["to_dict", "to_json", "to_text", "to_latex"]
+
+PRIME_TEXT = f"p = {PRIME}"
 
 
 def _s(e) -> str | None:
     return None if e is None else sp.sstr(e)
 
 
+def _direction(vec, er, coords) -> dict:
+    return {str(k): _s(v) for k, v in vec.items()}
+
+
 def _block_dict(bl) -> dict:
     d = bl.rank_drop
-    return {
+    er = bl.exact
+    if bl.directions is not None:
+        directions = [_direction(v, er, bl.states) for v in bl.directions]
+    elif er is not None:
+        # formula skipped: the coordinates each kernel vector moves (exact, modulo p)
+        directions = [{str(bl.states[j]): None for j in range(len(bl.states)) if row[j]}
+                      for row in er.kernel]
+    else:
+        directions = [{str(s): None} for s in bl.states]
+    out = {
         "states": [str(x) for x in bl.states],
         "outputs": list(bl.outputs),
         "rank": bl.rank,
-        "lie_rank": bl.lie_rank,
-        "eoj_rows": list(bl.eoj.row_labels),
+        "observable": {str(s): bool(v) for s, v in zip(bl.states, bl.observable)},
+        "independent_rows": list(bl.independent_rows),
+        "eoj_rows": list(row_labels(bl.model, er.row_labels)) if er is not None else [],
+        "unobservable_directions": directions,
         "certifying_minors": [
             {"rows": list(m.rows), "determinant": _s(m.determinant),
              "in_output_derivatives": _s(m.in_output_derivatives)}
             for m in bl.certifying_minors
         ],
-        "rank_drop": {
+        "skipped": list(bl.skipped),
+    }
+    if er is not None:
+        out.update({"points": er.trials, "degree_bound": er.degree,
+                    "error_probability": er.error_probability, "prime": er.prime,
+                    "derivative_order": er.order})
+    if d is not None:
+        out["rank_drop"] = {
             "never": d.never,
             "all_of": [_s(e) for e in d.all_of],
             "solved_for": _s(d.solved_for),
             "solution": _s(d.solution),
             "reduced": [_s(e) for e in d.reduced],
-        },
-    }
+        }
+    return out
 
 
 def to_dict(analysis: ObservabilityAnalysis, cases: dict | None = None) -> dict:
@@ -50,54 +77,79 @@ def to_dict(analysis: ObservabilityAnalysis, cases: dict | None = None) -> dict:
     ----------
     analysis : ObservabilityAnalysis
     cases : dict of str to substitutions, optional
-        Operating sets to report the rank on (:func:`~.symbolic.rank_on`).
+        Operating sets to report the rank on (:func:`~.analysis.rank_on`), within what is left
+        of the symbolic budget.
 
     Returns
     -------
     dict
-        Keys ``model``, ``states``, ``inputs``, ``parameters``, ``input_derivative_symbols``,
-        ``outputs``, ``f``, ``h``, ``n``, ``generic_rank``, ``observable``, ``blocks`` (each with
-        its rank, certifying minors and rank-drop conditions), ``certifying_minors`` and
-        ``rank_drop_conditions`` (flattened over blocks), ``cases`` and ``seconds``.
+        ``states`` (name -> ``"observable"`` | ``"unobservable"``), ``unknown_parameters``
+        (name -> ``"identifiable"`` | ``"unidentifiable"``), ``unobservable_directions`` (a
+        basis: one dict coordinate -> component per direction, nonzero components only, the
+        component ``null`` where its formula was skipped), ``generic_rank``, ``n`` (states plus
+        unknown parameters), ``observable``, ``error_probability`` and ``certainty``; the model
+        (``model``, ``state_names``, ``inputs``, ``parameters``, ``input_derivative_symbols``,
+        ``outputs``, ``f``, ``h``); ``blocks`` (each with its rank, verdicts, certifying minors
+        and rank-drop conditions), ``certifying_minors`` and ``rank_drop_conditions`` (flattened
+        over blocks), ``skipped`` (symbolic steps over budget), ``cases``, ``rank_seconds`` and
+        ``seconds``.
     """
     m = analysis.model
     blocks = [_block_dict(bl) for bl in analysis.blocks]
-    minors, drops = [], []
+    minors, drops, directions = [], [], []
     for b, bl in enumerate(blocks):
         for mi in bl["certifying_minors"]:
             minors.append({"block": b, **mi})
-        rd = bl["rank_drop"]
-        if not rd["never"]:
+        rd = bl.get("rank_drop")
+        if rd is not None and not rd["never"]:
             drops.append({"block": b, "all_of": rd["all_of"], "solved_for": rd["solved_for"],
                           "solution": rd["solution"], "reduced": rd["reduced"]})
+        directions += bl["unobservable_directions"]
+    verdicts = analysis.verdicts
     out = {
         "model": m.name,
-        "states": [str(x) for x in m.states],
+        "states": {str(s): "observable" if verdicts[s] else "unobservable" for s in m.states},
+        "unknown_parameters": {str(s): "identifiable" if verdicts[s] else "unidentifiable"
+                               for s in m.unknown_parameters},
+        "unobservable_directions": directions,
+        "generic_rank": analysis.generic_rank,
+        "n": analysis.n,
+        "observable": analysis.observable,
+        "certainty": analysis.certainty,
+        "error_probability": analysis.error_probability,
+        "state_names": [str(x) for x in m.states],
         "inputs": [str(x) for x in m.inputs],
         "parameters": [str(x) for x in m.parameters],
         "input_derivative_symbols": [str(x) for x in analysis.extra_symbols],
-        "inputs_held_constant": not analysis.input_derivatives,
+        "inputs_held_constant": not analysis.extra_symbols,
         "outputs": list(m.output_names),
         "f": [_s(e) for e in m.f],
         "h": [_s(e) for e in m.h],
-        "n": m.n,
-        "generic_rank": analysis.generic_rank,
-        "observable": analysis.observable,
         "blocks": blocks,
         "certifying_minors": minors,
         "rank_drop_conditions": drops,
+        "symbolic_budget": analysis.symbolic_budget,
+        "skipped": list(analysis.skipped),
+        "rank_seconds": round(analysis.rank_seconds, 3),
         "seconds": round(analysis.seconds, 3),
     }
     if cases:
-        out["cases"] = {
-            name: {"substitutions": {str(k): _s(v) for k, v in subs.items()},
-                   "block_ranks": rank_on(analysis, subs),
-                   "minor_there": [_s(sp.factor(sp.simplify(mi.determinant.subs(subs))))
-                                   for bl in analysis.blocks[:1]
-                                   for mi in bl.certifying_minors[:1]]}
-            for name, subs in cases.items()
-        }
+        budget = Budget(analysis.symbolic_budget)
+        out["cases"] = {}
+        for name, subs in cases.items():
+            got = budget.run(f"case {name}", _case, analysis, subs)
+            if got is None:
+                out["skipped"].append(f"case {name}")
+            else:
+                out["cases"][name] = got
     return out
+
+
+def _case(analysis, subs) -> dict:
+    return {"substitutions": {str(k): _s(v) for k, v in subs.items()},
+            "block_ranks": rank_on(analysis, subs),
+            "minor_there": [_s(sp.factor(sp.simplify(mi.determinant.subs(subs))))
+                            for bl in analysis.blocks[:1] for mi in bl.certifying_minors[:1]]}
 
 
 def to_json(analysis: ObservabilityAnalysis, cases: dict | None = None) -> str:
@@ -112,39 +164,67 @@ def _verdict(data: dict) -> str:
     return f"generic rank {r} < n = {n}: not locally weakly observable anywhere (Sec. III-D)"
 
 
+def _vec(d: dict) -> str:
+    return "(" + ", ".join(f"{k}: {'?' if v is None else v}" for k, v in d.items()) + ")"
+
+
 def to_text(analysis: ObservabilityAnalysis, cases: dict | None = None) -> str:
-    """Readable report: model, blocks, certifying minors, rank-drop conditions, cases."""
+    """Readable report: model, verdicts, unobservable directions, blocks, certifying minors,
+    rank-drop conditions, cases."""
     data = to_dict(analysis, cases)
     held = "held constant" if data["inputs_held_constant"] else "with derivatives " + ", ".join(
         data["input_derivative_symbols"])
     lines = [
         f"Observability of: {data['model']}",
-        f"  states     s = ({', '.join(data['states'])})   n = {data['n']}",
+        f"  states     s = ({', '.join(data['state_names'])})",
         f"  inputs     u = ({', '.join(data['inputs'])})   [{held}]",
         f"  parameters     {', '.join(data['parameters']) or '-'}",
+    ]
+    if data["unknown_parameters"]:
+        lines.append(f"  unknown parameters (constant states): "
+                     f"{', '.join(data['unknown_parameters'])}")
+    lines += [
         f"  outputs    y = ({', '.join(data['h'])})",
         "",
         f"EOJ of eq. (7): {_verdict(data)}",
+        f"  exact rank modulo the prime {PRIME_TEXT}; P(wrong rank or verdict) <= "
+        f"{data['error_probability']:.1e} (certainty asked {data['certainty']:.12g})",
+        "",
+        "Verdicts:",
     ]
+    for name, v in data["states"].items():
+        lines.append(f"  {name:12s} {v}")
+    for name, v in data["unknown_parameters"].items():
+        lines.append(f"  {name:12s} {v}")
+    if data["unobservable_directions"]:
+        lines.append("Unobservable directions (a basis; moving along them leaves every output "
+                     "unchanged to first order):")
+        for d in data["unobservable_directions"]:
+            lines.append(f"  {_vec(d)}")
+        if any(v is None for d in data["unobservable_directions"] for v in d.values()):
+            lines.append("  (? : closed form skipped, see --symbolic-budget)")
     nb = len(data["blocks"])
     if nb > 1:
         sizes = ", ".join(str(len(b["states"])) for b in data["blocks"])
-        lines.append(f"  block structure: {nb} independent blocks of {sizes} states; the EOJ is "
-                     "block diagonal, its rank is the sum of the block ranks and a certifying "
+        lines.append(f"  block structure: {nb} independent blocks of {sizes} coordinates; the EOJ "
+                     "is block diagonal, its rank is the sum of the block ranks and a certifying "
                      "minor of the whole system is the product of the block minors.")
     for b, bl in enumerate(data["blocks"]):
         lines.append("")
         head = f"Block {b + 1}: " if nb > 1 else ""
         lines.append(f"{head}states ({', '.join(bl['states'])}), outputs "
-                     f"({', '.join(bl['outputs'])}): rank {bl['rank']} of {len(bl['states'])} "
-                     f"(Lie matrix of eq. (6): rank {bl['lie_rank']})")
+                     f"({', '.join(bl['outputs'])}): rank {bl['rank']} of {len(bl['states'])}")
+        if bl["independent_rows"]:
+            lines.append(f"  rows spanning the row space: {', '.join(bl['independent_rows'])}")
         for mi in bl["certifying_minors"]:
             lines.append(f"  certifying minor [{'; '.join(mi['rows'])}]:")
             lines.append(f"    det = {mi['determinant']}")
             if mi["in_output_derivatives"]:
                 lines.append(f"        = {mi['in_output_derivatives']}")
-        rd = bl["rank_drop"]
-        if rd["never"]:
+        rd = bl.get("rank_drop")
+        if rd is None:
+            pass
+        elif rd["never"]:
             lines.append("  the rank never drops")
         elif bl["rank"] == len(bl["states"]):
             lines.append("  rank drops exactly where all of these vanish:")
@@ -154,6 +234,8 @@ def to_text(analysis: ObservabilityAnalysis, cases: dict | None = None) -> str:
                 lines.append(f"  equivalently: {rd['solved_for']} = {rd['solution']} and")
                 for e in rd["reduced"]:
                     lines.append(f"    {e} = 0")
+        for sk in bl["skipped"]:
+            lines.append(f"  skipped (over the symbolic budget): {sk}")
     if data.get("cases"):
         lines.append("")
         lines.append("Operating sets (substitutions applied after differentiation):")
@@ -165,8 +247,12 @@ def to_text(analysis: ObservabilityAnalysis, cases: dict | None = None) -> str:
             lines.append(f"    where {subs}")
             if c["minor_there"]:
                 lines.append(f"    first certifying minor there: {c['minor_there'][0]}")
+    case_skips = [s for s in data["skipped"] if s.startswith("case ")]
+    for sk in case_skips:
+        lines.append(f"  skipped (over the symbolic budget): {sk}")
     lines.append("")
-    lines.append(f"({data['seconds']:.2f} s)")
+    lines.append(f"({data['rank_seconds']:.2f} s for the ranks and verdicts, "
+                 f"{data['seconds']:.2f} s in all)")
     return "\n".join(lines)
 
 
@@ -184,7 +270,7 @@ def to_latex(analysis: ObservabilityAnalysis, cases: dict | None = None) -> str:
             if mi.in_output_derivatives is not None:
                 rhs += " = " + sp.latex(mi.in_output_derivatives)
             rows.append(f"\\det[\\mathrm{{d}}\\,{labels}] &= {rhs}")
-        for e in bl.rank_drop.all_of:
+        for e in (bl.rank_drop.all_of if bl.rank_drop is not None else ()):
             rows.append(f"\\text{{rank drop:}}\\quad 0 &= {sp.latex(e)}")
         out.append(" \\\\\n".join(rows))
         out.append("\\end{align*}")
