@@ -1,5 +1,5 @@
-"""Symbolic EOJ engine (Sec. III): closed forms of the paper, Lie matrix agreement, Kalman rank,
-block structure, report round trip, worked example."""
+"""Observability engine (Sec. III) on the paper's model: closed forms of the paper, Lie matrix
+agreement, Kalman rank, block structure, report round trip, worked example, CLI."""
 
 import json
 import runpy
@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from omniform.observability import symbolic as S
 from omniform.observability.cli import register
+from omniform.observability.exact import matrix_values_mod, rank_mod
 from omniform.observability.report import to_dict, to_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,6 +51,9 @@ def test_row_order_flips_sign():
 def test_generic_rank_and_operating_sets(lf1):
     assert lf1.generic_rank == 3 and lf1.observable
     cases = S.leader_follower_operating_points(1)
+    f = S.leader_follower_model(1).f
+    arc = cases["arc, formation held"]
+    assert [sp.simplify(e.subs(arc)) for e in f[:2]] == [0, 0]  # rho' = psi' = 0 there
     assert S.rank_on(lf1, cases["straight, constant relative pose"]) == [2]
     assert S.rank_on(lf1, cases["arc, formation held"]) == [3]
     det = lf1.blocks[0].certifying_minors[0].determinant
@@ -118,19 +122,19 @@ def _random_model(rng, n_states):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_eoj_and_lie_matrix_agree_at_random_points(seed):
+    """eqs. (8)-(11): the rows are equal, not only the ranks -- checked exactly, modulo p, at
+    random points (both matrices evaluated at the same point)."""
     rng = np.random.default_rng(seed)
     for model in (_random_model(rng, 3), S.leader_follower_model(1)):
         for input_derivatives in (False, True):
             e = S.extended_output_jacobian(model, input_derivatives=input_derivatives)
             lie = S.lie_observability_matrix(model, input_derivatives=input_derivatives)
-            syms = sorted(e.matrix.free_symbols | lie.matrix.free_symbols, key=str)
-            pts = S._sample(syms, dict(model.sample_ranges), 4, rng)
-            ev = S._numeric(e.matrix, syms, pts)
-            lv = S._numeric(lie.matrix, syms, pts)
-            for a, b in zip(ev, lv):
-                assert S._rank(a) == S._rank(b)
-            # eqs. (8)-(11): the rows are equal, not only the ranks
-            assert np.allclose(ev, lv, atol=1e-9 * (1 + np.abs(ev).max()))
+            both = e.matrix.col_join(lie.matrix)
+            syms = sorted(both.free_symbols, key=str)
+            vals = matrix_values_mod(both, syms, rng, 2)
+            k = e.matrix.rows
+            assert np.array_equal(vals[:, :k], vals[:, k:])
+            assert rank_mod(vals[0, :k]) == S.generic_rank(e.matrix, syms, seed=seed)
 
 
 def _kalman_rank(A, C):
@@ -180,18 +184,23 @@ def test_landmark_example_published_answer():
     assert sp.simplify(J * sp.Matrix([-(y - y_l), x - x_l, 1])) == sp.zeros(3, 1)
     compass = S.ObservabilityModel(ns["states"], ns["inputs"], ns["f"], ns["h"] + [ns["theta"]],
                                    ns["parameters"])
-    a = S.analyse(compass)
+    a = S.analyse(compass, extras=False)
     assert a.generic_rank == 3
     assert S.rank_on(a, {ns["v"]: 0}) == [2]
+    # the engine finds the rotation itself, as a formula
+    (direction,) = S.analyse(body).blocks[0].directions
+    assert direction == {x: -(y - y_l), y: x - x_l, ns["theta"]: 1}
 
 
 def test_json_is_parsable_and_round_trips(lf1):
     data = json.loads(to_json(lf1))
-    assert data["states"] == ["rho", "psi", "beta"]
+    assert data["states"] == {"rho": "observable", "psi": "observable", "beta": "observable"}
+    assert data["unobservable_directions"] == []
+    assert data["state_names"] == ["rho", "psi", "beta"]
     assert data["inputs"] == ["v_F", "omega_F", "v_L", "omega_L"]
     assert data["parameters"] == ["d"]
     assert data["generic_rank"] == 3
-    names = data["states"] + data["inputs"] + data["parameters"]
+    names = data["state_names"] + data["inputs"] + data["parameters"]
     loc = {k: sp.Symbol(k) for k in names}
     det = sp.parse_expr(data["certifying_minors"][0]["determinant"], local_dict=loc)
     orig = lf1.blocks[0].certifying_minors[0].determinant
@@ -212,16 +221,22 @@ def test_cli_prints_paper_result_and_json():
         pass
 
     runner = CliRunner()
-    res = runner.invoke(app, ["observability", "--followers", "2"])
+    res = runner.invoke(app, ["observability", "--followers", "2", "--symbolic-budget", "6"])
     assert res.exit_code == 0, res.output
     assert "(omega_L + psi_1_dot)/rho_1" in res.output
     assert "straight, constant relative pose: rank 4" in res.output
     assert "arc, formation held: rank 6" in res.output
-    res = runner.invoke(app, ["observability", "--followers", "1", "--json"])
+    res = runner.invoke(app, ["observability", "--followers", "1", "--json",
+                              "--symbolic-budget", "0"])
     assert res.exit_code == 0, res.output
-    assert json.loads(res.output)["generic_rank"] == 3
-    res = runner.invoke(app, ["observability", "--followers", "1", "--latex"])
+    data = json.loads(res.output)
+    assert data["generic_rank"] == 3
+    assert "block 1: certifying minors" not in data["skipped"]  # one block: no prefix
+    assert "certifying minors" in data["skipped"]
+    res = runner.invoke(app, ["observability", "--followers", "1", "--latex",
+                              "--symbolic-budget", "3"])
     assert res.exit_code == 0 and "\\begin{align*}" in res.output
-    res = runner.invoke(app, ["observability", "--model", str(ROOT / "examples" / "landmark_bearing.py")])
+    res = runner.invoke(app, ["observability", "--model",
+                              str(ROOT / "examples" / "landmark_bearing.py")])
     assert res.exit_code == 0, res.output
     assert "generic rank 2 < n = 3" in res.output

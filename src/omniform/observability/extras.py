@@ -528,6 +528,25 @@ def _circle_reduce(expr: sp.Expr, circle: list) -> sp.Expr:
     return sp.expand(expr)
 
 
+def circle_simplify(expr: sp.Expr) -> sp.Expr:
+    """``expr`` as one fraction with ``sin``/``cos`` of each angle reduced by
+    ``sin^2 + cos^2 = 1``, cancelled and factored (cheaper than ``simplify`` and canonical for
+    the numerator)."""
+    from .exact import _trig_normal
+
+    expr = _trig_normal(sp.sympify(expr))
+    trig = sorted({a.args[0] for a in expr.atoms(sp.sin, sp.cos)}, key=str)
+    circle, to_sym, back = [], {}, {}
+    for a in trig:
+        s_sym, c_sym = sp.Dummy("s"), sp.Dummy("c")
+        circle.append((s_sym, c_sym))
+        to_sym[sp.sin(a)], to_sym[sp.cos(a)] = s_sym, c_sym
+        back[s_sym], back[c_sym] = sp.sin(a), sp.cos(a)
+    num, den = sp.fraction(sp.together(expr.xreplace(to_sym)))
+    num, den = _circle_reduce(num, circle), _circle_reduce(den, circle)
+    return tidy(sp.cancel(num / den).xreplace(back))
+
+
 def unobservable_directions(model: ObservabilityModel, independent_rows, free_columns,
                             input_derivatives: bool = False) -> list[dict]:
     """Basis of the kernel of the EOJ as vector fields on the coordinates.

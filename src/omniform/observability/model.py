@@ -307,13 +307,15 @@ def leader_follower_operating_points(q: int = 1) -> dict[str, dict]:
     -------
     dict of str to dict of sympy.Symbol to sympy.Expr
     """
-    model = leader_follower_model(q)
     rho, psi, beta, v_f, w_f, d = _lf_symbols(q)
     v_l, w_l = sp.symbols("v_L omega_L")
     straight = {w_l: 0}
     arc = {}
     for i in range(q):
         straight.update({w_f[i]: 0, v_f[i]: v_l, beta[i]: 0})
-        sol = sp.solve([model.f[3 * i], model.f[3 * i + 1]], [v_f[i], w_f[i]], dict=True)[0]
-        arc.update({k: sp.simplify(v) for k, v in sol.items()})
+        # rho' = psi' = 0 is linear in (v_F, d omega_F) with the rotation by beta + psi as its
+        # matrix, so the inverse is the transposed rotation.
+        g = beta[i] + psi[i]
+        arc[v_f[i]] = v_l * sp.cos(beta[i]) - rho[i] * w_l * sp.sin(g)
+        arc[w_f[i]] = (v_l * sp.sin(beta[i]) + rho[i] * w_l * sp.cos(g)) / d[i]
     return {"straight, constant relative pose": straight, "arc, formation held": arc}

@@ -14,7 +14,7 @@ import sympy as sp
 
 from .analysis import ObservabilityAnalysis, rank_on
 from .exact import PRIME
-from .extras import Budget, row_labels
+from .extras import Budget, circle_simplify, row_labels
 
 __all__ = ["to_dict", "to_json", "to_text", "to_latex"]
 
@@ -148,7 +148,7 @@ def to_dict(analysis: ObservabilityAnalysis, cases: dict | None = None) -> dict:
 def _case(analysis, subs) -> dict:
     return {"substitutions": {str(k): _s(v) for k, v in subs.items()},
             "block_ranks": rank_on(analysis, subs),
-            "minor_there": [_s(sp.factor(sp.simplify(mi.determinant.subs(subs))))
+            "minor_there": [_s(circle_simplify(mi.determinant.subs(subs)))
                             for bl in analysis.blocks[:1] for mi in bl.certifying_minors[:1]]}
 
 
