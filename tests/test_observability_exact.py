@@ -44,9 +44,9 @@ def _closed_form_rows_mod(model, low, pt, order):
     orders = dict(model.input_orders)
     e = S.extended_output_jacobian(model, order)
     subs, values = {}, dict(pt.values)
-    for key, (s_i, _) in low.program.memo.items():
+    for key, nodes in low.program.memo.items():
         if isinstance(key, tuple) and key[0] == "sincos":
-            sv, cv = pt.circles[s_i]
+            sv, cv = pt.circles[nodes[0]]
             s_sym, c_sym = sp.Dummy(), sp.Dummy()
             subs[sp.sin(key[1])], subs[sp.cos(key[1])] = s_sym, c_sym
             values[s_sym], values[c_sym] = sv, cv
