@@ -33,16 +33,16 @@ cases = {"at rest": {v: 0}}
 
 
 def main():
+    from omniform.observability.analysis import analyse
+    from omniform.observability.extras import extended_output_jacobian
+    from omniform.observability.model import ObservabilityModel
     from omniform.observability.report import to_text
-    from omniform.observability.symbolic import (
-        ObservabilityModel,
-        analyse,
-        extended_output_jacobian,
-    )
 
     body = ObservabilityModel(states, inputs, f, h, parameters, output_names, name)
     result = analyse(body)
     print(f"{name}: generic rank {result.generic_rank} of {result.n}")
+    (direction,) = result.blocks[0].directions
+    print("unobservable direction found by the engine:", direction)
     J = extended_output_jacobian(body).matrix
     rotation = sp.Matrix([-(y - y_l), x - x_l, 1])
     residual = sp.simplify(J * rotation)
@@ -52,7 +52,7 @@ def main():
                                  ["bearing", "theta"],
                                  "unicycle, bearing to a known landmark and a compass")
     print()
-    print(to_text(analyse(compass), {"at rest": {v: 0}}).rsplit("\n", 2)[0])
+    print(to_text(analyse(compass, symbolic_budget=30), {"at rest": {v: 0}}).rsplit("\n", 2)[0])
 
 
 if __name__ == "__main__":

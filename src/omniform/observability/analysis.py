@@ -299,23 +299,35 @@ def analyse(model: ObservabilityModel, input_derivatives: bool = False, use_bloc
         # Identical blocks up to renaming (the q copies of eq. 2) get their closed forms once.
         canon, back = _canonical(sub)
         key = (canon.f, canon.h, er.rank, er.free_columns, er.independent_rows)
-        if extras and key in cache:
-            minors, drop, directions = _rename(cache[key], sub, back)
-        elif extras and er.rank == len(si):
+        if not extras:
+            pass
+        elif key in cache:
+            # a copy of an earlier block: reuse its closed forms, and its skips
+            got = cache[key]
+            for step in ("certifying minors", "rank-drop conditions", "unobservable directions"):
+                if step in got["skipped"]:
+                    budget.skipped.append(tag + step)
+            minors, drop, directions = _rename((got["minors"], got["drop"], got["directions"]),
+                                               sub, back)
+        elif er.rank == len(si):
             sets = minimal_row_sets(er.rows, labels, len(si), max_minors)
-            got = budget.run(tag + "certifying minors", certifying_minors, canon, sets, labels)
-            minors = tuple(got or ())
-            drop = budget.run(tag + "rank-drop conditions", rank_drop, canon, False, seed)
-            if got is not None and drop is not None:
-                cache[key] = (minors, drop, None)
-            minors, drop, directions = _rename((minors, drop, None), sub, back)
-        elif extras:
+            mark = len(budget.skipped)
+            got_minors = budget.run(tag + "certifying minors", certifying_minors, canon, sets,
+                                    labels)
+            got_drop = budget.run(tag + "rank-drop conditions", rank_drop, canon, False, seed)
+            cache[key] = {"minors": tuple(got_minors or ()), "drop": got_drop,
+                          "directions": None,
+                          "skipped": {x[len(tag):] for x in budget.skipped[mark:]}}
+            minors, drop, directions = _rename((cache[key]["minors"], got_drop, None), sub,
+                                               back)
+        else:
+            mark = len(budget.skipped)
             got = budget.run(tag + "unobservable directions", unobservable_directions, canon,
                              er.independent_rows, er.free_columns)
-            directions = None if got is None else tuple(got)
-            if got is not None:
-                cache[key] = ((), None, directions)
-            minors, drop, directions = _rename(((), None, directions), sub, back)
+            cache[key] = {"minors": (), "drop": None,
+                          "directions": None if got is None else tuple(got),
+                          "skipped": {x[len(tag):] for x in budget.skipped[mark:]}}
+            minors, drop, directions = _rename(((), None, cache[key]["directions"]), sub, back)
         blocks.append(BlockAnalysis(sub.states, sub.output_names, er.rank, er.observable, indep,
                                     directions, minors, drop, tuple(budget.skipped[before:]), er,
                                     sub, False))
