@@ -91,11 +91,9 @@ def test_linear_systems_against_kalman_rank(seed):
     a = analyse(model, seed=seed, use_blocks=False, extras=False)
     assert a.generic_rank == _kalman_rank(A, C)
     # the verdicts are those of the Kalman matrix: e_j in its row space
-    O = sp.Matrix.vstack(*[C * A**k for k in range(n)])
+    kernel = sp.Matrix.vstack(*[C * A**k for k in range(n)]).nullspace()
     for j, s in enumerate(xs):
-        e = sp.zeros(1, n)
-        e[j] = 1
-        assert a.verdicts[s] == (O.col_join(e).rank() == O.rank())
+        assert a.verdicts[s] == all(v[j] == 0 for v in kernel)
 
 
 def test_spring_chain_file_is_observable():

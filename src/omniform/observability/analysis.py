@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Mapping
 
 import sympy as sp
@@ -312,9 +312,10 @@ def analyse(model: ObservabilityModel, input_derivatives: bool = False, use_bloc
         elif er.rank == len(si):
             sets = minimal_row_sets(er.rows, labels, len(si), max_minors)
             mark = len(budget.skipped)
-            got_minors = budget.run(tag + "certifying minors", certifying_minors, canon, sets,
-                                    labels)
-            got_drop = budget.run(tag + "rank-drop conditions", rank_drop, canon, False, seed)
+            got_minors = budget.run(tag + "certifying minors", _cached_minors, canon,
+                                    tuple(sets), tuple(labels))
+            got_drop = budget.run(tag + "rank-drop conditions", _cached_rank_drop, canon, False,
+                                  seed)
             cache[key] = {"minors": tuple(got_minors or ()), "drop": got_drop,
                           "directions": None,
                           "skipped": {x[len(tag):] for x in budget.skipped[mark:]}}
@@ -322,8 +323,8 @@ def analyse(model: ObservabilityModel, input_derivatives: bool = False, use_bloc
                                                back)
         else:
             mark = len(budget.skipped)
-            got = budget.run(tag + "unobservable directions", unobservable_directions, canon,
-                             er.independent_rows, er.free_columns)
+            got = budget.run(tag + "unobservable directions", _cached_directions, canon,
+                             tuple(er.independent_rows), tuple(er.free_columns))
             cache[key] = {"minors": (), "drop": None,
                           "directions": None if got is None else tuple(got),
                           "skipped": {x[len(tag):] for x in budget.skipped[mark:]}}
@@ -338,6 +339,15 @@ def analyse(model: ObservabilityModel, input_derivatives: bool = False, use_bloc
     return ObservabilityAnalysis(model, input_derivatives, tuple(blocks), total, extra_syms,
                                  time.perf_counter() - t0, t_rank, certainty, min(err, 1.0),
                                  symbolic_budget)
+
+
+# Closed forms are pure functions of the (canonically renamed) block, so a process computes each
+# once: the q copies of eq. (2), and every later analysis of the same model, reuse them.
+_cached_minors = lru_cache(maxsize=256)(
+    lambda canon, sets, labels: tuple(certifying_minors(canon, sets, labels)))
+_cached_rank_drop = lru_cache(maxsize=256)(rank_drop)
+_cached_directions = lru_cache(maxsize=256)(
+    lambda canon, rows, free: tuple(unobservable_directions(canon, rows, free)))
 
 
 def _canonical(sub: ObservabilityModel):
@@ -366,7 +376,7 @@ def _canonical(sub: ObservabilityModel):
     canon = ObservabilityModel(
         tuple(fwd[x] for x in sub.states), tuple(fwd[x] for x in sub.inputs),
         tuple(e.xreplace(fwd) for e in sub.f), tuple(e.xreplace(fwd) for e in sub.h),
-        tuple(fwd[x] for x in sub.parameters), names, sub.name,
+        tuple(fwd[x] for x in sub.parameters), names, "block",
         tuple(sorted(((fwd[k], v) for k, v in sub.sample_ranges if k in fwd),
                      key=lambda kv: str(kv[0]))), (),
         tuple((fwd[u], r) for u, r in sub.input_orders))

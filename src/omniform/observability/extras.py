@@ -528,13 +528,9 @@ def _circle_reduce(expr: sp.Expr, circle: list) -> sp.Expr:
     return sp.expand(expr)
 
 
-def circle_simplify(expr: sp.Expr) -> sp.Expr:
-    """``expr`` as one fraction with ``sin``/``cos`` of each angle reduced by
-    ``sin^2 + cos^2 = 1``, cancelled and factored (cheaper than ``simplify`` and canonical for
-    the numerator)."""
-    from .exact import _trig_normal
-
-    expr = _trig_normal(sp.sympify(expr))
+def _circle_symbols(expr):
+    """Polynomial variables for ``sin``/``cos`` of each angle of ``expr``: the (s, c) pairs,
+    the substitution into them and the one back."""
     trig = sorted({a.args[0] for a in expr.atoms(sp.sin, sp.cos)}, key=str)
     circle, to_sym, back = [], {}, {}
     for a in trig:
@@ -542,6 +538,17 @@ def circle_simplify(expr: sp.Expr) -> sp.Expr:
         circle.append((s_sym, c_sym))
         to_sym[sp.sin(a)], to_sym[sp.cos(a)] = s_sym, c_sym
         back[s_sym], back[c_sym] = sp.sin(a), sp.cos(a)
+    return circle, to_sym, back
+
+
+def circle_simplify(expr: sp.Expr) -> sp.Expr:
+    """``expr`` as one fraction with ``sin``/``cos`` of each angle reduced by
+    ``sin^2 + cos^2 = 1``, cancelled and factored (cheaper than ``simplify`` and canonical for
+    the numerator)."""
+    from .exact import _trig_normal
+
+    expr = _trig_normal(sp.sympify(expr))
+    circle, to_sym, back = _circle_symbols(expr)
     num, den = sp.fraction(sp.together(expr.xreplace(to_sym)))
     num, den = _circle_reduce(num, circle), _circle_reduce(den, circle)
     return tidy(sp.cancel(num / den).xreplace(back))
@@ -573,13 +580,7 @@ def unobservable_directions(model: ObservabilityModel, independent_rows, free_co
     ders, _ = output_derivatives(model, top, input_derivatives)
     mat = sp.Matrix([[_trig_normal(sp.diff(ders[i][k], s)) for s in coords]
                      for i, k in independent_rows])
-    trig = sorted({a.args[0] for a in mat.atoms(sp.sin, sp.cos)}, key=str)
-    circle, to_sym, back = [], {}, {}
-    for a in trig:
-        s_sym, c_sym = sp.Dummy("s"), sp.Dummy("c")
-        circle.append((s_sym, c_sym))
-        to_sym[sp.sin(a)], to_sym[sp.cos(a)] = s_sym, c_sym
-        back[s_sym], back[c_sym] = sp.sin(a), sp.cos(a)
+    circle, to_sym, back = _circle_symbols(mat)
     mat = mat.xreplace(to_sym).applyfunc(sp.together)
     from sympy.polys.matrices import DomainMatrix
 
