@@ -7,6 +7,11 @@ Each block does for one follower what the batched numpy functions do for many:
   innovations, Joseph form, optional NIS gate);
 * :func:`control_block` -- :func:`omniform.control.formation_control` (eqs. 19-20);
 * :func:`predict_block` -- :func:`omniform.estimation.ekf_predict` (Sec. III-E);
+* :func:`estimator_update_block`, :func:`estimator_predict_block` -- the update (with the range
+  floor and the covariance repair) and the prediction of the estimator chosen by its
+  ``kernel_id`` (:mod:`omniform.estimation.base`): the EKF, or the EKF in inverse-range
+  coordinates (:class:`omniform.estimation.mp_ekf.MPEKF`) which carries ``(1/rho, psi, beta)``
+  between steps and hands the polar moments to the rest of the loop;
 * :func:`node_step` -- :func:`omniform.simulation.closed_loop_update` followed by
   :func:`~omniform.simulation.closed_loop_predict` for the ``q`` followers of one leader,
   with the loop's health logic (range floor, covariance repair, lost-follower timeout,
@@ -24,7 +29,11 @@ import numba as nb
 import numpy as np
 
 __all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step", "KernelParams",
-           "pack_params"]
+           "pack_params", "estimator_update_block", "estimator_predict_block", "EST_EKF",
+           "EST_MP_EKF"]
+
+#: ``kernel_id`` of the estimators with a compiled block.
+EST_EKF, EST_MP_EKF = 0, 1
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -34,8 +43,8 @@ _JIT = dict(cache=True, error_model="numpy")
 class KernelParams:
     """Names of the float parameters packed into the kernels' ``fpar`` vector."""
 
-    DT, RHO_MIN, V_MAX, OMEGA_MAX, SAT_V, SAT_W, SIG_XI, SIG_PSI, SIG_ETA, RHO_FLOOR = range(10)
-    SIZE = 10
+    DT, RHO_MIN, V_MAX, OMEGA_MAX, SAT_V, SAT_W, SIG_XI, SIG_PSI, SIG_ETA, RHO_FLOOR, EIG_FLOOR = range(11)
+    SIZE = 11
 
 
 def pack_params(params, sigma=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -50,15 +59,16 @@ def pack_params(params, sigma=(0.0, 0.0, 0.0)) -> np.ndarray:
     fpar[KernelParams.SAT_W] = float(g.omega_max is not None)
     fpar[KernelParams.SIG_XI : KernelParams.SIG_ETA + 1] = sigma
     fpar[KernelParams.RHO_FLOOR] = params.rho_floor
+    fpar[KernelParams.EIG_FLOOR] = params.eigenvalue_floor
     return fpar
 
 
 @nb.njit(inline="always", **_JIT)
 def unpack_params(fpar):
     """``(dt, rho_min, v_max, omega_max, saturate_v, saturate_omega, sigma_xi, sigma_psi,
-    sigma_eta, rho_floor)`` from a :func:`pack_params` vector."""
+    sigma_eta, rho_floor, eigenvalue_floor)`` from a :func:`pack_params` vector."""
     return (fpar[0], fpar[1], fpar[2], fpar[3], fpar[4] > 0.5, fpar[5] > 0.5,
-            fpar[6], fpar[7], fpar[8], fpar[9])
+            fpar[6], fpar[7], fpar[8], fpar[9], fpar[10])
 
 
 @nb.njit(inline="always", **_JIT)
@@ -249,10 +259,56 @@ def _repair(P, floor):
     return True
 
 
+
+@nb.njit(inline="always", **_JIT)
+def estimator_update_block(kind, epar, x, Px, y0, y1, m0, m1, R, gate, force, rho_floor, eig_floor,
+                           Pp, IKC, T, A, Kg):
+    """Update of one follower by the estimator ``kind``, with the range floor and the repair.
+
+    ``x`` (3,), ``Px`` (3, 3) are the estimator's prior as carried between steps (``kernel_state``
+    of the estimator); ``Pp`` (3, 3) receives the polar posterior covariance. ``epar`` holds
+    the estimator's ``kernel_params``. Returns ``(rho, psi, beta, nis, rejected, repaired)``.
+    """
+    for r in range(3):
+        for c in range(3):
+            Pp[r, c] = Px[r, c]
+    x0, x1, x2, nis, rej = update_block(x, Pp, y0, y1, m0, m1, R, gate, force, IKC, T, A, Kg)
+    if kind == EST_MP_EKF:
+        # inverse range kept in [1/max_range, 1/rho_floor]; repair on P_m; back to polar
+        r_inv = min(max(x0, 1.0 / epar[0]), 1.0 / rho_floor)
+        repaired = _repair(Pp, eig_floor)
+        a = -1.0 / (r_inv * r_inv)
+        Pp[0, 0] = Pp[0, 0] * a * a
+        for j in range(1, 3):
+            Pp[0, j] = Pp[0, j] * a
+            Pp[j, 0] = Pp[j, 0] * a
+        return 1.0 / r_inv, x1, x2, nis, rej, repaired
+    if x0 < rho_floor:
+        x0 = rho_floor
+    repaired = _repair(Pp, eig_floor)
+    return x0, x1, x2, nis, rej, repaired
+
+
+@nb.njit(inline="always", **_JIT)
+def estimator_predict_block(kind, epar, s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd,
+                            out_x, out_Px, T, A):
+    """Prediction of one follower by the estimator ``kind`` from its polar posterior ``(s, P)``;
+    writes the prior it carries to the next step into ``out_x``, ``out_Px``."""
+    predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_x, out_Px, T, A)
+    if kind == EST_MP_EKF:
+        rho = out_x[0]
+        a = -1.0 / (rho * rho)
+        out_x[0] = 1.0 / rho
+        out_Px[0, 0] = out_Px[0, 0] * a * a
+        for j in range(1, 3):
+            out_Px[0, j] = out_Px[0, j] * a
+            out_Px[j, 0] = out_Px[j, 0] * a
+
+
 @nb.njit(**_JIT)
 def node_step(
     s_prior, P_prior, y, vl, wl, R, Qd, s_des, gains, d, fpar, gate,
-    unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, eig_floor,
+    unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, kind, epar,
     s_post, P_post, u_f, nis, rejected, lost, diverging, repaired,
 ):
     """One on-robot step for ``q`` followers: update, health, control, prediction.
@@ -261,11 +317,12 @@ def node_step(
     (q, W) are updated in place (the prior becomes that of the next step); the posterior, the
     commands and the flags are written to ``s_post``, ``P_post``, ``u_f``, ``nis``,
     ``rejected``, ``lost``, ``diverging``, ``repaired``. ``fpar`` is the campaign kernel's
-    parameter vector (:class:`KernelParams`).
+    parameter vector (:class:`KernelParams`); ``kind`` and ``epar`` the estimator's
+    ``kernel_id`` and ``kernel_params`` (``s_prior``, ``P_prior`` hold its ``kernel_state``).
     """
     q = s_prior.shape[0]
     W = nis_ring.shape[1]
-    dt, rho_min, v_max, w_max, sat_v, sat_w, _, _, _, rho_floor = unpack_params(fpar)
+    dt, rho_min, v_max, w_max, sat_v, sat_w, _, _, _, rho_floor, eig_floor = unpack_params(fpar)
     IKC = np.empty((3, 3))
     T = np.empty((3, 3))
     A = np.empty((3, 3))
@@ -276,15 +333,10 @@ def node_step(
         m1 = 0.0 if math.isnan(y[i, 1]) else 1.0
         was_lost = unseen[i] * dt > lost_timeout
         Pi = P_post[i]
-        for r in range(3):
-            for c in range(3):
-                Pi[r, c] = P_prior[i, r, c]
-        s0, s1, s2, nis_i, rej = update_block(
-            s_prior[i], Pi, y[i, 0], y[i, 1], m0, m1, R[i], gate, was_lost, IKC, T, A, Kg
+        s0, s1, s2, nis_i, rej, repaired[i] = estimator_update_block(
+            kind, epar, s_prior[i], P_prior[i], y[i, 0], y[i, 1], m0, m1, R[i], gate, was_lost,
+            rho_floor, eig_floor, Pi, IKC, T, A, Kg,
         )
-        if s0 < rho_floor:
-            s0 = rho_floor
-        repaired[i] = _repair(Pi, eig_floor)
         used = 0 if rej else int(m0 + m1)
         if used > 0:
             unseen[i] = 0
@@ -313,5 +365,5 @@ def node_step(
         s_post[i, 0] = s0
         s_post[i, 1] = s1
         s_post[i, 2] = s2
-        predict_block(s0, s1, s2, Pi, vf, wf, vl, wl, d[i], dt, cg, sg, cp, sp, Qd[i],
-                      s_prior[i], P_prior[i], T, A)
+        estimator_predict_block(kind, epar, s0, s1, s2, Pi, vf, wf, vl, wl, d[i], dt, cg, sg, cp,
+                                sp, Qd[i], s_prior[i], P_prior[i], T, A)

@@ -18,6 +18,16 @@ from .simulation.params import LoopParams
 from .compiled import node_step, pack_params
 from .simulation.step import LoopState, closed_loop_predict, closed_loop_update
 
+
+def refusal_for_node(estimator) -> str | None:
+    """Why the compiled on-robot step cannot run ``estimator`` (``None`` if it can): it
+    implements every loop feature around the estimator's compiled block, so it needs only
+    that the estimator declares one."""
+    if estimator.compiled is None:
+        return (f"estimator.kind={estimator.kind} has no compiled block; "
+                "use FormationNode(..., compiled=False)")
+    return None
+
 __all__ = ["FormationNode", "NodeOutput"]
 
 
@@ -63,10 +73,12 @@ class FormationNode:
         Initial estimate ``s(0|-1)``.
     P0 : array_like, shape (q, 3, 3)
         Its covariance ``P(0|-1)``.
-    compiled : bool
-        Run the step through the compiled :func:`omniform.compiled.node_step` (default, a few
+    compiled : bool, optional
+        Run the step through the compiled :func:`omniform.compiled.node_step` (a few
         microseconds) or through the numpy functions of :mod:`omniform.simulation.step` that
-        the simulation runs; the two are tested equal.
+        the simulation runs; the two are tested equal. Default: compiled when the estimator of
+        ``params.estimator`` declares a compiled block, numpy otherwise; ``True`` with an
+        estimator that has none is an error.
 
     Examples
     --------
@@ -77,17 +89,28 @@ class FormationNode:
     (2, 2)
     """
 
-    def __init__(self, params: LoopParams, s0, P0, compiled: bool = True):
+    def __init__(self, params: LoopParams, s0, P0, compiled: bool | None = None, rng=None):
         self.params = params
         s0 = np.array(s0, dtype=float)
         P0 = np.array(P0, dtype=float)
         q = params.q
         if s0.shape != (q, 3) or P0.shape != (q, 3, 3):
             raise ValueError(f"s0 must have shape ({q}, 3) and P0 ({q}, 3, 3); got {s0.shape}, {P0.shape}")
+        est = params.estimator
+        if compiled is None:
+            compiled = est.compiled is not None
+        if compiled:
+            why = refusal_for_node(est)
+            if why:
+                raise ValueError(why)
         self.compiled = compiled
         W = params.nis_window
-        self._s = np.ascontiguousarray(s0)
-        self._P = np.ascontiguousarray(P0)
+        self._belief = est.init(s0, P0, None if rng is None else [rng])
+        if compiled:
+            x, Px = est.kernel_state(self._belief)
+            self._x = np.ascontiguousarray(x, dtype=float)
+            self._Px = np.ascontiguousarray(Px, dtype=float)
+            self._epar = np.ascontiguousarray(est.kernel_params(), dtype=float)
         self._unseen = np.zeros(q, dtype=np.int64)
         self._nis_ring = np.zeros((q, W))
         self._dof_ring = np.zeros((q, W), dtype=np.int64)
@@ -101,21 +124,29 @@ class FormationNode:
             )
 
     @classmethod
-    def from_scenario(cls, sc: Scenario, compiled: bool = True) -> "FormationNode":
-        """A node with the scenario's parameters and its EKF start ``s(0|-1), P(0|-1)``."""
-        from .simulation.closed_loop import initial_state
+    def from_scenario(cls, sc: Scenario, compiled: bool | None = None) -> "FormationNode":
+        """A node with the scenario's estimator and parameters and its start
+        ``s(0|-1), P(0|-1)``; a stochastic estimator draws from trial 0's estimator stream of
+        the scenario's seed."""
+        from .simulation.closed_loop import STREAM_ESTIMATOR, initial_state, stream_generators
 
         params = LoopParams.from_scenario(sc)
         _, _, prior = initial_state(sc, params, 1)
-        return cls(params, prior.s[0], prior.P[0], compiled=compiled)
+        rng = stream_generators(sc.seed, [0], STREAM_ESTIMATOR)[0] if params.estimator.stochastic else None
+        return cls(params, prior.s[0], prior.P[0], compiled=compiled, rng=rng)
 
     @property
     def prior(self) -> LoopState:
         """The prediction ``s(k|k-1), P(k|k-1)`` the next step will update, with the health
         bookkeeping (copies)."""
-        return LoopState(s=self._s.copy(), P=self._P.copy(), unseen=self._unseen.copy(),
+        if self.compiled:
+            # the compiled block carries the estimator's kernel state; rebuild its belief
+            belief = self.params.estimator.from_kernel_state(self._x.copy(), self._Px.copy())
+        else:
+            belief = self._belief
+        return LoopState(s=belief.s.copy(), P=belief.P.copy(), unseen=self._unseen.copy(),
                          nis_ring=self._nis_ring.copy(), dof_ring=self._dof_ring.copy(),
-                         step=self._step)
+                         step=self._step, belief=belief)
 
     def step(self, y, u_leader) -> NodeOutput:
         """Fuse one frame's measurement, compute commands and predict to the next frame.
@@ -133,7 +164,7 @@ class FormationNode:
         u_l = np.asarray(u_leader, dtype=float)
         upd, u_f = closed_loop_update(self.prior, y, u_l, self.params)
         nxt = closed_loop_predict(upd, u_f, u_l, self.params)
-        self._s, self._P, self._unseen = nxt.s, nxt.P, nxt.unseen
+        self._belief, self._unseen = nxt.belief, nxt.unseen
         self._nis_ring, self._dof_ring, self._step = nxt.nis_ring, nxt.dof_ring, nxt.step
         return NodeOutput(
             u_follower=u_f, s=upd.s, P=upd.P, nis=upd.nis,
@@ -149,9 +180,9 @@ class FormationNode:
         nis = np.empty(q)
         rejected, lost, diverging, repaired = (np.empty(q, dtype=np.bool_) for _ in range(4))
         node_step(
-            self._s, self._P, y, vl, wl, R, Qd, s_des, k, d, self._fpar, self._gate,
+            self._x, self._Px, y, vl, wl, R, Qd, s_des, k, d, self._fpar, self._gate,
             self._unseen, self._nis_ring, self._dof_ring, self._step, p.nis_alarm,
-            p.lost_timeout, p.on_lost == "stop", p.eigenvalue_floor,
+            p.lost_timeout, p.on_lost == "stop", p.estimator.kernel_id, self._epar,
             s, P, u_f, nis, rejected, lost, diverging, repaired,
         )
         self._step += 1

@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from ..estimation import nees_band
+from ..estimation.base import Capabilities, intersect, make_estimator, refusal
 from ..scenarios import Scenario
 from ..simulation.closed_loop import NOISE_CHUNK, NoiseStreams, initial_state, trial_seed_sequence
 from ..simulation.params import LoopParams, leader_inputs, leader_segments, tract_index
@@ -70,20 +71,35 @@ class CampaignResult:
         return buf.getvalue()
 
 
+#: Sensors the kernel simulates.
+KERNEL_SENSORS = ("angles",)
+#: Whether the kernel injects sensor faults.
+KERNEL_FAULTS = False
+#: Loop features the kernel implements around the estimator's block: no gate, hence no
+#: refused or missing measurements and no lost followers.
+KERNEL_CAPABILITIES = Capabilities(covariance_repair=True, range_floor=True)
+
+
 def check_campaign_scenario(sc: Scenario) -> str | None:
     """Why the compiled loop cannot run ``sc`` (``None`` if it can).
 
-    The kernel implements the paper's loop with the noisy-angle sensor, the range floor and
-    saturation; sensor faults, the NIS gate and the vision sensor run in the reference loop
-    (``omniform simulate``).
+    The kernel simulates the sensors of :data:`KERNEL_SENSORS` (and faults if
+    :data:`KERNEL_FAULTS`); of the estimator it runs the compiled block, and refuses every
+    feature the scenario turns on that the estimator's compiled declaration does not list
+    (:func:`omniform.estimation.base.refusal`). Everything refused runs in ``omniform simulate``.
     """
-    if sc.sensor.kind != "angles":
-        return "campaigns run the noisy-angle sensor; use `omniform simulate` for the vision sensor"
-    if sc.faults.active:
+    if sc.sensor.kind not in KERNEL_SENSORS:
+        return (f"campaigns run the sensors {', '.join(KERNEL_SENSORS)}; use `omniform simulate` "
+                f"for sensor.kind={sc.sensor.kind}")
+    if sc.faults.active and not KERNEL_FAULTS:
         return "campaigns do not inject sensor faults; use `omniform simulate --trials N` for them"
-    if sc.estimator.nis_gate is not None:
-        return "campaigns do not gate measurements (estimator.nis_gate); use `omniform simulate`"
-    return None
+    est = make_estimator(sc.estimator)
+    if est.compiled is None:
+        return (f"estimator.kind={est.kind} has no compiled path for campaigns; "
+                "use `omniform simulate --trials N`")
+    why = refusal(sc, intersect(KERNEL_CAPABILITIES, est.compiled),
+                  f"the campaign kernel (estimator.kind={est.kind})")
+    return None if why is None else why + "; use `omniform simulate --trials N`"
 
 
 def kernel_inputs(sc: Scenario, params: LoopParams):
@@ -111,8 +127,11 @@ def _run_batch(sc, params, static, seed, idx, record_every):
     t, u_leader, segs, seg_of_step, fpar, chol, d, Qd, R, s_des, gains = static
     q, K, S = params.q, sc.steps, len(segs)
     B = len(idx)
-    leader, followers, prior = initial_state(sc, params, B)
-    s_prior, P_prior = np.ascontiguousarray(prior.s), np.ascontiguousarray(prior.P)
+    leader, followers, prior = initial_state(sc, params, B, seed, idx)
+    est = params.estimator
+    x, Px = est.kernel_state(prior.belief)
+    s_prior, P_prior = np.ascontiguousarray(x), np.ascontiguousarray(Px)
+    epar = np.ascontiguousarray(est.kernel_params(), dtype=float)
     streams = NoiseStreams([trial_seed_sequence(seed, int(i)) for i in idx], q,
                            [3, 3 if sc.truth.process_noise else 0])
     det_j1 = np.zeros((B, K))
@@ -135,7 +154,7 @@ def _run_batch(sc, params, static, seed, idx, record_every):
             meas, chol, proc if proc is not None else empty_noise,
             d, Qd, R, s_des, gains, fpar, ar, af, an, fin, nees_sum, det_j1,
             record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u_follower"],
-            rec["leader_pose"], rec["follower_pose"], empty_mask,
+            rec["leader_pose"], rec["follower_pose"], empty_mask, est.kernel_id, epar,
         )
     det_med = np.stack([np.median(np.abs(det_j1[:, seg_of_step == j]), axis=1) for j in range(S)], 1)
     out = dict(

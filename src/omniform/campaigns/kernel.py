@@ -2,8 +2,9 @@
 
 The kernel performs, for a block of trials and a chunk of steps, exactly the operations of the
 reference loop :func:`omniform.simulation.simulate` with the noisy-angle sensor — view angles
-(eq. 3), the masked EKF update with wrapped innovations and Joseph form, the controller of
-eqs. (19)-(20), the EKF prediction of Sec. III-E and the exact unicycle step (eq. 1) — written
+(eq. 3), the estimator's update with the range floor and the covariance repair (the blocks of
+:mod:`omniform.compiled` for the estimators that declare a compiled path), the controller of
+eqs. (19)-(20), the estimator's prediction and the exact unicycle step (eq. 1) — written
 as scalar loops so that nothing is allocated per step. ``tests/test_campaigns.py`` checks that
 it reproduces the reference path.
 """
@@ -15,7 +16,7 @@ import math
 import numba as nb
 import numpy as np
 
-from ..compiled import control_block, predict_block, unpack_params, update_block
+from ..compiled import control_block, estimator_predict_block, estimator_update_block, unpack_params
 from ..compiled import wrap as _wrap
 
 __all__ = ["run_chunk"]
@@ -69,6 +70,8 @@ def run_chunk(
     rec_leader,
     rec_follower,
     y_mask,
+    est_kind,
+    epar,
 ):
     """Advance a block of trials by ``meas_noise.shape[1]`` steps starting at step ``k0``.
 
@@ -82,12 +85,14 @@ def run_chunk(
     trial's NEES; ``final_sq`` (B, 2) the sums over followers of the squared range and
     formation errors at the last step; ``nees_sum`` (K,) sum over the block of the 3q-state NEES; ``det_j1`` (B, K) ``det J_bar``
     of follower 1. Every ``rec_every``-th step (``rec_every > 0``) the state is recorded into
-    the ``rec_*`` arrays at index ``k // rec_every``.
+    the ``rec_*`` arrays at index ``k // rec_every``. ``est_kind`` and ``epar`` choose the
+    estimator's block (its ``kernel_id`` and ``kernel_params``); ``s_prior`` and ``P_prior``
+    then hold its ``kernel_state``.
     """
     B = leader.shape[0]
     C = meas_noise.shape[1]
     q = followers.shape[1]
-    dt, rho_min, v_max, w_max, sat_v, sat_w, sig_xi, sig_psi, sig_eta, rho_floor = unpack_params(fpar)
+    dt, rho_min, v_max, w_max, sat_v, sat_w, sig_xi, sig_psi, sig_eta, rho_floor, eig_floor = unpack_params(fpar)
     K_total = u_leader.shape[0]
     has_proc = proc_chol.shape[0] > 0
     has_mask = y_mask.shape[0] > 0
@@ -151,15 +156,11 @@ def run_chunk(
                         m0 = 0.0
                     if y_mask[b, c, i, 1]:
                         m1 = 0.0
-                # ---- EKF update (estimation.ekf_update) ----
-                for r in range(3):
-                    for cc in range(3):
-                        Pp[r, cc] = P_prior[b, i, r, cc]
-                s0, s1, s2, _nis, _rej = update_block(
-                    s_prior[b, i], Pp, y0, y1, m0, m1, R[i], no_gate, False, IKC, T, A, Kg
+                # ---- estimator update, range floor, covariance repair (simulation.step) ----
+                s0, s1, s2, _nis, _rej, _rep = estimator_update_block(
+                    est_kind, epar, s_prior[b, i], P_prior[b, i], y0, y1, m0, m1, R[i], no_gate,
+                    False, rho_floor, eig_floor, Pp, IKC, T, A, Kg,
                 )
-                if s0 < rho_floor:
-                    s0 = rho_floor
                 # ---- NEES of this block (consistency.nees) ----
                 e0 = rho_t - s0
                 e1 = _wrap(psi_t - s1)
@@ -214,10 +215,10 @@ def run_chunk(
                     rec_follower[b, r_idx, i, 0] = fx
                     rec_follower[b, r_idx, i, 1] = fy
                     rec_follower[b, r_idx, i, 2] = fth
-                # ---- EKF prediction (estimation.ekf_predict) ----
+                # ---- estimator prediction ----
                 if k + 1 < K_total:
-                    predict_block(s0, s1, s2, Pp, vf, wf, vl, wl, di, dt, cg, sg, cp, sp, Qd[i],
-                                  s_prior[b, i], P_prior[b, i], T, A)
+                    estimator_predict_block(est_kind, epar, s0, s1, s2, Pp, vf, wf, vl, wl, di, dt,
+                                            cg, sg, cp, sp, Qd[i], s_prior[b, i], P_prior[b, i], T, A)
             nees_sum[k] += nees_b
             acc_nees[b] += nees_b
             if rec:

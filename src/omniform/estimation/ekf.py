@@ -17,6 +17,7 @@ import numpy as np
 
 from ..geometry import wrap_angle
 from ..models.leader_follower import discrete_transition, discrete_transition_jacobian
+from .base import ALL, Estimator, Gaussian, register
 
 __all__ = [
     "MEASUREMENT_MATRIX",
@@ -25,6 +26,7 @@ __all__ = [
     "ekf_predict",
     "ekf_update",
     "UpdateResult",
+    "EKF",
 ]
 
 #: ``C`` of eq. (16): the output selects ``(psi, beta)`` from ``(rho, psi, beta)``.
@@ -228,3 +230,24 @@ def ekf_update(s, P, y, R, gate=None, force=None):
     return UpdateResult(
         s=s_post, P=P_post, innovation=nu, S=S, nis=nis, used=used, rejected=rejected
     )
+
+
+@register
+class EKF(Estimator):
+    """The paper's extended Kalman filter (Sec. III-E, eqs. 15-16) on the seam of
+    :mod:`omniform.estimation.base`: :func:`ekf_update` then :func:`ekf_predict`."""
+
+    kind = "ekf"
+    capabilities = ALL
+    compiled = ALL
+    kernel_id = 0
+
+    def init(self, s, P, rngs=None):
+        return Gaussian(np.array(s, dtype=float), np.array(P, dtype=float))
+
+    def predict(self, belief, u_f, u_l, d, dt, Qd):
+        return Gaussian(*ekf_predict(belief.s, belief.P, u_f, u_l, d, dt, Qd))
+
+    def update(self, belief, y, R, gate=None, force=None):
+        upd = ekf_update(belief.s, belief.P, y, R, gate=gate, force=force)
+        return Gaussian(upd.s, upd.P), upd

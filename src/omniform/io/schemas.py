@@ -180,7 +180,7 @@ SCHEMAS: dict[str, dict] = {
     ),
     "omniform.PolarEstimate": _obj(
         "omniform.PolarEstimate",
-        "The EKF posterior s(k|k) with its covariance P(k|k) per follower (Sec. III-E)",
+        "The estimator posterior s(k|k) with its covariance P(k|k) per follower (Sec. III-E; estimator.kind in the scenario attachment)",
         {
             "timestamp": _TIME,
             "followers": _followers(

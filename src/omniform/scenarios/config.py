@@ -139,9 +139,59 @@ class Controller(_Model):
     omega_max: PositiveNum | None = Field(default=None, description="saturation of |omega_F|, rad/s")
 
 
-class Estimator(_Model):
-    """EKF of Sec. III-E. Covariances are diagonal, given per follower or once for all."""
+class IEKFConfig(_Model):
+    """Iterated EKF update (Gauss-Newton on the posterior)."""
 
+    iterations: Annotated[int, Field(ge=1, le=100)] = Field(
+        default=5, description="most Gauss-Newton iterations of the update")
+    tolerance: PositiveNum = Field(
+        default=1.0e-9, description="stop when the step of the iterate is below this (m, rad)")
+
+
+class UKFConfig(_Model):
+    """Unscented transform with the scaled sigma points of Van der Merwe (filterpy's
+    ``MerweScaledSigmaPoints``)."""
+
+    alpha: PositiveNum = Field(default=1.0, description="spread of the sigma points")
+    beta: NonNegNum = Field(default=2.0, description="prior knowledge of the distribution (2: Gaussian)")
+    kappa: FiniteNum = Field(default=0.0, description="secondary scaling")
+
+
+class MPEKFConfig(_Model):
+    """EKF in modified-polar (inverse-range) coordinates ``(1/rho, psi, beta)``."""
+
+    max_range: PositiveNum = Field(
+        default=100.0, description="largest rho kept, m: the inverse range stays >= 1/max_range")
+
+
+class PFConfig(_Model):
+    """Bootstrap particle filter."""
+
+    particles: Annotated[int, Field(ge=10, le=1_000_000)] = Field(
+        default=400, description="particles per follower")
+    ess_threshold: Annotated[FiniteNum, Field(gt=0, le=1)] = Field(
+        default=0.5, description="resample (systematic) when ESS / particles falls below this")
+    roughening: NonNegNum = Field(
+        default=0.2, description="roughening constant K of Gordon et al.: jitter of std "
+        "K E M^(-1/3) per component after resampling (E: the particles' spread)")
+    process_inflation: NonNegNum = Field(
+        default=1.0, description="the particles' process noise is this times the filter's Q")
+
+
+class Estimator(_Model):
+    """The estimator of the loop (``kind``; the paper's EKF of Sec. III-E by default) and the
+    settings all estimators share. Covariances are diagonal, given per follower or once for
+    all."""
+
+    kind: Literal["ekf", "mp-ekf"] = Field(
+        default="ekf",
+        description="'ekf': the paper's EKF; 'iekf': iterated update; 'ukf': unscented; "
+        "'mp-ekf': EKF in inverse-range coordinates; 'pf': particle filter",
+    )
+    iekf: IEKFConfig = IEKFConfig()
+    ukf: UKFConfig = UKFConfig()
+    mp_ekf: MPEKFConfig = MPEKFConfig()
+    pf: PFConfig = PFConfig()
     initial_range_scale: PositiveNum = Field(
         default=1.5, description="s_hat(0|-1) is the true s(0) with rho multiplied by this"
     )

@@ -36,8 +36,8 @@ def trial_seed_sequence(seed: int, trial: int) -> np.random.SeedSequence:
 
 #: The random streams of a trial, by their index among the trial's children: measurement
 #: noise and the truth's process noise (drawn by :class:`NoiseStreams`), image noise of the
-#: vision sensor, injected sensor faults.
-STREAM_MEASUREMENT, STREAM_PROCESS, STREAM_RENDER, STREAM_FAULTS = 0, 1, 2, 3
+#: vision sensor, injected sensor faults, the estimator's own draws (particle filter).
+STREAM_MEASUREMENT, STREAM_PROCESS, STREAM_RENDER, STREAM_FAULTS, STREAM_ESTIMATOR = 0, 1, 2, 3, 4
 
 
 def stream_generators(seed: int, indices, stream: int) -> list[np.random.Generator]:
@@ -113,18 +113,28 @@ class VisionStats:
         return out
 
 
-def initial_state(sc: Scenario, params: LoopParams, n_trials: int):
-    """True initial poses and the EKF prior ``s(0|-1), P(0|-1)`` for ``n_trials`` trials."""
+def initial_state(sc: Scenario, params: LoopParams, n_trials: int, seed: int | None = None,
+                  trial_indices=None):
+    """True initial poses and the estimator's prior ``s(0|-1), P(0|-1)`` for ``n_trials``
+    trials.
+
+    A stochastic estimator draws from each trial's :data:`STREAM_ESTIMATOR` stream of ``seed``
+    (default: the scenario's) for the trials ``trial_indices`` (default ``0 .. n_trials-1``).
+    """
     s0 = np.asarray(sc.followers.s0, dtype=float)
     leader = np.broadcast_to(np.asarray(sc.leader.initial_pose, float), (n_trials, 3)).copy()
     followers = follower_poses_from_polar(leader, np.broadcast_to(s0, (n_trials,) + s0.shape), params.d)
     s_hat = s0.copy()
     s_hat[:, 0] *= sc.estimator.initial_range_scale
     P0 = np.stack([np.diag(r) for r in sc.per_follower(sc.estimator.P0_diag)])
-    prior = LoopState(
-        s=np.broadcast_to(s_hat, (n_trials,) + s_hat.shape).copy(),
-        P=np.broadcast_to(P0, (n_trials,) + P0.shape).copy(),
-    )
+    s_prior = np.broadcast_to(s_hat, (n_trials,) + s_hat.shape).copy()
+    P_prior = np.broadcast_to(P0, (n_trials,) + P0.shape).copy()
+    rngs = None
+    if params.estimator.stochastic:
+        indices = np.arange(n_trials) if trial_indices is None else trial_indices
+        rngs = stream_generators(sc.seed if seed is None else seed, indices, STREAM_ESTIMATOR)
+    belief = params.estimator.init(s_prior, P_prior, rngs)
+    prior = LoopState(s=belief.s, P=belief.P, belief=belief)
     return leader, followers, prior
 
 
@@ -193,7 +203,7 @@ def simulate(
     t = np.arange(K) * dt
     u_leader = leader_inputs(sc, t)
 
-    leader, followers, prior = initial_state(sc, params, N)
+    leader, followers, prior = initial_state(sc, params, N, seed, indices)
     seqs = [trial_seed_sequence(seed, int(i)) for i in indices]
     is_vision = sc.sensor.kind == "vision"
     rngs = stream_generators(seed, indices, STREAM_RENDER) if is_vision else None

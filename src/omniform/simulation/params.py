@@ -8,6 +8,7 @@ import numpy as np
 
 from ..control import ControlGains
 from ..estimation import process_noise_per_step
+from ..estimation.base import Estimator, make_estimator
 from ..estimation.health import nis_alarm_table, nis_gate_thresholds
 from ..scenarios import Scenario
 
@@ -46,11 +47,17 @@ class LoopParams:
         Steps of the running NIS.
     nis_alarm : ndarray, shape (2 nis_window + 1,)
         Alarm thresholds by summed degrees of freedom.
+    estimator : Estimator
+        The estimator component (:mod:`omniform.estimation.base`); the paper's EKF by default.
     """
 
     def __post_init__(self):
         if self.nis_alarm is None:
             object.__setattr__(self, "nis_alarm", nis_alarm_table(0.999, 2 * self.nis_window))
+        if self.estimator is None:
+            from ..estimation.ekf import EKF
+
+            object.__setattr__(self, "estimator", EKF())
 
     dt: float
     d: np.ndarray
@@ -65,6 +72,7 @@ class LoopParams:
     eigenvalue_floor: float = 1.0e-12
     nis_window: int = 50
     nis_alarm: np.ndarray | None = None
+    estimator: Estimator | None = None
 
     @property
     def q(self) -> int:
@@ -95,6 +103,7 @@ class LoopParams:
             eigenvalue_floor=sc.estimator.eigenvalue_floor,
             nis_window=sc.estimator.nis_window,
             nis_alarm=nis_alarm_table(sc.estimator.nis_alarm_probability, 2 * sc.estimator.nis_window),
+            estimator=make_estimator(sc.estimator),
         )
 
 

@@ -1,9 +1,11 @@
-"""One step of the on-board loop: EKF update on the new angles, control, EKF prediction.
+"""One step of the on-board loop: estimator update on the new angles, control, prediction.
 
 The simulation, the replay of logs and the on-robot API (:class:`omniform.robot.FormationNode`)
-all run exactly these two functions. Besides the paper's filter and controller they keep the
-filter healthy: an optional NIS gate, a lost-follower timeout, a floor on ``rho_hat``, a repair
-of non-positive-definite covariances and a running-NIS divergence alarm.
+all run exactly these two functions. The estimator is the component of ``params.estimator``
+(:mod:`omniform.estimation.base`; the paper's EKF by default), called only through its
+interface. Around it the step keeps the filter healthy: an optional NIS gate, a lost-follower
+timeout, a floor on ``rho_hat``, a repair of non-positive-definite covariances and a
+running-NIS divergence alarm.
 """
 
 from __future__ import annotations
@@ -13,8 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..control import formation_control
-from ..estimation import UpdateResult, ekf_predict, ekf_update
-from ..estimation.health import floor_range, repair_covariance
+from ..estimation import UpdateResult
 from .params import LoopParams
 
 __all__ = ["LoopState", "LoopUpdate", "closed_loop_update", "closed_loop_predict"]
@@ -22,7 +23,7 @@ __all__ = ["LoopState", "LoopUpdate", "closed_loop_update", "closed_loop_predict
 
 @dataclass(frozen=True)
 class LoopState:
-    """Prior of the EKF for the coming step, and the loop's health bookkeeping.
+    """Prior of the estimator for the coming step, and the loop's health bookkeeping.
 
     Attributes
     ----------
@@ -30,6 +31,9 @@ class LoopState:
         ``s(k|k-1)``.
     P : ndarray, shape (..., q, 3, 3)
         ``P(k|k-1)``.
+    belief : NamedTuple, optional
+        The estimator's full prior (its first fields are ``s`` and ``P``); built from ``s`` and
+        ``P`` by the estimator's ``init`` when omitted.
     unseen : ndarray of int, shape (..., q), optional
         Steps since each follower's last accepted measurement (zeros if omitted); counted in
         steps, not summed seconds, so that the timeout does not depend on rounding.
@@ -45,6 +49,7 @@ class LoopState:
     nis_ring: np.ndarray | None = None
     dof_ring: np.ndarray | None = None
     step: int = 0
+    belief: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -61,6 +66,8 @@ class LoopUpdate(UpdateResult):
         The posterior covariance had to be lifted to positive definiteness.
     unseen, nis_ring, dof_ring, step :
         Bookkeeping carried into the next :class:`LoopState`.
+    belief : NamedTuple
+        The estimator's full posterior.
     """
 
     lost: np.ndarray = None
@@ -70,10 +77,11 @@ class LoopUpdate(UpdateResult):
     nis_ring: np.ndarray = None
     dof_ring: np.ndarray = None
     step: int = 0
+    belief: tuple | None = None
 
 
 def closed_loop_update(prior: LoopState, y, u_l, params: LoopParams):
-    """EKF update with the measured ``y`` and the control computed on the posterior.
+    """Estimator update with the measured ``y`` and the control computed on the posterior.
 
     Parameters
     ----------
@@ -99,9 +107,12 @@ def closed_loop_update(prior: LoopState, y, u_l, params: LoopParams):
     dof_ring = np.zeros(batch + (W,), dtype=np.int64) if prior.dof_ring is None else prior.dof_ring
     was_lost = unseen * params.dt > params.lost_timeout
 
-    upd: UpdateResult = ekf_update(prior.s, prior.P, y, params.R, gate=params.gate, force=was_lost)
-    s = floor_range(upd.s, params.rho_floor)
-    P, repaired = repair_covariance(upd.P, params.eigenvalue_floor)
+    est = params.estimator
+    belief = est.init(prior.s, prior.P) if prior.belief is None else prior.belief
+    belief, upd = est.update(belief, y, params.R, gate=params.gate, force=was_lost)
+    belief = est.floor_range(belief, params.rho_floor)
+    belief, repaired = est.repair(belief, params.eigenvalue_floor)
+    s, P = belief.s, belief.P
 
     accepted = upd.used.any(axis=-1)
     unseen = np.where(accepted, 0, unseen + 1)
@@ -120,16 +131,25 @@ def closed_loop_update(prior: LoopState, y, u_l, params: LoopParams):
         s=s, P=P, innovation=upd.innovation, S=upd.S, nis=upd.nis, used=upd.used,
         rejected=upd.rejected, lost=lost, diverging=diverging, repaired=repaired,
         unseen=unseen, nis_ring=nis_ring, dof_ring=dof_ring, step=prior.step + 1,
+        belief=belief,
     )
     return out, u_f
 
 
 def closed_loop_predict(update: UpdateResult, u_f, u_l, params: LoopParams) -> LoopState:
-    """EKF prediction to the next sample with the inputs that were applied."""
+    """Estimator prediction to the next sample with the inputs that were applied.
+
+    ``update`` is a :class:`LoopUpdate` (its ``belief`` is predicted) or any result with the
+    posterior moments ``s`` and ``P``.
+    """
     u_l = np.asarray(u_l, dtype=float)[..., None, :]
-    s, P = ekf_predict(update.s, update.P, u_f, u_l, params.d, params.dt, params.Qd)
+    est = params.estimator
+    belief = getattr(update, "belief", None)
+    if belief is None:
+        belief = est.init(update.s, update.P)
+    belief = est.predict(belief, u_f, u_l, params.d, params.dt, params.Qd)
     return LoopState(
-        s=s, P=P,
+        s=belief.s, P=belief.P, belief=belief,
         unseen=getattr(update, "unseen", None),
         nis_ring=getattr(update, "nis_ring", None),
         dof_ring=getattr(update, "dof_ring", None),
