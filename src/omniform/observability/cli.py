@@ -20,6 +20,7 @@ def load_user_model(path):
 
 def register(app: typer.Typer) -> None:
     """Add the ``observability`` command to ``app``."""
+    from ..cli.common import fail
 
     @app.command("observability")
     def observability(
@@ -60,8 +61,7 @@ def register(app: typer.Typer) -> None:
         if latex and as_json:
             raise typer.BadParameter("choose one of --latex and --json")
         if not 0.0 < certainty < 1.0:
-            typer.echo("error: --certainty must lie strictly between 0 and 1", err=True)
-            raise typer.Exit(3)
+            fail("--certainty must lie strictly between 0 and 1")
         try:
             if model_file is not None:
                 model, cases = load_user_model(model_file)
@@ -69,15 +69,13 @@ def register(app: typer.Typer) -> None:
                 model = leader_follower_model(followers)
                 cases = leader_follower_operating_points(followers)
         except (FileNotFoundError, ValueError, TypeError, SyntaxError) as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(3)
+            fail(str(exc))
         try:
             analysis = analyse(model, input_derivatives=input_derivatives,
                                use_blocks=not no_blocks, seed=seed, certainty=certainty,
                                symbolic_budget=symbolic_budget)
         except (LoweringError, ValueError) as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(3)
+            fail(str(exc))
         render = to_json if as_json else to_latex if latex else to_text
         if run_dir is None or not as_json:
             typer.echo(render(analysis, cases))
@@ -91,8 +89,7 @@ def register(app: typer.Typer) -> None:
             summary = monitor_run_dir(run_dir, gramian_window=gramian_window,
                                       weak_fraction=weak_fraction)
         except (FileNotFoundError, KeyError, ValueError) as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(3)
+            fail(str(exc))
         summary.pop("results")
         if as_json:
             from .report import to_dict
