@@ -13,7 +13,12 @@ with ``sin``, a chain of saturating compartments (rational), a Lotka-Volterra fo
   ``--cap`` seconds;
 * their ratio, and whether the ranks agree.
 
+Then, for every model of ``examples/models`` (the known answers), the exact engine's time for the
+ranks and verdicts and the time with the closed forms (directions, minors, rank-drop conditions)
+under ``--budget`` seconds.
+
     python benchmarks/bench_observability_engine.py [--cap 60] [--sizes 3-20] [--seed 0]
+                                                   [--budget 10]
 """
 
 from __future__ import annotations
@@ -96,6 +101,8 @@ def main() -> None:
     ap.add_argument("--cap", type=float, default=60.0, help="seconds for the symbolic path")
     ap.add_argument("--sizes", default="3-20")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--budget", type=float, default=10.0,
+                    help="seconds of closed forms per example model")
     args = ap.parse_args()
     lo, _, hi = args.sizes.partition("-")
     sizes = range(int(lo), int(hi or lo) + 1)
@@ -117,6 +124,27 @@ def main() -> None:
         print(f"{n:>3} {fam:20s} {t_new:8.3f} {r_new:>5} {n_obs:>4} {old_txt:>11} "
               f"{r_txt:>5} {ratio:>8}", flush=True)
     print(f"exact engine, whole suite: {total_new:.2f} s")
+    print()
+    examples(args.seed, args.budget)
+
+
+def examples(seed: int, budget: float) -> None:
+    from omniform.observability.analysis import analyse
+    from omniform.observability.model import load_user_model
+
+    root = Path(__file__).resolve().parents[1] / "examples" / "models"
+    print(f"{'example model':40s} {'d':>3} {'rank':>5} {'ranks+verdicts s':>17} "
+          f"{'with closed forms s':>20}  skipped")
+    for path in sorted(root.glob("*.py")):
+        model, _ = load_user_model(path)
+        t0 = time.perf_counter()
+        a = analyse(model, seed=seed, extras=False)
+        t_rank = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        b = analyse(model, seed=seed, symbolic_budget=budget)
+        t_all = time.perf_counter() - t0
+        print(f"{path.stem:40s} {a.n:>3} {a.generic_rank:>5} {t_rank:17.3f} {t_all:20.2f}  "
+              f"{', '.join(b.skipped) or '-'}", flush=True)
 
 
 if __name__ == "__main__":
