@@ -40,6 +40,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba as nb
 import numpy as np
 
+from ..estimation.base import Capabilities
 from . import rng as crng
 from .vmath import vatan2, vsincos, vwrap
 
@@ -55,6 +56,10 @@ BLOCKS = {
     "estimator": ("ekf",),
     "controller": ("feedback-linearization",),
 }
+#: Loop features the kernel implements around its blocks (every one of
+#: :class:`omniform.estimation.base.Capabilities`).
+CAPABILITIES = Capabilities(gating=True, covariance_repair=True, lost_follower=True,
+                            missing_measurements=True, range_floor=True)
 #: Noise modes: counter-based numbers drawn in place, or the trials' numpy streams.
 RNG_MODES = ("counter", "exact")
 #: Trials per thread task (a multiple of the widest vector).
@@ -71,8 +76,14 @@ _H_LOST_TIMEOUT, _H_STOP_LOST, _H_EIG_FLOOR, _H_P_OUT, _H_SIG_OUT, _H_P_SP, _H_P
 
 
 def soa_refusal(sc) -> str | None:
-    """Why the structure-of-arrays kernel cannot run ``sc`` (``None`` if it can), from the
-    components the scenario names and :data:`BLOCKS`."""
+    """Why the structure-of-arrays kernel cannot run ``sc`` (``None`` if it can).
+
+    Derived from declarations: the components the scenario names against :data:`BLOCKS`, then
+    the loop features it turns on against :data:`CAPABILITIES`
+    (:func:`omniform.estimation.base.refusal`).
+    """
+    from ..estimation.base import refusal
+
     named = {
         "sensor": sc.sensor.kind,
         "estimator": getattr(sc.estimator, "kind", "ekf"),
@@ -80,8 +91,9 @@ def soa_refusal(sc) -> str | None:
     }
     for comp, kind in named.items():
         if kind not in BLOCKS[comp]:
-            return f"the vectorised kernel has no {comp} block {kind!r} (it has {', '.join(BLOCKS[comp])})"
-    return None
+            return (f"the vectorised kernel has no {comp} block {kind!r} "
+                    f"(it has {', '.join(BLOCKS[comp])})")
+    return refusal(sc, CAPABILITIES, "the vectorised kernel")
 
 
 # ---------------------------------------------------------------------------- blocks
