@@ -65,9 +65,9 @@ def register(app: typer.Typer) -> None:
                 sc = with_followers(sc, followers or sc.q, shape)
         except (ScenarioError, ValueError) as exc:
             fail(str(exc))
-        from .engine import check_campaign_scenario
+        from .engine import campaign_refusal
 
-        why = check_campaign_scenario(sc)
+        why = campaign_refusal(sc)
         if why:
             fail(why)
         if out.exists() and any(out.iterdir()):

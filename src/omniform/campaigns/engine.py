@@ -81,14 +81,14 @@ KERNEL_FAULTS = False
 KERNEL_CAPABILITIES = Capabilities(covariance_repair=True, range_floor=True)
 
 
-def check_campaign_scenario(sc: Scenario) -> str | None:
+def campaign_refusal(sc: Scenario) -> str | None:
     """Why no compiled loop can run ``sc`` (``None`` if one can): see :func:`select_kernel`."""
     if soa_refusal(sc) is None:
         return None
-    return _scalar_refusal(sc)
+    return check_campaign_scenario(sc)
 
 
-def _scalar_refusal(sc: Scenario) -> str | None:
+def check_campaign_scenario(sc: Scenario) -> str | None:
     """Why the scalar kernel cannot run ``sc`` (``None`` if it can).
 
     The kernel simulates the sensors of :data:`KERNEL_SENSORS` (and faults if
@@ -133,7 +133,7 @@ def select_kernel(sc: Scenario, kernel: str = "auto", rng: str = "exact") -> tup
         return "soa", rng, notes
     if kernel == "soa":
         raise ValueError(why_soa)
-    why = _scalar_refusal(sc)
+    why = check_campaign_scenario(sc)
     if why:
         raise ValueError(why_soa if kernel == "auto" and why_soa else why)
     if kernel == "auto":

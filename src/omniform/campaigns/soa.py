@@ -82,7 +82,7 @@ def soa_refusal(sc) -> str | None:
     the loop features it turns on against :data:`CAPABILITIES`
     (:func:`omniform.estimation.base.refusal`).
     """
-    from ..estimation.base import refusal
+    from ..estimation.base import make_estimator, refusal
 
     named = {
         "sensor": sc.sensor.kind,
@@ -93,6 +93,10 @@ def soa_refusal(sc) -> str | None:
         if kind not in BLOCKS[comp]:
             return (f"the vectorised kernel has no {comp} block {kind!r} "
                     f"(it has {', '.join(BLOCKS[comp])})")
+    est = make_estimator(sc.estimator)
+    if est.compiled is None:
+        return (f"estimator.kind={est.kind} has no compiled path for campaigns; "
+                "use `omniform simulate --trials N`")
     return refusal(sc, CAPABILITIES, "the vectorised kernel")
 
 
@@ -301,6 +305,18 @@ def truth_noise_block(fx, fy, fth, lx, ly, lth, cl, sl, d, w0, w1, w2):
 # ---------------------------------------------------------------------------- kernel
 
 
+@nb.njit(**_JIT)
+def three_normals(noise, seed, trial, k, stream, i, c, b):
+    """Standard normals of channels 0-2 of follower ``i`` at step ``k``: from ``noise``
+    (C, q, 3, B) at chunk step ``c`` and lane ``b`` (exact mode), or drawn in place from the
+    counter-based generator when ``noise`` is ``None``."""
+    if noise is None:
+        z0, z1 = crng.normal_pair(seed, trial, k, stream, i, 0)
+        z2, _z3 = crng.normal_pair(seed, trial, k, stream, i, 1)
+        return z0, z1, z2
+    return noise[c, i, 0, b], noise[c, i, 1, b], noise[c, i, 2, b]
+
+
 @nb.njit(cache=True, error_model="numpy")
 def _repair_lane(X, b, floor):
     """Lift the eigenvalues of the posterior covariance of lane ``b`` of scratch ``X``."""
@@ -413,14 +429,7 @@ def soa_chunk(
                     fth = F[i, 2, b]
                     rho_t, psi_t, beta_t, cpt, spt, cf, sf, xi_t, eta_t = angle_sensor_block(
                         fx, fy, fth, lx, ly, lth, cl, sl, di)
-                    if meas_noise is None:
-                        tr = trials[b]
-                        z0, z1 = crng.normal_pair(seed, tr, k, crng.STREAM_MEASUREMENT, i, 0)
-                        z2, _z3 = crng.normal_pair(seed, tr, k, crng.STREAM_MEASUREMENT, i, 1)
-                    else:
-                        z0 = meas_noise[c, i, 0, b]
-                        z1 = meas_noise[c, i, 1, b]
-                        z2 = meas_noise[c, i, 2, b]
+                    z0, z1, z2 = three_normals(meas_noise, seed, trials[b], k, crng.STREAM_MEASUREMENT, i, c, b)
                     X[_X_XI, j] = vwrap(xi_t + z0 * sig_xi)
                     X[_X_PSIM, j] = vwrap(psi_t + z1 * sig_psi)
                     X[_X_ETA, j] = vwrap(eta_t + z2 * sig_eta)
@@ -601,14 +610,7 @@ def soa_chunk(
                 # ---- loop B2: process noise of the truth ----
                 if has_proc:
                     for b in range(b0, b1):
-                        if proc_noise is None:
-                            tr = trials[b]
-                            w0, w1 = crng.normal_pair(seed, tr, k, crng.STREAM_PROCESS, i, 0)
-                            w2, _w3 = crng.normal_pair(seed, tr, k, crng.STREAM_PROCESS, i, 1)
-                        else:
-                            w0 = proc_noise[c, i, 0, b]
-                            w1 = proc_noise[c, i, 1, b]
-                            w2 = proc_noise[c, i, 2, b]
+                        w0, w1, w2 = three_normals(proc_noise, seed, trials[b], k, crng.STREAM_PROCESS, i, c, b)
                         x0 = proc_chol[i, 0, 0] * w0 + proc_chol[i, 0, 1] * w1 + proc_chol[i, 0, 2] * w2
                         x1 = proc_chol[i, 1, 0] * w0 + proc_chol[i, 1, 1] * w1 + proc_chol[i, 1, 2] * w2
                         x2 = proc_chol[i, 2, 0] * w0 + proc_chol[i, 2, 1] * w1 + proc_chol[i, 2, 2] * w2
