@@ -1,0 +1,293 @@
+"""Designs as data: validated YAML files describing a 3-DOF planar parallel manipulator.
+
+A design is three legs and three platform points. A leg is
+
+* ``RPR``: a fixed pivot ``A``; the actuated input is the leg length ``rho``;
+* ``PRR``: an actuated slider at ``origin + rho * direction`` on a fixed guide line, a passive
+  revolute there, a link of fixed length ``link``, a passive revolute at the platform point.
+
+Both are "a circle constraint": the platform point ``B_i`` lies on a circle of centre
+``a_i(rho_i)`` and radius ``r_i(rho_i)`` (RPR: ``a = A``, ``r = rho``; PRR:
+``a = origin + rho u``, ``r = link``). Everything downstream works from that one form.
+
+A *family* file declares ``parameter: {name, value, range}``; any number in ``legs`` or
+``platform`` may then be an expression of that name (``"1.5 * link"``). Unknown keys and bad values
+are refused with the field named, as for omniform's scenarios.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal, Optional, Union
+
+import numpy as np
+import sympy as sp
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+__all__ = ["Design", "DesignError", "builtin_designs", "load_design", "design_from_dict"]
+
+Number = Union[float, str]
+
+
+class DesignError(ValueError):
+    """A design that cannot be loaded; the message names the offending field."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class RPRLeg(_Model):
+    type: Literal["RPR"]
+    pivot: tuple[Number, Number] = Field(description="fixed pivot A_i in the base frame")
+
+
+class PRRLeg(_Model):
+    type: Literal["PRR"]
+    origin: tuple[Number, Number] = Field(description="point C_i of the guide line (slider at rho = 0)")
+    direction: tuple[Number, Number] = Field(description="guide direction u_i (normalised on load)")
+    link: Number = Field(description="length L_i of the link between slider and platform point")
+
+
+Leg = Annotated[Union[RPRLeg, PRRLeg], Field(discriminator="type")]
+
+
+class Parameter(_Model):
+    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z_0-9]*$")
+    value: float
+    range: tuple[float, float]
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        lo, hi = self.range
+        if not lo < hi:
+            raise ValueError(f"range must be increasing, got {self.range}")
+        if not lo <= self.value <= hi:
+            raise ValueError(f"value {self.value} outside range {self.range}")
+        return self
+
+
+class Examples(_Model):
+    rho: Optional[tuple[float, float, float]] = None
+    rho1: Optional[float] = None
+
+
+class DesignFile(_Model):
+    name: str
+    description: str = ""
+    provenance: str = Field(description="where the numbers come from (recalled, reconstruction, ...)")
+    parameter: Optional[Parameter] = None
+    legs: tuple[Leg, Leg, Leg]
+    platform: tuple[tuple[Number, Number], tuple[Number, Number], tuple[Number, Number]]
+    examples: Examples = Examples()
+    rho1_range: tuple[float, float] = Field(
+        (0.1, 10.0), description="default rho1 interval of `cuspidal range` (input units)"
+    )
+
+    @field_validator("rho1_range")
+    @classmethod
+    def _range(cls, v):
+        if not v[0] < v[1]:
+            raise ValueError(f"rho1_range must be increasing, got {v}")
+        return v
+
+
+@dataclass(frozen=True)
+class Design:
+    """A validated design with its dimensions as exact sympy numbers and as floats.
+
+    Attributes
+    ----------
+    kinds : tuple of str
+        ``"RPR"`` or ``"PRR"`` per leg.
+    base : ndarray, shape (3, 2)
+        RPR pivot ``A_i`` or PRR guide origin ``C_i``.
+    u : ndarray, shape (3, 2)
+        PRR guide direction (unit); zero for RPR legs.
+    link : ndarray, shape (3,)
+        PRR link length ``L_i``; zero for RPR legs.
+    b : ndarray, shape (3, 2)
+        Platform points in the platform frame.
+    sym : dict
+        The same dimensions as sympy expressions of the family parameter ``param_symbol``
+        (exact rationals for plain designs), used by the symbolic elimination.
+    """
+
+    name: str
+    description: str
+    provenance: str
+    kinds: tuple[str, str, str]
+    base: np.ndarray
+    u: np.ndarray
+    link: np.ndarray
+    b: np.ndarray
+    sym: dict = field(repr=False)
+    param_name: Optional[str] = None
+    param_value: float = 0.0
+    param_range: Optional[tuple[float, float]] = None
+    example_rho: Optional[tuple[float, float, float]] = None
+    example_rho1: Optional[float] = None
+    rho1_range: tuple[float, float] = (0.1, 10.0)
+    source: str = ""
+
+    @property
+    def param_symbol(self) -> sp.Symbol:
+        return sp.Symbol(self.param_name or "_p", real=True)
+
+    @property
+    def is_prr(self) -> np.ndarray:
+        return np.array([k == "PRR" for k in self.kinds])
+
+    def with_parameter(self, value: float) -> "Design":
+        """The member of the family at ``parameter = value``."""
+        if self.param_name is None:
+            raise DesignError(f"design {self.name!r} is not a family (it has no parameter)")
+        lo, hi = self.param_range
+        if not lo <= value <= hi:
+            raise DesignError(f"parameter {self.param_name}={value} outside the family range [{lo}, {hi}]")
+        return _numeric(replace(self, param_value=float(value)))
+
+    def summary(self) -> dict:
+        legs = []
+        for i, k in enumerate(self.kinds):
+            if k == "RPR":
+                legs.append({"type": k, "pivot": self.base[i].tolist()})
+            else:
+                legs.append({"type": k, "origin": self.base[i].tolist(), "direction": self.u[i].tolist(),
+                             "link": float(self.link[i])})
+        out = {"name": self.name, "provenance": self.provenance, "description": self.description,
+               "legs": legs, "platform": self.b.tolist(), "rho1_range": list(self.rho1_range)}
+        if self.param_name:
+            out["parameter"] = {"name": self.param_name, "value": self.param_value,
+                                "range": list(self.param_range)}
+        if self.example_rho is not None or self.example_rho1 is not None:
+            out["examples"] = {"rho": list(self.example_rho) if self.example_rho else None,
+                               "rho1": self.example_rho1}
+        return out
+
+
+def _sympify(value, where: str, param: Optional[str]):
+    if isinstance(value, (int, float)):
+        return sp.Rational(repr(float(value))) if isinstance(value, float) else sp.Integer(value)
+    allowed = {param: sp.Symbol(param, real=True)} if param else {}
+    try:
+        expr = sp.sympify(value, locals=allowed, rational=True)
+    except (sp.SympifyError, SyntaxError, TypeError) as exc:
+        raise DesignError(f"{where}: not a number or expression ({value!r})") from None
+    free = {s.name for s in expr.free_symbols}
+    if free - set(allowed):
+        raise DesignError(
+            f"{where}: unknown name(s) {sorted(free - set(allowed))} in {value!r}"
+            + (f" (the family parameter is {param!r})" if param else " (the design has no parameter)")
+        )
+    return expr
+
+
+def _numeric(d: Design) -> Design:
+    p = d.param_symbol
+    sub = {p: d.param_value}
+    ev = lambda e: float(sp.N(e.subs(sub)))  # noqa: E731
+    base = np.array([[ev(e) for e in row] for row in d.sym["base"]])
+    u = np.array([[ev(e) for e in row] for row in d.sym["u"]])
+    link = np.array([ev(e) for e in d.sym["link"]])
+    b = np.array([[ev(e) for e in row] for row in d.sym["b"]])
+    for i, k in enumerate(d.kinds):
+        if k == "PRR":
+            if link[i] <= 0:
+                raise DesignError(f"legs.{i}.link: must be positive, got {link[i]}")
+    if abs(np.cross(b[1] - b[0], b[2] - b[0])) < 1e-12:
+        raise DesignError("platform: the three platform points are collinear")
+    return replace(d, base=base, u=u, link=link, b=b)
+
+
+def _format_errors(err: ValidationError, source: str) -> str:
+    lines = [f"invalid design {source}:"]
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"] if str(p) not in ("RPR", "PRR"))
+        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
+        got = "" if e["type"] == "extra_forbidden" or isinstance(e.get("input"), dict) else f" (got {e.get('input')!r})"
+        lines.append(f"  {loc or '(top level)'}: {msg}{got}")
+    return "\n".join(dict.fromkeys(lines))
+
+
+def design_from_dict(data: dict, source: str = "<dict>") -> Design:
+    """Validate a mapping (the parsed YAML) and build a :class:`Design`."""
+    if not isinstance(data, dict):
+        raise DesignError(f"design {source} must be a mapping of fields")
+    legs = data.get("legs")
+    if isinstance(legs, list):  # name the leg type in errors instead of pydantic's union noise
+        for i, leg in enumerate(legs):
+            if isinstance(leg, dict) and leg.get("type") not in ("RPR", "PRR"):
+                raise DesignError(f"invalid design {source}:\n  legs.{i}.type: must be 'RPR' or 'PRR' (got {leg.get('type')!r})")
+    try:
+        f = DesignFile.model_validate(data)
+    except ValidationError as exc:
+        raise DesignError(_format_errors(exc, source)) from None
+    param = f.parameter.name if f.parameter else None
+    base, u, link = [], [], []
+    for i, leg in enumerate(f.legs):
+        if leg.type == "RPR":
+            base.append([_sympify(v, f"legs.{i}.pivot", param) for v in leg.pivot])
+            u.append([sp.Integer(0), sp.Integer(0)])
+            link.append(sp.Integer(0))
+        else:
+            base.append([_sympify(v, f"legs.{i}.origin", param) for v in leg.origin])
+            ux, uy = (_sympify(v, f"legs.{i}.direction", param) for v in leg.direction)
+            n = sp.sqrt(ux**2 + uy**2)
+            if n.is_zero or (n.is_number and float(n) < 1e-12):
+                raise DesignError(f"legs.{i}.direction: must be a non-zero vector")
+            u.append([sp.nsimplify(ux / n), sp.nsimplify(uy / n)])
+            link.append(_sympify(leg.link, f"legs.{i}.link", param))
+    b = [[_sympify(v, f"platform.{i}", param) for v in pt] for i, pt in enumerate(f.platform)]
+    d = Design(
+        name=f.name, description=f.description.strip(), provenance=f.provenance,
+        kinds=tuple(leg.type for leg in f.legs), base=None, u=None, link=None, b=None,
+        sym={"base": base, "u": u, "link": link, "b": b}, param_name=param,
+        param_value=f.parameter.value if f.parameter else 0.0,
+        param_range=tuple(f.parameter.range) if f.parameter else None,
+        example_rho=f.examples.rho, example_rho1=f.examples.rho1, rho1_range=tuple(f.rho1_range),
+        source=source,
+    )
+    return _numeric(d)
+
+
+def _builtin_dir() -> Path:
+    return Path(str(resources.files("cuspidal") / "designs"))
+
+
+def builtin_designs() -> dict[str, Path]:
+    """Shipped designs by name."""
+    return {p.stem: p for p in sorted(_builtin_dir().glob("*.yaml"))}
+
+
+def load_design(name_or_path: str) -> Design:
+    """Load a design by built-in name or path; ``NAME@VALUE`` picks a member of a family.
+
+    Raises
+    ------
+    DesignError
+        Unknown name, unreadable file, invalid YAML or invalid fields (one line per field).
+    """
+    spec, value = name_or_path, None
+    if "@" in name_or_path:
+        spec, raw = name_or_path.rsplit("@", 1)
+        try:
+            value = float(raw)
+        except ValueError:
+            raise DesignError(f"{name_or_path!r}: the family value after '@' must be a number, got {raw!r}") from None
+    builtin = builtin_designs()
+    if spec in builtin:
+        path = builtin[spec]
+    elif Path(spec).is_file():
+        path = Path(spec)
+    else:
+        raise DesignError(f"no design {spec!r}: not a built-in name ({', '.join(builtin)}) nor a file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise DesignError(f"design {path} is not valid YAML: {exc}") from None
+    d = design_from_dict(data, str(path))
+    return d.with_parameter(value) if value is not None else d

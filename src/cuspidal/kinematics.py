@@ -1,0 +1,148 @@
+"""Closed-form kinematics of a design: platform points, leg constraints, IKP, Jacobians.
+
+Pose ``X = (x, y, theta)`` (last axis), ``P = (x, y)`` the origin of the platform frame,
+``B_i = P + R(theta) b_i``. Leg ``i`` is the circle constraint (a reconstruction of the lost
+paper's kinematics, the standard one of the cusp literature)
+
+    f_i(X, rho) = |B_i - a_i(rho_i)|^2 - r_i(rho_i)^2 = 0,
+
+RPR: ``a_i = A_i``, ``r_i = rho_i``; PRR: ``a_i = C_i + rho_i u_i``, ``r_i = L_i``.
+Velocity relation ``J_DKP dX + J_IKP drho = 0`` with, for ``d_i = B_i - a_i`` and
+``(r_x, r_y) = R(theta) b_i``::
+
+    row i of J_DKP = 2 [d_ix, d_iy, -d_ix r_y + d_iy r_x]
+    J_IKP = diag(-2 rho_i  (RPR),  -2 d_i . u_i  (PRR))
+
+All functions take leading batch axes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .design import Design
+
+__all__ = [
+    "rotation", "platform_points", "circles", "constraints", "ikp", "j_dkp", "j_ikp",
+    "det_j_dkp", "det_j_ikp", "polish",
+]
+
+
+def rotation(theta):
+    """``R(theta)`` with shape ``theta.shape + (2, 2)``."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def platform_points(design: Design, X) -> np.ndarray:
+    """``B_i = P + R(theta) b_i``, shape ``(..., 3, 2)``."""
+    X = np.asarray(X, float)
+    Rb = np.einsum("...jk,ik->...ij", rotation(X[..., 2]), design.b)
+    return X[..., None, :2] + Rb
+
+
+def circles(design: Design, rho):
+    """Centres ``a_i(rho_i)`` ``(..., 3, 2)`` and radii ``r_i(rho_i)`` ``(..., 3)`` of the legs."""
+    rho = np.asarray(rho, float)
+    prr = design.is_prr
+    a = design.base + np.where(prr[:, None], rho[..., :, None] * design.u, 0.0)
+    r = np.where(prr, design.link, rho)
+    return a, r
+
+
+def constraints(design: Design, X, rho) -> np.ndarray:
+    """``f_i(X, rho)``, shape ``(..., 3)``."""
+    a, r = circles(design, rho)
+    d = platform_points(design, X) - a
+    return np.einsum("...ij,...ij->...i", d, d) - r**2
+
+
+def ikp(design: Design, X, branch=(1, 1, 1)):
+    """Inverse kinematics in closed form.
+
+    Parameters
+    ----------
+    X : array_like, shape (..., 3)
+    branch : sequence of +-1, length 3
+        Working mode of each PRR leg: ``rho_i = u.w + branch_i sqrt(L^2 - (u_perp.w)^2)`` with
+        ``w = B_i - C_i``; ignored for RPR legs (``rho_i = |B_i - A_i| >= 0``).
+
+    Returns
+    -------
+    rho : ndarray, shape (..., 3)
+        NaN where a PRR leg cannot reach.
+    """
+    B = platform_points(design, X)
+    w = B - design.base
+    out = np.sqrt(np.einsum("...ij,...ij->...i", w, w))
+    for i, k in enumerate(design.kinds):
+        if k == "PRR":
+            u = design.u[i]
+            along = w[..., i, :] @ u
+            across = w[..., i, 0] * -u[1] + w[..., i, 1] * u[0]
+            disc = design.link[i] ** 2 - across**2
+            root = np.sqrt(np.where(disc >= 0, disc, np.nan))
+            out[..., i] = along + branch[i] * root
+    return out
+
+
+def j_dkp(design: Design, X, rho) -> np.ndarray:
+    """``J_DKP = df/dX``, shape ``(..., 3, 3)``."""
+    X = np.asarray(X, float)
+    a, _ = circles(design, rho)
+    Rb = np.einsum("...jk,ik->...ij", rotation(X[..., 2]), design.b)
+    d = X[..., None, :2] + Rb - a
+    m = -d[..., 0] * Rb[..., 1] + d[..., 1] * Rb[..., 0]
+    return 2.0 * np.concatenate([d, m[..., None]], -1)
+
+
+def j_ikp(design: Design, X, rho) -> np.ndarray:
+    """Diagonal of ``J_IKP = df/drho``, shape ``(..., 3)``."""
+    rho = np.asarray(rho, float)
+    a, _ = circles(design, rho)
+    d = platform_points(design, X) - a
+    du = np.einsum("...ij,ij->...i", d, design.u)
+    return np.where(design.is_prr, -2.0 * du, -2.0 * rho)
+
+
+def det_j_dkp(design: Design, X, rho) -> np.ndarray:
+    return np.linalg.det(j_dkp(design, X, rho))
+
+
+def det_j_ikp(design: Design, X, rho) -> np.ndarray:
+    return np.prod(j_ikp(design, X, rho), -1)
+
+
+def _solve(J, f):
+    """``J^-1 f`` batched; pseudo-inverse where ``J`` is singular."""
+    try:
+        return np.linalg.solve(J, f[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return np.einsum("...ij,...j->...i", np.linalg.pinv(J), f)
+
+
+def residual_and_jacobian(design: Design, X, rho):
+    """``f(X, rho)`` and ``J_DKP`` in one pass (shared trigonometry), for Newton loops."""
+    X = np.asarray(X, float)
+    a, r = circles(design, rho)
+    c, s = np.cos(X[..., 2])[..., None], np.sin(X[..., 2])[..., None]
+    bx, by = design.b[:, 0], design.b[:, 1]
+    rx, ry = c * bx - s * by, s * bx + c * by
+    dx = X[..., 0:1] + rx - a[..., 0]
+    dy = X[..., 1:2] + ry - a[..., 1]
+    f = dx * dx + dy * dy - r**2
+    J = 2.0 * np.stack([dx, dy, -dx * ry + dy * rx], -1)
+    return f, J
+
+
+def polish(design: Design, X, rho, iterations: int = 3, tol: float = 1e-13) -> np.ndarray:
+    """Newton steps on ``f(X, rho) = 0`` for fixed ``rho`` (batched), stopping once converged."""
+    X = np.array(X, float)
+    for _ in range(iterations):
+        f, J = residual_and_jacobian(design, X, rho)
+        step = _solve(J, f)
+        step = np.where(np.isfinite(step), step, 0.0)
+        X = X - step
+        if np.max(np.abs(step), initial=0.0) < tol * (1.0 + np.max(np.abs(X), initial=0.0)):
+            break
+    return X

@@ -1,0 +1,374 @@
+"""One constant input: the defining conditions of cusp points and all cusps of a section.
+
+Fix ``rho1``. Leg 1 then keeps ``B_1`` on its circle, ``B_1 = a_1 + r_1 (cos phi, sin phi)``,
+so the section's configuration space is the torus ``q = (phi, theta)`` and the two other inputs
+are explicit, ``(rho2, rho3) = G(phi, theta)`` (inverse kinematics of legs 2 and 3; two branches
+for each PRR leg). With ``d_i = B_i - a_i(rho_i)`` and
+
+    N_ij = d_i . dB_i/dq_j            (i = 2, 3; j = phi, theta),
+
+``DG = -2 diag(1/(df_i/drho_i)) N``, so ``N`` has the kernel of ``DG`` and
+
+* the singular curve of the section is ``S = det N = 0`` (``det DG = 0``);
+* a cusp is ``S = 0`` and ``C = (dS/dq)|_rho . k = 0`` with ``k = (-N_12, N_11)`` spanning
+  ``ker DG`` (the chain-rule terms through ``rho`` vanish along the kernel), where no row of
+  ``N`` vanishes.
+
+Together with the leg constraints ``f_2 = f_3 = 0`` this is a square polynomial system in
+``(cos phi, sin phi, cos theta, sin theta, rho2, rho3)``: the defining conditions. The second,
+equivalent characterisation is the triple root of the DKP polynomial: ``P = P' = P'' = 0``,
+``P''' != 0`` in ``t = tan(theta/2)``.
+
+All cusps of a section: the singular curve ``S = 0`` on each branch of the torus is traced
+(contour of the closed-form ``S``), the closed-form cusp function ``C`` is evaluated along it, each
+sign change seeds Newton's method on the four defining equations, and every converged point is
+certified (isolated: non-singular Jacobian of the system; a triple root of the DKP polynomial at
+its ``theta``; no vanishing row of ``N``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+
+import numpy as np
+import sympy as sp
+
+from . import kinematics as kin
+from .design import Design
+from .dkp import RHO, T, dkp_polynomial, shift_polynomial
+
+__all__ = ["SectionConditions", "Cusp", "section_conditions", "find_cusps", "branches",
+           "section_map", "triple_root_newton", "shift_matrix"]
+
+PHI, THETA = sp.symbols("phi theta", real=True)
+
+
+@dataclass(frozen=True)
+class SectionConditions:
+    """The defining conditions of one design, as sympy expressions and compiled functions.
+
+    ``F2, F3, S, C`` are expressions of ``(phi, theta, rho1, rho2, rho3, p)``.
+    """
+
+    F: tuple
+    S: sp.Expr
+    C: sp.Expr
+    N: sp.Matrix
+    _system: object  # (phi, theta, rho1, rho2, rho3, p) -> (..., 4)
+    _jac: object     # -> (..., 16) d system / d(phi, theta, rho2, rho3)
+    _SC: object      # -> (..., 2) (S, C)
+    _rows: object    # -> (..., 4) N row-major
+
+    def system(self, v, rho1, p):
+        v = np.asarray(v, float)
+        return self._system(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p)
+
+    def jacobian(self, v, rho1, p):
+        v = np.asarray(v, float)
+        return self._jac(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p).reshape(v.shape[:-1] + (4, 4))
+
+    def S_and_C(self, phi, theta, rho1, rho2, rho3, p):
+        return self._SC(phi, theta, rho1, rho2, rho3, p)
+
+    def N_rows(self, v, rho1, p):
+        v = np.asarray(v, float)
+        return self._rows(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p).reshape(v.shape[:-1] + (2, 2))
+
+
+def _vec(exprs, args):
+    fn = sp.lambdify(args, list(exprs), "numpy", cse=True)
+
+    def f(*vals):
+        out = fn(*vals)
+        return np.stack(np.broadcast_arrays(*[np.asarray(o, float) for o in out]), -1)
+
+    return f
+
+
+def _leg1_point(design: Design):
+    base, u = design.sym["base"][0], design.sym["u"][0]
+    if design.kinds[0] == "RPR":
+        a, r = (base[0], base[1]), RHO[0]
+    else:
+        a, r = (base[0] + RHO[0] * u[0], base[1] + RHO[0] * u[1]), design.sym["link"][0]
+    return sp.Matrix([a[0] + r * sp.cos(PHI), a[1] + r * sp.sin(PHI)])
+
+
+def _build(design: Design) -> SectionConditions:
+    Rm = sp.Matrix([[sp.cos(THETA), -sp.sin(THETA)], [sp.sin(THETA), sp.cos(THETA)]])
+    b = [sp.Matrix(row) for row in design.sym["b"]]
+    B1 = _leg1_point(design)
+    q = (PHI, THETA)
+    F, rows = [], []
+    for i in (1, 2):
+        Bi = B1 + Rm * (b[i] - b[0])
+        base, u = sp.Matrix(design.sym["base"][i]), sp.Matrix(design.sym["u"][i])
+        if design.kinds[i] == "RPR":
+            a, r2 = base, RHO[i] ** 2
+        else:
+            a, r2 = base + RHO[i] * u, design.sym["link"][i] ** 2
+        d = Bi - a
+        F.append(sp.expand((d.T * d)[0] - r2))
+        rows.append([sp.expand((d.T * Bi.diff(qj))[0]) for qj in q])
+    N = sp.Matrix(rows)
+    S = sp.expand(N.det())
+    k = (-N[0, 1], N[0, 0])
+    C = sp.expand(S.diff(PHI) * k[0] + S.diff(THETA) * k[1])
+    system = [F[0], F[1], S, C]
+    unknowns = (PHI, THETA, RHO[1], RHO[2])
+    jac = [e.diff(v) for e in system for v in unknowns]
+    args = (PHI, THETA, *RHO, design.param_symbol)
+    return SectionConditions(tuple(F), S, C, N, _vec(system, args), _vec(jac, args),
+                             _vec([S, C], args), _vec(list(N), args))
+
+
+_KEYED: dict = {}
+
+
+@lru_cache(maxsize=32)
+def _cached(key) -> SectionConditions:
+    return _build(_KEYED[key])
+
+
+def section_conditions(design: Design) -> SectionConditions:
+    """The design's defining conditions (derived on first use, cached per design/family)."""
+    cached = design.__dict__.get("_section")
+    if cached is None:
+        key = (design.name, design.source, design.kinds, str(design.sym))
+        _KEYED[key] = design
+        cached = _cached(key)
+        object.__setattr__(design, "_section", cached)
+    return cached
+
+
+def branches(design: Design) -> list[tuple[int, int, int]]:
+    """Working-mode sign vectors of the section map: two per PRR leg among legs 2 and 3."""
+    choices = [(1,) if design.kinds[i] == "RPR" else (1, -1) for i in (1, 2)]
+    return [(1, s2, s3) for s2, s3 in itertools.product(*choices)]
+
+
+def branch_label(design: Design, branch) -> str:
+    return "".join("+" if s > 0 else "-" for s in branch[1:])
+
+
+def section_pose(design: Design, rho1: float, phi, theta) -> np.ndarray:
+    """Pose ``X(phi, theta)`` of the section (leg 1 at input ``rho1``)."""
+    phi, theta = np.broadcast_arrays(np.asarray(phi, float), np.asarray(theta, float))
+    a, r = kin.circles(design, np.array([rho1, 0.0, 0.0]))
+    B1 = a[0] + r[0] * np.stack([np.cos(phi), np.sin(phi)], -1)
+    P = B1 - np.einsum("...jk,k->...j", kin.rotation(theta), design.b[0])
+    return np.concatenate([P, theta[..., None]], -1)
+
+
+def section_map(design: Design, rho1: float, phi, theta, branch=(1, 1, 1)):
+    """``(rho2, rho3) = G(phi, theta)`` on one branch; NaN where a PRR leg cannot reach."""
+    X = section_pose(design, rho1, phi, theta)
+    rho = kin.ikp(design, X, branch)
+    return rho[..., 1], rho[..., 2]
+
+
+@dataclass(frozen=True)
+class Cusp:
+    """A certified cusp point of a section.
+
+    ``triple`` holds the normalised Taylor coefficients ``(P, P', P'', P''')`` of the DKP
+    polynomial at the cusp's ``theta`` (in ``t' = tan((theta - theta_c)/2)``): the first three
+    vanish, the fourth does not.
+    """
+
+    rho1: float
+    rho2: float
+    rho3: float
+    x: float
+    y: float
+    theta: float
+    phi: float
+    branch: str
+    residual: float
+    jacobian_cond: float
+    triple: tuple
+
+    @property
+    def rho(self) -> np.ndarray:
+        return np.array([self.rho1, self.rho2, self.rho3])
+
+    @property
+    def X(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta])
+
+    def as_dict(self) -> dict:
+        return {"rho2": self.rho2, "rho3": self.rho3, "x": self.x, "y": self.y,
+                "theta_deg": float(np.degrees(self.theta)), "branch": self.branch}
+
+    def certificate(self) -> dict:
+        d = asdict(self)
+        return {"residual": d["residual"], "jacobian_cond": d["jacobian_cond"],
+                "taylor_P_P1_P2_P3": list(d["triple"])}
+
+
+def _newton(cond: SectionConditions, v, rho1, p, iterations=30):
+    v = np.array(v, float)
+    for _ in range(iterations):
+        F = cond.system(v, rho1, p)
+        J = cond.jacobian(v, rho1, p)
+        try:
+            step = np.linalg.solve(J, F)
+        except np.linalg.LinAlgError:
+            return v, np.inf
+        v = v - step
+        if not np.all(np.isfinite(v)):
+            return v, np.inf
+        if np.max(np.abs(step)) < 1e-13 * (1 + np.max(np.abs(v))):
+            break
+    return v, float(np.max(np.abs(cond.system(v, rho1, p))))
+
+
+def taylor_at(design: Design, rho, theta) -> np.ndarray:
+    """Normalised ``(P, P', P'', P''')`` at ``theta`` in ``t' = tan((theta' - theta)/2)``."""
+    c = dkp_polynomial(design).coeffs(np.asarray(rho, float), design.param_value)
+    cs = shift_polynomial(c, theta)
+    cs = cs / np.max(np.abs(cs))
+    low = cs[::-1][:4]
+    return low * np.array([1.0, 1.0, 2.0, 6.0])
+
+
+def _scale(design: Design, rho1: float) -> float:
+    return 1.0 + np.max(np.abs(design.base)) + np.max(np.abs(design.b)) + abs(rho1) + np.max(design.link)
+
+
+def find_cusps(design: Design, rho1: float, grid: int = 241, tol: float = 1e-9) -> list[Cusp]:
+    """All cusp points of the section ``rho1`` (see the module docstring for the method).
+
+    Parameters
+    ----------
+    grid : int
+        Samples per axis of the torus on which the singular curve is traced; the seeds are then
+        solved exactly, so ``grid`` only has to resolve the curve's separate pieces.
+    tol : float
+        Residual bound (relative to the design's size squared) for a converged cusp.
+
+    Returns
+    -------
+    list of Cusp
+        Sorted by branch, then ``rho2``.
+    """
+    import contourpy
+
+    cond = section_conditions(design)
+    p = design.param_value
+    scale = _scale(design, rho1)
+    pad = 0.15  # the torus is sampled past its seam so no piece of curve is cut there
+    ax = np.linspace(-np.pi - pad, np.pi + pad, grid)
+    PH, TH = np.meshgrid(ax, ax)
+    found: list[Cusp] = []
+    for br in branches(design):
+        r2, r3 = section_map(design, rho1, PH, TH, br)
+        SC = cond.S_and_C(PH, TH, rho1, r2, r3, p)
+        S = SC[..., 0]
+        if not np.any(np.isfinite(S)):
+            continue
+        gen = contourpy.contour_generator(ax, ax, np.ma.masked_invalid(S))
+        for line in gen.lines(0.0):
+            if len(line) < 2:
+                continue
+            ph, th = line[:, 0], line[:, 1]
+            l2, l3 = section_map(design, rho1, ph, th, br)
+            C = cond.S_and_C(ph, th, rho1, l2, l3, p)[..., 1]
+            sgn = np.sign(C)
+            idx = np.flatnonzero((sgn[:-1] * sgn[1:] < 0) & np.isfinite(C[:-1]) & np.isfinite(C[1:]))
+            for j in idx:
+                w = C[j] / (C[j] - C[j + 1])
+                g = line[j] + w * (line[j + 1] - line[j])
+                g2, g3 = section_map(design, rho1, g[0], g[1], br)
+                if not (np.isfinite(g2) and np.isfinite(g3)):
+                    g2, g3 = l2[j], l3[j]
+                cusp = _certify(design, cond, rho1, np.array([g[0], g[1], g2, g3]), br, scale, tol)
+                if cusp is not None and not any(_same(cusp, c) for c in found):
+                    found.append(cusp)
+    found.sort(key=lambda c: (c.branch, c.rho2, c.rho3))
+    return found
+
+
+def _same(a: Cusp, b: Cusp) -> bool:
+    return (a.branch == b.branch and abs(a.rho2 - b.rho2) < 1e-6 and abs(a.rho3 - b.rho3) < 1e-6
+            and abs(np.angle(np.exp(1j * (a.theta - b.theta)))) < 1e-6)
+
+
+def _certify(design, cond, rho1, v0, br, scale, tol):
+    v, res = _newton(cond, v0, rho1, design.param_value)
+    if not np.isfinite(res):
+        return None
+    E = cond.system(v, rho1, design.param_value)
+    res = float(np.max(np.abs(E) / scale ** np.array([2.0, 2.0, 4.0, 6.0])))
+    if res > tol:
+        return None
+    phi, theta = float(np.angle(np.exp(1j * v[0]))), float(np.angle(np.exp(1j * v[1])))
+    X = section_pose(design, rho1, phi, theta)
+    rho = np.array([rho1, v[2], v[3]])
+    # on the branch it was seeded from (PRR working mode = sign of that J_IKP entry)
+    jik = kin.j_ikp(design, X, rho)
+    for i in (1, 2):
+        if design.kinds[i] == "PRR" and np.sign(jik[i]) != br[i]:
+            return None
+        if design.kinds[i] == "RPR" and rho[i] <= 0:
+            return None
+    rows = cond.N_rows(v, rho1, design.param_value)
+    if np.min(np.linalg.norm(rows, axis=-1)) < 1e-8 * scale**2:
+        return None  # a vanishing row of DG: not a cusp of the section map
+    J = cond.jacobian(v, rho1, design.param_value)
+    jc = float(np.linalg.cond(J))
+    if not np.isfinite(jc) or jc > 1e12:
+        return None  # not an isolated solution of the defining conditions
+    tay = taylor_at(design, rho, theta)
+    if np.max(np.abs(tay[:3])) > 1e-6 or abs(tay[3]) < 1e-6:
+        return None  # not a triple root of the DKP polynomial
+    return Cusp(float(rho1), float(v[2]), float(v[3]), float(X[0]), float(X[1]), theta, phi,
+                branch_label(design, br), res, jc, tuple(float(x) for x in tay))
+
+
+def shift_matrix(n: int, theta0: float) -> np.ndarray:
+    """The linear map of :func:`shift_polynomial` on coefficient vectors of length ``n``."""
+    return np.stack([shift_polynomial(e, theta0) for e in np.eye(n)], -1)
+
+
+def triple_root_newton(design: Design, rho1: float, rho23, theta, iterations: int = 40):
+    """Solve ``P = P' = P'' = 0`` for ``(theta, rho2, rho3)`` from a start (the second route).
+
+    Works on the DKP polynomial alone (no configuration, no section map), in
+    ``t' = tan((theta - theta0)/2)`` with ``theta0`` the starting angle.
+
+    Returns
+    -------
+    theta, rho2, rho3, residual
+    """
+    poly = dkp_polynomial(design)
+    n = poly.degree + 1
+    Msh = shift_matrix(n, theta)
+    tp, r2, r3 = 0.0, float(rho23[0]), float(rho23[1])
+    p = design.param_value
+    res = np.inf
+    for _ in range(iterations):
+        rho = np.array([rho1, r2, r3])
+        c = Msh @ poly.coeffs(rho, p)
+        dc = poly.coeffs_drho23(rho, p) @ Msh.T  # (2, n)
+        sc = np.max(np.abs(c))
+        P = np.poly1d(c)
+        ders = [P, P.deriv(1), P.deriv(2), P.deriv(3)]
+        g = np.array([ders[k](tp) for k in range(3)]) / sc
+        Jg = np.zeros((3, 3))
+        for k in range(3):
+            Jg[k, 0] = ders[k + 1](tp) / sc
+            for m in range(2):
+                Jg[k, 1 + m] = np.poly1d(dc[m]).deriv(k)(tp) / sc if k else np.poly1d(dc[m])(tp) / sc
+        res = float(np.max(np.abs(g)))
+        try:
+            step = np.linalg.solve(Jg, g)
+        except np.linalg.LinAlgError:
+            break
+        tp, r2, r3 = tp - step[0], r2 - step[1], r3 - step[2]
+        if np.max(np.abs(step)) < 1e-14 * (1 + abs(r2) + abs(r3)):
+            break
+    th = float(np.angle(np.exp(1j * (theta + 2 * np.arctan(tp)))))
+    return th, r2, r3, res
