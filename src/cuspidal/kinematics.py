@@ -57,7 +57,7 @@ def constraints(design: Design, X, rho) -> np.ndarray:
     return np.einsum("...ij,...ij->...i", d, d) - r**2
 
 
-def ikp(design: Design, X, branch=(1, 1, 1)):
+def ikp(design: Design, X, branch=(1, 1, 1), clip: bool = False):
     """Inverse kinematics in closed form.
 
     Parameters
@@ -81,7 +81,7 @@ def ikp(design: Design, X, branch=(1, 1, 1)):
             along = w[..., i, :] @ u
             across = w[..., i, 0] * -u[1] + w[..., i, 1] * u[0]
             disc = design.link[i] ** 2 - across**2
-            root = np.sqrt(np.where(disc >= 0, disc, np.nan))
+            root = np.sqrt(np.where(disc >= 0, disc, 0.0 if clip else np.nan))
             out[..., i] = along + branch[i] * root
     return out
 

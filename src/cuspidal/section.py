@@ -19,9 +19,9 @@ Together with the leg constraints ``f_2 = f_3 = 0`` this is a square polynomial 
 equivalent characterisation is the triple root of the DKP polynomial: ``P = P' = P'' = 0``,
 ``P''' != 0`` in ``t = tan(theta/2)``.
 
-All cusps of a section: the singular curve ``S = 0`` on each branch of the torus is traced
-(contour of the closed-form ``S``), the closed-form cusp function ``C`` is evaluated along it, each
-sign change seeds Newton's method on the four defining equations, and every converged point is
+All cusps of a section: on each branch, the torus is sampled; every cell in which both closed-form
+functions ``S`` and ``C`` change sign (so the singular curve and the cusp condition cross there)
+seeds a damped Newton method on the four defining equations, and every converged point is
 certified (isolated: non-singular Jacobian of the system; a triple root of the DKP polynomial at
 its ``theta``; no vanishing row of ``N``).
 """
@@ -58,7 +58,8 @@ class SectionConditions:
     N: sp.Matrix
     _system: object  # (phi, theta, rho1, rho2, rho3, p) -> (..., 4)
     _jac: object     # -> (..., 16) d system / d(phi, theta, rho2, rho3)
-    _SC: object      # -> (..., 2) (S, C)
+    _S: object       # -> S
+    _C: object       # -> C
     _rows: object    # -> (..., 4) N row-major
 
     def system(self, v, rho1, p):
@@ -69,8 +70,11 @@ class SectionConditions:
         v = np.asarray(v, float)
         return self._jac(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p).reshape(v.shape[:-1] + (4, 4))
 
-    def S_and_C(self, phi, theta, rho1, rho2, rho3, p):
-        return self._SC(phi, theta, rho1, rho2, rho3, p)
+    def S_value(self, phi, theta, rho1, rho2, rho3, p):
+        return self._S(phi, theta, rho1, rho2, rho3, p)
+
+    def C_value(self, phi, theta, rho1, rho2, rho3, p):
+        return self._C(phi, theta, rho1, rho2, rho3, p)
 
     def N_rows(self, v, rho1, p):
         v = np.asarray(v, float)
@@ -83,6 +87,16 @@ def _vec(exprs, args):
     def f(*vals):
         out = fn(*vals)
         return np.stack(np.broadcast_arrays(*[np.asarray(o, float) for o in out]), -1)
+
+    return f
+
+
+def _scalar(expr, args):
+    fn = sp.lambdify(args, expr, "numpy", cse=True)
+
+    def f(*vals):
+        out = np.asarray(fn(*vals), float)
+        return np.broadcast_to(out, np.broadcast_shapes(*[np.shape(v) for v in vals])) if out.ndim == 0 else out
 
     return f
 
@@ -121,7 +135,7 @@ def _build(design: Design) -> SectionConditions:
     jac = [e.diff(v) for e in system for v in unknowns]
     args = (PHI, THETA, *RHO, design.param_symbol)
     return SectionConditions(tuple(F), S, C, N, _vec(system, args), _vec(jac, args),
-                             _vec([S, C], args), _vec(list(N), args))
+                             _scalar(S, args), _scalar(C, args), _vec(list(N), args))
 
 
 _KEYED: dict = {}
@@ -162,10 +176,11 @@ def section_pose(design: Design, rho1: float, phi, theta) -> np.ndarray:
     return np.concatenate([P, theta[..., None]], -1)
 
 
-def section_map(design: Design, rho1: float, phi, theta, branch=(1, 1, 1)):
-    """``(rho2, rho3) = G(phi, theta)`` on one branch; NaN where a PRR leg cannot reach."""
+def section_map(design: Design, rho1: float, phi, theta, branch=(1, 1, 1), clip: bool = False):
+    """``(rho2, rho3) = G(phi, theta)`` on one branch; NaN where a PRR leg cannot reach
+    (unless ``clip``, see :func:`cuspidal.kinematics.ikp`)."""
     X = section_pose(design, rho1, phi, theta)
-    rho = kin.ikp(design, X, branch)
+    rho = kin.ikp(design, X, branch, clip=clip)
     return rho[..., 1], rho[..., 2]
 
 
@@ -208,21 +223,50 @@ class Cusp:
                 "taylor_P_P1_P2_P3": list(d["triple"])}
 
 
-def _newton(cond: SectionConditions, v, rho1, p, iterations=30):
+def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_angle=0.05):
+    """Damped Newton on the four defining equations, batched over seeds ``v`` ``(m, 4)``.
+
+    Steps are capped (``max_angle`` rad in ``phi, theta``, the same relative change in the
+    inputs) and backtracked on the weighted residual, so a seed converges to the cusp next to it
+    rather than to a distant solution of the system. Returns the points and their residuals.
+    """
     v = np.array(v, float)
+    E = cond.system(v, rho1, p) / weights
+    r = np.max(np.abs(E), -1)
+    active = np.isfinite(r)
     for _ in range(iterations):
-        F = cond.system(v, rho1, p)
-        J = cond.jacobian(v, rho1, p)
-        try:
-            step = np.linalg.solve(J, F)
-        except np.linalg.LinAlgError:
-            return v, np.inf
-        v = v - step
-        if not np.all(np.isfinite(v)):
-            return v, np.inf
-        if np.max(np.abs(step)) < 1e-13 * (1 + np.max(np.abs(v))):
+        if not np.any(active):
             break
-    return v, float(np.max(np.abs(cond.system(v, rho1, p))))
+        J = cond.jacobian(v[active], rho1, p) / weights[:, None]
+        with np.errstate(all="ignore"):
+            try:
+                step = np.linalg.solve(J, E[active][..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                step = np.einsum("...ij,...j->...i", np.linalg.pinv(J), E[active])
+        scale_v = 1 + np.max(np.abs(v[active, 2:]), -1)
+        cap = np.maximum.reduce([np.max(np.abs(step[:, :2]), -1) / max_angle,
+                                 np.max(np.abs(step[:, 2:]), -1) / (max_angle * scale_v),
+                                 np.ones(len(step))])
+        step = step / cap[:, None]
+        idx = np.flatnonzero(active)
+        lam = np.ones(len(idx))
+        pending = np.ones(len(idx), bool)
+        for _ in range(5):
+            w = v[idx[pending]] - lam[pending, None] * step[pending]
+            Ew = cond.system(w, rho1, p) / weights
+            rw = np.max(np.abs(Ew), -1)
+            good = np.isfinite(rw) & (rw <= (1 - 1e-4 * lam[pending]) * r[idx[pending]])
+            sel = idx[pending][good]
+            v[sel], E[sel], r[sel] = w[good], Ew[good], rw[good]
+            done_small = np.max(np.abs(lam[pending][good, None] * step[pending][good]), -1) < 1e-13 * (1 + np.max(np.abs(w[good]), -1))
+            active[sel[done_small]] = False
+            pend_idx = np.flatnonzero(pending)
+            pending[pend_idx[good]] = False
+            lam[pending] *= 0.5
+            if not np.any(pending):
+                break
+        active[idx[pending]] = False  # no descent: stop this seed where it is
+    return v, r
 
 
 def taylor_at(design: Design, rho, theta) -> np.ndarray:
@@ -244,8 +288,8 @@ def find_cusps(design: Design, rho1: float, grid: int = 241, tol: float = 1e-9) 
     Parameters
     ----------
     grid : int
-        Samples per axis of the torus on which the singular curve is traced; the seeds are then
-        solved exactly, so ``grid`` only has to resolve the curve's separate pieces.
+        Samples per axis of the torus; the seeds are then solved to machine precision, so ``grid``
+        only has to separate cusps from each other and from nodes of the singular curve.
     tol : float
         Residual bound (relative to the design's size squared) for a converged cusp.
 
@@ -254,41 +298,58 @@ def find_cusps(design: Design, rho1: float, grid: int = 241, tol: float = 1e-9) 
     list of Cusp
         Sorted by branch, then ``rho2``.
     """
-    import contourpy
-
     cond = section_conditions(design)
     p = design.param_value
     scale = _scale(design, rho1)
-    pad = 0.15  # the torus is sampled past its seam so no piece of curve is cut there
+    pad = 0.15  # the torus is sampled past its seam so no cusp sits on the sampling's edge
     ax = np.linspace(-np.pi - pad, np.pi + pad, grid)
     PH, TH = np.meshgrid(ax, ax)
     found: list[Cusp] = []
     for br in branches(design):
-        r2, r3 = section_map(design, rho1, PH, TH, br)
-        SC = cond.S_and_C(PH, TH, rho1, r2, r3, p)
-        S = SC[..., 0]
-        if not np.any(np.isfinite(S)):
+        # clipped past a PRR leg's reach, so the curve is followed right up to the reach boundary
+        # where two branches join (a seed there may converge on either; the branch is then read
+        # off the converged configuration)
+        r2, r3 = section_map(design, rho1, PH, TH, br, clip=True)
+        S = cond.S_value(PH, TH, rho1, r2, r3, p)
+        cells = _sign_change_cells(S)
+        if not np.any(cells):
             continue
-        gen = contourpy.contour_generator(ax, ax, np.ma.masked_invalid(S))
-        for line in gen.lines(0.0):
-            if len(line) < 2:
+        # C only at the corners of the cells the singular curve passes through
+        corner = np.zeros_like(cells, dtype=bool)
+        corner = np.pad(cells, ((0, 1), (0, 1))) | np.pad(cells, ((1, 0), (0, 1))) \
+            | np.pad(cells, ((0, 1), (1, 0))) | np.pad(cells, ((1, 0), (1, 0)))
+        C = np.full(S.shape, np.nan)
+        C[corner] = cond.C_value(PH[corner], TH[corner], rho1, r2[corner], r3[corner], p)
+        both = cells & _sign_change_cells(C)
+        iy, ix = np.nonzero(both)
+        if len(iy) == 0:
+            continue
+        g = np.stack([0.5 * (ax[ix] + ax[ix + 1]), 0.5 * (ax[iy] + ax[iy + 1])], -1)
+        g2, g3 = section_map(design, rho1, g[:, 0], g[:, 1], br, clip=True)
+        weights = scale ** np.array([2.0, 2.0, 4.0, 6.0])
+        V, res = _newton(cond, np.column_stack([g, g2, g3]), rho1, p, weights)
+        for v, r in zip(V, res):
+            if not np.isfinite(r) or r > tol or any(_near_found(c, v) for c in found):
                 continue
-            ph, th = line[:, 0], line[:, 1]
-            l2, l3 = section_map(design, rho1, ph, th, br)
-            C = cond.S_and_C(ph, th, rho1, l2, l3, p)[..., 1]
-            sgn = np.sign(C)
-            idx = np.flatnonzero((sgn[:-1] * sgn[1:] < 0) & np.isfinite(C[:-1]) & np.isfinite(C[1:]))
-            for j in idx:
-                w = C[j] / (C[j] - C[j + 1])
-                g = line[j] + w * (line[j + 1] - line[j])
-                g2, g3 = section_map(design, rho1, g[0], g[1], br)
-                if not (np.isfinite(g2) and np.isfinite(g3)):
-                    g2, g3 = l2[j], l3[j]
-                cusp = _certify(design, cond, rho1, np.array([g[0], g[1], g2, g3]), br, scale, tol)
-                if cusp is not None and not any(_same(cusp, c) for c in found):
-                    found.append(cusp)
+            cusp = _certify(design, cond, rho1, v, float(r), scale)
+            if cusp is not None:
+                found.append(cusp)
     found.sort(key=lambda c: (c.branch, c.rho2, c.rho3))
     return found
+
+
+def _sign_change_cells(Z: np.ndarray) -> np.ndarray:
+    """Grid cells whose four corners are finite and not all of one sign, shape ``(n-1, m-1)``."""
+    c = [Z[:-1, :-1], Z[1:, :-1], Z[:-1, 1:], Z[1:, 1:]]
+    fin = np.all([np.isfinite(z) for z in c], 0)
+    with np.errstate(invalid="ignore"):
+        pos = np.any([z > 0 for z in c], 0)
+        neg = np.any([z < 0 for z in c], 0)
+    return fin & pos & neg
+
+
+def _torus_dist(p1, t1, p2, t2) -> float:
+    return max(abs(np.angle(np.exp(1j * (p1 - p2)))), abs(np.angle(np.exp(1j * (t1 - t2)))))
 
 
 def _same(a: Cusp, b: Cusp) -> bool:
@@ -296,24 +357,25 @@ def _same(a: Cusp, b: Cusp) -> bool:
             and abs(np.angle(np.exp(1j * (a.theta - b.theta)))) < 1e-6)
 
 
-def _certify(design, cond, rho1, v0, br, scale, tol):
-    v, res = _newton(cond, v0, rho1, design.param_value)
-    if not np.isfinite(res):
-        return None
-    E = cond.system(v, rho1, design.param_value)
-    res = float(np.max(np.abs(E) / scale ** np.array([2.0, 2.0, 4.0, 6.0])))
-    if res > tol:
-        return None
+def _near_found(c: Cusp, v) -> bool:
+    return (_torus_dist(c.phi, c.theta, v[0], v[1]) < 1e-7
+            and abs(c.rho2 - v[2]) + abs(c.rho3 - v[3]) < 1e-7 * (1 + abs(c.rho2) + abs(c.rho3)))
+
+
+def _certify(design, cond, rho1, v, res, scale):
     phi, theta = float(np.angle(np.exp(1j * v[0]))), float(np.angle(np.exp(1j * v[1])))
     X = section_pose(design, rho1, phi, theta)
     rho = np.array([rho1, v[2], v[3]])
-    # on the branch it was seeded from (PRR working mode = sign of that J_IKP entry)
+    # the branch of the converged configuration (PRR working mode = sign of its J_IKP entry)
     jik = kin.j_ikp(design, X, rho)
+    br = [1, 1, 1]
     for i in (1, 2):
-        if design.kinds[i] == "PRR" and np.sign(jik[i]) != br[i]:
-            return None
-        if design.kinds[i] == "RPR" and rho[i] <= 0:
-            return None
+        if design.kinds[i] == "PRR":
+            if abs(jik[i]) < 1e-9 * scale:
+                return None  # on the reach boundary: a serial singularity, not a cusp of a branch
+            br[i] = int(np.sign(jik[i]))
+        elif rho[i] <= 1e-9 * scale:
+            return None  # a zero or negative leg length
     rows = cond.N_rows(v, rho1, design.param_value)
     if np.min(np.linalg.norm(rows, axis=-1)) < 1e-8 * scale**2:
         return None  # a vanishing row of DG: not a cusp of the section map

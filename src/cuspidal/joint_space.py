@@ -1,0 +1,107 @@
+"""The whole joint space: range of existence of cusp points, cusp curves, counts along a family.
+
+Cusp points of the sections ``rho1 = const`` trace cusp curves in ``(rho1, rho2, rho3)``. The range
+of existence is the set of ``rho1`` whose section carries real cusps; it is reported as intervals
+of constant cusp count, each boundary located by bisection between sweep samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .design import Design
+from .section import Cusp, find_cusps
+
+__all__ = ["RangeSweep", "sweep_range", "family_counts"]
+
+
+@dataclass(frozen=True)
+class RangeSweep:
+    """Cusp counts over a ``rho1`` sweep.
+
+    Attributes
+    ----------
+    rho1 : ndarray, shape (n,)
+    counts : ndarray, shape (n,)
+    cusps : list of list of Cusp
+        The certified cusps of every sampled section (the cusp curves).
+    intervals : list of dict
+        ``{"rho1_min", "rho1_max", "cusps"}``, consecutive, covering the sweep.
+    """
+
+    design: str
+    rho1: np.ndarray
+    counts: np.ndarray
+    cusps: list
+    intervals: list
+
+    @property
+    def existence(self) -> list[tuple[float, float]]:
+        """Maximal ``rho1`` intervals with at least one cusp."""
+        out = []
+        for iv in self.intervals:
+            if iv["cusps"] > 0:
+                if out and abs(out[-1][1] - iv["rho1_min"]) < 1e-12:
+                    out[-1] = (out[-1][0], iv["rho1_max"])
+                else:
+                    out.append((iv["rho1_min"], iv["rho1_max"]))
+        return out
+
+    def curve_points(self) -> np.ndarray:
+        """All cusp points ``(rho1, rho2, rho3)`` of the sweep, shape ``(m, 3)``."""
+        pts = [c.rho for cs in self.cusps for c in cs]
+        return np.array(pts) if pts else np.zeros((0, 3))
+
+    def as_dict(self) -> dict:
+        return {"design": self.design, "rho1_min": float(self.rho1[0]), "rho1_max": float(self.rho1[-1]),
+                "samples": len(self.rho1), "intervals": self.intervals,
+                "existence": [list(e) for e in self.existence]}
+
+
+def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float | None = None,
+                samples: int = 61, refine: int = 5, grid: int = 161, progress=None) -> RangeSweep:
+    """Count cusps on ``samples`` sections and bisect every change of count ``refine`` times.
+
+    Parameters
+    ----------
+    rho1_min, rho1_max : float, optional
+        Sweep interval; defaults to the design's ``rho1_range``.
+    progress : callable, optional
+        Called with the number of sections done (for progress bars).
+    """
+    lo = design.rho1_range[0] if rho1_min is None else rho1_min
+    hi = design.rho1_range[1] if rho1_max is None else rho1_max
+    if not lo < hi:
+        raise ValueError(f"rho1 interval must be increasing, got [{lo}, {hi}]")
+    rho1 = np.linspace(lo, hi, samples)
+    cusps: list[list[Cusp]] = []
+    for k, r in enumerate(rho1):
+        cusps.append(find_cusps(design, float(r), grid=grid))
+        if progress:
+            progress(k + 1)
+    counts = np.array([len(c) for c in cusps])
+    intervals, start = [], float(rho1[0])
+    for k in range(samples - 1):
+        if counts[k] != counts[k + 1]:
+            a, b, na, nb = float(rho1[k]), float(rho1[k + 1]), counts[k], counts[k + 1]
+            for _ in range(refine):
+                m = 0.5 * (a + b)
+                nm = len(find_cusps(design, m, grid=grid))
+                if nm == na:
+                    a = m
+                elif nm == nb:
+                    b = m
+                else:
+                    break  # a third count in between: keep the bracket
+            edge = 0.5 * (a + b)
+            intervals.append({"rho1_min": start, "rho1_max": edge, "cusps": int(na)})
+            start = edge
+    intervals.append({"rho1_min": start, "rho1_max": float(rho1[-1]), "cusps": int(counts[-1])})
+    return RangeSweep(design.name, rho1, counts, cusps, intervals)
+
+
+def family_counts(design: Design, rho1: float, values, grid: int = 161) -> np.ndarray:
+    """Cusp count of the section ``rho1`` for each value of the family parameter."""
+    return np.array([len(find_cusps(design.with_parameter(float(v)), rho1, grid=grid)) for v in values])
