@@ -154,6 +154,29 @@ def wedge_direction(design: Design, cusp: Cusp, radius: float) -> np.ndarray:
     return v if counts[0] >= counts[1] else -v
 
 
+def _wedge_start(design: Design, cusp: Cusp, radius: float, v, samples: int = 240) -> np.ndarray:
+    """Direction from the cusp to the middle of the loop's arc inside the wedge.
+
+    The loop circle is sampled and the real modes counted; the arc of highest count nearest to the
+    tangent direction ``v`` is the passage through the wedge, and its midpoint is the start.
+    """
+    ang0 = np.arctan2(v[1], v[0])
+    a = ang0 + np.linspace(-np.pi, np.pi, samples, endpoint=False)
+    counts = np.array([len(solve_dkp(design, [cusp.rho1, cusp.rho2 + radius * np.cos(x),
+                                              cusp.rho3 + radius * np.sin(x)])) for x in a])
+    k0 = samples // 2  # index of ang0
+    target = counts[k0 - samples // 12:k0 + samples // 12 + 1].max()
+    cand = np.flatnonzero(counts == target)
+    k = cand[np.argmin(np.abs(cand - k0))]
+    lo, hi = k, k
+    while lo - 1 >= 0 and counts[lo - 1] == target:
+        lo -= 1
+    while hi + 1 < samples and counts[hi + 1] == target:
+        hi += 1
+    mid = a[(lo + hi) // 2] if (lo + hi) % 2 == 0 else 0.5 * (a[(lo + hi) // 2] + a[(lo + hi) // 2 + 1])
+    return np.array([np.cos(mid), np.sin(mid)])
+
+
 @dataclass(frozen=True)
 class Transition:
     """The result of :func:`plan_transition`."""
@@ -229,7 +252,7 @@ def plan_transition(design: Design, rho1: float, cusp_index: int, radius: float 
         shrink = 1
     best = None
     for _ in range(shrink):
-        v = wedge_direction(design, cusp, radius)
+        v = _wedge_start(design, cusp, radius, wedge_direction(design, cusp, radius))
         centre = np.array([cusp.rho2, cusp.rho3])
         start = np.concatenate([[rho1], centre + radius * v])
         sol = solve_dkp(design, start)
