@@ -198,7 +198,8 @@ def _numeric(d: Design) -> Design:
         if k == "PRR":
             if link[i] <= 0:
                 raise DesignError(f"legs.{i}.link: must be positive, got {link[i]}")
-    if abs(np.cross(b[1] - b[0], b[2] - b[0])) < 1e-12:
+    e1, e2 = b[1] - b[0], b[2] - b[0]
+    if abs(e1[0] * e2[1] - e1[1] * e2[0]) < 1e-12:
         raise DesignError("platform: the three platform points are collinear")
     return replace(d, base=base, u=u, link=link, b=b)
 

@@ -363,6 +363,16 @@ def _near_found(c: Cusp, v) -> bool:
 
 
 def _certify(design, cond, rho1, v, res, scale):
+    weights = scale ** np.array([2.0, 2.0, 4.0, 6.0])
+    for _ in range(4):  # plain Newton steps to machine precision (the seed phase is damped)
+        try:
+            w = v - np.linalg.solve(cond.jacobian(v, rho1, design.param_value), cond.system(v, rho1, design.param_value))
+        except np.linalg.LinAlgError:
+            break
+        rw = float(np.max(np.abs(cond.system(w, rho1, design.param_value) / weights)))
+        if not rw <= res:
+            break
+        v, res = w, rw
     phi, theta = float(np.angle(np.exp(1j * v[0]))), float(np.angle(np.exp(1j * v[1])))
     X = section_pose(design, rho1, phi, theta)
     rho = np.array([rho1, v[2], v[3]])
@@ -395,7 +405,7 @@ def shift_matrix(n: int, theta0: float) -> np.ndarray:
     return np.stack([shift_polynomial(e, theta0) for e in np.eye(n)], -1)
 
 
-def triple_root_newton(design: Design, rho1: float, rho23, theta, iterations: int = 40):
+def triple_root_newton(design: Design, rho1: float, rho23, theta, iterations: int = 200):
     """Solve ``P = P' = P'' = 0`` for ``(theta, rho2, rho3)`` from a start (the second route).
 
     Works on the DKP polynomial alone (no configuration, no section map), in
@@ -429,8 +439,12 @@ def triple_root_newton(design: Design, rho1: float, rho23, theta, iterations: in
             step = np.linalg.solve(Jg, g)
         except np.linalg.LinAlgError:
             break
+        cap = max(abs(step[0]) / 0.02, max(abs(step[1]), abs(step[2])) / (0.02 * (1 + abs(r2) + abs(r3))), 1.0)
+        step = step / cap  # damped: stay with the cusp the start is next to
         tp, r2, r3 = tp - step[0], r2 - step[1], r3 - step[2]
         if np.max(np.abs(step)) < 1e-14 * (1 + abs(r2) + abs(r3)):
             break
     th = float(np.angle(np.exp(1j * (theta + 2 * np.arctan(tp)))))
+    c = shift_polynomial(poly.coeffs(np.array([rho1, r2, r3]), p), th)
+    res = float(np.max(np.abs(c[::-1][:3] * [1, 1, 2])) / np.max(np.abs(c)))
     return th, r2, r3, res

@@ -1,0 +1,102 @@
+"""The cuspidal command line: JSON shapes, exit code 3 for bad input with a message, no traceback."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cuspidal.cli import app
+
+runner = CliRunner()
+
+
+def _run(*args):
+    res = runner.invoke(app, list(args))
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
+    return res
+
+
+def _json(*args):
+    res = _run(*args, "--json")
+    assert res.exit_code == 0, res.output
+    return json.loads(res.stdout)
+
+
+def test_designs_and_show():
+    names = [d["name"] for d in _json("designs")["designs"]]
+    assert {"ipc-3rpr", "rpr2prr-d1", "rpr2prr-family"} <= set(names)
+    s = _json("design", "show", "rpr2prr-d1")
+    assert s["legs"][1]["type"] == "PRR" and s["legs"][1]["link"] == 1.5
+
+
+def test_dkp_json():
+    out = _json("dkp", "ipc-3rpr", "--rho", "14.98,15.38,12")
+    assert out["design"] == "ipc-3rpr" and out["rho"] == [14.98, 15.38, 12.0]
+    assert len(out["solutions"]) == 6
+    assert set(out["solutions"][0]) == {"x", "y", "theta_deg", "det_j_dkp", "det_j_ikp", "mode"}
+
+
+def test_cusps_json():
+    out = _json("cusps", "ipc-3rpr", "--rho1", "17")
+    assert out["rho1"] == 17 and len(out["cusps"]) == 6
+    assert set(out["cusps"][0]) == {"rho2", "rho3", "x", "y", "theta_deg", "branch"}
+
+
+def test_conditions_export():
+    out = _json("conditions", "rpr2prr-d1")
+    assert out["dkp_polynomial"]["degree"] == 6 and len(out["dkp_polynomial"]["coefficients_highest_first"]) == 7
+    assert {"F2", "F3", "S", "C", "N"} <= set(out["section"])
+    tex = _run("conditions", "rpr2prr-d1", "--latex")
+    assert tex.exit_code == 0 and r"\begin{align*}" in tex.stdout and "rho_{2}" in tex.stdout
+
+
+@pytest.mark.slow
+def test_transition_writes_json_and_figure(tmp_path):
+    out = _json("transition", "rpr2prr-d1", "--rho1", "1", "--cusp", "0", "--out", str(tmp_path))
+    for key in ("start_rho", "loop", "start_solution", "end_solution", "assembly_mode_changed",
+                "min_abs_det_j_dkp", "det_j_dkp_sign_constant", "det_j_ikp_sign_constant"):
+        assert key in out
+    assert out["assembly_mode_changed"] and out["det_j_dkp_sign_constant"]
+    saved = json.loads((tmp_path / "transition.json").read_text())
+    assert saved["end_solution"] == out["end_solution"]
+    assert (tmp_path / "transition.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_range_json_small_interval():
+    out = _json("range", "ipc-3rpr", "--rho1-min", "16", "--rho1-max", "18", "--samples", "3")
+    assert out["intervals"][0]["rho1_min"] == 16 and out["intervals"][-1]["rho1_max"] == 18
+    assert all(iv["cusps"] == 6 for iv in out["intervals"])
+    assert out["existence"] == [[16.0, 18.0]]
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (("dkp", "no-such", "--rho", "1,2,3"), "no design"),
+        (("dkp", "ipc-3rpr", "--rho", "1,2"), "--rho"),
+        (("dkp", "ipc-3rpr", "--rho", "a,b,c"), "--rho"),
+        (("dkp", "ipc-3rpr", "--rho", "1,1,1"), "no real assembly mode"),
+        (("cusps", "ipc-3rpr", "--rho1", "-2"), "--rho1"),
+        (("transition", "ipc-3rpr", "--rho1", "17", "--cusp", "42"), "out of range"),
+        (("conditions", "ipc-3rpr", "--latex", "--json"), "one of"),
+        (("range", "ipc-3rpr", "--rho1-min", "5", "--rho1-max", "2"), "increasing"),
+        (("family", "ipc-3rpr", "--rho1", "1"), "not a family"),
+        (("design", "show", "rpr2prr-family@99"), "outside the family range"),
+    ],
+)
+def test_bad_input_exit_3(args, needle):
+    res = _run(*args)
+    assert res.exit_code == 3, res.output
+    assert needle in res.output
+    assert "Traceback" not in res.output
+
+
+def test_file_that_is_not_a_design(tmp_path):
+    p = tmp_path / "scenario.yaml"
+    p.write_text("leader: {v: 1}\nfollowers: 2\n")
+    res = _run("dkp", str(p), "--rho", "1,2,3")
+    assert res.exit_code == 3
+    assert "unknown key" in res.output and "Traceback" not in res.output
+    _ = np

@@ -1,0 +1,81 @@
+"""Designs as data: shipped designs load, bad files are refused with the field named."""
+
+import numpy as np
+import pytest
+import yaml
+
+from cuspidal.design import DesignError, builtin_designs, design_from_dict, load_design
+
+
+def _base():
+    return yaml.safe_load(builtin_designs()["rpr2prr-d1"].read_text())
+
+
+def test_shipped_designs_load():
+    names = set(builtin_designs())
+    assert {"ipc-3rpr", "rpr2prr-d1", "rpr2prr-family"} <= names
+    ipc = load_design("ipc-3rpr")
+    assert ipc.kinds == ("RPR", "RPR", "RPR")
+    np.testing.assert_allclose(np.linalg.norm(ipc.b[1] - ipc.b[0]), 17.04)
+    np.testing.assert_allclose(np.linalg.norm(ipc.b[2] - ipc.b[1]), 16.54, atol=1e-4)
+    np.testing.assert_allclose(np.linalg.norm(ipc.b[0] - ipc.b[2]), 20.84, atol=1e-4)
+    d1 = load_design("rpr2prr-d1")
+    assert d1.kinds == ("RPR", "PRR", "PRR")
+    np.testing.assert_allclose(d1.link[1:], 1.5)
+
+
+def test_family_member_equals_d1():
+    fam = load_design("rpr2prr-family")
+    d1 = load_design("rpr2prr-d1")
+    m = load_design("rpr2prr-family@1.5")
+    for attr in ("base", "u", "link", "b"):
+        np.testing.assert_allclose(getattr(m, attr), getattr(d1, attr))
+    np.testing.assert_allclose(fam.with_parameter(2.0).link[1:], 2.0)
+    with pytest.raises(DesignError, match="outside the family range"):
+        fam.with_parameter(10.0)
+    with pytest.raises(DesignError, match="not a family"):
+        load_design("rpr2prr-d1@2")
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda d: d.update(colour="red"), "colour: unknown key"),
+        (lambda d: d["legs"][1].update(lenght=2.0), "legs.1.lenght: unknown key"),
+        (lambda d: d["legs"][1].update(type="RRR"), "legs.1.type"),
+        (lambda d: d["legs"][1].update(link=-1.0), "legs.1.link"),
+        (lambda d: d["legs"][2].update(direction=[0, 0]), "legs.2.direction"),
+        (lambda d: d["legs"][0].update(pivot=["a", 0]), "legs.0.pivot"),
+        (lambda d: d.update(platform=[[0, 0], [1, 0], [2, 0]]), "collinear"),
+        (lambda d: d.update(rho1_range=[3, 1]), "rho1_range"),
+        (lambda d: d.pop("legs"), "legs"),
+    ],
+)
+def test_bad_designs_name_the_field(edit, field):
+    data = _base()
+    edit(data)
+    with pytest.raises(DesignError) as err:
+        design_from_dict(data, "test.yaml")
+    assert field in str(err.value)
+
+
+def test_unknown_name_and_not_a_design(tmp_path):
+    with pytest.raises(DesignError, match="no design"):
+        load_design("no-such-design")
+    p = tmp_path / "x.yaml"
+    p.write_text("- just\n- a list\n")
+    with pytest.raises(DesignError, match="mapping"):
+        load_design(str(p))
+    p.write_text("name: [unclosed\n")
+    with pytest.raises(DesignError, match="not valid YAML"):
+        load_design(str(p))
+
+
+def test_family_expression_names_checked():
+    data = yaml.safe_load(builtin_designs()["rpr2prr-family"].read_text())
+    data["legs"][1]["link"] = "2 * lnk"
+    with pytest.raises(DesignError, match="legs.1.link: unknown name"):
+        design_from_dict(data)
+    data["legs"][1]["link"] = "2 * link"
+    d = design_from_dict(data)
+    assert d.link[1] == pytest.approx(3.0)

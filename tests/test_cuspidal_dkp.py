@@ -1,0 +1,115 @@
+"""DKP by elimination: the classic case, IKP o DKP = identity, parity of the count, the closed form."""
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from cuspidal import kinematics as kin
+from cuspidal.design import load_design
+from cuspidal.dkp import RHO, T, dkp_polynomial, shift_polynomial, solve_dkp
+from cuspidal.section import find_cusps, section_map
+
+
+def test_ipc_classic_case_has_six_real_modes():
+    d = load_design("ipc-3rpr")
+    sol = solve_dkp(d, [14.98, 15.38, 12.0])
+    assert len(sol) == 6
+    assert dkp_polynomial(d).degree == 6
+    np.testing.assert_allclose(kin.constraints(d, sol.X, sol.rho), 0, atol=1e-9)
+    # aspects: det J_DKP takes both signs; all legs positive so det J_IKP keeps one sign
+    assert set(np.sign(sol.det_j_dkp)) == {-1.0, 1.0}
+    assert np.all(np.sign(sol.det_j_ikp) == -1)
+    assert len(set(sol.modes)) == 6
+
+
+@pytest.mark.parametrize("name", ["ipc-3rpr", "rpr2prr-d1", "rpr2prr-family@2.2"])
+def test_ikp_of_dkp_is_identity(name):
+    d = load_design(name)
+    rng = np.random.default_rng(7)
+    s = 10.0 if name == "ipc-3rpr" else 0.6
+    checked = 0
+    for _ in range(30):
+        X = np.array([rng.normal(0, s), rng.normal(0, s), rng.uniform(-np.pi, np.pi)])
+        br = (1, rng.choice([-1, 1]), rng.choice([-1, 1]))
+        rho = kin.ikp(d, X, br)
+        if not np.all(np.isfinite(rho)):
+            continue
+        sol = solve_dkp(d, rho)
+        # the pose we started from is among the solutions
+        err = np.min(np.max(np.abs(sol.X - X), -1))
+        assert err < 1e-9 * (1 + s)
+        # and every solution maps back to rho (legs' own branch at that pose)
+        for Xs in sol.X:
+            np.testing.assert_allclose(kin.constraints(d, Xs, rho), 0, atol=1e-9 * (1 + s) ** 2)
+        checked += 1
+    assert checked >= 15
+
+
+def test_count_is_even_and_changes_by_two_across_a_singular_curve():
+    d = load_design("ipc-3rpr")
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        rho = rng.uniform([5, 5, 5], [30, 30, 30])
+        assert len(solve_dkp(d, rho)) % 2 == 0
+    # a point of the section's singular curve away from cusps: det J_DKP = 0 there
+    import contourpy
+
+    from cuspidal.section import section_conditions
+
+    cond = section_conditions(d)
+    ax = np.linspace(-np.pi, np.pi, 201)
+    PH, TH = np.meshgrid(ax, ax)
+    r2, r3 = section_map(d, 17.0, PH, TH)
+    line = max(contourpy.contour_generator(ax, ax, cond.S_value(PH, TH, 17.0, r2, r3, 0.0)).lines(0.0), key=len)
+    ph, th = line[len(line) // 3]
+    q = np.array([ph, th])
+    # polish onto S = 0 along the gradient
+    for _ in range(20):
+        g2, g3 = section_map(d, 17.0, q[0], q[1])
+        s0 = cond.S_value(q[0], q[1], 17.0, g2, g3, 0.0)
+        h = 1e-7
+        grad = np.array([(cond.S_value(q[0] + h, q[1], 17.0, *section_map(d, 17.0, q[0] + h, q[1]), 0.0) - s0) / h,
+                         (cond.S_value(q[0], q[1] + h, 17.0, *section_map(d, 17.0, q[0], q[1] + h), 0.0) - s0) / h])
+        q = q - s0 * grad / (grad @ grad)
+    rho_s = np.array([17.0, *section_map(d, 17.0, q[0], q[1])])
+    # the singular point in joint space; its image tangent and the normal across it
+    e = 1e-6
+    c1 = np.array(section_map(d, 17.0, q[0] + e, q[1])) - np.array(section_map(d, 17.0, q[0] - e, q[1]))
+    c2 = np.array(section_map(d, 17.0, q[0], q[1] + e)) - np.array(section_map(d, 17.0, q[0], q[1] - e))
+    tang = c1 if np.linalg.norm(c1) > np.linalg.norm(c2) else c2
+    n = np.array([-tang[1], tang[0]]) / np.linalg.norm(tang)
+    counts = [len(solve_dkp(d, rho_s + np.concatenate([[0], sgn * 1e-3 * n]))) for sgn in (1, -1)]
+    assert abs(counts[0] - counts[1]) == 2
+    assert all(c % 2 == 0 for c in counts)
+
+
+def test_closed_form_polynomial_vanishes_at_the_pose_angle():
+    """The sympy polynomial (closed form in rho) is zero at tan(theta/2) of a pose and its IKP."""
+    d = load_design("rpr2prr-d1")
+    P = dkp_polynomial(d).as_expr()
+    X = np.array([0.2, 0.6, 0.3])
+    rho = kin.ikp(d, X, (1, 1, -1))
+    val = P.subs({T: sp.Rational(np.tan(X[2] / 2)), RHO[0]: rho[0], RHO[1]: rho[1], RHO[2]: rho[2]})
+    scale = max(abs(float(c.subs({RHO[0]: rho[0], RHO[1]: rho[1], RHO[2]: rho[2]}))) for c in dkp_polynomial(d).exprs)
+    assert abs(float(val)) < 1e-10 * scale
+
+
+def test_shift_polynomial_moves_the_root():
+    c = np.poly(np.tan(np.array([0.3, -1.0, 2.0, 0.7]) / 2))
+    cs = shift_polynomial(c, 0.3)
+    assert abs(cs[-1]) < 1e-12 * np.max(np.abs(cs))
+    # roots in the new variable are tan((theta - 0.3)/2)
+    got = np.sort(2 * np.arctan(np.roots(cs).real) + 0.3)
+    np.testing.assert_allclose(np.angle(np.exp(1j * got)), np.sort(np.array([0.3, -1.0, 2.0, 0.7])), atol=1e-9)
+
+
+def test_solution_lost_at_infinity_is_recovered():
+    """theta = pi makes the leading coefficient vanish; that mode must still be found."""
+    d = load_design("ipc-3rpr")
+    X = np.array([12.0, 14.0, np.pi])
+    rho = kin.ikp(d, X)
+    sol = solve_dkp(d, rho)
+    assert np.min(np.max(np.abs(sol.X - X) * [1, 1, 0] + np.abs(np.angle(np.exp(1j * (sol.X - X)))) * [0, 0, 1], -1)) < 1e-8
+
+
+_ = find_cusps
