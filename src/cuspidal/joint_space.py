@@ -64,6 +64,9 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
                 samples: int = 61, refine: int = 5, grid: int = 161, progress=None) -> RangeSweep:
     """Count cusps on ``samples`` sections and bisect every change of count ``refine`` times.
 
+    Counts can change by one: for an RPR leg the inputs enter squared, and a cusp leaves the
+    physical section where its ``rho_i^2`` crosses zero.
+
     Parameters
     ----------
     rho1_min, rho1_max : float, optional
@@ -82,23 +85,26 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
         if progress:
             progress(k + 1)
     counts = np.array([len(c) for c in cusps])
-    intervals, start = [], float(rho1[0])
+
+    def edges(a, b, na, nb, depth):
+        """Breakpoints ``(rho1, count left, count right)`` between ``a`` and ``b`` (bisection that
+        splits into both halves when a third count shows up in between)."""
+        if na == nb:
+            return []
+        if depth == 0:
+            return [(0.5 * (a + b), na, nb)]
+        m = 0.5 * (a + b)
+        nm = len(find_cusps(design, m, grid=grid))
+        return edges(a, m, na, nm, depth - 1) + edges(m, b, nm, nb, depth - 1)
+
+    breaks = []
     for k in range(samples - 1):
-        if counts[k] != counts[k + 1]:
-            a, b, na, nb = float(rho1[k]), float(rho1[k + 1]), counts[k], counts[k + 1]
-            for _ in range(refine):
-                m = 0.5 * (a + b)
-                nm = len(find_cusps(design, m, grid=grid))
-                if nm == na:
-                    a = m
-                elif nm == nb:
-                    b = m
-                else:
-                    break  # a third count in between: keep the bracket
-            edge = 0.5 * (a + b)
-            intervals.append({"rho1_min": start, "rho1_max": edge, "cusps": int(na)})
-            start = edge
-    intervals.append({"rho1_min": start, "rho1_max": float(rho1[-1]), "cusps": int(counts[-1])})
+        breaks += edges(float(rho1[k]), float(rho1[k + 1]), int(counts[k]), int(counts[k + 1]), refine)
+    intervals, start, current = [], float(rho1[0]), int(counts[0])
+    for x, left, right in breaks:
+        intervals.append({"rho1_min": start, "rho1_max": x, "cusps": left})
+        start, current = x, right
+    intervals.append({"rho1_min": start, "rho1_max": float(rho1[-1]), "cusps": current})
     return RangeSweep(design.name, rho1, counts, cusps, intervals)
 
 

@@ -234,6 +234,7 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
     E = cond.system(v, rho1, p) / weights
     r = np.max(np.abs(E), -1)
     active = np.isfinite(r)
+    it = 0
     for _ in range(iterations):
         if not np.any(active):
             break
@@ -266,6 +267,24 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
             if not np.any(pending):
                 break
         active[idx[pending]] = False  # no descent: stop this seed where it is
+        it += 1
+        if it == 12:  # seeds still far from any solution after 12 steps lead nowhere useful
+            active &= r < 1e-5
+    # plain Newton steps to machine precision for the converged ones (the seed phase is damped)
+    ok = np.flatnonzero(r < 1e-6)
+    for _ in range(3):
+        if len(ok) == 0:
+            break
+        J = cond.jacobian(v[ok], rho1, p) / weights[:, None]
+        with np.errstate(all="ignore"):
+            try:
+                w = v[ok] - np.linalg.solve(J, E[ok][..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                break
+        Ew = cond.system(w, rho1, p) / weights
+        rw = np.max(np.abs(Ew), -1)
+        better = np.isfinite(rw) & (rw <= r[ok])
+        v[ok[better]], E[ok[better]], r[ok[better]] = w[better], Ew[better], rw[better]
     return v, r
 
 
@@ -363,16 +382,6 @@ def _near_found(c: Cusp, v) -> bool:
 
 
 def _certify(design, cond, rho1, v, res, scale):
-    weights = scale ** np.array([2.0, 2.0, 4.0, 6.0])
-    for _ in range(4):  # plain Newton steps to machine precision (the seed phase is damped)
-        try:
-            w = v - np.linalg.solve(cond.jacobian(v, rho1, design.param_value), cond.system(v, rho1, design.param_value))
-        except np.linalg.LinAlgError:
-            break
-        rw = float(np.max(np.abs(cond.system(w, rho1, design.param_value) / weights)))
-        if not rw <= res:
-            break
-        v, res = w, rw
     phi, theta = float(np.angle(np.exp(1j * v[0]))), float(np.angle(np.exp(1j * v[1])))
     X = section_pose(design, rho1, phi, theta)
     rho = np.array([rho1, v[2], v[3]])
