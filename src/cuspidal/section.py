@@ -400,7 +400,7 @@ def _certify(design, cond, rho1, v, res, scale):
         return None  # a vanishing row of DG: not a cusp of the section map
     J = cond.jacobian(v, rho1, design.param_value)
     jc = float(np.linalg.cond(J))
-    if not np.isfinite(jc) or jc > 1e12:
+    if not np.isfinite(jc) or jc > 1e10:
         return None  # not an isolated solution of the defining conditions
     tay = taylor_at(design, rho, theta)
     if np.max(np.abs(tay[:3])) > 1e-6 or abs(tay[3]) < 1e-6:
