@@ -618,9 +618,9 @@ def _poly_degree(e: sp.Expr, gens) -> int:
 def degree_bound(model, order: int, rank: int) -> int:
     """Degree ``D`` of a polynomial whose nonvanishing at the random point certifies ``rank``.
 
-    The model is made polynomial (``sin``/``cos`` of each argument as variables ``s, c``, square
-    roots and ``exp`` as variables, ``atan``, ``atan2`` and ``log`` through their derivatives),
-    written as ``f_i = P_i / Q`` and ``h_j = H_j / R_j`` with numerator and denominator degrees
+    The model is made polynomial (``sin``/``cos`` of each argument, square roots, ``exp``,
+    ``atan``, ``atan2`` and ``log`` as variables of their own, with their rates along the field
+    as extra rows of ``f``), written as ``f_i = P_i / Q`` and ``h_j = H_j / R_j`` with numerator and denominator degrees
     at most ``delta`` and ``eta``. The ``k``-th Lie derivative is then ``A_k / (R^(k+1) Q^(2k))``
     with ``deg A_k <= eta + k (eta + 2 delta - 1)``, and a row of order ``k`` has entries of
     numerator degree ``e_k = deg A_k + eta + delta - 1`` over a denominator of degree
@@ -650,12 +650,21 @@ def degree_bound(model, order: int, rank: int) -> int:
                 repl[a] = z.setdefault(base, fresh()) ** int(2 * a.exp)
         return e.xreplace(repl) if repl else e
 
-    sqrt_count = 0
     fs = [poly_form(e) for e in model.f]
     hs = [poly_form(e) for e in model.h]
-    for key in z:
-        if isinstance(key, sp.Pow):
-            sqrt_count += 1
+    # the auxiliary variables have rates of their own (s' = c a', w' = w a', ...): their
+    # first derivatives along the field, made polynomial the same way
+    rate_of = dict(zip(model.states, model.f))
+    moving = [u for u, r in model.input_orders if r > 0]
+    u_dot = {u: sp.Dummy(f"{u}_dot") for u in moving}
+    done = set()
+    while len(done) < len(z):
+        for key in [k for k in z if k not in done]:
+            done.add(key)
+            rate = sum((sp.diff(key, x) * r for x, r in rate_of.items()), sp.Integer(0))
+            rate += sum((sp.diff(key, u) * u_dot[u] for u in moving), sp.Integer(0))
+            fs.append(poly_form(rate))
+    sqrt_count = sum(1 for key in z if isinstance(key, sp.Pow))
     gens = sorted(set().union(*(e.free_symbols for e in fs + hs)) | set(z.values()), key=str)
     if not gens:
         return 1
@@ -666,8 +675,6 @@ def degree_bound(model, order: int, rank: int) -> int:
         delta = max(delta, _poly_degree(num, gens))
     q_deg = sum(_poly_degree(d, gens) for d in set(dens))
     delta = max(delta + q_deg, q_deg, 1)
-    # rates of the auxiliary variables (s' = c a', w' = w a', ...) add one degree
-    delta += 1 if z else 0
     eta = 1
     for e in hs:
         num, den = sp.fraction(sp.together(e))
