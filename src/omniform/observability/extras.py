@@ -274,13 +274,29 @@ class Minor:
     in_output_derivatives: sp.Expr | None = None
 
 
-def _det(m: sp.Matrix) -> sp.Expr:
+def _det_berkowitz(m: sp.Matrix) -> sp.Expr:
     """Determinant without sympy's intermediate simplification (which costs seconds on
     trigonometric entries); the caller cancels and factors the result once."""
     from sympy.matrices.utilities import dotprodsimp
 
     with dotprodsimp(False):
         return m.det(method="berkowitz")
+
+
+def _det(m: sp.Matrix) -> sp.Expr:
+    """Determinant over the field of rational functions (sympy's ``DomainMatrix``), with
+    ``sin``/``cos`` of each angle as polynomial variables reduced by ``sin^2 + cos^2 = 1``:
+    one fraction, cancelled; much faster than ``Matrix.det`` on trigonometric entries."""
+    from sympy.polys.matrices import DomainMatrix
+
+    from .exact import _trig_normal
+
+    m = sp.Matrix(m).applyfunc(_trig_normal)
+    circle, to_sym, back = _circle_symbols(m)
+    dm = DomainMatrix.from_Matrix(m.xreplace(to_sym).applyfunc(sp.together))
+    num, den = sp.fraction(sp.together(dm.domain.to_sympy(dm.det())))
+    num, den = _circle_reduce(num, circle), _circle_reduce(den, circle)
+    return sp.cancel(num / den).xreplace(back)
 
 
 def minimal_row_sets(rows_mod: np.ndarray, labels, n: int, max_sets: int) -> list[tuple]:
@@ -356,7 +372,7 @@ def certifying_minors(model: ObservabilityModel, row_sets, labels, input_derivat
     for rs in row_sets:
         mat = sp.Matrix([[sp.diff(ders[labels[r][0]][labels[r][1]], s) for s in model.states]
                          for r in rs])
-        det = sp.factor(sp.cancel(_det(mat)))
+        det = tidy(sp.factor(_det(mat)))
         out.append(Minor(row_labels(model, [labels[r] for r in rs]), det,
                          _rewrite_in_output_derivatives(det, model, ders)))
     return out
@@ -472,7 +488,7 @@ def rank_drop(model: ObservabilityModel, input_derivatives: bool = False, seed: 
             break
         if all(rank_mod(v[list(combo)]) < k for v in vals):
             continue
-        det = _det(red.extract(list(combo), list(range(k))))
+        det = _det_berkowitz(red.extract(list(combo), list(range(k))))
         c = _clean_factor(det)
         if c == 1 or (c.is_number and c != 0):
             return RankDrop(all_of=(), never=True)
