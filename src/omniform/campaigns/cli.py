@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import shutil
 from pathlib import Path
 from typing import Optional
 
@@ -14,7 +12,8 @@ import yaml
 
 def register(app: typer.Typer) -> None:
     """Add the ``campaign`` command to the ``omniform`` app."""
-    from ..cli.common import EXIT_BAD_INPUT, EXIT_INTERRUPTED, fail, print_json, print_segments, progress, say
+    from ..cli.common import (EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED, fail, print_json,
+                              print_segments, progress, say, warn)
 
     @app.command()
     def campaign(
@@ -27,7 +26,7 @@ def register(app: typer.Typer) -> None:
         ),
         shape: Optional[str] = typer.Option(None, "--shape", help="formation shape: wedge, line or circle"),
         seed: Optional[int] = typer.Option(None, "--seed", min=0, help="root seed"),
-        trial: list[int] = typer.Option([], "--trial", help="replay only this trial (repeatable)"),
+        trial: list[int] = typer.Option([], "--trial", min=0, help="replay only this trial (repeatable)"),
         batch_size: int = typer.Option(1024, "--batch-size", min=1, help="trials per batch (unit of saving)"),
         record_every: int = typer.Option(
             0, "--record-every", min=0, help="also save every M-th sample of the time series (0: summaries only)"
@@ -45,37 +44,37 @@ def register(app: typer.Typer) -> None:
         with --record-every, OUT/timeseries.npz. Batches are saved as they finish, so an
         interrupted campaign continues with --resume and ends with identical results.
         """
+        from ..files import FileError, OutputDir
         from ..scenarios import ScenarioError, load_scenario
         from ..scenarios.formation import with_followers
-        from .engine import run_campaign
+        from .engine import check_campaign_scenario, check_campaign_size, run_campaign
 
+        # every input is checked before anything in --out is touched
+        n = len(trial) if trial else (trials or 0)
         try:
             sc = load_scenario(scenario, set_)
             if followers is not None or shape is not None:
                 sc = with_followers(sc, followers or sc.q, shape)
+            why = check_campaign_scenario(sc)
+            if why:
+                fail(why)
+            n = n or sc.trials
+            check_campaign_size(sc, n, batch_size, record_every, to_disk=True)
         except (ScenarioError, ValueError) as exc:
             fail(str(exc))
-        from .engine import check_campaign_scenario
-
-        why = check_campaign_scenario(sc)
-        if why:
-            fail(why)
-        if out.exists() and any(out.iterdir()):
-            if overwrite:
-                shutil.rmtree(out)
-            elif not resume:
-                fail(f"output directory {out} exists and is not empty; pass --resume to continue "
-                      "the campaign in it or --overwrite to discard it")
-        out.mkdir(parents=True, exist_ok=True)
-        n = len(trial) if trial else (trials or sc.trials)
+        place = OutputDir(out, overwrite=overwrite, resume=resume, command="campaign",
+                          hint="pass --resume to continue the campaign in it or --overwrite to "
+                               "discard it")
         try:
-            with progress(quiet or as_json) as prog:
-                task = prog.add_task(f"campaign {sc.name} (q = {sc.q})", total=n)
-                res = run_campaign(
-                    sc, trials=trials, seed=seed, batch_size=batch_size, record_every=record_every,
-                    trial_indices=trial or None, out_dir=out, resume=resume,
-                    progress=lambda k, total: prog.update(task, completed=k),
-                )
+            with place:
+                with progress(quiet or as_json) as prog:
+                    task = prog.add_task(f"campaign {sc.name} (q = {sc.q})", total=n)
+                    res = run_campaign(
+                        sc, trials=trials, seed=seed, batch_size=batch_size, record_every=record_every,
+                        trial_indices=trial or None, out_dir=out, resume=resume,
+                        progress=lambda k, total: prog.update(task, completed=k),
+                    )
+                _write_results(out, sc, res)
         except KeyboardInterrupt:
             done = len(list((out / "batches").glob("batch-*.npz")))
             typer.echo(
@@ -83,9 +82,10 @@ def register(app: typer.Typer) -> None:
                 "run the same command with --resume to continue", err=True
             )
             raise typer.Exit(EXIT_INTERRUPTED)
-        except ValueError as exc:
+        except (FileError, ValueError) as exc:
             fail(str(exc), EXIT_BAD_INPUT)
-        _write_results(out, sc, res)
+        for r in res.summary["batches_recomputed"]:
+            warn(f"recomputed {r['file']}: {r['reason']}")
         if as_json:
             print_json(res.summary)
         elif not quiet:
@@ -96,21 +96,26 @@ def register(app: typer.Typer) -> None:
                 f"{s['wall_time_s']:.2f} s ({s['ns_per_follower_step']:.0f} ns per follower-step)",
             )
             say(f"results in {out}")
+        bad = res.summary["nonfinite_trials"]
+        if bad:
+            shown = ", ".join(map(str, bad[:10])) + (", ..." if len(bad) > 10 else "")
+            fail(f"{len(bad)} of {res.summary['trials']} trials diverged (non-finite estimates): "
+                 f"{shown}; they are marked finite=0 in {out / 'trials.csv'}", EXIT_FAILURE)
 
 
 def _write_results(out: Path, sc, res) -> None:
-    def atomic(name, write):
-        tmp = out / (name + ".tmp")
-        write(tmp)
-        tmp.replace(out / name)
+    """Write the campaign's files, each atomically, ``summary.json`` (strict JSON) last."""
+    from ..files import write_json, write_text
 
-    atomic("scenario.yaml", lambda p: p.write_text(yaml.safe_dump(sc.to_dict(), sort_keys=False)))
-    atomic("trials.csv", lambda p: p.write_text(res.trials_csv()))
+    write_text(out / "scenario.yaml", yaml.safe_dump(sc.to_dict(), sort_keys=False))
+    write_text(out / "trials.csv", res.trials_csv())
     with open(out / "nees.tmp.npz", "wb") as fh:
         np.savez(fh, t=np.arange(res.nees.size) * sc.dt, nees=res.nees)
     (out / "nees.tmp.npz").replace(out / "nees.npz")
     if res.timeseries is not None:
         with open(out / "timeseries.tmp.npz", "wb") as fh:
-            np.savez_compressed(fh, **res.timeseries)
+            np.savez_compressed(fh, **res.timeseries)  # memory-mapped series are written in chunks
         (out / "timeseries.tmp.npz").replace(out / "timeseries.npz")
-    atomic("summary.json", lambda p: p.write_text(json.dumps(res.summary, indent=2)))
+        for p in (out / "batches").glob("series-*.npy"):
+            p.unlink()
+    write_json(out / "summary.json", res.summary)

@@ -21,19 +21,24 @@ from typing import Callable
 import numpy as np
 
 from ..estimation import nees_band
+from ..files import FileError, read_json, write_json
 from ..scenarios import Scenario
+from ..scenarios.limits import campaign_bytes, check_run_size
 from ..simulation.closed_loop import NOISE_CHUNK, NoiseStreams, initial_state, trial_seed_sequence
 from ..simulation.params import LoopParams, leader_inputs, leader_segments, tract_index
 from ..simulation.result import tract_row
 from ..compiled import pack_params
 from .kernel import run_chunk
 
-__all__ = ["CampaignResult", "run_campaign", "TRIAL_COLUMNS", "kernel_inputs"]
+__all__ = ["CampaignResult", "run_campaign", "TRIAL_COLUMNS", "kernel_inputs", "check_campaign_scenario",
+           "check_campaign_size"]
 
-#: Per-trial columns independent of the tracts (``nees_mean``: time average of the trial's
+#: Per-trial columns independent of the tracts (``finite``: 1 if every statistic of the trial
+#: is finite, 0 if the trial diverged, its non-finite cells then empty; ``nees_mean``: time
+#: average of the trial's
 #: 3q-state NEES; ``*_final``: RMS over followers at the last sample, m); then per tract ``j``:
 #: ``rho_rms_j``, ``formation_rms_j`` (m), ``det_j_median_abs_j`` (follower 1, 1/(m s)).
-TRIAL_COLUMNS = ("trial", "seed", "nees_mean", "rho_error_final", "formation_error_final")
+TRIAL_COLUMNS = ("trial", "seed", "finite", "nees_mean", "rho_error_final", "formation_error_final")
 
 
 @dataclass
@@ -66,8 +71,19 @@ class CampaignResult:
         n = len(self.trials["trial"])
         cols = [self.trials[c] for c in self.columns]
         for r in range(n):
-            w.writerow([repr(float(c[r])) if c.dtype.kind == "f" else int(c[r]) for c in cols])
+            w.writerow([_csv_number(c[r]) if c.dtype.kind == "f" else int(c[r]) for c in cols])
         return buf.getvalue()
+
+    @property
+    def nonfinite_trials(self) -> list[int]:
+        """Trials whose summary statistics are not finite (the run diverged)."""
+        return [int(i) for i in self.trials["trial"][~self.trials["finite"].astype(bool)]]
+
+
+def _csv_number(x) -> str:
+    """A float as CSV text: ``repr`` when finite, an empty cell (missing) when not."""
+    x = float(x)
+    return repr(x) if np.isfinite(x) else ""
 
 
 def check_campaign_scenario(sc: Scenario) -> str | None:
@@ -84,6 +100,23 @@ def check_campaign_scenario(sc: Scenario) -> str | None:
     if sc.estimator.nis_gate is not None:
         return "campaigns do not gate measurements (estimator.nis_gate); use `omniform simulate`"
     return None
+
+
+def check_campaign_size(sc: Scenario, trials: int, batch_size: int, record_every: int = 0,
+                        to_disk: bool = True) -> None:
+    """Refuse (``ScenarioError``) a campaign whose batch would not fit in memory.
+
+    With ``to_disk`` the recorded time series go to the batch files, so one batch is held at a
+    time; without it every batch's series are kept.
+    """
+    rows = min(batch_size, trials)
+    need = campaign_bytes(sc, rows, record_every)
+    if not to_disk and record_every > 0:
+        need += campaign_bytes(sc, trials, record_every)
+    check_run_size(
+        need, f"a campaign batch of {rows} trials × {sc.steps} samples × {sc.q} followers",
+        "lower duration, raise dt, use fewer followers, a smaller --batch-size or a larger "
+        "--record-every")
 
 
 def kernel_inputs(sc: Scenario, params: LoopParams):
@@ -147,10 +180,51 @@ def _run_batch(sc, params, static, seed, idx, record_every):
     return out
 
 
-def _save_batch(path: Path, data: dict) -> None:
+def _save_batch(path: Path, data: dict, campaign: str, bi: int) -> None:
+    """Write a batch with its identity: the campaign's configuration hash and its index."""
     tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, **data)
+    np.savez(tmp, **data, campaign=np.asarray(campaign), batch_index=np.asarray(bi))
     tmp.replace(path)
+
+
+#: Keys every batch file holds besides the recorded time series.
+_BATCH_KEYS = ("trial", "acc_rho", "acc_form", "acc_nees", "final_sq", "det_med", "nees_sum")
+
+
+def _load_batch(path: Path, campaign: str, bi: int, idx, K: int, S: int, record_every: int):
+    """A saved batch if it is this campaign's batch ``bi`` of trials ``idx``, else why not.
+
+    Returns ``(data, None)`` or ``(None, reason)``; a batch is never taken on trust: it must
+    open, carry this campaign's identity and index, hold exactly the expected trials and have
+    arrays of the expected shapes.
+    """
+    from ..files import FileError, load_npz
+
+    try:
+        z = load_npz(path, "campaign batch")
+    except FileError as exc:
+        return None, str(exc)
+    B = len(idx)
+    if "campaign" not in z or str(z["campaign"]) != campaign:
+        return None, f"{path} belongs to another campaign"
+    if "batch_index" not in z or int(z["batch_index"]) != bi:
+        return None, f"{path} is batch {int(z['batch_index']) if 'batch_index' in z else '?'}, not {bi}"
+    missing = [k for k in _BATCH_KEYS if k not in z]
+    if missing:
+        return None, f"{path} lacks {', '.join(missing)}"
+    if not np.array_equal(z["trial"], idx):
+        return None, f"{path} holds other trials than {int(idx[0])}-{int(idx[-1])}"
+    shapes = {"acc_rho": (B, S), "acc_form": (B, S), "acc_nees": (B,), "final_sq": (B, 2),
+              "det_med": (B, S), "nees_sum": (K,)}
+    for k, shape in shapes.items():
+        if z[k].shape != shape:
+            return None, f"{path}: {k} has shape {z[k].shape}, expected {shape}"
+    if record_every > 0 and not all(f"rec_{k}" in z for k in _REC_KEYS):
+        return None, f"{path} lacks the recorded time series"
+    return z, None
+
+
+_REC_KEYS = ("s_true", "s_est", "P", "u_follower", "leader_pose", "follower_pose")
 
 
 def run_campaign(
@@ -197,6 +271,7 @@ def run_campaign(
     seed = sc.seed if seed is None else int(seed)
     indices = np.arange(n) if trial_indices is None else np.asarray(trial_indices, dtype=np.int64)
     N = len(indices)
+    check_campaign_size(sc, N, batch_size, record_every, to_disk=out_dir is not None)
     params = LoopParams.from_scenario(sc)
     q, K = params.q, sc.steps
     t, u_leader, segs, seg_of_step, fpar = kernel_inputs(sc, params)
@@ -216,7 +291,11 @@ def run_campaign(
                     "trials": int(N), "batch_size": int(batch_size), "seed": seed}
         mpath = out / "campaign.json"
         if mpath.is_file():
-            old = json.loads(mpath.read_text())
+            try:
+                old = read_json(mpath, "campaign manifest")
+            except FileError:
+                old = {}
+            old = old if isinstance(old, dict) else {}
             if old.get("config") != manifest["config"]:
                 raise ValueError(
                     f"{out} holds a campaign with another configuration; "
@@ -224,34 +303,43 @@ def run_campaign(
                 )
             if not resume and any(batch_dir.iterdir()):
                 raise ValueError(f"{out} holds a partial campaign; pass --resume to continue it")
-        tmp = mpath.with_name("campaign.json.tmp")
-        tmp.write_text(json.dumps(manifest, indent=2))
-        tmp.replace(mpath)
+        write_json(mpath, manifest)
 
     t_start = time.perf_counter()
-    batches = []
-    resumed = 0
+    batches = []  # per-trial summaries of each batch (small); time series stay in the files
+    recorded = []  # (batch path, rows) of the recorded time series when saved to files
+    rec_in_memory = []
+    resumed, recomputed = 0, []
+    nees_sum = np.zeros(K)
+    campaign_id = manifest["config"] if batch_dir is not None else ""
     for bi, b0 in enumerate(range(0, N, batch_size)):
         idx = indices[b0 : b0 + batch_size]
         path = batch_dir / f"batch-{bi:05d}.npz" if batch_dir is not None else None
-        if resume and path is not None and path.is_file():
-            with np.load(path) as z:
-                data = {k: z[k] for k in z.files}
-            resumed += 1
-        else:
+        data = None
+        if resume and path is not None and path.exists():
+            data, why = _load_batch(path, campaign_id, bi, idx, K, S, record_every)
+            if data is None:
+                recomputed.append({"file": str(path), "reason": why})
+            else:
+                resumed += 1
+        if data is None:
             data = _run_batch(sc, params, static, seed, idx, record_every)
             if path is not None:
-                _save_batch(path, data)
-        batches.append(data)
+                _save_batch(path, data, campaign_id, bi)
+        nees_sum += data["nees_sum"]  # batch order, as in an uninterrupted run
+        batches.append({k: data[k] for k in _BATCH_KEYS if k != "nees_sum"})
+        if record_every > 0:
+            if path is not None:
+                recorded.append((path, len(idx)))
+            else:
+                rec_in_memory.append({k: data[f"rec_{k}"] for k in _REC_KEYS})
+        del data
         if progress is not None:
             progress(b0 + len(idx), N)
     wall = time.perf_counter() - t_start
 
     cat = {k: np.concatenate([b[k] for b in batches]) for k in
            ("trial", "acc_rho", "acc_form", "acc_nees", "final_sq", "det_med")}
-    nees_sum = np.zeros(K)
-    for b in batches:  # batch order, as in an uninterrupted run
-        nees_sum += b["nees_sum"]
     nees_mean_k = nees_sum / N
     lo, hi = nees_band(N, 3 * q)
     seg_rows = []
@@ -269,6 +357,7 @@ def run_campaign(
     trials_tab = {
         "trial": cat["trial"],
         "seed": np.full(N, seed, dtype=np.int64),
+        "finite": np.ones(N, dtype=np.int64),
         "nees_mean": cat["acc_nees"] / K,
         "rho_error_final": np.sqrt(cat["final_sq"][:, 0] / q),
         "formation_error_final": np.sqrt(cat["final_sq"][:, 1] / q),
@@ -282,11 +371,19 @@ def run_campaign(
             key = f"{name}_{j}"
             trials_tab[key] = arr
             columns.append(key)
+    finite = np.ones(N, dtype=bool)
+    for key in columns:
+        if trials_tab[key].dtype.kind == "f":
+            finite &= np.isfinite(trials_tab[key])
+    trials_tab["finite"] = finite.astype(np.int64)
     ts = None
     if record_every > 0:
         ts = {"t": t[::record_every]}
-        for k in ("s_true", "s_est", "P", "u_follower", "leader_pose", "follower_pose"):
-            ts[k] = np.concatenate([b[f"rec_{k}"] for b in batches])
+        if batch_dir is not None:
+            ts.update(_gather_series(batch_dir, recorded))
+        else:
+            for k in _REC_KEYS:
+                ts[k] = np.concatenate([b[k] for b in rec_in_memory])
     summary = {
         "scenario": sc.name,
         "trials": N,
@@ -296,6 +393,8 @@ def run_campaign(
         "dt": sc.dt,
         "batch_size": batch_size,
         "batches_resumed": resumed,
+        "batches_recomputed": recomputed,
+        "nonfinite_trials": [int(i) for i in cat["trial"][~finite]],
         "follower_steps": int(N) * int(K) * int(q),
         "wall_time_s": wall,
         "ns_per_follower_step": wall / max(1, N * K * q) * 1e9,
@@ -304,3 +403,30 @@ def run_campaign(
         "segments": seg_rows,
     }
     return CampaignResult(summary=summary, trials=trials_tab, nees=nees_mean_k, timeseries=ts, columns=columns)
+
+
+def _gather_series(batch_dir: Path, recorded) -> dict:
+    """The recorded time series of all batches as memory-mapped arrays on disk.
+
+    Each batch's series are copied, one array at a time, into ``batch_dir/series-<key>.npy``,
+    so memory holds one batch's array at most, whatever the number of trials.
+    """
+    from numpy.lib.format import open_memmap
+
+    out = {}
+    N = sum(n for _, n in recorded)
+    for k in _REC_KEYS:
+        dest = None
+        row = 0
+        for path, n in recorded:
+            with np.load(path) as z:
+                a = z[f"rec_{k}"]
+            if dest is None:
+                dest = open_memmap(batch_dir / f"series-{k}.npy", mode="w+", dtype=a.dtype,
+                                   shape=(N,) + a.shape[1:])
+            dest[row : row + n] = a
+            row += n
+            del a
+        dest.flush()
+        out[k] = dest
+    return out

@@ -49,50 +49,96 @@ def simulate(
     trial: list[int] = typer.Option([], "--trial", min=0, help="run only this trial of the seed, e.g. to replay it alone (repeatable)"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="output directory (default runs/<scenario>-<timestamp>)"),
     set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
-    overwrite: bool = typer.Option(False, "--overwrite", help="allow writing into a non-empty --out"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier run in --out (only the files it wrote)"),
     no_figures: bool = typer.Option(False, "--no-figures", help="skip drawing the figures"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as JSON instead of a table"),
-    log: bool = typer.Option(True, "--log/--no-log", help="write DIR/log.mcap (MCAP, opens in Foxglove) for trial 0"),
-    log_trials: Optional[str] = typer.Option(None, "--log-trials", help="trials to log, e.g. 0,3 or 0-4 (default 0)"),
+    log: bool = typer.Option(True, "--log/--no-log", help="write the MCAP log (opens in Foxglove) of the first trial run"),
+    log_trials: Optional[str] = typer.Option(None, "--log-trials", help="trials to log, e.g. 0,3 or 0-4 (default: the first trial run)"),
 ):
-    """Run the closed loop of a scenario (default: the paper's simulation, Sec. V-A / Fig. 4)."""
-    from ..plots import draw_run_figures
-    from ..simulation import simulate as run_simulation
+    """Run the closed loop of a scenario (default: the paper's simulation, Sec. V-A / Fig. 4).
+
+    Every input is checked before --out is touched. A run whose estimates become non-finite is
+    saved, flagged in summary.json (health.diverged) and exits with code 1.
+    """
+    from ..files import FileError, OutputDir
+    from ..io.cli import parse_trials
+    from ..scenarios.limits import check_run_size, simulate_bytes
 
     try:
         sc = load_scenario(scenario, set_)
-    except ScenarioError as exc:
+        n = len(trial) if trial else (trials or sc.trials)
+        check_run_size(simulate_bytes(sc, n), f"simulating {n} trials × {sc.steps} samples × {sc.q} followers",
+                       "lower duration, raise dt, or run fewer trials (--trials) or followers")
+        run_trials = list(dict.fromkeys(trial)) if trial else list(range(n))
+        logged = parse_trials(log_trials, default=run_trials[:1]) if log else []
+        absent = [i for i in logged if i not in set(run_trials)]
+        if absent:
+            fail(f"--log-trials {log_trials}: trial(s) {', '.join(map(str, absent[:5]))} are not in this "
+                 f"run (it runs {_describe_trials(run_trials)})")
+    except (ScenarioError, ValueError) as exc:
         fail(str(exc))
-    out = prepare_out(out or default_out(sc.name), overwrite)
-    t0 = time.perf_counter()
-    with progress(quiet or as_json) as prog:
-        task = prog.add_task(f"simulating {sc.name}", total=sc.steps)
-        try:
-            result = run_simulation(
-                sc, trials=trials, seed=seed, trial_indices=trial or None,
-                progress=lambda k, K: prog.update(task, completed=k),
-            )
-        except ValueError as exc:
-            fail(str(exc))
-    wall = time.perf_counter() - t0
-    result.save(out)
-    if not no_figures:
-        draw_run_figures(result, out)
-    # the observability monitor along the run: observability.{npz,json}, fig_observability.png
-    from ..observability.monitor import monitor_run_dir
+    out = out or default_out(sc.name)
+    stage = "the simulation"
+    try:
+        with OutputDir(out, overwrite=overwrite, command="simulate") as place:
+            result, wall = _run(sc, trials, seed, trial, quiet or as_json)
+            stage = "saving the results"
+            result.save(out)
+            stage = "the figures"
+            if not no_figures:
+                from ..plots import draw_run_figures
 
-    monitor_run_dir(out, figure=not no_figures)
-    if log:
-        from ..io.cli import write_logs_for_run
+                draw_run_figures(result, out)
+            # the observability monitor along the run: observability.{npz,json}, fig_observability.png
+            from ..observability.monitor import monitor_run_dir
 
-        write_logs_for_run(result, out, log_trials, quiet or as_json)
+            stage = "the observability monitor"
+            monitor_run_dir(out, figure=not no_figures)
+            if logged:
+                from ..io.cli import write_logs_for_run
+
+                stage = "the logs"
+                write_logs_for_run(result, out, logged, quiet or as_json)
+    except KeyboardInterrupt:
+        saved = sorted(p.name for p in Path(out).iterdir() if not p.name.startswith(".")) if Path(out).is_dir() else []
+        console.print(
+            f"interrupted during {stage}: "
+            + (f"saved in {out}: {', '.join(saved)}; " if saved else "nothing was saved; ")
+            + ("the run is marked incomplete (run it again with --overwrite)" if saved else ""),
+            markup=False, highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
+    except (FileError, ValueError) as exc:
+        fail(str(exc))
     summary = result.summary()
     if as_json:
         print_json({**summary, "out": str(out), "wall_time_s": wall})
     elif not quiet:
         print_segments(summary, f"{sc.name}: {result.trials} trials, {result.q} followers, {wall:.2f} s")
         say(f"results in {out}")
+    health = summary["health"]
+    if health["diverged"]:
+        fail(f"the run diverged: {health['nonfinite_follower_steps']} follower-steps have non-finite "
+             f"estimates in trial(s) {_describe_trials(health['diverged_trials'])}; "
+             f"saved and flagged in {Path(out) / 'summary.json'}", EXIT_FAILURE)
+
+
+def _describe_trials(trials) -> str:
+    shown = ", ".join(map(str, trials[:5]))
+    return f"trial {shown}" if len(trials) == 1 else f"{len(trials)} trials: {shown}" + (", ..." if len(trials) > 5 else "")
+
+
+def _run(sc, trials, seed, trial, quiet):
+    from ..simulation import simulate as run_simulation
+
+    t0 = time.perf_counter()
+    with progress(quiet) as prog:
+        task = prog.add_task(f"simulating {sc.name}", total=sc.steps)
+        result = run_simulation(
+            sc, trials=trials, seed=seed, trial_indices=trial or None,
+            progress=lambda k, K: prog.update(task, completed=k),
+        )
+    return result, time.perf_counter() - t0
 
 
 @app.command()

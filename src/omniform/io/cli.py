@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import copy
 import sys
 import time
 from pathlib import Path
@@ -17,25 +18,33 @@ from rich.text import Text
 __all__ = ["register", "parse_trials"]
 
 
-def parse_trials(text: str | None) -> list[int]:
-    """``"0,3,7"`` or ``"0-4"`` (or a mix) -> trial numbers; ``None`` -> ``[0]``."""
+#: Most trials one --trials/--log-trials list may name.
+MAX_TRIAL_LIST = 100_000
+
+
+def parse_trials(text: str | None, default=(0,)) -> list[int]:
+    """``"0,3,7"`` or ``"0-4"`` (or a mix) -> trial numbers; ``None`` -> ``default``."""
     if text is None or not str(text).strip():
-        return [0]
+        return list(default)
     out = []
     for part in str(text).split(","):
         part = part.strip()
         try:
             if "-" in part:
                 a, b = (int(x) for x in part.split("-", 1))
-                if b < a:
+                if b < a or a < 0:
                     raise ValueError
+                if len(out) + b - a + 1 > MAX_TRIAL_LIST:
+                    raise OverflowError
                 out += list(range(a, b + 1))
             else:
                 out.append(int(part))
+        except OverflowError:
+            raise ValueError(f"trials: at most {MAX_TRIAL_LIST} trials, got {text[:60]!r}") from None
         except ValueError:
-            raise ValueError(f"trials must be like 0,3,7 or 0-4, got {text!r}") from None
+            raise ValueError(f"trials must be like 0,3,7 or 0-4, got {text[:60]!r}") from None
     if any(i < 0 for i in out):
-        raise ValueError(f"trial numbers must be >= 0, got {text!r}")
+        raise ValueError(f"trial numbers must be >= 0, got {text[:60]!r}")
     return list(dict.fromkeys(out))
 
 
@@ -114,21 +123,29 @@ def register(app: typer.Typer) -> None:
     @app.command("log")
     def log_cmd(
         run_dir: Path = typer.Argument(..., help="directory written by `omniform simulate`"),
-        trials: Optional[str] = typer.Option(None, "--trials", "-t", help="trials to log, e.g. 0,3 or 0-4 (default 0)"),
+        trials: Optional[str] = typer.Option(None, "--trials", "-t", help="trials to log, e.g. 0,3 or 0-4 (default: the run's first)"),
         fmt: str = typer.Option("mcap", "--format", "-f", help="mcap or csv"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace existing log files"),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
         as_json: bool = typer.Option(False, "--json", help="print the written paths as JSON"),
     ):
-        """Write the log of a saved run: RUN_DIR/log.mcap for trial 0, log-trial-N.mcap for others."""
+        """Write the log of a saved run: RUN_DIR/log.mcap for trial 0, log-trial-N.mcap for others.
+
+        By default the first trial of the run is logged; an existing log is replaced only with
+        --overwrite.
+        """
         from ..simulation import SimulationResult
-        from . import LogError, write_run_logs
+        from . import LogError, log_path, write_run_logs
 
         try:
             result = SimulationResult.load(run_dir)
         except (FileNotFoundError, KeyError, ValueError) as exc:
             fail(str(exc))
         try:
-            wanted = parse_trials(trials)
+            wanted = parse_trials(trials, [int(result.trial_indices[0])])
+            there = [p for p in (log_path(run_dir, i, fmt) for i in wanted) if p.exists()]
+            if there and not overwrite:
+                fail(f"{there[0]} exists; pass --overwrite to replace it")
             t0 = time.perf_counter()
             with progress(quiet or as_json) as prog:
                 task = prog.add_task("writing logs", total=len(wanted) * result.t.size)
@@ -157,9 +174,8 @@ def register(app: typer.Typer) -> None:
         No simulation: the estimator fuses the logged measurements y = (psi, beta) and predicts with
         the logged leader input and follower commands, exactly as on the robot.
         """
-        import yaml
-
-        from ..scenarios import Scenario, apply_overrides
+        from ..files import FileError, load_yaml
+        from ..scenarios import validate_scenario
         from . import LogError, read_log, replay
         from .replay_plot import draw_replay_figure
 
@@ -176,16 +192,13 @@ def register(app: typer.Typer) -> None:
                     beside = log.parent / "scenario.yaml"
                     if not beside.is_file():
                         fail(f"{log} carries no scenario and there is no scenario.yaml beside it; pass --scenario NAME|FILE")
-                    data = yaml.safe_load(beside.read_text())
-                sc = Scenario.model_validate(apply_overrides(dict(data), list(set_)))
-        except LogError as exc:
+                    data = load_yaml(beside, "scenario")
+                    source = str(beside)
+                else:
+                    source = f"stored in {log}"
+                sc = validate_scenario(copy.deepcopy(data), source, list(set_))
+        except (LogError, ScenarioError, FileError) as exc:
             fail(str(exc))
-        except ScenarioError as exc:
-            fail(str(exc))
-        except Exception as exc:  # pydantic ValidationError of a stored scenario
-            if type(exc).__name__ == "ValidationError":
-                fail(f"the scenario stored with {log} is invalid: {exc}")
-            raise
         t0 = time.perf_counter()
         try:
             with progress(quiet or as_json) as prog:
@@ -283,13 +296,18 @@ def _print_replay(summary: dict, wall: float) -> None:
         say("sampling is not uniform at the scenario's T_c: each step used its own interval")
 
 
-def write_logs_for_run(result, out_dir, trials: str | None, quiet: bool) -> list:
-    """Write the MCAP logs of a run just simulated (``omniform simulate --log``)."""
+def write_logs_for_run(result, out_dir, trials, quiet: bool) -> list:
+    """Write the MCAP logs of a run just simulated (``omniform simulate --log``).
+
+    ``trials``: a list of trial numbers, or text for :func:`parse_trials`; by default the first
+    trial of the run.
+    """
     from ..cli.common import fail, progress
     from . import LogError, write_run_logs
 
     try:
-        wanted = parse_trials(trials)
+        first = [int(result.trial_indices[0])]
+        wanted = list(trials) if isinstance(trials, (list, tuple)) else parse_trials(trials, first)
         with progress(quiet) as prog:
             task = prog.add_task("writing log", total=len(wanted) * result.t.size)
             return write_run_logs(result, out_dir, wanted, "mcap",

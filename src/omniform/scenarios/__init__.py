@@ -7,6 +7,7 @@ from .config import (
     builtin_scenarios,
     scenario_path,
     apply_overrides,
+    validate_scenario,
 )
 
 __all__ = [
@@ -16,4 +17,5 @@ __all__ = [
     "builtin_scenarios",
     "scenario_path",
     "apply_overrides",
+    "validate_scenario",
 ]

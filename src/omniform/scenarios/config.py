@@ -8,15 +8,17 @@ happens on load, before anything runs, and each error names the field and what i
 
 from __future__ import annotations
 
+import copy
 import math
+import re
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
+from ..files import FileError, load_yaml, parse_yaml
 from .expr import evaluate
 
 __all__ = [
@@ -26,11 +28,26 @@ __all__ = [
     "builtin_scenarios",
     "scenario_path",
     "apply_overrides",
+    "validate_scenario",
+    "format_errors",
+    "MAX_MAGNITUDE",
 ]
 
 
 class ScenarioError(ValueError):
     """A scenario file or override is invalid; the message names each bad field."""
+
+
+#: Largest magnitude of any number in a scenario. Every physical quantity of the loop (metres,
+#: seconds, radians, gains, covariances) lies far inside it, and products of a few of them stay
+#: finite in double precision.
+MAX_MAGNITUDE = 1.0e6
+#: Largest integer accepted for counts (trials, windows).
+MAX_COUNT = 10**7
+#: Largest length of a scenario's ``name`` (it names the default output directory).
+MAX_NAME_LENGTH = 100
+
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9 ._+-]*")
 
 
 def _number(value):
@@ -39,23 +56,64 @@ def _number(value):
     return value
 
 
-def _finite(value: float) -> float:
-    if not math.isfinite(value):
-        raise ValueError("must be a finite number (no NaN or infinity)")
-    return value
-
-
-Num = Annotated[float, BeforeValidator(_number)]
 def _finite_number(value) -> float:
     value = _number(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"must be a number, got {type(value).__name__}")
-    return _finite(float(value))
+    try:
+        x = float(value)
+    except OverflowError:
+        raise ValueError(f"must be at most {MAX_MAGNITUDE:g} in magnitude, got an integer of "
+                         f"{len(str(abs(value)))} digits") from None
+    if not math.isfinite(x):
+        raise ValueError("must be a finite number (no NaN or infinity)")
+    if abs(x) > MAX_MAGNITUDE:
+        raise ValueError(f"must be at most {MAX_MAGNITUDE:g} in magnitude, got {x:g}")
+    return x
+
+
+def _integer(value) -> int:
+    if isinstance(value, str):
+        try:
+            value = evaluate(value)
+        except ValueError as exc:
+            raise ValueError(f"must be an integer; {exc}") from None
+    if isinstance(value, bool):
+        raise ValueError(f"must be an integer, got a boolean ({str(value).lower()})")
+    if isinstance(value, float):
+        if not (math.isfinite(value) and value.is_integer()):
+            raise ValueError(f"must be an integer, got {value!r}")
+        value = int(value)
+    if not isinstance(value, int):
+        raise ValueError(f"must be an integer, got {type(value).__name__}")
+    if abs(value) > 2**63 - 1:
+        raise ValueError(f"must fit in 64 bits, got an integer of {len(str(abs(value)))} digits")
+    return value
+
+
+def _boolean(value) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"must be a boolean (true or false), got {value!r}"[:120])
+    return value
+
+
+def _name(value) -> str:
+    if not isinstance(value, str):
+        raise ValueError(f"must be text, got {type(value).__name__}")
+    if not 1 <= len(value) <= MAX_NAME_LENGTH or not _NAME_RE.fullmatch(value):
+        raise ValueError(
+            f"must be 1 to {MAX_NAME_LENGTH} letters, digits, spaces or ._+- and start with a "
+            f"letter or digit (it names the output directory), got {value[:120]!r}")
+    return value
 
 
 FiniteNum = Annotated[float, BeforeValidator(_finite_number)]
 PositiveNum = Annotated[FiniteNum, Field(gt=0)]
 NonNegNum = Annotated[FiniteNum, Field(ge=0)]
+Int = Annotated[int, BeforeValidator(_integer)]
+Count = Annotated[Int, Field(ge=1, le=MAX_COUNT)]
+Bool = Annotated[bool, BeforeValidator(_boolean)]
+Name = Annotated[str, BeforeValidator(_name)]
 Triple = Annotated[list[FiniteNum], Field(min_length=3, max_length=3)]
 Pair = Annotated[list[FiniteNum], Field(min_length=2, max_length=2)]
 PositiveTriple = Annotated[list[PositiveNum], Field(min_length=3, max_length=3)]
@@ -63,7 +121,44 @@ PositivePair = Annotated[list[PositiveNum], Field(min_length=2, max_length=2)]
 
 
 class _Model(BaseModel):
+    """Base of every scenario section: frozen, no unknown keys, validated on every path.
+
+    ``model_validate`` and ``model_copy(update=...)`` run the validators and raise
+    :class:`ScenarioError` naming each bad field (``Model(...)`` raises pydantic's
+    ``ValidationError``, also a ``ValueError``, with the same fields); assigning an attribute
+    is refused (a scenario is immutable: derive a changed one with ``model_copy``). New fields
+    of any section get this behaviour without further code.
+    """
+
     model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+
+    @classmethod
+    def model_validate(cls, obj, *args, **kwargs):
+        try:
+            return super().model_validate(obj, *args, **kwargs)
+        except ValidationError as exc:
+            raise ScenarioError(format_errors(exc, cls.__name__)) from None
+
+    def model_copy(self, *, update=None, deep: bool = False):
+        """A copy; with ``update`` (field -> value), the changed copy validated like a file."""
+        if not update:
+            return super().model_copy(deep=deep)
+        data = {name: getattr(self, name) for name in type(self).model_fields}
+        unknown = [k for k in update if k not in data]
+        if unknown:
+            raise ScenarioError(f"invalid {type(self).__name__}: unknown field(s) "
+                                f"{', '.join(map(str, unknown))}; allowed: {', '.join(data)}")
+        data.update(update)
+        return type(self).model_validate(
+            {k: v.model_dump() if isinstance(v, BaseModel) else v for k, v in data.items()})
+
+    def __setattr__(self, name, value):
+        raise ScenarioError(
+            f"{type(self).__name__}.{name} cannot be assigned: scenarios are immutable; use "
+            f"model_copy(update={{{name!r}: ...}}) (validated) or --set")
+
+    def __delattr__(self, name):
+        raise ScenarioError(f"{type(self).__name__}.{name} cannot be deleted: scenarios are immutable")
 
 
 class LeaderSegment(_Model):
@@ -167,7 +262,7 @@ class Estimator(_Model):
     )
     rho_floor: PositiveNum = Field(default=1.0e-3, description="smallest rho_hat kept, m")
     eigenvalue_floor: PositiveNum = Field(default=1.0e-12, description="smallest covariance eigenvalue")
-    nis_window: Annotated[int, Field(ge=1)] = Field(default=50, description="steps of the running NIS")
+    nis_window: Annotated[Int, Field(ge=1, le=100_000)] = Field(default=50, description="steps of the running NIS")
     nis_alarm_probability: Annotated[FiniteNum, Field(gt=0, lt=1)] = Field(
         default=0.999, description="quantile above which the running NIS flags divergence"
     )
@@ -307,7 +402,7 @@ class Faults(_Model):
 class Truth(_Model):
     """How the simulated truth moves."""
 
-    process_noise: bool = Field(
+    process_noise: Bool = Field(
         default=False,
         description="if true, the true polar state receives the estimator's per-step process noise",
     )
@@ -316,12 +411,12 @@ class Truth(_Model):
 class Scenario(_Model):
     """A complete, validated run configuration."""
 
-    name: str
-    description: str = ""
+    name: Name
+    description: Annotated[str, Field(max_length=2000)] = ""
     duration: PositiveNum = Field(description="simulated time, s")
     dt: PositiveNum = Field(description="sampling time T_c, s")
-    trials: Annotated[int, Field(ge=1)] = 15
-    seed: Annotated[int, Field(ge=0)] = 0
+    trials: Count = 15
+    seed: Annotated[Int, Field(ge=0)] = 0
     leader: Leader
     followers: Followers
     controller: Controller
@@ -348,6 +443,12 @@ class Scenario(_Model):
                 raise ValueError(f"{path} must have 1 or {q} rows (one per follower), got {len(rows)}")
         if self.dt > self.duration:
             raise ValueError(f"dt ({self.dt} s) must not exceed duration ({self.duration} s)")
+        k_max = max(max(row) for row in self.controller.k)
+        if k_max * self.dt >= 2.0:
+            # the sampled error dynamics of eq. (20), e(k+1) = (1 - k T_c) e(k), diverge
+            raise ValueError(
+                f"controller.k: gain {k_max:g} 1/s with dt {self.dt:g} s makes the sampled loop "
+                f"unstable (k dt must be < 2; here {k_max * self.dt:g}): lower k or dt")
         if self.sensor.vision is not None and len(self.sensor.vision.colours.followers) < q:
             raise ValueError(
                 f"sensor.vision.colours.followers gives {len(self.sensor.vision.colours.followers)} "
@@ -394,54 +495,157 @@ def scenario_path(name_or_path: str) -> Path:
     builtin = builtin_scenarios()
     if name_or_path in builtin:
         return builtin[name_or_path]
-    path = Path(name_or_path)
-    if path.is_file():
+    try:
+        path = Path(name_or_path)
+        exists = path.exists()
+    except (ValueError, OSError):  # NUL in the name, a name too long
+        path, exists = None, False
+    if exists:
         return path
     raise ScenarioError(
-        f"no scenario {name_or_path!r}: not a built-in name ({', '.join(builtin)}) nor a file"
+        f"no scenario {name_or_path[:200]!r}: not a built-in name ({', '.join(builtin)}) nor a file"
     )
 
 
-def _format_errors(err: ValidationError, source: str) -> str:
-    lines = [f"invalid scenario {source}:"]
+def _show(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def format_errors(err: ValidationError, source: str, blame=None) -> str:
+    """One line per invalid field of a validation error.
+
+    Parameters
+    ----------
+    err : pydantic.ValidationError
+    source : str
+        What was validated (a file, an override, a section name), for the first line.
+    blame : callable, optional
+        ``blame(loc) -> str | None``: the ``--set`` override responsible for an error at ``loc``.
+    """
+    lines = [f"invalid {source}:"]
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"])
         msg = e["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
-        lines.append(f"  {loc or '(top level)'}: {msg}" + (f" (got {e['input']!r})" if e["type"] != "extra_forbidden" and not isinstance(e.get("input"), dict) else ""))
+        elif ("input" in e and not isinstance(e["input"], (dict, BaseModel))
+              and _show(e["input"]) not in msg):
+            msg += f" (got {_show(e['input'])})"
+        who = blame(e["loc"]) if blame is not None else None
+        lines.append(f"  {loc or '(top level)'}: {msg}" + (f" [from --set {who}]" if who else ""))
     return "\n".join(lines)
 
 
-def _set_path(data: dict, dotted: str, value):
+def _parse_key(dotted: str, item: str) -> list[str]:
     keys = dotted.split(".")
+    if not dotted or any(not k or k != k.strip() for k in keys):
+        raise ScenarioError(f"--set {item[:120]!r}: expects path.to.field=value with no empty "
+                            "part in the path")
+    return keys
+
+
+def _set_path(data: dict, dotted: str, value, item: str | None = None):
+    item = item if item is not None else f"{dotted}=..."
+    keys = _parse_key(dotted, item)
     node = data
-    for i, key in enumerate(keys[:-1]):
+    for i, key in enumerate(keys):
+        here = ".".join(keys[: i + 1])
+        last = i == len(keys) - 1
         if isinstance(node, list):
-            node = node[int(key)]
+            try:
+                j = int(key)
+            except ValueError:
+                raise ScenarioError(f"--set {item[:120]}: {here!r}: {'.'.join(keys[:i]) or 'the value'} "
+                                    f"is a list; index it with 0..{len(node) - 1}") from None
+            if not 0 <= j < len(node):
+                raise ScenarioError(f"--set {item[:120]}: {here!r}: index {j} is out of range; "
+                                    f"{'.'.join(keys[:i])} has {len(node)} entries (0..{len(node) - 1})")
+            if last:
+                node[j] = value
+            else:
+                node = node[j]
+        elif isinstance(node, dict):
+            if last:
+                node[key] = value
+            else:
+                # sections left out of the file take their defaults: create them; unknown names
+                # are reported by validation with the allowed fields
+                if node.get(key) is None:
+                    node[key] = {}
+                node = node[key]
         else:
-            # sections left out of the file take their defaults: create them; unknown names
-            # are reported by validation with the allowed fields
-            if node.get(key) is None:
-                node[key] = {}
-            node = node[key]
-            if not isinstance(node, (dict, list)):
-                raise ScenarioError(f"--set {dotted}: {'.'.join(keys[: i + 1])!r} is not a section")
-    last = keys[-1]
-    if isinstance(node, list):
-        node[int(last)] = value
-    else:
-        node[last] = value
+            raise ScenarioError(f"--set {item[:120]}: {'.'.join(keys[:i])!r} is a value, not a section")
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
-    """Apply ``path.to.field=value`` overrides; values are parsed as YAML (``[1, 2]``, ``true``)."""
+    """Apply ``path.to.field=value`` overrides; values are parsed as YAML (``[1, 2]``, ``true``).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the override, for a malformed item, a path that does not exist in a list, or a
+        value that is not valid YAML.
+    """
     for item in overrides:
-        if "=" not in item:
-            raise ScenarioError(f"--set expects path.to.field=value, got {item!r}")
+        if not isinstance(item, str) or "=" not in item:
+            raise ScenarioError(f"--set expects path.to.field=value, got {_show(item)}")
         key, raw = item.split("=", 1)
-        _set_path(data, key.strip(), yaml.safe_load(raw))
+        try:
+            value = parse_yaml(raw, f"--set {item[:120]}: the value")
+        except FileError as exc:
+            raise ScenarioError(str(exc)) from None
+        _set_path(data, key.strip(), value, item)
     return data
+
+
+def _blamer(overrides: list[str]):
+    """``blame(loc)``: the override whose path contains, or lies inside, the location ``loc``."""
+    paths = []
+    for item in overrides:
+        key = item.split("=", 1)[0].strip()
+        paths.append((tuple(key.split(".")), item if len(item) <= 80 else item[:77] + "..."))
+
+    def blame(loc):
+        loc = tuple(str(p) for p in loc)
+        hits = [item for path, item in paths
+                if loc and (path[: len(loc)] == loc or loc[: len(path)] == path)]
+        return ", ".join(hits) or None
+
+    return blame
+
+
+def validate_scenario(data, source: str, overrides: list[str] | None = None) -> Scenario:
+    """Apply ``overrides`` to ``data`` (a mapping) and validate it as a :class:`Scenario`.
+
+    Errors name each field; an error caused by an override names the override, and when the
+    data were valid without the overrides the message says so instead of blaming ``source``.
+    """
+    if not isinstance(data, dict):
+        raise ScenarioError(f"scenario {source} must be a mapping of fields, got {type(data).__name__}")
+    overrides = list(overrides or [])
+    base = copy.deepcopy(data)
+    data = apply_overrides(data, overrides)
+    try:
+        return Scenario.__pydantic_validator__.validate_python(data)
+    except ValidationError as exc:
+        if overrides:
+            try:
+                Scenario.__pydantic_validator__.validate_python(base)
+                base_ok = True
+            except ValidationError:
+                base_ok = False
+            what = (f"override{'s' if len(overrides) > 1 else ''} --set "
+                    + ", --set ".join(o[:80] for o in overrides)
+                    + (f" (of scenario {source})" if base_ok else f" or scenario {source}"))
+            if base_ok:
+                raise ScenarioError(format_errors(exc, what)) from None
+            raise ScenarioError(format_errors(exc, f"scenario {source}", _blamer(overrides))) from None
+        raise ScenarioError(format_errors(exc, f"scenario {source}")) from None
+    except RecursionError:
+        raise ScenarioError(f"scenario {source}: nested too deeply") from None
 
 
 def load_scenario(name_or_path: str = "paper-sim", overrides: list[str] | None = None) -> Scenario:
@@ -457,17 +661,13 @@ def load_scenario(name_or_path: str = "paper-sim", overrides: list[str] | None =
     Raises
     ------
     ScenarioError
-        With one line per invalid field.
+        With one line per invalid field; for a file that cannot be read or parsed, naming it
+        and what is wrong (see :func:`omniform.files.read_text`).
     """
     path = scenario_path(name_or_path)
     try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"scenario {path} is not valid YAML: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ScenarioError(f"scenario {path} must be a mapping of fields")
-    data = apply_overrides(data, list(overrides or []))
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        raise ScenarioError(_format_errors(exc, str(path))) from None
+        data = load_yaml(path, "scenario")
+    except FileError as exc:
+        raise ScenarioError(str(exc)) from None
+    source = name_or_path if name_or_path in builtin_scenarios() else str(path)
+    return validate_scenario(data, source, overrides)

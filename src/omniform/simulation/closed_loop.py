@@ -10,15 +10,14 @@ from ..estimation import nees
 from ..geometry import follower_poses_from_polar, polar_from_poses
 from ..models import det_jbar, unicycle_step
 from ..scenarios import Scenario
+from ..scenarios.limits import check_run_size, simulate_bytes
 from ..sensing import AngleSensor
 from .params import LoopParams, leader_inputs
-from .result import SimulationResult
+from .result import (HEALTH_DIVERGING, HEALTH_LOST, HEALTH_REJECTED, HEALTH_REPAIRED,
+                     SimulationResult)
 from .step import LoopState, closed_loop_predict, closed_loop_update
 
 __all__ = ["simulate", "trial_seed_sequence", "make_sensor", "initial_state"]
-
-#: Bits of :attr:`SimulationResult.health`.
-HEALTH_REJECTED, HEALTH_LOST, HEALTH_DIVERGING, HEALTH_REPAIRED = 1, 2, 4, 8
 
 #: Steps of noise drawn at once from each trial's generators. Draws are sequential, so the
 #: numbers a trial sees do not depend on this value.
@@ -187,6 +186,8 @@ def simulate(
     seed = sc.seed if seed is None else int(seed)
     indices = np.arange(n_trials) if trial_indices is None else np.asarray(trial_indices, dtype=int)
     N = len(indices)
+    check_run_size(simulate_bytes(sc, N), f"simulating {N} trials × {sc.steps} samples × {sc.q} followers",
+                   "lower duration, raise dt, or run fewer trials (--trials) or followers")
     params = LoopParams.from_scenario(sc)
     sensor = make_sensor(sc, params)
     q, K, dt = params.q, sc.steps, sc.dt

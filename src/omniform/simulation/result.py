@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -10,12 +9,17 @@ import numpy as np
 import yaml
 
 from ..estimation import nees_band
+from ..files import FileError, load_npz, load_yaml, read_json, write_json, write_text
 from ..estimation.consistency import estimation_error
 from .params import tract_index, tracts
 
-__all__ = ["SimulationResult", "segment_summary", "SUMMARY_VERSION"]
+__all__ = ["SimulationResult", "segment_summary", "SUMMARY_VERSION", "HEALTH_REJECTED", "HEALTH_LOST",
+           "HEALTH_DIVERGING", "HEALTH_REPAIRED"]
 
 SUMMARY_VERSION = 1
+
+#: Bits of :attr:`SimulationResult.health`, one per follower and step.
+HEALTH_REJECTED, HEALTH_LOST, HEALTH_DIVERGING, HEALTH_REPAIRED = 1, 2, 4, 8
 
 _ARRAYS = (
     "t",
@@ -148,22 +152,38 @@ class SimulationResult:
             **self.extra,
         }
 
+    def nonfinite(self) -> np.ndarray:
+        """Follower-steps whose estimate or covariance is not finite, shape (N, K, q)."""
+        return ~(np.isfinite(self.s_est).all(axis=-1) & np.isfinite(self.P).all(axis=(-2, -1)))
+
     def health_summary(self) -> dict:
-        """Counts of the health flags over all trials, steps and followers."""
+        """Counts of the health flags over all trials, steps and followers.
+
+        ``diverging_follower_steps`` counts the running-NIS alarm and every follower-step whose
+        estimate is not finite (``nonfinite_follower_steps``); ``diverged_trials`` lists the
+        trials with any such step, and ``diverged`` says whether there is one.
+        """
         h = np.zeros(self.nis.shape, np.uint8) if self.health is None else self.health
+        bad = self.nonfinite()
+        trials = np.asarray(self.trial_indices)[bad.any(axis=(1, 2))]
         return {
-            "rejected_measurements": int(np.count_nonzero(h & 1)),
-            "lost_follower_steps": int(np.count_nonzero(h & 2)),
-            "diverging_follower_steps": int(np.count_nonzero(h & 4)),
-            "repaired_covariances": int(np.count_nonzero(h & 8)),
+            "rejected_measurements": int(np.count_nonzero(h & HEALTH_REJECTED)),
+            "lost_follower_steps": int(np.count_nonzero(h & HEALTH_LOST)),
+            "diverging_follower_steps": int(np.count_nonzero((h & HEALTH_DIVERGING) | bad)),
+            "repaired_covariances": int(np.count_nonzero(h & HEALTH_REPAIRED)),
             "missing_measurements": int(np.isnan(self.y).any(axis=-1).sum()),
+            "nonfinite_follower_steps": int(np.count_nonzero(bad)),
+            "diverged_trials": [int(i) for i in trials],
+            "diverged": bool(trials.size),
         }
 
     # ------------------------------------------------------------------ persistence
     def save(self, out_dir) -> Path:
         """Write ``timeseries.npz``, ``summary.json`` and ``scenario.yaml`` to ``out_dir``.
 
-        Files are written to temporary names and renamed, so a crash leaves no half files.
+        Files are written to temporary names and renamed, so a crash leaves no half files;
+        ``summary.json`` (written last) and ``extra.json`` are strictly valid JSON, a non-finite
+        number written as ``null``.
         """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -173,8 +193,8 @@ class SimulationResult:
         tmp = out / "timeseries.tmp.npz"
         np.savez(tmp, **arrays)  # float data barely compresses; writing it plain is 10x faster
         tmp.replace(out / "timeseries.npz")
-        _atomic_write(out / "scenario.yaml", yaml.safe_dump(self.scenario, sort_keys=False))
-        _atomic_write(out / "extra.json", json.dumps(self.extra, indent=2))
+        write_text(out / "scenario.yaml", yaml.safe_dump(self.scenario, sort_keys=False))
+        write_json(out / "extra.json", self.extra)
         if self.frames:
             import cv2
 
@@ -184,23 +204,30 @@ class SimulationResult:
                 for j, img in enumerate(imgs):
                     who = "leader" if j == 0 else f"follower{j}"
                     cv2.imwrite(str(fdir / f"t{ts:07.2f}_{who}.png"), img)
-        _atomic_write(out / "summary.json", json.dumps(self.summary(), indent=2))
+        write_json(out / "summary.json", self.summary())
         return out
 
     @classmethod
     def load(cls, run_dir) -> "SimulationResult":
         """Load a result saved by :meth:`save`."""
         run = Path(run_dir)
-        missing = [f for f in ("timeseries.npz", "scenario.yaml") if not (run / f).is_file()]
+        if not run.is_dir():
+            raise FileNotFoundError(f"{run} is not a saved run: not a directory")
+        missing = [f for f in ("timeseries.npz", "scenario.yaml") if not (run / f).exists()]
         if missing:
             raise FileNotFoundError(f"{run} is not a saved run: missing {', '.join(missing)}")
-        with np.load(run / "timeseries.npz") as z:
-            arrays = {name: z[name] for name in _ARRAYS if name in z.files}
-            dt = float(z["dt"])
-            seed = int(z["seed"])
-        scenario = yaml.safe_load((run / "scenario.yaml").read_text())
+        z = load_npz(run / "timeseries.npz", "saved run")
+        absent = [k for k in ("t", "s_true", "s_est", "P", "dt", "seed") if k not in z]
+        if absent:
+            raise FileError(f"saved run {run / 'timeseries.npz'}: lacks {', '.join(absent)}")
+        arrays = {name: z[name] for name in _ARRAYS if name in z}
+        dt = float(z["dt"])
+        seed = int(z["seed"])
+        scenario = load_yaml(run / "scenario.yaml", "saved scenario")
+        if not isinstance(scenario, dict):
+            raise FileError(f"saved scenario {run / 'scenario.yaml'}: not a mapping of fields")
         extra_path = run / "extra.json"
-        extra = json.loads(extra_path.read_text()) if extra_path.is_file() else {}
+        extra = read_json(extra_path, "saved run") if extra_path.exists() else {}
         frames = None
         fdir = run / "frames"
         if fdir.is_dir():
@@ -215,13 +242,10 @@ class SimulationResult:
                     imgs.append(cv2.imread(str(fdir / f"t{ts:07.2f}_follower{j}.png")))
                     j += 1
                 frames[ts] = imgs
-        return cls(scenario=scenario, seed=seed, dt=dt, extra=extra, frames=frames, **arrays)
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+        try:
+            return cls(scenario=scenario, seed=seed, dt=dt, extra=extra, frames=frames, **arrays)
+        except TypeError as exc:  # an array the result needs is absent
+            raise FileError(f"saved run {run / 'timeseries.npz'}: incomplete ({exc})") from None
 
 
 def tract_row(seg, nees_seg, band, rho_ms, form_ms, det_j_medians) -> dict:
