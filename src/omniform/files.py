@@ -152,6 +152,14 @@ class _SafeLoader(yaml.SafeLoader):
             if nested:
                 self._depth -= 1
 
+    def construct_yaml_int(self, node):
+        try:
+            return super().construct_yaml_int(node)
+        except ValueError:  # more digits than Python converts
+            raise yaml.constructor.ConstructorError(
+                None, None, f"an integer of {len(node.value)} digits is too long",
+                node.start_mark) from None
+
     def construct_mapping(self, node, deep=False):
         seen = {}
         for key_node, _ in node.value:
@@ -167,6 +175,9 @@ class _SafeLoader(yaml.SafeLoader):
                     key_node.start_mark)
             seen[key] = key_node.start_mark.line
         return super().construct_mapping(node, deep=deep)
+
+
+_SafeLoader.add_constructor("tag:yaml.org,2002:int", _SafeLoader.construct_yaml_int)
 
 
 def _yaml_reason(exc: yaml.YAMLError) -> str:
@@ -391,13 +402,7 @@ class OutputDir:
         })
 
     def _remove_ours(self, old: dict | None) -> None:
-        if old is None:
-            theirs = _listing(self.path)
-            if theirs:
-                raise FileError(
-                    f"output directory {self.path} holds files omniform did not write "
-                    f"(e.g. {sorted(theirs)[0]}); --overwrite replaces only an earlier omniform "
-                    "run: choose another --out")
+        if old is None:  # no earlier omniform run here: every file is someone else's, kept
             return
         files = set(old.get("files", []))
         if not old.get("complete", False):

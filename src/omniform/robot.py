@@ -8,7 +8,7 @@ own velocity; send the returned commands to the followers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -41,6 +41,9 @@ class NodeOutput:
         Follower unseen for longer than the timeout: the estimate is coasting.
     diverging : ndarray of bool, shape (q,)
         The running NIS says the filter no longer explains the measurements.
+    invalid : ndarray of bool, shape (q,)
+        The measurement was not finite (±inf): it was treated as missing (and counts as
+        ``rejected``), so it cannot poison the filter.
     """
 
     u_follower: np.ndarray
@@ -50,6 +53,7 @@ class NodeOutput:
     rejected: np.ndarray
     lost: np.ndarray
     diverging: np.ndarray
+    invalid: np.ndarray | None = None
 
 
 class FormationNode:
@@ -78,12 +82,17 @@ class FormationNode:
     """
 
     def __init__(self, params: LoopParams, s0, P0, compiled: bool = True):
+        if not isinstance(params, LoopParams):
+            raise TypeError(f"params must be a LoopParams (e.g. LoopParams.from_scenario(sc)), "
+                            f"got {type(params).__name__}")
         self.params = params
-        s0 = np.array(s0, dtype=float)
-        P0 = np.array(P0, dtype=float)
         q = params.q
-        if s0.shape != (q, 3) or P0.shape != (q, 3, 3):
-            raise ValueError(f"s0 must have shape ({q}, 3) and P0 ({q}, 3, 3); got {s0.shape}, {P0.shape}")
+        s0 = _array("s0", s0, (q, 3), "(rho, psi, beta) per follower")
+        P0 = _array("P0", P0, (q, 3, 3), "a 3x3 covariance per follower")
+        if not np.allclose(P0, np.swapaxes(P0, -1, -2)) or (np.linalg.eigvalsh(P0) <= 0).any():
+            raise ValueError("P0 must hold symmetric positive-definite 3x3 covariances")
+        if (s0[:, 0] <= 0).any():
+            raise ValueError(f"s0[:, 0] (rho) must be > 0 m, got {s0[:, 0].tolist()}")
         self.compiled = compiled
         W = params.nis_window
         self._s = np.ascontiguousarray(s0)
@@ -123,14 +132,37 @@ class FormationNode:
         Parameters
         ----------
         y : array_like, shape (q, 2)
-            Measured ``(psi, beta)`` per follower, rad; NaN for a follower not seen.
+            Measured ``(psi, beta)`` per follower, rad; NaN for a follower not seen (an
+            infinite angle is treated the same, and flagged in ``invalid``).
         u_leader : array_like, shape (2,)
-            The leader's ``(v_L, omega_L)`` for the coming period ``T_c``.
+            The leader's ``(v_L, omega_L)`` for the coming period ``T_c``; must be finite.
+
+        Raises
+        ------
+        ValueError
+            For a wrongly shaped ``y`` or ``u_leader`` (the message gives the expected shape)
+            or a non-finite ``u_leader``; the node's state is unchanged.
         """
+        y, u_l, invalid = self._inputs(y, u_leader)
         if self.compiled:
-            return self._step_compiled(y, u_leader)
-        y = np.asarray(y, dtype=float)
-        u_l = np.asarray(u_leader, dtype=float)
+            out = self._step_compiled(y, u_l)
+        else:
+            out = self._step_numpy(y, u_l)
+        return replace(out, rejected=out.rejected | invalid, invalid=invalid)
+
+    def _inputs(self, y, u_leader):
+        """Checked ``y`` (non-finite entries made missing), ``u_leader`` and the invalid mask."""
+        q = self.params.q
+        y = _array("y", y, (q, 2), "measured (psi, beta) per follower, NaN when not seen",
+                   finite=False)
+        u_l = _array("u_leader", u_leader, (2,), "the leader's (v_L, omega_L)")
+        invalid = np.isinf(y).any(axis=1)
+        if invalid.any():  # an infinite angle is no measurement: the follower counts as unseen
+            y = y.copy()
+            y[invalid] = np.nan
+        return y, u_l, invalid
+
+    def _step_numpy(self, y, u_l) -> NodeOutput:
         upd, u_f = closed_loop_update(self.prior, y, u_l, self.params)
         nxt = closed_loop_predict(upd, u_f, u_l, self.params)
         self._s, self._P, self._unseen = nxt.s, nxt.P, nxt.unseen
@@ -142,8 +174,8 @@ class FormationNode:
 
     def _step_compiled(self, y, u_leader) -> NodeOutput:
         q, p = self.params.q, self.params
-        y = np.ascontiguousarray(y, dtype=float).reshape(q, 2)
-        vl, wl = (float(v) for v in np.asarray(u_leader, dtype=float).reshape(2))
+        y = np.ascontiguousarray(y, dtype=float)
+        vl, wl = float(u_leader[0]), float(u_leader[1])
         R, Qd, s_des, k, d = self._arrays
         s, P, u_f = np.empty((q, 3)), np.empty((q, 3, 3)), np.empty((q, 2))
         nis = np.empty(q)
@@ -168,5 +200,22 @@ class FormationNode:
         eta : array_like, shape (q,)
             Each follower camera's view angle of the leader, rad.
         """
+        q = self.params.q
+        xi, psi, eta = (_array(n, v, (q,), "one view angle per follower, rad", finite=False)
+                        for n, v in (("xi", xi), ("psi", psi), ("eta", eta)))
         beta = beta_from_view_angles(xi, eta)
-        return self.step(np.stack([np.asarray(psi, dtype=float), beta], axis=-1), u_leader)
+        return self.step(np.stack([psi, beta], axis=-1), u_leader)
+
+
+def _array(name, value, shape, meaning, finite=True) -> np.ndarray:
+    """``value`` as a float array of ``shape``, or a ``ValueError`` giving the expected shape."""
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be numbers of shape {shape} ({meaning}), got "
+                         f"{type(value).__name__}") from None
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape} ({meaning}), got shape {a.shape}")
+    if finite and not np.isfinite(a).all():
+        raise ValueError(f"{name} must be finite ({meaning}), got {a.tolist()}")
+    return a

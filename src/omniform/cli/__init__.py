@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 
 from ..scenarios import ScenarioError, load_scenario
@@ -28,6 +29,7 @@ from .common import (
     print_segments,
     progress,
     say,
+    warn,
 )
 
 __all__ = ["app", "main", "EXIT_OK", "EXIT_FAILURE", "EXIT_USAGE", "EXIT_BAD_INPUT",
@@ -89,12 +91,16 @@ def simulate(
             if not no_figures:
                 from ..plots import draw_run_figures
 
-                draw_run_figures(result, out)
+                _figure(draw_run_figures, result, out)
             # the observability monitor along the run: observability.{npz,json}, fig_observability.png
             from ..observability.monitor import monitor_run_dir
 
             stage = "the observability monitor"
-            monitor_run_dir(out, figure=not no_figures)
+            monitor = monitor_run_dir(out)
+            if not no_figures:
+                from ..plots.observability import draw_monitor_figure
+
+                _figure(draw_monitor_figure, out, monitor)
             if logged:
                 from ..io.cli import write_logs_for_run
 
@@ -121,6 +127,15 @@ def simulate(
         fail(f"the run diverged: {health['nonfinite_follower_steps']} follower-steps have non-finite "
              f"estimates in trial(s) {_describe_trials(health['diverged_trials'])}; "
              f"saved and flagged in {Path(out) / 'summary.json'}", EXIT_FAILURE)
+
+
+def _figure(draw, *args):
+    """Draw a figure; one that cannot be drawn (e.g. a diverged run's NaN) is reported, and the
+    run's data are kept."""
+    try:
+        draw(*args)
+    except (ValueError, OverflowError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        warn(f"a figure was not drawn ({getattr(draw, '__name__', 'figure')}: {exc})")
 
 
 def _describe_trials(trials) -> str:

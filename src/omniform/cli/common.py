@@ -12,6 +12,7 @@ value) is printed as plain text: it is never interpreted as Rich markup, so a pa
 from __future__ import annotations
 
 import datetime as _dt
+import re
 from pathlib import Path
 from typing import Iterable, NoReturn, Sequence
 
@@ -109,15 +110,31 @@ def print_json(obj) -> None:
 
 
 def default_out(name: str) -> Path:
-    """``runs/<name>-<timestamp>``: the default output directory of a run."""
+    """``runs/<name>-<timestamp>``: the default output directory of a run.
+
+    The name is reduced to letters, digits and ``._+-`` (at most 100), so whatever a scenario
+    is called the directory lies inside ``runs/``.
+    """
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{name}-{stamp}"
+    safe = re.sub(r"[^A-Za-z0-9._+-]+", "_", str(name))[:100].lstrip("._-") or "run"
+    return Path("runs") / f"{safe}-{stamp}"
 
 
 def prepare_out(out: Path, overwrite: bool) -> Path:
-    """Create ``out`` for a command's outputs; refuse a non-empty one without ``overwrite``."""
-    out = Path(out)
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        fail(f"output directory {out} exists and is not empty; pass --overwrite or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    return out
+    """Check and create ``out`` without removing anything (exit 3 with the reason if unusable).
+
+    Commands that own a whole directory use :class:`omniform.files.OutputDir`, which also
+    replaces an earlier run's files with ``--overwrite`` and records what it wrote.
+    """
+    from ..files import FileError, OutputDir
+
+    try:
+        OutputDir(out, overwrite=overwrite).check()
+        Path(out).mkdir(parents=True, exist_ok=True)
+    except FileError as exc:
+        fail(str(exc))
+    except OSError as exc:
+        from ..files import describe_os_error
+
+        fail(f"output directory {out}: cannot be created ({describe_os_error(exc)})")
+    return Path(out)

@@ -50,7 +50,7 @@ def parse_trials(text: str | None, default=(0,)) -> list[int]:
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
-    from ..cli.common import fail, prepare_out, print_json, print_table, progress, say
+    from ..cli.common import fail, print_json, print_table, progress, say
     from ..scenarios import ScenarioError, builtin_scenarios, load_scenario
 
     # ------------------------------------------------------------------ scenarios
@@ -165,7 +165,7 @@ def register(app: typer.Typer) -> None:
         set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="write replay.npz, summary.json, "
                                            "scenario.yaml and replay.png here"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="allow writing into a non-empty --out"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier replay in --out (only its files)"),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
     ):
@@ -199,6 +199,13 @@ def register(app: typer.Typer) -> None:
                 sc = validate_scenario(copy.deepcopy(data), source, list(set_))
         except (LogError, ScenarioError, FileError) as exc:
             fail(str(exc))
+        if out is not None:
+            from ..files import OutputDir
+
+            try:
+                OutputDir(out, overwrite=overwrite).check()
+            except FileError as exc:
+                fail(str(exc))
         t0 = time.perf_counter()
         try:
             with progress(quiet or as_json) as prog:
@@ -209,9 +216,14 @@ def register(app: typer.Typer) -> None:
         wall = time.perf_counter() - t0
         summary = result.summary()
         if out is not None:
-            out = prepare_out(out, overwrite)
-            result.save(out)
-            draw_replay_figure(result, out / "replay.png")
+            from ..files import OutputDir
+
+            try:
+                with OutputDir(out, overwrite=overwrite, command="estimate"):
+                    result.save(out)
+                    draw_replay_figure(result, out / "replay.png")
+            except FileError as exc:
+                fail(str(exc))
         if as_json:
             print_json({**summary, "out": None if out is None else str(out), "wall_time_s": wall})
         elif not quiet:

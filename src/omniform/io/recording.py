@@ -103,6 +103,13 @@ class Recording:
         for name in ("u_leader", "u_follower"):
             if not np.all(np.isfinite(getattr(self, name))):
                 raise LogError(f"{name} holds NaN or infinite values; the replay needs every applied command")
+        bad = np.isinf(np.asarray(self.y, dtype=float)).any(axis=-1)
+        if bad.any():
+            # an infinite angle is no measurement: treated as missing (NaN), and counted
+            y = np.array(self.y, dtype=float)
+            y[bad] = np.nan
+            object.__setattr__(self, "y", y)
+            object.__setattr__(self, "meta", {**self.meta, "nonfinite_measurements": int(bad.sum())})
 
     @property
     def K(self) -> int:

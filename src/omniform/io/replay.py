@@ -15,7 +15,6 @@ the scenario's parameters are used as they are; otherwise each step uses its own
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -221,8 +220,10 @@ class ReplayResult:
         tmp = out / "replay.tmp.npz"
         np.savez_compressed(tmp, **arrays)
         tmp.replace(out / "replay.npz")
-        (out / "scenario.yaml").write_text(yaml.safe_dump(self.scenario, sort_keys=False))
-        (out / "summary.json").write_text(json.dumps(self.summary(), indent=2))
+        from ..files import write_json, write_text
+
+        write_text(out / "scenario.yaml", yaml.safe_dump(self.scenario, sort_keys=False))
+        write_json(out / "summary.json", self.summary())
         return out
 
 

@@ -26,9 +26,12 @@ def load_user_model(path):
     """
     from .symbolic import ObservabilityModel
 
+    from ..files import read_text
+
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"model file {path} not found")
+    read_text(path, "model file")  # a regular UTF-8 text file, or a FileError naming it
     ns = runpy.run_path(str(path), run_name="omniform_user_model")
     cases = ns.get("cases") or {}
     if isinstance(ns.get("model"), ObservabilityModel):
@@ -93,8 +96,6 @@ def register(app: typer.Typer) -> None:
             typer.echo(render(analysis, cases))
         if run_dir is None:
             return
-        import json
-
         from .monitor import monitor_run_dir
 
         try:
@@ -102,11 +103,16 @@ def register(app: typer.Typer) -> None:
                                       weak_fraction=weak_fraction)
         except (FileNotFoundError, KeyError, ValueError) as exc:
             fail(str(exc))
+        from ..plots.observability import draw_monitor_figure
+
+        summary["figure"] = str(draw_monitor_figure(run_dir, summary))
         summary.pop("results")
+        summary.pop("weak")
         if as_json:
+            from ..files import dumps_json
             from .report import to_dict
 
-            typer.echo(json.dumps({"analysis": to_dict(analysis, cases), "monitor": summary},
+            typer.echo(dumps_json({"analysis": to_dict(analysis, cases), "monitor": summary},
                                   indent=2))
             return
         typer.echo("")

@@ -18,12 +18,12 @@ test suite checks these rows against the symbolic engine.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..files import load_npz, write_json
 from ..geometry import wrap_angle
 from ..models.leader_follower import det_jbar, polar_rates, polar_rates_jacobian_state
 
@@ -315,8 +315,7 @@ def load_run(run_dir) -> dict:
     path = Path(run_dir) / "timeseries.npz"
     if not path.exists():
         raise FileNotFoundError(f"{path} not found: is {run_dir} a saved run?")
-    with np.load(path) as z:
-        data = {k: z[k] for k in z.files}
+    data = load_npz(path, "saved run")
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise KeyError(f"{path} lacks {missing}")
@@ -337,10 +336,11 @@ def _moving_average(x, steps):
     return (c[:, hi] - c[:, lo]) / (hi - lo).reshape(shape)
 
 
-def monitor_run_dir(run_dir, gramian_window=None, weak_fraction=0.1, smooth=0.5,
-                    figure=True) -> dict:
-    """Monitor a saved run and write ``observability.npz``, ``observability.json`` and
-    ``fig_observability.png`` into it.
+def monitor_run_dir(run_dir, gramian_window=None, weak_fraction=0.1, smooth=0.5) -> dict:
+    """Monitor a saved run and write ``observability.npz`` and ``observability.json`` into it.
+
+    The figure is drawn from what this returns by
+    :func:`omniform.plots.observability.draw_monitor_figure` (this module needs no plotting).
 
     Parameters
     ----------
@@ -355,14 +355,13 @@ def monitor_run_dir(run_dir, gramian_window=None, weak_fraction=0.1, smooth=0.5,
     smooth : float
         Seconds of the centred moving average used for the flag (measurement noise makes the
         raw index flicker across the threshold).
-    figure : bool
-        Draw the figure.
 
     Returns
     -------
     dict
-        The JSON summary, with ``"results"`` mapping ``"true"``/``"estimate"`` to
-        :class:`MonitorResult`.
+        The JSON summary (written as strict JSON: a non-finite number as ``null``), with
+        ``"results"`` mapping ``"true"``/``"estimate"`` to :class:`MonitorResult` and
+        ``"weak"`` to the weak-observability flags of each source.
     """
     run_dir = Path(run_dir)
     data = load_run(run_dir)
@@ -403,17 +402,7 @@ def monitor_run_dir(run_dir, gramian_window=None, weak_fraction=0.1, smooth=0.5,
         summary["sources"][name] = per_f
     arrays["t"] = t
     np.savez_compressed(run_dir / "observability.npz", **arrays)
-    (run_dir / "observability.json").write_text(json.dumps(summary, indent=2))
-    if figure:
-        from ..plots.observability import plot_monitor
-
-        ref = "true" if "true" in weak_by_source else "estimate"
-        fig = plot_monitor(data, results, weak_fraction=weak_fraction,
-                           weak=weak_by_source[ref][0])
-        fig.savefig(run_dir / "fig_observability.png", dpi=120)
-        import matplotlib.pyplot as plt
-
-        plt.close(fig)
-        summary["figure"] = str(run_dir / "fig_observability.png")
+    write_json(run_dir / "observability.json", summary)
     summary["results"] = results
+    summary["weak"] = weak_by_source
     return summary

@@ -7,7 +7,6 @@ sympy-parsable string (``sympy.parse_expr`` with the listed names gives the expr
 
 from __future__ import annotations
 
-import json
 
 import sympy as sp
 
@@ -102,7 +101,9 @@ def to_dict(analysis: ObservabilityAnalysis, cases: dict | None = None) -> dict:
 
 def to_json(analysis: ObservabilityAnalysis, cases: dict | None = None) -> str:
     """JSON text of :func:`to_dict`."""
-    return json.dumps(to_dict(analysis, cases), indent=2)
+    from ..files import dumps_json
+
+    return dumps_json(to_dict(analysis, cases), indent=2)
 
 
 def _verdict(data: dict) -> str:

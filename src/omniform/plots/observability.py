@@ -12,7 +12,7 @@ import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
-__all__ = ["plot_monitor"]
+__all__ = ["plot_monitor", "draw_monitor_figure"]
 
 _FOLLOWER_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 
@@ -130,3 +130,28 @@ def plot_monitor(data: dict, results: dict, trial: int = 0, weak_fraction: float
     axes[-1].set_xlabel("t [s]")
     axes[-1].set_xlim(t[0], t[-1])
     return fig
+
+
+def draw_monitor_figure(run_dir, summary: dict) -> "Path":
+    """Draw ``RUN_DIR/fig_observability.png`` from a run and its monitor.
+
+    Parameters
+    ----------
+    run_dir : path
+        The saved run.
+    summary : dict
+        What :func:`omniform.observability.monitor.monitor_run_dir` returned for it.
+    """
+    from pathlib import Path
+
+    from ..observability.monitor import load_run
+
+    run_dir = Path(run_dir)
+    weak = summary["weak"]
+    ref = "true" if "true" in weak else "estimate"
+    fig = plot_monitor(load_run(run_dir), summary["results"], weak_fraction=summary["weak_fraction"],
+                       weak=weak[ref][0])
+    path = run_dir / "fig_observability.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
