@@ -73,12 +73,12 @@ def wrap(a):
 
 
 @nb.njit(inline="always", **_JIT)
-def update_block(s, P, y0, y1, m0, m1, R, gate, force, IKC, T, A, Kg):
+def update_block(s, P, y0, y1, m0, m1, R, gate, force, T, A, Kg):
     """EKF update of one follower. ``P`` (3, 3) is overwritten with the posterior.
 
     Parameters: prior ``s`` (3,), prior ``P`` (3, 3), measurement ``(y0, y1)`` with presence
     ``(m0, m1)`` in {0, 1}, ``R`` (2, 2), ``gate`` (3,) thresholds by present components (empty:
-    no gate), ``force`` bypasses the gate; ``IKC, T, A`` (3, 3) and ``Kg`` (3, 2) are scratch.
+    no gate), ``force`` bypasses the gate; ``T, A`` (3, 3) and ``Kg`` (3, 2) are scratch.
 
     Returns ``(s0, s1, s2, nis, rejected)``: the posterior state, the NIS and whether the
     gate refused the measurement (then the posterior is the wrapped prior and ``P`` the prior).
@@ -266,7 +266,6 @@ def node_step(
     q = s_prior.shape[0]
     W = nis_ring.shape[1]
     dt, rho_min, v_max, w_max, sat_v, sat_w, _, _, _, rho_floor = unpack_params(fpar)
-    IKC = np.empty((3, 3))
     T = np.empty((3, 3))
     A = np.empty((3, 3))
     Kg = np.empty((3, 2))
@@ -280,7 +279,7 @@ def node_step(
             for c in range(3):
                 Pi[r, c] = P_prior[i, r, c]
         s0, s1, s2, nis_i, rej = update_block(
-            s_prior[i], Pi, y[i, 0], y[i, 1], m0, m1, R[i], gate, was_lost, IKC, T, A, Kg
+            s_prior[i], Pi, y[i, 0], y[i, 1], m0, m1, R[i], gate, was_lost, T, A, Kg
         )
         if s0 < rho_floor:
             s0 = rho_floor

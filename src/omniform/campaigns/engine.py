@@ -159,7 +159,6 @@ def _run_batch(sc, params, static, seed, idx, record_every):
         leader_pose=np.zeros((Br, Kr, 3)), follower_pose=np.zeros((Br, Kr, q, 3)),
     )
     empty_noise = np.zeros((0, 1, 1, 3))
-    empty_mask = np.zeros((0, 1, 1, 2), dtype=np.bool_)
     for k0 in range(0, K, NOISE_CHUNK):
         steps = min(NOISE_CHUNK, K - k0)
         meas, proc = streams.chunk(steps)
@@ -168,7 +167,7 @@ def _run_batch(sc, params, static, seed, idx, record_every):
             meas, chol, proc if proc is not None else empty_noise,
             d, Qd, R, s_des, gains, fpar, ar, af, an, fin, nees_sum, det_j1,
             record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u_follower"],
-            rec["leader_pose"], rec["follower_pose"], empty_mask,
+            rec["leader_pose"], rec["follower_pose"],
         )
     det_med = np.stack([np.median(np.abs(det_j1[:, seg_of_step == j]), axis=1) for j in range(S)], 1)
     out = dict(

@@ -68,7 +68,6 @@ def run_chunk(
     rec_u,
     rec_leader,
     rec_follower,
-    y_mask,
 ):
     """Advance a block of trials by ``meas_noise.shape[1]`` steps starting at step ``k0``.
 
@@ -76,8 +75,7 @@ def run_chunk(
     ``s_prior`` (B, q, 3), ``P_prior`` (B, q, 3, 3) hold the world and the EKF prior of the next
     step. ``meas_noise`` (B, C, q, 3) are standard normals of ``(xi, psi, eta)``;
     ``proc_noise`` (B, C, q, 3) those of the truth's process noise when ``proc_chol`` (q, 3, 3)
-    is non-empty. ``y_mask`` (B, C, q, 2), when non-empty, marks measurements that are missing
-    (True = drop). Accumulators per trial and tract: ``acc_rho``, ``acc_form`` (B, S) sums of
+    is non-empty. Accumulators per trial and tract: ``acc_rho``, ``acc_form`` (B, S) sums of
     squared ``rho - rho_hat`` and ``rho - rho_des``; ``acc_nees`` (B,) the sum over steps of each
     trial's NEES; ``final_sq`` (B, 2) the sums over followers of the squared range and
     formation errors at the last step; ``nees_sum`` (K,) sum over the block of the 3q-state NEES; ``det_j1`` (B, K) ``det J_bar``
@@ -90,9 +88,7 @@ def run_chunk(
     dt, rho_min, v_max, w_max, sat_v, sat_w, sig_xi, sig_psi, sig_eta, rho_floor = unpack_params(fpar)
     K_total = u_leader.shape[0]
     has_proc = proc_chol.shape[0] > 0
-    has_mask = y_mask.shape[0] > 0
     Pp = np.empty((3, 3))
-    IKC = np.empty((3, 3))
     T = np.empty((3, 3))
     A = np.empty((3, 3))
     Kg = np.empty((3, 2))
@@ -146,17 +142,12 @@ def run_chunk(
                 y1 = _wrap(-xi + eta + _PI)
                 m0 = 1.0
                 m1 = 1.0
-                if has_mask:
-                    if y_mask[b, c, i, 0]:
-                        m0 = 0.0
-                    if y_mask[b, c, i, 1]:
-                        m1 = 0.0
                 # ---- EKF update (estimation.ekf_update) ----
                 for r in range(3):
                     for cc in range(3):
                         Pp[r, cc] = P_prior[b, i, r, cc]
                 s0, s1, s2, _nis, _rej = update_block(
-                    s_prior[b, i], Pp, y0, y1, m0, m1, R[i], no_gate, False, IKC, T, A, Kg
+                    s_prior[b, i], Pp, y0, y1, m0, m1, R[i], no_gate, False, T, A, Kg
                 )
                 if s0 < rho_floor:
                     s0 = rho_floor

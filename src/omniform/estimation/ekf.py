@@ -30,9 +30,6 @@ __all__ = [
 #: ``C`` of eq. (16): the output selects ``(psi, beta)`` from ``(rho, psi, beta)``.
 MEASUREMENT_MATRIX = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
 
-#: States that are angles (wrapped after each step): ``psi`` and ``beta``.
-_ANGLE_STATES = (1, 2)
-
 
 def process_noise_per_step(Q, dt, convention="per-step"):
     """Per-step process noise covariance from the scenario's ``Q``.

@@ -33,7 +33,6 @@ __all__ = ["write_csv", "read_csv", "csv_columns"]
 
 _REQUIRED_GLOBAL = ("t", "v_L", "omega_L")
 _PER_FOLLOWER = ("psi", "beta", "v_F", "omega_F")
-_OPTIONAL = ("xi", "eta", "rho_true", "psi_true", "beta_true", "rho_est", "psi_est", "beta_est")
 
 
 def csv_columns(q: int, optional: tuple[str, ...] = ()) -> list[str]:

@@ -31,14 +31,14 @@ def annotate_frame(img, blobs, principal_point, labels):
 def fig_frames(result):
     """Leader's and followers' frames at each kept time, detections overlaid (like Fig. 6b-e)."""
     from ..scenarios import Scenario
-    from ..simulation.closed_loop import make_sensor
+    from ..sensing import make_sensor
     from ..simulation.params import LoopParams
     from ..vision import detect_blobs
 
     sc = Scenario.model_validate(result.scenario)
     sensor = make_sensor(sc, LoopParams.from_scenario(sc))
-    leader_classes, follower_classes = sensor._classes
-    params = sensor._detector_params
+    leader_classes, follower_classes = sensor.color_classes
+    params = sensor.detector_params
     times = sorted(result.frames)
     ncol = len(result.frames[times[0]])
     fig, axes = plt.subplots(len(times), ncol, figsize=(3.2 * ncol, 2.5 * len(times)), squeeze=False)

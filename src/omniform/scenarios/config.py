@@ -44,6 +44,8 @@ class ScenarioError(ValueError):
 MAX_MAGNITUDE = 1.0e6
 #: Largest integer accepted for counts (trials, windows).
 MAX_COUNT = 10**7
+#: Default quantile of the running-NIS divergence alarm (``estimator.nis_alarm_probability``).
+NIS_ALARM_PROBABILITY = 0.999
 #: Largest length of a scenario's ``name`` (it names the default output directory).
 MAX_NAME_LENGTH = 100
 
@@ -264,7 +266,7 @@ class Estimator(_Model):
     eigenvalue_floor: PositiveNum = Field(default=1.0e-12, description="smallest covariance eigenvalue")
     nis_window: Annotated[Int, Field(ge=1, le=100_000)] = Field(default=50, description="steps of the running NIS")
     nis_alarm_probability: Annotated[FiniteNum, Field(gt=0, lt=1)] = Field(
-        default=0.999, description="quantile above which the running NIS flags divergence"
+        default=NIS_ALARM_PROBABILITY, description="quantile above which the running NIS flags divergence"
     )
 
 
@@ -289,6 +291,12 @@ class RenderConfig(_Model):
     brightness: PositiveNum = Field(default=1.0, description="global lighting gain")
     brightness_jitter: NonNegNum = Field(default=0.0, description="std of log per-frame gain")
     gradient: NonNegNum = Field(default=0.0, description="relative amplitude of a lighting ramp")
+
+
+def _hue_tolerance() -> float:
+    from ..vision.detector import HUE_TOLERANCE  # the detector's default, imported when needed
+
+    return HUE_TOLERANCE
 
 
 #: Named colours a scenario may give robots and markers (BGR, saturated so that hue finds them).
@@ -341,7 +349,7 @@ class VisionConfig(_Model):
     follower_camera: CameraConfig = CameraConfig(principal_point=[172.89, 126.53])
     render: RenderConfig = RenderConfig()
     hue_tolerance: Annotated[FiniteNum, Field(gt=0, le=90)] = Field(
-        default=14.0, description="half-width of each colour's hue interval, degrees"
+        default_factory=_hue_tolerance, description="half-width of each colour's hue interval, degrees"
     )
     body_shape: Literal["cylinder", "box"] = Field(default="cylinder", description="robot body model")
     colours: Colours = Colours()

@@ -10,5 +10,6 @@ module and the vision front end (render -> detect) are interchangeable through t
 """
 
 from .angles import AngleSensor, Measurement, true_view_angles, beta_from_view_angles
+from .factory import make_sensor
 
-__all__ = ["AngleSensor", "Measurement", "true_view_angles", "beta_from_view_angles"]
+__all__ = ["AngleSensor", "Measurement", "true_view_angles", "beta_from_view_angles", "make_sensor"]

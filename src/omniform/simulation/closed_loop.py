@@ -11,13 +11,13 @@ from ..geometry import follower_poses_from_polar, polar_from_poses
 from ..models import det_jbar, unicycle_step
 from ..scenarios import Scenario
 from ..scenarios.limits import check_run_size, simulate_bytes
-from ..sensing import AngleSensor
+from ..sensing import make_sensor
 from .params import LoopParams, leader_inputs
 from .result import (HEALTH_DIVERGING, HEALTH_LOST, HEALTH_REJECTED, HEALTH_REPAIRED,
                      SimulationResult)
 from .step import LoopState, closed_loop_predict, closed_loop_update
 
-__all__ = ["simulate", "trial_seed_sequence", "make_sensor", "initial_state"]
+__all__ = ["simulate", "trial_seed_sequence", "initial_state"]
 
 #: Steps of noise drawn at once from each trial's generators. Draws are sequential, so the
 #: numbers a trial sees do not depend on this value.
@@ -47,38 +47,6 @@ def stream_generators(seed: int, indices, stream: int) -> list[np.random.Generat
         np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy=seed, spawn_key=(int(i), stream))))
         for i in indices
     ]
-
-
-def make_sensor(sc: Scenario, params: LoopParams):
-    """The sensor named by the scenario: noisy angles, or render -> detect."""
-    if sc.sensor.kind == "angles":
-        return AngleSensor(d=params.d, sigma=tuple(sc.sensor.sigma))
-    if sc.sensor.kind == "vision":
-        from ..scenarios.config import COLOURS
-        from ..sensing.camera import CatadioptricCamera, RenderOptions, RobotLook
-        from ..vision import VisionSensor
-
-        v = sc.sensor.vision
-
-        def camera(cfg):
-            data = cfg.model_dump()
-            data["principal_point"] = tuple(data["principal_point"])
-            return CatadioptricCamera(**data)
-
-        looks = (RobotLook(body_bgr=COLOURS[v.colours.leader], body_shape=v.body_shape),) + tuple(
-            RobotLook(body_bgr=COLOURS[body], marker_bgr=COLOURS[marker], body_shape=v.body_shape)
-            for body, marker in v.colours.followers[: params.q]
-        )
-        return VisionSensor(
-            d=params.d,
-            leader_camera=camera(v.leader_camera),
-            follower_cameras=(camera(v.follower_camera),),
-            looks=looks,
-            render_options=RenderOptions(**v.render.model_dump()),
-            hue_tolerance=v.hue_tolerance,
-            angle_sigma=tuple(sc.sensor.sigma),
-        )
-    raise ValueError(f"unknown sensor kind {sc.sensor.kind!r}")
 
 
 class VisionStats:

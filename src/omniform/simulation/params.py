@@ -10,6 +10,7 @@ from ..control import ControlGains
 from ..estimation import process_noise_per_step
 from ..estimation.health import nis_alarm_table, nis_gate_thresholds
 from ..scenarios import Scenario
+from ..scenarios.config import NIS_ALARM_PROBABILITY
 
 __all__ = ["LoopParams", "leader_inputs", "leader_segments", "tracts", "tract_index"]
 
@@ -50,7 +51,7 @@ class LoopParams:
 
     def __post_init__(self):
         if self.nis_alarm is None:
-            object.__setattr__(self, "nis_alarm", nis_alarm_table(0.999, 2 * self.nis_window))
+            object.__setattr__(self, "nis_alarm", nis_alarm_table(NIS_ALARM_PROBABILITY, 2 * self.nis_window))
 
     dt: float
     d: np.ndarray

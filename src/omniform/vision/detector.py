@@ -21,7 +21,11 @@ import numpy as np
 
 from ..geometry import wrap_angle
 
-__all__ = ["ColorClass", "DetectorParams", "Blob", "detect_blobs", "annulus_mask", "hue_of_bgr"]
+__all__ = ["ColorClass", "DetectorParams", "Blob", "detect_blobs", "annulus_mask", "hue_of_bgr",
+           "HUE_TOLERANCE"]
+
+#: Default half-width of a colour's hue interval, degrees (``sensor.vision.hue_tolerance``).
+HUE_TOLERANCE = 14.0
 
 
 def hue_of_bgr(bgr) -> float:
@@ -45,7 +49,7 @@ class ColorClass:
     """
 
     hue: float
-    hue_tolerance: float = 14.0
+    hue_tolerance: float = HUE_TOLERANCE
     min_saturation: int = 90
     min_value: int = 50
 

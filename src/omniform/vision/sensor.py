@@ -21,7 +21,7 @@ from ..geometry import wrap_angle
 from ..sensing.angles import Measurement, beta_from_view_angles, true_view_angles
 from ..sensing.camera.model import CatadioptricCamera, paper_follower_camera, paper_leader_camera
 from ..sensing.camera.render import RenderOptions, RobotLook, default_looks, render_view, scene_objects
-from .detector import ColorClass, DetectorParams, detect_blobs
+from .detector import HUE_TOLERANCE, ColorClass, DetectorParams, detect_blobs
 
 __all__ = ["VisionSensor", "VisionMeasurement", "detector_params_for"]
 
@@ -101,7 +101,7 @@ class VisionSensor:
     looks: tuple[RobotLook, ...] | None = None
     render_options: RenderOptions = RenderOptions()
     detector: DetectorParams | None = None
-    hue_tolerance: float = 14.0
+    hue_tolerance: float = HUE_TOLERANCE
     angle_sigma: tuple[float, float, float] = (0.0, 0.0, 0.0)
     keep_frames: bool = False
 
@@ -134,11 +134,14 @@ class VisionSensor:
         return (self.leader_camera,) + (tuple(fc) if len(fc) == self.q else tuple(fc) * self.q)
 
     @cached_property
-    def _detector_params(self):
+    def detector_params(self) -> tuple:
+        """The blob detector's parameters per camera (leader's first)."""
         return tuple(self.detector or detector_params_for(c) for c in self.cameras)
 
     @cached_property
-    def _classes(self):
+    def color_classes(self) -> tuple[list, list]:
+        """Colour classes the leader's camera looks for (body and marker of each follower) and
+        those each follower's camera looks for (the leader's body)."""
         looks = self.robot_looks
         tol = self.hue_tolerance
         for i, lk in enumerate(looks[1:]):
@@ -182,8 +185,8 @@ class VisionSensor:
         area : ndarray of int, shape (q, 3)
         """
         q = self.q
-        leader_classes, follower_classes = self._classes
-        params = self._detector_params
+        leader_classes, follower_classes = self.color_classes
+        params = self.detector_params
         angles = np.full((q, 3), np.nan)
         found = np.zeros((q, 3), bool)
         area = np.zeros((q, 3), int)
