@@ -217,3 +217,45 @@ def test_record_every_series_are_gathered_on_disk(tmp_path):
     with np.load(tmp_path / "cli" / "timeseries.npz") as z:
         assert z["s_est"].shape[0] == 4
     assert not list((tmp_path / "cli" / "batches").glob("series-*"))
+
+
+@pytest.mark.parametrize("when", ["simulating", "saving"])
+def test_ctrl_c_on_simulate_says_what_was_and_was_not_saved(tmp_path, monkeypatch, when):
+    import omniform.simulation as simulation
+    from omniform.simulation import SimulationResult
+
+    if when == "simulating":
+        def interrupted(*a, **k):
+            raise KeyboardInterrupt
+        monkeypatch.setattr(simulation, "simulate", interrupted)
+    else:
+        real_save = SimulationResult.save
+
+        def save(self, out):
+            real_save(self, out)
+            (tmp_path / "run" / "summary.json").unlink()
+            raise KeyboardInterrupt
+        monkeypatch.setattr(SimulationResult, "save", save)
+    out = tmp_path / "run"
+    r = _sim(out)
+    assert r.exit_code == 130, r.output
+    text = " ".join(r.output.split())
+    if when == "simulating":
+        assert "interrupted during the simulation: nothing was saved" in text
+    else:
+        assert "saved in" in text and "timeseries.npz" in text and "not saved: summary.json" in text
+        assert json.loads((out / MANIFEST).read_text())["complete"] is False
+
+
+def test_full_disk_is_a_clear_error(tmp_path, monkeypatch):
+    import errno
+
+    from omniform.simulation import SimulationResult
+
+    def full(self, out):
+        raise OSError(errno.ENOSPC, "No space left on device", str(out))
+    monkeypatch.setattr(SimulationResult, "save", full)
+    r = _sim(tmp_path / "run")
+    assert r.exit_code == EXIT_BAD_INPUT, r.output
+    assert "no space left on the device" in r.output and "Traceback" not in r.output
+    assert json.loads((tmp_path / "run" / MANIFEST).read_text())["complete"] is False

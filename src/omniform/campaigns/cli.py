@@ -44,7 +44,7 @@ def register(app: typer.Typer) -> None:
         with --record-every, OUT/timeseries.npz. Batches are saved as they finish, so an
         interrupted campaign continues with --resume and ends with identical results.
         """
-        from ..files import FileError, OutputDir
+        from ..files import FileError, OutputDir, describe_os_error
         from ..scenarios import ScenarioError, load_scenario
         from ..scenarios.formation import with_followers
         from .engine import check_campaign_scenario, check_campaign_size, run_campaign
@@ -84,6 +84,9 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(EXIT_INTERRUPTED)
         except (FileError, ValueError) as exc:
             fail(str(exc), EXIT_BAD_INPUT)
+        except OSError as exc:  # a full disk, a read-only or vanished directory while writing
+            fail(f"cannot write the campaign into {out} ({describe_os_error(exc)}); its finished "
+                 "batches are kept: free space and rerun with --resume", EXIT_BAD_INPUT)
         for r in res.summary["batches_recomputed"]:
             warn(f"recomputed {r['file']}: {r['reason']}")
         if as_json:

@@ -63,7 +63,7 @@ def simulate(
     Every input is checked before --out is touched. A run whose estimates become non-finite is
     saved, flagged in summary.json (health.diverged) and exits with code 1.
     """
-    from ..files import FileError, OutputDir
+    from ..files import FileError, OutputDir, describe_os_error
     from ..io.cli import parse_trials
     from ..scenarios.limits import check_run_size, simulate_bytes
 
@@ -107,15 +107,14 @@ def simulate(
                 stage = "the logs"
                 write_logs_for_run(result, out, logged, quiet or as_json)
     except KeyboardInterrupt:
-        saved = sorted(p.name for p in Path(out).iterdir() if not p.name.startswith(".")) if Path(out).is_dir() else []
-        console.print(
-            f"interrupted during {stage}: "
-            + (f"saved in {out}: {', '.join(saved)}; " if saved else "nothing was saved; ")
-            + ("the run is marked incomplete (run it again with --overwrite)" if saved else ""),
-            markup=False, highlight=False, soft_wrap=True)
+        console.print(_interrupted(out, stage, logged), markup=False, highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_INTERRUPTED)
     except (FileError, ValueError) as exc:
         fail(str(exc))
+    except OSError as exc:  # a full disk, a read-only or vanished directory while writing
+        fail(f"cannot write the run into {out} ({describe_os_error(exc)}"
+             f"{': ' + exc.filename if getattr(exc, 'filename', None) else ''}); "
+             "it is marked incomplete in its manifest")
     summary = result.summary()
     if as_json:
         print_json({**summary, "out": str(out), "wall_time_s": wall})
@@ -127,6 +126,24 @@ def simulate(
         fail(f"the run diverged: {health['nonfinite_follower_steps']} follower-steps have non-finite "
              f"estimates in trial(s) {_describe_trials(health['diverged_trials'])}; "
              f"saved and flagged in {Path(out) / 'summary.json'}", EXIT_FAILURE)
+
+
+def _interrupted(out, stage: str, logged) -> str:
+    """What an interrupted ``simulate`` saved and did not save."""
+    from ..io import log_path
+
+    out = Path(out)
+    expected = ["timeseries.npz", "scenario.yaml", "summary.json", "observability.json"]
+    expected += [log_path(out, i).name for i in logged]
+    there = [n for n in expected if (out / n).exists()]
+    missing = [n for n in expected if n not in there]
+    text = f"interrupted during {stage}: "
+    text += f"saved in {out}: {', '.join(there)}" if there else "nothing was saved"
+    if missing:
+        text += f"; not saved: {', '.join(missing)}"
+    if there:
+        text += "; the run is marked incomplete (rerun with --overwrite to replace it)"
+    return text
 
 
 def _figure(draw, *args):
