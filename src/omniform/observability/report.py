@@ -8,7 +8,6 @@ expression back).
 
 from __future__ import annotations
 
-import json
 
 import sympy as sp
 
@@ -154,7 +153,9 @@ def _case(analysis, subs) -> dict:
 
 def to_json(analysis: ObservabilityAnalysis, cases: dict | None = None) -> str:
     """JSON text of :func:`to_dict`."""
-    return json.dumps(to_dict(analysis, cases), indent=2)
+    from ..files import dumps_json
+
+    return dumps_json(to_dict(analysis, cases), indent=2)
 
 
 def _verdict(data: dict) -> str:
