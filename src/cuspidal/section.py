@@ -1,0 +1,459 @@
+"""One constant input: the defining conditions of cusp points and all cusps of a section.
+
+Fix ``rho1``. Leg 1 then keeps ``B_1`` on its circle, ``B_1 = a_1 + r_1 (cos phi, sin phi)``,
+so the section's configuration space is the torus ``q = (phi, theta)`` and the two other inputs
+are explicit, ``(rho2, rho3) = G(phi, theta)`` (inverse kinematics of legs 2 and 3; two branches
+for each PRR leg). With ``d_i = B_i - a_i(rho_i)`` and
+
+    N_ij = d_i . dB_i/dq_j            (i = 2, 3; j = phi, theta),
+
+``DG = -2 diag(1/(df_i/drho_i)) N``, so ``N`` has the kernel of ``DG`` and
+
+* the singular curve of the section is ``S = det N = 0`` (``det DG = 0``);
+* a cusp is ``S = 0`` and ``C = (dS/dq)|_rho . k = 0`` with ``k = (-N_12, N_11)`` spanning
+  ``ker DG`` (the chain-rule terms through ``rho`` vanish along the kernel), where no row of
+  ``N`` vanishes.
+
+Together with the leg constraints ``f_2 = f_3 = 0`` this is a square polynomial system in
+``(cos phi, sin phi, cos theta, sin theta, rho2, rho3)``: the defining conditions. The second,
+equivalent characterisation is the triple root of the DKP polynomial: ``P = P' = P'' = 0``,
+``P''' != 0`` in ``t = tan(theta/2)``.
+
+All cusps of a section: on each branch, the torus is sampled; every cell in which both closed-form
+functions ``S`` and ``C`` change sign (so the singular curve and the cusp condition cross there)
+seeds a damped Newton method on the four defining equations, and every converged point is
+certified (isolated: non-singular Jacobian of the system; a triple root of the DKP polynomial at
+its ``theta``; no vanishing row of ``N``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+
+import numpy as np
+import sympy as sp
+
+from . import kinematics as kin
+from .design import Design
+from .dkp import RHO, T, dkp_polynomial, shift_polynomial
+
+__all__ = ["SectionConditions", "Cusp", "section_conditions", "find_cusps", "branches",
+           "section_map", "triple_root_newton", "shift_matrix"]
+
+PHI, THETA = sp.symbols("phi theta", real=True)
+
+
+@dataclass(frozen=True)
+class SectionConditions:
+    """The defining conditions of one design, as sympy expressions and compiled functions.
+
+    ``F2, F3, S, C`` are expressions of ``(phi, theta, rho1, rho2, rho3, p)``.
+    """
+
+    F: tuple
+    S: sp.Expr
+    C: sp.Expr
+    N: sp.Matrix
+    _system: object  # (phi, theta, rho1, rho2, rho3, p) -> (..., 4)
+    _jac: object     # -> (..., 16) d system / d(phi, theta, rho2, rho3)
+    _S: object       # -> S
+    _C: object       # -> C
+    _rows: object    # -> (..., 4) N row-major
+
+    def system(self, v, rho1, p):
+        v = np.asarray(v, float)
+        return self._system(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p)
+
+    def jacobian(self, v, rho1, p):
+        v = np.asarray(v, float)
+        return self._jac(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p).reshape(v.shape[:-1] + (4, 4))
+
+    def S_value(self, phi, theta, rho1, rho2, rho3, p):
+        return self._S(phi, theta, rho1, rho2, rho3, p)
+
+    def C_value(self, phi, theta, rho1, rho2, rho3, p):
+        return self._C(phi, theta, rho1, rho2, rho3, p)
+
+    def N_rows(self, v, rho1, p):
+        v = np.asarray(v, float)
+        return self._rows(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p).reshape(v.shape[:-1] + (2, 2))
+
+
+def _vec(exprs, args):
+    fn = sp.lambdify(args, list(exprs), "numpy", cse=True)
+
+    def f(*vals):
+        out = fn(*vals)
+        return np.stack(np.broadcast_arrays(*[np.asarray(o, float) for o in out]), -1)
+
+    return f
+
+
+def _scalar(expr, args):
+    fn = sp.lambdify(args, expr, "numpy", cse=True)
+
+    def f(*vals):
+        out = np.asarray(fn(*vals), float)
+        return np.broadcast_to(out, np.broadcast_shapes(*[np.shape(v) for v in vals])) if out.ndim == 0 else out
+
+    return f
+
+
+def _leg1_point(design: Design):
+    base, u = design.sym["base"][0], design.sym["u"][0]
+    if design.kinds[0] == "RPR":
+        a, r = (base[0], base[1]), RHO[0]
+    else:
+        a, r = (base[0] + RHO[0] * u[0], base[1] + RHO[0] * u[1]), design.sym["link"][0]
+    return sp.Matrix([a[0] + r * sp.cos(PHI), a[1] + r * sp.sin(PHI)])
+
+
+def _build(design: Design) -> SectionConditions:
+    Rm = sp.Matrix([[sp.cos(THETA), -sp.sin(THETA)], [sp.sin(THETA), sp.cos(THETA)]])
+    b = [sp.Matrix(row) for row in design.sym["b"]]
+    B1 = _leg1_point(design)
+    q = (PHI, THETA)
+    F, rows = [], []
+    for i in (1, 2):
+        Bi = B1 + Rm * (b[i] - b[0])
+        base, u = sp.Matrix(design.sym["base"][i]), sp.Matrix(design.sym["u"][i])
+        if design.kinds[i] == "RPR":
+            a, r2 = base, RHO[i] ** 2
+        else:
+            a, r2 = base + RHO[i] * u, design.sym["link"][i] ** 2
+        d = Bi - a
+        F.append(sp.expand((d.T * d)[0] - r2))
+        rows.append([sp.expand((d.T * Bi.diff(qj))[0]) for qj in q])
+    N = sp.Matrix(rows)
+    S = sp.expand(N.det())
+    k = (-N[0, 1], N[0, 0])
+    C = sp.expand(S.diff(PHI) * k[0] + S.diff(THETA) * k[1])
+    system = [F[0], F[1], S, C]
+    unknowns = (PHI, THETA, RHO[1], RHO[2])
+    jac = [e.diff(v) for e in system for v in unknowns]
+    args = (PHI, THETA, *RHO, design.param_symbol)
+    return SectionConditions(tuple(F), S, C, N, _vec(system, args), _vec(jac, args),
+                             _scalar(S, args), _scalar(C, args), _vec(list(N), args))
+
+
+_KEYED: dict = {}
+
+
+@lru_cache(maxsize=32)
+def _cached(key) -> SectionConditions:
+    return _build(_KEYED[key])
+
+
+def section_conditions(design: Design) -> SectionConditions:
+    """The design's defining conditions (derived on first use, cached per design/family)."""
+    cached = design.__dict__.get("_section")
+    if cached is None:
+        key = (design.name, design.source, design.kinds, str(design.sym))
+        _KEYED[key] = design
+        cached = _cached(key)
+        object.__setattr__(design, "_section", cached)
+    return cached
+
+
+def branches(design: Design) -> list[tuple[int, int, int]]:
+    """Working-mode sign vectors of the section map: two per PRR leg among legs 2 and 3."""
+    choices = [(1,) if design.kinds[i] == "RPR" else (1, -1) for i in (1, 2)]
+    return [(1, s2, s3) for s2, s3 in itertools.product(*choices)]
+
+
+def branch_label(design: Design, branch) -> str:
+    return "".join("+" if s > 0 else "-" for s in branch[1:])
+
+
+def section_pose(design: Design, rho1: float, phi, theta) -> np.ndarray:
+    """Pose ``X(phi, theta)`` of the section (leg 1 at input ``rho1``)."""
+    phi, theta = np.broadcast_arrays(np.asarray(phi, float), np.asarray(theta, float))
+    a, r = kin.circles(design, np.array([rho1, 0.0, 0.0]))
+    B1 = a[0] + r[0] * np.stack([np.cos(phi), np.sin(phi)], -1)
+    P = B1 - np.einsum("...jk,k->...j", kin.rotation(theta), design.b[0])
+    return np.concatenate([P, theta[..., None]], -1)
+
+
+def section_map(design: Design, rho1: float, phi, theta, branch=(1, 1, 1), clip: bool = False):
+    """``(rho2, rho3) = G(phi, theta)`` on one branch; NaN where a PRR leg cannot reach
+    (unless ``clip``, see :func:`cuspidal.kinematics.ikp`)."""
+    X = section_pose(design, rho1, phi, theta)
+    rho = kin.ikp(design, X, branch, clip=clip)
+    return rho[..., 1], rho[..., 2]
+
+
+@dataclass(frozen=True)
+class Cusp:
+    """A certified cusp point of a section.
+
+    ``triple`` holds the normalised Taylor coefficients ``(P, P', P'', P''')`` of the DKP
+    polynomial at the cusp's ``theta`` (in ``t' = tan((theta - theta_c)/2)``): the first three
+    vanish, the fourth does not.
+    """
+
+    rho1: float
+    rho2: float
+    rho3: float
+    x: float
+    y: float
+    theta: float
+    phi: float
+    branch: str
+    residual: float
+    jacobian_cond: float
+    triple: tuple
+
+    @property
+    def rho(self) -> np.ndarray:
+        return np.array([self.rho1, self.rho2, self.rho3])
+
+    @property
+    def X(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta])
+
+    def as_dict(self) -> dict:
+        return {"rho2": self.rho2, "rho3": self.rho3, "x": self.x, "y": self.y,
+                "theta_deg": float(np.degrees(self.theta)), "branch": self.branch}
+
+    def certificate(self) -> dict:
+        d = asdict(self)
+        return {"residual": d["residual"], "jacobian_cond": d["jacobian_cond"],
+                "taylor_P_P1_P2_P3": list(d["triple"])}
+
+
+def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_angle=0.05):
+    """Damped Newton on the four defining equations, batched over seeds ``v`` ``(m, 4)``.
+
+    Steps are capped (``max_angle`` rad in ``phi, theta``, the same relative change in the
+    inputs) and backtracked on the weighted residual, so a seed converges to the cusp next to it
+    rather than to a distant solution of the system. Returns the points and their residuals.
+    """
+    v = np.array(v, float)
+    E = cond.system(v, rho1, p) / weights
+    r = np.max(np.abs(E), -1)
+    active = np.isfinite(r)
+    it = 0
+    for _ in range(iterations):
+        if not np.any(active):
+            break
+        J = cond.jacobian(v[active], rho1, p) / weights[:, None]
+        with np.errstate(all="ignore"):
+            try:
+                step = np.linalg.solve(J, E[active][..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                step = np.einsum("...ij,...j->...i", np.linalg.pinv(J), E[active])
+        scale_v = 1 + np.max(np.abs(v[active, 2:]), -1)
+        cap = np.maximum.reduce([np.max(np.abs(step[:, :2]), -1) / max_angle,
+                                 np.max(np.abs(step[:, 2:]), -1) / (max_angle * scale_v),
+                                 np.ones(len(step))])
+        step = step / cap[:, None]
+        idx = np.flatnonzero(active)
+        lam = np.ones(len(idx))
+        pending = np.ones(len(idx), bool)
+        for _ in range(5):
+            w = v[idx[pending]] - lam[pending, None] * step[pending]
+            Ew = cond.system(w, rho1, p) / weights
+            rw = np.max(np.abs(Ew), -1)
+            good = np.isfinite(rw) & (rw <= (1 - 1e-4 * lam[pending]) * r[idx[pending]])
+            sel = idx[pending][good]
+            v[sel], E[sel], r[sel] = w[good], Ew[good], rw[good]
+            done_small = np.max(np.abs(lam[pending][good, None] * step[pending][good]), -1) < 1e-13 * (1 + np.max(np.abs(w[good]), -1))
+            active[sel[done_small]] = False
+            pend_idx = np.flatnonzero(pending)
+            pending[pend_idx[good]] = False
+            lam[pending] *= 0.5
+            if not np.any(pending):
+                break
+        active[idx[pending]] = False  # no descent: stop this seed where it is
+        it += 1
+        if it == 12:  # seeds still far from any solution after 12 steps lead nowhere useful
+            active &= r < 1e-5
+    # plain Newton steps to machine precision for the converged ones (the seed phase is damped)
+    ok = np.flatnonzero(r < 1e-6)
+    for _ in range(3):
+        if len(ok) == 0:
+            break
+        J = cond.jacobian(v[ok], rho1, p) / weights[:, None]
+        with np.errstate(all="ignore"):
+            try:
+                w = v[ok] - np.linalg.solve(J, E[ok][..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                break
+        Ew = cond.system(w, rho1, p) / weights
+        rw = np.max(np.abs(Ew), -1)
+        better = np.isfinite(rw) & (rw <= r[ok])
+        v[ok[better]], E[ok[better]], r[ok[better]] = w[better], Ew[better], rw[better]
+    return v, r
+
+
+def taylor_at(design: Design, rho, theta) -> np.ndarray:
+    """Normalised ``(P, P', P'', P''')`` at ``theta`` in ``t' = tan((theta' - theta)/2)``."""
+    c = dkp_polynomial(design).coeffs(np.asarray(rho, float), design.param_value)
+    cs = shift_polynomial(c, theta)
+    cs = cs / np.max(np.abs(cs))
+    low = cs[::-1][:4]
+    return low * np.array([1.0, 1.0, 2.0, 6.0])
+
+
+def _scale(design: Design, rho1: float) -> float:
+    return 1.0 + np.max(np.abs(design.base)) + np.max(np.abs(design.b)) + abs(rho1) + np.max(design.link)
+
+
+def find_cusps(design: Design, rho1: float, grid: int = 241, tol: float = 1e-9) -> list[Cusp]:
+    """All cusp points of the section ``rho1`` (see the module docstring for the method).
+
+    Parameters
+    ----------
+    grid : int
+        Samples per axis of the torus; the seeds are then solved to machine precision, so ``grid``
+        only has to separate cusps from each other and from nodes of the singular curve.
+    tol : float
+        Residual bound (relative to the design's size squared) for a converged cusp.
+
+    Returns
+    -------
+    list of Cusp
+        Sorted by branch, then ``rho2``.
+    """
+    cond = section_conditions(design)
+    p = design.param_value
+    scale = _scale(design, rho1)
+    pad = 0.15  # the torus is sampled past its seam so no cusp sits on the sampling's edge
+    ax = np.linspace(-np.pi - pad, np.pi + pad, grid)
+    PH, TH = np.meshgrid(ax, ax)
+    found: list[Cusp] = []
+    for br in branches(design):
+        # clipped past a PRR leg's reach, so the curve is followed right up to the reach boundary
+        # where two branches join (a seed there may converge on either; the branch is then read
+        # off the converged configuration)
+        r2, r3 = section_map(design, rho1, PH, TH, br, clip=True)
+        S = cond.S_value(PH, TH, rho1, r2, r3, p)
+        cells = _sign_change_cells(S)
+        if not np.any(cells):
+            continue
+        # C only at the corners of the cells the singular curve passes through
+        corner = np.zeros_like(cells, dtype=bool)
+        corner = np.pad(cells, ((0, 1), (0, 1))) | np.pad(cells, ((1, 0), (0, 1))) \
+            | np.pad(cells, ((0, 1), (1, 0))) | np.pad(cells, ((1, 0), (1, 0)))
+        C = np.full(S.shape, np.nan)
+        C[corner] = cond.C_value(PH[corner], TH[corner], rho1, r2[corner], r3[corner], p)
+        both = cells & _sign_change_cells(C)
+        iy, ix = np.nonzero(both)
+        if len(iy) == 0:
+            continue
+        g = np.stack([0.5 * (ax[ix] + ax[ix + 1]), 0.5 * (ax[iy] + ax[iy + 1])], -1)
+        g2, g3 = section_map(design, rho1, g[:, 0], g[:, 1], br, clip=True)
+        weights = scale ** np.array([2.0, 2.0, 4.0, 6.0])
+        V, res = _newton(cond, np.column_stack([g, g2, g3]), rho1, p, weights)
+        for v, r in zip(V, res):
+            if not np.isfinite(r) or r > tol or any(_near_found(c, v) for c in found):
+                continue
+            cusp = _certify(design, cond, rho1, v, float(r), scale)
+            if cusp is not None:
+                found.append(cusp)
+    found.sort(key=lambda c: (c.branch, c.rho2, c.rho3))
+    return found
+
+
+def _sign_change_cells(Z: np.ndarray) -> np.ndarray:
+    """Grid cells whose four corners are finite and not all of one sign, shape ``(n-1, m-1)``."""
+    c = [Z[:-1, :-1], Z[1:, :-1], Z[:-1, 1:], Z[1:, 1:]]
+    fin = np.all([np.isfinite(z) for z in c], 0)
+    with np.errstate(invalid="ignore"):
+        pos = np.any([z > 0 for z in c], 0)
+        neg = np.any([z < 0 for z in c], 0)
+    return fin & pos & neg
+
+
+def _torus_dist(p1, t1, p2, t2) -> float:
+    return max(abs(np.angle(np.exp(1j * (p1 - p2)))), abs(np.angle(np.exp(1j * (t1 - t2)))))
+
+
+def _same(a: Cusp, b: Cusp) -> bool:
+    return (a.branch == b.branch and abs(a.rho2 - b.rho2) < 1e-6 and abs(a.rho3 - b.rho3) < 1e-6
+            and abs(np.angle(np.exp(1j * (a.theta - b.theta)))) < 1e-6)
+
+
+def _near_found(c: Cusp, v) -> bool:
+    return (_torus_dist(c.phi, c.theta, v[0], v[1]) < 1e-7
+            and abs(c.rho2 - v[2]) + abs(c.rho3 - v[3]) < 1e-7 * (1 + abs(c.rho2) + abs(c.rho3)))
+
+
+def _certify(design, cond, rho1, v, res, scale):
+    phi, theta = float(np.angle(np.exp(1j * v[0]))), float(np.angle(np.exp(1j * v[1])))
+    X = section_pose(design, rho1, phi, theta)
+    rho = np.array([rho1, v[2], v[3]])
+    # the branch of the converged configuration (PRR working mode = sign of its J_IKP entry)
+    jik = kin.j_ikp(design, X, rho)
+    br = [1, 1, 1]
+    for i in (1, 2):
+        if design.kinds[i] == "PRR":
+            if abs(jik[i]) < 1e-9 * scale:
+                return None  # on the reach boundary: a serial singularity, not a cusp of a branch
+            br[i] = int(np.sign(jik[i]))
+        elif rho[i] <= 1e-9 * scale:
+            return None  # a zero or negative leg length
+    rows = cond.N_rows(v, rho1, design.param_value)
+    if np.min(np.linalg.norm(rows, axis=-1)) < 1e-8 * scale**2:
+        return None  # a vanishing row of DG: not a cusp of the section map
+    J = cond.jacobian(v, rho1, design.param_value)
+    jc = float(np.linalg.cond(J))
+    if not np.isfinite(jc) or jc > 1e10:
+        return None  # not an isolated solution of the defining conditions
+    tay = taylor_at(design, rho, theta)
+    if np.max(np.abs(tay[:3])) > 1e-6 or abs(tay[3]) < 1e-6:
+        return None  # not a triple root of the DKP polynomial
+    return Cusp(float(rho1), float(v[2]), float(v[3]), float(X[0]), float(X[1]), theta, phi,
+                branch_label(design, br), res, jc, tuple(float(x) for x in tay))
+
+
+def shift_matrix(n: int, theta0: float) -> np.ndarray:
+    """The linear map of :func:`shift_polynomial` on coefficient vectors of length ``n``."""
+    return np.stack([shift_polynomial(e, theta0) for e in np.eye(n)], -1)
+
+
+def triple_root_newton(design: Design, rho1: float, rho23, theta, iterations: int = 200):
+    """Solve ``P = P' = P'' = 0`` for ``(theta, rho2, rho3)`` from a start (the second route).
+
+    Works on the DKP polynomial alone (no configuration, no section map), in
+    ``t' = tan((theta - theta0)/2)`` with ``theta0`` the starting angle.
+
+    Returns
+    -------
+    theta, rho2, rho3, residual
+    """
+    poly = dkp_polynomial(design)
+    n = poly.degree + 1
+    Msh = shift_matrix(n, theta)
+    tp, r2, r3 = 0.0, float(rho23[0]), float(rho23[1])
+    p = design.param_value
+    res = np.inf
+    for _ in range(iterations):
+        rho = np.array([rho1, r2, r3])
+        c = Msh @ poly.coeffs(rho, p)
+        dc = poly.coeffs_drho23(rho, p) @ Msh.T  # (2, n)
+        sc = np.max(np.abs(c))
+        P = np.poly1d(c)
+        ders = [P, P.deriv(1), P.deriv(2), P.deriv(3)]
+        g = np.array([ders[k](tp) for k in range(3)]) / sc
+        Jg = np.zeros((3, 3))
+        for k in range(3):
+            Jg[k, 0] = ders[k + 1](tp) / sc
+            for m in range(2):
+                Jg[k, 1 + m] = np.poly1d(dc[m]).deriv(k)(tp) / sc if k else np.poly1d(dc[m])(tp) / sc
+        res = float(np.max(np.abs(g)))
+        try:
+            step = np.linalg.solve(Jg, g)
+        except np.linalg.LinAlgError:
+            break
+        cap = max(abs(step[0]) / 0.02, max(abs(step[1]), abs(step[2])) / (0.02 * (1 + abs(r2) + abs(r3))), 1.0)
+        step = step / cap  # damped: stay with the cusp the start is next to
+        tp, r2, r3 = tp - step[0], r2 - step[1], r3 - step[2]
+        if np.max(np.abs(step)) < 1e-14 * (1 + abs(r2) + abs(r3)):
+            break
+    th = float(np.angle(np.exp(1j * (theta + 2 * np.arctan(tp)))))
+    c = shift_polynomial(poly.coeffs(np.array([rho1, r2, r3]), p), th)
+    res = float(np.max(np.abs(c[::-1][:3] * [1, 1, 2])) / np.max(np.abs(c)))
+    return th, r2, r3, res
