@@ -61,7 +61,7 @@ class RangeSweep:
 
 
 def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float | None = None,
-                samples: int = 61, refine: int = 5, grid: int = 161, progress=None) -> RangeSweep:
+                samples: int = 61, refine: int = 4, grid: int = 201, progress=None) -> RangeSweep:
     """Count cusps on ``samples`` sections and bisect every change of count ``refine`` times.
 
     Counts can change by one: for an RPR leg the inputs enter squared, and a cusp leaves the
