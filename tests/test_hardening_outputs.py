@@ -259,3 +259,41 @@ def test_full_disk_is_a_clear_error(tmp_path, monkeypatch):
     assert r.exit_code == EXIT_BAD_INPUT, r.output
     assert "no space left on the device" in r.output and "Traceback" not in r.output
     assert json.loads((tmp_path / "run" / MANIFEST).read_text())["complete"] is False
+
+
+def test_campaign_with_diverged_trials_exits_1_after_saving(tmp_path, monkeypatch):
+    import omniform.campaigns.engine as engine
+
+    real = engine.run_campaign
+
+    def some_diverge(*a, **k):
+        res = real(*a, **k)
+        res.trials["nees_mean"][1] = np.nan
+        res.trials["finite"][1] = 0
+        res.summary["nonfinite_trials"] = [1]
+        res.summary["segments"][0]["rho_error_rms"] = float("nan")
+        return res
+
+    monkeypatch.setattr(engine, "run_campaign", some_diverge)
+    out = tmp_path / "c"
+    r = runner.invoke(app, ["campaign", "--out", str(out), "-n", "3", "--set", "duration=0.5", "--quiet"])
+    assert r.exit_code == EXIT_FAILURE and "1 of 3 trials diverged" in r.output, r.output
+    assert strict_json(out / "summary.json")["segments"][0]["rho_error_rms"] is None
+    assert (out / "trials.csv").read_text().splitlines()[2].split(",")[2:4] == ["0", ""]
+
+
+def test_nonfinite_measurement_in_a_log_is_missing_and_counted():
+    from omniform.io import Recording
+
+    K, q = 4, 2
+    y = np.zeros((K, q, 2))
+    y[1, 0, 0] = np.inf
+    rec = Recording(t=np.arange(K) * 0.1, y=y, u_leader=np.zeros((K, 2)), u_follower=np.zeros((K, q, 2)),
+                    scenario=None)
+    assert np.isnan(rec.y[1, 0]).all() and np.isfinite(rec.y[0]).all()
+    assert rec.meta["nonfinite_measurements"] == 1
+    from omniform.io import LogError
+
+    with pytest.raises(LogError, match="u_leader"):
+        Recording(t=np.arange(K) * 0.1, y=np.zeros((K, q, 2)), u_leader=np.full((K, 2), np.inf),
+                  u_follower=np.zeros((K, q, 2)), scenario=None)
