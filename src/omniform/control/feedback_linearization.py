@@ -17,8 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import wrap_angle
+from .base import Capabilities, Controller, register_controller
 
-__all__ = ["ControlGains", "H_matrix", "F_matrix", "formation_control", "saturate"]
+__all__ = ["ControlGains", "H_matrix", "F_matrix", "formation_control", "saturate", "PaperController"]
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,9 @@ def formation_control(s_hat, s_r_des, u_l, gains: ControlGains, s_r_des_dot=None
         Desired ``(rho, psi)`` per follower.
     u_l : ndarray, shape (..., 2)
         Leader input ``(v_L, omega_L)``.
-    gains : ControlGains
+    gains : ControlGains or FormationParams
+        Gains, marker offsets and saturation (any object with ``k, d, v_max, omega_max,
+        rho_min``).
     s_r_des_dot : ndarray, shape (..., q, 2), optional
         Rate of the desired ``(rho, psi)``; zero (a fixed formation) if omitted.
 
@@ -136,3 +139,17 @@ def formation_control(s_hat, s_r_des, u_l, gains: ControlGains, s_r_des_dot=None
     if gains.v_max is not None or gains.omega_max is not None:
         u = saturate(u, gains.v_max, gains.omega_max)
     return u
+
+
+@register_controller
+class PaperController(Controller):
+    """The paper's controller, eqs. (19)-(20), for a fixed formation (``controller.kind: paper``).
+
+    Stateless; needs ``d > 0``.
+    """
+
+    kind = "paper"
+    capabilities = Capabilities(marker_offset="positive", compiled=True)
+
+    def control(self, state, s_hat, P, u_l, dt):
+        return formation_control(s_hat, self.base.s_r_des, u_l, self.base), state

@@ -17,6 +17,8 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
+from ..control import CONTROLLERS, ActiveOptions, ExtensionOptions, SafetyParams, SinusoidOptions
+from ..control import controller_class
 from .expr import evaluate
 
 __all__ = [
@@ -91,7 +93,10 @@ class Leader(_Model):
 class Followers(_Model):
     """The followers: marker offsets, initial and desired polar states (eq. 2, eq. 20)."""
 
-    d: list[PositiveNum] = Field(min_length=1, description="marker offset per follower, m")
+    d: list[FiniteNum] = Field(
+        min_length=1,
+        description="marker offset per follower, m; > 0, or 0 with controller.kind dynamic-extension",
+    )
     s0: list[Triple] = Field(min_length=1, description="true (rho, psi, beta) at t = 0 per follower")
     s_des: list[Pair] = Field(min_length=1, description="desired (rho, psi) per follower")
 
@@ -131,12 +136,83 @@ class Formation(_Model):
     )
 
 
-class Controller(_Model):
-    """Feedback-linearizing controller of eqs. (19)-(20)."""
+_SIN = SinusoidOptions._field_defaults
+_ACT = ActiveOptions._field_defaults
+_EXT = ExtensionOptions._field_defaults
+_SAFE = SafetyParams._field_defaults
 
+
+class SinusoidConfig(_Model):
+    """Fixed bearing sinusoid on straight tracts (``controller.kind: sinusoid``)."""
+
+    amplitude: NonNegNum = Field(default=_SIN["amplitude"], description="a, rad")
+    frequency: PositiveNum = Field(default=_SIN["frequency"], description="Omega, rad/s")
+    turn_rate_threshold: NonNegNum = Field(
+        default=_SIN["turn_rate_threshold"], description="on while |omega_L| <= this, rad/s"
+    )
+
+
+class ActiveConfig(_Model):
+    """Observability-aware bearing excitation (``controller.kind: active``, docs/control.md)."""
+
+    frequency: PositiveNum = Field(default=_ACT["frequency"], description="Omega, rad/s")
+    det_j_target: PositiveNum = Field(
+        default=_ACT["det_j_target"], description="RMS |det J_bar| to maintain, 1/(m s)"
+    )
+    amplitude_max: PositiveNum = Field(default=_ACT["amplitude_max"], description="largest a, rad")
+    sigma_rho_target: PositiveNum = Field(
+        default=_ACT["sigma_rho_target"],
+        description="range std sqrt(P_rho_rho) at which the full amplitude is used, m",
+    )
+    time_constant: PositiveNum = Field(
+        default=_ACT["time_constant"], description="of the amplitude's first-order filter, s"
+    )
+
+
+class ExtensionConfig(_Model):
+    """Dynamic extension for the marker on the axle (``controller.kind: dynamic-extension``)."""
+
+    v_min: PositiveNum = Field(
+        default=_EXT["v_min"], description="smallest |v_F| in the decoupling matrix, m/s"
+    )
+    initial_speed: FiniteNum | None = Field(
+        default=_EXT["initial_speed"],
+        description="v_F state at t = 0, m/s (null: the leader's speed then)",
+    )
+
+
+class Controller(_Model):
+    """Formation controller: the paper's eqs. (19)-(20) or another kind, and the safety filter."""
+
+    kind: str = Field(default="paper", description="one of " + ", ".join(sorted(CONTROLLERS)))
     k: list[PositivePair] = Field(min_length=1, description="(k1, k2) per follower, 1/s")
     v_max: PositiveNum | None = Field(default=None, description="saturation of |v_F|, m/s")
     omega_max: PositiveNum | None = Field(default=None, description="saturation of |omega_F|, rad/s")
+    sinusoid: SinusoidConfig = SinusoidConfig()
+    active: ActiveConfig = ActiveConfig()
+    extension: ExtensionConfig = ExtensionConfig()
+    safety_distance: PositiveNum | None = Field(
+        default=None, description="inter-robot safety distance enforced by CBFs, m (null: off)"
+    )
+    safety_rate: PositiveNum = Field(
+        default=_SAFE["rate"], description="alpha of h' >= -alpha h, 1/s"
+    )
+    safety_margin: NonNegNum = Field(
+        default=_SAFE["margin"], description="added to the safety distance in the barrier, m"
+    )
+
+    @model_validator(mode="after")
+    def _known_kind(self):
+        if self.kind not in CONTROLLERS:
+            raise ValueError(f"controller.kind: unknown kind {self.kind!r}; known: "
+                             + ", ".join(sorted(CONTROLLERS)))
+        return self
+
+    def options(self) -> dict:
+        """The ``controller.<kind>`` section of the chosen kind as keyword arguments."""
+        section = {"sinusoid": self.sinusoid, "active": self.active,
+                   "dynamic-extension": self.extension}.get(self.kind)
+        return section.model_dump() if section is not None else {}
 
 
 class Estimator(_Model):
@@ -346,6 +422,24 @@ class Scenario(_Model):
         ):
             if len(rows) not in (1, q):
                 raise ValueError(f"{path} must have 1 or {q} rows (one per follower), got {len(rows)}")
+        caps = controller_class(self.controller.kind).capabilities
+        for i, d in enumerate(self.followers.d):
+            if caps.marker_offset == "zero" and d != 0:
+                raise ValueError(
+                    f"followers.d.{i}: controller.kind {self.controller.kind!r} needs the marker "
+                    f"on the axle (d = 0), got {d}; for d > 0 use controller.kind: paper"
+                )
+            if caps.marker_offset == "positive" and not d > 0:
+                raise ValueError(
+                    f"followers.d.{i}: must be greater than 0 for controller.kind "
+                    f"{self.controller.kind!r} (det H = d/rho), got {d}; a marker on the axle "
+                    "(d = 0) needs controller.kind: dynamic-extension"
+                )
+        if self.controller.safety_distance is not None and not caps.safety_filter:
+            raise ValueError(
+                f"controller.safety_distance: the safety filter needs a free marker velocity "
+                f"(d > 0), which controller.kind {self.controller.kind!r} does not give"
+            )
         if self.dt > self.duration:
             raise ValueError(f"dt ({self.dt} s) must not exceed duration ({self.duration} s)")
         if self.sensor.vision is not None and len(self.sensor.vision.colours.followers) < q:

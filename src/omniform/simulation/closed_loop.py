@@ -18,7 +18,7 @@ from .step import LoopState, closed_loop_predict, closed_loop_update
 __all__ = ["simulate", "trial_seed_sequence", "make_sensor", "initial_state"]
 
 #: Bits of :attr:`SimulationResult.health`.
-HEALTH_REJECTED, HEALTH_LOST, HEALTH_DIVERGING, HEALTH_REPAIRED = 1, 2, 4, 8
+HEALTH_REJECTED, HEALTH_LOST, HEALTH_DIVERGING, HEALTH_REPAIRED, HEALTH_SAFETY = 1, 2, 4, 8, 16
 
 #: Steps of noise drawn at once from each trial's generators. Draws are sequential, so the
 #: numbers a trial sees do not depend on this value.
@@ -163,8 +163,8 @@ def simulate(
     """Run the closed loop of the scenario over Monte Carlo trials.
 
     Each step ``k`` (``t_k = k T_c``): the sensor measures ``y(k)`` on the true poses; the EKF
-    updates ``s(k|k-1) -> s(k|k)``; the controller (19)-(20) computes ``u_F(k)`` on
-    ``s(k|k)``; the world moves every robot exactly along its arc for ``T_c``
+    updates ``s(k|k-1) -> s(k|k)``; the scenario's controller (by default eqs. (19)-(20))
+    computes ``u_F(k)`` on ``s(k|k)``, through the safety filter if it is on; the world moves every robot exactly along its arc for ``T_c``
     (:func:`~omniform.models.unicycle_step`); the EKF predicts ``s(k+1|k)``.
 
     Parameters
@@ -253,6 +253,7 @@ def simulate(
         out["health"][:, k] = (
             upd.rejected * HEALTH_REJECTED + upd.lost * HEALTH_LOST
             + upd.diverging * HEALTH_DIVERGING + upd.repaired * HEALTH_REPAIRED
+            + upd.safety_active * HEALTH_SAFETY
         )
         if k + 1 < K:
             prior = closed_loop_predict(upd, u_f, u_l, params)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control import ControlGains
+from ..control import ControlGains, Controller, FormationParams, SafetyParams, make_controller
 from ..estimation import process_noise_per_step
 from ..estimation.health import nis_alarm_table, nis_gate_thresholds
 from ..scenarios import Scenario
@@ -30,7 +30,8 @@ class LoopParams:
         Measurement noise covariance of ``(psi, beta)``, rad^2.
     s_r_des : ndarray, shape (q, 2)
         Desired ``(rho, psi)`` per follower.
-    gains : ControlGains
+    gains : ControlGains or None
+        The paper controller's gains (``None`` when some ``d`` is zero).
     gate : ndarray, shape (3,), or None
         NIS gate thresholds by number of present components (see
         :func:`~omniform.estimation.health.nis_gate_thresholds`); ``None``: no gate.
@@ -46,11 +47,21 @@ class LoopParams:
         Steps of the running NIS.
     nis_alarm : ndarray, shape (2 nis_window + 1,)
         Alarm thresholds by summed degrees of freedom.
+    controller : Controller, optional
+        The formation controller (default: the paper's, from ``gains`` and ``s_r_des``).
+    safety : SafetyParams or None
+        The inter-robot safety filter applied to the controller's commands (``None``: off).
     """
 
     def __post_init__(self):
         if self.nis_alarm is None:
             object.__setattr__(self, "nis_alarm", nis_alarm_table(0.999, 2 * self.nis_window))
+        if self.controller is None:
+            g = self.gains
+            base = FormationParams(k=np.asarray(g.k, float), d=np.asarray(self.d, float),
+                                   s_r_des=np.asarray(self.s_r_des, float), v_max=g.v_max,
+                                   omega_max=g.omega_max, rho_min=g.rho_min)
+            object.__setattr__(self, "controller", make_controller("paper", base))
 
     dt: float
     d: np.ndarray
@@ -65,6 +76,8 @@ class LoopParams:
     eigenvalue_floor: float = 1.0e-12
     nis_window: int = 50
     nis_alarm: np.ndarray | None = None
+    controller: Controller | None = None
+    safety: SafetyParams | None = None
 
     @property
     def q(self) -> int:
@@ -75,19 +88,23 @@ class LoopParams:
         d = sc.per_follower([[x] for x in sc.followers.d])[:, 0]
         Q = np.stack([np.diag(r) for r in sc.per_follower(sc.estimator.Q_diag)])
         R = np.stack([np.diag(r) for r in sc.per_follower(sc.estimator.R_diag)])
-        gains = ControlGains(
-            k=sc.per_follower(sc.controller.k),
-            d=d,
-            v_max=sc.controller.v_max,
-            omega_max=sc.controller.omega_max,
-        )
+        c = sc.controller
+        k = sc.per_follower(c.k)
+        gains = ControlGains(k=k, d=d, v_max=c.v_max, omega_max=c.omega_max) if np.all(d > 0) else None
+        s_r_des = sc.per_follower(sc.followers.s_des)
+        base = FormationParams(k=k, d=d, s_r_des=s_r_des, v_max=c.v_max, omega_max=c.omega_max)
+        safety = None
+        if c.safety_distance is not None:
+            safety = SafetyParams(distance=c.safety_distance, rate=c.safety_rate, margin=c.safety_margin)
         return cls(
             dt=sc.dt,
             d=d,
             Qd=process_noise_per_step(Q, sc.dt, sc.estimator.process_noise_convention),
             R=R,
-            s_r_des=sc.per_follower(sc.followers.s_des),
+            s_r_des=s_r_des,
             gains=gains,
+            controller=make_controller(c.kind, base, c.options()),
+            safety=safety,
             gate=nis_gate_thresholds(sc.estimator.nis_gate),
             lost_timeout=sc.estimator.lost_timeout,
             on_lost=sc.estimator.on_lost,

@@ -13,7 +13,7 @@ from ..estimation import nees_band
 from ..estimation.consistency import estimation_error
 from .params import tract_index, tracts
 
-__all__ = ["SimulationResult", "segment_summary", "SUMMARY_VERSION"]
+__all__ = ["SimulationResult", "segment_summary", "SUMMARY_VERSION", "loop_row", "run_metrics"]
 
 SUMMARY_VERSION = 1
 
@@ -69,7 +69,8 @@ class SimulationResult:
     nis : ndarray, shape (N, K, q)
     health : ndarray of uint8, shape (N, K, q)
         Bit flags per follower and step: 1 measurement refused by the NIS gate, 2 follower
-        lost (unseen past the timeout), 4 running-NIS divergence alarm, 8 covariance repaired.
+        lost (unseen past the timeout), 4 running-NIS divergence alarm, 8 covariance repaired,
+        16 command changed by the safety filter.
     det_j, det_j_est : ndarray, shape (N, K, q)
         ``det J_bar`` (eq. 13) on the true and on the estimated state, 1/(m s).
     d : ndarray, shape (q,)
@@ -144,6 +145,7 @@ class SimulationResult:
             "nees_band": [lo, hi],
             "nees_in_band": float(np.mean((self.nees >= lo) & (self.nees <= hi))),
             "segments": segment_summary(self),
+            **run_metrics(self),
             "health": self.health_summary(),
             **self.extra,
         }
@@ -157,6 +159,7 @@ class SimulationResult:
             "diverging_follower_steps": int(np.count_nonzero(h & 4)),
             "repaired_covariances": int(np.count_nonzero(h & 8)),
             "missing_measurements": int(np.isnan(self.y).any(axis=-1).sum()),
+            "safety_filter_steps": int(np.count_nonzero(h & 16)),
         }
 
     # ------------------------------------------------------------------ persistence
@@ -224,7 +227,7 @@ def _atomic_write(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def tract_row(seg, nees_seg, band, rho_ms, form_ms, det_j_medians) -> dict:
+def tract_row(seg, nees_seg, band, rho_ms, form_ms, det_j_medians, loop=None) -> dict:
     """The summary of one tract, shared by :func:`segment_summary` and the campaign engine.
 
     Parameters
@@ -239,6 +242,8 @@ def tract_row(seg, nees_seg, band, rho_ms, form_ms, det_j_medians) -> dict:
         Mean squares of ``rho - rho_hat`` and ``rho - rho_des`` over trials, followers, samples.
     det_j_medians : ndarray
         Each trial's median ``|det J_bar|`` of follower 1 over the tract.
+    loop : dict, optional
+        The formation and control measurements of the tract (:func:`loop_row`).
     """
     lo, hi = band
     return {
@@ -252,7 +257,56 @@ def tract_row(seg, nees_seg, band, rho_ms, form_ms, det_j_medians) -> dict:
         "nees_below_band": float(np.mean(nees_seg < lo)),
         "nees_median": float(np.median(nees_seg)),
         "det_j_median_abs": float(np.median(det_j_medians)),
+        **(loop or {}),
     }
+
+
+def loop_row(psi_ms, v_ms, w_ms, dv_ms, dw_ms, min_distance) -> dict:
+    """Formation and control measurements of a tract (or a run), shared by :func:`segment_summary`
+    and the campaign engine.
+
+    Parameters
+    ----------
+    psi_ms : float
+        Mean square of ``psi - psi_des`` (true bearing, wrapped), rad^2.
+    v_ms, w_ms : float
+        Mean squares of ``v_F`` and ``omega_F``.
+    dv_ms, dw_ms : float
+        Mean squares of their rates ``(u(k) - u(k-1)) / T_c``.
+    min_distance : float
+        Smallest distance between two robots (:func:`omniform.control.pair_distances`), m.
+    """
+    return {
+        "bearing_formation_error_rms": float(np.sqrt(psi_ms)),
+        "control_effort": {
+            "v_rms": float(np.sqrt(v_ms)),
+            "omega_rms": float(np.sqrt(w_ms)),
+            "v_rate_rms": float(np.sqrt(dv_ms)),
+            "omega_rate_rms": float(np.sqrt(dw_ms)),
+        },
+        "min_inter_robot_distance": float(min_distance),
+    }
+
+
+def _loop_series(res: "SimulationResult"):
+    """Per-sample squared bearing error, squared inputs and rates, and the smallest distance:
+    arrays (N, K, q) and (N, K)."""
+    from ..control import pair_distances
+    from ..geometry import wrap_angle
+
+    psi_sq = wrap_angle(res.s_true[..., 1] - res.s_r_des[:, 1]) ** 2
+    u = res.u_follower
+    rate = np.zeros_like(u)
+    rate[:, 1:] = np.diff(u, axis=1) / res.dt
+    dist = pair_distances(res.leader_pose, res.follower_pose, res.d).min(axis=-1)
+    return psi_sq, u**2, rate**2, dist
+
+
+def run_metrics(res: "SimulationResult") -> dict:
+    """Whole-run measurements of :func:`loop_row` (rates over samples 1..K-1)."""
+    psi_sq, u_sq, rate_sq, dist = _loop_series(res)
+    return loop_row(psi_sq.mean(), u_sq[..., 0].mean(), u_sq[..., 1].mean(),
+                    rate_sq[:, 1:, :, 0].mean(), rate_sq[:, 1:, :, 1].mean(), dist.min())
 
 
 def segment_summary(res: SimulationResult) -> list[dict]:
@@ -265,12 +319,16 @@ def segment_summary(res: SimulationResult) -> list[dict]:
     * ``nees_in_band``: fraction of samples whose average NEES lies in the 95 % band
       (``nees_above_band``, ``nees_below_band``: the fractions outside it on either side);
     * ``det_j_median_abs``: median over trials of each trial's median ``|det J_bar|`` of
-      follower 1 on the true state, 1/(m s) (a statistic a streaming campaign can compute too).
+      follower 1 on the true state, 1/(m s) (a statistic a streaming campaign can compute too);
+    * ``bearing_formation_error_rms``, ``control_effort``, ``min_inter_robot_distance``: see
+      :func:`loop_row`.
     """
     err = estimation_error(res.s_true, res.s_est)
     rho_err = err[..., 0]
     form_err = res.s_true[..., 0] - res.s_r_des[:, 0]
     idx = res.tract_of_sample()
+    psi_sq, u_sq, rate_sq, dist = _loop_series(res)
+    has_rate = np.arange(res.t.size) > 0
     rows = []
     for j, seg in enumerate(res.segments()):
         sel = idx == j
@@ -281,6 +339,12 @@ def segment_summary(res: SimulationResult) -> list[dict]:
                 seg, res.nees[sel], res.nees_band,
                 np.mean(rho_err[:, sel] ** 2), np.mean(form_err[:, sel] ** 2),
                 np.median(np.abs(res.det_j[:, sel, 0]), axis=1),
+                loop_row(
+                    psi_sq[:, sel].mean(), u_sq[:, sel, :, 0].mean(), u_sq[:, sel, :, 1].mean(),
+                    rate_sq[:, sel & has_rate, :, 0].mean() if (sel & has_rate).any() else 0.0,
+                    rate_sq[:, sel & has_rate, :, 1].mean() if (sel & has_rate).any() else 0.0,
+                    dist[:, sel].min(),
+                ),
             )
         )
     return rows

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control import formation_control
+from ..control import safety_filter
 from ..estimation import UpdateResult, ekf_predict, ekf_update
 from ..estimation.health import floor_range, repair_covariance
 from .params import LoopParams
@@ -37,6 +37,8 @@ class LoopState:
         The last ``W`` NIS values and their degrees of freedom (zeros if omitted).
     step : int
         Number of updates done so far.
+    ctrl : ndarray, shape (..., q, state_dim), optional
+        The controller's state (its ``initial_state`` if omitted).
     """
 
     s: np.ndarray
@@ -45,6 +47,7 @@ class LoopState:
     nis_ring: np.ndarray | None = None
     dof_ring: np.ndarray | None = None
     step: int = 0
+    ctrl: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -59,8 +62,10 @@ class LoopUpdate(UpdateResult):
         The running NIS over the last ``nis_window`` steps exceeds its chi-square quantile.
     repaired : ndarray of bool, shape (..., q)
         The posterior covariance had to be lifted to positive definiteness.
-    unseen, nis_ring, dof_ring, step :
+    unseen, nis_ring, dof_ring, step, ctrl :
         Bookkeeping carried into the next :class:`LoopState`.
+    safety_active : ndarray of bool, shape (..., q)
+        The safety filter changed the follower's command.
     """
 
     lost: np.ndarray = None
@@ -70,6 +75,8 @@ class LoopUpdate(UpdateResult):
     nis_ring: np.ndarray = None
     dof_ring: np.ndarray = None
     step: int = 0
+    ctrl: np.ndarray = None
+    safety_active: np.ndarray = None
 
 
 def closed_loop_update(prior: LoopState, y, u_l, params: LoopParams):
@@ -89,8 +96,10 @@ def closed_loop_update(prior: LoopState, y, u_l, params: LoopParams):
     update : LoopUpdate
         Posterior ``s(k|k), P(k|k)``, innovations, NIS and health flags.
     u_f : ndarray, shape (..., q, 2)
-        Follower commands ``(v_F, omega_F)`` of eqs. (19)-(20) on the posterior (zero for a
-        lost follower when ``on_lost`` is ``"stop"``).
+        Follower commands ``(v_F, omega_F)`` of ``params.controller`` on the posterior (eqs.
+        (19)-(20) by default), through the safety filter when ``params.safety`` is set (zero
+        for a lost follower when ``on_lost`` is ``"stop"``). The controller's state advances by
+        ``params.dt``, the nominal period.
     """
     batch = prior.s.shape[:-1]
     W = params.nis_window
@@ -113,25 +122,47 @@ def closed_loop_update(prior: LoopState, y, u_l, params: LoopParams):
     dof_ring[..., slot] = upd.used.sum(axis=-1)
     diverging = nis_ring.sum(axis=-1) > params.nis_alarm[dof_ring.sum(axis=-1)]
 
-    u_f = formation_control(s, params.s_r_des, u_l, params.gains)
+    ctl = params.controller
+    u_l = np.asarray(u_l, dtype=float)
+    ctrl = ctl.initial_state(s, u_l) if prior.ctrl is None else prior.ctrl
+    u_f, ctrl = ctl.control(ctrl, s, P, u_l, params.dt)
+    safety_active = np.zeros(batch, dtype=bool)
+    if params.safety is not None:
+        u_f, safety_active = safety_filter(s, u_f, u_l, params.d, params.safety)
     if params.on_lost == "stop":
         u_f = np.where(lost[..., None], 0.0, u_f)
     out = LoopUpdate(
         s=s, P=P, innovation=upd.innovation, S=upd.S, nis=upd.nis, used=upd.used,
         rejected=upd.rejected, lost=lost, diverging=diverging, repaired=repaired,
         unseen=unseen, nis_ring=nis_ring, dof_ring=dof_ring, step=prior.step + 1,
+        ctrl=ctrl, safety_active=safety_active,
     )
     return out, u_f
 
 
-def closed_loop_predict(update: UpdateResult, u_f, u_l, params: LoopParams) -> LoopState:
-    """EKF prediction to the next sample with the inputs that were applied."""
+def closed_loop_predict(update: UpdateResult, u_f, u_l, params: LoopParams, dt=None) -> LoopState:
+    """EKF prediction to the next sample with the inputs that were applied.
+
+    Parameters
+    ----------
+    update : UpdateResult
+    u_f, u_l : ndarray
+        The inputs held since the update.
+    params : LoopParams
+    dt : float, optional
+        Time elapsed until the next measurement, s (default: ``params.dt``). With a measured
+        timestamp the prediction runs over the actual interval and the per-step process noise
+        is scaled by ``dt / T_c`` (that of a random walk).
+    """
     u_l = np.asarray(u_l, dtype=float)[..., None, :]
-    s, P = ekf_predict(update.s, update.P, u_f, u_l, params.d, params.dt, params.Qd)
+    Qd = params.Qd if dt is None else params.Qd * (float(dt) / params.dt)
+    dt = params.dt if dt is None else float(dt)
+    s, P = ekf_predict(update.s, update.P, u_f, u_l, params.d, dt, Qd)
     return LoopState(
         s=s, P=P,
         unseen=getattr(update, "unseen", None),
         nis_ring=getattr(update, "nis_ring", None),
         dof_ring=getattr(update, "dof_ring", None),
         step=getattr(update, "step", 0),
+        ctrl=getattr(update, "ctrl", None),
     )
