@@ -6,6 +6,8 @@ Each block does for one follower what the batched numpy functions do for many:
 * :func:`update_block` -- :func:`omniform.estimation.ekf_update` (masked components, wrapped
   innovations, Joseph form, optional NIS gate);
 * :func:`control_block` -- :func:`omniform.control.formation_control` (eqs. 19-20);
+* :func:`controller_block` -- every compiled ``controller.kind`` (:mod:`omniform.control`),
+  dispatched on :data:`CONTROLLER_CODES`, and :func:`safety_block`, the CBF safety filter;
 * :func:`predict_block` -- :func:`omniform.estimation.ekf_predict` (Sec. III-E);
 * :func:`node_step` -- :func:`omniform.simulation.closed_loop_update` followed by
   :func:`~omniform.simulation.closed_loop_predict` for the ``q`` followers of one leader,
@@ -24,7 +26,9 @@ import numba as nb
 import numpy as np
 
 __all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step", "KernelParams",
-           "pack_params"]
+           "pack_params", "ControlKernelParams", "CONTROLLER_CODES", "pack_controller",
+           "controller_block", "safety_block", "CTRL_STATE_DIM", "node_predict",
+           "initial_controller_state"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -40,7 +44,7 @@ class KernelParams:
 
 def pack_params(params, sigma=(0.0, 0.0, 0.0)) -> np.ndarray:
     """The ``fpar`` vector of a :class:`~omniform.simulation.LoopParams` (and sensor noise)."""
-    g = params.gains
+    g = params.controller.base
     fpar = np.zeros(KernelParams.SIZE)
     fpar[KernelParams.DT] = params.dt
     fpar[KernelParams.RHO_MIN] = g.rho_min
@@ -170,6 +174,241 @@ def control_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl, rho_min, v_ma
     return vf, wf, cg, sg, cp, sp
 
 
+class ControlKernelParams:
+    """Names of the float parameters packed into the controller's ``cpar`` vector."""
+
+    AMPLITUDE, FREQUENCY, SWITCH, SIGMA_TARGET, TIME_CONSTANT, V_MIN, SAFETY, SAFE_D, SAFE_RATE = range(9)
+    SIZE = 9
+
+
+#: ``controller.kind`` -> integer code of :func:`controller_block`.
+CONTROLLER_CODES = {"paper": 0, "sinusoid": 1, "active": 2, "dynamic-extension": 3}
+
+#: Width of the controller-state arrays of the compiled loops (the largest ``state_dim``).
+CTRL_STATE_DIM = 2
+
+
+def pack_controller(controller, safety=None):
+    """``(code, cpar)`` of a :class:`~omniform.control.Controller` and optional
+    :class:`~omniform.control.SafetyParams` for :func:`controller_block` / :func:`safety_block`.
+
+    Raises ``ValueError`` for a controller without a compiled block (``capabilities.compiled``).
+    """
+    if not controller.capabilities.compiled or controller.kind not in CONTROLLER_CODES:
+        raise ValueError(f"controller.kind {controller.kind!r} has no compiled block; "
+                         "use `omniform simulate`")
+    P = ControlKernelParams
+    cpar = np.zeros(P.SIZE)
+    o = controller.options
+    if controller.kind == "sinusoid":
+        cpar[P.AMPLITUDE], cpar[P.FREQUENCY], cpar[P.SWITCH] = o.amplitude, o.frequency, o.turn_rate_threshold
+    elif controller.kind == "active":
+        cpar[P.AMPLITUDE], cpar[P.FREQUENCY], cpar[P.SWITCH] = o.amplitude_max, o.frequency, o.det_j_target
+        cpar[P.SIGMA_TARGET], cpar[P.TIME_CONSTANT] = o.sigma_rho_target, o.time_constant
+    elif controller.kind == "dynamic-extension":
+        cpar[P.V_MIN] = o.v_min
+    if safety is not None:
+        cpar[P.SAFETY], cpar[P.SAFE_D], cpar[P.SAFE_RATE] = 1.0, safety.distance + safety.margin, safety.rate
+    return CONTROLLER_CODES[controller.kind], cpar
+
+
+def initial_controller_state(controller, s_hat, u_l) -> np.ndarray:
+    """The controller's initial state padded to :data:`CTRL_STATE_DIM` columns."""
+    st = controller.initial_state(s_hat, u_l)
+    out = np.zeros(st.shape[:-1] + (CTRL_STATE_DIM,))
+    out[..., : st.shape[-1]] = st
+    return np.ascontiguousarray(out)
+
+
+@nb.njit(inline="always", **_JIT)
+def tracking_block(s0, s1, s2, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k2, d, vl, wl,
+                   rho_min, v_max, w_max, sat_v, sat_w):
+    """:func:`control_block` tracking a moving reference with its rate fed forward."""
+    rho_c = s0 if s0 > rho_min else rho_min
+    g = s1 + s2
+    cg = math.cos(g)
+    sg = math.sin(g)
+    cp = math.cos(s1)
+    sp = math.sin(s1)
+    w_rho = -k1 * (rho_c - rho_ref) + rho_ref_dot + vl * cp
+    w_psi = -k2 * wrap(s1 - psi_ref) + psi_ref_dot - vl * sp / rho_c + wl
+    vf = cg * w_rho - rho_c * sg * w_psi
+    wf = (sg * w_rho + rho_c * cg * w_psi) / d
+    if sat_v:
+        vf = min(max(vf, -v_max), v_max)
+    if sat_w:
+        wf = min(max(wf, -w_max), w_max)
+    return vf, wf
+
+
+@nb.njit(inline="always", **_JIT)
+def _wrap_phase(phi):
+    return phi - _TWO_PI * math.floor(phi / _TWO_PI)
+
+
+@nb.njit(**_JIT)
+def controller_block(code, cpar, s0, s1, s2, P00, cst, rho_des, psi_des, k1, k2, d, vl, wl, dt,
+                     rho_min, v_max, w_max, sat_v, sat_w):
+    """One follower's command of the controller ``code`` (:data:`CONTROLLER_CODES`), as the
+    ``control`` method of its class in :mod:`omniform.control` computes it; the controller
+    state ``cst`` (:data:`CTRL_STATE_DIM`,) is advanced in place by ``dt``. Returns
+    ``(v_F, omega_F)``."""
+    if code == 0:
+        return tracking_block(s0, s1, s2, rho_des, psi_des, 0.0, 0.0, k1, k2, d, vl, wl,
+                              rho_min, v_max, w_max, sat_v, sat_w)
+    if code == 1:  # sinusoid on straight tracts
+        freq = cpar[1]
+        if abs(wl) <= cpar[2]:
+            phi = cst[0]
+            a = cpar[0]
+        else:
+            phi = 0.0
+            a = 0.0
+        vf, wf = tracking_block(s0, s1, s2, rho_des, psi_des + a * math.sin(phi), 0.0,
+                                a * freq * math.cos(phi), k1, k2, d, vl, wl,
+                                rho_min, v_max, w_max, sat_v, sat_w)
+        cst[0] = _wrap_phase(phi + freq * dt) if abs(wl) <= cpar[2] else 0.0
+        cst[1] = a
+        return vf, wf
+    if code == 2:  # observability-aware excitation
+        freq = cpar[1]
+        tau = cpar[4]
+        rho = s0 if s0 > 1e-3 else 1e-3
+        deficit = cpar[2] * cpar[2] - (wl / rho) * (wl / rho)
+        if deficit < 0.0:
+            deficit = 0.0
+        target = rho * math.sqrt(2.0 * deficit) / freq
+        sig = math.sqrt(P00 if P00 > 0.0 else 0.0) / cpar[3]
+        scale = sig * sig
+        if scale > 1.0:
+            scale = 1.0
+        target = target * scale
+        if target > cpar[0]:
+            target = cpar[0]
+        phi = cst[0]
+        a = cst[1]
+        a_dot = (target - a) / tau
+        sp_ = math.sin(phi)
+        vf, wf = tracking_block(s0, s1, s2, rho_des, psi_des + a * sp_, 0.0,
+                                a_dot * sp_ + a * freq * math.cos(phi), k1, k2, d, vl, wl,
+                                rho_min, v_max, w_max, sat_v, sat_w)
+        cst[0] = _wrap_phase(phi + freq * dt)
+        cst[1] = target + (a - target) * math.exp(-dt / tau)
+        return vf, wf
+    # code == 3: dynamic extension (d = 0)
+    v = cst[0]
+    if sat_v:
+        v = min(max(v, -v_max), v_max)
+    rho = s0 if s0 > rho_min else rho_min
+    g = s1 + s2
+    cg = math.cos(g)
+    sg = math.sin(g)
+    cp = math.cos(s1)
+    sp = math.sin(s1)
+    rho_dot = v * cg - vl * cp
+    turn = (-v * sg + vl * sp) / rho
+    psi_dot = turn - wl
+    c_rho = -v * sg * turn + vl * sp * psi_dot
+    c_psi = (-v * cg * turn + vl * cp * psi_dot - rho_dot * turn) / rho
+    w_rho = -2.0 * k1 * rho_dot - k1 * k1 * (rho - rho_des) - c_rho
+    w_psi = -2.0 * k2 * psi_dot - k2 * k2 * wrap(s1 - psi_des) - c_psi
+    v_eff = max(abs(v), cpar[5])
+    if v < 0.0:
+        v_eff = -v_eff
+    acc = cg * w_rho - rho * sg * w_psi
+    wf = (sg * w_rho + rho * cg * w_psi) / v_eff
+    if sat_w:
+        wf = min(max(wf, -w_max), w_max)
+    cst[0] = v + acc * dt
+    return v, wf
+
+
+@nb.njit(**_JIT)
+def safety_block(s_post, u, vl, d, cpar, active, A, b, C):
+    """:func:`omniform.control.safety_filter` for the ``q`` followers of one leader: ``u``
+    (q, 2) is replaced in place by the filtered commands and ``active`` (q,) says which changed.
+    ``A`` (q, 2), ``b`` (q,) and ``C`` (1 + q + q(q-1)/2, 2) are scratch."""
+    q = s_post.shape[0]
+    D2 = cpar[7] * cpar[7]
+    alpha = cpar[8]
+    for i in range(q):
+        pix = s_post[i, 0] * math.cos(s_post[i, 1])
+        piy = s_post[i, 0] * math.sin(s_post[i, 1])
+        cb = math.cos(s_post[i, 2])
+        sb = math.sin(s_post[i, 2])
+        lat = d[i] * u[i, 1]
+        v0x = cb * u[i, 0] + sb * lat
+        v0y = -sb * u[i, 0] + cb * lat
+        A[0, 0] = pix
+        A[0, 1] = piy
+        b[0] = pix * vl - 0.5 * alpha * (pix * pix + piy * piy - D2)
+        col = 1
+        for j in range(q):
+            if j == i:
+                continue
+            dx = pix - s_post[j, 0] * math.cos(s_post[j, 1])
+            dy = piy - s_post[j, 0] * math.sin(s_post[j, 1])
+            A[col, 0] = dx
+            A[col, 1] = dy
+            b[col] = -0.25 * alpha * (dx * dx + dy * dy - D2)
+            col += 1
+        m = q
+        n = 0
+        C[n, 0] = v0x
+        C[n, 1] = v0y
+        n += 1
+        for j in range(m):
+            nrm2 = A[j, 0] * A[j, 0] + A[j, 1] * A[j, 1]
+            if nrm2 < 1e-300:
+                nrm2 = 1e-300
+            sl = (b[j] - (A[j, 0] * v0x + A[j, 1] * v0y)) / nrm2
+            C[n, 0] = v0x + sl * A[j, 0]
+            C[n, 1] = v0y + sl * A[j, 1]
+            n += 1
+        for j in range(m):
+            for l in range(j + 1, m):
+                det = A[j, 0] * A[l, 1] - A[j, 1] * A[l, 0]
+                if abs(det) > 1e-12:
+                    C[n, 0] = (b[j] * A[l, 1] - A[j, 1] * b[l]) / det
+                    C[n, 1] = (A[j, 0] * b[l] - b[j] * A[l, 0]) / det
+                else:
+                    C[n, 0] = np.nan
+                    C[n, 1] = np.nan
+                n += 1
+        bmax = 0.0
+        for j in range(m):
+            if abs(b[j]) > bmax:
+                bmax = abs(b[j])
+        tol = 1e-12 * (1.0 + bmax)
+        best = -1
+        best_cost = np.inf
+        least = 0
+        least_viol = np.inf
+        for c in range(n):
+            if math.isnan(C[c, 0]):
+                continue
+            viol = -np.inf
+            for j in range(m):
+                vj = b[j] - (A[j, 0] * C[c, 0] + A[j, 1] * C[c, 1])
+                if vj > viol:
+                    viol = vj
+            cost = (C[c, 0] - v0x) ** 2 + (C[c, 1] - v0y) ** 2
+            if viol <= tol and cost < best_cost:
+                best_cost = cost
+                best = c
+            if viol < least_viol:
+                least_viol = viol
+                least = c
+        if best < 0:
+            best = least
+        active[i] = best != 0
+        if best != 0:
+            vx = C[best, 0]
+            vy = C[best, 1]
+            u[i, 0] = cb * vx - sb * vy
+            u[i, 1] = (sb * vx + cb * vy) / d[i]
+
+
 @nb.njit(inline="always", **_JIT)
 def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_s, out_P, T, A):
     """EKF prediction of one follower through the Euler model; writes ``out_s``, ``out_P``."""
@@ -253,15 +492,18 @@ def _repair(P, floor):
 def node_step(
     s_prior, P_prior, y, vl, wl, R, Qd, s_des, gains, d, fpar, gate,
     unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, eig_floor,
-    s_post, P_post, u_f, nis, rejected, lost, diverging, repaired,
+    ccode, cpar, cst, dt_pred, q_scale,
+    s_post, P_post, u_f, nis, rejected, lost, diverging, repaired, safe,
 ):
-    """One on-robot step for ``q`` followers: update, health, control, prediction.
+    """One on-robot step for ``q`` followers: update, health, control, safety filter, prediction.
 
     ``s_prior`` (q, 3), ``P_prior`` (q, 3, 3), ``unseen`` (q,), ``nis_ring`` and ``dof_ring``
-    (q, W) are updated in place (the prior becomes that of the next step); the posterior, the
-    commands and the flags are written to ``s_post``, ``P_post``, ``u_f``, ``nis``,
-    ``rejected``, ``lost``, ``diverging``, ``repaired``. ``fpar`` is the campaign kernel's
-    parameter vector (:class:`KernelParams`).
+    (q, W) and the controller state ``cst`` (q, :data:`CTRL_STATE_DIM`) are updated in place
+    (the prior becomes that of the next step, predicted over ``dt_pred`` seconds with the
+    process noise ``q_scale Qd``); the posterior, the commands and the flags are written to
+    ``s_post``, ``P_post``, ``u_f``, ``nis``, ``rejected``, ``lost``, ``diverging``,
+    ``repaired``, ``safe`` (safety filter active). ``fpar`` is the campaign kernel's parameter
+    vector (:class:`KernelParams`), ``(ccode, cpar)`` the controller's (:func:`pack_controller`).
     """
     q = s_prior.shape[0]
     W = nis_ring.shape[1]
@@ -270,6 +512,7 @@ def node_step(
     T = np.empty((3, 3))
     A = np.empty((3, 3))
     Kg = np.empty((3, 2))
+    Qs = np.empty((3, 3))
     slot = step % W
     for i in range(q):
         m0 = 0.0 if math.isnan(y[i, 0]) else 1.0
@@ -301,17 +544,53 @@ def node_step(
         diverging[i] = total > alarm[dof]
         nis[i] = nis_i
         rejected[i] = rej
-        vf, wf, cg, sg, cp, sp = control_block(
-            s0, s1, s2, s_des[i, 0], s_des[i, 1], gains[i, 0], gains[i, 1], d[i], vl, wl,
-            rho_min, v_max, w_max, sat_v, sat_w,
-        )
-        if stop_lost and lost[i]:
-            vf = 0.0
-            wf = 0.0
-        u_f[i, 0] = vf
-        u_f[i, 1] = wf
         s_post[i, 0] = s0
         s_post[i, 1] = s1
         s_post[i, 2] = s2
-        predict_block(s0, s1, s2, Pi, vf, wf, vl, wl, d[i], dt, cg, sg, cp, sp, Qd[i],
+    for i in range(q):
+        vf, wf = controller_block(
+            ccode, cpar, s_post[i, 0], s_post[i, 1], s_post[i, 2], P_post[i, 0, 0], cst[i],
+            s_des[i, 0], s_des[i, 1], gains[i, 0], gains[i, 1], d[i], vl, wl, dt,
+            rho_min, v_max, w_max, sat_v, sat_w,
+        )
+        u_f[i, 0] = vf
+        u_f[i, 1] = wf
+        safe[i] = False
+    if cpar[6] > 0.5:
+        safety_block(s_post, u_f, vl, d, cpar, safe, np.empty((q, 2)), np.empty(q),
+                     np.empty((1 + q + q * (q - 1) // 2, 2)))
+    for i in range(q):
+        if stop_lost and lost[i]:
+            u_f[i, 0] = 0.0
+            u_f[i, 1] = 0.0
+        s0 = s_post[i, 0]
+        s1 = s_post[i, 1]
+        s2 = s_post[i, 2]
+        g = s1 + s2
+        for r in range(3):
+            for c in range(3):
+                Qs[r, c] = Qd[i, r, c] * q_scale
+        predict_block(s0, s1, s2, P_post[i], u_f[i, 0], u_f[i, 1], vl, wl, d[i], dt_pred,
+                      math.cos(g), math.sin(g), math.cos(s1), math.sin(s1), Qs,
                       s_prior[i], P_prior[i], T, A)
+
+
+@nb.njit(**_JIT)
+def node_predict(s, P, u_f, vl, wl, d, dt, Qd, q_scale):
+    """Prediction of ``q`` followers over ``dt`` seconds with process noise ``q_scale Qd``, in
+    place (:func:`omniform.simulation.closed_loop_predict` with a per-call ``dt``)."""
+    T = np.empty((3, 3))
+    A = np.empty((3, 3))
+    Qs = np.empty((3, 3))
+    Pi = np.empty((3, 3))
+    si = np.empty(3)
+    for i in range(s.shape[0]):
+        for r in range(3):
+            si[r] = s[i, r]
+            for c in range(3):
+                Qs[r, c] = Qd[i, r, c] * q_scale
+                Pi[r, c] = P[i, r, c]
+        g = si[1] + si[2]
+        predict_block(si[0], si[1], si[2], Pi, u_f[i, 0], u_f[i, 1], vl, wl, d[i], dt,
+                      math.cos(g), math.sin(g), math.cos(si[1]), math.sin(si[1]), Qs,
+                      s[i], P[i], T, A)

@@ -15,7 +15,7 @@ import numpy as np
 from .scenarios import Scenario
 from .sensing import beta_from_view_angles
 from .simulation.params import LoopParams
-from .compiled import node_step, pack_params
+from .compiled import initial_controller_state, node_predict, node_step, pack_controller, pack_params
 from .simulation.step import LoopState, closed_loop_predict, closed_loop_update
 
 __all__ = ["FormationNode", "NodeOutput"]
@@ -41,6 +41,11 @@ class NodeOutput:
         Follower unseen for longer than the timeout: the estimate is coasting.
     diverging : ndarray of bool, shape (q,)
         The running NIS says the filter no longer explains the measurements.
+    safety_active : ndarray of bool, shape (q,)
+        The safety filter changed the follower's command.
+    dt : float
+        Time the estimate was predicted over before this frame's update, s (``T_c`` without
+        timestamps; 0 at the first frame).
     """
 
     u_follower: np.ndarray
@@ -50,6 +55,8 @@ class NodeOutput:
     rejected: np.ndarray
     lost: np.ndarray
     diverging: np.ndarray
+    safety_active: np.ndarray = None
+    dt: float = 0.0
 
 
 class FormationNode:
@@ -66,7 +73,18 @@ class FormationNode:
     compiled : bool
         Run the step through the compiled :func:`omniform.compiled.node_step` (default, a few
         microseconds) or through the numpy functions of :mod:`omniform.simulation.step` that
-        the simulation runs; the two are tested equal.
+        the simulation runs; the two are tested equal. Every ``controller.kind`` whose
+        capabilities say ``compiled`` runs compiled.
+
+    Notes
+    -----
+    Without timestamps each :meth:`step` predicts the estimate one period ``T_c`` ahead. Given
+    the frame's timestamp ``t``, the prediction is deferred to the next frame and runs over the
+    time actually elapsed, ``t_k - t_{k-1}``, with the per-step process noise scaled by
+    ``(t_k - t_{k-1}) / T_c``: jittered frames are predicted over their true interval, a frame
+    that never arrives simply lengthens the next interval, and a frame whose angles are missing
+    (NaN) only predicts. The controller's internal clock (phases, the extension's speed) still
+    advances by ``T_c`` per frame, and the lost-follower timeout counts frames times ``T_c``.
 
     Examples
     --------
@@ -92,12 +110,17 @@ class FormationNode:
         self._nis_ring = np.zeros((q, W))
         self._dof_ring = np.zeros((q, W), dtype=np.int64)
         self._step = 0
+        self._ctrl = None
+        self._t_last = None
+        self._timestamps = None
+        self._last = None  # (posterior update, u_f, u_l) awaiting the next frame's prediction
         if compiled:
+            self._ccode, self._cpar = pack_controller(params.controller, params.safety)
             self._fpar = pack_params(params)
             self._gate = np.empty(0) if params.gate is None else np.asarray(params.gate, dtype=float)
             self._arrays = tuple(
                 np.ascontiguousarray(a, dtype=float)
-                for a in (params.R, params.Qd, params.s_r_des, params.gains.k, params.d)
+                for a in (params.R, params.Qd, params.s_r_des, params.controller.base.k, params.d)
             )
 
     @classmethod
@@ -115,9 +138,29 @@ class FormationNode:
         bookkeeping (copies)."""
         return LoopState(s=self._s.copy(), P=self._P.copy(), unseen=self._unseen.copy(),
                          nis_ring=self._nis_ring.copy(), dof_ring=self._dof_ring.copy(),
-                         step=self._step)
+                         step=self._step, ctrl=None if self._ctrl is None else self._ctrl.copy())
 
-    def step(self, y, u_leader) -> NodeOutput:
+    def _elapsed(self, t):
+        """Seconds to predict over before this frame (``None``: predict by ``T_c`` after it)."""
+        if self._timestamps is None:
+            self._timestamps = t is not None
+        if self._timestamps != (t is not None):
+            raise ValueError("give every step a timestamp t, or none")
+        if t is None:
+            return None
+        t = float(t)
+        if not np.isfinite(t):
+            raise ValueError(f"timestamp t must be finite, got {t}")
+        if self._t_last is None:
+            self._t_last = t
+            return 0.0
+        dt = t - self._t_last
+        if not dt > 0:
+            raise ValueError(f"timestamps must increase: got t = {t} after {self._t_last}")
+        self._t_last = t
+        return dt
+
+    def step(self, y, u_leader, t=None) -> NodeOutput:
         """Fuse one frame's measurement, compute commands and predict to the next frame.
 
         Parameters
@@ -125,38 +168,62 @@ class FormationNode:
         y : array_like, shape (q, 2)
             Measured ``(psi, beta)`` per follower, rad; NaN for a follower not seen.
         u_leader : array_like, shape (2,)
-            The leader's ``(v_L, omega_L)`` for the coming period ``T_c``.
+            The leader's ``(v_L, omega_L)`` for the coming period.
+        t : float, optional
+            The frame's timestamp, s (any origin; increasing). With timestamps the estimate is
+            predicted over the actual time since the previous frame (class notes).
         """
+        dt = self._elapsed(t)
         if self.compiled:
-            return self._step_compiled(y, u_leader)
+            return self._step_compiled(y, u_leader, dt)
         y = np.asarray(y, dtype=float)
         u_l = np.asarray(u_leader, dtype=float)
-        upd, u_f = closed_loop_update(self.prior, y, u_l, self.params)
-        nxt = closed_loop_predict(upd, u_f, u_l, self.params)
+        prior = self.prior
+        if dt is not None and self._last is not None:
+            prior = closed_loop_predict(*self._last, self.params, dt=dt)
+        upd, u_f = closed_loop_update(prior, y, u_l, self.params)
+        if dt is None:
+            nxt = closed_loop_predict(upd, u_f, u_l, self.params)
+        else:
+            self._last = (upd, u_f, u_l)
+            nxt = closed_loop_predict(upd, u_f, u_l, self.params, dt=0.0)
         self._s, self._P, self._unseen = nxt.s, nxt.P, nxt.unseen
         self._nis_ring, self._dof_ring, self._step = nxt.nis_ring, nxt.dof_ring, nxt.step
+        self._ctrl = nxt.ctrl
         return NodeOutput(
             u_follower=u_f, s=upd.s, P=upd.P, nis=upd.nis,
             rejected=upd.rejected, lost=upd.lost, diverging=upd.diverging,
+            safety_active=upd.safety_active, dt=self.params.dt if dt is None else dt,
         )
 
-    def _step_compiled(self, y, u_leader) -> NodeOutput:
+    def _step_compiled(self, y, u_leader, dt) -> NodeOutput:
         q, p = self.params.q, self.params
         y = np.ascontiguousarray(y, dtype=float).reshape(q, 2)
-        vl, wl = (float(v) for v in np.asarray(u_leader, dtype=float).reshape(2))
+        u_l = np.asarray(u_leader, dtype=float).reshape(2)
+        vl, wl = float(u_l[0]), float(u_l[1])
         R, Qd, s_des, k, d = self._arrays
+        if self._ctrl is None:
+            self._ctrl = initial_controller_state(p.controller, self._s, u_l)
+        if dt is not None and self._last is not None:
+            u_prev, vl_prev, wl_prev = self._last
+            node_predict(self._s, self._P, u_prev, vl_prev, wl_prev, d, dt, Qd, dt / p.dt)
         s, P, u_f = np.empty((q, 3)), np.empty((q, 3, 3)), np.empty((q, 2))
         nis = np.empty(q)
-        rejected, lost, diverging, repaired = (np.empty(q, dtype=np.bool_) for _ in range(4))
+        rejected, lost, diverging, repaired, safe = (np.empty(q, dtype=np.bool_) for _ in range(5))
+        dt_pred, q_scale = (p.dt, 1.0) if dt is None else (0.0, 0.0)
         node_step(
             self._s, self._P, y, vl, wl, R, Qd, s_des, k, d, self._fpar, self._gate,
             self._unseen, self._nis_ring, self._dof_ring, self._step, p.nis_alarm,
             p.lost_timeout, p.on_lost == "stop", p.eigenvalue_floor,
-            s, P, u_f, nis, rejected, lost, diverging, repaired,
+            self._ccode, self._cpar, self._ctrl, dt_pred, q_scale,
+            s, P, u_f, nis, rejected, lost, diverging, repaired, safe,
         )
+        if dt is not None:
+            self._last = (u_f.copy(), vl, wl)
         self._step += 1
         return NodeOutput(u_follower=u_f, s=s, P=P, nis=nis, rejected=rejected, lost=lost,
-                          diverging=diverging)
+                          diverging=diverging, safety_active=safe,
+                          dt=self.params.dt if dt is None else dt)
 
     def step_from_angles(self, xi, psi, eta, u_leader) -> NodeOutput:
         """As :meth:`step`, from the raw view angles of the two cameras (eq. 3).

@@ -24,8 +24,8 @@ from ..estimation import nees_band
 from ..scenarios import Scenario
 from ..simulation.closed_loop import NOISE_CHUNK, NoiseStreams, initial_state, trial_seed_sequence
 from ..simulation.params import LoopParams, leader_inputs, leader_segments, tract_index
-from ..simulation.result import tract_row
-from ..compiled import pack_params
+from ..simulation.result import loop_row, tract_row
+from ..compiled import initial_controller_state, pack_controller, pack_params
 from .kernel import run_chunk
 
 __all__ = ["CampaignResult", "run_campaign", "TRIAL_COLUMNS", "kernel_inputs"]
@@ -83,6 +83,11 @@ def check_campaign_scenario(sc: Scenario) -> str | None:
         return "campaigns do not inject sensor faults; use `omniform simulate --trials N` for them"
     if sc.estimator.nis_gate is not None:
         return "campaigns do not gate measurements (estimator.nis_gate); use `omniform simulate`"
+    from ..control import controller_class
+
+    if not controller_class(sc.controller.kind).capabilities.compiled:
+        return (f"controller.kind {sc.controller.kind!r} has no compiled block; "
+                "use `omniform simulate`")
     return None
 
 
@@ -108,11 +113,15 @@ def _config_hash(sc: Scenario, seed: int, indices, batch_size: int, record_every
 
 def _run_batch(sc, params, static, seed, idx, record_every):
     """Run one batch of trials; returns a dict of arrays (what a batch file holds)."""
-    t, u_leader, segs, seg_of_step, fpar, chol, d, Qd, R, s_des, gains = static
+    t, u_leader, segs, seg_of_step, fpar, chol, d, Qd, R, s_des, gains, ccode, cpar = static
     q, K, S = params.q, sc.steps, len(segs)
     B = len(idx)
     leader, followers, prior = initial_state(sc, params, B)
     s_prior, P_prior = np.ascontiguousarray(prior.s), np.ascontiguousarray(prior.P)
+    ctrl = initial_controller_state(params.controller, s_prior, np.broadcast_to(u_leader[0], (B, 2)))
+    u_prev = np.zeros((B, q, 2))
+    acc_loop = np.zeros((B, S, 5))
+    min_dist = np.full((B, S), np.inf)
     streams = NoiseStreams([trial_seed_sequence(seed, int(i)) for i in idx], q,
                            [3, 3 if sc.truth.process_noise else 0])
     det_j1 = np.zeros((B, K))
@@ -136,15 +145,23 @@ def _run_batch(sc, params, static, seed, idx, record_every):
             d, Qd, R, s_des, gains, fpar, ar, af, an, fin, nees_sum, det_j1,
             record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u_follower"],
             rec["leader_pose"], rec["follower_pose"], empty_mask,
+            ccode, cpar, ctrl, u_prev, acc_loop, min_dist,
         )
     det_med = np.stack([np.median(np.abs(det_j1[:, seg_of_step == j]), axis=1) for j in range(S)], 1)
     out = dict(
         trial=np.asarray(idx, dtype=np.int64), acc_rho=ar, acc_form=af, acc_nees=an,
-        final_sq=fin, det_med=det_med, nees_sum=nees_sum,
+        final_sq=fin, det_med=det_med, nees_sum=nees_sum, acc_loop=acc_loop, min_dist=min_dist,
     )
     if record_every > 0:
         out.update({f"rec_{k}": v for k, v in rec.items()})
     return out
+
+
+def _loop_row(sums, count, rate_count, min_distance) -> dict:
+    """:func:`~omniform.simulation.result.loop_row` from the kernel's sums (``acc_loop``)."""
+    rc = max(rate_count, 1.0)
+    return loop_row(sums[0] / count, sums[1] / count, sums[2] / count, sums[3] / rc, sums[4] / rc,
+                    min_distance)
 
 
 def _save_batch(path: Path, data: dict) -> None:
@@ -204,8 +221,10 @@ def run_campaign(
     chol = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else np.zeros((0, 3, 3))
     static = (t, u_leader, segs, seg_of_step, fpar, chol, np.ascontiguousarray(params.d),
               np.ascontiguousarray(params.Qd), np.ascontiguousarray(params.R),
-              np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.gains.k))
+              np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.controller.base.k),
+              *pack_controller(params.controller, params.safety))
     seg_steps = np.bincount(seg_of_step, minlength=S).astype(float)
+    rate_steps = np.bincount(seg_of_step[1:], minlength=S).astype(float)
 
     batch_dir = None
     if out_dir is not None:
@@ -248,7 +267,7 @@ def run_campaign(
     wall = time.perf_counter() - t_start
 
     cat = {k: np.concatenate([b[k] for b in batches]) for k in
-           ("trial", "acc_rho", "acc_form", "acc_nees", "final_sq", "det_med")}
+           ("trial", "acc_rho", "acc_form", "acc_nees", "final_sq", "det_med", "acc_loop", "min_dist")}
     nees_sum = np.zeros(K)
     for b in batches:  # batch order, as in an uninterrupted run
         nees_sum += b["nees_sum"]
@@ -264,6 +283,8 @@ def run_campaign(
                 seg, nees_mean_k[seg_of_step == j], (lo, hi),
                 cat["acc_rho"][:, j].sum() / (N * count), cat["acc_form"][:, j].sum() / (N * count),
                 cat["det_med"][:, j],
+                _loop_row(cat["acc_loop"][:, j].sum(axis=0), N * count,
+                          N * q * rate_steps[j], cat["min_dist"][:, j].min()),
             )
         )
     trials_tab = {
@@ -302,5 +323,7 @@ def run_campaign(
         "nees_band": [lo, hi],
         "nees_in_band": float(np.mean((nees_mean_k >= lo) & (nees_mean_k <= hi))),
         "segments": seg_rows,
+        **_loop_row(cat["acc_loop"].sum(axis=(0, 1)), N * K * q, N * q * (K - 1),
+                    cat["min_dist"].min()),
     }
     return CampaignResult(summary=summary, trials=trials_tab, nees=nees_mean_k, timeseries=ts, columns=columns)

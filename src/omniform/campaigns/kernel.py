@@ -2,8 +2,8 @@
 
 The kernel performs, for a block of trials and a chunk of steps, exactly the operations of the
 reference loop :func:`omniform.simulation.simulate` with the noisy-angle sensor — view angles
-(eq. 3), the masked EKF update with wrapped innovations and Joseph form, the controller of
-eqs. (19)-(20), the EKF prediction of Sec. III-E and the exact unicycle step (eq. 1) — written
+(eq. 3), the masked EKF update with wrapped innovations and Joseph form, the scenario's
+controller (eqs. (19)-(20) by default) and safety filter, the EKF prediction of Sec. III-E and the exact unicycle step (eq. 1) — written
 as scalar loops so that nothing is allocated per step. ``tests/test_campaigns.py`` checks that
 it reproduces the reference path.
 """
@@ -15,7 +15,7 @@ import math
 import numba as nb
 import numpy as np
 
-from ..compiled import control_block, predict_block, unpack_params, update_block
+from ..compiled import controller_block, predict_block, safety_block, unpack_params, update_block
 from ..compiled import wrap as _wrap
 
 __all__ = ["run_chunk"]
@@ -69,20 +69,31 @@ def run_chunk(
     rec_leader,
     rec_follower,
     y_mask,
+    ccode,
+    cpar,
+    ctrl_state,
+    u_prev,
+    acc_loop,
+    min_dist,
 ):
     """Advance a block of trials by ``meas_noise.shape[1]`` steps starting at step ``k0``.
 
     State arrays are updated in place: ``leader`` (B, 3), ``followers`` (B, q, 3),
     ``s_prior`` (B, q, 3), ``P_prior`` (B, q, 3, 3) hold the world and the EKF prior of the next
-    step. ``meas_noise`` (B, C, q, 3) are standard normals of ``(xi, psi, eta)``;
+    step, ``ctrl_state`` (B, q, CTRL_STATE_DIM) the controller's state and ``u_prev`` (B, q, 2)
+    the last commands. ``meas_noise`` (B, C, q, 3) are standard normals of ``(xi, psi, eta)``;
     ``proc_noise`` (B, C, q, 3) those of the truth's process noise when ``proc_chol`` (q, 3, 3)
     is non-empty. ``y_mask`` (B, C, q, 2), when non-empty, marks measurements that are missing
-    (True = drop). Accumulators per trial and tract: ``acc_rho``, ``acc_form`` (B, S) sums of
-    squared ``rho - rho_hat`` and ``rho - rho_des``; ``acc_nees`` (B,) the sum over steps of each
-    trial's NEES; ``final_sq`` (B, 2) the sums over followers of the squared range and
-    formation errors at the last step; ``nees_sum`` (K,) sum over the block of the 3q-state NEES; ``det_j1`` (B, K) ``det J_bar``
-    of follower 1. Every ``rec_every``-th step (``rec_every > 0``) the state is recorded into
-    the ``rec_*`` arrays at index ``k // rec_every``.
+    (True = drop). ``(ccode, cpar)`` select the controller and the safety filter
+    (:func:`omniform.compiled.pack_controller`). Accumulators per trial and tract: ``acc_rho``,
+    ``acc_form`` (B, S) sums of squared ``rho - rho_hat`` and ``rho - rho_des``; ``acc_loop``
+    (B, S, 5) sums of squared ``psi - psi_des``, ``v_F``, ``omega_F`` and of the rates of
+    ``v_F``, ``omega_F`` (from the second step on); ``min_dist`` (B, S) the smallest distance
+    between two robots; ``acc_nees`` (B,) the sum over steps of each trial's NEES;
+    ``final_sq`` (B, 2) the sums over followers of the squared range and formation errors at
+    the last step; ``nees_sum`` (K,) sum over the block of the 3q-state NEES; ``det_j1`` (B, K)
+    ``det J_bar`` of follower 1. Every ``rec_every``-th step (``rec_every > 0``) the state is
+    recorded into the ``rec_*`` arrays at index ``k // rec_every``.
     """
     B = leader.shape[0]
     C = meas_noise.shape[1]
@@ -91,13 +102,21 @@ def run_chunk(
     K_total = u_leader.shape[0]
     has_proc = proc_chol.shape[0] > 0
     has_mask = y_mask.shape[0] > 0
-    Pp = np.empty((3, 3))
+    safety_on = cpar[6] > 0.5
     IKC = np.empty((3, 3))
     T = np.empty((3, 3))
     A = np.empty((3, 3))
     Kg = np.empty((3, 2))
     uf = np.empty((q, 2))
     csf = np.empty((q, 2))
+    post = np.empty((q, 3))
+    Ppost = np.empty((q, 3, 3))
+    truth = np.empty((q, 7))  # rho, psi, beta, cos psi, sin psi, cos beta, sin beta
+    marker = np.empty((q, 2))
+    safe = np.empty(q, dtype=np.bool_)
+    As = np.empty((q, 2))
+    bs = np.empty(q)
+    Cs = np.empty((1 + q + q * (q - 1) // 2, 2))
     no_gate = np.empty(0)
     for b in range(B):
         for c in range(C):
@@ -126,6 +145,8 @@ def run_chunk(
                 di = d[i]
                 px = fx + di * cf
                 py = fy + di * sf
+                marker[i, 0] = px
+                marker[i, 1] = py
                 # true polar state (geometry.polar_from_poses)
                 ddx = px - lx
                 ddy = py - ly
@@ -134,6 +155,13 @@ def run_chunk(
                 rho_t = math.sqrt(bx * bx + by * by)
                 psi_t = math.atan2(by, bx)
                 beta_t = _wrap(lth - fth)
+                truth[i, 0] = rho_t
+                truth[i, 1] = psi_t
+                truth[i, 2] = beta_t
+                truth[i, 3] = bx / rho_t
+                truth[i, 4] = by / rho_t
+                truth[i, 5] = cl * cf + sl * sf
+                truth[i, 6] = sl * cf - cl * sf
                 # measured view angles (sensing.true_view_angles + noise). The true psi is the
                 # bearing of P; the true eta follows from xi and the headings:
                 # theta_F + eta = theta_L + xi + pi.
@@ -152,6 +180,7 @@ def run_chunk(
                     if y_mask[b, c, i, 1]:
                         m1 = 0.0
                 # ---- EKF update (estimation.ekf_update) ----
+                Pp = Ppost[i]
                 for r in range(3):
                     for cc in range(3):
                         Pp[r, cc] = P_prior[b, i, r, cc]
@@ -160,6 +189,9 @@ def run_chunk(
                 )
                 if s0 < rho_floor:
                     s0 = rho_floor
+                post[i, 0] = s0
+                post[i, 1] = s1
+                post[i, 2] = s2
                 # ---- NEES of this block (consistency.nees) ----
                 e0 = rho_t - s0
                 e1 = _wrap(psi_t - s1)
@@ -174,19 +206,42 @@ def run_chunk(
                 quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
                         + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
                 nees_b += quad / detP
-                # ---- control (control.formation_control) ----
-                vf, wf, cg, sg, cp, sp = control_block(
-                    s0, s1, s2, s_des[i, 0], s_des[i, 1], gains[i, 0], gains[i, 1], di, vl, wl,
-                    rho_min, v_max, w_max, sat_v, sat_w,
+            # ---- control (control.Controller.control), then the safety filter ----
+            for i in range(q):
+                vf, wf = controller_block(
+                    ccode, cpar, post[i, 0], post[i, 1], post[i, 2], Ppost[i, 0, 0],
+                    ctrl_state[b, i], s_des[i, 0], s_des[i, 1], gains[i, 0], gains[i, 1], d[i],
+                    vl, wl, dt, rho_min, v_max, w_max, sat_v, sat_w,
                 )
                 uf[i, 0] = vf
                 uf[i, 1] = wf
-                # ---- metrics ----
+            if safety_on:
+                safety_block(post, uf, vl, d, cpar, safe, As, bs, Cs)
+            # ---- metrics, records, EKF prediction ----
+            dmin = np.inf
+            for i in range(q):
+                if truth[i, 0] < dmin:
+                    dmin = truth[i, 0]
+                for j in range(i + 1, q):
+                    dd = math.hypot(marker[i, 0] - marker[j, 0], marker[i, 1] - marker[j, 1])
+                    if dd < dmin:
+                        dmin = dd
+            if dmin < min_dist[b, seg]:
+                min_dist[b, seg] = dmin
+            for i in range(q):
+                di = d[i]
+                vf = uf[i, 0]
+                wf = uf[i, 1]
+                s0 = post[i, 0]
+                s1 = post[i, 1]
+                s2 = post[i, 2]
+                Pp = Ppost[i]
+                rho_t = truth[i, 0]
                 # det J_bar on the true state; sin/cos of psi_t and beta_t from the geometry
-                cpt = bx / rho_t
-                spt = by / rho_t
-                cbt = cl * cf + sl * sf
-                sbt = sl * cf - cl * sf
+                cpt = truth[i, 3]
+                spt = truth[i, 4]
+                cbt = truth[i, 5]
+                sbt = truth[i, 6]
                 sgt = sbt * cpt + cbt * spt
                 cgt = cbt * cpt - sbt * spt
                 dj = (-vf * sgt + di * wf * cgt + vl * spt) / (rho_t * rho_t)
@@ -194,15 +249,26 @@ def run_chunk(
                     det_j1[b, k] = dj
                 er = rho_t - s0
                 ef = rho_t - s_des[i, 0]
+                ep = _wrap(truth[i, 1] - s_des[i, 1])
                 acc_rho[b, seg] += er * er
                 acc_form[b, seg] += ef * ef
+                acc_loop[b, seg, 0] += ep * ep
+                acc_loop[b, seg, 1] += vf * vf
+                acc_loop[b, seg, 2] += wf * wf
+                if k > 0:
+                    dv = (vf - u_prev[b, i, 0]) / dt
+                    dw = (wf - u_prev[b, i, 1]) / dt
+                    acc_loop[b, seg, 3] += dv * dv
+                    acc_loop[b, seg, 4] += dw * dw
+                u_prev[b, i, 0] = vf
+                u_prev[b, i, 1] = wf
                 if k == K_total - 1:
                     final_sq[b, 0] += er * er
                     final_sq[b, 1] += ef * ef
                 if rec:
                     rec_s_true[b, r_idx, i, 0] = rho_t
-                    rec_s_true[b, r_idx, i, 1] = psi_t
-                    rec_s_true[b, r_idx, i, 2] = beta_t
+                    rec_s_true[b, r_idx, i, 1] = truth[i, 1]
+                    rec_s_true[b, r_idx, i, 2] = truth[i, 2]
                     rec_s_est[b, r_idx, i, 0] = s0
                     rec_s_est[b, r_idx, i, 1] = s1
                     rec_s_est[b, r_idx, i, 2] = s2
@@ -211,12 +277,14 @@ def run_chunk(
                             rec_P[b, r_idx, i, r, cc] = Pp[r, cc]
                     rec_u[b, r_idx, i, 0] = vf
                     rec_u[b, r_idx, i, 1] = wf
-                    rec_follower[b, r_idx, i, 0] = fx
-                    rec_follower[b, r_idx, i, 1] = fy
-                    rec_follower[b, r_idx, i, 2] = fth
+                    rec_follower[b, r_idx, i, 0] = followers[b, i, 0]
+                    rec_follower[b, r_idx, i, 1] = followers[b, i, 1]
+                    rec_follower[b, r_idx, i, 2] = followers[b, i, 2]
                 # ---- EKF prediction (estimation.ekf_predict) ----
                 if k + 1 < K_total:
-                    predict_block(s0, s1, s2, Pp, vf, wf, vl, wl, di, dt, cg, sg, cp, sp, Qd[i],
+                    g = s1 + s2
+                    predict_block(s0, s1, s2, Pp, vf, wf, vl, wl, di, dt, math.cos(g),
+                                  math.sin(g), math.cos(s1), math.sin(s1), Qd[i],
                                   s_prior[b, i], P_prior[b, i], T, A)
             nees_sum[k] += nees_b
             acc_nees[b] += nees_b
