@@ -91,14 +91,22 @@ def print_segments(summary: dict, title: str) -> None:
          num(s["formation_error_rms"], ".4f"),
          "—" if s["nees_in_band"] is None else f"{100 * s['nees_in_band']:.0f} %",
          "—" if s["nees_above_band"] is None else f"{100 * s['nees_above_band']:.0f} %",
-         num(s["det_j_median_abs"], ".3f"))
+         num(s["det_j_median_abs"], ".3f"), num(s.get("bearing_formation_error_rms"), ".3f"),
+         num(s.get("control_effort", {}).get("omega_rms"), ".3f"),
+         num(s.get("min_inter_robot_distance"), ".3f"))
         for s in summary["segments"]
     ]
     print_table(title, ("tract [s]", "kind", "RMS ρ−ρ̂ [m]", "RMS ρ−ρ_des [m]", "NEES in band",
-                        "NEES above", "median |det J̄|"), rows)
+                        "NEES above", "median |det J̄|", "RMS ψ−ψ_des [rad]", "RMS ω_F [rad/s]",
+                        "min distance [m]"), rows)
     lo, hi = summary["nees_band"]
     say(f"NEES band (95 %, N = {summary['trials']}, 3q = {3 * summary['followers']}): "
         f"[{lo:.2f}, {hi:.2f}]")
+    effort = summary.get("control_effort")
+    if effort is not None:
+        say(f"control effort (RMS): v_F {effort['v_rms']:.3f} m/s, ω_F {effort['omega_rms']:.3f} rad/s, "
+            f"v_F' {effort['v_rate_rms']:.2f} m/s², ω_F' {effort['omega_rate_rms']:.2f} rad/s²; "
+            f"min inter-robot distance {summary['min_inter_robot_distance']:.3f} m")
 
 
 def print_json(obj) -> None:
