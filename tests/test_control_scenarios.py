@@ -62,3 +62,16 @@ def test_safety_filter_keeps_the_distance():
     assert safe["min_inter_robot_distance"] >= D
     # and the formation change still completes
     assert safe["segments"][-1]["formation_error_rms"] < 0.1
+
+
+def test_frontier_benchmark_runs(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "control_frontier.py"
+    spec = importlib.util.spec_from_file_location("control_frontier", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rows = mod.main(["--quick", "--trials", "3", "--figure", str(tmp_path / "f.png")])
+    assert rows[0]["label"] == "paper" and (tmp_path / "f.png").is_file()
+    assert "vs paper" in capsys.readouterr().out
