@@ -8,6 +8,7 @@ import numpy as np
 
 from ..control import ControlGains, Controller, FormationParams, SafetyParams, make_controller
 from ..estimation import process_noise_per_step
+from ..estimation.base import Estimator, make_estimator
 from ..estimation.health import nis_alarm_table, nis_gate_thresholds
 from ..scenarios import Scenario
 
@@ -51,6 +52,8 @@ class LoopParams:
         The formation controller (default: the paper's, from ``gains`` and ``s_r_des``).
     safety : SafetyParams or None
         The inter-robot safety filter applied to the controller's commands (``None``: off).
+    estimator : Estimator
+        The estimator component (:mod:`omniform.estimation.base`); the paper's EKF by default.
     """
 
     def __post_init__(self):
@@ -62,6 +65,10 @@ class LoopParams:
                                    s_r_des=np.asarray(self.s_r_des, float), v_max=g.v_max,
                                    omega_max=g.omega_max, rho_min=g.rho_min)
             object.__setattr__(self, "controller", make_controller("paper", base))
+        if self.estimator is None:
+            from ..estimation.ekf import EKF
+
+            object.__setattr__(self, "estimator", EKF())
 
     dt: float
     d: np.ndarray
@@ -78,6 +85,7 @@ class LoopParams:
     nis_alarm: np.ndarray | None = None
     controller: Controller | None = None
     safety: SafetyParams | None = None
+    estimator: Estimator | None = None
 
     @property
     def q(self) -> int:
@@ -112,6 +120,7 @@ class LoopParams:
             eigenvalue_floor=sc.estimator.eigenvalue_floor,
             nis_window=sc.estimator.nis_window,
             nis_alarm=nis_alarm_table(sc.estimator.nis_alarm_probability, 2 * sc.estimator.nis_window),
+            estimator=make_estimator(sc.estimator),
         )
 
 
