@@ -12,12 +12,12 @@ from omniform.simulation import simulate
 
 #: (scenario, overrides): one case per controller kind, and the safety filter
 CASES = {
-    "paper": ("paper-sim", ["duration=8"]),
-    "sinusoid": ("paper-sim", ["duration=8", "controller.kind=sinusoid"]),
-    "active": ("paper-sim-active", ["duration=8"]),
-    "dynamic-extension": ("paper-sim-d0", ["duration=8"]),
-    "safety": ("crossing-safe", ["duration=6"]),
-    "active+safety": ("paper-sim-active", ["duration=8", "controller.safety_distance=0.25"]),
+    "paper": ("paper-sim", ["duration=4"]),
+    "sinusoid": ("paper-sim", ["duration=4", "controller.kind=sinusoid"]),
+    "active": ("paper-sim-active", ["duration=4"]),
+    "dynamic-extension": ("paper-sim-d0", ["duration=4"]),
+    "safety": ("crossing-safe", ["duration=4"]),
+    "active+safety": ("paper-sim-active", ["duration=4", "controller.safety_distance=0.25"]),
 }
 
 

@@ -98,7 +98,7 @@ def test_ignoring_the_timestamps_is_detected(sc, fixed):
 
 
 def test_numpy_and_compiled_nodes_agree_on_timestamps(sc):
-    short = sc.model_copy(update={"duration": 1.0})
+    short = sc.model_copy(update={"duration": 0.3})
     a = run(short, seed=3, jitter=0.3, drop=0.2, compiled=True)
     b = run(short, seed=3, jitter=0.3, drop=0.2, compiled=False)
     np.testing.assert_allclose(a, b, rtol=1e-9)

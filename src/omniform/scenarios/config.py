@@ -528,7 +528,7 @@ def builtin_scenarios() -> dict[str, Path]:
     root = resources.files(__package__)
     return {
         Path(p.name).stem: Path(str(p))
-        for p in sorted(root.iterdir(), key=lambda p: p.name)
+        for p in sorted(root.iterdir(), key=lambda p: Path(p.name).stem)
         if p.name.endswith(".yaml")
     }
 
