@@ -172,6 +172,52 @@ def control_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl, rho_min, v_ma
     return vf, wf, math.cos(g), math.sin(g), math.cos(s1), math.sin(s1)
 
 
+class ControlKernelParams:
+    """Names of the float parameters packed into the controller's ``cpar`` vector."""
+
+    AMPLITUDE, FREQUENCY, SWITCH, SIGMA_TARGET, TIME_CONSTANT, V_MIN, SAFETY, SAFE_D, SAFE_RATE = range(9)
+    SIZE = 9
+
+
+#: ``controller.kind`` -> integer code of :func:`controller_block`.
+CONTROLLER_CODES = {"paper": 0, "sinusoid": 1, "active": 2, "dynamic-extension": 3}
+
+#: Width of the controller-state arrays of the compiled loops (the largest ``state_dim``).
+CTRL_STATE_DIM = 2
+
+
+def pack_controller(controller, safety=None):
+    """``(code, cpar)`` of a :class:`~omniform.control.Controller` and optional
+    :class:`~omniform.control.SafetyParams` for :func:`controller_block` / :func:`safety_block`.
+
+    Raises ``ValueError`` for a controller without a compiled block (``capabilities.compiled``).
+    """
+    if not controller.capabilities.compiled or controller.kind not in CONTROLLER_CODES:
+        raise ValueError(f"controller.kind {controller.kind!r} has no compiled block; "
+                         "use `omniform simulate`")
+    P = ControlKernelParams
+    cpar = np.zeros(P.SIZE)
+    o = controller.options
+    if controller.kind == "sinusoid":
+        cpar[P.AMPLITUDE], cpar[P.FREQUENCY], cpar[P.SWITCH] = o.amplitude, o.frequency, o.turn_rate_threshold
+    elif controller.kind == "active":
+        cpar[P.AMPLITUDE], cpar[P.FREQUENCY], cpar[P.SWITCH] = o.amplitude_max, o.frequency, o.det_j_target
+        cpar[P.SIGMA_TARGET], cpar[P.TIME_CONSTANT] = o.sigma_rho_target, o.time_constant
+    elif controller.kind == "dynamic-extension":
+        cpar[P.V_MIN] = o.v_min
+    if safety is not None:
+        cpar[P.SAFETY], cpar[P.SAFE_D], cpar[P.SAFE_RATE] = 1.0, safety.distance + safety.margin, safety.rate
+    return CONTROLLER_CODES[controller.kind], cpar
+
+
+def initial_controller_state(controller, s_hat, u_l) -> np.ndarray:
+    """The controller's initial state padded to :data:`CTRL_STATE_DIM` columns."""
+    st = controller.initial_state(s_hat, u_l)
+    out = np.zeros(st.shape[:-1] + (CTRL_STATE_DIM,))
+    out[..., : st.shape[-1]] = st
+    return np.ascontiguousarray(out)
+
+
 @nb.njit(inline="always", **_JIT)
 def tracking_block(s0, s1, s2, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k2, d, vl, wl,
                    rho_min, v_max, w_max, sat_v, sat_w):
