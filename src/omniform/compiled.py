@@ -87,12 +87,12 @@ def wrap(a):
 
 
 @nb.njit(inline="always", **_JIT)
-def update_block(s, P, y0, y1, m0, m1, R, gate, force, IKC, T, A, Kg):
+def update_block(s, P, y0, y1, m0, m1, R, gate, force, T, A, Kg):
     """EKF update of one follower. ``P`` (3, 3) is overwritten with the posterior.
 
     Parameters: prior ``s`` (3,), prior ``P`` (3, 3), measurement ``(y0, y1)`` with presence
     ``(m0, m1)`` in {0, 1}, ``R`` (2, 2), ``gate`` (3,) thresholds by present components (empty:
-    no gate), ``force`` bypasses the gate; ``IKC, T, A`` (3, 3) and ``Kg`` (3, 2) are scratch.
+    no gate), ``force`` bypasses the gate; ``T, A`` (3, 3) and ``Kg`` (3, 2) are scratch.
 
     Returns ``(s0, s1, s2, nis, rejected)``: the posterior state, the NIS and whether the
     gate refused the measurement (then the posterior is the wrapped prior and ``P`` the prior).
@@ -489,7 +489,7 @@ def _repair(P, floor):
 
 @nb.njit(inline="always", **_JIT)
 def estimator_update_block(kind, epar, x, Px, y0, y1, m0, m1, R, gate, force, rho_floor, eig_floor,
-                           Pp, IKC, T, A, Kg):
+                           Pp, T, A, Kg):
     """Update of one follower by the estimator ``kind``, with the range floor and the repair.
 
     ``x`` (3,), ``Px`` (3, 3) are the estimator's prior as carried between steps (``kernel_state``
@@ -499,7 +499,7 @@ def estimator_update_block(kind, epar, x, Px, y0, y1, m0, m1, R, gate, force, rh
     for r in range(3):
         for c in range(3):
             Pp[r, c] = Px[r, c]
-    x0, x1, x2, nis, rej = update_block(x, Pp, y0, y1, m0, m1, R, gate, force, IKC, T, A, Kg)
+    x0, x1, x2, nis, rej = update_block(x, Pp, y0, y1, m0, m1, R, gate, force, T, A, Kg)
     if kind == EST_MP_EKF:
         # inverse range kept in [1/max_range, 1/rho_floor]; repair on P_m; back to polar
         r_inv = min(max(x0, 1.0 / epar[0]), 1.0 / rho_floor)
@@ -554,7 +554,6 @@ def node_step(
     q = s_prior.shape[0]
     W = nis_ring.shape[1]
     dt, rho_min, v_max, w_max, sat_v, sat_w, _, _, _, rho_floor, eig_floor = unpack_params(fpar)
-    IKC = np.empty((3, 3))
     T = np.empty((3, 3))
     A = np.empty((3, 3))
     Kg = np.empty((3, 2))
@@ -566,7 +565,7 @@ def node_step(
         Pi = P_post[i]
         s0, s1, s2, nis_i, rej, repaired[i] = estimator_update_block(
             kind, epar, s_prior[i], P_prior[i], y[i, 0], y[i, 1], m0, m1, R[i], gate, was_lost,
-            rho_floor, eig_floor, Pi, IKC, T, A, Kg,
+            rho_floor, eig_floor, Pi, T, A, Kg,
         )
         used = 0 if rej else int(m0 + m1)
         if used > 0:

@@ -8,7 +8,7 @@ own velocity; send the returned commands to the followers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -56,6 +56,9 @@ class NodeOutput:
     dt : float
         Time the estimate was predicted over before this frame's update, s (``T_c`` without
         timestamps; 0 at the first frame).
+    invalid : ndarray of bool, shape (q,)
+        The measurement was not finite (±inf): it was treated as missing (and counts as
+        ``rejected``), so it cannot poison the filter.
     """
 
     u_follower: np.ndarray
@@ -67,6 +70,7 @@ class NodeOutput:
     diverging: np.ndarray
     safety_active: np.ndarray = None
     dt: float = 0.0
+    invalid: np.ndarray | None = None
 
 
 class FormationNode:
@@ -108,12 +112,17 @@ class FormationNode:
     """
 
     def __init__(self, params: LoopParams, s0, P0, compiled: bool | None = None, rng=None):
+        if not isinstance(params, LoopParams):
+            raise TypeError(f"params must be a LoopParams (e.g. LoopParams.from_scenario(sc)), "
+                            f"got {type(params).__name__}")
         self.params = params
-        s0 = np.array(s0, dtype=float)
-        P0 = np.array(P0, dtype=float)
         q = params.q
-        if s0.shape != (q, 3) or P0.shape != (q, 3, 3):
-            raise ValueError(f"s0 must have shape ({q}, 3) and P0 ({q}, 3, 3); got {s0.shape}, {P0.shape}")
+        s0 = _array("s0", s0, (q, 3), "(rho, psi, beta) per follower")
+        P0 = _array("P0", P0, (q, 3, 3), "a 3x3 covariance per follower")
+        if not np.allclose(P0, np.swapaxes(P0, -1, -2)) or (np.linalg.eigvalsh(P0) <= 0).any():
+            raise ValueError("P0 must hold symmetric positive-definite 3x3 covariances")
+        if (s0[:, 0] <= 0).any():
+            raise ValueError(f"s0[:, 0] (rho) must be > 0 m, got {s0[:, 0].tolist()}")
         est = params.estimator
         if compiled is None:
             compiled = est.compiled is not None
@@ -173,22 +182,21 @@ class FormationNode:
                          ctrl=None if self._ctrl is None else self._ctrl.copy())
 
     def _elapsed(self, t):
-        """Seconds to predict over before this frame (``None``: predict by ``T_c`` after it)."""
-        if self._timestamps is None:
-            self._timestamps = t is not None
-        if self._timestamps != (t is not None):
+        """Seconds to predict over before this frame (``None``: predict by ``T_c`` after it);
+        the node's clock changes only when ``t`` is accepted."""
+        mode = self._timestamps if self._timestamps is not None else t is not None
+        if mode != (t is not None):
             raise ValueError("give every step a timestamp t, or none")
         if t is None:
+            self._timestamps = False
             return None
         t = float(t)
         if not np.isfinite(t):
             raise ValueError(f"timestamp t must be finite, got {t}")
-        if self._t_last is None:
-            self._t_last = t
-            return 0.0
-        dt = t - self._t_last
-        if not dt > 0:
+        dt = 0.0 if self._t_last is None else t - self._t_last
+        if self._t_last is not None and not dt > 0:
             raise ValueError(f"timestamps must increase: got t = {t} after {self._t_last}")
+        self._timestamps = True
         self._t_last = t
         return dt
 
@@ -198,18 +206,42 @@ class FormationNode:
         Parameters
         ----------
         y : array_like, shape (q, 2)
-            Measured ``(psi, beta)`` per follower, rad; NaN for a follower not seen.
+            Measured ``(psi, beta)`` per follower, rad; NaN for a follower not seen (an
+            infinite angle is treated the same, and flagged in ``invalid``).
         u_leader : array_like, shape (2,)
-            The leader's ``(v_L, omega_L)`` for the coming period.
+            The leader's ``(v_L, omega_L)`` for the coming period; must be finite.
         t : float, optional
             The frame's timestamp, s (any origin; increasing). With timestamps the estimate is
             predicted over the actual time since the previous frame (class notes).
+
+        Raises
+        ------
+        ValueError
+            For a wrongly shaped ``y`` or ``u_leader`` (the message gives the expected shape),
+            a non-finite ``u_leader`` or a timestamp that does not increase; the node's state
+            is unchanged.
         """
+        y, u_l, invalid = self._inputs(y, u_leader)
         dt = self._elapsed(t)
         if self.compiled:
-            return self._step_compiled(y, u_leader, dt)
-        y = np.asarray(y, dtype=float)
-        u_l = np.asarray(u_leader, dtype=float)
+            out = self._step_compiled(y, u_l, dt)
+        else:
+            out = self._step_numpy(y, u_l, dt)
+        return replace(out, rejected=out.rejected | invalid, invalid=invalid)
+
+    def _inputs(self, y, u_leader):
+        """Checked ``y`` (non-finite entries made missing), ``u_leader`` and the invalid mask."""
+        q = self.params.q
+        y = _array("y", y, (q, 2), "measured (psi, beta) per follower, NaN when not seen",
+                   finite=False)
+        u_l = _array("u_leader", u_leader, (2,), "the leader's (v_L, omega_L)")
+        invalid = np.isinf(y).any(axis=1)
+        if invalid.any():  # an infinite angle is no measurement: the follower counts as unseen
+            y = y.copy()
+            y[invalid] = np.nan
+        return y, u_l, invalid
+
+    def _step_numpy(self, y, u_l, dt) -> NodeOutput:
         prior = self.prior
         if dt is not None and self._last is not None:
             prior = closed_loop_predict(*self._last, self.params, dt=dt)
@@ -230,8 +262,8 @@ class FormationNode:
 
     def _step_compiled(self, y, u_leader, dt) -> NodeOutput:
         q, p = self.params.q, self.params
-        y = np.ascontiguousarray(y, dtype=float).reshape(q, 2)
-        u_l = np.asarray(u_leader, dtype=float).reshape(2)
+        y = np.ascontiguousarray(y, dtype=float)
+        u_l = np.asarray(u_leader, dtype=float)
         vl, wl = float(u_l[0]), float(u_l[1])
         R, Qd, s_des, k, d = self._arrays
         if self._ctrl is None:
@@ -268,5 +300,22 @@ class FormationNode:
         eta : array_like, shape (q,)
             Each follower camera's view angle of the leader, rad.
         """
+        q = self.params.q
+        xi, psi, eta = (_array(n, v, (q,), "one view angle per follower, rad", finite=False)
+                        for n, v in (("xi", xi), ("psi", psi), ("eta", eta)))
         beta = beta_from_view_angles(xi, eta)
-        return self.step(np.stack([np.asarray(psi, dtype=float), beta], axis=-1), u_leader)
+        return self.step(np.stack([psi, beta], axis=-1), u_leader)
+
+
+def _array(name, value, shape, meaning, finite=True) -> np.ndarray:
+    """``value`` as a float array of ``shape``, or a ``ValueError`` giving the expected shape."""
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be numbers of shape {shape} ({meaning}), got "
+                         f"{type(value).__name__}") from None
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape} ({meaning}), got shape {a.shape}")
+    if finite and not np.isfinite(a).all():
+        raise ValueError(f"{name} must be finite ({meaning}), got {a.tolist()}")
+    return a

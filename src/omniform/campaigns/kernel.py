@@ -71,7 +71,6 @@ def run_chunk(
     rec_u,
     rec_leader,
     rec_follower,
-    y_mask,
     est_kind,
     epar,
     ccode,
@@ -88,8 +87,7 @@ def run_chunk(
     step, ``ctrl_state`` (B, q, CTRL_STATE_DIM) the controller's state and ``u_prev`` (B, q, 2)
     the last commands. ``meas_noise`` (B, C, q, 3) are standard normals of ``(xi, psi, eta)``;
     ``proc_noise`` (B, C, q, 3) those of the truth's process noise when ``proc_chol`` (q, 3, 3)
-    is non-empty. ``y_mask`` (B, C, q, 2), when non-empty, marks measurements that are missing
-    (True = drop). ``(ccode, cpar)`` select the controller and the safety filter
+    is non-empty. ``(ccode, cpar)`` select the controller and the safety filter
     (:func:`omniform.compiled.pack_controller`). Accumulators per trial and tract: ``acc_rho``,
     ``acc_form`` (B, S) sums of squared ``rho - rho_hat`` and ``rho - rho_des``; ``acc_loop``
     (B, S, 5) sums of squared ``psi - psi_des``, ``v_F``, ``omega_F`` and of the rates of
@@ -108,9 +106,7 @@ def run_chunk(
     dt, rho_min, v_max, w_max, sat_v, sat_w, sig_xi, sig_psi, sig_eta, rho_floor, eig_floor = unpack_params(fpar)
     K_total = u_leader.shape[0]
     has_proc = proc_chol.shape[0] > 0
-    has_mask = y_mask.shape[0] > 0
     safety_on = cpar[6] > 0.5
-    IKC = np.empty((3, 3))
     T = np.empty((3, 3))
     A = np.empty((3, 3))
     Kg = np.empty((3, 2))
@@ -181,16 +177,11 @@ def run_chunk(
                 y1 = _wrap(-xi + eta + _PI)
                 m0 = 1.0
                 m1 = 1.0
-                if has_mask:
-                    if y_mask[b, c, i, 0]:
-                        m0 = 0.0
-                    if y_mask[b, c, i, 1]:
-                        m1 = 0.0
                 # ---- estimator update, range floor, covariance repair (simulation.step) ----
                 Pp = Ppost[i]
                 s0, s1, s2, _nis, _rej, _rep = estimator_update_block(
                     est_kind, epar, s_prior[b, i], P_prior[b, i], y0, y1, m0, m1, R[i], no_gate,
-                    False, rho_floor, eig_floor, Pp, IKC, T, A, Kg,
+                    False, rho_floor, eig_floor, Pp, T, A, Kg,
                 )
                 post[i, 0] = s0
                 post[i, 1] = s1

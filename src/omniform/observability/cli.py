@@ -13,8 +13,11 @@ __all__ = ["register", "load_user_model"]
 def load_user_model(path):
     """The user's model file as a model and its cases (:func:`~.model.load_user_model`);
     imported here lazily so that the CLI starts without sympy."""
+    from ..files import read_text
     from .model import load_user_model as load
 
+    if Path(path).exists():
+        read_text(path, "model file")  # a regular UTF-8 text file, or a FileError naming it
     return load(path)
 
 
@@ -81,8 +84,6 @@ def register(app: typer.Typer) -> None:
             typer.echo(render(analysis, cases))
         if run_dir is None:
             return
-        import json
-
         from .monitor import monitor_run_dir
 
         try:
@@ -90,11 +91,16 @@ def register(app: typer.Typer) -> None:
                                       weak_fraction=weak_fraction)
         except (FileNotFoundError, KeyError, ValueError) as exc:
             fail(str(exc))
+        from ..plots.observability import draw_monitor_figure
+
+        summary["figure"] = str(draw_monitor_figure(run_dir, summary))
         summary.pop("results")
+        summary.pop("weak")
         if as_json:
+            from ..files import dumps_json
             from .report import to_dict
 
-            typer.echo(json.dumps({"analysis": to_dict(analysis, cases), "monitor": summary},
+            typer.echo(dumps_json({"analysis": to_dict(analysis, cases), "monitor": summary},
                                   indent=2))
             return
         typer.echo("")
