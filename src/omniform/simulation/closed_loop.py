@@ -13,7 +13,7 @@ from ..scenarios import Scenario
 from ..scenarios.limits import check_run_size, simulate_bytes
 from ..sensing import make_sensor
 from .params import LoopParams, leader_inputs
-from .result import (HEALTH_DIVERGING, HEALTH_LOST, HEALTH_REJECTED, HEALTH_REPAIRED,
+from .result import (HEALTH_DIVERGING, HEALTH_LOST, HEALTH_REJECTED, HEALTH_REPAIRED, HEALTH_SAFETY,
                      SimulationResult)
 from .step import LoopState, closed_loop_predict, closed_loop_update
 
@@ -140,8 +140,8 @@ def simulate(
     """Run the closed loop of the scenario over Monte Carlo trials.
 
     Each step ``k`` (``t_k = k T_c``): the sensor measures ``y(k)`` on the true poses; the EKF
-    updates ``s(k|k-1) -> s(k|k)``; the controller (19)-(20) computes ``u_F(k)`` on
-    ``s(k|k)``; the world moves every robot exactly along its arc for ``T_c``
+    updates ``s(k|k-1) -> s(k|k)``; the scenario's controller (by default eqs. (19)-(20))
+    computes ``u_F(k)`` on ``s(k|k)``, through the safety filter if it is on; the world moves every robot exactly along its arc for ``T_c``
     (:func:`~omniform.models.unicycle_step`); the EKF predicts ``s(k+1|k)``.
 
     Parameters
@@ -232,6 +232,7 @@ def simulate(
         out["health"][:, k] = (
             upd.rejected * HEALTH_REJECTED + upd.lost * HEALTH_LOST
             + upd.diverging * HEALTH_DIVERGING + upd.repaired * HEALTH_REPAIRED
+            + upd.safety_active * HEALTH_SAFETY
         )
         if k + 1 < K:
             prior = closed_loop_predict(upd, u_f, u_l, params)
