@@ -15,7 +15,7 @@ import numpy as np
 from .scenarios import Scenario
 from .sensing import beta_from_view_angles
 from .simulation.params import LoopParams
-from .compiled import node_step, pack_params
+from .compiled import initial_controller_state, node_predict, node_step, pack_controller, pack_params
 from .simulation.step import LoopState, closed_loop_predict, closed_loop_update
 
 
@@ -51,6 +51,11 @@ class NodeOutput:
         Follower unseen for longer than the timeout: the estimate is coasting.
     diverging : ndarray of bool, shape (q,)
         The running NIS says the filter no longer explains the measurements.
+    safety_active : ndarray of bool, shape (q,)
+        The safety filter changed the follower's command.
+    dt : float
+        Time the estimate was predicted over before this frame's update, s (``T_c`` without
+        timestamps; 0 at the first frame).
     invalid : ndarray of bool, shape (q,)
         The measurement was not finite (±inf): it was treated as missing (and counts as
         ``rejected``), so it cannot poison the filter.
@@ -63,6 +68,8 @@ class NodeOutput:
     rejected: np.ndarray
     lost: np.ndarray
     diverging: np.ndarray
+    safety_active: np.ndarray = None
+    dt: float = 0.0
     invalid: np.ndarray | None = None
 
 
@@ -82,7 +89,18 @@ class FormationNode:
         microseconds) or through the numpy functions of :mod:`omniform.simulation.step` that
         the simulation runs; the two are tested equal. Default: compiled when the estimator of
         ``params.estimator`` declares a compiled block, numpy otherwise; ``True`` with an
-        estimator that has none is an error.
+        estimator that has none is an error. Every ``controller.kind`` whose capabilities say
+        ``compiled`` runs compiled.
+
+    Notes
+    -----
+    Without timestamps each :meth:`step` predicts the estimate one period ``T_c`` ahead. Given
+    the frame's timestamp ``t``, the prediction is deferred to the next frame and runs over the
+    time actually elapsed, ``t_k - t_{k-1}``, with the per-step process noise scaled by
+    ``(t_k - t_{k-1}) / T_c``: jittered frames are predicted over their true interval, a frame
+    that never arrives simply lengthens the next interval, and a frame whose angles are missing
+    (NaN) only predicts. The controller's internal clock (phases, the extension's speed) still
+    advances by ``T_c`` per frame, and the lost-follower timeout counts frames times ``T_c``.
 
     Examples
     --------
@@ -124,12 +142,17 @@ class FormationNode:
         self._nis_ring = np.zeros((q, W))
         self._dof_ring = np.zeros((q, W), dtype=np.int64)
         self._step = 0
+        self._ctrl = None
+        self._t_last = None
+        self._timestamps = None
+        self._last = None  # the posterior and inputs awaiting the next frame's prediction
         if compiled:
+            self._ccode, self._cpar = pack_controller(params.controller, params.safety)
             self._fpar = pack_params(params)
             self._gate = np.empty(0) if params.gate is None else np.asarray(params.gate, dtype=float)
             self._arrays = tuple(
                 np.ascontiguousarray(a, dtype=float)
-                for a in (params.R, params.Qd, params.s_r_des, params.gains.k, params.d)
+                for a in (params.R, params.Qd, params.s_r_des, params.controller.base.k, params.d)
             )
 
     @classmethod
@@ -155,9 +178,29 @@ class FormationNode:
             belief = self._belief
         return LoopState(s=belief.s.copy(), P=belief.P.copy(), unseen=self._unseen.copy(),
                          nis_ring=self._nis_ring.copy(), dof_ring=self._dof_ring.copy(),
-                         step=self._step, belief=belief)
+                         step=self._step, belief=belief,
+                         ctrl=None if self._ctrl is None else self._ctrl.copy())
 
-    def step(self, y, u_leader) -> NodeOutput:
+    def _elapsed(self, t):
+        """Seconds to predict over before this frame (``None``: predict by ``T_c`` after it);
+        the node's clock changes only when ``t`` is accepted."""
+        mode = self._timestamps if self._timestamps is not None else t is not None
+        if mode != (t is not None):
+            raise ValueError("give every step a timestamp t, or none")
+        if t is None:
+            self._timestamps = False
+            return None
+        t = float(t)
+        if not np.isfinite(t):
+            raise ValueError(f"timestamp t must be finite, got {t}")
+        dt = 0.0 if self._t_last is None else t - self._t_last
+        if self._t_last is not None and not dt > 0:
+            raise ValueError(f"timestamps must increase: got t = {t} after {self._t_last}")
+        self._timestamps = True
+        self._t_last = t
+        return dt
+
+    def step(self, y, u_leader, t=None) -> NodeOutput:
         """Fuse one frame's measurement, compute commands and predict to the next frame.
 
         Parameters
@@ -166,19 +209,24 @@ class FormationNode:
             Measured ``(psi, beta)`` per follower, rad; NaN for a follower not seen (an
             infinite angle is treated the same, and flagged in ``invalid``).
         u_leader : array_like, shape (2,)
-            The leader's ``(v_L, omega_L)`` for the coming period ``T_c``; must be finite.
+            The leader's ``(v_L, omega_L)`` for the coming period; must be finite.
+        t : float, optional
+            The frame's timestamp, s (any origin; increasing). With timestamps the estimate is
+            predicted over the actual time since the previous frame (class notes).
 
         Raises
         ------
         ValueError
-            For a wrongly shaped ``y`` or ``u_leader`` (the message gives the expected shape)
-            or a non-finite ``u_leader``; the node's state is unchanged.
+            For a wrongly shaped ``y`` or ``u_leader`` (the message gives the expected shape),
+            a non-finite ``u_leader`` or a timestamp that does not increase; the node's state
+            is unchanged.
         """
         y, u_l, invalid = self._inputs(y, u_leader)
+        dt = self._elapsed(t)
         if self.compiled:
-            out = self._step_compiled(y, u_l)
+            out = self._step_compiled(y, u_l, dt)
         else:
-            out = self._step_numpy(y, u_l)
+            out = self._step_numpy(y, u_l, dt)
         return replace(out, rejected=out.rejected | invalid, invalid=invalid)
 
     def _inputs(self, y, u_leader):
@@ -193,33 +241,54 @@ class FormationNode:
             y[invalid] = np.nan
         return y, u_l, invalid
 
-    def _step_numpy(self, y, u_l) -> NodeOutput:
-        upd, u_f = closed_loop_update(self.prior, y, u_l, self.params)
-        nxt = closed_loop_predict(upd, u_f, u_l, self.params)
+    def _step_numpy(self, y, u_l, dt) -> NodeOutput:
+        prior = self.prior
+        if dt is not None and self._last is not None:
+            prior = closed_loop_predict(*self._last, self.params, dt=dt)
+        upd, u_f = closed_loop_update(prior, y, u_l, self.params)
+        if dt is None:
+            nxt = closed_loop_predict(upd, u_f, u_l, self.params)
+        else:
+            self._last = (upd, u_f, u_l)
+            nxt = closed_loop_predict(upd, u_f, u_l, self.params, dt=0.0)
         self._belief, self._unseen = nxt.belief, nxt.unseen
         self._nis_ring, self._dof_ring, self._step = nxt.nis_ring, nxt.dof_ring, nxt.step
+        self._ctrl = nxt.ctrl
         return NodeOutput(
             u_follower=u_f, s=upd.s, P=upd.P, nis=upd.nis,
             rejected=upd.rejected, lost=upd.lost, diverging=upd.diverging,
+            safety_active=upd.safety_active, dt=self.params.dt if dt is None else dt,
         )
 
-    def _step_compiled(self, y, u_leader) -> NodeOutput:
+    def _step_compiled(self, y, u_leader, dt) -> NodeOutput:
         q, p = self.params.q, self.params
         y = np.ascontiguousarray(y, dtype=float)
-        vl, wl = float(u_leader[0]), float(u_leader[1])
+        u_l = np.asarray(u_leader, dtype=float)
+        vl, wl = float(u_l[0]), float(u_l[1])
         R, Qd, s_des, k, d = self._arrays
+        if self._ctrl is None:
+            self._ctrl = initial_controller_state(p.controller, self.prior.s, u_l)
+        if dt is not None and self._last is not None:
+            s_prev, P_prev, u_prev, vl_prev, wl_prev = self._last
+            node_predict(p.estimator.kernel_id, self._epar, s_prev, P_prev, u_prev, vl_prev,
+                         wl_prev, d, dt, Qd, dt / p.dt, self._x, self._Px)
         s, P, u_f = np.empty((q, 3)), np.empty((q, 3, 3)), np.empty((q, 2))
         nis = np.empty(q)
-        rejected, lost, diverging, repaired = (np.empty(q, dtype=np.bool_) for _ in range(4))
+        rejected, lost, diverging, repaired, safe = (np.empty(q, dtype=np.bool_) for _ in range(5))
+        dt_pred, q_scale = (p.dt, 1.0) if dt is None else (0.0, 0.0)
         node_step(
             self._x, self._Px, y, vl, wl, R, Qd, s_des, k, d, self._fpar, self._gate,
             self._unseen, self._nis_ring, self._dof_ring, self._step, p.nis_alarm,
             p.lost_timeout, p.on_lost == "stop", p.estimator.kernel_id, self._epar,
-            s, P, u_f, nis, rejected, lost, diverging, repaired,
+            self._ccode, self._cpar, self._ctrl, dt_pred, q_scale,
+            s, P, u_f, nis, rejected, lost, diverging, repaired, safe,
         )
+        if dt is not None:
+            self._last = (s.copy(), P.copy(), u_f.copy(), vl, wl)
         self._step += 1
         return NodeOutput(u_follower=u_f, s=s, P=P, nis=nis, rejected=rejected, lost=lost,
-                          diverging=diverging)
+                          diverging=diverging, safety_active=safe,
+                          dt=self.params.dt if dt is None else dt)
 
     def step_from_angles(self, xi, psi, eta, u_leader) -> NodeOutput:
         """As :meth:`step`, from the raw view angles of the two cameras (eq. 3).

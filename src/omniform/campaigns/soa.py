@@ -54,7 +54,7 @@ _TWO_PI = 2.0 * math.pi
 BLOCKS = {
     "sensor": ("angles",),
     "estimator": ("ekf",),
-    "controller": ("feedback-linearization",),
+    "controller": ("paper",),
 }
 #: Loop features the kernel implements around its blocks (every one of
 #: :class:`omniform.estimation.base.Capabilities`).
@@ -87,12 +87,14 @@ def soa_refusal(sc) -> str | None:
     named = {
         "sensor": sc.sensor.kind,
         "estimator": getattr(sc.estimator, "kind", "ekf"),
-        "controller": getattr(sc.controller, "kind", "feedback-linearization"),
+        "controller": sc.controller.kind,
     }
     for comp, kind in named.items():
         if kind not in BLOCKS[comp]:
             return (f"the vectorised kernel has no {comp} block {kind!r} "
                     f"(it has {', '.join(BLOCKS[comp])})")
+    if sc.controller.safety_distance is not None:
+        return "the vectorised kernel has no safety filter (controller.safety_distance)"
     est = make_estimator(sc.estimator)
     if est.compiled is None:
         return (f"estimator.kind={est.kind} has no compiled path for campaigns; "
@@ -347,7 +349,7 @@ def soa_chunk(
     F, S, P, unseen, nis_ring, dof_ring, nis_run, dof_run,
     d, Qd, R, s_des, gains, fpar, hpar, gate, nis_alarm, blob,
     meas_noise, proc_chol, proc_noise, fault_u, fault_n, has_proc, faults_on,
-    acc_rho, acc_form, acc_nees, final_sq, health, nees_lane, det_chunk,
+    acc_rho, acc_form, acc_nees, final_sq, health, nees_lane, det_chunk, acc_loop, min_dist, u_prev,
     rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower, scratch,
 ):
     """Advance the lane blocks ``blk0 .. blk1 - 1`` (:data:`LANES` lanes each; trials
@@ -394,6 +396,8 @@ def soa_chunk(
     p_drop = hpar[_H_P_DROP]
     gate1 = gate[1]
     gate2 = gate[2]
+    q_ = F.shape[0]
+    MK = np.empty((q_, 3, LANES))  # marker positions and true ranges of a step
     for blk in range(blk0, blk1):
         b0 = blk * LANES
         b1 = min(B, b0 + LANES)
@@ -445,6 +449,9 @@ def soa_chunk(
                     X[_X_FX, j] = fx
                     X[_X_FY, j] = fy
                     X[_X_FTH, j] = fth
+                    MK[i, 0, j] = fx + di * cf
+                    MK[i, 1, j] = fy + di * sf
+                    MK[i, 2, j] = rho_t
                 # ---- loop A2: injected sensor faults ----
                 if faults_on:
                     for b in range(b0, b1):
@@ -594,6 +601,16 @@ def soa_chunk(
                     X[_X_VF, j] = vf
                     X[_X_WF, j] = wf
                     ef = rho_t - rd
+                    ep = vwrap(psi_t - pd)
+                    acc_loop[seg, 0, b] += ep * ep
+                    acc_loop[seg, 1, b] += vf * vf
+                    acc_loop[seg, 2, b] += wf * wf
+                    dv = (vf - u_prev[i, 0, b]) / dt
+                    dw = (wf - u_prev[i, 1, b]) / dt
+                    acc_loop[seg, 3, b] += dv * dv if k > 0 else 0.0
+                    acc_loop[seg, 4, b] += dw * dw if k > 0 else 0.0
+                    u_prev[i, 0, b] = vf
+                    u_prev[i, 1, b] = wf
                     acc_rho[seg, b] += e0 * e0
                     acc_form[seg, b] += ef * ef
                     final_sq[0, b] += e0 * e0 if last else 0.0
@@ -638,6 +655,15 @@ def soa_chunk(
                         rec_follower[r, i, 2, b] = X[_X_FTH, j]
             for b in range(b0, b1):
                 acc_nees[b] += nees_lane[c, b]
+            # smallest distance between two robots (the leader and each marker, two markers)
+            for b in range(b0, b1):
+                j = b - b0
+                dmin = np.inf
+                for i in range(q):
+                    dmin = min(dmin, MK[i, 2, j])
+                    for i2 in range(i + 1, q):
+                        dmin = min(dmin, math.hypot(MK[i, 0, j] - MK[i2, 0, j], MK[i, 1, j] - MK[i2, 1, j]))
+                min_dist[seg, b] = min(min_dist[seg, b], dmin)
 
 
 # ---------------------------------------------------------------------------- driver
@@ -720,7 +746,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     if rng not in RNG_MODES:
         raise ValueError(f"rng must be one of {', '.join(RNG_MODES)}, got {rng!r}")
     t, u_leader, segs, seg_of_step, fpar, chol, d, Qd, R, s_des, gains = static[:11]
-    LT, hpar, gate, blob = static[11:15]
+    LT, hpar, gate, blob = static[-4:]
     q, K, S = params.q, sc.steps, len(segs)
     B = len(idx)
     W = params.nis_window
@@ -735,6 +761,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     dof_run = np.zeros((q, B))
     acc_rho, acc_form = np.zeros((S, B)), np.zeros((S, B))
     acc_nees, final_sq, health = np.zeros(B), np.zeros((2, B)), np.zeros((4, B))
+    acc_loop, min_dist, u_prev = np.zeros((S, 5, B)), np.full((S, B), np.inf), np.zeros((q, 2, B))
     C = min(chunk, K)
     nees_lane = np.zeros((C, B))
     det_chunk = np.zeros((C, B))
@@ -777,8 +804,8 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                 F, Sx, P6, unseen, nis_ring, dof_ring, nis_run, dof_run,
                 d, Qd, R, s_des, gains, fpar, hpar, gate, params.nis_alarm, blob,
                 meas, chol_k, proc, fu, fn, has_proc, faults_on,
-                acc_rho, acc_form, acc_nees, final_sq, health, nees_lane, det_chunk,
-                record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"], rec["follower"], scratch,
+                acc_rho, acc_form, acc_nees, final_sq, health, nees_lane, det_chunk, acc_loop, min_dist,
+                u_prev, record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"], rec["follower"], scratch,
             )
             if pool is None:
                 soa_chunk(0, nblk, *args)
@@ -798,7 +825,8 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     out = dict(
         trial=trials.copy(), acc_rho=acc_rho.T.copy(), acc_form=acc_form.T.copy(),
         acc_nees=acc_nees, final_sq=final_sq.T.copy(), det_med=det_med.T.copy(),
-        nees_sum=nees_sum, health=health.T.copy(),
+        nees_sum=nees_sum, health=health.T.copy(), acc_loop=np.ascontiguousarray(np.moveaxis(acc_loop, -1, 0)),
+        min_dist=min_dist.T.copy(),
     )
     if record_every > 0:
         P9 = rec["P"][:, :, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(Kr, q, 3, 3, B)
