@@ -84,12 +84,24 @@ def _compare(sc, trials=3, seed=4, health=True):
     for a, b in zip(res.summary["segments"], ref.summary()["segments"], strict=True):
         for key in ("rho_error_rms", "formation_error_rms", "det_j_median_abs", "nees_median"):
             assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-12)
+        _same_numbers(a, b, skip=("nees_in_band", "nees_above_band", "nees_below_band"))
     if health:
         for bit, name in ((HEALTH_REJECTED, "rejected"), (HEALTH_LOST, "lost"),
                           (HEALTH_DIVERGING, "diverging"), (HEALTH_REPAIRED, "repaired")):
             np.testing.assert_array_equal(res.trials[f"{name}_steps"],
                                           ((ref.health & bit) > 0).sum(axis=(1, 2)), err_msg=name)
     return res, ref
+
+
+def _same_numbers(a: dict, b: dict, skip=()):
+    """Every number both summaries hold (nested), to 1e-9 (the loop metrics included)."""
+    for key in a.keys() & b.keys():
+        if key in skip:
+            continue
+        if isinstance(a[key], dict):
+            _same_numbers(a[key], b[key], skip)
+        elif isinstance(a[key], float) and isinstance(b[key], float):
+            assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-12), key
 
 
 def _sc(*overrides, duration=8.0):
