@@ -1,5 +1,6 @@
-"""Logs and replay: MCAP logs with Foxglove-compatible schemas, a documented CSV layout, and the
-estimator replayed over recorded view angles and velocities (see ``docs/logs.md``)."""
+"""Logs and replay: MCAP logs with Foxglove-compatible schemas, ROS 2 bags (MCAP, CDR), a
+documented CSV layout, and the estimator replayed over recorded view angles and velocities (see
+``docs/logs.md``)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,10 @@ from .csv_log import csv_columns, read_csv, write_csv
 from .mcap_log import read_mcap, write_mcap
 from .recording import LogError, Recording, recording_from_result
 from .replay import ReplayResult, replay, replay_batch
+from .ros2 import TopicMap, is_ros2_bag, read_ros2, write_ros2
+
+#: Log formats :func:`write_run_logs` writes.
+LOG_FORMATS = ("mcap", "ros2", "csv")
 
 __all__ = [
     "LogError",
@@ -17,6 +22,11 @@ __all__ = [
     "recording_from_result",
     "write_mcap",
     "read_mcap",
+    "write_ros2",
+    "read_ros2",
+    "is_ros2_bag",
+    "TopicMap",
+    "LOG_FORMATS",
     "write_csv",
     "read_csv",
     "csv_columns",
@@ -30,13 +40,16 @@ __all__ = [
 
 
 def log_path(run_dir, trial: int = 0, fmt: str = "mcap") -> Path:
-    """Where a run's log of ``trial`` lives: ``log.mcap`` for trial 0, ``log-trial-N.mcap`` else."""
+    """Where a run's log of ``trial`` lives: ``log.mcap`` (``log.ros2.mcap``, ``log.csv``) for
+    trial 0, ``log-trial-N.mcap`` (...) else."""
     stem = "log" if trial == 0 else f"log-trial-{trial}"
-    return Path(run_dir) / f"{stem}.{fmt}"
+    suffix = "ros2.mcap" if fmt == "ros2" else fmt
+    return Path(run_dir) / f"{stem}.{suffix}"
 
 
 def write_run_logs(result, run_dir, trials: Iterable[int] = (0,), fmt: str = "mcap",
-                   progress: Callable[[int, int], None] | None = None) -> list[Path]:
+                   progress: Callable[[int, int], None] | None = None,
+                   image_every: float | None = None) -> list[Path]:
     """Write one log per requested trial of a :class:`~omniform.simulation.SimulationResult`.
 
     Parameters
@@ -45,26 +58,36 @@ def write_run_logs(result, run_dir, trials: Iterable[int] = (0,), fmt: str = "mc
     run_dir : path-like
     trials : iterable of int
         Trial numbers as run (entries of ``result.trial_indices``).
-    fmt : {"mcap", "csv"}
+    fmt : {"mcap", "ros2", "csv"}
+        Foxglove MCAP (JSON), ROS 2 bag (MCAP, CDR) or CSV.
     progress : callable, optional
         Called as ``progress(done, total)`` in samples over all trials.
+    image_every : float, optional
+        Seconds between the camera frames logged by a vision run (MCAP and ROS 2 formats);
+        default :data:`omniform.io.images.DEFAULT_IMAGE_EVERY`, 0 for only the frames the run
+        kept.
 
     Raises
     ------
     LogError
         For a trial that is not in the run or an unknown format.
     """
-    if fmt not in ("mcap", "csv"):
-        raise LogError(f"unknown log format {fmt!r}: use mcap or csv")
+    from .images import DEFAULT_IMAGE_EVERY, camera_images
+
+    if fmt not in LOG_FORMATS:
+        raise LogError(f"unknown log format {fmt!r}: use {', '.join(LOG_FORMATS)}")
+    every = DEFAULT_IMAGE_EVERY if image_every is None else float(image_every)
     trials = list(dict.fromkeys(int(i) for i in trials))
     recs = [recording_from_result(result, i) for i in trials]
     total = sum(r.K for r in recs)
     paths, done = [], 0
     for i, rec in zip(trials, recs):
         path = log_path(run_dir, i, fmt)
-        if fmt == "mcap":
-            cb = None if progress is None else (lambda k, K, base=done: progress(base + k, total))
-            write_mcap(rec, path, progress=cb)
+        cb = None if progress is None else (lambda k, K, base=done: progress(base + k, total))
+        if fmt in ("mcap", "ros2"):
+            kept = result.frames if i == int(result.trial_indices[0]) else None
+            images = camera_images(rec, every, kept=kept, seed=int(result.seed))
+            (write_mcap if fmt == "mcap" else write_ros2)(rec, path, progress=cb, images=images)
         else:
             write_csv(rec, path)
         done += rec.K
@@ -74,15 +97,16 @@ def write_run_logs(result, run_dir, trials: Iterable[int] = (0,), fmt: str = "mc
     return paths
 
 
-def read_log(path, scenario: dict | None = None) -> Recording:
-    """Read an MCAP (``.mcap``) or CSV (any other suffix) log.
+def read_log(path, scenario: dict | None = None, topics: TopicMap | None = None) -> Recording:
+    """Read a ROS 2 bag (an MCAP file with CDR messages, or a rosbag2 directory holding one),
+    an MCAP log (``.mcap``) or a CSV log (any other suffix).
 
-    For CSV, ``scenario`` is attached to the recording; for MCAP it replaces the stored one when
-    given.
+    For CSV, ``scenario`` is attached to the recording; for MCAP and ROS 2 bags it replaces the
+    stored one when given. ``topics`` maps a ROS 2 bag's topics (:class:`TopicMap`).
     """
     path = Path(path)
-    if path.suffix.lower() == ".mcap":
-        rec = read_mcap(path)
+    if path.is_dir() or path.suffix.lower() == ".mcap":
+        rec = read_ros2(path, topics) if is_ros2_bag(path) else read_mcap(path)
         if scenario is not None:
             from dataclasses import replace
 

@@ -9,6 +9,7 @@ its covariance, ``det J_bar`` and a 3-D scene of uncertainty ellipses. Topics an
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 import struct
@@ -54,7 +55,7 @@ def _pose(x, y, q):
 
 
 def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None = None,
-               scene: bool = True) -> Path:
+               scene: bool = True, images=None) -> Path:
     """Write a recording as an MCAP file.
 
     Parameters
@@ -67,6 +68,9 @@ def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None
     scene : bool
         Also write ``/scene`` (``foxglove.SceneUpdate`` ellipses) when the recording has
         estimates.
+    images : list of CameraImage, optional
+        Camera frames (:func:`omniform.io.images.camera_images`), written as
+        ``foxglove.CompressedImage`` on ``/leader/camera/image`` and ``/follower_i/camera/image``.
 
     Returns
     -------
@@ -133,6 +137,12 @@ def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None
         fpose = [channel(f"/follower_{i + 1}/pose") for i in range(q)] if poses is not None else None
         fest = [channel(f"/follower_{i + 1}/estimate") for i in range(q)] if ellipses is not None else None
 
+        by_k: dict[int, list] = {}
+        for im in images or ():
+            by_k.setdefault(im.k, []).append(im)
+        robots = dict.fromkeys(im.robot for ims in by_k.values() for im in ims)
+        cams = {r: channel(f"/{r}/camera/image") for r in robots}
+
         def put(topic_or_id, k, msg):
             cid = ch[topic_or_id] if isinstance(topic_or_id, str) else topic_or_id
             w.add_message(channel_id=cid, log_time=ns[k], publish_time=ns[k], sequence=k,
@@ -188,6 +198,9 @@ def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None
                 if "/scene" in ch:
                     put("/scene", k, {"deletions": [], "entities": [
                         _scene_entity(st, i, pl[k][i], major[k][i], minor[k][i], eq[k][i], hq[k][i]) for i in R]})
+            for im in by_k.get(k, ()):
+                put(cams[im.robot], k, {"timestamp": st, "frame_id": im.robot, "format": im.format,
+                                        "data": base64.b64encode(im.data).decode()})
             if progress is not None and (k % every == 0 or k == K - 1):
                 progress(k + 1, K)
         w.finish()
@@ -197,8 +210,8 @@ def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None
 
 def _generic(topic: str) -> str:
     parts = topic.split("/")
-    if len(parts) == 3 and parts[1].startswith("follower_"):
-        return "/follower_{i}/" + parts[2]
+    if len(parts) >= 3 and parts[1].startswith("follower_"):
+        return "/follower_{i}/" + "/".join(parts[2:])
     raise KeyError(topic)
 
 

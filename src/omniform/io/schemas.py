@@ -231,6 +231,16 @@ SCHEMAS: dict[str, dict] = {
             ),
         },
     ),
+    "foxglove.CompressedImage": _obj(
+        "foxglove.CompressedImage",
+        "A compressed image (Foxglove's schema): a camera frame with the detections drawn on",
+        {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string", "description": "the robot's frame (leader, follower_i)"},
+            "data": {"type": "string", "contentEncoding": "base64", "description": "the encoded image"},
+            "format": {"type": "string", "description": "image format: jpeg"},
+        },
+    ),
 }
 
 #: Topic -> (schema name, what it carries). ``{i}`` is the follower number, from 1.
@@ -247,6 +257,8 @@ TOPICS: dict[str, tuple[str, str]] = {
     "/follower_{i}/pose": ("foxglove.PoseInFrame", "true follower pose in frame world"),
     "/follower_{i}/estimate": ("foxglove.PoseInFrame", "estimated marker position and heading in frame leader"),
     "/scene": ("foxglove.SceneUpdate", "95 % ellipses of the estimated marker positions, frame leader"),
+    "/leader/camera/image": ("foxglove.CompressedImage", "leader's camera frame, detections drawn (vision runs)"),
+    "/follower_{i}/camera/image": ("foxglove.CompressedImage", "follower's camera frame, detections drawn (vision runs)"),
 }
 
 

@@ -9,7 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["fig_frames", "annotate_frame"]
+__all__ = ["fig_frames", "annotate_frame", "annotated_views"]
 
 
 def annotate_frame(img, blobs, principal_point, labels):
@@ -28,34 +28,43 @@ def annotate_frame(img, blobs, principal_point, labels):
     return out
 
 
+def annotated_views(sensor, imgs):
+    """The ``1 + q`` images of one instant (leader first) with what the vision front end finds
+    in them drawn on (:func:`annotate_frame`), BGR."""
+    from ..vision import detect_blobs
+
+    leader_classes, follower_classes = sensor._classes
+    params = sensor._detector_params
+    out = []
+    for j, img in enumerate(imgs):
+        cam = sensor.cameras[j]
+        if j == 0:
+            classes = leader_classes
+            labels = [s for i in range(sensor.q) for s in (f"C{i + 1} (xi)", f"P{i + 1} (psi)")]
+        else:
+            classes = follower_classes
+            labels = ["L (eta)"]
+        blobs = detect_blobs(img, classes, cam.principal_point, cam.mounting_yaw, params[j])
+        out.append(annotate_frame(img, blobs, cam.principal_point, labels))
+    return out
+
+
 def fig_frames(result):
     """Leader's and followers' frames at each kept time, detections overlaid (like Fig. 6b-e)."""
     from ..scenarios import Scenario
     from ..simulation.closed_loop import make_sensor
     from ..simulation.params import LoopParams
-    from ..vision import detect_blobs
 
     sc = Scenario.model_validate(result.scenario)
     sensor = make_sensor(sc, LoopParams.from_scenario(sc))
-    leader_classes, follower_classes = sensor._classes
-    params = sensor._detector_params
     times = sorted(result.frames)
     ncol = len(result.frames[times[0]])
     fig, axes = plt.subplots(len(times), ncol, figsize=(3.2 * ncol, 2.5 * len(times)), squeeze=False)
     for r, ts in enumerate(times):
-        for j, img in enumerate(result.frames[ts]):
-            cam = sensor.cameras[j]
-            if j == 0:
-                classes = leader_classes
-                labels = [s for i in range(sensor.q) for s in (f"C{i + 1} (xi)", f"P{i + 1} (psi)")]
-                who = "leader"
-            else:
-                classes = follower_classes
-                labels = ["L (eta)"]
-                who = f"follower {j}"
-            blobs = detect_blobs(img, classes, cam.principal_point, cam.mounting_yaw, params[j])
+        for j, img in enumerate(annotated_views(sensor, result.frames[ts])):
+            who = "leader" if j == 0 else f"follower {j}"
             ax = axes[r, j]
-            ax.imshow(cv2.cvtColor(annotate_frame(img, blobs, cam.principal_point, labels), cv2.COLOR_BGR2RGB))
+            ax.imshow(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
             ax.set_title(f"t = {ts:g} s, {who}", fontsize=9)
             ax.set_xticks([])
             ax.set_yticks([])

@@ -13,9 +13,19 @@ from ..estimation import nees_band
 from ..estimation.consistency import estimation_error
 from .params import tract_index, tracts
 
-__all__ = ["SimulationResult", "segment_summary", "SUMMARY_VERSION"]
+__all__ = ["SimulationResult", "segment_summary", "SUMMARY_VERSION", "KEEP_MODES"]
 
 SUMMARY_VERSION = 1
+
+#: What :meth:`SimulationResult.save` keeps of the arrays (see its docstring).
+KEEP_MODES = ("full", "decimated", "summaries")
+
+#: Per-trial arrays, first axis the trials (``trial_indices``).
+_PER_TRIAL = ("leader_pose", "follower_pose", "s_true", "s_est", "P", "y", "u_follower", "nis",
+              "det_j", "det_j_est", "health")
+
+#: Period of the samples ``keep="decimated"`` keeps of every trial, s (a default ``every``).
+DECIMATED_PERIOD = 0.1
 
 _ARRAYS = (
     "t",
@@ -79,6 +89,9 @@ class SimulationResult:
     frames : dict or None
         Camera frames of trial 0 kept by the vision sensor: time (s) -> list of ``1 + q`` BGR
         images, leader first. Saved as PNG files under ``frames/``.
+    nees_trials : int or None
+        Number of trials averaged in ``nees`` when it differs from the trials held (a run loaded
+        from a directory saved with ``keep="decimated"``); ``None`` otherwise.
     """
 
     scenario: dict
@@ -102,6 +115,7 @@ class SimulationResult:
     health: np.ndarray = None
     extra: dict = field(default_factory=dict)
     frames: dict | None = None
+    nees_trials: int | None = None
 
     @property
     def trials(self) -> int:
@@ -113,8 +127,8 @@ class SimulationResult:
 
     @property
     def nees_band(self) -> tuple[float, float]:
-        """Two-sided 95 % band of the average NEES (Appendix)."""
-        return nees_band(self.trials, 3 * self.q)
+        """Two-sided 95 % band of the average NEES (Appendix), over the trials ``nees`` averages."""
+        return nees_band(self.nees_trials or self.trials, 3 * self.q)
 
     @property
     def s_r_des(self) -> np.ndarray:
@@ -136,7 +150,7 @@ class SimulationResult:
         return {
             "version": SUMMARY_VERSION,
             "scenario": self.scenario["name"],
-            "trials": self.trials,
+            "trials": self.nees_trials or self.trials,
             "followers": self.q,
             "seed": self.seed,
             "steps": int(self.t.size),
@@ -160,19 +174,61 @@ class SimulationResult:
         }
 
     # ------------------------------------------------------------------ persistence
-    def save(self, out_dir) -> Path:
-        """Write ``timeseries.npz``, ``summary.json`` and ``scenario.yaml`` to ``out_dir``.
+    def save(self, out_dir, keep: str = "full", every: int | None = None,
+             trials=None) -> Path:
+        """Write ``timeseries.npz`` (compressed), ``summary.json`` and ``scenario.yaml`` to ``out_dir``.
+
+        Parameters
+        ----------
+        out_dir : path-like
+        keep : {"full", "decimated", "summaries"}
+            What to keep of the arrays. ``"full"``: every trial at every sample.
+            ``"decimated"``: in ``timeseries.npz``, the trials ``trials`` (default: the first
+            run) at every sample, with ``nees`` still the average over every trial — all that
+            the figures, ``omniform plot``, the logs, the animation and the observability
+            monitor read — and, in ``trials-decimated.npz``, every trial at every ``every``-th
+            sample (``t``, ``trial_indices`` and the per-trial arrays). ``"summaries"``: no
+            arrays; ``summary.json`` (computed from every trial and sample in all three modes),
+            ``scenario.yaml`` and ``extra.json`` only.
+        every : int, optional
+            Sample stride of ``trials-decimated.npz``; default the samples of 0.1 s.
+        trials : iterable of int, optional
+            Trial numbers (entries of ``trial_indices``) kept at every sample by
+            ``"decimated"``.
 
         Files are written to temporary names and renamed, so a crash leaves no half files.
         """
+        if keep not in KEEP_MODES:
+            raise ValueError(f"keep must be one of {', '.join(KEEP_MODES)}, got {keep!r}")
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
-        arrays["dt"] = np.asarray(self.dt)
-        arrays["seed"] = np.asarray(self.seed)
-        tmp = out / "timeseries.tmp.npz"
-        np.savez(tmp, **arrays)  # float data barely compresses; writing it plain is 10x faster
-        tmp.replace(out / "timeseries.npz")
+        if keep != "summaries":
+            arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS
+                      if getattr(self, name) is not None}
+            arrays["dt"] = np.asarray(self.dt)
+            arrays["seed"] = np.asarray(self.seed)
+            if keep == "decimated":
+                ti = np.asarray(self.trial_indices)
+                wanted = [int(ti[0])] if trials is None else list(dict.fromkeys(int(i) for i in trials))
+                missing = sorted(set(wanted) - set(ti.tolist()))
+                if missing:
+                    raise ValueError(f"trials {missing} are not in this run (trials {ti.tolist()})")
+                pos = np.array([int(np.flatnonzero(ti == i)[0]) for i in wanted])
+                step = every or max(1, int(round(DECIMATED_PERIOD / self.dt)))
+                if step < 1:
+                    raise ValueError(f"every must be a positive number of samples, got {every}")
+                dec = {"t": arrays["t"][::step], "trial_indices": ti, "every": np.asarray(step)}
+                kept = [n for n in _PER_TRIAL if n in arrays]
+                dec.update({n: arrays[n][:, ::step] for n in kept})
+                _atomic_savez(out / "trials-decimated.npz", dec)
+                for n in kept:
+                    arrays[n] = arrays[n][pos]
+                arrays["trial_indices"] = ti[pos]
+                arrays["nees_trials"] = np.asarray(self.nees_trials or self.trials)
+            _atomic_savez(out / "timeseries.npz", arrays)
+        else:
+            for stale in ("timeseries.npz", "trials-decimated.npz"):
+                (out / stale).unlink(missing_ok=True)
         _atomic_write(out / "scenario.yaml", yaml.safe_dump(self.scenario, sort_keys=False))
         _atomic_write(out / "extra.json", json.dumps(self.extra, indent=2))
         if self.frames:
@@ -191,6 +247,10 @@ class SimulationResult:
     def load(cls, run_dir) -> "SimulationResult":
         """Load a result saved by :meth:`save`."""
         run = Path(run_dir)
+        if (run / "summary.json").is_file() and (run / "scenario.yaml").is_file() \
+                and not (run / "timeseries.npz").is_file():
+            raise FileNotFoundError(f"{run} was saved with its summaries only (keep: summaries): "
+                                    "no arrays to load; run it again with --keep decimated or full")
         missing = [f for f in ("timeseries.npz", "scenario.yaml") if not (run / f).is_file()]
         if missing:
             raise FileNotFoundError(f"{run} is not a saved run: missing {', '.join(missing)}")
@@ -198,6 +258,7 @@ class SimulationResult:
             arrays = {name: z[name] for name in _ARRAYS if name in z.files}
             dt = float(z["dt"])
             seed = int(z["seed"])
+            nees_trials = int(z["nees_trials"]) if "nees_trials" in z.files else None
         scenario = yaml.safe_load((run / "scenario.yaml").read_text())
         extra_path = run / "extra.json"
         extra = json.loads(extra_path.read_text()) if extra_path.is_file() else {}
@@ -215,7 +276,23 @@ class SimulationResult:
                     imgs.append(cv2.imread(str(fdir / f"t{ts:07.2f}_follower{j}.png")))
                     j += 1
                 frames[ts] = imgs
-        return cls(scenario=scenario, seed=seed, dt=dt, extra=extra, frames=frames, **arrays)
+        if nees_trials is not None and nees_trials == arrays["s_true"].shape[0]:
+            nees_trials = None
+        return cls(scenario=scenario, seed=seed, dt=dt, extra=extra, frames=frames,
+                   nees_trials=nees_trials, **arrays)
+
+
+def _atomic_savez(path: Path, arrays: dict) -> None:
+    """``np.savez_compressed`` at deflate level 1: float data gains little from higher levels,
+    which are several times slower."""
+    import zipfile
+
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+        for name, value in arrays.items():
+            with zf.open(name + ".npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(value), allow_pickle=False)
+    tmp.replace(path)
 
 
 def _atomic_write(path: Path, text: str) -> None:

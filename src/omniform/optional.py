@@ -1,0 +1,48 @@
+"""Optional parts of the install: which extra brings which module, and the message that says so.
+
+The core install (``pip install omniform``) runs ``simulate``, ``campaign``, ``observability``,
+``plot``, ``log`` and ``estimate``. The rendered-camera scenarios and camera frames in the logs
+need OpenCV (``pip install 'omniform[vision]'``); MP4 animations need ffmpeg
+(``pip install 'omniform[video]'``; GIF works without it).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__all__ = ["EXTRAS", "MissingExtra", "require", "missing_extra"]
+
+#: Importable module -> (extra, the distribution the extra installs).
+EXTRAS = {
+    "cv2": ("vision", "opencv-python-headless"),
+    "imageio_ffmpeg": ("video", "imageio-ffmpeg"),
+}
+
+
+class MissingExtra(ImportError):
+    """A feature needs an optional dependency that is not installed; the message names the extra."""
+
+
+def _message(module: str, what: str | None = None) -> str:
+    extra, dist = EXTRAS[module]
+    need = f"{what} need{'s' if what and not what.endswith('s') else ''}" if what else "this needs"
+    return f"{need} the '{extra}' extra ({dist}): pip install 'omniform[{extra}]'"
+
+
+def require(module: str, extra: str | None = None, what: str | None = None):
+    """Import ``module`` or raise :class:`MissingExtra` naming the extra that brings it."""
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name != module.split(".")[0]:
+            raise
+        raise MissingExtra(_message(module, what)) from None
+
+
+def missing_extra(exc: BaseException) -> str | None:
+    """The message for an ``ImportError`` of a module an extra brings, else None."""
+    if isinstance(exc, MissingExtra):
+        return str(exc)
+    if isinstance(exc, ModuleNotFoundError) and (exc.name or "").split(".")[0] in EXTRAS:
+        return _message(exc.name.split(".")[0])
+    return None
