@@ -214,6 +214,43 @@ def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_
 
 
 @nb.njit(**_JIT)
+def _eigh3(P):
+    """Eigenvalues and eigenvectors (columns) of a symmetric 3x3 matrix by cyclic Jacobi
+    rotations, to machine precision — numba's ``np.linalg.eigh`` would need SciPy's LAPACK."""
+    A = P.copy()
+    V = np.eye(3)
+    for _ in range(50):
+        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+        scale = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
+        if off <= 1e-36 * scale or off == 0.0:
+            break
+        for p, r in ((0, 1), (0, 2), (1, 2)):
+            apr = A[p, r]
+            if apr == 0.0:
+                continue
+            theta = (A[r, r] - A[p, p]) / (2.0 * apr)
+            t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            c = 1.0 / math.sqrt(t * t + 1.0)
+            sn = t * c
+            for k in range(3):  # A <- A J
+                akp, akr = A[k, p], A[k, r]
+                A[k, p] = c * akp - sn * akr
+                A[k, r] = sn * akp + c * akr
+            for k in range(3):  # A <- J^T A
+                apk, ark = A[p, k], A[r, k]
+                A[p, k] = c * apk - sn * ark
+                A[r, k] = sn * apk + c * ark
+            for k in range(3):
+                vkp, vkr = V[k, p], V[k, r]
+                V[k, p] = c * vkp - sn * vkr
+                V[k, r] = sn * vkp + c * vkr
+    w = np.empty(3)
+    for j in range(3):
+        w[j] = A[j, j]
+    return w, V
+
+
+@nb.njit(**_JIT)
 def _repair(P, floor):
     """:func:`omniform.estimation.health.repair_covariance` for one block; returns repaired?"""
     finite = True
@@ -236,7 +273,7 @@ def _repair(P, floor):
                 P[r, c] = floor
             elif math.isinf(v):
                 P[r, c] = 1.0 / floor if v > 0 else 0.0
-    w, V = np.linalg.eigh(P)
+    w, V = _eigh3(P)
     for j in range(3):
         if w[j] < floor:
             w[j] = floor

@@ -206,7 +206,8 @@ def write_ros2(rec: Recording, path, images=None, progress: Callable[[int, int],
 
     with open(tmp, "wb") as stream:
         w = Writer(stream)
-        sch = {n.split("/")[-1]: w.register_msgdef(n, text) for n, text in MSG_DEFS.items()}
+        full = {n.split("/")[-1]: n for n in MSG_DEFS}
+        sch: dict = {}
         scenario_yaml = "" if rec.scenario is None else yaml.safe_dump(rec.scenario, sort_keys=False)
         w.add_metadata("omniform.scenario", {"yaml": scenario_yaml})
         w.add_metadata("omniform.run", {
@@ -221,6 +222,8 @@ def write_ros2(rec: Recording, path, images=None, progress: Callable[[int, int],
             by_k.setdefault(im.k, []).append(im)
 
         def put(topic, schema, k, msg):
+            if schema not in sch:  # schemas are registered as first used
+                sch[schema] = w.register_msgdef(full[schema], MSG_DEFS[full[schema]])
             w.write_message(topic, sch[schema], msg, log_time=ns[k], publish_time=ns[k], sequence=k)
 
         every = max(1, K // 50)
