@@ -55,11 +55,24 @@ def simulate(
     as_json: bool = typer.Option(False, "--json", help="print the summary as JSON instead of a table"),
     log: bool = typer.Option(True, "--log/--no-log", help="write DIR/log.mcap (MCAP, opens in Foxglove) for trial 0"),
     log_trials: Optional[str] = typer.Option(None, "--log-trials", help="trials to log, e.g. 0,3 or 0-4 (default 0)"),
+    log_format: str = typer.Option("mcap", "--log-format", help="mcap (Foxglove, JSON), ros2 (ROS 2 bag: "
+                                   "DIR/log.ros2.mcap, CDR) or csv"),
+    log_image_every: float = typer.Option(1.0, "--log-image-every", min=0.0, help="seconds between the camera "
+                                          "frames logged by a vision run (0: only the frames the run kept)"),
+    keep: str = typer.Option("decimated", "--keep", help="arrays to keep: decimated (the logged trials at every "
+                             "sample, all trials every 0.1 s), full, or summaries"),
 ):
     """Run the closed loop of a scenario (default: the paper's simulation, Sec. V-A / Fig. 4)."""
     from ..plots import draw_run_figures
     from ..simulation import simulate as run_simulation
 
+    from ..io import LOG_FORMATS
+    from ..simulation.result import KEEP_MODES
+
+    if keep not in KEEP_MODES:
+        fail(f"--keep must be one of {', '.join(KEEP_MODES)}, got {keep!r}")
+    if log_format not in LOG_FORMATS:
+        fail(f"--log-format must be one of {', '.join(LOG_FORMATS)}, got {log_format!r}")
     try:
         sc = load_scenario(scenario, set_)
     except ScenarioError as exc:
@@ -76,17 +89,23 @@ def simulate(
         except ValueError as exc:
             fail(str(exc))
     wall = time.perf_counter() - t0
-    result.save(out)
+    from ..io.cli import parse_trials, write_logs_for_run
+
+    try:
+        logged = parse_trials(log_trials)
+        result.save(out, keep=keep, trials=[i for i in logged if i in set(result.trial_indices.tolist())] or None)
+    except ValueError as exc:
+        fail(str(exc))
     if not no_figures:
         draw_run_figures(result, out)
-    # the observability monitor along the run: observability.{npz,json}, fig_observability.png
-    from ..observability.monitor import monitor_run_dir
+    if keep != "summaries":
+        # the observability monitor along the run (over the trials kept at every sample):
+        # observability.{npz,json}, fig_observability.png
+        from ..observability.monitor import monitor_run_dir
 
-    monitor_run_dir(out, figure=not no_figures)
+        monitor_run_dir(out, figure=not no_figures)
     if log:
-        from ..io.cli import write_logs_for_run
-
-        write_logs_for_run(result, out, log_trials, quiet or as_json)
+        write_logs_for_run(result, out, log_trials, quiet or as_json, fmt=log_format, image_every=log_image_every)
     summary = result.summary()
     if as_json:
         print_json({**summary, "out": str(out), "wall_time_s": wall})

@@ -115,11 +115,14 @@ def register(app: typer.Typer) -> None:
     def log_cmd(
         run_dir: Path = typer.Argument(..., help="directory written by `omniform simulate`"),
         trials: Optional[str] = typer.Option(None, "--trials", "-t", help="trials to log, e.g. 0,3 or 0-4 (default 0)"),
-        fmt: str = typer.Option("mcap", "--format", "-f", help="mcap or csv"),
+        fmt: str = typer.Option("mcap", "--format", "-f", help="mcap (Foxglove, JSON), ros2 (ROS 2 bag, CDR) or csv"),
+        image_every: float = typer.Option(1.0, "--image-every", min=0.0, help="seconds between the camera "
+                                          "frames logged by a vision run (0: only the frames the run kept)"),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
         as_json: bool = typer.Option(False, "--json", help="print the written paths as JSON"),
     ):
-        """Write the log of a saved run: RUN_DIR/log.mcap for trial 0, log-trial-N.mcap for others."""
+        """Write the log of a saved run: RUN_DIR/log.mcap for trial 0, log-trial-N.mcap for others
+        (log.ros2.mcap, log-trial-N.ros2.mcap for ROS 2 bags; .csv for CSV)."""
         from ..simulation import SimulationResult
         from . import LogError, write_run_logs
 
@@ -132,7 +135,7 @@ def register(app: typer.Typer) -> None:
             t0 = time.perf_counter()
             with progress(quiet or as_json) as prog:
                 task = prog.add_task("writing logs", total=len(wanted) * result.t.size)
-                paths = write_run_logs(result, run_dir, wanted, fmt,
+                paths = write_run_logs(result, run_dir, wanted, fmt, image_every=image_every,
                                        progress=lambda k, K: prog.update(task, completed=k, total=K))
         except (LogError, ValueError) as exc:
             fail(str(exc))
@@ -141,7 +144,11 @@ def register(app: typer.Typer) -> None:
     # ------------------------------------------------------------------ estimate
     @app.command("estimate")
     def estimate_cmd(
-        log: Path = typer.Argument(..., help="an MCAP log (.mcap) or a CSV log (see docs/logs.md)"),
+        log: Path = typer.Argument(..., help="a ROS 2 bag (.mcap, or a rosbag2 directory), an MCAP log "
+                                   "(.mcap) or a CSV log (see docs/logs.md)"),
+        topics: Optional[str] = typer.Option(None, "--topics", help="ROS 2 bag topics: key=topic,... or a YAML "
+                                             "file (keys view_angles, leader_cmd_vel, follower_cmd_vel, "
+                                             "estimate, truth, followers; {i} is the follower number)"),
         scenario: Optional[str] = typer.Option(None, "--scenario", "-s", help="scenario for the estimator: "
                                                "built-in name or file (default: the one stored in an MCAP log, "
                                                "or scenario.yaml beside a CSV log)"),
@@ -160,17 +167,18 @@ def register(app: typer.Typer) -> None:
         import yaml
 
         from ..scenarios import Scenario, apply_overrides
-        from . import LogError, read_log, replay
+        from . import LogError, TopicMap, read_log, replay
         from .replay_plot import draw_replay_figure
 
-        if not log.is_file():
+        if not (log.is_file() or log.is_dir()):
             fail(f"{log}: no such log file")
         try:
+            mapping = TopicMap.parse(topics)
             if scenario is not None:
                 sc = load_scenario(scenario, set_)
-                rec = read_log(log, sc.to_dict())
+                rec = read_log(log, sc.to_dict(), topics=mapping)
             else:
-                rec = read_log(log)
+                rec = read_log(log, topics=mapping)
                 data = rec.scenario
                 if data is None:
                     beside = log.parent / "scenario.yaml"
@@ -283,8 +291,9 @@ def _print_replay(summary: dict, wall: float) -> None:
         say("sampling is not uniform at the scenario's T_c: each step used its own interval")
 
 
-def write_logs_for_run(result, out_dir, trials: str | None, quiet: bool) -> list:
-    """Write the MCAP logs of a run just simulated (``omniform simulate --log``)."""
+def write_logs_for_run(result, out_dir, trials: str | None, quiet: bool, fmt: str = "mcap",
+                       image_every: float | None = None) -> list:
+    """Write the logs of a run just simulated (``omniform simulate --log``)."""
     from ..cli.common import fail, progress
     from . import LogError, write_run_logs
 
@@ -292,7 +301,7 @@ def write_logs_for_run(result, out_dir, trials: str | None, quiet: bool) -> list
         wanted = parse_trials(trials)
         with progress(quiet) as prog:
             task = prog.add_task("writing log", total=len(wanted) * result.t.size)
-            return write_run_logs(result, out_dir, wanted, "mcap",
+            return write_run_logs(result, out_dir, wanted, fmt, image_every=image_every,
                                   progress=lambda k, K: prog.update(task, completed=k, total=K))
     except (LogError, ValueError) as exc:
         fail(str(exc))
