@@ -10,7 +10,8 @@ runner = CliRunner()
 
 def test_simulate_writes_results_and_figures(tmp_path):
     out = tmp_path / "run"
-    r = runner.invoke(app, ["simulate", "--trials", "2", "--seed", "4", "--out", str(out), "--set", "duration=3"])
+    r = runner.invoke(app, ["simulate", "--trials", "2", "--seed", "4", "--out", str(out), "--set", "duration=3",
+                            "--keep", "full"])
     assert r.exit_code == 0, r.output
     summary = json.loads((out / "summary.json").read_text())
     assert summary["scenario"] == "paper-sim" and summary["trials"] == 2 and summary["seed"] == 4
@@ -67,7 +68,7 @@ def test_plot_of_missing_run(tmp_path):
 def test_trial_replays_alone(tmp_path):
     a, b = tmp_path / "all", tmp_path / "one"
     common = ["--seed", "3", "--set", "duration=1", "--no-figures", "--no-log", "-q"]
-    assert runner.invoke(app, ["simulate", "-n", "4", "-o", str(a), *common]).exit_code == 0
+    assert runner.invoke(app, ["simulate", "-n", "4", "-o", str(a), "--keep", "full", *common]).exit_code == 0
     assert runner.invoke(app, ["simulate", "--trial", "2", "-o", str(b), *common]).exit_code == 0
     with np.load(a / "timeseries.npz") as za, np.load(b / "timeseries.npz") as zb:
         np.testing.assert_array_equal(zb["s_est"][0], za["s_est"][2])

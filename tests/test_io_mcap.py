@@ -91,11 +91,12 @@ def test_estimate_from_log_reproduces_online_estimates(run, tmp_path, log_name, 
     out = tmp_path / "replay"
     r = runner.invoke(app, ["estimate", str(run / log_name), "--out", str(out), "--json"])
     assert r.exit_code == 0, r.output
-    res = SimulationResult.load(run)
+    res = SimulationResult.load(run)  # keeps the logged trials (0 and 2) at every sample
+    i = res.trial_indices.tolist().index(trial)
     with np.load(out / "replay.npz") as z:
-        np.testing.assert_allclose(z["s_est"], res.s_est[trial], rtol=0, atol=1e-12)
-        np.testing.assert_allclose(z["P"], res.P[trial], rtol=0, atol=1e-12)
-        np.testing.assert_allclose(z["det_j_est"], res.det_j_est[trial], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(z["s_est"], res.s_est[i], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(z["P"], res.P[i], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(z["det_j_est"], res.det_j_est[i], rtol=0, atol=1e-9)
     summary = json.loads(r.stdout)
     assert summary["online_s_max_abs_diff"] <= 1e-12 and summary["controller_vs_recorded_max_abs"] <= 1e-9
     assert (out / "replay.png").stat().st_size > 1000 and (out / "scenario.yaml").is_file()

@@ -72,7 +72,7 @@ def fig_nees(result, ax=None):
         fig, ax = plt.subplots(figsize=(8, 3.5))
     lo, hi = result.nees_band
     shade_straight(ax, result)
-    ax.semilogy(result.t, result.nees, color="k", lw=1.0, label=f"NEES (N = {result.trials})")
+    ax.semilogy(result.t, result.nees, color="k", lw=1.0, label=f"NEES (N = {result.nees_trials or result.trials})")
     ax.axhline(lo, color="tab:red", ls="--", lw=1.0, label=f"95 % band [{lo:.2f}, {hi:.2f}]")
     ax.axhline(hi, color="tab:red", ls="--", lw=1.0)
     ax.set_xlabel("t [s]")
