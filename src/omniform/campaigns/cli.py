@@ -22,7 +22,7 @@ def register(app: typer.Typer) -> None:
         scenario: str = typer.Option("paper-sim", "--scenario", "-s", help="built-in name or YAML file"),
         trials: Optional[int] = typer.Option(None, "--trials", "-n", min=1, help="number of trials"),
         followers: Optional[int] = typer.Option(
-            None, "--followers", "-q", min=1,
+            None, "--followers", min=1,
             help="place this many followers on the scenario's generated formation shape",
         ),
         shape: Optional[str] = typer.Option(None, "--shape", help="formation shape: wedge, line or circle"),
@@ -35,7 +35,7 @@ def register(app: typer.Typer) -> None:
         set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value"),
         resume: bool = typer.Option(False, "--resume", help="continue an interrupted campaign in --out"),
         overwrite: bool = typer.Option(False, "--overwrite", help="discard what --out holds"),
-        quiet: bool = typer.Option(False, "--quiet", help="print nothing but errors"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
     ):
         """Run a Monte Carlo campaign with the compiled closed loop (noisy-angle sensor).

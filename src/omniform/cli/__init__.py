@@ -14,6 +14,7 @@ import typer
 
 from ..scenarios import ScenarioError, load_scenario
 from .common import (
+    HELP,
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_INTERRUPTED,
@@ -38,7 +39,25 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Vision-based localization and control of leader-follower formations "
     "(Mariottini et al., IEEE T-RO 2009).",
+    **HELP,
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        from .. import __version__
+
+        typer.echo(f"omniform {__version__}")
+        raise typer.Exit(EXIT_OK)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="print the version and exit"),
+):
+    """Vision-based localization and control of leader-follower formations (Mariottini et al.,
+    IEEE T-RO 2009)."""
 
 
 @app.command()
@@ -117,7 +136,8 @@ def simulate(
 @app.command()
 def plot(
     run_dir: Path = typer.Argument(..., help="directory written by `omniform simulate`"),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+    as_json: bool = typer.Option(False, "--json", help="print the written figures as JSON"),
 ):
     """Redraw a run's figures from its saved results alone."""
     from ..plots import draw_run_figures
@@ -128,7 +148,9 @@ def plot(
     except (FileNotFoundError, KeyError, ValueError) as exc:
         fail(str(exc))
     paths = draw_run_figures(result, run_dir)
-    if not quiet:
+    if as_json:
+        print_json({"figures": [str(p) for p in paths]})
+    elif not quiet:
         for p in paths:
             say(str(p))
 
@@ -147,6 +169,19 @@ _register_extensions()
 
 
 def main() -> None:
-    """Entry point of the ``omniform`` console script."""
-    app()
+    """Entry point of the ``omniform`` console script.
+
+    A command that needs an optional part of the install (OpenCV, ffmpeg) that is missing ends
+    with a message naming the extra to install, exit code 1.
+    """
+    from ..optional import missing_extra
+
+    try:
+        app(standalone_mode=True)
+    except ImportError as exc:
+        message = missing_extra(exc)
+        if message is None:
+            raise
+        console.print(f"error: {message}", markup=False, highlight=False, soft_wrap=True)
+        raise SystemExit(EXIT_FAILURE) from None
 

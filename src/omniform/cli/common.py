@@ -24,8 +24,12 @@ from rich.text import Text
 __all__ = [
     "EXIT_OK", "EXIT_FAILURE", "EXIT_USAGE", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED",
     "console", "out_console", "fail", "warn", "say", "progress", "print_table",
-    "print_segments", "print_json", "default_out", "prepare_out",
+    "print_segments", "print_json", "default_out", "prepare_out", "PlainProgress",
+    "PLAIN_PROGRESS_EVERY", "HELP",
 ]
+
+#: Settings of every Typer app and sub-app: plain help, in which flags show as flags.
+HELP = dict(rich_markup_mode=None)
 
 #: Exit codes shared by every command: success, a run that failed (e.g. diverged), a usage
 #: error (typer's own), bad input (a field, a file, a path; the message names it), Ctrl-C.
@@ -55,8 +59,70 @@ def say(message: str) -> None:
     out_console.print(Text(str(message)), highlight=False, soft_wrap=True)
 
 
-def progress(quiet: bool) -> Progress:
-    """A transient progress bar on stderr (disabled when ``quiet``)."""
+#: Seconds between the plain progress lines printed when stderr is not a terminal.
+PLAIN_PROGRESS_EVERY = 5.0
+
+
+class PlainProgress:
+    """Progress as plain lines on stderr, one every :data:`PLAIN_PROGRESS_EVERY` seconds and one
+    at the end (``description: done/total (p %), elapsed s``), for logs and pipes where a bar
+    would be noise. The same calls as :class:`rich.progress.Progress`."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.tasks: dict[int, dict] = {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            for task in self.tasks.values():
+                if task["completed"] != task["printed"]:
+                    self._line(task)
+        return False
+
+    def add_task(self, description: str, total=None, **_) -> int:
+        import time
+
+        tid = len(self.tasks)
+        now = time.monotonic()
+        self.tasks[tid] = {"description": description, "total": total, "completed": 0,
+                           "start": now, "last": now, "printed": None}
+        return tid
+
+    def update(self, task_id: int, completed=None, total=None, advance=None, **_) -> None:
+        import time
+
+        task = self.tasks[task_id]
+        if total is not None:
+            task["total"] = total
+        if advance is not None:
+            task["completed"] += advance
+        if completed is not None:
+            task["completed"] = completed
+        now = time.monotonic()
+        if now - task["last"] >= PLAIN_PROGRESS_EVERY:
+            task["last"] = now
+            self._line(task)
+
+    def _line(self, task) -> None:
+        import time
+
+        task["printed"] = task["completed"]
+        if self.quiet:
+            return
+        done, total = task["completed"], task["total"]
+        frac = f" ({100 * done / total:.0f} %)" if total else ""
+        console.print(Text(f"{task['description']}: {done}/{total if total else '?'}{frac}, "
+                           f"{time.monotonic() - task['start']:.0f} s"), highlight=False, soft_wrap=True)
+
+
+def progress(quiet: bool):
+    """Progress on stderr (nothing when ``quiet``): a transient bar on a terminal, else plain
+    periodic lines (:class:`PlainProgress`)."""
+    if not console.is_terminal:
+        return PlainProgress(quiet)
     return Progress(
         TextColumn("{task.description}", markup=False),
         BarColumn(),

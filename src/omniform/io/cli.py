@@ -41,12 +41,16 @@ def parse_trials(text: str | None) -> list[int]:
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
-    from ..cli.common import fail, prepare_out, print_json, print_table, progress, say
+    from ..cli.common import HELP, fail, prepare_out, print_json, print_table, progress, say
     from ..scenarios import ScenarioError, builtin_scenarios, load_scenario
 
     # ------------------------------------------------------------------ scenarios
     @app.command("scenarios")
-    def scenarios_cmd(as_json: bool = typer.Option(False, "--json", help="print as JSON")):
+    def scenarios_cmd(
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors (exit code 3 if "
+                                   "a built-in scenario is invalid)"),
+        as_json: bool = typer.Option(False, "--json", help="print as JSON"),
+    ):
         """List the built-in scenarios (use one with --scenario NAME; copy one with `scenario show`)."""
         rows = []
         for name, path in builtin_scenarios().items():
@@ -56,6 +60,11 @@ def register(app: typer.Typer) -> None:
                                  trials=sc.trials, description=sc.description, path=str(path)))
             except ScenarioError as exc:
                 rows.append(dict(name=name, error=str(exc), path=str(path)))
+        if quiet:
+            bad = [r for r in rows if "error" in r]
+            if bad:
+                fail(f"built-in scenario {bad[0]['name']} is invalid: {bad[0]['error']}")
+            return
         if as_json:
             print_json(rows)
             return
@@ -68,7 +77,7 @@ def register(app: typer.Typer) -> None:
         )
         say("copy one: omniform scenario show NAME > my.yaml; run it: omniform simulate --scenario my.yaml")
 
-    scenario_app = typer.Typer(help="Show or check scenario files.", no_args_is_help=True)
+    scenario_app = typer.Typer(help="Show or check scenario files.", no_args_is_help=True, **HELP)
     app.add_typer(scenario_app, name="scenario")
 
     @scenario_app.command("show")
@@ -77,6 +86,8 @@ def register(app: typer.Typer) -> None:
         set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
         resolved: bool = typer.Option(False, "--resolved", help="print every field as validated "
                                       "(defaults filled in, expressions evaluated) instead of the file"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors (validate only)"),
+        as_json: bool = typer.Option(False, "--json", help="print the resolved scenario as JSON"),
     ):
         """Print a scenario file to copy and edit (`omniform scenario show paper-sim > my.yaml`).
 
@@ -92,6 +103,11 @@ def register(app: typer.Typer) -> None:
             path = scenario_path(name)
         except ScenarioError as exc:
             fail(str(exc))
+        if quiet:
+            return
+        if as_json:
+            print_json(sc.to_dict())
+            return
         if resolved or set_:
             text = yaml.safe_dump(sc.to_dict(), sort_keys=False)
         else:
@@ -102,19 +118,25 @@ def register(app: typer.Typer) -> None:
     def scenario_check(
         name: str = typer.Argument(..., help="built-in scenario name or path to a YAML file"),
         set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+        as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ):
         """Validate a scenario file; every invalid field is named (exit code 3 if any)."""
         try:
             sc = load_scenario(name, set_)
         except ScenarioError as exc:
             fail(str(exc))
-        say(f"{name}: valid ({sc.q} followers, {sc.steps} samples of {sc.dt:g} s, {sc.trials} trials)")
+        if as_json:
+            print_json({"name": name, "valid": True, "followers": sc.q, "samples": sc.steps, "dt": sc.dt,
+                        "trials": sc.trials})
+        elif not quiet:
+            say(f"{name}: valid ({sc.q} followers, {sc.steps} samples of {sc.dt:g} s, {sc.trials} trials)")
 
     # ------------------------------------------------------------------ log
     @app.command("log")
     def log_cmd(
         run_dir: Path = typer.Argument(..., help="directory written by `omniform simulate`"),
-        trials: Optional[str] = typer.Option(None, "--trials", "-t", help="trials to log, e.g. 0,3 or 0-4 (default 0)"),
+        trials: Optional[str] = typer.Option(None, "--trials", help="trials to log, e.g. 0,3 or 0-4 (default 0)"),
         fmt: str = typer.Option("mcap", "--format", "-f", help="mcap (Foxglove, JSON), ros2 (ROS 2 bag, CDR) or csv"),
         image_every: float = typer.Option(1.0, "--image-every", min=0.0, help="seconds between the camera "
                                           "frames logged by a vision run (0: only the frames the run kept)"),

@@ -57,7 +57,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print JSON instead of text."),
         model_file: Optional[Path] = typer.Option(
             None, "--model", help="Python file defining states, inputs, f, h (sympy)."),
-        followers: int = typer.Option(2, "--followers", "-q", min=1,
+        followers: int = typer.Option(2, "--followers", min=1,
                                       help="Followers q of the built-in model (eq. 2)."),
         input_derivatives: bool = typer.Option(
             False, "--input-derivatives",
@@ -71,6 +71,7 @@ def register(app: typer.Typer) -> None:
             0.1, "--weak-fraction",
             help="Flag steps with |det J_bar| below this fraction of its 90th percentile."),
         seed: int = typer.Option(0, "--seed", help="Seed of the random points of the ranks."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
     ):
         """EOJ observability analysis (Sec. III): the paper's model by default, or --model."""
         from .report import to_json, to_latex, to_text
@@ -89,7 +90,7 @@ def register(app: typer.Typer) -> None:
         analysis = analyse(model, input_derivatives=input_derivatives,
                            use_blocks=not no_blocks, seed=seed)
         render = to_json if as_json else to_latex if latex else to_text
-        if run_dir is None or not as_json:
+        if (run_dir is None or not as_json) and not quiet:
             typer.echo(render(analysis, cases))
         if run_dir is None:
             return
@@ -103,6 +104,8 @@ def register(app: typer.Typer) -> None:
         except (FileNotFoundError, KeyError, ValueError) as exc:
             fail(str(exc))
         summary.pop("results")
+        if quiet:
+            return
         if as_json:
             from .report import to_dict
 
