@@ -15,6 +15,7 @@ import math
 import struct
 from collections import defaultdict
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Callable
 
 import numpy as np
@@ -54,6 +55,23 @@ def _pose(x, y, q):
     return {"position": {"x": x, "y": y, "z": 0.0}, "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}
 
 
+def as_lists(rec: Recording) -> SimpleNamespace:
+    """A recording's arrays as nested lists (fast to index sample by sample when writing a log):
+    sample times ``ns`` in integer ns, ``P`` as 9 numbers per follower, and ``poses`` =
+    ``(leader xyt, leader quaternions, followers xyt, followers quaternions)`` or None."""
+    L = lambda a: None if a is None else np.asarray(a, dtype=float).tolist()  # noqa: E731
+    poses = None
+    if rec.leader_pose is not None and rec.follower_pose is not None:
+        poses = (L(rec.leader_pose), yaw_quaternion(rec.leader_pose[:, 2]).tolist(),
+                 L(rec.follower_pose), yaw_quaternion(rec.follower_pose[..., 2]).tolist())
+    return SimpleNamespace(
+        ns=[_ns(t) for t in rec.t], y=L(rec.y), u_leader=L(rec.u_leader), u_follower=L(rec.u_follower),
+        view_angles=L(rec.view_angles), true_view_angles=L(rec.true_view_angles),
+        s_true=L(rec.s_true), s_est=L(rec.s_est),
+        P=None if rec.P is None else np.asarray(rec.P, float).reshape(rec.K, rec.q, 9).tolist(),
+        det_j=L(rec.det_j), det_j_est=L(rec.det_j_est), poses=poses)
+
+
 def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None = None,
                scene: bool = True, images=None) -> Path:
     """Write a recording as an MCAP file.
@@ -81,18 +99,9 @@ def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     K, q = rec.K, rec.q
-    ns = [_ns(t) for t in rec.t]
-    L = lambda a: None if a is None else np.asarray(a, dtype=float).tolist()  # noqa: E731
-    y, ul, uf = L(rec.y), L(rec.u_leader), L(rec.u_follower)
-    va, tva = L(rec.view_angles), L(rec.true_view_angles)
-    s_true, s_est = L(rec.s_true), L(rec.s_est)
-    P = None if rec.P is None else np.asarray(rec.P, float).reshape(K, q, 9).tolist()
-    dj, dje = L(rec.det_j), L(rec.det_j_est)
-    poses = None
-    if rec.leader_pose is not None and rec.follower_pose is not None:
-        lq = yaw_quaternion(rec.leader_pose[:, 2]).tolist()
-        fq = yaw_quaternion(rec.follower_pose[..., 2]).tolist()
-        poses = (L(rec.leader_pose), lq, L(rec.follower_pose), fq)
+    c = as_lists(rec)
+    ns, y, ul, uf, va, tva = c.ns, c.y, c.u_leader, c.u_follower, c.view_angles, c.true_view_angles
+    s_true, s_est, P, dj, dje, poses = c.s_true, c.s_est, c.P, c.det_j, c.det_j_est, c.poses
     ellipses = None
     if rec.s_est is not None and rec.P is not None:
         p_l, cov = marker_in_leader_frame(rec.s_est, rec.P)

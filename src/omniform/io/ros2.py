@@ -181,20 +181,14 @@ def write_ros2(rec: Recording, path, images=None, progress: Callable[[int, int],
     """
     from mcap_ros2.writer import Writer
 
+    from .mcap_log import as_lists
+
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     K, q = rec.K, rec.q
-    ns = [int(round(float(t) * 1e9)) for t in rec.t]
-    L = lambda a: None if a is None else np.asarray(a, dtype=float).tolist()  # noqa: E731
-    y, ul, uf = L(rec.y), L(rec.u_leader), L(rec.u_follower)
-    va = L(rec.view_angles)
-    s_true, s_est = L(rec.s_true), L(rec.s_est)
-    P = None if rec.P is None else np.asarray(rec.P, float).reshape(K, q, 9).tolist()
-    dj, dje = L(rec.det_j), L(rec.det_j_est)
-    poses = None
-    if rec.leader_pose is not None and rec.follower_pose is not None:
-        poses = (L(rec.leader_pose), yaw_quaternion(rec.leader_pose[:, 2]).tolist(),
-                 L(rec.follower_pose), yaw_quaternion(rec.follower_pose[..., 2]).tolist())
+    c = as_lists(rec)
+    ns, y, ul, uf, va = c.ns, c.y, c.u_leader, c.u_follower, c.view_angles
+    s_true, s_est, P, dj, dje, poses = c.s_true, c.s_est, c.P, c.det_j, c.det_j_est, c.poses
     est_pose = None
     if rec.s_est is not None and rec.P is not None:
         xy, cov6 = pose_covariance(rec.s_est, rec.P)
