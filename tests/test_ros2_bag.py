@@ -228,3 +228,31 @@ def test_truncated_bag_is_refused_with_the_place(run, tmp_path):
     bad.write_bytes(data[: len(data) // 2])
     with pytest.raises(LogError, match="truncated or corrupt|summary"):
         read_ros2(bad)
+
+
+def test_simulate_log_format_ros2_then_estimate_is_exact(tmp_path):
+    """The command-line path: ``simulate --log-format ros2`` then ``estimate BAG``."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from omniform.cli import app
+    from omniform.simulation import SimulationResult
+
+    runner = CliRunner()
+    run = tmp_path / "run"
+    r = runner.invoke(app, ["simulate", "-n", "2", "-o", str(run), "--set", "duration=2", "-q", "--no-figures",
+                            "--log-format", "ros2"])
+    assert r.exit_code == 0, r.output
+    assert (run / "log.ros2.mcap").is_file() and not (run / "log.mcap").exists()
+    out = tmp_path / "replay"
+    r = runner.invoke(app, ["estimate", str(run / "log.ros2.mcap"), "--out", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["online_s_max_abs_diff"] == 0.0
+    res = SimulationResult.load(run)
+    with np.load(out / "replay.npz") as z:
+        np.testing.assert_array_equal(z["s_est"], res.s_est[0])
+        np.testing.assert_array_equal(z["P"], res.P[0])
+    # a mapping that names no topic of the bag is refused with the topics it has, exit code 3
+    r = runner.invoke(app, ["estimate", str(run / "log.ros2.mcap"), "--topics", "view_angles=/r{i}/a"])
+    assert r.exit_code == 3 and "no view-angle topic /r1/a" in r.stderr and "/follower_1/view_angles" in r.stderr

@@ -290,7 +290,7 @@ def animate(result, path, trial: int = 0, fps: float = 15.0, speed: float = 2.0,
     if fmt not in ("mp4", "gif"):
         raise ValueError(f"format must be auto, mp4 or gif, got {fmt!r}")
     if fmt == "mp4" and not mp4_available():
-        raise ValueError("MP4 needs the imageio-ffmpeg package (pip install imageio-ffmpeg); use --format gif")
+        raise ValueError("MP4 needs the 'video' extra (imageio-ffmpeg): pip install 'omniform[video]'; or use --format gif")
     path = Path(path).with_suffix("." + fmt)
     path.parent.mkdir(parents=True, exist_ok=True)
     idx = frame_indices(result.t, fps, speed)
