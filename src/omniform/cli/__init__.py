@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 
 from ..scenarios import ScenarioError, load_scenario
@@ -29,6 +30,7 @@ from .common import (
     print_segments,
     progress,
     say,
+    warn,
 )
 
 __all__ = ["app", "main", "EXIT_OK", "EXIT_FAILURE", "EXIT_USAGE", "EXIT_BAD_INPUT",
@@ -68,12 +70,12 @@ def simulate(
     trial: list[int] = typer.Option([], "--trial", min=0, help="run only this trial of the seed, e.g. to replay it alone (repeatable)"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="output directory (default runs/<scenario>-<timestamp>)"),
     set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
-    overwrite: bool = typer.Option(False, "--overwrite", help="allow writing into a non-empty --out"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier run in --out (only the files it wrote)"),
     no_figures: bool = typer.Option(False, "--no-figures", help="skip drawing the figures"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as JSON instead of a table"),
-    log: bool = typer.Option(True, "--log/--no-log", help="write DIR/log.mcap (MCAP, opens in Foxglove) for trial 0"),
-    log_trials: Optional[str] = typer.Option(None, "--log-trials", help="trials to log, e.g. 0,3 or 0-4 (default 0)"),
+    log: bool = typer.Option(True, "--log/--no-log", help="write the MCAP log (opens in Foxglove) of the first trial run"),
+    log_trials: Optional[str] = typer.Option(None, "--log-trials", help="trials to log, e.g. 0,3 or 0-4 (default: the first trial run)"),
     log_format: str = typer.Option("mcap", "--log-format", help="mcap (Foxglove, JSON), ros2 (ROS 2 bag: "
                                    "DIR/log.ros2.mcap, CDR) or csv"),
     log_image_every: float = typer.Option(1.0, "--log-image-every", min=0.0, help="seconds between the camera "
@@ -81,11 +83,15 @@ def simulate(
     keep: str = typer.Option("decimated", "--keep", help="arrays to keep: decimated (the logged trials at every "
                              "sample, all trials every 0.1 s), full, or summaries"),
 ):
-    """Run the closed loop of a scenario (default: the paper's simulation, Sec. V-A / Fig. 4)."""
-    from ..plots import draw_run_figures
-    from ..simulation import simulate as run_simulation
+    """Run the closed loop of a scenario (default: the paper's simulation, Sec. V-A / Fig. 4).
 
+    Every input is checked before --out is touched. A run whose estimates become non-finite is
+    saved, flagged in summary.json (health.diverged) and exits with code 1.
+    """
+    from ..files import FileError, OutputDir, describe_os_error
     from ..io import LOG_FORMATS
+    from ..io.cli import parse_trials
+    from ..scenarios.limits import check_run_size, simulate_bytes
     from ..simulation.result import KEEP_MODES
 
     if keep not in KEEP_MODES:
@@ -94,43 +100,111 @@ def simulate(
         fail(f"--log-format must be one of {', '.join(LOG_FORMATS)}, got {log_format!r}")
     try:
         sc = load_scenario(scenario, set_)
-    except ScenarioError as exc:
+        n = len(trial) if trial else (trials or sc.trials)
+        check_run_size(simulate_bytes(sc, n), f"simulating {n} trials × {sc.steps} samples × {sc.q} followers",
+                       "lower duration, raise dt, or run fewer trials (--trials) or followers")
+        run_trials = list(dict.fromkeys(trial)) if trial else list(range(n))
+        logged = parse_trials(log_trials, default=run_trials[:1]) if log else []
+        absent = [i for i in logged if i not in set(run_trials)]
+        if absent:
+            fail(f"--log-trials {log_trials}: trial(s) {', '.join(map(str, absent[:5]))} are not in this "
+                 f"run (it runs {_describe_trials(run_trials)})")
+    except (ScenarioError, ValueError) as exc:
         fail(str(exc))
-    out = prepare_out(out or default_out(sc.name), overwrite)
-    t0 = time.perf_counter()
-    with progress(quiet or as_json) as prog:
-        task = prog.add_task(f"simulating {sc.name}", total=sc.steps)
-        try:
-            result = run_simulation(
-                sc, trials=trials, seed=seed, trial_indices=trial or None,
-                progress=lambda k, K: prog.update(task, completed=k),
-            )
-        except ValueError as exc:
-            fail(str(exc))
-    wall = time.perf_counter() - t0
-    from ..io.cli import parse_trials, write_logs_for_run
-
+    out = out or default_out(sc.name)
+    stage = "the simulation"
     try:
-        logged = parse_trials(log_trials)
-        result.save(out, keep=keep, trials=[i for i in logged if i in set(result.trial_indices.tolist())] or None)
-    except ValueError as exc:
-        fail(str(exc))
-    if not no_figures:
-        draw_run_figures(result, out)
-    if keep != "summaries":
-        # the observability monitor along the run (over the trials kept at every sample):
-        # observability.{npz,json}, fig_observability.png
-        from ..observability.monitor import monitor_run_dir
+        with OutputDir(out, overwrite=overwrite, command="simulate") as place:
+            result, wall = _run(sc, trials, seed, trial, quiet or as_json)
+            stage = "saving the results"
+            result.save(out, keep=keep, trials=logged or None)
+            stage = "the figures"
+            if not no_figures:
+                from ..plots import draw_run_figures
 
-        monitor_run_dir(out, figure=not no_figures)
-    if log:
-        write_logs_for_run(result, out, log_trials, quiet or as_json, fmt=log_format, image_every=log_image_every)
+                _figure(draw_run_figures, result, out)
+            if keep != "summaries":
+                # the observability monitor along the run (over the trials kept at every
+                # sample): observability.{npz,json}, fig_observability.png
+                from ..observability.monitor import monitor_run_dir
+
+                stage = "the observability monitor"
+                monitor = monitor_run_dir(out)
+                if not no_figures:
+                    from ..plots.observability import draw_monitor_figure
+
+                    _figure(draw_monitor_figure, out, monitor)
+            if logged:
+                from ..io.cli import write_logs_for_run
+
+                stage = "the logs"
+                write_logs_for_run(result, out, logged, quiet or as_json, fmt=log_format,
+                                   image_every=log_image_every)
+    except KeyboardInterrupt:
+        console.print(_interrupted(out, stage, logged, log_format), markup=False, highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
+    except (FileError, ValueError) as exc:
+        fail(str(exc))
+    except OSError as exc:  # a full disk, a read-only or vanished directory while writing
+        fail(f"cannot write the run into {out} ({describe_os_error(exc)}"
+             f"{': ' + exc.filename if getattr(exc, 'filename', None) else ''}); "
+             "it is marked incomplete in its manifest")
     summary = result.summary()
     if as_json:
         print_json({**summary, "out": str(out), "wall_time_s": wall})
     elif not quiet:
         print_segments(summary, f"{sc.name}: {result.trials} trials, {result.q} followers, {wall:.2f} s")
         say(f"results in {out}")
+    health = summary["health"]
+    if health["diverged"]:
+        fail(f"the run diverged: {health['nonfinite_follower_steps']} follower-steps have non-finite "
+             f"estimates in trial(s) {_describe_trials(health['diverged_trials'])}; "
+             f"saved and flagged in {Path(out) / 'summary.json'}", EXIT_FAILURE)
+
+
+def _interrupted(out, stage: str, logged, fmt: str = "mcap") -> str:
+    """What an interrupted ``simulate`` saved and did not save."""
+    from ..io import log_path
+
+    out = Path(out)
+    expected = ["timeseries.npz", "scenario.yaml", "summary.json", "observability.json"]
+    expected += [log_path(out, i, fmt).name for i in logged]
+    there = [n for n in expected if (out / n).exists()]
+    missing = [n for n in expected if n not in there]
+    text = f"interrupted during {stage}: "
+    text += f"saved in {out}: {', '.join(there)}" if there else "nothing was saved"
+    if missing:
+        text += f"; not saved: {', '.join(missing)}"
+    if there:
+        text += "; the run is marked incomplete (rerun with --overwrite to replace it)"
+    return text
+
+
+def _figure(draw, *args):
+    """Draw a figure; one that cannot be drawn (e.g. a diverged run's NaN) is reported, and the
+    run's data are kept."""
+    try:
+        draw(*args)
+    except (ValueError, OverflowError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        warn(f"a figure was not drawn ({getattr(draw, '__name__', 'figure')}: {exc})")
+
+
+def _describe_trials(trials) -> str:
+    shown = ", ".join(map(str, trials[:5]))
+    return f"trial {shown}" if len(trials) == 1 else f"{len(trials)} trials: {shown}" + (", ..." if len(trials) > 5 else "")
+
+
+def _run(sc, trials, seed, trial, quiet):
+    from ..simulation import simulate as run_simulation
+
+    t0 = time.perf_counter()
+    with progress(quiet) as prog:
+        task = prog.add_task(f"simulating {sc.name}", total=sc.steps)
+        result = run_simulation(
+            sc, trials=trials, seed=seed, trial_indices=trial or None,
+            progress=lambda k, K: prog.update(task, completed=k),
+        )
+    return result, time.perf_counter() - t0
 
 
 @app.command()

@@ -67,7 +67,7 @@ def camera_images(rec: Recording, every: float = DEFAULT_IMAGE_EVERY, kept: dict
     cv2 = require("cv2", "vision", "camera frames in the logs")
     from ..plots.frames import annotated_views
     from ..scenarios import Scenario
-    from ..simulation.closed_loop import make_sensor
+    from ..sensing import make_sensor
     from ..simulation.params import LoopParams
 
     sc = Scenario.model_validate(sc_data)

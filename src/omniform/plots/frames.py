@@ -33,8 +33,8 @@ def annotated_views(sensor, imgs):
     in them drawn on (:func:`annotate_frame`), BGR."""
     from ..vision import detect_blobs
 
-    leader_classes, follower_classes = sensor._classes
-    params = sensor._detector_params
+    leader_classes, follower_classes = sensor.color_classes
+    params = sensor.detector_params
     out = []
     for j, img in enumerate(imgs):
         cam = sensor.cameras[j]
@@ -52,7 +52,7 @@ def annotated_views(sensor, imgs):
 def fig_frames(result):
     """Leader's and followers' frames at each kept time, detections overlaid (like Fig. 6b-e)."""
     from ..scenarios import Scenario
-    from ..simulation.closed_loop import make_sensor
+    from ..sensing import make_sensor
     from ..simulation.params import LoopParams
 
     sc = Scenario.model_validate(result.scenario)
