@@ -108,7 +108,8 @@ def test_quiet_prints_nothing_and_json_prints_json(path, saved, tmp_path):
     r = runner.invoke(app, [*path, *args, "--quiet"])
     assert r.exit_code == 0, r.output
     assert r.stdout == "", f"--quiet printed {r.stdout[:200]!r}"
-    again = ["--overwrite"] if path == ("simulate",) else []  # into the same --out (campaign has it)
+    # into the same place again (campaign's arguments have --overwrite already)
+    again = ["--overwrite"] if path in {("simulate",), ("log",)} else []
     r = runner.invoke(app, [*path, *args, "--json", *again])
     assert r.exit_code == 0, r.output
     json.loads(r.stdout)

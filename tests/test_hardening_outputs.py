@@ -231,8 +231,8 @@ def test_ctrl_c_on_simulate_says_what_was_and_was_not_saved(tmp_path, monkeypatc
     else:
         real_save = SimulationResult.save
 
-        def save(self, out):
-            real_save(self, out)
+        def save(self, out, **options):
+            real_save(self, out, **options)
             (tmp_path / "run" / "summary.json").unlink()
             raise KeyboardInterrupt
         monkeypatch.setattr(SimulationResult, "save", save)
@@ -252,7 +252,7 @@ def test_full_disk_is_a_clear_error(tmp_path, monkeypatch):
 
     from omniform.simulation import SimulationResult
 
-    def full(self, out):
+    def full(self, out, **options):
         raise OSError(errno.ENOSPC, "No space left on device", str(out))
     monkeypatch.setattr(SimulationResult, "save", full)
     r = _sim(tmp_path / "run")
