@@ -27,8 +27,8 @@ from ..scenarios import Scenario
 from ..scenarios.limits import campaign_bytes, check_run_size
 from ..simulation.closed_loop import NOISE_CHUNK, NoiseStreams, initial_state, trial_seed_sequence
 from ..simulation.params import LoopParams, leader_inputs, leader_segments, tract_index
-from ..simulation.result import tract_row
-from ..compiled import pack_params
+from ..simulation.result import loop_row, tract_row
+from ..compiled import initial_controller_state, pack_controller, pack_params
 from .kernel import run_chunk
 
 __all__ = ["CampaignResult", "run_campaign", "TRIAL_COLUMNS", "kernel_inputs", "check_campaign_scenario",
@@ -115,7 +115,14 @@ def check_campaign_scenario(sc: Scenario) -> str | None:
                 "use `omniform simulate --trials N`")
     why = refusal(sc, intersect(KERNEL_CAPABILITIES, est.compiled),
                   f"the campaign kernel (estimator.kind={est.kind})")
-    return None if why is None else why + "; use `omniform simulate --trials N`"
+    if why is not None:
+        return why + "; use `omniform simulate --trials N`"
+    from ..control import controller_class
+
+    if not controller_class(sc.controller.kind).capabilities.compiled:
+        return (f"controller.kind {sc.controller.kind!r} has no compiled block; "
+                "use `omniform simulate`")
+    return None
 
 
 def check_campaign_size(sc: Scenario, trials: int, batch_size: int, record_every: int = 0,
@@ -157,7 +164,7 @@ def _config_hash(sc: Scenario, seed: int, indices, batch_size: int, record_every
 
 def _run_batch(sc, params, static, seed, idx, record_every):
     """Run one batch of trials; returns a dict of arrays (what a batch file holds)."""
-    t, u_leader, segs, seg_of_step, fpar, chol, d, Qd, R, s_des, gains = static
+    t, u_leader, segs, seg_of_step, fpar, chol, d, Qd, R, s_des, gains, ccode, cpar = static
     q, K, S = params.q, sc.steps, len(segs)
     B = len(idx)
     leader, followers, prior = initial_state(sc, params, B, seed, idx)
@@ -165,6 +172,10 @@ def _run_batch(sc, params, static, seed, idx, record_every):
     x, Px = est.kernel_state(prior.belief)
     s_prior, P_prior = np.ascontiguousarray(x), np.ascontiguousarray(Px)
     epar = np.ascontiguousarray(est.kernel_params(), dtype=float)
+    ctrl = initial_controller_state(params.controller, prior.s, np.broadcast_to(u_leader[0], (B, 2)))
+    u_prev = np.zeros((B, q, 2))
+    acc_loop = np.zeros((B, S, 5))
+    min_dist = np.full((B, S), np.inf)
     streams = NoiseStreams([trial_seed_sequence(seed, int(i)) for i in idx], q,
                            [3, 3 if sc.truth.process_noise else 0])
     det_j1 = np.zeros((B, K))
@@ -187,15 +198,23 @@ def _run_batch(sc, params, static, seed, idx, record_every):
             d, Qd, R, s_des, gains, fpar, ar, af, an, fin, nees_sum, det_j1,
             record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u_follower"],
             rec["leader_pose"], rec["follower_pose"], est.kernel_id, epar,
+            ccode, cpar, ctrl, u_prev, acc_loop, min_dist,
         )
     det_med = np.stack([np.median(np.abs(det_j1[:, seg_of_step == j]), axis=1) for j in range(S)], 1)
     out = dict(
         trial=np.asarray(idx, dtype=np.int64), acc_rho=ar, acc_form=af, acc_nees=an,
-        final_sq=fin, det_med=det_med, nees_sum=nees_sum,
+        final_sq=fin, det_med=det_med, nees_sum=nees_sum, acc_loop=acc_loop, min_dist=min_dist,
     )
     if record_every > 0:
         out.update({f"rec_{k}": v for k, v in rec.items()})
     return out
+
+
+def _loop_row(sums, count, rate_count, min_distance) -> dict:
+    """:func:`~omniform.simulation.result.loop_row` from the kernel's sums (``acc_loop``)."""
+    rc = max(rate_count, 1.0)
+    return loop_row(sums[0] / count, sums[1] / count, sums[2] / count, sums[3] / rc, sums[4] / rc,
+                    min_distance)
 
 
 def _save_batch(path: Path, data: dict, campaign: str, bi: int) -> None:
@@ -206,7 +225,8 @@ def _save_batch(path: Path, data: dict, campaign: str, bi: int) -> None:
 
 
 #: Keys every batch file holds besides the recorded time series.
-_BATCH_KEYS = ("trial", "acc_rho", "acc_form", "acc_nees", "final_sq", "det_med", "nees_sum")
+_BATCH_KEYS = ("trial", "acc_rho", "acc_form", "acc_nees", "final_sq", "det_med", "nees_sum",
+               "acc_loop", "min_dist")
 
 
 def _load_batch(path: Path, campaign: str, bi: int, idx, K: int, S: int, record_every: int):
@@ -233,7 +253,7 @@ def _load_batch(path: Path, campaign: str, bi: int, idx, K: int, S: int, record_
     if not np.array_equal(z["trial"], idx):
         return None, f"{path} holds other trials than {int(idx[0])}-{int(idx[-1])}"
     shapes = {"acc_rho": (B, S), "acc_form": (B, S), "acc_nees": (B,), "final_sq": (B, 2),
-              "det_med": (B, S), "nees_sum": (K,)}
+              "det_med": (B, S), "nees_sum": (K,), "acc_loop": (B, S, 5), "min_dist": (B, S)}
     for k, shape in shapes.items():
         if z[k].shape != shape:
             return None, f"{path}: {k} has shape {z[k].shape}, expected {shape}"
@@ -297,8 +317,10 @@ def run_campaign(
     chol = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else np.zeros((0, 3, 3))
     static = (t, u_leader, segs, seg_of_step, fpar, chol, np.ascontiguousarray(params.d),
               np.ascontiguousarray(params.Qd), np.ascontiguousarray(params.R),
-              np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.gains.k))
+              np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.controller.base.k),
+              *pack_controller(params.controller, params.safety))
     seg_steps = np.bincount(seg_of_step, minlength=S).astype(float)
+    rate_steps = np.bincount(seg_of_step[1:], minlength=S).astype(float)
 
     batch_dir = None
     if out_dir is not None:
@@ -357,7 +379,7 @@ def run_campaign(
     wall = time.perf_counter() - t_start
 
     cat = {k: np.concatenate([b[k] for b in batches]) for k in
-           ("trial", "acc_rho", "acc_form", "acc_nees", "final_sq", "det_med")}
+           ("trial", "acc_rho", "acc_form", "acc_nees", "final_sq", "det_med", "acc_loop", "min_dist")}
     nees_mean_k = nees_sum / N
     lo, hi = nees_band(N, 3 * q)
     seg_rows = []
@@ -370,6 +392,8 @@ def run_campaign(
                 seg, nees_mean_k[seg_of_step == j], (lo, hi),
                 cat["acc_rho"][:, j].sum() / (N * count), cat["acc_form"][:, j].sum() / (N * count),
                 cat["det_med"][:, j],
+                _loop_row(cat["acc_loop"][:, j].sum(axis=0), N * count,
+                          N * q * rate_steps[j], cat["min_dist"][:, j].min()),
             )
         )
     trials_tab = {
@@ -419,6 +443,8 @@ def run_campaign(
         "nees_band": [lo, hi],
         "nees_in_band": float(np.mean((nees_mean_k >= lo) & (nees_mean_k <= hi))),
         "segments": seg_rows,
+        **_loop_row(cat["acc_loop"].sum(axis=(0, 1)), N * K * q, N * q * (K - 1),
+                    cat["min_dist"].min()),
     }
     return CampaignResult(summary=summary, trials=trials_tab, nees=nees_mean_k, timeseries=ts, columns=columns)
 
