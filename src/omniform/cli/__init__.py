@@ -15,6 +15,7 @@ import typer
 
 from ..scenarios import ScenarioError, load_scenario
 from .common import (
+    HELP,
     EXIT_BAD_INPUT,
     EXIT_FAILURE,
     EXIT_INTERRUPTED,
@@ -40,7 +41,25 @@ app = typer.Typer(
     no_args_is_help=True,
     help="Vision-based localization and control of leader-follower formations "
     "(Mariottini et al., IEEE T-RO 2009).",
+    **HELP,
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        from .. import __version__
+
+        typer.echo(f"omniform {__version__}")
+        raise typer.Exit(EXIT_OK)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="print the version and exit"),
+):
+    """Vision-based localization and control of leader-follower formations (Mariottini et al.,
+    IEEE T-RO 2009)."""
 
 
 @app.command()
@@ -57,6 +76,12 @@ def simulate(
     as_json: bool = typer.Option(False, "--json", help="print the summary as JSON instead of a table"),
     log: bool = typer.Option(True, "--log/--no-log", help="write the MCAP log (opens in Foxglove) of the first trial run"),
     log_trials: Optional[str] = typer.Option(None, "--log-trials", help="trials to log, e.g. 0,3 or 0-4 (default: the first trial run)"),
+    log_format: str = typer.Option("mcap", "--log-format", help="mcap (Foxglove, JSON), ros2 (ROS 2 bag: "
+                                   "DIR/log.ros2.mcap, CDR) or csv"),
+    log_image_every: float = typer.Option(1.0, "--log-image-every", min=0.0, help="seconds between the camera "
+                                          "frames logged by a vision run (0: only the frames the run kept)"),
+    keep: str = typer.Option("decimated", "--keep", help="arrays to keep: decimated (the logged trials at every "
+                             "sample, all trials every 0.1 s), full, or summaries"),
 ):
     """Run the closed loop of a scenario (default: the paper's simulation, Sec. V-A / Fig. 4).
 
@@ -64,9 +89,15 @@ def simulate(
     saved, flagged in summary.json (health.diverged) and exits with code 1.
     """
     from ..files import FileError, OutputDir, describe_os_error
+    from ..io import LOG_FORMATS
     from ..io.cli import parse_trials
     from ..scenarios.limits import check_run_size, simulate_bytes
+    from ..simulation.result import KEEP_MODES
 
+    if keep not in KEEP_MODES:
+        fail(f"--keep must be one of {', '.join(KEEP_MODES)}, got {keep!r}")
+    if log_format not in LOG_FORMATS:
+        fail(f"--log-format must be one of {', '.join(LOG_FORMATS)}, got {log_format!r}")
     try:
         sc = load_scenario(scenario, set_)
         n = len(trial) if trial else (trials or sc.trials)
@@ -86,28 +117,31 @@ def simulate(
         with OutputDir(out, overwrite=overwrite, command="simulate") as place:
             result, wall = _run(sc, trials, seed, trial, quiet or as_json)
             stage = "saving the results"
-            result.save(out)
+            result.save(out, keep=keep, trials=logged or None)
             stage = "the figures"
             if not no_figures:
                 from ..plots import draw_run_figures
 
                 _figure(draw_run_figures, result, out)
-            # the observability monitor along the run: observability.{npz,json}, fig_observability.png
-            from ..observability.monitor import monitor_run_dir
+            if keep != "summaries":
+                # the observability monitor along the run (over the trials kept at every
+                # sample): observability.{npz,json}, fig_observability.png
+                from ..observability.monitor import monitor_run_dir
 
-            stage = "the observability monitor"
-            monitor = monitor_run_dir(out)
-            if not no_figures:
-                from ..plots.observability import draw_monitor_figure
+                stage = "the observability monitor"
+                monitor = monitor_run_dir(out)
+                if not no_figures:
+                    from ..plots.observability import draw_monitor_figure
 
-                _figure(draw_monitor_figure, out, monitor)
+                    _figure(draw_monitor_figure, out, monitor)
             if logged:
                 from ..io.cli import write_logs_for_run
 
                 stage = "the logs"
-                write_logs_for_run(result, out, logged, quiet or as_json)
+                write_logs_for_run(result, out, logged, quiet or as_json, fmt=log_format,
+                                   image_every=log_image_every)
     except KeyboardInterrupt:
-        console.print(_interrupted(out, stage, logged), markup=False, highlight=False, soft_wrap=True)
+        console.print(_interrupted(out, stage, logged, log_format), markup=False, highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_INTERRUPTED)
     except (FileError, ValueError) as exc:
         fail(str(exc))
@@ -128,13 +162,13 @@ def simulate(
              f"saved and flagged in {Path(out) / 'summary.json'}", EXIT_FAILURE)
 
 
-def _interrupted(out, stage: str, logged) -> str:
+def _interrupted(out, stage: str, logged, fmt: str = "mcap") -> str:
     """What an interrupted ``simulate`` saved and did not save."""
     from ..io import log_path
 
     out = Path(out)
     expected = ["timeseries.npz", "scenario.yaml", "summary.json", "observability.json"]
-    expected += [log_path(out, i).name for i in logged]
+    expected += [log_path(out, i, fmt).name for i in logged]
     there = [n for n in expected if (out / n).exists()]
     missing = [n for n in expected if n not in there]
     text = f"interrupted during {stage}: "
@@ -176,7 +210,8 @@ def _run(sc, trials, seed, trial, quiet):
 @app.command()
 def plot(
     run_dir: Path = typer.Argument(..., help="directory written by `omniform simulate`"),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+    as_json: bool = typer.Option(False, "--json", help="print the written figures as JSON"),
 ):
     """Redraw a run's figures from its saved results alone."""
     from ..plots import draw_run_figures
@@ -187,7 +222,9 @@ def plot(
     except (FileNotFoundError, KeyError, ValueError) as exc:
         fail(str(exc))
     paths = draw_run_figures(result, run_dir)
-    if not quiet:
+    if as_json:
+        print_json({"figures": [str(p) for p in paths]})
+    elif not quiet:
         for p in paths:
             say(str(p))
 
@@ -206,6 +243,19 @@ _register_extensions()
 
 
 def main() -> None:
-    """Entry point of the ``omniform`` console script."""
-    app()
+    """Entry point of the ``omniform`` console script.
+
+    A command that needs an optional part of the install (OpenCV, ffmpeg) that is missing ends
+    with a message naming the extra to install, exit code 1.
+    """
+    from ..optional import missing_extra
+
+    try:
+        app(standalone_mode=True)
+    except ImportError as exc:
+        message = missing_extra(exc)
+        if message is None:
+            raise
+        console.print(f"error: {message}", markup=False, highlight=False, soft_wrap=True)
+        raise SystemExit(EXIT_FAILURE) from None
 

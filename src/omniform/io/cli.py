@@ -50,12 +50,16 @@ def parse_trials(text: str | None, default=(0,)) -> list[int]:
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
-    from ..cli.common import fail, print_json, print_table, progress, say
+    from ..cli.common import HELP, fail, print_json, print_table, progress, say
     from ..scenarios import ScenarioError, builtin_scenarios, load_scenario
 
     # ------------------------------------------------------------------ scenarios
     @app.command("scenarios")
-    def scenarios_cmd(as_json: bool = typer.Option(False, "--json", help="print as JSON")):
+    def scenarios_cmd(
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors (exit code 3 if "
+                                   "a built-in scenario is invalid)"),
+        as_json: bool = typer.Option(False, "--json", help="print as JSON"),
+    ):
         """List the built-in scenarios (use one with --scenario NAME; copy one with `scenario show`)."""
         rows = []
         for name, path in builtin_scenarios().items():
@@ -65,6 +69,11 @@ def register(app: typer.Typer) -> None:
                                  trials=sc.trials, description=sc.description, path=str(path)))
             except ScenarioError as exc:
                 rows.append(dict(name=name, error=str(exc), path=str(path)))
+        if quiet:
+            bad = [r for r in rows if "error" in r]
+            if bad:
+                fail(f"built-in scenario {bad[0]['name']} is invalid: {bad[0]['error']}")
+            return
         if as_json:
             print_json(rows)
             return
@@ -77,7 +86,7 @@ def register(app: typer.Typer) -> None:
         )
         say("copy one: omniform scenario show NAME > my.yaml; run it: omniform simulate --scenario my.yaml")
 
-    scenario_app = typer.Typer(help="Show or check scenario files.", no_args_is_help=True)
+    scenario_app = typer.Typer(help="Show or check scenario files.", no_args_is_help=True, **HELP)
     app.add_typer(scenario_app, name="scenario")
 
     @scenario_app.command("show")
@@ -86,6 +95,8 @@ def register(app: typer.Typer) -> None:
         set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
         resolved: bool = typer.Option(False, "--resolved", help="print every field as validated "
                                       "(defaults filled in, expressions evaluated) instead of the file"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors (validate only)"),
+        as_json: bool = typer.Option(False, "--json", help="print the resolved scenario as JSON"),
     ):
         """Print a scenario file to copy and edit (`omniform scenario show paper-sim > my.yaml`).
 
@@ -101,6 +112,11 @@ def register(app: typer.Typer) -> None:
             path = scenario_path(name)
         except ScenarioError as exc:
             fail(str(exc))
+        if quiet:
+            return
+        if as_json:
+            print_json(sc.to_dict())
+            return
         if resolved or set_:
             text = yaml.safe_dump(sc.to_dict(), sort_keys=False)
         else:
@@ -111,25 +127,34 @@ def register(app: typer.Typer) -> None:
     def scenario_check(
         name: str = typer.Argument(..., help="built-in scenario name or path to a YAML file"),
         set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
+        as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     ):
         """Validate a scenario file; every invalid field is named (exit code 3 if any)."""
         try:
             sc = load_scenario(name, set_)
         except ScenarioError as exc:
             fail(str(exc))
-        say(f"{name}: valid ({sc.q} followers, {sc.steps} samples of {sc.dt:g} s, {sc.trials} trials)")
+        if as_json:
+            print_json({"name": name, "valid": True, "followers": sc.q, "samples": sc.steps, "dt": sc.dt,
+                        "trials": sc.trials})
+        elif not quiet:
+            say(f"{name}: valid ({sc.q} followers, {sc.steps} samples of {sc.dt:g} s, {sc.trials} trials)")
 
     # ------------------------------------------------------------------ log
     @app.command("log")
     def log_cmd(
         run_dir: Path = typer.Argument(..., help="directory written by `omniform simulate`"),
-        trials: Optional[str] = typer.Option(None, "--trials", "-t", help="trials to log, e.g. 0,3 or 0-4 (default: the run's first)"),
-        fmt: str = typer.Option("mcap", "--format", "-f", help="mcap or csv"),
+        trials: Optional[str] = typer.Option(None, "--trials", help="trials to log, e.g. 0,3 or 0-4 (default: the run's first)"),
+        fmt: str = typer.Option("mcap", "--format", "-f", help="mcap (Foxglove, JSON), ros2 (ROS 2 bag, CDR) or csv"),
+        image_every: float = typer.Option(1.0, "--image-every", min=0.0, help="seconds between the camera "
+                                          "frames logged by a vision run (0: only the frames the run kept)"),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace existing log files"),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
         as_json: bool = typer.Option(False, "--json", help="print the written paths as JSON"),
     ):
-        """Write the log of a saved run: RUN_DIR/log.mcap for trial 0, log-trial-N.mcap for others.
+        """Write the log of a saved run: RUN_DIR/log.mcap for trial 0, log-trial-N.mcap for others
+        (log.ros2.mcap, log-trial-N.ros2.mcap for ROS 2 bags; .csv for CSV).
 
         By default the first trial of the run is logged; an existing log is replaced only with
         --overwrite.
@@ -149,7 +174,7 @@ def register(app: typer.Typer) -> None:
             t0 = time.perf_counter()
             with progress(quiet or as_json) as prog:
                 task = prog.add_task("writing logs", total=len(wanted) * result.t.size)
-                paths = write_run_logs(result, run_dir, wanted, fmt,
+                paths = write_run_logs(result, run_dir, wanted, fmt, image_every=image_every,
                                        progress=lambda k, K: prog.update(task, completed=k, total=K))
         except (LogError, ValueError) as exc:
             fail(str(exc))
@@ -158,7 +183,11 @@ def register(app: typer.Typer) -> None:
     # ------------------------------------------------------------------ estimate
     @app.command("estimate")
     def estimate_cmd(
-        log: Path = typer.Argument(..., help="an MCAP log (.mcap) or a CSV log (see docs/logs.md)"),
+        log: Path = typer.Argument(..., help="a ROS 2 bag (.mcap, or a rosbag2 directory), an MCAP log "
+                                   "(.mcap) or a CSV log (see docs/logs.md)"),
+        topics: Optional[str] = typer.Option(None, "--topics", help="ROS 2 bag topics: key=topic,... or a YAML "
+                                             "file (keys view_angles, leader_cmd_vel, follower_cmd_vel, "
+                                             "estimate, truth, followers; {i} is the follower number)"),
         scenario: Optional[str] = typer.Option(None, "--scenario", "-s", help="scenario for the estimator: "
                                                "built-in name or file (default: the one stored in an MCAP log, "
                                                "or scenario.yaml beside a CSV log)"),
@@ -176,17 +205,18 @@ def register(app: typer.Typer) -> None:
         """
         from ..files import FileError, load_yaml
         from ..scenarios import validate_scenario
-        from . import LogError, read_log, replay
+        from . import LogError, TopicMap, read_log, replay
         from .replay_plot import draw_replay_figure
 
-        if not log.is_file():
+        if not (log.is_file() or log.is_dir()):
             fail(f"{log}: no such log file")
         try:
+            mapping = TopicMap.parse(topics)
             if scenario is not None:
                 sc = load_scenario(scenario, set_)
-                rec = read_log(log, sc.to_dict())
+                rec = read_log(log, sc.to_dict(), topics=mapping)
             else:
-                rec = read_log(log)
+                rec = read_log(log, topics=mapping)
                 data = rec.scenario
                 if data is None:
                     beside = log.parent / "scenario.yaml"
@@ -308,8 +338,9 @@ def _print_replay(summary: dict, wall: float) -> None:
         say("sampling is not uniform at the scenario's T_c: each step used its own interval")
 
 
-def write_logs_for_run(result, out_dir, trials, quiet: bool) -> list:
-    """Write the MCAP logs of a run just simulated (``omniform simulate --log``).
+def write_logs_for_run(result, out_dir, trials, quiet: bool, fmt: str = "mcap",
+                       image_every: float | None = None) -> list:
+    """Write the logs of a run just simulated (``omniform simulate --log``).
 
     ``trials``: a list of trial numbers, or text for :func:`parse_trials`; by default the first
     trial of the run.
@@ -322,7 +353,7 @@ def write_logs_for_run(result, out_dir, trials, quiet: bool) -> list:
         wanted = list(trials) if isinstance(trials, (list, tuple)) else parse_trials(trials, first)
         with progress(quiet) as prog:
             task = prog.add_task("writing log", total=len(wanted) * result.t.size)
-            return write_run_logs(result, out_dir, wanted, "mcap",
+            return write_run_logs(result, out_dir, wanted, fmt, image_every=image_every,
                                   progress=lambda k, K: prog.update(task, completed=k, total=K))
     except (LogError, ValueError) as exc:
         fail(str(exc))

@@ -9,11 +9,13 @@ its covariance, ``det J_bar`` and a 3-D scene of uncertainty ellipses. Topics an
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 import struct
 from collections import defaultdict
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Callable
 
 import numpy as np
@@ -53,8 +55,25 @@ def _pose(x, y, q):
     return {"position": {"x": x, "y": y, "z": 0.0}, "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}
 
 
+def as_lists(rec: Recording) -> SimpleNamespace:
+    """A recording's arrays as nested lists (fast to index sample by sample when writing a log):
+    sample times ``ns`` in integer ns, ``P`` as 9 numbers per follower, and ``poses`` =
+    ``(leader xyt, leader quaternions, followers xyt, followers quaternions)`` or None."""
+    L = lambda a: None if a is None else np.asarray(a, dtype=float).tolist()  # noqa: E731
+    poses = None
+    if rec.leader_pose is not None and rec.follower_pose is not None:
+        poses = (L(rec.leader_pose), yaw_quaternion(rec.leader_pose[:, 2]).tolist(),
+                 L(rec.follower_pose), yaw_quaternion(rec.follower_pose[..., 2]).tolist())
+    return SimpleNamespace(
+        ns=[_ns(t) for t in rec.t], y=L(rec.y), u_leader=L(rec.u_leader), u_follower=L(rec.u_follower),
+        view_angles=L(rec.view_angles), true_view_angles=L(rec.true_view_angles),
+        s_true=L(rec.s_true), s_est=L(rec.s_est),
+        P=None if rec.P is None else np.asarray(rec.P, float).reshape(rec.K, rec.q, 9).tolist(),
+        det_j=L(rec.det_j), det_j_est=L(rec.det_j_est), poses=poses)
+
+
 def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None = None,
-               scene: bool = True) -> Path:
+               scene: bool = True, images=None) -> Path:
     """Write a recording as an MCAP file.
 
     Parameters
@@ -67,6 +86,9 @@ def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None
     scene : bool
         Also write ``/scene`` (``foxglove.SceneUpdate`` ellipses) when the recording has
         estimates.
+    images : list of CameraImage, optional
+        Camera frames (:func:`omniform.io.images.camera_images`), written as
+        ``foxglove.CompressedImage`` on ``/leader/camera/image`` and ``/follower_i/camera/image``.
 
     Returns
     -------
@@ -77,18 +99,9 @@ def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     K, q = rec.K, rec.q
-    ns = [_ns(t) for t in rec.t]
-    L = lambda a: None if a is None else np.asarray(a, dtype=float).tolist()  # noqa: E731
-    y, ul, uf = L(rec.y), L(rec.u_leader), L(rec.u_follower)
-    va, tva = L(rec.view_angles), L(rec.true_view_angles)
-    s_true, s_est = L(rec.s_true), L(rec.s_est)
-    P = None if rec.P is None else np.asarray(rec.P, float).reshape(K, q, 9).tolist()
-    dj, dje = L(rec.det_j), L(rec.det_j_est)
-    poses = None
-    if rec.leader_pose is not None and rec.follower_pose is not None:
-        lq = yaw_quaternion(rec.leader_pose[:, 2]).tolist()
-        fq = yaw_quaternion(rec.follower_pose[..., 2]).tolist()
-        poses = (L(rec.leader_pose), lq, L(rec.follower_pose), fq)
+    c = as_lists(rec)
+    ns, y, ul, uf, va, tva = c.ns, c.y, c.u_leader, c.u_follower, c.view_angles, c.true_view_angles
+    s_true, s_est, P, dj, dje, poses = c.s_true, c.s_est, c.P, c.det_j, c.det_j_est, c.poses
     ellipses = None
     if rec.s_est is not None and rec.P is not None:
         p_l, cov = marker_in_leader_frame(rec.s_est, rec.P)
@@ -132,6 +145,12 @@ def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None
                 ch[topic] = channel(topic)
         fpose = [channel(f"/follower_{i + 1}/pose") for i in range(q)] if poses is not None else None
         fest = [channel(f"/follower_{i + 1}/estimate") for i in range(q)] if ellipses is not None else None
+
+        by_k: dict[int, list] = {}
+        for im in images or ():
+            by_k.setdefault(im.k, []).append(im)
+        robots = dict.fromkeys(im.robot for ims in by_k.values() for im in ims)
+        cams = {r: channel(f"/{r}/camera/image") for r in robots}
 
         def put(topic_or_id, k, msg):
             cid = ch[topic_or_id] if isinstance(topic_or_id, str) else topic_or_id
@@ -188,6 +207,9 @@ def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None
                 if "/scene" in ch:
                     put("/scene", k, {"deletions": [], "entities": [
                         _scene_entity(st, i, pl[k][i], major[k][i], minor[k][i], eq[k][i], hq[k][i]) for i in R]})
+            for im in by_k.get(k, ()):
+                put(cams[im.robot], k, {"timestamp": st, "frame_id": im.robot, "format": im.format,
+                                        "data": base64.b64encode(im.data).decode()})
             if progress is not None and (k % every == 0 or k == K - 1):
                 progress(k + 1, K)
         w.finish()
@@ -197,8 +219,8 @@ def write_mcap(rec: Recording, path, progress: Callable[[int, int], None] | None
 
 def _generic(topic: str) -> str:
     parts = topic.split("/")
-    if len(parts) == 3 and parts[1].startswith("follower_"):
-        return "/follower_{i}/" + parts[2]
+    if len(parts) >= 3 and parts[1].startswith("follower_"):
+        return "/follower_{i}/" + "/".join(parts[2:])
     raise KeyError(topic)
 
 

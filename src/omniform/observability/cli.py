@@ -33,7 +33,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print JSON instead of text."),
         model_file: Optional[Path] = typer.Option(
             None, "--model", help="Python file defining states, inputs, f, h (sympy)."),
-        followers: int = typer.Option(2, "--followers", "-q", min=1,
+        followers: int = typer.Option(2, "--followers", min=1,
                                       help="Followers q of the built-in model (eq. 2)."),
         input_derivatives: bool = typer.Option(
             False, "--input-derivatives",
@@ -54,6 +54,7 @@ def register(app: typer.Typer) -> None:
             0.1, "--weak-fraction",
             help="Flag steps with |det J_bar| below this fraction of its 90th percentile."),
         seed: int = typer.Option(0, "--seed", help="Seed of the random points of the ranks."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors."),
     ):
         """EOJ observability analysis (Sec. III): the paper's model by default, or --model."""
         from .analysis import analyse
@@ -80,7 +81,7 @@ def register(app: typer.Typer) -> None:
         except (LoweringError, ValueError) as exc:
             fail(str(exc))
         render = to_json if as_json else to_latex if latex else to_text
-        if run_dir is None or not as_json:
+        if (run_dir is None or not as_json) and not quiet:
             typer.echo(render(analysis, cases))
         if run_dir is None:
             return
@@ -96,6 +97,8 @@ def register(app: typer.Typer) -> None:
         summary["figure"] = str(draw_monitor_figure(run_dir, summary))
         summary.pop("results")
         summary.pop("weak")
+        if quiet:
+            return
         if as_json:
             from ..files import dumps_json
             from .report import to_dict
