@@ -102,7 +102,7 @@ def test_interrupted_sweep_resumes_to_identical_results(cluster, reference, tmp_
     lc, client = cluster
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "omniform.cli", "sweep", "--out", str(out), "--scheduler",
-           lc.scheduler_address, "-n", str(TRIALS), "--block", "2", "--seed", "7", "--quiet",
+           lc.scheduler_address, "-n", str(TRIALS), "--block", "1", "--seed", "7", "--quiet",
            *sum((["--grid", g] for g in GRID), []), *sum((["--set", s] for s in BASE), [])]
     proc = subprocess.Popen(cmd, start_new_session=True, stderr=subprocess.PIPE, text=True)
     try:
@@ -120,11 +120,11 @@ def test_interrupted_sweep_resumes_to_identical_results(cluster, reference, tmp_
             proc.wait()
     assert proc.returncode == 130 and "--resume" in err
     saved = len(list((out / "tasks").glob("p*.npz")))
-    assert 3 <= saved < 48
+    assert 3 <= saved < 96
     r = runner.invoke(app, ["sweep", "--out", str(out), "--grid", GRID[0], "--grid", GRID[1],
-                            "-n", str(TRIALS), "--block", "2", "--seed", "7", "--set", BASE[0]])
+                            "-n", str(TRIALS), "--block", "1", "--seed", "7", "--set", BASE[0]])
     assert r.exit_code == EXIT_BAD_INPUT and "--resume" in r.output
-    res = run_sweep("paper-sim", parse_grid(GRID), TRIALS, out, overrides=BASE, seed=7, block=2,
+    res = run_sweep("paper-sim", parse_grid(GRID), TRIALS, out, overrides=BASE, seed=7, block=1,
                     client=client, resume=True)
     assert res.summary["tasks_resumed"] == saved
     # another task size regroups the same trials: identical per-trial rows
