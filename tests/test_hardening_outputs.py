@@ -159,6 +159,10 @@ def test_diverged_run_is_flagged_saved_as_strict_json_and_exits_1(tmp_path, monk
                             "--json", "--no-figures", "--no-log"])
     assert r.exit_code == EXIT_FAILURE
     json.loads(r.stdout[: r.stdout.rindex("}") + 1], parse_constant=lambda c: 1 / 0)
+    # the saved diverged run still redraws: limits come from its finite samples
+    r = runner.invoke(app, ["plot", str(out), "-q"])
+    assert r.exit_code == 0, r.output
+    assert (out / "fig_observability.png").stat().st_size > 0
 
 
 def test_campaign_trials_with_nonfinite_values_are_marked():

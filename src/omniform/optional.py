@@ -3,7 +3,8 @@
 The core install (``pip install omniform``) runs ``simulate``, ``campaign``, ``observability``,
 ``plot``, ``log`` and ``estimate``. The rendered-camera scenarios and camera frames in the logs
 need OpenCV (``pip install 'omniform[vision]'``); MP4 animations need ffmpeg
-(``pip install 'omniform[video]'``; GIF works without it).
+(``pip install 'omniform[video]'``; GIF works without it); sweeps and distributed campaigns
+need Dask (``pip install 'omniform[dask]'``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ __all__ = ["EXTRAS", "MissingExtra", "require", "missing_extra"]
 EXTRAS = {
     "cv2": ("vision", "opencv-python-headless"),
     "imageio_ffmpeg": ("video", "imageio-ffmpeg"),
+    "dask": ("dask", "dask, distributed"),
+    "distributed": ("dask", "dask, distributed"),
 }
 
 

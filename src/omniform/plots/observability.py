@@ -113,8 +113,10 @@ def plot_monitor(data: dict, results: dict, trial: int = 0, weak_fraction: float
         ax.grid(alpha=0.3)
     axes[0].axhline(0, color="k", lw=0.6)
     # The start-up transient would squash the curves: limit to the bulk of the run.
-    lo, hi = np.percentile(np.concatenate([r.det_j[trial].ravel() for r in results.values()]),
-                           [0.5, 99.5])
+    # A diverged run has non-finite samples: the limits come from the finite ones.
+    vals = np.concatenate([r.det_j[trial].ravel() for r in results.values()])
+    vals = vals[np.isfinite(vals)]
+    lo, hi = np.percentile(vals, [0.5, 99.5]) if vals.size else (-1.0, 1.0)
     pad = 0.15 * (hi - lo + 1e-9)
     axes[0].set_ylim(min(lo, 0) - pad, max(hi, 0) + pad)
     axes[0].set_ylabel(r"$\det \bar J$" "\n[1/(m s)]")
