@@ -183,7 +183,7 @@ class Estimator(_Model):
     settings all estimators share. Covariances are diagonal, given per follower or once for
     all."""
 
-    kind: Literal["ekf", "mp-ekf"] = Field(
+    kind: Literal["ekf", "iekf", "ukf", "mp-ekf", "pf"] = Field(
         default="ekf",
         description="'ekf': the paper's EKF; 'iekf': iterated update; 'ukf': unscented; "
         "'mp-ekf': EKF in inverse-range coordinates; 'pf': particle filter",

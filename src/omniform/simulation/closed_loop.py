@@ -7,6 +7,7 @@ from typing import Callable
 import numpy as np
 
 from ..estimation import nees
+from ..estimation.pcrb import posterior_crb, true_measurement_covariance
 from ..geometry import follower_poses_from_polar, polar_from_poses
 from ..models import det_jbar, unicycle_step
 from ..scenarios import Scenario
@@ -204,6 +205,7 @@ def simulate(
     u_leader = leader_inputs(sc, t)
 
     leader, followers, prior = initial_state(sc, params, N, seed, indices)
+    P0 = prior.P
     seqs = [trial_seed_sequence(seed, int(i)) for i in indices]
     is_vision = sc.sensor.kind == "vision"
     rngs = stream_generators(seed, indices, STREAM_RENDER) if is_vision else None
@@ -279,6 +281,11 @@ def simulate(
     det_j = det_jbar(out["s_true"], out["u_follower"], u_l_b, params.d)
     det_j_est = det_jbar(out["s_est"], out["u_follower"], u_l_b, params.d)
     nees_k = nees(out["s_true"], out["s_est"], out["P"]).sum(axis=-1).mean(axis=0)
+    pcrb = posterior_crb(
+        out["s_true"], out["u_follower"], u_leader, params.d, dt, P0,
+        true_measurement_covariance(sc.sensor.sigma), params.Qd if sc.truth.process_noise else None,
+        present=~np.isnan(out["y"]),
+    ).mean(axis=0)
     return SimulationResult(
         scenario=sc.to_dict(),
         seed=seed,
@@ -288,6 +295,7 @@ def simulate(
         d=params.d,
         dt=dt,
         nees=nees_k,
+        pcrb=pcrb,
         det_j=det_j,
         det_j_est=det_j_est,
         extra={

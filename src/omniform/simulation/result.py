@@ -34,6 +34,7 @@ _ARRAYS = (
     "d",
     "trial_indices",
     "health",
+    "pcrb",
 )
 
 
@@ -55,7 +56,7 @@ class SimulationResult:
     follower_pose : ndarray, shape (N, K, q, 3)
         World poses ``(x, y, theta)``.
     s_true, s_est : ndarray, shape (N, K, q, 3)
-        True polar state and EKF posterior ``s(k|k)``, ``(rho, psi, beta)``.
+        True polar state and estimator posterior ``s(k|k)``, ``(rho, psi, beta)``.
     P : ndarray, shape (N, K, q, 3, 3)
         Posterior covariance per follower (the 3q covariance is block diagonal).
     y : ndarray, shape (N, K, q, 2)
@@ -74,6 +75,9 @@ class SimulationResult:
         ``det J_bar`` (eq. 13) on the true and on the estimated state, 1/(m s).
     d : ndarray, shape (q,)
     dt : float
+    pcrb : ndarray, shape (K, q, 3, 3), optional
+        Posterior Cramér-Rao bound of ``s(k)`` per follower for the truth as simulated,
+        averaged over trials (:func:`omniform.estimation.pcrb.posterior_crb`).
     extra : dict
         Sensor-specific statistics (e.g. of the vision front end), JSON-serialisable.
     frames : dict or None
@@ -100,6 +104,7 @@ class SimulationResult:
     d: np.ndarray
     dt: float
     health: np.ndarray = None
+    pcrb: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
     frames: dict | None = None
 
@@ -167,7 +172,7 @@ class SimulationResult:
         """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
+        arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS if getattr(self, name) is not None}
         arrays["dt"] = np.asarray(self.dt)
         arrays["seed"] = np.asarray(self.seed)
         tmp = out / "timeseries.tmp.npz"
