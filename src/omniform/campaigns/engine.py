@@ -143,6 +143,7 @@ def _run_batch(sc, params, static, seed, idx, record_every):
         s_true=np.zeros((Br, Kr, q, 3)), s_est=np.zeros((Br, Kr, q, 3)),
         P=np.zeros((Br, Kr, q, 3, 3)), u_follower=np.zeros((Br, Kr, q, 2)),
         leader_pose=np.zeros((Br, Kr, 3)), follower_pose=np.zeros((Br, Kr, q, 3)),
+        nis=np.zeros((Br, Kr, q)),
     )
     empty_noise = np.zeros((0, 1, 1, 3))
     empty_mask = np.zeros((0, 1, 1, 2), dtype=np.bool_)
@@ -154,7 +155,7 @@ def _run_batch(sc, params, static, seed, idx, record_every):
             meas, chol, proc if proc is not None else empty_noise,
             d, Qd, R, s_des, gains, fpar, ar, af, an, fin, nees_sum, det_j1,
             record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u_follower"],
-            rec["leader_pose"], rec["follower_pose"], empty_mask, est.kernel_id, epar,
+            rec["leader_pose"], rec["follower_pose"], rec["nis"], empty_mask, est.kernel_id, epar,
         )
     det_med = np.stack([np.median(np.abs(det_j1[:, seg_of_step == j]), axis=1) for j in range(S)], 1)
     out = dict(
@@ -304,7 +305,7 @@ def run_campaign(
     ts = None
     if record_every > 0:
         ts = {"t": t[::record_every]}
-        for k in ("s_true", "s_est", "P", "u_follower", "leader_pose", "follower_pose"):
+        for k in ("s_true", "s_est", "P", "u_follower", "leader_pose", "follower_pose", "nis"):
             ts[k] = np.concatenate([b[f"rec_{k}"] for b in batches])
     summary = {
         "scenario": sc.name,

@@ -69,6 +69,7 @@ def run_chunk(
     rec_u,
     rec_leader,
     rec_follower,
+    rec_nis,
     y_mask,
     est_kind,
     epar,
@@ -85,7 +86,7 @@ def run_chunk(
     trial's NEES; ``final_sq`` (B, 2) the sums over followers of the squared range and
     formation errors at the last step; ``nees_sum`` (K,) sum over the block of the 3q-state NEES; ``det_j1`` (B, K) ``det J_bar``
     of follower 1. Every ``rec_every``-th step (``rec_every > 0``) the state is recorded into
-    the ``rec_*`` arrays at index ``k // rec_every``. ``est_kind`` and ``epar`` choose the
+    the ``rec_*`` arrays at index ``k // rec_every`` (``rec_nis``: the update's NIS). ``est_kind`` and ``epar`` choose the
     estimator's block (its ``kernel_id`` and ``kernel_params``); ``s_prior`` and ``P_prior``
     then hold its ``kernel_state``.
     """
@@ -210,6 +211,7 @@ def run_chunk(
                     for r in range(3):
                         for cc in range(3):
                             rec_P[b, r_idx, i, r, cc] = Pp[r, cc]
+                    rec_nis[b, r_idx, i] = _nis
                     rec_u[b, r_idx, i, 0] = vf
                     rec_u[b, r_idx, i, 1] = wf
                     rec_follower[b, r_idx, i, 0] = fx

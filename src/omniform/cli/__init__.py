@@ -117,10 +117,11 @@ def plot(
 def _register_extensions() -> None:
     """Add the commands that live beside their subsystems."""
     from ..campaigns.cli import register as register_campaign
+    from ..comparison.cli import register as register_compare
     from ..io.cli import register as register_io
     from ..observability.cli import register as register_observability
 
-    for register in (register_observability, register_io, register_campaign):
+    for register in (register_observability, register_io, register_campaign, register_compare):
         register(app)
 
 

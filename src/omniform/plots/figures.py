@@ -149,8 +149,9 @@ FIGURE_SETS = {
 def draw_run_figures(result, out_dir) -> list[Path]:
     """Write the scenario's figure set: ``fig4a_trajectories.png``, ``fig4b_nees.png``,
     ``fig4c_det_j.png`` (Sec. V-A) or ``fig6a_trajectory.png``, ``fig7a_rho_error.png``,
-    ``fig7b_formation_error.png``, ``fig7c_det_j.png`` (Sec. V-B); plus ``fig_frames.png``
-    when the run kept camera frames."""
+    ``fig7b_formation_error.png``, ``fig7c_det_j.png`` (Sec. V-B); plus ``fig_rms_pcrb.png``
+    (RMS range error over the posterior Cramér-Rao bound) when the run has the bound, and
+    ``fig_frames.png`` when it kept camera frames."""
     out = Path(out_dir)
     paths = []
     figure_set = result.scenario.get("figure_set", "fig4")
@@ -158,6 +159,15 @@ def draw_run_figures(result, out_dir) -> list[Path]:
         fig = maker(result)
         fig.tight_layout()
         path = out / name
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+    if getattr(result, "pcrb", None) is not None:
+        from .compare import fig_rms_pcrb
+
+        fig = fig_rms_pcrb(result)
+        fig.tight_layout()
+        path = out / "fig_rms_pcrb.png"
         fig.savefig(path, dpi=120)
         plt.close(fig)
         paths.append(path)

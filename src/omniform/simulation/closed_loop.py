@@ -170,6 +170,7 @@ def simulate(
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     trial_indices=None,
+    bound: bool = True,
 ) -> SimulationResult:
     """Run the closed loop of the scenario over Monte Carlo trials.
 
@@ -189,6 +190,9 @@ def simulate(
         Called as ``progress(k, K)`` every few hundred steps.
     trial_indices : sequence of int, optional
         Run only these trial numbers of the ``seed`` (e.g. ``[437]`` to replay trial 437 alone).
+    bound : bool
+        Compute the posterior Cramér-Rao bound along the true trajectories
+        (:attr:`SimulationResult.pcrb`; default).
 
     Returns
     -------
@@ -285,7 +289,7 @@ def simulate(
         out["s_true"], out["u_follower"], u_leader, params.d, dt, P0,
         true_measurement_covariance(sc.sensor.sigma), params.Qd if sc.truth.process_noise else None,
         present=~np.isnan(out["y"]),
-    ).mean(axis=0)
+    ).mean(axis=0) if bound else None
     return SimulationResult(
         scenario=sc.to_dict(),
         seed=seed,
