@@ -322,12 +322,15 @@ class PF(Estimator):
         M = x.shape[-2]
         ta = self._trial_axes(s)
         low = effective_sample_size(w) < self.params.ess_threshold * M
+        # drawn every step whether or not a block resamples, so that a trial's stream does
+        # not depend on the other trials of the batch
+        u = _uniforms(belief.rngs, low.shape, ta)
+        jitter = _normals(belief.rngs, x.shape, ta) if self.params.roughening > 0 else None
         if low.any():
-            u = _uniforms(belief.rngs, low.shape, ta)
             idx = systematic_resample(w, u)
             xr = np.take_along_axis(x, idx[..., None], axis=-2)
-            if self.params.roughening > 0:
-                xr = roughen(xr, self.params.roughening, _normals(belief.rngs, x.shape, ta))
+            if jitter is not None:
+                xr = roughen(xr, self.params.roughening, jitter)
                 xr[..., 1:] = wrap_angle(xr[..., 1:])
             x = np.where(low[..., None, None], xr, x)
             logw = np.where(low[..., None], -np.log(M), logw)

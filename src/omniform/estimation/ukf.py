@@ -4,8 +4,9 @@ Scaled sigma points of Van der Merwe (``2n + 1`` points, ``n = 3``), the Euler m
 Sec. III-E as the transition and ``y = (psi, beta)`` of eq. (16) as the output. The angles
 ``psi`` and ``beta`` are averaged on the circle (``atan2`` of the weighted sines and cosines) in
 the sigma-point means, and every residual (state and innovation) is wrapped to ``(-pi, pi]``.
-The update reuses the propagated sigma points of the prediction, as filterpy's
-``UnscentedKalmanFilter`` does; ``tests/test_estimators_ukf.py`` checks the two are equal.
+The update draws fresh sigma points from the prior ``s(k|k-1), P(k|k-1)`` (which includes
+``Qd``), as filterpy's ``UnscentedKalmanFilter`` does; ``tests/test_estimators_ukf.py`` checks
+the two are equal.
 """
 
 from __future__ import annotations
@@ -49,13 +50,10 @@ class UKFBelief(NamedTuple):
     ----------
     s, P : ndarray, shapes (..., 3), (..., 3, 3)
         Mean and covariance.
-    sigmas : ndarray, shape (..., 7, 3), or None
-        The sigma points propagated by the last prediction (``None``: draw them from ``s, P``).
     """
 
     s: np.ndarray
     P: np.ndarray
-    sigmas: np.ndarray | None = None
 
 
 def merwe_weights(params: UKFParams, n: int = _N):
@@ -106,7 +104,7 @@ class UKF(Estimator):
         return cls(UKFParams(alpha=c.alpha, beta=c.beta, kappa=c.kappa))
 
     def init(self, s, P, rngs=None):
-        return UKFBelief(np.array(s, dtype=float), np.array(P, dtype=float), None)
+        return UKFBelief(np.array(s, dtype=float), np.array(P, dtype=float))
 
     def predict(self, belief, u_f, u_l, d, dt, Qd):
         Wm, Wc, lam = merwe_weights(self.params)
@@ -118,12 +116,12 @@ class UKF(Estimator):
         s = state_mean(sig_f, Wm)
         r = _state_residual(sig_f, s[..., None, :])
         P = np.einsum("...ki,k,...kj->...ij", r, Wc, r) + Qd
-        return UKFBelief(s, _symmetrize(P), sig_f)
+        return UKFBelief(s, _symmetrize(P))
 
     def update(self, belief, y, R, gate=None, force=None):
         Wm, Wc, lam = merwe_weights(self.params)
         s, P = belief.s, belief.P
-        sig = belief.sigmas if belief.sigmas is not None else sigma_points(s, P, lam)
+        sig = sigma_points(s, P, lam)
         y = np.asarray(y, dtype=float)
         used = ~np.isnan(y)
         m = used.astype(float)
@@ -153,4 +151,4 @@ class UKF(Estimator):
                 P_post = np.where(rejected[..., None, None], P, P_post)
                 used = used & ~rejected[..., None]
         upd = UpdateResult(s=s_post, P=P_post, innovation=nu, S=S, nis=nis, used=used, rejected=rejected)
-        return UKFBelief(s_post, P_post, None), upd
+        return UKFBelief(s_post, P_post), upd

@@ -899,16 +899,12 @@ def leader_follower_model(q: int = 1) -> ObservabilityModel:
     rho, psi, beta, v_f, w_f, d = _lf_symbols(q)
     v_l, w_l = sp.symbols("v_L omega_L")
     states, inputs, f, h = [], [], [], []
+    from ..models.symbolic import polar_rates_expr
+
     for i in range(q):
-        g = beta[i] + psi[i]
         states += [rho[i], psi[i], beta[i]]
         inputs += [v_f[i], w_f[i]]
-        f += [
-            v_f[i] * sp.cos(g) + d[i] * w_f[i] * sp.sin(g) - v_l * sp.cos(psi[i]),
-            (-v_f[i] * sp.sin(g) + d[i] * w_f[i] * sp.cos(g) + v_l * sp.sin(psi[i])) / rho[i]
-            - w_l,
-            w_l - w_f[i],
-        ]
+        f += list(polar_rates_expr(rho[i], psi[i], beta[i], v_f[i], w_f[i], v_l, w_l, d[i]))
         h += [psi[i], beta[i]]
     inputs += [v_l, w_l]
     ranges = {s: (-np.pi, np.pi) for s in psi + beta}

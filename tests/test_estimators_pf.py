@@ -1,0 +1,72 @@
+"""Particle filter machinery against exact answers: systematic resampling counts, and the
+posterior of a 1-D problem against a grid."""
+
+import numpy as np
+
+from omniform.estimation.pf import (
+    effective_sample_size,
+    normalize_log_weights,
+    roughen,
+    systematic_resample,
+)
+
+
+def test_systematic_resampling_counts_are_floor_or_ceil(rng):
+    w = rng.dirichlet(np.full(50, 0.3), size=(4, 3))
+    u = rng.random((4, 3))
+    idx = systematic_resample(w, u)
+    assert idx.shape == (4, 3, 50)
+    for b in np.ndindex(4, 3):
+        counts = np.bincount(idx[b], minlength=50)
+        Mw = 50 * w[b]
+        assert np.all(counts >= np.floor(Mw) - 1e-9) and np.all(counts <= np.ceil(Mw) + 1e-9)
+        assert counts.sum() == 50
+
+
+def test_particle_posterior_matches_grid_posterior(rng):
+    """A static range ``x`` seen through bearings ``atan2(1, x) + noise``: the particle
+    posterior (reweighting, ESS-triggered systematic resampling, no roughening on a static
+    state) equals Bayes' rule on a fine grid, to Monte Carlo accuracy."""
+    x_true, sigma, K, M = 1.7, 0.08, 12, 40_000
+    y = np.arctan2(1.0, x_true) + sigma * rng.standard_normal(K)
+    prior_mu, prior_sd = 2.5, 1.0
+
+    grid = np.linspace(prior_mu - 8 * prior_sd, prior_mu + 8 * prior_sd, 200_001)
+    logp = -0.5 * ((grid - prior_mu) / prior_sd) ** 2
+    for yk in y:
+        logp += -0.5 * ((yk - np.arctan2(1.0, grid)) / sigma) ** 2
+    p = np.exp(logp - logp.max())
+    p /= p.sum()
+    mean = p @ grid
+    var = p @ (grid - mean) ** 2
+
+    x = prior_mu + prior_sd * rng.standard_normal(M)
+    logw = np.full(M, -np.log(M))
+    ess_min = M
+    resampled = 0
+    for yk in y:
+        logw = normalize_log_weights(logw - 0.5 * ((yk - np.arctan2(1.0, x)) / sigma) ** 2)
+        w = np.exp(logw)
+        ess = effective_sample_size(w)
+        ess_min = min(ess_min, ess)
+        if ess < 0.5 * M:
+            x = x[systematic_resample(w, rng.random())]
+            logw = np.full(M, -np.log(M))
+            resampled += 1
+    w = np.exp(logw)
+    pf_mean = w @ x
+    pf_var = w @ (x - pf_mean) ** 2
+    assert resampled > 0
+    # standard error of a weighted mean with effective size ESS; resampling adds at most one
+    # such variance per resampling, so the bound widens with their number
+    se = np.sqrt(var / ess_min * (1 + resampled))
+    assert abs(pf_mean - mean) < 5 * se
+    assert abs(pf_var - var) < 5 * var * np.sqrt(2 * (1 + resampled) / ess_min)
+
+
+def test_roughening_spreads_by_the_rule(rng):
+    x = rng.uniform(0, 2, (1000, 3))
+    n = rng.standard_normal(x.shape)
+    out = roughen(x, 0.2, n)
+    E = x.max(axis=0) - x.min(axis=0)
+    np.testing.assert_allclose(out - x, 0.2 * E * 1000 ** (-1 / 3) * n, rtol=1e-9, atol=1e-15)
