@@ -30,10 +30,10 @@ import numpy as np
 
 __all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step", "KernelParams",
            "pack_params", "estimator_update_block", "estimator_predict_block", "EST_EKF",
-           "EST_MP_EKF"]
+           "EST_MP_EKF", "EST_UKF", "ukf_update_block", "ukf_predict_block"]
 
 #: ``kernel_id`` of the estimators with a compiled block.
-EST_EKF, EST_MP_EKF = 0, 1
+EST_EKF, EST_MP_EKF, EST_UKF = 0, 1, 2
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -261,18 +261,176 @@ def _repair(P, floor):
 
 
 @nb.njit(inline="always", **_JIT)
+def _ukf_sigmas(s0, s1, s2, P, lam, sig):
+    """The 7 scaled sigma points ``s, s + L_k, s - L_k`` (``L L^T = (3 + lam) P``) into ``sig``."""
+    c = 3.0 + lam
+    l00 = math.sqrt(c * P[0, 0])
+    l10 = c * P[1, 0] / l00
+    l20 = c * P[2, 0] / l00
+    l11 = math.sqrt(c * P[1, 1] - l10 * l10)
+    l21 = (c * P[2, 1] - l20 * l10) / l11
+    l22 = math.sqrt(c * P[2, 2] - l20 * l20 - l21 * l21)
+    sig[0, 0] = s0
+    sig[0, 1] = s1
+    sig[0, 2] = s2
+    # columns of L: (l00, l10, l20), (0, l11, l21), (0, 0, l22)
+    cols = ((l00, l10, l20), (0.0, l11, l21), (0.0, 0.0, l22))
+    for k in range(3):
+        a0, a1, a2 = cols[k]
+        sig[1 + k, 0] = s0 + a0
+        sig[1 + k, 1] = s1 + a1
+        sig[1 + k, 2] = s2 + a2
+        sig[4 + k, 0] = s0 - a0
+        sig[4 + k, 1] = s1 - a1
+        sig[4 + k, 2] = s2 - a2
+
+
+@nb.njit(inline="always", **_JIT)
+def ukf_update_block(s, P, y0, y1, m0, m1, R, gate, force, epar, sig):
+    """:class:`omniform.estimation.ukf.UKF` update of one follower; ``P`` (3, 3) is overwritten
+    with the posterior. ``epar`` = ``(lam, Wm0, Wc0, Wi)``; ``sig`` (7, 3) is scratch.
+    Returns ``(s0, s1, s2, nis, rejected)``."""
+    lam, wm0, wc0, wi = epar[0], epar[1], epar[2], epar[3]
+    _ukf_sigmas(s[0], s[1], s[2], P, lam, sig)
+    sn0 = wm0 * math.sin(sig[0, 1])
+    cs0 = wm0 * math.cos(sig[0, 1])
+    sn1 = wm0 * math.sin(sig[0, 2])
+    cs1 = wm0 * math.cos(sig[0, 2])
+    for j in range(1, 7):
+        sn0 += wi * math.sin(sig[j, 1])
+        cs0 += wi * math.cos(sig[j, 1])
+        sn1 += wi * math.sin(sig[j, 2])
+        cs1 += wi * math.cos(sig[j, 2])
+    zp0 = math.atan2(sn0, cs0)
+    zp1 = math.atan2(sn1, cs1)
+    S00 = S01 = S11 = 0.0
+    X00 = X01 = X10 = X11 = X20 = X21 = 0.0
+    for j in range(7):
+        w = wc0 if j == 0 else wi
+        r0 = wrap(sig[j, 1] - zp0)
+        r1 = wrap(sig[j, 2] - zp1)
+        e0 = sig[j, 0] - s[0]
+        e1 = wrap(sig[j, 1] - s[1])
+        e2 = wrap(sig[j, 2] - s[2])
+        S00 += w * r0 * r0
+        S01 += w * r0 * r1
+        S11 += w * r1 * r1
+        X00 += w * e0 * r0
+        X01 += w * e0 * r1
+        X10 += w * e1 * r0
+        X11 += w * e1 * r1
+        X20 += w * e2 * r0
+        X21 += w * e2 * r1
+    S00 = (S00 + R[0, 0]) * m0 + (1.0 - m0)
+    S11 = (S11 + R[1, 1]) * m1 + (1.0 - m1)
+    S01m = (S01 + R[0, 1]) * m0 * m1
+    S10m = (S01 + R[1, 0]) * m0 * m1
+    det = S00 * S11 - S01m * S10m
+    i00 = S11 / det
+    i01 = -S01m / det
+    i10 = -S10m / det
+    i11 = S00 / det
+    nu0 = wrap((y0 if m0 > 0.0 else 0.0) - zp0) * m0
+    nu1 = wrap((y1 if m1 > 0.0 else 0.0) - zp1) * m1
+    nis = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i10 * nu0 + i11 * nu1)
+    n_used = int(m0 + m1)
+    if gate.shape[0] > 0 and n_used > 0 and not force and nis > gate[n_used]:
+        return s[0], wrap(s[1]), wrap(s[2]), nis, True
+    X00 *= m0
+    X10 *= m0
+    X20 *= m0
+    X01 *= m1
+    X11 *= m1
+    X21 *= m1
+    K00 = X00 * i00 + X01 * i10
+    K01 = X00 * i01 + X01 * i11
+    K10 = X10 * i00 + X11 * i10
+    K11 = X10 * i01 + X11 * i11
+    K20 = X20 * i00 + X21 * i10
+    K21 = X20 * i01 + X21 * i11
+    o0 = s[0] + K00 * nu0 + K01 * nu1
+    o1 = wrap(s[1] + K10 * nu0 + K11 * nu1)
+    o2 = wrap(s[2] + K20 * nu0 + K21 * nu1)
+    Kr = ((K00, K01), (K10, K11), (K20, K21))
+    for r in range(3):
+        a0, a1 = Kr[r]
+        t0 = a0 * S00 + a1 * S10m
+        t1 = a0 * S01m + a1 * S11
+        for c in range(r, 3):
+            b0, b1 = Kr[c]
+            v = 0.5 * (P[r, c] + P[c, r]) - (t0 * b0 + t1 * b1)
+            P[r, c] = v
+            P[c, r] = v
+    return o0, o1, o2, nis, False
+
+
+@nb.njit(inline="always", **_JIT)
+def ukf_predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, Qd, out_s, out_P, epar, sig):
+    """:class:`omniform.estimation.ukf.UKF` prediction of one follower through the Euler model
+    (eq. 2, Sec. III-E); writes ``out_s``, ``out_P``."""
+    lam, wm0, wc0, wi = epar[0], epar[1], epar[2], epar[3]
+    _ukf_sigmas(s0, s1, s2, P, lam, sig)
+    r_m = 0.0
+    sn1 = cs1 = sn2 = cs2 = 0.0
+    for j in range(7):
+        rho, psi, beta = sig[j, 0], sig[j, 1], sig[j, 2]
+        g = beta + psi
+        cg = math.cos(g)
+        sg = math.sin(g)
+        rho_n = rho + dt * (vf * cg + d * wf * sg - vl * math.cos(psi))
+        psi_n = wrap(psi + dt * ((-vf * sg + d * wf * cg + vl * math.sin(psi)) / rho - wl))
+        beta_n = wrap(beta + dt * (wl - wf))
+        sig[j, 0] = rho_n
+        sig[j, 1] = psi_n
+        sig[j, 2] = beta_n
+        w = wm0 if j == 0 else wi
+        r_m += w * rho_n
+        sn1 += w * math.sin(psi_n)
+        cs1 += w * math.cos(psi_n)
+        sn2 += w * math.sin(beta_n)
+        cs2 += w * math.cos(beta_n)
+    m1 = math.atan2(sn1, cs1)
+    m2 = math.atan2(sn2, cs2)
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    for j in range(7):
+        w = wc0 if j == 0 else wi
+        e0 = sig[j, 0] - r_m
+        e1 = wrap(sig[j, 1] - m1)
+        e2 = wrap(sig[j, 2] - m2)
+        c00 += w * e0 * e0
+        c01 += w * e0 * e1
+        c02 += w * e0 * e2
+        c11 += w * e1 * e1
+        c12 += w * e1 * e2
+        c22 += w * e2 * e2
+    out_s[0] = r_m
+    out_s[1] = m1
+    out_s[2] = m2
+    out_P[0, 0] = c00 + Qd[0, 0]
+    out_P[1, 1] = c11 + Qd[1, 1]
+    out_P[2, 2] = c22 + Qd[2, 2]
+    out_P[0, 1] = out_P[1, 0] = c01 + 0.5 * (Qd[0, 1] + Qd[1, 0])
+    out_P[0, 2] = out_P[2, 0] = c02 + 0.5 * (Qd[0, 2] + Qd[2, 0])
+    out_P[1, 2] = out_P[2, 1] = c12 + 0.5 * (Qd[1, 2] + Qd[2, 1])
+
+
+@nb.njit(inline="always", **_JIT)
 def estimator_update_block(kind, epar, x, Px, y0, y1, m0, m1, R, gate, force, rho_floor, eig_floor,
-                           Pp, IKC, T, A, Kg):
+                           Pp, IKC, T, A, Kg, sig):
     """Update of one follower by the estimator ``kind``, with the range floor and the repair.
 
     ``x`` (3,), ``Px`` (3, 3) are the estimator's prior as carried between steps (``kernel_state``
     of the estimator); ``Pp`` (3, 3) receives the polar posterior covariance. ``epar`` holds
-    the estimator's ``kernel_params``. Returns ``(rho, psi, beta, nis, rejected, repaired)``.
+    the estimator's ``kernel_params``; ``IKC``, ``T``, ``A`` (3, 3), ``Kg`` (3, 2) and ``sig``
+    (7, 3) are scratch. Returns ``(rho, psi, beta, nis, rejected, repaired)``.
     """
     for r in range(3):
         for c in range(3):
             Pp[r, c] = Px[r, c]
-    x0, x1, x2, nis, rej = update_block(x, Pp, y0, y1, m0, m1, R, gate, force, IKC, T, A, Kg)
+    if kind == EST_UKF:
+        x0, x1, x2, nis, rej = ukf_update_block(x, Pp, y0, y1, m0, m1, R, gate, force, epar, sig)
+    else:
+        x0, x1, x2, nis, rej = update_block(x, Pp, y0, y1, m0, m1, R, gate, force, IKC, T, A, Kg)
     if kind == EST_MP_EKF:
         # inverse range kept in [1/max_range, 1/rho_floor]; repair on P_m; back to polar
         r_inv = min(max(x0, 1.0 / epar[0]), 1.0 / rho_floor)
@@ -291,9 +449,12 @@ def estimator_update_block(kind, epar, x, Px, y0, y1, m0, m1, R, gate, force, rh
 
 @nb.njit(inline="always", **_JIT)
 def estimator_predict_block(kind, epar, s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd,
-                            out_x, out_Px, T, A):
+                            out_x, out_Px, T, A, sig):
     """Prediction of one follower by the estimator ``kind`` from its polar posterior ``(s, P)``;
     writes the prior it carries to the next step into ``out_x``, ``out_Px``."""
+    if kind == EST_UKF:
+        ukf_predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, Qd, out_x, out_Px, epar, sig)
+        return
     predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_x, out_Px, T, A)
     if kind == EST_MP_EKF:
         rho = out_x[0]
@@ -324,6 +485,7 @@ def node_step(
     W = nis_ring.shape[1]
     dt, rho_min, v_max, w_max, sat_v, sat_w, _, _, _, rho_floor, eig_floor = unpack_params(fpar)
     IKC = np.empty((3, 3))
+    SIG = np.empty((7, 3))
     T = np.empty((3, 3))
     A = np.empty((3, 3))
     Kg = np.empty((3, 2))
@@ -335,7 +497,7 @@ def node_step(
         Pi = P_post[i]
         s0, s1, s2, nis_i, rej, repaired[i] = estimator_update_block(
             kind, epar, s_prior[i], P_prior[i], y[i, 0], y[i, 1], m0, m1, R[i], gate, was_lost,
-            rho_floor, eig_floor, Pi, IKC, T, A, Kg,
+            rho_floor, eig_floor, Pi, IKC, T, A, Kg, SIG,
         )
         used = 0 if rej else int(m0 + m1)
         if used > 0:
@@ -366,4 +528,4 @@ def node_step(
         s_post[i, 1] = s1
         s_post[i, 2] = s2
         estimator_predict_block(kind, epar, s0, s1, s2, Pi, vf, wf, vl, wl, d[i], dt, cg, sg, cp,
-                                sp, Qd[i], s_prior[i], P_prior[i], T, A)
+                                sp, Qd[i], s_prior[i], P_prior[i], T, A, SIG)

@@ -99,6 +99,7 @@ def run_chunk(
     has_mask = y_mask.shape[0] > 0
     Pp = np.empty((3, 3))
     IKC = np.empty((3, 3))
+    SIG = np.empty((7, 3))
     T = np.empty((3, 3))
     A = np.empty((3, 3))
     Kg = np.empty((3, 2))
@@ -160,7 +161,7 @@ def run_chunk(
                 # ---- estimator update, range floor, covariance repair (simulation.step) ----
                 s0, s1, s2, _nis, _rej, _rep = estimator_update_block(
                     est_kind, epar, s_prior[b, i], P_prior[b, i], y0, y1, m0, m1, R[i], no_gate,
-                    False, rho_floor, eig_floor, Pp, IKC, T, A, Kg,
+                    False, rho_floor, eig_floor, Pp, IKC, T, A, Kg, SIG,
                 )
                 # ---- NEES of this block (consistency.nees) ----
                 e0 = rho_t - s0
@@ -220,7 +221,8 @@ def run_chunk(
                 # ---- estimator prediction ----
                 if k + 1 < K_total:
                     estimator_predict_block(est_kind, epar, s0, s1, s2, Pp, vf, wf, vl, wl, di, dt,
-                                            cg, sg, cp, sp, Qd[i], s_prior[b, i], P_prior[b, i], T, A)
+                                            cg, sg, cp, sp, Qd[i], s_prior[b, i], P_prior[b, i], T, A,
+                                            SIG)
             nees_sum[k] += nees_b
             acc_nees[b] += nees_b
             if rec:

@@ -88,7 +88,7 @@ def register(app: typer.Typer) -> None:
         rows = [
             (r["tract"] if r["tract"] == "all" else f"{r['t0']:.0f}–{r['t1']:.0f} {r['kind']}", r["estimator"],
              f"{r['rho_error_rms']:.4f}", f"{r['formation_error_rms']:.4f}", pct(r["nees_in_band"]),
-             pct(r["nees_above_band"]), pct(r["nees_below_band"]), f"{r['anees']:.2f}", f"{r['anis']:.2f}",
+             pct(r["nees_above_band"]), pct(r["nees_below_band"]), f"{r['anees']:.3g}", f"{r['anis']:.2f}",
              f"{r['rms_over_pcrb']:.1f}", f"{r['us_per_follower_step']:.2f}")
             for r in res.rows
         ]

@@ -97,6 +97,12 @@ class UKF(Estimator):
     kind = "ukf"
     Params = UKFParams
     capabilities = ALL
+    compiled = ALL
+    kernel_id = 2
+
+    def kernel_params(self):
+        Wm, Wc, lam = merwe_weights(self.params)
+        return np.array([lam, Wm[0], Wc[0], Wm[1]])
 
     @classmethod
     def from_config(cls, cfg):
