@@ -18,9 +18,9 @@ runner = CliRunner()
 
 def test_rows_agree_with_simulate_and_the_bound_is_below_the_error():
     sc = load_scenario("paper-sim", ["duration=8"])
-    res = compare_estimators(sc, ["ekf", "ukf"], trials=3, seed=4)
-    assert res.meta["paths"] == {"ekf": "compiled", "ukf": "numpy"}
-    for kind in ("ekf", "ukf"):
+    res = compare_estimators(sc, ["ekf", "iekf"], trials=3, seed=4)
+    assert res.meta["paths"] == {"ekf": "compiled", "iekf": "numpy"}
+    for kind in ("ekf", "iekf"):
         ref = simulate(sc.model_copy(update={"estimator": sc.estimator.model_copy(update={"kind": kind})}),
                        trials=3, seed=4)
         summ = ref.summary()["segments"]
@@ -56,3 +56,9 @@ def test_cli_refuses_unknown_estimators(tmp_path):
     r = runner.invoke(app, ["compare", "--estimators", "ekf,kalman9", "--out", str(tmp_path / "x")])
     assert r.exit_code == EXIT_BAD_INPUT
     assert "kalman9" in r.output
+
+
+def test_cli_refuses_a_sensor_without_noise_model(tmp_path):
+    r = runner.invoke(app, ["compare", "--scenario", "paper-experiment", "--out", str(tmp_path / "x")])
+    assert r.exit_code == EXIT_BAD_INPUT
+    assert "noisy-angle sensor" in r.output

@@ -155,6 +155,9 @@ def compare_estimators(sc: Scenario, kinds, trials: int | None = None, seed: int
 
     ``progress(i, n, kind)`` is called before each estimator.
     """
+    if sc.sensor.kind != "angles" or not np.all(np.diag(true_measurement_covariance(sc.sensor.sigma)) > 0):
+        raise ValueError("compare measures against the Cramér-Rao bound, which needs the noise model of "
+                         "the noisy-angle sensor: sensor.kind=angles with positive sensor.sigma")
     N = sc.trials if trials is None else int(trials)
     seed = sc.seed if seed is None else int(seed)
     q = sc.q

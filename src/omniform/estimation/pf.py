@@ -12,7 +12,8 @@ follower. Each step:
 * when the effective sample size ``1 / sum w^2`` falls below ``ess_threshold * M``:
   systematic resampling, then roughening (Gordon, Salmond & Smith 1993): each component gets
   Gaussian jitter of standard deviation ``K E M^(-1/3)``, ``E`` the spread of the particles in
-  that component;
+  that component, at least six standard deviations of the last prediction's process noise (a
+  cloud resampled onto a single particle would otherwise stay a point);
 * the moments ``s, P`` handed downstream are the weighted mean (circular for the angles) and
   covariance (wrapped residuals); the NIS and the gate use the predicted moments.
 
@@ -74,6 +75,9 @@ class PFBelief(NamedTuple):
         Normalised log-weights.
     rngs : list of np.random.Generator
         One per trial (per entry of the axes before the followers' axis), or one in all.
+    spread : ndarray, shape (..., 3), or None
+        Six standard deviations of the last prediction's process noise: the least spread
+        roughening assumes.
     """
 
     s: np.ndarray
@@ -81,6 +85,7 @@ class PFBelief(NamedTuple):
     x: np.ndarray
     logw: np.ndarray
     rngs: list
+    spread: np.ndarray | None = None
 
 
 def normalize_log_weights(logw):
@@ -123,13 +128,15 @@ def systematic_resample(w, u):
     return idx.reshape(batch + (M,))
 
 
-def roughen(x, K, normals):
-    """Roughening jitter ``K E M^(-1/n)`` per component (``E``: max - min over the particles).
+def roughen(x, K, normals, min_spread=0.0):
+    """Roughening jitter ``K E M^(-1/n)`` per component (``E``: max - min over the particles,
+    at least ``min_spread``, which keeps a cloud resampled onto one particle from collapsing).
 
-    ``x`` (..., M, n); ``normals`` standard normals of the same shape.
+    ``x`` (..., M, n); ``normals`` standard normals of the same shape; ``min_spread`` broadcast
+    against (..., 1, n).
     """
     M, n = x.shape[-2], x.shape[-1]
-    E = x.max(axis=-2, keepdims=True) - x.min(axis=-2, keepdims=True)
+    E = np.maximum(x.max(axis=-2, keepdims=True) - x.min(axis=-2, keepdims=True), min_spread)
     return x + K * E * M ** (-1.0 / n) * normals
 
 
@@ -290,7 +297,8 @@ class PF(Estimator):
         _propagate(xb, u, db, float(dt), L, n, out)
         xf = out.reshape(x.shape)
         s, P = weighted_moments(xf, np.exp(belief.logw))
-        return belief._replace(s=s, P=P, x=xf)
+        spread = 6.0 * np.sqrt(np.diagonal(np.broadcast_to(Q, batch + (3, 3)), axis1=-2, axis2=-1))
+        return belief._replace(s=s, P=P, x=xf, spread=spread)
 
     def update(self, belief, y, R, gate=None, force=None):
         s, P, x, logw = belief.s, belief.P, belief.x, belief.logw
@@ -330,14 +338,15 @@ class PF(Estimator):
             idx = systematic_resample(w, u)
             xr = np.take_along_axis(x, idx[..., None], axis=-2)
             if jitter is not None:
-                xr = roughen(xr, self.params.roughening, jitter)
+                floor = 0.0 if belief.spread is None else belief.spread[..., None, :]
+                xr = roughen(xr, self.params.roughening, jitter, floor)
                 xr[..., 1:] = wrap_angle(xr[..., 1:])
             x = np.where(low[..., None, None], xr, x)
             logw = np.where(low[..., None], -np.log(M), logw)
             w = np.exp(logw)
         s_post, P_post = weighted_moments(x, w)
         upd = UpdateResult(s=s_post, P=P_post, innovation=nu, S=S, nis=nis, used=used, rejected=rejected)
-        return PFBelief(s_post, P_post, x, logw, belief.rngs), upd
+        return PFBelief(s_post, P_post, x, logw, belief.rngs, belief.spread), upd
 
     def floor_range(self, belief, rho_floor):
         if not (belief.x[..., 0] < rho_floor).any():

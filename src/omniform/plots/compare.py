@@ -28,6 +28,10 @@ def fig_compare_nees(result, tracts):
         ax.semilogy(t, result.series[kind]["nees"], color=_colour(i), lw=1, label=kind)
     lo, hi = result.meta["nees_band"]
     ax.axhspan(lo, hi, color="tab:green", alpha=0.15, label=f"95 % band [{lo:.2f}, {hi:.2f}]")
+    top = max(np.nanmax(result.series[k]["nees"]) for k in result.meta["estimators"])
+    if top > 1e3:  # a transient spike would flatten every other curve: clip and say so
+        ax.set_ylim(top=1e3)
+        ax.text(0.01, 0.97, f"clipped at 1e3 (max {top:.2g})", transform=ax.transAxes, fontsize=8, va="top")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"average NEES (N = {result.meta['trials']}, 3q = {3 * result.meta['followers']})")
     ax.set_title("NEES of each estimator (straight tracts shaded)")

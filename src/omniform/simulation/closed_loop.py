@@ -192,7 +192,8 @@ def simulate(
         Run only these trial numbers of the ``seed`` (e.g. ``[437]`` to replay trial 437 alone).
     bound : bool
         Compute the posterior Cramér-Rao bound along the true trajectories
-        (:attr:`SimulationResult.pcrb`; default).
+        (:attr:`SimulationResult.pcrb`; default). Computed for the noisy-angle sensor with
+        positive noise only: the vision sensor's error distribution is not modelled.
 
     Returns
     -------
@@ -285,11 +286,15 @@ def simulate(
     det_j = det_jbar(out["s_true"], out["u_follower"], u_l_b, params.d)
     det_j_est = det_jbar(out["s_est"], out["u_follower"], u_l_b, params.d)
     nees_k = nees(out["s_true"], out["s_est"], out["P"]).sum(axis=-1).mean(axis=0)
-    pcrb = posterior_crb(
-        out["s_true"], out["u_follower"], u_leader, params.d, dt, P0,
-        true_measurement_covariance(sc.sensor.sigma), params.Qd if sc.truth.process_noise else None,
-        present=~np.isnan(out["y"]),
-    ).mean(axis=0) if bound else None
+    pcrb = None
+    R_true = true_measurement_covariance(sc.sensor.sigma)
+    # the bound needs the sensor's noise model: the noisy-angle sensor with positive noise (the
+    # vision sensor's errors come from the images, whose distribution is not modelled)
+    if bound and sc.sensor.kind == "angles" and np.all(np.diag(R_true) > 0):
+        pcrb = posterior_crb(
+            out["s_true"], out["u_follower"], u_leader, params.d, dt, P0, R_true,
+            params.Qd if sc.truth.process_noise else None, present=~np.isnan(out["y"]),
+        ).mean(axis=0)
     return SimulationResult(
         scenario=sc.to_dict(),
         seed=seed,
