@@ -158,6 +158,29 @@ class UpdateResult:
     rejected: np.ndarray
 
 
+def gate_refusals(nis, used, gate, force=None):
+    """Blocks whose NIS exceeds the gate's threshold for their number of present components.
+
+    ``used`` (..., 2) present components; ``gate`` thresholds by that number (``None``: no
+    gate, nothing refused); ``force`` (...) blocks that bypass the gate.
+    """
+    n_used = used.sum(axis=-1)
+    if gate is None:
+        return np.zeros(n_used.shape, dtype=bool)
+    rejected = (n_used > 0) & (nis > np.asarray(gate, dtype=float)[n_used])
+    if force is not None:
+        rejected &= ~np.asarray(force, dtype=bool)
+    return rejected
+
+
+def keep_prior_where(rejected, s, P, s_post, P_post, used):
+    """Posterior ``(s, P, used)`` with the refused blocks kept at their (wrapped) prior."""
+    if not rejected.any():
+        return s_post, P_post, used
+    return (np.where(rejected[..., None], _wrap_state(s), s_post),
+            np.where(rejected[..., None, None], P, P_post), used & ~rejected[..., None])
+
+
 def ekf_update(s, P, y, R, gate=None, force=None):
     """EKF measurement update with ``y = C s + v`` (eq. 16).
 
@@ -213,17 +236,8 @@ def ekf_update(s, P, y, R, gate=None, force=None):
     P_post = IKC @ P @ np.swapaxes(IKC, -1, -2) + K @ R_eff @ np.swapaxes(K, -1, -2)
     nis = (nu[..., None, :] @ S_inv @ nu[..., :, None])[..., 0, 0]
     P_post = _symmetrize(P_post)
-    n_used = used.sum(axis=-1)
-    if gate is None:
-        rejected = np.zeros(n_used.shape, dtype=bool)
-    else:
-        rejected = (n_used > 0) & (nis > np.asarray(gate, dtype=float)[n_used])
-        if force is not None:
-            rejected &= ~np.asarray(force, dtype=bool)
-        if rejected.any():
-            s_post = np.where(rejected[..., None], _wrap_state(s), s_post)
-            P_post = np.where(rejected[..., None, None], P, P_post)
-            used = used & ~rejected[..., None]
+    rejected = gate_refusals(nis, used, gate, force)
+    s_post, P_post, used = keep_prior_where(rejected, s, P, s_post, P_post, used)
     return UpdateResult(
         s=s_post, P=P_post, innovation=nu, S=S, nis=nis, used=used, rejected=rejected
     )

@@ -33,7 +33,7 @@ import numba as nb
 
 from ..geometry import wrap_angle
 from .base import ALL, Estimator, register
-from .ekf import MEASUREMENT_MATRIX, UpdateResult, _symmetrize
+from .ekf import MEASUREMENT_MATRIX, UpdateResult, gate_refusals
 
 __all__ = [
     "PF", "PFParams", "PFBelief", "systematic_resample", "effective_sample_size", "roughen",
@@ -315,14 +315,9 @@ class PF(Estimator):
         S = C @ P @ np.swapaxes(C, -1, -2) + R_eff
         nu = wrap_angle(np.where(used, y, 0.0) - s[..., 1:3]) * m
         nis = (nu[..., None, :] @ np.linalg.inv(S) @ nu[..., :, None])[..., 0, 0]
-        n_used = used.sum(axis=-1)
-        rejected = np.zeros(n_used.shape, dtype=bool)
-        if gate is not None:
-            rejected = (n_used > 0) & (nis > np.asarray(gate, dtype=float)[n_used])
-            if force is not None:
-                rejected &= ~np.asarray(force, dtype=bool)
-            used = used & ~rejected[..., None]
-            R_inv = R_inv * (~rejected)[..., None, None]
+        rejected = gate_refusals(nis, used, gate, force)
+        used = used & ~rejected[..., None]
+        R_inv = R_inv * (~rejected)[..., None, None]
         r = wrap_angle(np.where(used, y, 0.0)[..., None, :] - x[..., 1:3]) * used[..., None, :]
         loglik = -0.5 * np.einsum("...mi,...ij,...mj->...m", r, R_inv, r)
         logw = normalize_log_weights(logw + loglik)

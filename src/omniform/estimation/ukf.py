@@ -18,7 +18,7 @@ import numpy as np
 from ..geometry import wrap_angle
 from ..models.leader_follower import discrete_transition
 from .base import ALL, Estimator, register
-from .ekf import UpdateResult, _symmetrize, _wrap_state
+from .ekf import UpdateResult, _symmetrize, _wrap_state, gate_refusals, keep_prior_where
 
 __all__ = ["UKF", "UKFParams", "UKFBelief", "merwe_weights", "sigma_points", "state_mean"]
 
@@ -146,15 +146,7 @@ class UKF(Estimator):
         s_post = _wrap_state(s + (K @ nu[..., None])[..., 0])
         P_post = _symmetrize(P - K @ S @ np.swapaxes(K, -1, -2))
         nis = (nu[..., None, :] @ S_inv @ nu[..., :, None])[..., 0, 0]
-        n_used = used.sum(axis=-1)
-        rejected = np.zeros(n_used.shape, dtype=bool)
-        if gate is not None:
-            rejected = (n_used > 0) & (nis > np.asarray(gate, dtype=float)[n_used])
-            if force is not None:
-                rejected &= ~np.asarray(force, dtype=bool)
-            if rejected.any():
-                s_post = np.where(rejected[..., None], _wrap_state(s), s_post)
-                P_post = np.where(rejected[..., None, None], P, P_post)
-                used = used & ~rejected[..., None]
+        rejected = gate_refusals(nis, used, gate, force)
+        s_post, P_post, used = keep_prior_where(rejected, s, P, s_post, P_post, used)
         upd = UpdateResult(s=s_post, P=P_post, innovation=nu, S=S, nis=nis, used=used, rejected=rejected)
         return UKFBelief(s_post, P_post), upd
