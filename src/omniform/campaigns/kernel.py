@@ -189,6 +189,8 @@ def run_chunk(
                 post[i, 0] = s0
                 post[i, 1] = s1
                 post[i, 2] = s2
+                if rec:
+                    rec_nis[b, r_idx, i] = _nis
                 # ---- NEES of this block (consistency.nees) ----
                 e0 = rho_t - s0
                 e1 = _wrap(psi_t - s1)
@@ -272,7 +274,6 @@ def run_chunk(
                     for r in range(3):
                         for cc in range(3):
                             rec_P[b, r_idx, i, r, cc] = Pp[r, cc]
-                    rec_nis[b, r_idx, i] = _nis
                     rec_u[b, r_idx, i, 0] = vf
                     rec_u[b, r_idx, i, 1] = wf
                     rec_follower[b, r_idx, i, 0] = followers[b, i, 0]
