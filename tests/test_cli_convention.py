@@ -57,12 +57,15 @@ def _args(path, run, tmp):
         ("estimate",): [str(run / "log.mcap")],
         ("animate",): [str(run), "--still", "0.5", "--out", str(tmp / "frame.png")],
         ("campaign",): ["-o", str(tmp / "camp"), "-n", "4", "--set", "duration=0.5", "--overwrite"],
+        ("compare",): ["-o", str(tmp / "cmp"), "-n", "2", "--estimators", "ekf", "--set", "duration=0.5",
+                       "--overwrite", "--no-figures"],
     }[path]
 
 
 def test_every_command_has_an_entry_here():
     assert set(COMMANDS) == {("simulate",), ("plot",), ("observability",), ("scenarios",), ("scenario", "show"),
-                             ("scenario", "check"), ("log",), ("estimate",), ("animate",), ("campaign",)}
+                             ("scenario", "check"), ("log",), ("estimate",), ("animate",), ("campaign",),
+                             ("compare",)}
 
 
 def test_version():

@@ -16,7 +16,7 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def compare(
         scenario: str = typer.Option("paper-sim", "--scenario", "-s", help="built-in name or YAML file"),
-        estimators: str = typer.Option("ekf,iekf,ukf,mp-ekf,pf", "--estimators", "-e",
+        estimators: str = typer.Option("ekf,iekf,ukf,mp-ekf,pf", "--estimators",
                                        help="comma-separated estimator kinds"),
         trials: Optional[int] = typer.Option(None, "--trials", "-n", min=1, help="trials (default: the scenario's)"),
         seed: Optional[int] = typer.Option(None, "--seed", min=0, help="root seed (default: the scenario's)"),
@@ -24,7 +24,7 @@ def register(app: typer.Typer) -> None:
         set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
         overwrite: bool = typer.Option(False, "--overwrite", help="allow writing into a non-empty --out"),
         no_figures: bool = typer.Option(False, "--no-figures", help="skip drawing the figures"),
-        quiet: bool = typer.Option(False, "--quiet", help="print nothing but errors"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
         as_json: bool = typer.Option(False, "--json", help="print the table as JSON"),
     ):
         """Run the same seeded trials through each estimator and compare them per tract.

@@ -62,15 +62,19 @@ def fig_rms_pcrb(result):
 
     fig, ax = plt.subplots(figsize=(8, 3.6))
     _shade(ax, result.segments())
-    e = estimation_error(result.s_true, result.s_est)[..., 0]
+    if getattr(result, "rho_rms", None) is not None:
+        rms = result.rho_rms
+    else:
+        rms = np.sqrt(np.mean(estimation_error(result.s_true, result.s_est)[..., 0] ** 2, axis=0))
+    n = int(getattr(result, "nees_trials", None) or result.trials)
     for i in range(result.q):
-        ax.semilogy(result.t, np.sqrt(np.mean(e[:, :, i] ** 2, axis=0)), color=_colour(i), lw=1,
+        ax.semilogy(result.t, rms[:, i], color=_colour(i), lw=1,
                     label=f"follower {i + 1}: RMS ρ−ρ̂")
         ax.semilogy(result.t, np.sqrt(result.pcrb[:, i, 0, 0]), color=_colour(i), lw=1, ls="--",
                     label=f"follower {i + 1}: √PCRB")
     kind = result.scenario.get("estimator", {}).get("kind", "ekf")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("range error [m]")
-    ax.set_title(f"RMS range error over {result.trials} trials ({kind}) and the bound")
+    ax.set_title(f"RMS range error over {n} trials ({kind}) and the bound")
     ax.legend(fontsize=8, ncol=2)
     return fig

@@ -275,6 +275,7 @@ def simulate(
         dt=dt,
         nees=nees_k,
         pcrb=pcrb,
+        rho_rms=np.sqrt(np.mean((out["s_true"][..., 0] - out["s_est"][..., 0]) ** 2, axis=0)),
         det_j=det_j,
         det_j_est=det_j_est,
         extra={

@@ -49,6 +49,7 @@ _ARRAYS = (
     "trial_indices",
     "health",
     "pcrb",
+    "rho_rms",
 )
 
 
@@ -93,6 +94,8 @@ class SimulationResult:
     pcrb : ndarray, shape (K, q, 3, 3), optional
         Posterior Cramér-Rao bound of ``s(k)`` per follower for the truth as simulated,
         averaged over trials (:func:`omniform.estimation.pcrb.posterior_crb`).
+    rho_rms : ndarray, shape (K, q), optional
+        RMS over all trials of ``rho - rho_hat``, m (kept when only some trials are saved).
     extra : dict
         Sensor-specific statistics (e.g. of the vision front end), JSON-serialisable.
     frames : dict or None
@@ -123,6 +126,7 @@ class SimulationResult:
     dt: float
     health: np.ndarray = None
     pcrb: np.ndarray | None = None
+    rho_rms: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
     frames: dict | None = None
     nees_trials: int | None = None
