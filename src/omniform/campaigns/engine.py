@@ -30,6 +30,7 @@ from ..simulation.params import LoopParams, leader_inputs, leader_segments, trac
 from ..simulation.result import loop_row, tract_row
 from ..compiled import initial_controller_state, pack_controller, pack_params
 from .kernel import run_chunk
+from .soa import HEALTH_COUNTS, RNG_MODES, default_threads, run_soa_batch, soa_refusal, soa_static
 
 __all__ = ["CampaignResult", "run_campaign", "TRIAL_COLUMNS", "kernel_inputs", "check_campaign_scenario",
            "check_campaign_size"]
@@ -96,8 +97,15 @@ KERNEL_FAULTS = False
 KERNEL_CAPABILITIES = Capabilities(covariance_repair=True, range_floor=True)
 
 
+def campaign_refusal(sc: Scenario) -> str | None:
+    """Why no compiled loop can run ``sc`` (``None`` if one can): see :func:`select_kernel`."""
+    if soa_refusal(sc) is None:
+        return None
+    return check_campaign_scenario(sc)
+
+
 def check_campaign_scenario(sc: Scenario) -> str | None:
-    """Why the compiled loop cannot run ``sc`` (``None`` if it can).
+    """Why the scalar kernel cannot run ``sc`` (``None`` if it can).
 
     The kernel simulates the sensors of :data:`KERNEL_SENSORS` (and faults if
     :data:`KERNEL_FAULTS`); of the estimator it runs the compiled block, and refuses every
@@ -123,6 +131,39 @@ def check_campaign_scenario(sc: Scenario) -> str | None:
         return (f"controller.kind {sc.controller.kind!r} has no compiled block; "
                 "use `omniform simulate`")
     return None
+
+
+#: Campaign kernels: the vectorised structure-of-arrays kernel and the scalar one.
+KERNELS = ("auto", "soa", "scalar")
+
+
+def select_kernel(sc: Scenario, kernel: str = "auto", rng: str = "exact") -> tuple[str, str, list]:
+    """The kernel and noise mode that run ``sc``, and notes on any substitution.
+
+    ``auto`` takes the structure-of-arrays kernel when it has a block for every component the
+    scenario names (:data:`omniform.campaigns.soa.BLOCKS`), the scalar kernel otherwise. The
+    scalar kernel draws only the exact streams: asked for counter-based noise it says so in
+    the notes rather than change the numbers silently. Raises ``ValueError`` naming what no
+    kernel can run.
+    """
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
+    if rng not in RNG_MODES:
+        raise ValueError(f"rng must be one of {', '.join(RNG_MODES)}, got {rng!r}")
+    why_soa = soa_refusal(sc)
+    notes = []
+    if kernel in ("auto", "soa") and why_soa is None:
+        return "soa", rng, notes
+    if kernel == "soa":
+        raise ValueError(why_soa)
+    why = check_campaign_scenario(sc)
+    if why:
+        raise ValueError(why_soa if kernel == "auto" and why_soa else why)
+    if kernel == "auto":
+        notes.append(f"scalar kernel: {why_soa}")
+    if rng != "exact":
+        notes.append("the scalar kernel draws the exact streams (rng = exact)")
+    return "scalar", "exact", notes
 
 
 def check_campaign_size(sc: Scenario, trials: int, batch_size: int, record_every: int = 0,
@@ -153,10 +194,12 @@ def kernel_inputs(sc: Scenario, params: LoopParams):
     return t, u_leader, segs, seg_of_step, fpar
 
 
-def _config_hash(sc: Scenario, seed: int, indices, batch_size: int, record_every: int) -> str:
+def _config_hash(sc: Scenario, seed: int, indices, batch_size: int, record_every: int,
+                 rng: str = "exact") -> str:
     blob = json.dumps(
         {"scenario": sc.to_dict(), "seed": seed, "trials": np.asarray(indices).tolist(),
-         "batch_size": batch_size, "record_every": record_every},
+         "batch_size": batch_size, "record_every": record_every,
+         **({"rng": rng} if rng != "exact" else {})},
         sort_keys=True,
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -228,6 +271,8 @@ def _save_batch(path: Path, data: dict, campaign: str, bi: int) -> None:
 #: Keys every batch file holds besides the recorded time series.
 _BATCH_KEYS = ("trial", "acc_rho", "acc_form", "acc_nees", "final_sq", "det_med", "nees_sum",
                "acc_loop", "min_dist")
+#: Per-trial health counts (B, 4), kept by the vectorised kernel.
+_HEALTH_KEY = ("health",)
 
 
 def _load_batch(path: Path, campaign: str, bi: int, idx, K: int, S: int, record_every: int):
@@ -276,6 +321,9 @@ def run_campaign(
     progress: Callable[[int, int], None] | None = None,
     out_dir=None,
     resume: bool = False,
+    rng: str = "exact",
+    kernel: str = "auto",
+    threads: int | None = None,
 ) -> CampaignResult:
     """Run Monte Carlo trials of ``sc`` with the compiled closed loop.
 
@@ -300,10 +348,16 @@ def run_campaign(
         Reuse the batch files already in ``out_dir`` (the campaign's configuration must be the
         same: it is checked against ``out_dir/campaign.json``). The result is identical to that
         of an uninterrupted run.
+    rng : {"exact", "counter"}
+        ``exact``: each trial's numpy streams, the numbers of ``simulate``; ``counter``: the
+        counter-based generator of :mod:`omniform.campaigns.rng`, drawn in place (faster).
+    kernel : {"auto", "soa", "scalar"}
+        See :func:`select_kernel`.
+    threads : int, optional
+        Threads over trial blocks (default: every core this process may use); results do not
+        depend on it.
     """
-    unsupported = check_campaign_scenario(sc)
-    if unsupported:
-        raise ValueError(unsupported)
+    kernel, rng, notes = select_kernel(sc, kernel, rng)
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     n = sc.trials if trials is None else int(trials)
@@ -322,13 +376,15 @@ def run_campaign(
               *pack_controller(params.controller, params.safety))
     seg_steps = np.bincount(seg_of_step, minlength=S).astype(float)
     rate_steps = np.bincount(seg_of_step[1:], minlength=S).astype(float)
+    if kernel == "soa":
+        static = static + soa_static(sc, params, u_leader, t)
 
     batch_dir = None
     if out_dir is not None:
         out = Path(out_dir)
         batch_dir = out / "batches"
         batch_dir.mkdir(parents=True, exist_ok=True)
-        manifest = {"config": _config_hash(sc, seed, indices, batch_size, record_every),
+        manifest = {"config": _config_hash(sc, seed, indices, batch_size, record_every, rng),
                     "trials": int(N), "batch_size": int(batch_size), "seed": seed}
         mpath = out / "campaign.json"
         if mpath.is_file():
@@ -346,6 +402,9 @@ def run_campaign(
                 raise ValueError(f"{out} holds a partial campaign; pass --resume to continue it")
         write_json(mpath, manifest)
 
+    if threads is not None and threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    n_threads = (threads or default_threads()) if kernel == "soa" else 1
     t_start = time.perf_counter()
     batches = []  # per-trial summaries of each batch (small); time series stay in the files
     recorded = []  # (batch path, rows) of the recorded time series when saved to files
@@ -364,11 +423,15 @@ def run_campaign(
             else:
                 resumed += 1
         if data is None:
-            data = _run_batch(sc, params, static, seed, idx, record_every)
+            if kernel == "soa":
+                data = run_soa_batch(sc, params, static, seed, idx, record_every, rng,
+                                     threads=n_threads)
+            else:
+                data = _run_batch(sc, params, static, seed, idx, record_every)
             if path is not None:
                 _save_batch(path, data, campaign_id, bi)
         nees_sum += data["nees_sum"]  # batch order, as in an uninterrupted run
-        batches.append({k: data[k] for k in _BATCH_KEYS if k != "nees_sum"})
+        batches.append({k: data[k] for k in _BATCH_KEYS + _HEALTH_KEY if k != "nees_sum" and k in data})
         if record_every > 0:
             if path is not None:
                 recorded.append((path, len(idx)))
@@ -414,6 +477,11 @@ def run_campaign(
             key = f"{name}_{j}"
             trials_tab[key] = arr
             columns.append(key)
+    if all("health" in b for b in batches):
+        health = np.concatenate([b["health"] for b in batches])
+        for j, name in enumerate(HEALTH_COUNTS):
+            trials_tab[f"{name}_steps"] = health[:, j].astype(np.int64)
+            columns.append(f"{name}_steps")
     finite = np.ones(N, dtype=bool)
     for key in columns:
         if trials_tab[key].dtype.kind == "f":
@@ -436,6 +504,10 @@ def run_campaign(
         "dt": sc.dt,
         "batch_size": batch_size,
         "batches_resumed": resumed,
+        "kernel": kernel,
+        "rng": rng,
+        "threads": n_threads,
+        **({"notes": notes} if notes else {}),
         "batches_recomputed": recomputed,
         "nonfinite_trials": [int(i) for i in cat["trial"][~finite]],
         "follower_steps": int(N) * int(K) * int(q),
