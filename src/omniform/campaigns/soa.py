@@ -835,6 +835,8 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
             rec_P=np.moveaxis(P9, -1, 0), rec_u_follower=np.moveaxis(rec["u"], -1, 0),
             rec_leader_pose=np.broadcast_to(LT[::record_every, :3], (B, Kr, 3)).copy(),
             rec_follower_pose=np.moveaxis(rec["follower"], -1, 0),
+            # the vectorised kernel does not record the NIS: NaN says so
+            rec_nis=np.full((B, Kr, q), np.nan),
         )
         out = {k: np.ascontiguousarray(v) for k, v in out.items()}
     return out

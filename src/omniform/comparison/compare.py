@@ -100,7 +100,8 @@ def run_estimator(sc: Scenario, kind: str, trials: int, seed: int) -> EstimatorR
     params = LoopParams.from_scenario(sk)
     if check_campaign_scenario(sk) is None:
         t0 = time.perf_counter()
-        res = run_campaign(sk, trials=trials, seed=seed, record_every=1)
+        # the scalar kernel records the NIS the table reports
+        res = run_campaign(sk, trials=trials, seed=seed, record_every=1, kernel="scalar")
         wall = time.perf_counter() - t0
         ts = res.timeseries
         path, t = "compiled", ts["t"]
