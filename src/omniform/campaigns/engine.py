@@ -230,6 +230,7 @@ def _run_batch(sc, params, static, seed, idx, record_every):
         s_true=np.zeros((Br, Kr, q, 3)), s_est=np.zeros((Br, Kr, q, 3)),
         P=np.zeros((Br, Kr, q, 3, 3)), u_follower=np.zeros((Br, Kr, q, 2)),
         leader_pose=np.zeros((Br, Kr, 3)), follower_pose=np.zeros((Br, Kr, q, 3)),
+        nis=np.zeros((Br, Kr, q)),
     )
     empty_noise = np.zeros((0, 1, 1, 3))
     for k0 in range(0, K, NOISE_CHUNK):
@@ -240,7 +241,7 @@ def _run_batch(sc, params, static, seed, idx, record_every):
             meas, chol, proc if proc is not None else empty_noise,
             d, Qd, R, s_des, gains, fpar, ar, af, an, fin, nees_sum, det_j1,
             record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u_follower"],
-            rec["leader_pose"], rec["follower_pose"], est.kernel_id, epar,
+            rec["leader_pose"], rec["follower_pose"], rec["nis"], est.kernel_id, epar,
             ccode, cpar, ctrl, u_prev, acc_loop, min_dist,
         )
     det_med = np.stack([np.median(np.abs(det_j1[:, seg_of_step == j]), axis=1) for j in range(S)], 1)
@@ -307,7 +308,7 @@ def _load_batch(path: Path, campaign: str, bi: int, idx, K: int, S: int, record_
     return z, None
 
 
-_REC_KEYS = ("s_true", "s_est", "P", "u_follower", "leader_pose", "follower_pose")
+_REC_KEYS = ("s_true", "s_est", "P", "u_follower", "leader_pose", "follower_pose", "nis")
 
 
 def run_campaign(

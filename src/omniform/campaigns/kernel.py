@@ -71,6 +71,7 @@ def run_chunk(
     rec_u,
     rec_leader,
     rec_follower,
+    rec_nis,
     est_kind,
     epar,
     ccode,
@@ -96,7 +97,8 @@ def run_chunk(
     ``final_sq`` (B, 2) the sums over followers of the squared range and formation errors at
     the last step; ``nees_sum`` (K,) sum over the block of the 3q-state NEES; ``det_j1`` (B, K)
     ``det J_bar`` of follower 1. Every ``rec_every``-th step (``rec_every > 0``) the state is
-    recorded into the ``rec_*`` arrays at index ``k // rec_every``. ``est_kind`` and ``epar``
+    recorded into the ``rec_*`` arrays at index ``k // rec_every`` (``rec_nis``: the
+    update's NIS). ``est_kind`` and ``epar``
     choose the estimator's block (its ``kernel_id`` and ``kernel_params``); ``s_prior`` and
     ``P_prior`` then hold its ``kernel_state``.
     """
@@ -106,6 +108,7 @@ def run_chunk(
     dt, rho_min, v_max, w_max, sat_v, sat_w, sig_xi, sig_psi, sig_eta, rho_floor, eig_floor = unpack_params(fpar)
     K_total = u_leader.shape[0]
     has_proc = proc_chol.shape[0] > 0
+    SIG = np.empty((7, 3))
     safety_on = cpar[6] > 0.5
     T = np.empty((3, 3))
     A = np.empty((3, 3))
@@ -181,11 +184,13 @@ def run_chunk(
                 Pp = Ppost[i]
                 s0, s1, s2, _nis, _rej, _rep = estimator_update_block(
                     est_kind, epar, s_prior[b, i], P_prior[b, i], y0, y1, m0, m1, R[i], no_gate,
-                    False, rho_floor, eig_floor, Pp, T, A, Kg,
+                    False, rho_floor, eig_floor, Pp, T, A, Kg, SIG,
                 )
                 post[i, 0] = s0
                 post[i, 1] = s1
                 post[i, 2] = s2
+                if rec:
+                    rec_nis[b, r_idx, i] = _nis
                 # ---- NEES of this block (consistency.nees) ----
                 e0 = rho_t - s0
                 e1 = _wrap(psi_t - s1)
@@ -279,7 +284,8 @@ def run_chunk(
                     g = s1 + s2
                     estimator_predict_block(est_kind, epar, s0, s1, s2, Pp, vf, wf, vl, wl, di, dt,
                                             math.cos(g), math.sin(g), math.cos(s1), math.sin(s1),
-                                            Qd[i], s_prior[b, i], P_prior[b, i], T, A)
+                                            Qd[i], s_prior[b, i], P_prior[b, i], T, A,
+                                            SIG)
             nees_sum[k] += nees_b
             acc_nees[b] += nees_b
             if rec:

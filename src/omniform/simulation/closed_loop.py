@@ -7,6 +7,7 @@ from typing import Callable
 import numpy as np
 
 from ..estimation import nees
+from ..estimation.pcrb import posterior_crb, true_measurement_covariance
 from ..geometry import follower_poses_from_polar, polar_from_poses
 from ..models import det_jbar, unicycle_step
 from ..scenarios import Scenario
@@ -136,6 +137,7 @@ def simulate(
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     trial_indices=None,
+    bound: bool = True,
 ) -> SimulationResult:
     """Run the closed loop of the scenario over Monte Carlo trials.
 
@@ -155,6 +157,10 @@ def simulate(
         Called as ``progress(k, K)`` every few hundred steps.
     trial_indices : sequence of int, optional
         Run only these trial numbers of the ``seed`` (e.g. ``[437]`` to replay trial 437 alone).
+    bound : bool
+        Compute the posterior Cramér-Rao bound along the true trajectories
+        (:attr:`SimulationResult.pcrb`; default). Computed for the noisy-angle sensor with
+        positive noise only: the vision sensor's error distribution is not modelled.
 
     Returns
     -------
@@ -173,6 +179,7 @@ def simulate(
     u_leader = leader_inputs(sc, t)
 
     leader, followers, prior = initial_state(sc, params, N, seed, indices)
+    P0 = prior.P
     seqs = [trial_seed_sequence(seed, int(i)) for i in indices]
     is_vision = sc.sensor.kind == "vision"
     rngs = stream_generators(seed, indices, STREAM_RENDER) if is_vision else None
@@ -249,6 +256,15 @@ def simulate(
     det_j = det_jbar(out["s_true"], out["u_follower"], u_l_b, params.d)
     det_j_est = det_jbar(out["s_est"], out["u_follower"], u_l_b, params.d)
     nees_k = nees(out["s_true"], out["s_est"], out["P"]).sum(axis=-1).mean(axis=0)
+    pcrb = None
+    R_true = true_measurement_covariance(sc.sensor.sigma)
+    # the bound needs the sensor's noise model: the noisy-angle sensor with positive noise (the
+    # vision sensor's errors come from the images, whose distribution is not modelled)
+    if bound and sc.sensor.kind == "angles" and np.all(np.diag(R_true) > 0):
+        pcrb = posterior_crb(
+            out["s_true"], out["u_follower"], u_leader, params.d, dt, P0, R_true,
+            params.Qd if sc.truth.process_noise else None, present=~np.isnan(out["y"]),
+        ).mean(axis=0)
     return SimulationResult(
         scenario=sc.to_dict(),
         seed=seed,
@@ -258,6 +274,8 @@ def simulate(
         d=params.d,
         dt=dt,
         nees=nees_k,
+        pcrb=pcrb,
+        rho_rms=np.sqrt(np.mean((out["s_true"][..., 0] - out["s_est"][..., 0]) ** 2, axis=0)),
         det_j=det_j,
         det_j_est=det_j_est,
         extra={

@@ -48,6 +48,8 @@ _ARRAYS = (
     "d",
     "trial_indices",
     "health",
+    "pcrb",
+    "rho_rms",
 )
 
 
@@ -69,7 +71,7 @@ class SimulationResult:
     follower_pose : ndarray, shape (N, K, q, 3)
         World poses ``(x, y, theta)``.
     s_true, s_est : ndarray, shape (N, K, q, 3)
-        True polar state and EKF posterior ``s(k|k)``, ``(rho, psi, beta)``.
+        True polar state and estimator posterior ``s(k|k)``, ``(rho, psi, beta)``.
     P : ndarray, shape (N, K, q, 3, 3)
         Posterior covariance per follower (the 3q covariance is block diagonal).
     y : ndarray, shape (N, K, q, 2)
@@ -89,6 +91,11 @@ class SimulationResult:
         ``det J_bar`` (eq. 13) on the true and on the estimated state, 1/(m s).
     d : ndarray, shape (q,)
     dt : float
+    pcrb : ndarray, shape (K, q, 3, 3), optional
+        Posterior Cramér-Rao bound of ``s(k)`` per follower for the truth as simulated,
+        averaged over trials (:func:`omniform.estimation.pcrb.posterior_crb`).
+    rho_rms : ndarray, shape (K, q), optional
+        RMS over all trials of ``rho - rho_hat``, m (kept when only some trials are saved).
     extra : dict
         Sensor-specific statistics (e.g. of the vision front end), JSON-serialisable.
     frames : dict or None
@@ -118,6 +125,8 @@ class SimulationResult:
     d: np.ndarray
     dt: float
     health: np.ndarray = None
+    pcrb: np.ndarray | None = None
+    rho_rms: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
     frames: dict | None = None
     nees_trials: int | None = None
