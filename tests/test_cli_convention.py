@@ -59,13 +59,15 @@ def _args(path, run, tmp):
         ("campaign",): ["-o", str(tmp / "camp"), "-n", "4", "--set", "duration=0.5", "--overwrite"],
         ("compare",): ["-o", str(tmp / "cmp"), "-n", "2", "--estimators", "ekf", "--set", "duration=0.5",
                        "--overwrite", "--no-figures"],
+        ("sweep",): ["-o", str(tmp / "sweep"), "--grid", "estimator.initial_range_scale=1.2,1.5", "-n", "2",
+                     "--set", "duration=0.5", "--workers", "1", "--block", "2", "--overwrite"],
     }[path]
 
 
 def test_every_command_has_an_entry_here():
     assert set(COMMANDS) == {("simulate",), ("plot",), ("observability",), ("scenarios",), ("scenario", "show"),
                              ("scenario", "check"), ("log",), ("estimate",), ("animate",), ("campaign",),
-                             ("compare",)}
+                             ("compare",), ("sweep",)}
 
 
 def test_version():

@@ -143,7 +143,7 @@ def register(app: typer.Typer) -> None:
         workers: Optional[int] = typer.Option(None, "--workers", min=1, help="local cluster processes (default: cores)"),
         resume: bool = typer.Option(False, "--resume", help="continue an interrupted sweep in --out"),
         overwrite: bool = typer.Option(False, "--overwrite", help="discard what --out holds"),
-        quiet: bool = typer.Option(False, "--quiet", help="print nothing but errors"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
         as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
     ):
         """Run a campaign at every point of a parameter grid, as tasks on a Dask cluster.

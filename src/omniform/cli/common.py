@@ -154,7 +154,7 @@ def print_segments(summary: dict, title: str) -> None:
         return "—" if x is None else format(x, fmt)
 
     rows = [
-        (f"{s['t0']:.1f}–{s['t1']:.1f}", s["kind"], num(s["rho_error_rms"], ".4f"),
+        (f"{s['t0']:g}–{s['t1']:g}", s["kind"], num(s["rho_error_rms"], ".4f"),
          num(s["formation_error_rms"], ".4f"),
          "—" if s["nees_in_band"] is None else f"{100 * s['nees_in_band']:.0f} %",
          "—" if s["nees_above_band"] is None else f"{100 * s['nees_above_band']:.0f} %",
@@ -165,7 +165,7 @@ def print_segments(summary: dict, title: str) -> None:
     ]
     print_table(title, ("tract [s]", "kind", "RMS ρ−ρ̂ [m]", "RMS ρ−ρ_des [m]", "NEES in band",
                         "NEES above", "median |det J̄|", "RMS ψ−ψ_des [rad]", "RMS ω_F [rad/s]",
-                        "min distance [m]"), rows)
+                        "min dist [m]"), rows)
     lo, hi = summary["nees_band"]
     say(f"NEES band (95 %, N = {summary['trials']}, 3q = {3 * summary['followers']}): "
         f"[{lo:.2f}, {hi:.2f}]")
