@@ -8,7 +8,7 @@ own velocity; send the returned commands to the followers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -224,10 +224,8 @@ class FormationNode:
         y, u_l, invalid = self._inputs(y, u_leader)
         dt = self._elapsed(t)
         if self.compiled:
-            out = self._step_compiled(y, u_l, dt)
-        else:
-            out = self._step_numpy(y, u_l, dt)
-        return replace(out, rejected=out.rejected | invalid, invalid=invalid)
+            return self._step_compiled(y, u_l, dt, invalid)
+        return self._step_numpy(y, u_l, dt, invalid)
 
     def _inputs(self, y, u_leader):
         """Checked ``y`` (non-finite entries made missing), ``u_leader`` and the invalid mask."""
@@ -241,7 +239,7 @@ class FormationNode:
             y[invalid] = np.nan
         return y, u_l, invalid
 
-    def _step_numpy(self, y, u_l, dt) -> NodeOutput:
+    def _step_numpy(self, y, u_l, dt, invalid) -> NodeOutput:
         prior = self.prior
         if dt is not None and self._last is not None:
             prior = closed_loop_predict(*self._last, self.params, dt=dt)
@@ -256,11 +254,12 @@ class FormationNode:
         self._ctrl = nxt.ctrl
         return NodeOutput(
             u_follower=u_f, s=upd.s, P=upd.P, nis=upd.nis,
-            rejected=upd.rejected, lost=upd.lost, diverging=upd.diverging,
+            rejected=upd.rejected | invalid, lost=upd.lost, diverging=upd.diverging,
             safety_active=upd.safety_active, dt=self.params.dt if dt is None else dt,
+            invalid=invalid,
         )
 
-    def _step_compiled(self, y, u_leader, dt) -> NodeOutput:
+    def _step_compiled(self, y, u_leader, dt, invalid) -> NodeOutput:
         q, p = self.params.q, self.params
         y = np.ascontiguousarray(y, dtype=float)
         u_l = np.asarray(u_leader, dtype=float)
@@ -286,9 +285,9 @@ class FormationNode:
         if dt is not None:
             self._last = (s.copy(), P.copy(), u_f.copy(), vl, wl)
         self._step += 1
-        return NodeOutput(u_follower=u_f, s=s, P=P, nis=nis, rejected=rejected, lost=lost,
+        return NodeOutput(u_follower=u_f, s=s, P=P, nis=nis, rejected=rejected | invalid, lost=lost,
                           diverging=diverging, safety_active=safe,
-                          dt=self.params.dt if dt is None else dt)
+                          dt=self.params.dt if dt is None else dt, invalid=invalid)
 
     def step_from_angles(self, xi, psi, eta, u_leader) -> NodeOutput:
         """As :meth:`step`, from the raw view angles of the two cameras (eq. 3).
