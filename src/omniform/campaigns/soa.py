@@ -69,10 +69,6 @@ HEALTH_COUNTS = ("rejected", "lost", "diverging", "repaired")
 
 # indices of the health / fault parameter vector
 _H_LOST_TIMEOUT, _H_STOP_LOST, _H_EIG_FLOOR, _H_P_OUT, _H_SIG_OUT, _H_P_SP, _H_P_DROP = range(7)
-# scratch rows (per lane) between the two loops of a follower-step
-(_X_RHO, _X_PSI, _X_BETA, _X_CPT, _X_SPT, _X_CGT, _X_SGT, _X_CF, _X_SF, _X_FX, _X_FY, _X_FTH,
- _X_S0, _X_S1, _X_S2, _X_P00, _X_P01, _X_P02, _X_P11, _X_P12, _X_P22, _X_BAD, _X_LOST,
- _X_VF, _X_WF, _X_DJ, _X_XI, _X_PSIM, _X_ETA, _X_M0, _X_M1, _X_SIZE) = range(32)
 
 
 def soa_refusal(sc) -> str | None:
@@ -304,79 +300,347 @@ def truth_noise_block(fx, fy, fth, lx, ly, lth, cl, sl, d, w0, w1, w2):
     return lx + r * ca - d * ct, ly + r * sa - d * st, vwrap(thf)
 
 
-# ---------------------------------------------------------------------------- kernel
+# ---------------------------------------------------------------------------- lane layout
+#
+# Every lane variable of a follower lives in one contiguous row ``z = Z[block, follower]`` at
+# offset ``v * LANES`` (``v`` a compile-time constant below), so that inside a stage's loop over
+# the lanes ``j`` every load and store is ``z[const + j]``: the compiler sees the distances
+# between them and vectorises the loop (rows of a 2-D scratch with a run-time stride defeat its
+# dependence analysis). Loops run over all :data:`LANES` lanes of a block, a compile-time trip
+# count; a last, partial block is padded with copies of a real trial and its lanes dropped.
+
+(_VF0, _VF1, _VF2, _VS0, _VS1, _VS2, _VP00, _VP01, _VP02, _VP11, _VP12, _VP22,  # pose, prior
+ _VUN, _VNR, _VDR, _VUPV, _VUPW,  # health and the previous input
+ _VRHO, _VPSI, _VBETA, _VCPT, _VSPT, _VCF, _VSF, _VXI, _VPSIM, _VETA, _VM0, _VM1,  # sensor
+ _VMKX, _VMKY, _VBAD, _VLOST, _VVF, _VWF, _VDJ, _VNEES,  # step values
+ _VARHO, _VAFORM, _VAL0, _VAL1, _VAL2, _VAL3, _VAL4,  # running sums of the current tract
+ _VH0, _VH1, _VH2, _VH3, _VFS0, _VFS1,  # run-long counts, final squared errors
+ NZ) = range(51)
+#: Offsets of the lane variables in a follower's row.
+(_F0, _F1, _F2, _S0, _S1, _S2, _P00, _P01, _P02, _P11, _P12, _P22, _UN, _NR, _DR, _UPV, _UPW,
+ _RHO, _PSI, _BETA, _CPT, _SPT, _CF, _SF, _XI, _PSIM, _ETA, _M0, _M1, _MKX, _MKY, _BAD, _LOST,
+ _VF, _WF, _DJ, _NEES, _ARHO, _AFORM, _AL0, _AL1, _AL2, _AL3, _AL4, _H0, _H1, _H2, _H3,
+ _FS0, _FS1) = (v * LANES for v in range(NZ))
+_L2 = 2 * LANES
+
+
+# ---------------------------------------------------------------------------- stages
+#
+# A stage is one loop over the lanes of a block for one follower; it calls the blocks above
+# (inlined) and reads and writes the follower's row ``z`` (and, where named, a read-only input).
 
 
 @nb.njit(**_JIT)
-def three_normals(noise, seed, trial, k, stream, i, c, b):
-    """Standard normals of channels 0-2 of follower ``i`` at step ``k``: from ``noise``
-    (C, q, 3, B) at chunk step ``c`` and lane ``b`` (exact mode), or drawn in place from the
-    counter-based generator when ``noise`` is ``None``."""
-    if noise is None:
-        z0, z1 = crng.normal_pair(seed, trial, k, stream, i, 0)
-        z2, _z3 = crng.normal_pair(seed, trial, k, stream, i, 1)
-        return z0, z1, z2
-    return noise[c, i, 0, b], noise[c, i, 1, b], noise[c, i, 2, b]
+def sensor_stage(z, meas, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, d, sig_xi, sig_psi, sig_eta):
+    """True polar state and the noisy view angles of follower ``i`` (:func:`angle_sensor_block`).
+
+    Noise from ``meas[c, i, :, blk]`` (exact mode) or drawn in place for the trials ``tr``
+    (counter mode, ``meas`` is ``None``)."""
+    for j in range(LANES):
+        fx = z[_F0 + j]
+        fy = z[_F1 + j]
+        fth = z[_F2 + j]
+        rho, psi, beta, cpt, spt, cf, sf, xi, eta = angle_sensor_block(
+            fx, fy, fth, lx, ly, lth, cl, sl, d)
+        if meas is None:
+            z0, z1 = crng.normal_pair(seed, tr[j], k, crng.STREAM_MEASUREMENT, i, 0)
+            z2, _z3 = crng.normal_pair(seed, tr[j], k, crng.STREAM_MEASUREMENT, i, 1)
+        else:
+            z0 = meas[c, i, 0, blk, j]
+            z1 = meas[c, i, 1, blk, j]
+            z2 = meas[c, i, 2, blk, j]
+        z[_XI + j] = vwrap(xi + z0 * sig_xi)
+        z[_PSIM + j] = vwrap(psi + z1 * sig_psi)
+        z[_ETA + j] = vwrap(eta + z2 * sig_eta)
+        z[_M0 + j] = 1.0
+        z[_M1 + j] = 1.0
+        z[_RHO + j] = rho
+        z[_PSI + j] = psi
+        z[_BETA + j] = beta
+        z[_CPT + j] = cpt
+        z[_SPT + j] = spt
+        z[_CF + j] = cf
+        z[_SF + j] = sf
+        z[_MKX + j] = fx + d * cf
+        z[_MKY + j] = fy + d * sf
+
+
+@nb.njit(**_JIT)
+def fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, lost_blob, p_out, sig_out, p_sp, p_drop):
+    """Injected faults on the view angles and the masks of follower ``i`` (:func:`fault_block`)."""
+    for j in range(LANES):
+        if fault_u is None:
+            t = tr[j]
+            st = crng.STREAM_FAULT_UNIFORM
+            uo0, uo1 = crng.uniform_pair(seed, t, k, st, i, 0)
+            uo2, us0 = crng.uniform_pair(seed, t, k, st, i, 1)
+            us1, us2 = crng.uniform_pair(seed, t, k, st, i, 2)
+            uv0, uv1 = crng.uniform_pair(seed, t, k, st, i, 3)
+            uv2, _ud0 = crng.uniform_pair(seed, t, k, st, i, 4)
+            _ud1, ud2 = crng.uniform_pair(seed, t, k, st, i, 5)
+            ulead, _ux = crng.uniform_pair(seed, t, k, st, 0, 4)
+            sn = crng.STREAM_FAULT_NORMAL
+            no0, no1 = crng.normal_pair(seed, t, k, sn, i, 0)
+            no2, _no3 = crng.normal_pair(seed, t, k, sn, i, 1)
+        else:
+            uo0 = fault_u[c, 0, i, 0, blk, j]
+            uo1 = fault_u[c, 0, i, 1, blk, j]
+            uo2 = fault_u[c, 0, i, 2, blk, j]
+            us0 = fault_u[c, 1, i, 0, blk, j]
+            us1 = fault_u[c, 1, i, 1, blk, j]
+            us2 = fault_u[c, 1, i, 2, blk, j]
+            uv0 = fault_u[c, 2, i, 0, blk, j]
+            uv1 = fault_u[c, 2, i, 1, blk, j]
+            uv2 = fault_u[c, 2, i, 2, blk, j]
+            ud2 = fault_u[c, 3, i, 2, blk, j]
+            ulead = fault_u[c, 3, 0, 0, blk, j]
+            no0 = fault_n[c, i, 0, blk, j]
+            no1 = fault_n[c, i, 1, blk, j]
+            no2 = fault_n[c, i, 2, blk, j]
+        z[_XI + j] = fault_block(z[_XI + j], uo0, no0, us0, uv0, p_out, sig_out, p_sp)
+        z[_PSIM + j] = fault_block(z[_PSIM + j], uo1, no1, us1, uv1, p_out, sig_out, p_sp)
+        z[_ETA + j] = fault_block(z[_ETA + j], uo2, no2, us2, uv2, p_out, sig_out, p_sp)
+        lead_gone = (ulead < p_drop) | lost_blob
+        z[_M0 + j] = 0.0 if lead_gone else 1.0
+        z[_M1 + j] = 0.0 if (lead_gone | (ud2 < p_drop)) else 1.0
+
+
+@nb.njit(**_JIT)
+def update_stage(z, ring, slot, nis_alarm, dt, lost_timeout, R00, R01, R11, gate1, gate2,
+                 rho_floor, eig_floor):
+    """EKF update (:func:`ekf_update_block`) and health (``closed_loop_update``): range floor,
+    lost-follower timeout, running NIS over the ring ``ring`` (slot ``slot``) and its alarm,
+    covariance check. The posterior replaces the prior in ``z``."""
+    for j in range(LANES):
+        y1 = vwrap(-z[_XI + j] + z[_ETA + j] + _PI)
+        un = z[_UN + j]
+        was_lost = un * dt > lost_timeout
+        s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
+            z[_S0 + j], z[_S1 + j], z[_S2 + j], z[_P00 + j], z[_P01 + j], z[_P02 + j],
+            z[_P11 + j], z[_P12 + j], z[_P22 + j], z[_PSIM + j], y1, z[_M0 + j], z[_M1 + j],
+            R00, R01, R11, gate1, gate2, was_lost)
+        s0 = s0 if s0 > rho_floor else rho_floor
+        un = 0.0 if used > 0.5 else un + 1.0
+        lost = un * dt > lost_timeout
+        new_nis = nis if used > 0.5 else 0.0
+        nr = z[_NR + j] + (new_nis - ring[slot * _L2 + j])
+        dr = z[_DR + j] + (used - ring[slot * _L2 + LANES + j])
+        ring[slot * _L2 + j] = new_nis
+        ring[slot * _L2 + LANES + j] = used
+        bad = not covariance_ok(q00, q01, q02, q11, q12, q22, eig_floor)
+        z[_UN + j] = un
+        z[_NR + j] = nr
+        z[_DR + j] = dr
+        z[_H0 + j] += 1.0 if rej else 0.0
+        z[_H1 + j] += 1.0 if lost else 0.0
+        z[_H2 + j] += 1.0 if nr > nis_alarm[int(dr + 0.5)] else 0.0
+        z[_S0 + j] = s0
+        z[_S1 + j] = s1
+        z[_S2 + j] = s2
+        z[_P00 + j] = q00
+        z[_P01 + j] = q01
+        z[_P02 + j] = q02
+        z[_P11 + j] = q11
+        z[_P12 + j] = q12
+        z[_P22 + j] = q22
+        z[_BAD + j] = 1.0 if bad else 0.0
+        z[_LOST + j] = 1.0 if lost else 0.0
+
+
+_P_OFF = ((_P00, _P01, _P02), (_P01, _P11, _P12), (_P02, _P12, _P22))
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _repair_lane(X, b, floor):
-    """Lift the eigenvalues of the posterior covariance of lane ``b`` of scratch ``X``."""
+def repair_lane(z, j, floor):
+    """Lift the eigenvalues of lane ``j``'s posterior covariance to ``floor`` (the rare repair
+    of ``closed_loop_update``; not vectorised, run only on the lanes that need it)."""
     P = np.empty((3, 3))
-    idx = ((_X_P00, _X_P01, _X_P02), (_X_P01, _X_P11, _X_P12), (_X_P02, _X_P12, _X_P22))
     for r in range(3):
         for c in range(3):
-            v = X[idx[r][c], b]
+            v = z[_P_OFF[r][c] + j]
             if math.isnan(v):
                 v = floor
             elif math.isinf(v):
                 v = 1.0 / floor if v > 0 else 0.0
             P[r, c] = v
     w, V = np.linalg.eigh(P)
-    for j in range(3):
-        w[j] = max(w[j], floor)
+    for m in range(3):
+        w[m] = max(w[m], floor)
     for r in range(3):
         for c in range(r, 3):
             acc = 0.0
-            for j in range(3):
-                acc += V[r, j] * w[j] * V[c, j]
-            X[idx[r][c], b] = acc
+            for m in range(3):
+                acc += V[r, m] * w[m] * V[c, m]
+            z[_P_OFF[r][c] + j] = acc
+
+
+@nb.njit(**_JIT)
+def repair_stage(z, eig_floor):
+    """Covariance repair on the lanes the update flagged."""
+    for j in range(LANES):
+        if z[_BAD + j] > 0.5:
+            repair_lane(z, j, eig_floor)
+            z[_H3 + j] += 1.0
+
+
+@nb.njit(**_JIT)
+def control_predict_stage(z, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
+                          w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22):
+    """NEES, control (:func:`feedback_linearization_block`), ``det J_bar``, the loop metrics,
+    the EKF prediction (:func:`ekf_predict_block`) and the world step (:func:`unicycle_block`)
+    of follower ``i``; the prediction replaces the posterior in ``z``."""
+    for j in range(LANES):
+        rho_t = z[_RHO + j]
+        s0 = z[_S0 + j]
+        s1 = z[_S1 + j]
+        s2 = z[_S2 + j]
+        p00 = z[_P00 + j]
+        p01 = z[_P01 + j]
+        p02 = z[_P02 + j]
+        p11 = z[_P11 + j]
+        p12 = z[_P12 + j]
+        p22 = z[_P22 + j]
+        # NEES of the block (consistency.nees) by cofactors
+        e0 = rho_t - s0
+        e1 = vwrap(z[_PSI + j] - s1)
+        e2 = vwrap(z[_BETA + j] - s2)
+        c00 = p11 * p22 - p12 * p12
+        c01 = p12 * p02 - p01 * p22
+        c02 = p01 * p12 - p11 * p02
+        c11 = p00 * p22 - p02 * p02
+        c12 = p01 * p02 - p00 * p12
+        c22 = p00 * p11 - p01 * p01
+        detP = p00 * c00 + p01 * c01 + p02 * c02
+        quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
+                + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
+        z[_NEES + j] = quad / detP
+        vf, wf, cg, sg, cp, sp = feedback_linearization_block(
+            s0, s1, s2, rd, pd, g1, g2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w)
+        stop = stop_lost & (z[_LOST + j] > 0.5)
+        vf = 0.0 if stop else vf
+        wf = 0.0 if stop else wf
+        # det J_bar on the true state (models.det_jbar)
+        cpt = z[_CPT + j]
+        spt = z[_SPT + j]
+        cf = z[_CF + j]
+        sf = z[_SF + j]
+        cbt = cl * cf + sl * sf
+        sbt = sl * cf - cl * sf
+        sgt = sbt * cpt + cbt * spt
+        cgt = cbt * cpt - sbt * spt
+        z[_DJ + j] = (-vf * sgt + d * wf * cgt + vl * spt) / (rho_t * rho_t)
+        z[_VF + j] = vf
+        z[_WF + j] = wf
+        ef = rho_t - rd
+        ep = vwrap(z[_PSI + j] - pd)
+        dv = (vf - z[_UPV + j]) / dt
+        dw = (wf - z[_UPW + j]) / dt
+        z[_AL0 + j] += ep * ep
+        z[_AL1 + j] += vf * vf
+        z[_AL2 + j] += wf * wf
+        z[_AL3 + j] += 0.0 if first else dv * dv
+        z[_AL4 + j] += 0.0 if first else dw * dw
+        z[_UPV + j] = vf
+        z[_UPW + j] = wf
+        z[_ARHO + j] += e0 * e0
+        z[_AFORM + j] += ef * ef
+        z[_FS0 + j] = e0 * e0 if last else z[_FS0 + j]
+        z[_FS1 + j] = ef * ef if last else z[_FS1 + j]
+        n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
+            s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
+            cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22)
+        z[_S0 + j] = n0
+        z[_S1 + j] = n1
+        z[_S2 + j] = n2
+        z[_P00 + j] = o00
+        z[_P01 + j] = o01
+        z[_P02 + j] = o02
+        z[_P11 + j] = o11
+        z[_P12 + j] = o12
+        z[_P22 + j] = o22
+        nx, ny, nth = unicycle_block(z[_F0 + j], z[_F1 + j], z[_F2 + j], cf, sf, vf, wf, dt)
+        z[_F0 + j] = nx
+        z[_F1 + j] = ny
+        z[_F2 + j] = nth
+
+
+@nb.njit(**_JIT)
+def truth_noise_stage(z, proc, chol, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, d):
+    """Process noise of the truth (:func:`truth_noise_block`), ``w = chol @ n``."""
+    for j in range(LANES):
+        if proc is None:
+            w0, w1 = crng.normal_pair(seed, tr[j], k, crng.STREAM_PROCESS, i, 0)
+            w2, _w3 = crng.normal_pair(seed, tr[j], k, crng.STREAM_PROCESS, i, 1)
+        else:
+            w0 = proc[c, i, 0, blk, j]
+            w1 = proc[c, i, 1, blk, j]
+            w2 = proc[c, i, 2, blk, j]
+        x0 = chol[0, 0] * w0 + chol[0, 1] * w1 + chol[0, 2] * w2
+        x1 = chol[1, 0] * w0 + chol[1, 1] * w1 + chol[1, 2] * w2
+        x2 = chol[2, 0] * w0 + chol[2, 1] * w1 + chol[2, 2] * w2
+        nx, ny, nth = truth_noise_block(z[_F0 + j], z[_F1 + j], z[_F2 + j], lx, ly, lth, cl, sl,
+                                        d, x0, x1, x2)
+        z[_F0 + j] = nx
+        z[_F1 + j] = ny
+        z[_F2 + j] = nth
+
+
+@nb.njit(**_JIT)
+def record_state(z, r, rec_s_true, rec_s_est, rec_P, rec_follower, i, blk):
+    """The true state, the posterior and the pose (before the step) of follower ``i``."""
+    for j in range(LANES):
+        rec_s_true[r, i, 0, blk, j] = z[_RHO + j]
+        rec_s_true[r, i, 1, blk, j] = z[_PSI + j]
+        rec_s_true[r, i, 2, blk, j] = z[_BETA + j]
+        rec_s_est[r, i, 0, blk, j] = z[_S0 + j]
+        rec_s_est[r, i, 1, blk, j] = z[_S1 + j]
+        rec_s_est[r, i, 2, blk, j] = z[_S2 + j]
+        rec_P[r, i, 0, blk, j] = z[_P00 + j]
+        rec_P[r, i, 1, blk, j] = z[_P01 + j]
+        rec_P[r, i, 2, blk, j] = z[_P02 + j]
+        rec_P[r, i, 3, blk, j] = z[_P11 + j]
+        rec_P[r, i, 4, blk, j] = z[_P12 + j]
+        rec_P[r, i, 5, blk, j] = z[_P22 + j]
+        rec_follower[r, i, 0, blk, j] = z[_F0 + j]
+        rec_follower[r, i, 1, blk, j] = z[_F1 + j]
+        rec_follower[r, i, 2, blk, j] = z[_F2 + j]
+
+
+# ---------------------------------------------------------------------------- kernel
 
 
 @nb.njit(cache=True, error_model="numpy", nogil=True)
 def soa_chunk(
     blk0, blk1, k0, C, K_total, seed, trials, u_leader, LT, seg_of_step,
-    F, S, P, unseen, nis_ring, dof_ring, nis_run, dof_run,
-    d, Qd, R, s_des, gains, fpar, hpar, gate, nis_alarm, blob,
+    Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, nis_alarm, blob,
     meas_noise, proc_chol, proc_noise, fault_u, fault_n, has_proc, faults_on,
-    acc_rho, acc_form, acc_nees, final_sq, health, nees_lane, det_chunk, acc_loop, min_dist, u_prev,
-    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower, scratch,
+    acc_rho, acc_form, acc_loop, min_dist, nees_lane, det_chunk,
+    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower,
 ):
-    """Advance the lane blocks ``blk0 .. blk1 - 1`` (:data:`LANES` lanes each; trials
-    ``trials``) by steps ``k0 .. k0 + C - 1``. Blocks share nothing, so threads may run
-    disjoint ranges of blocks at once (the function releases the GIL).
+    """Advance the lane blocks ``blk0 .. blk1 - 1`` (:data:`LANES` lanes each) by steps
+    ``k0 .. k0 + C - 1``. Blocks share nothing, so threads may run disjoint ranges of blocks
+    at once (the function releases the GIL).
 
-    State (updated in place, lanes last): follower poses ``F`` (q, 3, B); EKF prior ``S``
-    (q, 3, B) and ``P`` (q, 6, B); health ``unseen``, ``nis_run``, ``dof_run`` (q, B) and the
-    rings ``nis_ring``, ``dof_ring`` (q, W, B). ``LT`` (K, 5) is the leader's
-    ``x, y, theta, cos theta, sin theta`` at every step (the same in every trial).
+    State, updated in place: ``Z`` (blocks, q, NZ * LANES) every lane variable of every
+    follower (see the lane layout), ``ring`` (blocks, q, 2 W LANES) the NIS and degrees of
+    freedom of the last ``W`` steps, ``dmin_run`` (blocks, LANES) the smallest robot distance of
+    the current tract. ``trials`` (blocks, LANES) are the lanes' trial numbers; ``LT`` (K, 5)
+    is the leader's ``x, y, theta, cos theta, sin theta`` at every step.
 
-    Noise: ``meas_noise`` (C, q, 3, B) standard normals, or ``None`` to draw them in place
-    from the counter-based generator keyed by ``seed`` and each lane's trial number; likewise
-    ``proc_noise`` (with ``proc_chol`` (q, 3, 3), ``None`` for a noise-free truth) and
-    ``fault_u`` (C, 4, q, 3, B), ``fault_n`` (C, q, 3, B) when ``faults_on``. The four noise inputs are all ``None`` (counter mode) or all
-    arrays (exact mode; empty when the feature is off), so that the kernel compiles twice;
-    ``has_proc`` and ``faults_on`` switch the truth's process noise and the faults. ``gate`` (3,) (``inf``: none); ``blob`` (K, q) marks lost-blob windows.
+    Noise, lanes split as ``(..., blocks, LANES)``: ``meas_noise`` (C, q, 3, ...) standard
+    normals, or ``None`` to draw them in place from the counter-based generator keyed by
+    ``seed`` and each lane's trial; likewise ``proc_noise`` (with ``proc_chol`` (q, 3, 3)) and
+    ``fault_u`` (C, 4, q, 3, ...), ``fault_n`` (C, q, 3, ...). The four are all ``None``
+    (counter mode) or all arrays (exact mode; empty when the feature is off), so that the kernel
+    compiles twice; ``has_proc`` and ``faults_on`` switch the truth's noise and the faults.
 
-    Outputs, accumulated: ``acc_rho``, ``acc_form`` (S, B) squared range and formation errors
-    per tract; ``acc_nees`` (B,); ``final_sq`` (2, B); ``health`` (4, B) counts of
-    :data:`HEALTH_COUNTS`; written: ``nees_lane`` (C, B) each lane's 3q-state NEES and
-    ``det_chunk`` (C, B) ``det J_bar`` of follower 1. Every ``rec_every``-th step (> 0) the
-    state goes to the ``rec_*`` arrays (index ``k // rec_every``, lanes last).
+    Outputs (lanes split): at the end of each tract its sums go to ``acc_rho``, ``acc_form``
+    (S, ...), ``acc_loop`` (S, 5, ...) and its smallest distance to ``min_dist`` (S, ...);
+    ``nees_lane`` (C, ...) each step's 3q-state NEES, ``det_chunk`` (C, ...) ``det J_bar`` of
+    follower 1. Every ``rec_every``-th step (> 0) the state goes to the ``rec_*`` arrays.
     """
-    q = F.shape[0]
-    B = F.shape[2]
-    W = nis_ring.shape[1]
+    q = Z.shape[1]
+    W = ring.shape[2] // _L2
     dt = fpar[0]
     rho_min = fpar[1]
     v_max = fpar[2]
@@ -396,12 +660,9 @@ def soa_chunk(
     p_drop = hpar[_H_P_DROP]
     gate1 = gate[1]
     gate2 = gate[2]
-    q_ = F.shape[0]
-    MK = np.empty((q_, 3, LANES))  # marker positions and true ranges of a step
     for blk in range(blk0, blk1):
-        b0 = blk * LANES
-        b1 = min(B, b0 + LANES)
-        X = scratch[blk]
+        tr = trials[blk]
+        dm = dmin_run[blk]
         for c in range(C):
             k = k0 + c
             if k >= K_total:
@@ -417,253 +678,69 @@ def soa_chunk(
             seg = seg_of_step[k]
             slot = k % W
             last = k == K_total - 1
-            for b in range(b0, b1):
-                nees_lane[c, b] = 0.0
+            tract_end = last or seg_of_step[kn] != seg
+            recording = rec_every > 0 and k % rec_every == 0
             for i in range(q):
+                z = Z[blk, i]
                 di = d[i]
-                R00 = R[i, 0, 0]
-                R01 = 0.5 * (R[i, 0, 1] + R[i, 1, 0])
-                R11 = R[i, 1, 1]
-                lost_blob = blob[k, i] != 0
-                # ---- loop A1: sensor and its noise ----
-                for b in range(b0, b1):
-                    j = b - b0
-                    fx = F[i, 0, b]
-                    fy = F[i, 1, b]
-                    fth = F[i, 2, b]
-                    rho_t, psi_t, beta_t, cpt, spt, cf, sf, xi_t, eta_t = angle_sensor_block(
-                        fx, fy, fth, lx, ly, lth, cl, sl, di)
-                    z0, z1, z2 = three_normals(meas_noise, seed, trials[b], k, crng.STREAM_MEASUREMENT, i, c, b)
-                    X[_X_XI, j] = vwrap(xi_t + z0 * sig_xi)
-                    X[_X_PSIM, j] = vwrap(psi_t + z1 * sig_psi)
-                    X[_X_ETA, j] = vwrap(eta_t + z2 * sig_eta)
-                    X[_X_M0, j] = 1.0
-                    X[_X_M1, j] = 1.0
-                    X[_X_RHO, j] = rho_t
-                    X[_X_PSI, j] = psi_t
-                    X[_X_BETA, j] = beta_t
-                    X[_X_CPT, j] = cpt
-                    X[_X_SPT, j] = spt
-                    X[_X_CF, j] = cf
-                    X[_X_SF, j] = sf
-                    X[_X_FX, j] = fx
-                    X[_X_FY, j] = fy
-                    X[_X_FTH, j] = fth
-                    MK[i, 0, j] = fx + di * cf
-                    MK[i, 1, j] = fy + di * sf
-                    MK[i, 2, j] = rho_t
-                # ---- loop A2: injected sensor faults ----
+                sensor_stage(z, meas_noise, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, di,
+                             sig_xi, sig_psi, sig_eta)
                 if faults_on:
-                    for b in range(b0, b1):
-                        j = b - b0
-                        if fault_u is None:
-                            tr = trials[b]
-                            st = crng.STREAM_FAULT_UNIFORM
-                            uo0, uo1 = crng.uniform_pair(seed, tr, k, st, i, 0)
-                            uo2, us0 = crng.uniform_pair(seed, tr, k, st, i, 1)
-                            us1, us2 = crng.uniform_pair(seed, tr, k, st, i, 2)
-                            uv0, uv1 = crng.uniform_pair(seed, tr, k, st, i, 3)
-                            uv2, _ud0 = crng.uniform_pair(seed, tr, k, st, i, 4)
-                            _ud1, ud2 = crng.uniform_pair(seed, tr, k, st, i, 5)
-                            ulead, _ux = crng.uniform_pair(seed, tr, k, st, 0, 4)
-                            sn = crng.STREAM_FAULT_NORMAL
-                            no0, no1 = crng.normal_pair(seed, tr, k, sn, i, 0)
-                            no2, _no3 = crng.normal_pair(seed, tr, k, sn, i, 1)
-                        else:
-                            uo0 = fault_u[c, 0, i, 0, b]
-                            uo1 = fault_u[c, 0, i, 1, b]
-                            uo2 = fault_u[c, 0, i, 2, b]
-                            us0 = fault_u[c, 1, i, 0, b]
-                            us1 = fault_u[c, 1, i, 1, b]
-                            us2 = fault_u[c, 1, i, 2, b]
-                            uv0 = fault_u[c, 2, i, 0, b]
-                            uv1 = fault_u[c, 2, i, 1, b]
-                            uv2 = fault_u[c, 2, i, 2, b]
-                            ud2 = fault_u[c, 3, i, 2, b]
-                            ulead = fault_u[c, 3, 0, 0, b]
-                            no0 = fault_n[c, i, 0, b]
-                            no1 = fault_n[c, i, 1, b]
-                            no2 = fault_n[c, i, 2, b]
-                        X[_X_XI, j] = fault_block(X[_X_XI, j], uo0, no0, us0, uv0, p_out, sig_out, p_sp)
-                        X[_X_PSIM, j] = fault_block(X[_X_PSIM, j], uo1, no1, us1, uv1, p_out, sig_out, p_sp)
-                        X[_X_ETA, j] = fault_block(X[_X_ETA, j], uo2, no2, us2, uv2, p_out, sig_out, p_sp)
-                        lead_gone = (ulead < p_drop) | lost_blob
-                        X[_X_M0, j] = 0.0 if lead_gone else 1.0
-                        X[_X_M1, j] = 0.0 if (lead_gone | (ud2 < p_drop)) else 1.0
-                # ---- loop A3: EKF update and health ----
-                for b in range(b0, b1):
-                    j = b - b0
-                    psi = X[_X_PSIM, j]
-                    xi = X[_X_XI, j]
-                    eta = X[_X_ETA, j]
-                    m0 = X[_X_M0, j]
-                    m1 = X[_X_M1, j]
-                    y0 = psi
-                    y1 = vwrap(-xi + eta + _PI)
-                    un = unseen[i, b]
-                    was_lost = un * dt > lost_timeout
-                    s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
-                        S[i, 0, b], S[i, 1, b], S[i, 2, b], P[i, 0, b], P[i, 1, b], P[i, 2, b],
-                        P[i, 3, b], P[i, 4, b], P[i, 5, b], y0, y1, m0, m1, R00, R01, R11,
-                        gate1, gate2, was_lost)
-                    # ---- health (closed_loop_update) ----
-                    s0 = s0 if s0 > rho_floor else rho_floor
-                    un = 0.0 if used > 0.5 else un + 1.0
-                    unseen[i, b] = un
-                    lost = un * dt > lost_timeout
-                    new_nis = nis if used > 0.5 else 0.0
-                    nr = nis_run[i, b] + (new_nis - nis_ring[i, slot, b])
-                    dr = dof_run[i, b] + (used - dof_ring[i, slot, b])
-                    nis_ring[i, slot, b] = new_nis
-                    dof_ring[i, slot, b] = used
-                    nis_run[i, b] = nr
-                    dof_run[i, b] = dr
-                    bad = not covariance_ok(q00, q01, q02, q11, q12, q22, eig_floor)
-                    health[0, b] += 1.0 if rej else 0.0
-                    health[1, b] += 1.0 if lost else 0.0
-                    X[_X_S0, j] = s0
-                    X[_X_S1, j] = s1
-                    X[_X_S2, j] = s2
-                    X[_X_P00, j] = q00
-                    X[_X_P01, j] = q01
-                    X[_X_P02, j] = q02
-                    X[_X_P11, j] = q11
-                    X[_X_P12, j] = q12
-                    X[_X_P22, j] = q22
-                    X[_X_BAD, j] = 1.0 if bad else 0.0
-                    X[_X_LOST, j] = 1.0 if lost else 0.0
-                # ---- running-NIS alarm (a table look-up) and the rare covariance repair ----
-                for b in range(b0, b1):
-                    if nis_run[i, b] > nis_alarm[int(dof_run[i, b] + 0.5)]:
-                        health[2, b] += 1.0
-                    if X[_X_BAD, b - b0] > 0.5:
-                        _repair_lane(X, b - b0, eig_floor)
-                        health[3, b] += 1.0
-                # ---- loop B: NEES, control, metrics, prediction, world step ----
-                rd = s_des[i, 0]
-                pd = s_des[i, 1]
-                g1 = gains[i, 0]
-                g2 = gains[i, 1]
-                Q00 = Qd[i, 0, 0]
-                Q01 = 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0])
-                Q02 = 0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0])
-                Q11 = Qd[i, 1, 1]
-                Q12 = 0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1])
-                Q22 = Qd[i, 2, 2]
-                lxn = LT[kn, 0]
-                lyn = LT[kn, 1]
-                lthn = LT[kn, 2]
-                cln = LT[kn, 3]
-                sln = LT[kn, 4]
-                for b in range(b0, b1):
-                    j = b - b0
-                    rho_t = X[_X_RHO, j]
-                    psi_t = X[_X_PSI, j]
-                    beta_t = X[_X_BETA, j]
-                    s0 = X[_X_S0, j]
-                    s1 = X[_X_S1, j]
-                    s2 = X[_X_S2, j]
-                    p00 = X[_X_P00, j]
-                    p01 = X[_X_P01, j]
-                    p02 = X[_X_P02, j]
-                    p11 = X[_X_P11, j]
-                    p12 = X[_X_P12, j]
-                    p22 = X[_X_P22, j]
-                    # NEES of the block (consistency.nees) by cofactors
-                    e0 = rho_t - s0
-                    e1 = vwrap(psi_t - s1)
-                    e2 = vwrap(beta_t - s2)
-                    c00 = p11 * p22 - p12 * p12
-                    c01 = p12 * p02 - p01 * p22
-                    c02 = p01 * p12 - p11 * p02
-                    c11 = p00 * p22 - p02 * p02
-                    c12 = p01 * p02 - p00 * p12
-                    c22 = p00 * p11 - p01 * p01
-                    detP = p00 * c00 + p01 * c01 + p02 * c02
-                    quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
-                            + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
-                    nees_lane[c, b] += quad / detP
-                    vf, wf, cg, sg, cp, sp = feedback_linearization_block(
-                        s0, s1, s2, rd, pd, g1, g2, di, vl, wl, rho_min, v_max, w_max, sat_v, sat_w)
-                    lost = X[_X_LOST, j] > 0.5
-                    vf = 0.0 if (stop_lost & lost) else vf
-                    wf = 0.0 if (stop_lost & lost) else wf
-                    # det J_bar on the true state (models.det_jbar)
-                    cpt = X[_X_CPT, j]
-                    spt = X[_X_SPT, j]
-                    cf = X[_X_CF, j]
-                    sf = X[_X_SF, j]
-                    cbt = cl * cf + sl * sf
-                    sbt = sl * cf - cl * sf
-                    sgt = sbt * cpt + cbt * spt
-                    cgt = cbt * cpt - sbt * spt
-                    X[_X_DJ, j] = (-vf * sgt + di * wf * cgt + vl * spt) / (rho_t * rho_t)
-                    X[_X_VF, j] = vf
-                    X[_X_WF, j] = wf
-                    ef = rho_t - rd
-                    ep = vwrap(psi_t - pd)
-                    acc_loop[seg, 0, b] += ep * ep
-                    acc_loop[seg, 1, b] += vf * vf
-                    acc_loop[seg, 2, b] += wf * wf
-                    dv = (vf - u_prev[i, 0, b]) / dt
-                    dw = (wf - u_prev[i, 1, b]) / dt
-                    acc_loop[seg, 3, b] += dv * dv if k > 0 else 0.0
-                    acc_loop[seg, 4, b] += dw * dw if k > 0 else 0.0
-                    u_prev[i, 0, b] = vf
-                    u_prev[i, 1, b] = wf
-                    acc_rho[seg, b] += e0 * e0
-                    acc_form[seg, b] += ef * ef
-                    final_sq[0, b] += e0 * e0 if last else 0.0
-                    final_sq[1, b] += ef * ef if last else 0.0
-                    (S[i, 0, b], S[i, 1, b], S[i, 2, b], P[i, 0, b], P[i, 1, b], P[i, 2, b],
-                     P[i, 3, b], P[i, 4, b], P[i, 5, b]) = ekf_predict_block(
-                        s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, di, dt,
-                        cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22)
-                    nx, ny, nth = unicycle_block(X[_X_FX, j], X[_X_FY, j], X[_X_FTH, j], cf, sf,
-                                                 vf, wf, dt)
-                    F[i, 0, b] = nx
-                    F[i, 1, b] = ny
-                    F[i, 2, b] = nth
-                # ---- loop B2: process noise of the truth ----
+                    fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, blob[k, i] != 0,
+                                p_out, sig_out, p_sp, p_drop)
+                update_stage(z, ring[blk, i], slot, nis_alarm, dt, lost_timeout, R[i, 0, 0],
+                             0.5 * (R[i, 0, 1] + R[i, 1, 0]), R[i, 1, 1], gate1, gate2,
+                             rho_floor, eig_floor)
+                repair_stage(z, eig_floor)
+                if recording:
+                    record_state(z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower, i, blk)
+                control_predict_stage(
+                    z, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
+                    gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
+                    Qd[i, 0, 0], 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0]), 0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0]),
+                    Qd[i, 1, 1], 0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1]), Qd[i, 2, 2])
                 if has_proc:
-                    for b in range(b0, b1):
-                        w0, w1, w2 = three_normals(proc_noise, seed, trials[b], k, crng.STREAM_PROCESS, i, c, b)
-                        x0 = proc_chol[i, 0, 0] * w0 + proc_chol[i, 0, 1] * w1 + proc_chol[i, 0, 2] * w2
-                        x1 = proc_chol[i, 1, 0] * w0 + proc_chol[i, 1, 1] * w1 + proc_chol[i, 1, 2] * w2
-                        x2 = proc_chol[i, 2, 0] * w0 + proc_chol[i, 2, 1] * w1 + proc_chol[i, 2, 2] * w2
-                        F[i, 0, b], F[i, 1, b], F[i, 2, b] = truth_noise_block(
-                            F[i, 0, b], F[i, 1, b], F[i, 2, b], lxn, lyn, lthn, cln, sln, di, x0, x1, x2)
-                if i == 0:
-                    for b in range(b0, b1):
-                        det_chunk[c, b] = X[_X_DJ, b - b0]
-                if rec_every > 0 and k % rec_every == 0:
-                    r = k // rec_every
-                    for b in range(b0, b1):
-                        j = b - b0
-                        rec_s_true[r, i, 0, b] = X[_X_RHO, j]
-                        rec_s_true[r, i, 1, b] = X[_X_PSI, j]
-                        rec_s_true[r, i, 2, b] = X[_X_BETA, j]
-                        rec_s_est[r, i, 0, b] = X[_X_S0, j]
-                        rec_s_est[r, i, 1, b] = X[_X_S1, j]
-                        rec_s_est[r, i, 2, b] = X[_X_S2, j]
-                        for e in range(6):
-                            rec_P[r, i, e, b] = X[_X_P00 + e, j]
-                        rec_u[r, i, 0, b] = X[_X_VF, j]
-                        rec_u[r, i, 1, b] = X[_X_WF, j]
-                        rec_follower[r, i, 0, b] = X[_X_FX, j]
-                        rec_follower[r, i, 1, b] = X[_X_FY, j]
-                        rec_follower[r, i, 2, b] = X[_X_FTH, j]
-            for b in range(b0, b1):
-                acc_nees[b] += nees_lane[c, b]
-            # smallest distance between two robots (the leader and each marker, two markers)
-            for b in range(b0, b1):
-                j = b - b0
-                dmin = np.inf
+                    truth_noise_stage(z, proc_noise, proc_chol[i], seed, tr, k, i, c, blk,
+                                      LT[kn, 0], LT[kn, 1], LT[kn, 2], LT[kn, 3], LT[kn, 4], di)
+                if recording:
+                    for j in range(LANES):
+                        rec_u[k // rec_every, i, 0, blk, j] = z[_VF + j]
+                        rec_u[k // rec_every, i, 1, blk, j] = z[_WF + j]
+            # per-step values of the block: NEES, det J_bar of follower 1, smallest distance
+            z0 = Z[blk, 0]
+            ne = nees_lane[c, blk]
+            for j in range(LANES):
+                ne[j] = z0[_NEES + j]
+                det_chunk[c, blk, j] = z0[_DJ + j]
+            for i in range(1, q):
+                zi = Z[blk, i]
+                for j in range(LANES):
+                    ne[j] += zi[_NEES + j]
+            for i in range(q):
+                zi = Z[blk, i]
+                for j in range(LANES):
+                    dm[j] = min(dm[j], zi[_RHO + j])
+                for i2 in range(i + 1, q):
+                    z2 = Z[blk, i2]
+                    for j in range(LANES):
+                        dx = zi[_MKX + j] - z2[_MKX + j]
+                        dy = zi[_MKY + j] - z2[_MKY + j]
+                        dm[j] = min(dm[j], math.sqrt(dx * dx + dy * dy))
+            if tract_end:  # hand the tract's sums over and restart them
                 for i in range(q):
-                    dmin = min(dmin, MK[i, 2, j])
-                    for i2 in range(i + 1, q):
-                        dmin = min(dmin, math.hypot(MK[i, 0, j] - MK[i2, 0, j], MK[i, 1, j] - MK[i2, 1, j]))
-                min_dist[seg, b] = min(min_dist[seg, b], dmin)
+                    zi = Z[blk, i]
+                    for j in range(LANES):
+                        acc_rho[seg, blk, j] += zi[_ARHO + j]
+                        acc_form[seg, blk, j] += zi[_AFORM + j]
+                        zi[_ARHO + j] = 0.0
+                        zi[_AFORM + j] = 0.0
+                    for a in range(5):
+                        for j in range(LANES):
+                            acc_loop[seg, a, blk, j] += zi[_AL0 + a * LANES + j]
+                            zi[_AL0 + a * LANES + j] = 0.0
+                for j in range(LANES):
+                    min_dist[seg, blk, j] = dm[j]
+                    dm[j] = np.inf
 
 
 # ---------------------------------------------------------------------------- driver
@@ -702,8 +779,8 @@ def health_params(sc, params) -> np.ndarray:
                      f.drop_probability])
 
 
-_EMPTY4 = np.zeros((0, 0, 0, 0))
 _EMPTY5 = np.zeros((0, 0, 0, 0, 0))
+_EMPTY6 = np.zeros((0, 0, 0, 0, 0, 0))
 
 
 class _ExactFaultDraws:
@@ -734,12 +811,38 @@ def default_threads() -> int:
         return os.cpu_count() or 1
 
 
+def _lanes(a, nblk):
+    """``a`` (..., B) padded to ``nblk * LANES`` lanes (copies of lane 0) and split as
+    ``(..., nblk, LANES)``."""
+    B = a.shape[-1]
+    pad = nblk * LANES - B
+    if pad:
+        a = np.concatenate([a, np.repeat(a[..., :1], pad, axis=-1)], axis=-1)
+    return np.ascontiguousarray(a.reshape(a.shape[:-1] + (nblk, LANES)))
+
+
+def _unlanes(a, B):
+    """Inverse of :func:`_lanes`: ``(..., nblk, LANES)`` to ``(..., B)``."""
+    return a.reshape(a.shape[:-2] + (-1,))[..., :B]
+
+
+def _noise_lanes(a, nblk):
+    """Exact-mode noise (B, C, ...) as ``(C, ..., nblk, LANES)``, zero on padded lanes."""
+    a = np.moveaxis(a, 0, -1)
+    pad = nblk * LANES - a.shape[-1]
+    if pad:
+        a = np.concatenate([a, np.zeros(a.shape[:-1] + (pad,))], axis=-1)
+    return np.ascontiguousarray(a.reshape(a.shape[:-1] + (nblk, LANES)))
+
+
 def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", chunk=256,
                   threads=None):
     """Run one batch of trials through :func:`soa_chunk`; returns what a batch file holds
     (the layout of the scalar kernel's batches, trials first, plus ``health`` (B, 4)).
 
     ``threads`` (default: :func:`default_threads`) run contiguous ranges of lane blocks.
+    Every buffer is allocated here, for this batch: nothing is carried from one batch to the
+    next.
     """
     from ..simulation.closed_loop import NoiseStreams, initial_state, trial_seed_sequence
 
@@ -750,30 +853,30 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     q, K, S = params.q, sc.steps, len(segs)
     B = len(idx)
     W = params.nis_window
-    leader, followers, prior = initial_state(sc, params, B)
-    F = np.ascontiguousarray(np.moveaxis(followers, 0, -1))
-    Sx = np.ascontiguousarray(np.moveaxis(prior.s, 0, -1))
-    P6 = np.ascontiguousarray(np.moveaxis(prior.P.reshape(B, q, 9)[:, :, [0, 1, 2, 4, 5, 8]], 0, -1))
-    unseen = np.zeros((q, B))
-    nis_ring = np.zeros((q, W, B))
-    dof_ring = np.zeros((q, W, B))
-    nis_run = np.zeros((q, B))
-    dof_run = np.zeros((q, B))
-    acc_rho, acc_form = np.zeros((S, B)), np.zeros((S, B))
-    acc_nees, final_sq, health = np.zeros(B), np.zeros((2, B)), np.zeros((4, B))
-    acc_loop, min_dist, u_prev = np.zeros((S, 5, B)), np.full((S, B), np.inf), np.zeros((q, 2, B))
-    C = min(chunk, K)
-    nees_lane = np.zeros((C, B))
-    det_chunk = np.zeros((C, B))
-    nees_sum = np.zeros(K)
     nblk = (B + LANES - 1) // LANES
-    scratch = np.zeros((nblk, _X_SIZE, LANES))
+    leader, followers, prior = initial_state(sc, params, B)
+    Zv = np.zeros((nblk, q, NZ, LANES))
+    Zv[:, :, _VF0:_VF0 + 3] = np.moveaxis(_lanes(np.moveaxis(followers, 0, -1), nblk), 2, 0)
+    Zv[:, :, _VS0:_VS0 + 3] = np.moveaxis(_lanes(np.moveaxis(prior.s, 0, -1), nblk), 2, 0)
+    P6 = prior.P.reshape(B, q, 9)[:, :, [0, 1, 2, 4, 5, 8]]
+    Zv[:, :, _VP00:_VP00 + 6] = np.moveaxis(_lanes(np.moveaxis(P6, 0, -1), nblk), 2, 0)
+    Z = Zv.reshape(nblk, q, NZ * LANES)
+    ring = np.zeros((nblk, q, W * _L2))
+    dmin_run = np.full((nblk, LANES), np.inf)
+    acc_rho, acc_form = np.zeros((S, nblk, LANES)), np.zeros((S, nblk, LANES))
+    acc_loop, min_dist = np.zeros((S, 5, nblk, LANES)), np.full((S, nblk, LANES), np.inf)
+    C = min(chunk, K)
+    nees_lane = np.zeros((C, nblk, LANES))
+    det_chunk = np.zeros((C, nblk, LANES))
+    nees_sum = np.zeros(K)
+    acc_nees = np.zeros(B)
     trials = np.ascontiguousarray(idx, dtype=np.int64)
+    trials_l = _lanes(trials, nblk)
     Kr = (K - 1) // record_every + 1 if record_every > 0 else 0
-    Br = B if record_every > 0 else 0
-    rec = dict(s_true=np.zeros((Kr, q, 3, Br)), s_est=np.zeros((Kr, q, 3, Br)),
-               P=np.zeros((Kr, q, 6, Br)), u=np.zeros((Kr, q, 2, Br)),
-               follower=np.zeros((Kr, q, 3, Br)))
+    nr = nblk if record_every > 0 else 0
+    rec = dict(s_true=np.zeros((Kr, q, 3, nr, LANES)), s_est=np.zeros((Kr, q, 3, nr, LANES)),
+               P=np.zeros((Kr, q, 6, nr, LANES)), u=np.zeros((Kr, q, 2, nr, LANES)),
+               follower=np.zeros((Kr, q, 3, nr, LANES)))
     # per-tract medians of |det J_bar| from one buffer as long as the longest tract
     seg_len = np.bincount(seg_of_step, minlength=S)
     seg_start = np.concatenate([[0], np.cumsum(seg_len)[:-1]])
@@ -796,45 +899,56 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
             meas = proc = fu = fn = None
             if exact:
                 m, p = streams.chunk(steps)
-                meas = np.ascontiguousarray(np.moveaxis(m, 0, -1))
-                proc = np.ascontiguousarray(np.moveaxis(p, 0, -1)) if has_proc else _EMPTY4
-                fu, fn = fdraws.chunk(steps) if fdraws is not None else (_EMPTY5, _EMPTY4)
+                meas = _noise_lanes(m, nblk)
+                proc = _noise_lanes(p, nblk) if has_proc else _EMPTY5
+                if fdraws is not None:
+                    u, n = fdraws.chunk(steps)
+                    fu, fn = _noise_lanes(np.moveaxis(u, -1, 0), nblk), _noise_lanes(np.moveaxis(n, -1, 0), nblk)
+                else:
+                    fu, fn = _EMPTY6, _EMPTY5
             args = (
-                k0, steps, K, seed, trials, u_leader, LT, seg_of_step,
-                F, Sx, P6, unseen, nis_ring, dof_ring, nis_run, dof_run,
-                d, Qd, R, s_des, gains, fpar, hpar, gate, params.nis_alarm, blob,
+                k0, steps, K, seed, trials_l, u_leader, LT, seg_of_step,
+                Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, params.nis_alarm, blob,
                 meas, chol_k, proc, fu, fn, has_proc, faults_on,
-                acc_rho, acc_form, acc_nees, final_sq, health, nees_lane, det_chunk, acc_loop, min_dist,
-                u_prev, record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"], rec["follower"], scratch,
+                acc_rho, acc_form, acc_loop, min_dist, nees_lane, det_chunk,
+                record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"], rec["follower"],
             )
             if pool is None:
                 soa_chunk(0, nblk, *args)
             else:
                 for fut in [pool.submit(soa_chunk, lo, hi, *args) for lo, hi in parts]:
                     fut.result()
-            nees_sum[k0 : k0 + steps] = nees_lane[:steps].sum(axis=1)
+            nl = _unlanes(nees_lane[:steps], B)
+            nees_sum[k0 : k0 + steps] = nl.sum(axis=1)
+            acc_nees += nl.sum(axis=0)
+            dets = _unlanes(det_chunk[:steps], B)
             for j in np.unique(seg_of_step[k0 : k0 + steps]):
                 ks = np.flatnonzero(seg_of_step[k0 : k0 + steps] == j)
                 pos = k0 + ks - seg_start[j]
-                det_buf[pos] = np.abs(det_chunk[ks])
+                det_buf[pos] = np.abs(dets[ks])
                 if pos[-1] == seg_len[j] - 1:  # tract complete
                     det_med[j] = np.median(det_buf[: seg_len[j]], axis=0)
     finally:
         if pool is not None:
             pool.shutdown()
+    lane_sum = Zv.sum(axis=1)  # (nblk, NZ, LANES) summed over followers
+    health = _unlanes(np.moveaxis(lane_sum[:, _VH0:_VH0 + 4], 1, 0), B)
+    final_sq = _unlanes(np.moveaxis(lane_sum[:, _VFS0:_VFS0 + 2], 1, 0), B)
     out = dict(
-        trial=trials.copy(), acc_rho=acc_rho.T.copy(), acc_form=acc_form.T.copy(),
+        trial=trials.copy(), acc_rho=_unlanes(acc_rho, B).T.copy(), acc_form=_unlanes(acc_form, B).T.copy(),
         acc_nees=acc_nees, final_sq=final_sq.T.copy(), det_med=det_med.T.copy(),
-        nees_sum=nees_sum, health=health.T.copy(), acc_loop=np.ascontiguousarray(np.moveaxis(acc_loop, -1, 0)),
-        min_dist=min_dist.T.copy(),
+        nees_sum=nees_sum, health=health.T.copy(),
+        acc_loop=np.ascontiguousarray(np.moveaxis(_unlanes(acc_loop, B), -1, 0)),
+        min_dist=_unlanes(min_dist, B).T.copy(),
     )
     if record_every > 0:
-        P9 = rec["P"][:, :, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(Kr, q, 3, 3, B)
+        r = {k: _unlanes(v, B) for k, v in rec.items()}
+        P9 = r["P"][:, :, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(Kr, q, 3, 3, B)
         out.update(
-            rec_s_true=np.moveaxis(rec["s_true"], -1, 0), rec_s_est=np.moveaxis(rec["s_est"], -1, 0),
-            rec_P=np.moveaxis(P9, -1, 0), rec_u_follower=np.moveaxis(rec["u"], -1, 0),
+            rec_s_true=np.moveaxis(r["s_true"], -1, 0), rec_s_est=np.moveaxis(r["s_est"], -1, 0),
+            rec_P=np.moveaxis(P9, -1, 0), rec_u_follower=np.moveaxis(r["u"], -1, 0),
             rec_leader_pose=np.broadcast_to(LT[::record_every, :3], (B, Kr, 3)).copy(),
-            rec_follower_pose=np.moveaxis(rec["follower"], -1, 0),
+            rec_follower_pose=np.moveaxis(r["follower"], -1, 0),
             # the vectorised kernel does not record the NIS: NaN says so
             rec_nis=np.full((B, Kr, q), np.nan),
         )
