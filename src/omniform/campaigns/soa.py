@@ -63,7 +63,7 @@ CAPABILITIES = Capabilities(gating=True, covariance_repair=True, lost_follower=T
 #: Noise modes: counter-based numbers drawn in place, or the trials' numpy streams.
 RNG_MODES = ("counter", "exact")
 #: Trials per thread task (a multiple of the widest vector).
-LANES = 64
+LANES = 32
 #: Per-trial health counts (follower-steps) reported by the kernel.
 HEALTH_COUNTS = ("rejected", "lost", "diverging", "repaired")
 
@@ -406,11 +406,11 @@ def fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, lost_blob, p_out, s
 
 
 @nb.njit(**_JIT)
-def update_stage(z, ring, slot, nis_alarm, dt, lost_timeout, R00, R01, R11, gate1, gate2,
+def update_stage(z, ring, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
                  rho_floor, eig_floor):
     """EKF update (:func:`ekf_update_block`) and health (``closed_loop_update``): range floor,
-    lost-follower timeout, running NIS over the ring ``ring`` (slot ``slot``) and its alarm,
-    covariance check. The posterior replaces the prior in ``z``."""
+    lost-follower timeout, running NIS over the ring ``ring`` (slot ``slot``), covariance
+    check. The posterior replaces the prior in ``z``."""
     for j in range(LANES):
         y1 = vwrap(-z[_XI + j] + z[_ETA + j] + _PI)
         un = z[_UN + j]
@@ -433,7 +433,6 @@ def update_stage(z, ring, slot, nis_alarm, dt, lost_timeout, R00, R01, R11, gate
         z[_DR + j] = dr
         z[_H0 + j] += 1.0 if rej else 0.0
         z[_H1 + j] += 1.0 if lost else 0.0
-        z[_H2 + j] += 1.0 if nr > nis_alarm[int(dr + 0.5)] else 0.0
         z[_S0 + j] = s0
         z[_S1 + j] = s1
         z[_S2 + j] = s2
@@ -475,9 +474,11 @@ def repair_lane(z, j, floor):
 
 
 @nb.njit(**_JIT)
-def repair_stage(z, eig_floor):
-    """Covariance repair on the lanes the update flagged."""
+def alarm_repair_stage(z, nis_alarm, eig_floor):
+    """The running-NIS alarm (a table look-up by degrees of freedom, which would keep the
+    update from vectorising) and the covariance repair on the lanes the update flagged."""
     for j in range(LANES):
+        z[_H2 + j] += 1.0 if z[_NR + j] > nis_alarm[int(z[_DR + j] + 0.5)] else 0.0
         if z[_BAD + j] > 0.5:
             repair_lane(z, j, eig_floor)
             z[_H3 + j] += 1.0
@@ -614,7 +615,7 @@ def soa_chunk(
     blk0, blk1, k0, C, K_total, seed, trials, u_leader, LT, seg_of_step,
     Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, nis_alarm, blob,
     meas_noise, proc_chol, proc_noise, fault_u, fault_n, has_proc, faults_on,
-    acc_rho, acc_form, acc_loop, min_dist, nees_lane, det_chunk,
+    acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, det_chunk,
     rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower,
 ):
     """Advance the lane blocks ``blk0 .. blk1 - 1`` (:data:`LANES` lanes each) by steps
@@ -636,7 +637,8 @@ def soa_chunk(
 
     Outputs (lanes split): at the end of each tract its sums go to ``acc_rho``, ``acc_form``
     (S, ...), ``acc_loop`` (S, 5, ...) and its smallest distance to ``min_dist`` (S, ...);
-    ``nees_lane`` (C, ...) each step's 3q-state NEES, ``det_chunk`` (C, ...) ``det J_bar`` of
+    ``nees_lane`` (C, ...) each step's 3q-state NEES (summed over the steps in ``acc_nees``
+    (...)), ``det_chunk`` (C, ...) ``det J_bar`` of
     follower 1. Every ``rec_every``-th step (> 0) the state goes to the ``rec_*`` arrays.
     """
     q = Z.shape[1]
@@ -688,10 +690,10 @@ def soa_chunk(
                 if faults_on:
                     fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, blob[k, i] != 0,
                                 p_out, sig_out, p_sp, p_drop)
-                update_stage(z, ring[blk, i], slot, nis_alarm, dt, lost_timeout, R[i, 0, 0],
+                update_stage(z, ring[blk, i], slot, dt, lost_timeout, R[i, 0, 0],
                              0.5 * (R[i, 0, 1] + R[i, 1, 0]), R[i, 1, 1], gate1, gate2,
                              rho_floor, eig_floor)
-                repair_stage(z, eig_floor)
+                alarm_repair_stage(z, nis_alarm, eig_floor)
                 if recording:
                     record_state(z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower, i, blk)
                 control_predict_stage(
@@ -716,6 +718,9 @@ def soa_chunk(
                 zi = Z[blk, i]
                 for j in range(LANES):
                     ne[j] += zi[_NEES + j]
+            an = acc_nees[blk]
+            for j in range(LANES):
+                an[j] += ne[j]
             for i in range(q):
                 zi = Z[blk, i]
                 for j in range(LANES):
@@ -869,7 +874,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     nees_lane = np.zeros((C, nblk, LANES))
     det_chunk = np.zeros((C, nblk, LANES))
     nees_sum = np.zeros(K)
-    acc_nees = np.zeros(B)
+    acc_nees = np.zeros((nblk, LANES))
     trials = np.ascontiguousarray(idx, dtype=np.int64)
     trials_l = _lanes(trials, nblk)
     Kr = (K - 1) // record_every + 1 if record_every > 0 else 0
@@ -910,7 +915,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                 k0, steps, K, seed, trials_l, u_leader, LT, seg_of_step,
                 Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, params.nis_alarm, blob,
                 meas, chol_k, proc, fu, fn, has_proc, faults_on,
-                acc_rho, acc_form, acc_loop, min_dist, nees_lane, det_chunk,
+                acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, det_chunk,
                 record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"], rec["follower"],
             )
             if pool is None:
@@ -920,7 +925,6 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                     fut.result()
             nl = _unlanes(nees_lane[:steps], B)
             nees_sum[k0 : k0 + steps] = nl.sum(axis=1)
-            acc_nees += nl.sum(axis=0)
             dets = _unlanes(det_chunk[:steps], B)
             for j in np.unique(seg_of_step[k0 : k0 + steps]):
                 ks = np.flatnonzero(seg_of_step[k0 : k0 + steps] == j)
@@ -936,7 +940,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     final_sq = _unlanes(np.moveaxis(lane_sum[:, _VFS0:_VFS0 + 2], 1, 0), B)
     out = dict(
         trial=trials.copy(), acc_rho=_unlanes(acc_rho, B).T.copy(), acc_form=_unlanes(acc_form, B).T.copy(),
-        acc_nees=acc_nees, final_sq=final_sq.T.copy(), det_med=det_med.T.copy(),
+        acc_nees=_unlanes(acc_nees, B).copy(), final_sq=final_sq.T.copy(), det_med=det_med.T.copy(),
         nees_sum=nees_sum, health=health.T.copy(),
         acc_loop=np.ascontiguousarray(np.moveaxis(_unlanes(acc_loop, B), -1, 0)),
         min_dist=_unlanes(min_dist, B).T.copy(),

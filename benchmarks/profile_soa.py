@@ -1,0 +1,148 @@
+"""Per-stage cost of the vectorised campaign kernel: each stage of a follower-step timed alone
+on one block of lanes, with the number of packed and scalar floating-point instructions the
+compiler emitted for it.
+
+    .venv/bin/python benchmarks/profile_soa.py            # pins itself to core 0
+
+Each stage runs ``--reps`` times on the same block (its state stays finite: the stages are
+run in their order, as a follower-step). Reported: CPU time per lane (one follower-step of one
+trial) and, from the stage's assembly, packed (``ymm``/``zmm``) against scalar (``sd``)
+arithmetic. The sum of the stages is set against the whole kernel's cost per follower-step.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import collections  # noqa: E402
+import re  # noqa: E402
+import time  # noqa: E402
+
+import numba as nb  # noqa: E402
+import numpy as np  # noqa: E402
+
+from omniform.campaigns import soa  # noqa: E402
+from omniform.campaigns.soa import LANES  # noqa: E402
+
+_OP = re.compile(r"v?(mul|add|sub|div|fmadd\w*|fmsub\w*|fnmadd\w*|sqrt|min|max|rndscale|round)(pd|sd)$")
+
+
+def instruction_mix(f) -> str:
+    cnt = collections.Counter()
+    for sig in f.signatures:
+        for line in f.inspect_asm(sig).splitlines():
+            line = line.strip()
+            if not line or line.startswith((".", "#")):
+                continue
+            op = line.split()[0]
+            if _OP.match(op):
+                cnt["scalar" if op.endswith("sd") else ("zmm" if "zmm" in line else "ymm" if "ymm" in line else "xmm")] += 1
+            elif op.startswith("call"):
+                cnt["calls"] += 1
+    return " ".join(f"{k} {v}" for k, v in sorted(cnt.items()))
+
+
+@nb.njit(error_model="numpy")
+def _sensor(reps, z, meas, seed, tr, d):
+    for r in range(reps):
+        soa.sensor_stage(z, meas, seed, tr, r, 0, 0, 0, 0.0, 0.0, 0.1, 0.995, 0.0998, d, 0.01, 0.01, 0.01)
+
+
+@nb.njit(error_model="numpy")
+def _faults(reps, z, fu, fn, seed, tr):
+    for r in range(reps):
+        soa.fault_stage(z, fu, fn, seed, tr, r, 0, 0, 0, False, 0.01, 0.3, 0.01, 0.01)
+
+
+@nb.njit(error_model="numpy")
+def _update(reps, z, ring):
+    for r in range(reps):
+        soa.update_stage(z, ring, r % 10, 0.01, 1.0, 1e-4, 0.0, 1e-4, np.inf, np.inf, 0.01, 1e-12)
+
+
+@nb.njit(error_model="numpy")
+def _repair(reps, z, nis_alarm):
+    for r in range(reps):
+        soa.alarm_repair_stage(z, nis_alarm, 1e-12)
+
+
+@nb.njit(error_model="numpy")
+def _control(reps, z, d):
+    for r in range(reps):
+        soa.control_predict_stage(z, False, False, 0.01, d, 0.3, 0.05, 0.995, 0.0998, 1.0, 2.0, 1.0, 1.0,
+                                  0.05, 1.0, 1.0, False, False, False, 1e-6, 0.0, 0.0, 1e-6, 0.0, 1e-6)
+
+
+@nb.njit(error_model="numpy")
+def _truth(reps, z, proc, chol, seed, tr, d):
+    for r in range(reps):
+        soa.truth_noise_stage(z, proc, chol, seed, tr, r, 0, 0, 0, 0.0, 0.0, 0.1, 0.995, 0.0998, d)
+
+
+def block_state():
+    """One block's row ``z`` with a follower near its desired place and a settled covariance."""
+    rng = np.random.default_rng(0)
+    zv = np.zeros((soa.NZ, LANES))
+    zv[soa._VF0] = -0.8 + 0.05 * rng.standard_normal(LANES)
+    zv[soa._VF1] = -1.5 + 0.05 * rng.standard_normal(LANES)
+    zv[soa._VF2] = 0.1 + 0.05 * rng.standard_normal(LANES)
+    zv[soa._VS0] = 1.7
+    zv[soa._VS1] = 2.1
+    zv[soa._VS2] = 0.0
+    zv[soa._VP00], zv[soa._VP11], zv[soa._VP22] = 1e-2, 1e-3, 1e-3
+    return zv.reshape(-1)
+
+
+def timed(fn, reps, *args):
+    fn(1, *args)  # compile
+    t = time.process_time()
+    fn(reps, *args)
+    return (time.process_time() - t) / (reps * LANES) * 1e9
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=20000)
+    args = ap.parse_args(argv)
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}; LANES = {LANES}")
+    n = args.reps
+    tr = np.arange(LANES, dtype=np.int64)
+    ring = np.zeros(10 * 2 * LANES)
+    alarm = np.full(21, np.inf)
+    meas = np.random.default_rng(1).standard_normal((1, 1, 3, 1, LANES))
+    fu = np.random.default_rng(2).random((1, 4, 1, 3, 1, LANES))
+    fn = np.random.default_rng(3).standard_normal((1, 1, 3, 1, LANES))
+    chol = np.eye(3) * 1e-3
+    rows = []
+    z = block_state()
+    for name, f, a in (
+        ("sensor + noise, counter", _sensor, (z, None, 7, tr, 0.2)),
+        ("sensor + noise, exact", _sensor, (z, meas, 7, tr, 0.2)),
+        ("update + health", _update, (z, ring)),
+        ("NIS alarm, repair check (none needed)", _repair, (z, alarm)),
+        ("control, metrics, prediction, world step", _control, (z, 0.2)),
+        ("faults, counter", _faults, (z, None, None, 7, tr)),
+        ("faults, exact", _faults, (z, fu, fn, 7, tr)),
+        ("truth noise, counter", _truth, (z, None, chol, 7, tr, 0.2)),
+        ("truth noise, exact", _truth, (z, meas, chol, 7, tr, 0.2)),
+    ):
+        z[:] = block_state()
+        ns = timed(f, n, *a)
+        rows.append((name, ns, instruction_mix(f)))
+    print(f"\n{'stage (one follower, one lane)':44s} {'ns cpu':>8s}  instructions")
+    for name, ns, mix in rows:
+        print(f"{name:44s} {ns:8.1f}  {mix}")
+    by = {r[0]: r[1] for r in rows}
+    base = by["update + health"] + by["NIS alarm, repair check (none needed)"] + by["control, metrics, prediction, world step"]
+    print(f"\nnominal follower-step (sensor, update, alarm and repair check, control):"
+          f" counter {base + by['sensor + noise, counter']:.1f} ns, exact {base + by['sensor + noise, exact']:.1f} ns")
+    print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
+if __name__ == "__main__":
+    main()
