@@ -121,3 +121,31 @@ def test_sdist_carries_its_tests_and_they_pass_unpacked(built, tmp_path):
                        capture_output=True, text=True, timeout=560)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert " passed" in r.stdout and "failed" not in r.stdout
+
+
+def test_logs_without_the_logs_extra(tmp_path, monkeypatch):
+    """A core install (no MCAP libraries): the default simulate runs and saves everything but
+    its log, and says so; an explicit --log, and `omniform log` in MCAP, name the extra and exit
+    1; CSV logs need nothing."""
+    from typer.testing import CliRunner
+
+    import omniform.optional as optional
+    from omniform.cli import app
+
+    real = optional.have
+    monkeypatch.setattr(optional, "have", lambda m: False if m in ("mcap", "mcap_ros2") else real(m))
+    assert "mcap" in PYPROJECT["project"]["optional-dependencies"]["logs"][0]
+    assert not any("mcap" in d for d in PYPROJECT["project"]["dependencies"])
+    runner = CliRunner()
+    base = ["simulate", "-n", "1", "--set", "duration=1", "--no-figures"]
+    r = runner.invoke(app, base + ["-o", str(tmp_path / "a")])
+    assert r.exit_code == 0, r.output
+    assert "no log written" in r.stderr and "pip install 'omniform[logs]'" in r.stderr
+    assert (tmp_path / "a" / "timeseries.npz").is_file() and not (tmp_path / "a" / "log.mcap").exists()
+    r = runner.invoke(app, base + ["-o", str(tmp_path / "b"), "--log", "--log-format", "ros2"])
+    assert r.exit_code == 1 and "ROS 2 bags need the 'logs' extra" in r.stderr
+    assert not (tmp_path / "b").exists()  # refused before anything was written
+    r = runner.invoke(app, ["log", str(tmp_path / "a")])
+    assert r.exit_code == 1 and "MCAP logs need the 'logs' extra" in r.stderr
+    r = runner.invoke(app, ["log", str(tmp_path / "a"), "--format", "csv", "-q"])
+    assert r.exit_code == 0 and (tmp_path / "a" / "log.csv").is_file()

@@ -1,5 +1,7 @@
-"""ROS 2 bags: written with ros2msg schemas and CDR, decoded by the ROS 2 MCAP decoder into the
-standard types, checked record by record like ``mcap doctor``, and replayed exactly."""
+"""ROS 2 bags: rosbag2 directories (metadata.yaml and one MCAP file) written with ros2msg schemas
+and CDR, decoded by the ROS 2 MCAP decoder into the standard types, read again by an independent
+ROS 2 reader (rosbags: its own metadata parser, MCAP reader and CDR deserializer), checked record
+by record like ``mcap doctor``, and replayed exactly."""
 
 import math
 
@@ -28,8 +30,13 @@ def run(tmp_path_factory):
     return sc, res, paths
 
 
+def _file(bag):
+    """The MCAP file of a bag directory."""
+    return bag / f"{bag.name}_0.mcap"
+
+
 def _decoded(path):
-    with open(path, "rb") as f:
+    with open(_file(path), "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         by_topic = {}
         for schema, channel, message, ros in reader.iter_decoded_messages(log_time_order=True):
@@ -39,8 +46,9 @@ def _decoded(path):
 
 def test_log_paths_and_profile(run):
     _, _, paths = run
-    assert [p.name for p in paths] == ["log.ros2.mcap", "log-trial-2.ros2.mcap"]
-    with open(paths[0], "rb") as f:
+    assert [p.name for p in paths] == ["log.ros2", "log-trial-2.ros2"]
+    assert sorted(f.name for f in paths[0].iterdir()) == ["log.ros2_0.mcap", "metadata.yaml"]
+    with open(_file(paths[0]), "rb") as f:
         reader = make_reader(f)
         assert reader.get_header().profile == "ros2"
         summary = reader.get_summary()
@@ -95,7 +103,7 @@ def test_file_passes_doctor_checks(run):
     """What ``mcap doctor`` checks: magic, chunk CRCs, schema/channel references, the summary's
     statistics and indexes against the data section."""
     _, _, paths = run
-    path = paths[0]
+    path = _file(paths[0])
     data = path.read_bytes()
     assert data[:8] == data[-8:] == b"\x89MCAP0\r\n"
     schemas, channels, counts, times = {}, {}, {}, []
@@ -223,7 +231,7 @@ def test_topic_mapping_errors(tmp_path):
 
 def test_truncated_bag_is_refused_with_the_place(run, tmp_path):
     _, _, paths = run
-    data = paths[0].read_bytes()
+    data = _file(paths[0]).read_bytes()
     bad = tmp_path / "cut.ros2.mcap"
     bad.write_bytes(data[: len(data) // 2])
     with pytest.raises(LogError, match="truncated or corrupt|summary"):
@@ -244,9 +252,9 @@ def test_simulate_log_format_ros2_then_estimate_is_exact(tmp_path):
     r = runner.invoke(app, ["simulate", "-n", "2", "-o", str(run), "--set", "duration=2", "-q", "--no-figures",
                             "--log-format", "ros2"])
     assert r.exit_code == 0, r.output
-    assert (run / "log.ros2.mcap").is_file() and not (run / "log.mcap").exists()
+    assert (run / "log.ros2" / "metadata.yaml").is_file() and not (run / "log.mcap").exists()
     out = tmp_path / "replay"
-    r = runner.invoke(app, ["estimate", str(run / "log.ros2.mcap"), "--out", str(out), "--json"])
+    r = runner.invoke(app, ["estimate", str(run / "log.ros2"), "--out", str(out), "--json"])
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["online_s_max_abs_diff"] == 0.0
     res = SimulationResult.load(run)
@@ -254,5 +262,85 @@ def test_simulate_log_format_ros2_then_estimate_is_exact(tmp_path):
         np.testing.assert_array_equal(z["s_est"], res.s_est[0])
         np.testing.assert_array_equal(z["P"], res.P[0])
     # a mapping that names no topic of the bag is refused with the topics it has, exit code 3
-    r = runner.invoke(app, ["estimate", str(run / "log.ros2.mcap"), "--topics", "view_angles=/r{i}/a"])
+    r = runner.invoke(app, ["estimate", str(run / "log.ros2" / "log.ros2_0.mcap"), "--topics", "view_angles=/r{i}/a"])
     assert r.exit_code == 3 and "no view-angle topic /r1/a" in r.stderr and "/follower_1/view_angles" in r.stderr
+
+
+# ------------------------------------------------------------------ an independent ROS 2 reader
+def _typestore():
+    from importlib import resources
+
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    for name in ("ViewAngles", "PolarState"):
+        text = resources.files("omniform.msg").joinpath(f"{name}.msg").read_text()
+        store.register(get_types_from_msg(text, f"omniform_msgs/msg/{name}"))
+    return store
+
+
+def test_rosbags_reads_the_bag_directory_and_its_metadata(run):
+    """rosbags opens the directory as ``ros2 bag info`` would (metadata.yaml, then the storage
+    file it names): topics, types, counts and times as the run wrote them."""
+    from rosbags.rosbag2 import Reader
+
+    _, res, paths = run
+    K, q = res.t.size, res.q
+    with Reader(paths[0]) as reader:
+        topics = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+        assert reader.message_count == sum(n for _, n in topics.values())
+        assert reader.start_time == 0 and reader.duration == round(res.t[-1] * 1e9) + 1
+        counted = {}
+        for conn, stamp, _ in reader.messages():
+            counted[conn.topic] = counted.get(conn.topic, 0) + 1
+    assert topics["/tf"] == ("tf2_msgs/msg/TFMessage", K)
+    assert topics["/leader/cmd_vel"] == ("geometry_msgs/msg/Twist", K)
+    for i in range(1, q + 1):
+        assert topics[f"/follower_{i}/view_angles"] == ("omniform_msgs/msg/ViewAngles", K)
+        assert topics[f"/follower_{i}/estimate"] == ("geometry_msgs/msg/PoseWithCovarianceStamped", K)
+    assert counted == {t: n for t, (_, n) in topics.items()}
+
+
+def test_rosbags_deserializes_every_message_to_the_run(run):
+    """Every CDR message deserialized by rosbags (Humble's standard types and omniform's own
+    .msg definitions) carries the run's numbers exactly."""
+    from rosbags.rosbag2 import Reader
+
+    _, res, paths = run
+    store = _typestore()
+    got: dict = {}
+    with Reader(paths[0]) as reader:
+        for conn, stamp, raw in reader.messages():
+            got.setdefault(conn.topic, []).append((stamp, store.deserialize_cdr(raw, conn.msgtype)))
+    K, q = res.t.size, res.q
+    np.testing.assert_array_equal([(m.linear.x, m.angular.z) for _, m in got["/leader/cmd_vel"]], res.u_leader)
+    for i in range(q):
+        name = f"follower_{i + 1}"
+        va = got[f"/{name}/view_angles"]
+        assert [s for s, _ in va] == [round(t * 1e9) for t in res.t]
+        np.testing.assert_array_equal([(m.psi, m.beta) for _, m in va], res.y[0, :, i])
+        polar = [m for _, m in got[f"/{name}/polar_estimate"]]
+        np.testing.assert_array_equal([(m.rho, m.psi, m.beta) for m in polar], res.s_est[0, :, i])
+        np.testing.assert_array_equal([m.covariance for m in polar], res.P[0, :, i].reshape(K, 9))
+        truth = [m for _, m in got[f"/{name}/truth/polar_state"]]
+        np.testing.assert_array_equal([(m.rho, m.psi, m.beta) for m in truth], res.s_true[0, :, i])
+        np.testing.assert_array_equal([m.twist.linear.x if hasattr(m, "twist") else m.linear.x
+                                       for _, m in got[f"/{name}/cmd_vel"]], res.u_follower[0, :, i, 0])
+    tf = [m for _, m in got["/tf"]]
+    np.testing.assert_array_equal([[t.transform.translation.x for t in m.transforms] for m in tf],
+                                  np.concatenate([res.leader_pose[0, :, None, 0], res.follower_pose[0, :, :, 0]], 1))
+
+
+def test_a_bag_directory_without_its_storage_file_is_refused_by_both_readers(run, tmp_path):
+    import shutil
+
+    from rosbags.rosbag2 import Reader, ReaderError
+
+    _, _, paths = run
+    bag = tmp_path / "log.ros2"
+    shutil.copytree(paths[0], bag)
+    (bag / "log.ros2_0.mcap").unlink()
+    with pytest.raises(ReaderError, match="missing"):
+        Reader(bag).open()
+    with pytest.raises(LogError):
+        read_log(bag)

@@ -74,7 +74,8 @@ def simulate(
     no_figures: bool = typer.Option(False, "--no-figures", help="skip drawing the figures"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as JSON instead of a table"),
-    log: bool = typer.Option(True, "--log/--no-log", help="write the MCAP log (opens in Foxglove) of the first trial run"),
+    log: Optional[bool] = typer.Option(None, "--log/--no-log", help="write the log of the first trial run (default: "
+                                       "yes; an MCAP or ROS 2 log without the 'logs' extra is skipped with a note)"),
     log_trials: Optional[str] = typer.Option(None, "--log-trials", help="trials to log, e.g. 0,3 or 0-4 (default: the first trial run)"),
     log_format: str = typer.Option("mcap", "--log-format", help="mcap (Foxglove, JSON), ros2 (ROS 2 bag: "
                                    "DIR/log.ros2.mcap, CDR) or csv"),
@@ -89,7 +90,7 @@ def simulate(
     saved, flagged in summary.json (health.diverged) and exits with code 1.
     """
     from ..files import FileError, OutputDir, describe_os_error
-    from ..io import LOG_FORMATS
+    from ..io import LOG_FORMATS, log_format_missing
     from ..io.cli import parse_trials
     from ..scenarios.limits import check_run_size, simulate_bytes
     from ..simulation.result import KEEP_MODES
@@ -98,6 +99,14 @@ def simulate(
         fail(f"--keep must be one of {', '.join(KEEP_MODES)}, got {keep!r}")
     if log_format not in LOG_FORMATS:
         fail(f"--log-format must be one of {', '.join(LOG_FORMATS)}, got {log_format!r}")
+    skipped_log = None
+    if log is not False:
+        why = log_format_missing(log_format)
+        if why and log:  # asked for explicitly: refused before anything runs
+            fail(why, EXIT_FAILURE)
+        if why:  # the default log of a core install: skipped, and said so
+            skipped_log, log = why, False
+    log = log is not False
     try:
         sc = load_scenario(scenario, set_)
         n = len(trial) if trial else (trials or sc.trials)
@@ -155,6 +164,8 @@ def simulate(
     elif not quiet:
         print_segments(summary, f"{sc.name}: {result.trials} trials, {result.q} followers, {wall:.2f} s")
         say(f"results in {out}")
+    if skipped_log and not quiet:
+        warn(f"no log written: {skipped_log} (or --log-format csv; --no-log silences this)")
     health = summary["health"]
     if health["diverged"]:
         fail(f"the run diverged: {health['nonfinite_follower_steps']} follower-steps have non-finite "

@@ -11,7 +11,7 @@ from .csv_log import csv_columns, read_csv, write_csv
 from .mcap_log import read_mcap, write_mcap
 from .recording import LogError, Recording, recording_from_result
 from .replay import ReplayResult, replay, replay_batch
-from .ros2 import TopicMap, is_ros2_bag, read_ros2, write_ros2
+from .ros2 import TopicMap, is_ros2_bag, read_ros2, write_ros2, write_ros2_bag
 
 #: Log formats :func:`write_run_logs` writes.
 LOG_FORMATS = ("mcap", "ros2", "csv")
@@ -23,6 +23,7 @@ __all__ = [
     "write_mcap",
     "read_mcap",
     "write_ros2",
+    "write_ros2_bag",
     "read_ros2",
     "is_ros2_bag",
     "TopicMap",
@@ -32,6 +33,7 @@ __all__ = [
     "csv_columns",
     "read_log",
     "log_path",
+    "log_format_missing",
     "write_run_logs",
     "ReplayResult",
     "replay",
@@ -40,11 +42,23 @@ __all__ = [
 
 
 def log_path(run_dir, trial: int = 0, fmt: str = "mcap") -> Path:
-    """Where a run's log of ``trial`` lives: ``log.mcap`` (``log.ros2.mcap``, ``log.csv``) for
-    trial 0, ``log-trial-N.mcap`` (...) else."""
+    """Where a run's log of ``trial`` lives: ``log.mcap`` (``log.csv``; the rosbag2 directory
+    ``log.ros2``) for trial 0, ``log-trial-N.mcap`` (...) else."""
     stem = "log" if trial == 0 else f"log-trial-{trial}"
-    suffix = "ros2.mcap" if fmt == "ros2" else fmt
-    return Path(run_dir) / f"{stem}.{suffix}"
+    return Path(run_dir) / f"{stem}.{fmt}"
+
+
+def log_format_missing(fmt: str) -> str | None:
+    """Why logs of format ``fmt`` cannot be written here (the extra to install), else ``None``.
+
+    MCAP logs and ROS 2 bags need the ``logs`` extra; CSV logs need nothing beyond the core.
+    """
+    from ..optional import extra_message, have
+
+    for module in {"mcap": ("mcap",), "ros2": ("mcap", "mcap_ros2")}.get(fmt, ()):
+        if not have(module):
+            return extra_message(module, f"{'ROS 2 bags' if fmt == 'ros2' else 'MCAP logs'}")
+    return None
 
 
 def write_run_logs(result, run_dir, trials: Iterable[int] = (0,), fmt: str = "mcap",
@@ -59,7 +73,8 @@ def write_run_logs(result, run_dir, trials: Iterable[int] = (0,), fmt: str = "mc
     trials : iterable of int
         Trial numbers as run (entries of ``result.trial_indices``).
     fmt : {"mcap", "ros2", "csv"}
-        Foxglove MCAP (JSON), ROS 2 bag (MCAP, CDR) or CSV.
+        Foxglove MCAP (JSON), ROS 2 bag (a rosbag2 directory: MCAP with CDR messages and
+        ``metadata.yaml``) or CSV.
     progress : callable, optional
         Called as ``progress(done, total)`` in samples over all trials.
     image_every : float, optional
@@ -87,7 +102,7 @@ def write_run_logs(result, run_dir, trials: Iterable[int] = (0,), fmt: str = "mc
         if fmt in ("mcap", "ros2"):
             kept = result.frames if i == int(result.trial_indices[0]) else None
             images = camera_images(rec, every, kept=kept, seed=int(result.seed))
-            (write_mcap if fmt == "mcap" else write_ros2)(rec, path, progress=cb, images=images)
+            (write_mcap if fmt == "mcap" else write_ros2_bag)(rec, path, progress=cb, images=images)
         else:
             write_csv(rec, path)
         done += rec.K

@@ -50,7 +50,7 @@ def parse_trials(text: str | None, default=(0,)) -> list[int]:
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
-    from ..cli.common import HELP, fail, print_json, print_table, progress, say
+    from ..cli.common import EXIT_FAILURE, HELP, fail, print_json, print_table, progress, say
     from ..scenarios import ScenarioError, builtin_scenarios, load_scenario
 
     # ------------------------------------------------------------------ scenarios
@@ -160,8 +160,11 @@ def register(app: typer.Typer) -> None:
         --overwrite.
         """
         from ..simulation import SimulationResult
-        from . import LogError, log_path, write_run_logs
+        from . import LogError, log_format_missing, log_path, write_run_logs
 
+        why = log_format_missing(fmt)
+        if why:
+            fail(why, EXIT_FAILURE)
         try:
             result = SimulationResult.load(run_dir)
         except (FileNotFoundError, KeyError, ValueError) as exc:

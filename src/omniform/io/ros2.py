@@ -31,8 +31,11 @@ from .frames import marker_in_leader_frame, yaw_quaternion
 from .recording import LogError, Recording
 from .schemas import FORMAT_VERSION
 
-__all__ = ["write_ros2", "read_ros2", "is_ros2_bag", "TopicMap", "MSG_DEFS", "WORLD_FRAME",
-           "robot_frame", "msgdef"]
+__all__ = ["write_ros2", "write_ros2_bag", "bag_metadata", "read_ros2", "is_ros2_bag", "TopicMap",
+           "MSG_DEFS", "WORLD_FRAME", "robot_frame", "msgdef", "ROSBAG2_METADATA_VERSION"]
+
+#: Version of the rosbag2 ``metadata.yaml`` written (5: ROS 2 Humble's; later releases read it).
+ROSBAG2_METADATA_VERSION = 5
 
 #: The fixed world frame of REP 105 (true poses are global and do not drift).
 WORLD_FRAME = "map"
@@ -261,6 +264,59 @@ def write_ros2(rec: Recording, path, images=None, progress: Callable[[int, int],
     return path
 
 
+def write_ros2_bag(rec: Recording, bag_dir, images=None, progress: Callable[[int, int], None] | None = None) -> Path:
+    """Write a rosbag2 bag: the directory ``bag_dir`` with ``<name>_0.mcap`` and ``metadata.yaml``.
+
+    This is the layout ``ros2 bag record -s mcap`` produces, so ``ros2 bag info`` and
+    ``ros2 bag play`` take the directory; the ``.mcap`` inside is the file of :func:`write_ros2`
+    (also readable on its own). Arguments as :func:`write_ros2`; returns ``bag_dir``.
+    """
+    bag_dir = Path(bag_dir)
+    bag_dir.mkdir(parents=True, exist_ok=True)
+    mcap_path = write_ros2(rec, bag_dir / f"{bag_dir.name}_0.mcap", images=images, progress=progress)
+    meta = yaml.safe_dump(bag_metadata(mcap_path), sort_keys=False)
+    tmp = bag_dir / "metadata.yaml.tmp"
+    tmp.write_text(meta)
+    tmp.replace(bag_dir / "metadata.yaml")
+    return bag_dir
+
+
+def bag_metadata(mcap_path) -> dict:
+    """The rosbag2 ``metadata.yaml`` content (version :data:`ROSBAG2_METADATA_VERSION`) of a
+    one-file MCAP bag, from the file's own summary: topics, types, message counts, start time
+    and duration."""
+    from mcap.reader import make_reader
+
+    mcap_path = Path(mcap_path)
+    with open(mcap_path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None or summary.statistics is None:
+        raise LogError(f"{mcap_path}: an MCAP file without a summary (not written to its end)")
+    st = summary.statistics
+    start, duration = int(st.message_start_time), int(st.message_end_time - st.message_start_time)
+    topics = []
+    for cid, ch in sorted(summary.channels.items()):
+        schema = summary.schemas.get(ch.schema_id)
+        topics.append({
+            "topic_metadata": {"name": ch.topic, "type": schema.name if schema else "",
+                               "serialization_format": ch.message_encoding,
+                               "offered_qos_profiles": ""},
+            "message_count": int(st.channel_message_counts.get(cid, 0))})
+    span = {"starting_time": {"nanoseconds_since_epoch": start}, "duration": {"nanoseconds": duration}}
+    return {"rosbag2_bagfile_information": {
+        "version": ROSBAG2_METADATA_VERSION,
+        "storage_identifier": "mcap",
+        "duration": span["duration"],
+        "starting_time": span["starting_time"],
+        "message_count": int(st.message_count),
+        "topics_with_message_count": topics,
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [mcap_path.name],
+        "files": [{"path": mcap_path.name, **span, "message_count": int(st.message_count)}],
+    }}
+
+
 # ---------------------------------------------------------------------------------- reading
 @dataclass(frozen=True)
 class TopicMap:
@@ -366,8 +422,18 @@ def is_ros2_bag(path) -> bool:
 
 
 def _bag_file(path: Path) -> Path | None:
-    """A rosbag2 directory's single ``.mcap`` file, or ``path`` itself."""
+    """A rosbag2 directory's single ``.mcap`` file (the one its ``metadata.yaml`` names, else the
+    only one there), or ``path`` itself."""
     if path.is_dir():
+        meta = path / "metadata.yaml"
+        if meta.is_file():
+            try:
+                info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information", {})
+                names = [Path(str(n)).name for n in info.get("relative_file_paths", [])]
+            except (yaml.YAMLError, AttributeError, OSError, TypeError):
+                names = []
+            if len(names) == 1 and (path / names[0]).is_file():
+                return path / names[0]
         files = sorted(path.glob("*.mcap"))
         return files[0] if len(files) == 1 else None
     return path
