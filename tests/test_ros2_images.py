@@ -58,7 +58,7 @@ def test_frames_in_the_ros2_bag_and_the_foxglove_log(vision_run, tmp_path):
     res = vision_run
     bag, = write_run_logs(res, tmp_path, [0], "ros2", image_every=1.0)
     fox, = write_run_logs(res, tmp_path, [0], "mcap", image_every=1.0)
-    with open(bag, "rb") as f:
+    with open(bag / "log.ros2_0.mcap", "rb") as f:
         ros = [(c.topic, s.name, m.log_time, r) for s, c, m, r in
                make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
                    topics=["/leader/camera/image/compressed", "/follower_1/camera/image/compressed"])]

@@ -78,7 +78,7 @@ def simulate(
                                        "yes; an MCAP or ROS 2 log without the 'logs' extra is skipped with a note)"),
     log_trials: Optional[str] = typer.Option(None, "--log-trials", help="trials to log, e.g. 0,3 or 0-4 (default: the first trial run)"),
     log_format: str = typer.Option("mcap", "--log-format", help="mcap (Foxglove, JSON), ros2 (ROS 2 bag: "
-                                   "DIR/log.ros2.mcap, CDR) or csv"),
+                                   "the rosbag2 directory DIR/log.ros2, CDR) or csv"),
     log_image_every: float = typer.Option(1.0, "--log-image-every", min=0.0, help="seconds between the camera "
                                           "frames logged by a vision run (0: only the frames the run kept)"),
     keep: str = typer.Option("decimated", "--keep", help="arrays to keep: decimated (the logged trials at every "

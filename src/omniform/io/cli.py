@@ -154,7 +154,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the written paths as JSON"),
     ):
         """Write the log of a saved run: RUN_DIR/log.mcap for trial 0, log-trial-N.mcap for others
-        (log.ros2.mcap, log-trial-N.ros2.mcap for ROS 2 bags; .csv for CSV).
+        (the rosbag2 directories log.ros2, log-trial-N.ros2 for ROS 2 bags; .csv for CSV).
 
         By default the first trial of the run is logged; an existing log is replaced only with
         --overwrite.
