@@ -153,8 +153,8 @@ def filterpy_step(filters, y, u_leader, params: LoopParams, last=False):
     return s, P, u_f
 
 
-def run_baseline(sc: Scenario, trials: int, seed: int, trial_indices=None):
-    """Run the closed loop of ``sc`` trial by trial with filterpy.
+def run_baseline(sc: Scenario, trials: int, seed: int, trial_indices=None, make=None, step=None):
+    """Run the closed loop of ``sc`` trial by trial with filterpy (or another filter bank).
 
     Parameters
     ----------
@@ -166,6 +166,10 @@ def run_baseline(sc: Scenario, trials: int, seed: int, trial_indices=None):
         Root seed; trial ``i`` draws from ``trial_seed_sequence(seed, i)`` as omniform does.
     trial_indices : sequence of int, optional
         Run only these trials.
+    make, step : callable, optional
+        Another filter bank in the same loop: ``make(sc, params)`` builds it (default
+        :func:`make_filters`), ``step(bank, y, u_leader, params, last)`` runs one on-robot step
+        as :func:`filterpy_step` does (``benchmarks/baseline_stonesoup.py`` passes Stone Soup's).
 
     Returns
     -------
@@ -177,6 +181,7 @@ def run_baseline(sc: Scenario, trials: int, seed: int, trial_indices=None):
         raise ValueError("the baseline runs the noisy-angle sensor only")
     if sc.estimator.nis_gate is not None or sc.faults.active:
         raise ValueError("the baseline has no NIS gate and no fault injection")
+    make, step = make or make_filters, step or filterpy_step
     indices = list(range(trials)) if trial_indices is None else [int(i) for i in trial_indices]
     params = LoopParams.from_scenario(sc)
     q, K, dt = params.q, sc.steps, sc.dt
@@ -198,12 +203,12 @@ def run_baseline(sc: Scenario, trials: int, seed: int, trial_indices=None):
         proc_rng = np.random.Generator(np.random.PCG64(proc_seq))
         leader = np.asarray(sc.leader.initial_pose, dtype=float)
         followers = follower_poses_from_polar(leader, s0_true, params.d)
-        filters = make_filters(sc, params)
+        filters = make(sc, params)
         for k in range(K):
             noise = meas_rng.standard_normal((q, 3))
             ang = wrap_angle(true_view_angles(leader, followers, params.d) + noise * sigma)
             y = np.column_stack([ang[:, 1], wrap_angle(-ang[:, 0] + ang[:, 2] + np.pi)])
-            s, P, u_f = filterpy_step(filters, y, u_leader[k], params, last=k + 1 == K)
+            s, P, u_f = step(filters, y, u_leader[k], params, last=k + 1 == K)
             out["s_true"][n, k] = polar_from_poses(leader, followers, params.d)
             out["s_est"][n, k] = s
             out["P"][n, k] = P

@@ -44,6 +44,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from baseline_filterpy import filterpy_step, make_filters, run_baseline  # noqa: E402
+from baseline_stonesoup import make_trackers, stonesoup_step  # noqa: E402
 
 from omniform.campaigns import run_campaign  # noqa: E402
 from omniform.robot import FormationNode  # noqa: E402
@@ -231,31 +232,38 @@ def _median_us(step, calls):
 
 
 def case_latency(sc, calls, rounds):
-    """Median per call of ``FormationNode.step`` and of the same step with filterpy.
+    """Median per call of ``FormationNode.step`` and of the same step with filterpy and with
+    Stone Soup.
 
-    The two are measured in alternating rounds, so that both see the same load on a shared
+    The three are measured in alternating rounds, so that all see the same load on a shared
     machine; the best round's median is kept.
     """
     y = np.array([[2.18, 1.05], [-1.88, 0.52]])
     u_leader = np.array([0.3, np.pi / 8])
     node = FormationNode.from_scenario(sc)
     filters = make_filters(sc, node.params)
+    trackers = make_trackers(sc, node.params)
     steps = {
         "base": lambda: filterpy_step(filters, y, u_leader, node.params),
+        "stonesoup": lambda: stonesoup_step(trackers, y, u_leader, node.params),
         "node": lambda: node.step(y, u_leader),
     }
+    # Stone Soup's step is about a hundred times slower: fewer calls give as good a median
+    n_calls = {name: max(50, calls // 50) if name == "stonesoup" else calls for name in steps}
     best = {}
     for name, step in steps.items():  # warm-up
-        for _ in range(max(100, calls // 10)):
+        for _ in range(max(20, n_calls[name] // 10)):
             step()
     for _ in range(rounds):
         for name, step in steps.items():
-            best[name] = min(best.get(name, math.inf), _median_us(step, calls))
-    base_us, node_us = best["base"], best["node"]
+            best[name] = min(best.get(name, math.inf), _median_us(step, n_calls[name]))
+    base_us, node_us, ss_us = best["base"], best["node"], best["stonesoup"]
     label = f"{calls:,} calls"
     return [
         Row("latency: filterpy step (baseline)", 1, sc.q, label, rounds, cost=f"{base_us:.1f} µs/step",
             ratio="1×"),
+        Row("latency: Stone Soup step", 1, sc.q, label, rounds, cost=f"{ss_us:.1f} µs/step",
+            ratio=fmt_ratio(base_us / ss_us)),
         Row("latency: FormationNode.step", 1, sc.q, label, rounds, cost=f"{node_us:.1f} µs/step",
             ratio=fmt_ratio(base_us / node_us), target=f"≤{LATENCY_TARGET_US:.0f} µs",
             met="yes" if node_us <= LATENCY_TARGET_US else "no"),

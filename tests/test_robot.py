@@ -41,3 +41,25 @@ def test_shape_errors(paper):
     node = FormationNode.from_scenario(paper)
     with pytest.raises(ValueError, match="shape"):
         FormationNode(node.params, np.zeros((3, 3)), np.zeros((3, 3, 3)))
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_the_node_keeps_no_reference_to_its_inputs(paper, compiled):
+    """Inputs are read during the call only: a caller reusing (overwriting) its arrays between
+    frames gets what fresh arrays give, with and without timestamps."""
+    rng = np.random.default_rng(4)
+    frames = [(np.array([[2.18, 1.05], [-1.88, 0.52]]) + 0.01 * rng.standard_normal((2, 2)),
+               np.array([0.3, 0.05 * k])) for k in range(6)]
+    for stamped in (False, True):
+        fresh = FormationNode.from_scenario(paper, compiled=compiled)
+        reused = FormationNode.from_scenario(paper, compiled=compiled)
+        y_buf, u_buf = np.empty((2, 2)), np.empty(2)
+        for k, (y, u) in enumerate(frames):
+            t = 0.1 * k if stamped else None
+            a = fresh.step(y.copy(), u.copy(), t=t)
+            y_buf[:], u_buf[:] = y, u
+            b = reused.step(y_buf, u_buf, t=t)
+            y_buf[:], u_buf[:] = np.nan, 1e3  # the caller overwrites its buffers at once
+            np.testing.assert_array_equal(a.s, b.s)
+            np.testing.assert_array_equal(a.u_follower, b.u_follower)
+        assert isinstance(a, tuple) and a._fields[0] == "u_follower"

@@ -8,7 +8,8 @@ own velocity; send the returned commands to the followers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,9 +32,8 @@ def refusal_for_node(estimator) -> str | None:
 __all__ = ["FormationNode", "NodeOutput"]
 
 
-@dataclass(frozen=True)
-class NodeOutput:
-    """What one step returns.
+class NodeOutput(NamedTuple):
+    """What one step returns (an immutable named tuple: cheap to build on the on-robot path).
 
     Attributes
     ----------
@@ -154,6 +154,10 @@ class FormationNode:
                 np.ascontiguousarray(a, dtype=float)
                 for a in (params.R, params.Qd, params.s_r_des, params.controller.base.k, params.d)
             )
+            # node_step's constant arguments, gathered once (the call is the on-robot hot path)
+            self._fixed = (*self._arrays, self._fpar, self._gate)
+            self._fixed2 = (params.nis_alarm, params.lost_timeout, params.on_lost == "stop",
+                            est.kernel_id, self._epar, self._ccode, self._cpar)
 
     @classmethod
     def from_scenario(cls, sc: Scenario, compiled: bool | None = None) -> "FormationNode":
@@ -231,12 +235,13 @@ class FormationNode:
         """Checked ``y`` (non-finite entries made missing), ``u_leader`` and the invalid mask."""
         q = self.params.q
         y = _array("y", y, (q, 2), "measured (psi, beta) per follower, NaN when not seen",
-                   finite=False)
-        u_l = _array("u_leader", u_leader, (2,), "the leader's (v_L, omega_L)")
-        invalid = np.isinf(y).any(axis=1)
-        if invalid.any():  # an infinite angle is no measurement: the follower counts as unseen
-            y = y.copy()
-            y[invalid] = np.nan
+                   finite=False, borrow=True)
+        u_l = _array("u_leader", u_leader, (2,), "the leader's (v_L, omega_L)", borrow=True)
+        if not any(map(math.isinf, y.ravel().tolist())):
+            return y, u_l, np.zeros(q, dtype=bool)
+        invalid = np.isinf(y).any(axis=1)  # an infinite angle is no measurement: the follower
+        y = y.copy()                       # counts as unseen
+        y[invalid] = np.nan
         return y, u_l, invalid
 
     def _step_numpy(self, y, u_l, dt, invalid) -> NodeOutput:
@@ -247,7 +252,7 @@ class FormationNode:
         if dt is None:
             nxt = closed_loop_predict(upd, u_f, u_l, self.params)
         else:
-            self._last = (upd, u_f, u_l)
+            self._last = (upd, u_f, u_l.copy())
             nxt = closed_loop_predict(upd, u_f, u_l, self.params, dt=0.0)
         self._belief, self._unseen = nxt.belief, nxt.unseen
         self._nis_ring, self._dof_ring, self._step = nxt.nis_ring, nxt.dof_ring, nxt.step
@@ -261,33 +266,35 @@ class FormationNode:
 
     def _step_compiled(self, y, u_leader, dt, invalid) -> NodeOutput:
         q, p = self.params.q, self.params
-        y = np.ascontiguousarray(y, dtype=float)
-        u_l = np.asarray(u_leader, dtype=float)
+        u_l = u_leader
         vl, wl = float(u_l[0]), float(u_l[1])
-        R, Qd, s_des, k, d = self._arrays
+        _, Qd, _, _, d = self._arrays
+        invalid_any = invalid.any()
         if self._ctrl is None:
             self._ctrl = initial_controller_state(p.controller, self.prior.s, u_l)
         if dt is not None and self._last is not None:
             s_prev, P_prev, u_prev, vl_prev, wl_prev = self._last
             node_predict(p.estimator.kernel_id, self._epar, s_prev, P_prev, u_prev, vl_prev,
                          wl_prev, d, dt, Qd, dt / p.dt, self._x, self._Px)
-        s, P, u_f = np.empty((q, 3)), np.empty((q, 3, 3)), np.empty((q, 2))
-        nis = np.empty(q)
-        rejected, lost, diverging, repaired, safe = (np.empty(q, dtype=np.bool_) for _ in range(5))
+        s, P, u_f, nis = np.empty((q, 3)), np.empty((q, 3, 3)), np.empty((q, 2)), np.empty(q)
+        rejected, lost, diverging, repaired, safe = (np.empty(q, dtype=np.bool_), np.empty(q, dtype=np.bool_),
+                                                     np.empty(q, dtype=np.bool_), np.empty(q, dtype=np.bool_),
+                                                     np.empty(q, dtype=np.bool_))
         dt_pred, q_scale = (p.dt, 1.0) if dt is None else (0.0, 0.0)
         node_step(
-            self._x, self._Px, y, vl, wl, R, Qd, s_des, k, d, self._fpar, self._gate,
-            self._unseen, self._nis_ring, self._dof_ring, self._step, p.nis_alarm,
-            p.lost_timeout, p.on_lost == "stop", p.estimator.kernel_id, self._epar,
-            self._ccode, self._cpar, self._ctrl, dt_pred, q_scale,
+            self._x, self._Px, y, vl, wl, *self._fixed,
+            self._unseen, self._nis_ring, self._dof_ring, self._step, *self._fixed2,
+            self._ctrl, dt_pred, q_scale,
             s, P, u_f, nis, rejected, lost, diverging, repaired, safe,
         )
         if dt is not None:
             self._last = (s.copy(), P.copy(), u_f.copy(), vl, wl)
         self._step += 1
-        return NodeOutput(u_follower=u_f, s=s, P=P, nis=nis, rejected=rejected | invalid, lost=lost,
+        if invalid_any:
+            rejected |= invalid
+        return NodeOutput(u_follower=u_f, s=s, P=P, nis=nis, rejected=rejected, lost=lost,
                           diverging=diverging, safety_active=safe,
-                          dt=self.params.dt if dt is None else dt, invalid=invalid)
+                          dt=p.dt if dt is None else dt, invalid=invalid)
 
     def step_from_angles(self, xi, psi, eta, u_leader) -> NodeOutput:
         """As :meth:`step`, from the raw view angles of the two cameras (eq. 3).
@@ -306,15 +313,22 @@ class FormationNode:
         return self.step(np.stack([psi, beta], axis=-1), u_leader)
 
 
-def _array(name, value, shape, meaning, finite=True) -> np.ndarray:
-    """``value`` as a float array of ``shape``, or a ``ValueError`` giving the expected shape."""
-    try:
-        a = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be numbers of shape {shape} ({meaning}), got "
-                         f"{type(value).__name__}") from None
+def _array(name, value, shape, meaning, finite=True, borrow=False) -> np.ndarray:
+    """``value`` as a float array of ``shape``, or a ``ValueError`` giving the expected shape.
+
+    With ``borrow`` a C-contiguous float64 array is taken as it is (for inputs the node only
+    reads during the call); anything else, and everything without ``borrow``, is a new array.
+    """
+    if borrow and type(value) is np.ndarray and value.dtype == np.float64 and value.flags.c_contiguous:
+        a = value
+    else:
+        try:
+            a = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be numbers of shape {shape} ({meaning}), got "
+                             f"{type(value).__name__}") from None
     if a.shape != shape:
         raise ValueError(f"{name} must have shape {shape} ({meaning}), got shape {a.shape}")
-    if finite and not np.isfinite(a).all():
+    if finite and not all(map(math.isfinite, a.ravel().tolist())):
         raise ValueError(f"{name} must be finite ({meaning}), got {a.tolist()}")
     return a
