@@ -37,7 +37,7 @@ from omniform.scenarios import Scenario
 from omniform.sensing import true_view_angles
 from omniform.simulation import LoopParams, leader_inputs, trial_seed_sequence
 
-__all__ = ["FollowerEKF", "make_filters", "filterpy_step", "run_baseline"]
+__all__ = ["FollowerEKF", "euler_transition", "make_filters", "filterpy_step", "run_baseline"]
 
 _C = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
 
@@ -76,25 +76,30 @@ class FollowerEKF(ExtendedKalmanFilter):
         self.dt = dt
 
     def predict_x(self, u=0):
-        vf, wf, vl, wl = u
-        rho, psi, beta = self.x
-        d, dt = self.d, self.dt
-        g = psi + beta
-        cg, sg, cp, sp = math.cos(g), math.sin(g), math.cos(psi), math.sin(psi)
-        a = -vf * sg + d * wf * cg
-        b = -vf * cg - d * wf * sg
-        num = a + vl * sp
-        self.F = np.array(
-            [
-                [1.0, dt * num, dt * a],
-                [-dt * num / rho**2, 1.0 + dt * (b + vl * cp) / rho, dt * b / rho],
-                [0.0, 0.0, 1.0],
-            ]
-        )
-        rho_dot = vf * cg + d * wf * sg - vl * cp
-        psi_dot = num / rho - wl
-        beta_dot = wl - wf
-        self.x = np.array([rho + dt * rho_dot, _wrap(psi + dt * psi_dot), _wrap(beta + dt * beta_dot)])
+        self.x, self.F = euler_transition(self.x, u, self.d, self.dt)
+
+
+def euler_transition(x, u, d, dt):
+    """``(Gamma(s, u), dGamma/ds)``: the Euler transition ``s + T_c G(s) u`` of one follower
+    (eq. 2, angles wrapped) and its Jacobian at ``s``; ``u = (v_F, omega_F, v_L, omega_L)``."""
+    vf, wf, vl, wl = u
+    rho, psi, beta = (float(v) for v in np.ravel(x))
+    g = psi + beta
+    cg, sg, cp, sp = math.cos(g), math.sin(g), math.cos(psi), math.sin(psi)
+    a = -vf * sg + d * wf * cg
+    b = -vf * cg - d * wf * sg
+    num = a + vl * sp
+    F = np.array(
+        [
+            [1.0, dt * num, dt * a],
+            [-dt * num / rho**2, 1.0 + dt * (b + vl * cp) / rho, dt * b / rho],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    rho_dot = vf * cg + d * wf * sg - vl * cp
+    psi_dot = num / rho - wl
+    beta_dot = wl - wf
+    return np.array([rho + dt * rho_dot, _wrap(psi + dt * psi_dot), _wrap(beta + dt * beta_dot)]), F
 
 
 def control(s, s_des, k, d, vl, wl, rho_min=1e-3, v_max=None, omega_max=None):

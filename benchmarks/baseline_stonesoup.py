@@ -6,7 +6,8 @@ the Euler-discretised leader-follower kinematics (eq. 2, Sec. III-E; :class:`Fol
 which supplies ``function`` and its analytic ``jacobian``) and updated by its
 :class:`~stonesoup.updater.kalman.ExtendedKalmanUpdater` with a
 :class:`~stonesoup.models.measurement.linear.LinearGaussian` model selecting ``(psi, beta)``
-(eq. 16). The measured angles are Stone Soup :class:`~stonesoup.types.angle.Bearing` values, so
+(eq. 16); the model's arithmetic is the filterpy baseline's (:func:`baseline_filterpy.euler_transition`).
+The measured angles are Stone Soup :class:`~stonesoup.types.angle.Bearing` values, so
 the innovations wrap as Stone Soup wraps them; the state holds plain floats (wrapped after each
 prediction and update), which keeps Stone Soup's arithmetic on float arrays. The controller (eqs. 19-20), the world and the noise
 streams are those of ``baseline_filterpy.py`` (one loop, :func:`baseline_filterpy.run_baseline`),
@@ -20,7 +21,6 @@ benchmark-only dependency (the ``bench`` extra).
 from __future__ import annotations
 
 import importlib.util
-import math
 from datetime import datetime, timedelta
 from pathlib import Path
 
@@ -63,28 +63,10 @@ class FollowerTransition(GaussianModel, TransitionModel):
         return 3
 
     def function(self, state, noise=False, u=(0.0, 0.0, 0.0, 0.0), **kwargs):
-        vf, wf, vl, wl = u
-        rho, psi, beta = (float(v) for v in state.state_vector[:, 0])
-        d, dt = self.d, self.dt
-        g = psi + beta
-        cg, sg, cp, sp = math.cos(g), math.sin(g), math.cos(psi), math.sin(psi)
-        rho_dot = vf * cg + d * wf * sg - vl * cp
-        psi_dot = (-vf * sg + d * wf * cg + vl * sp) / rho - wl
-        beta_dot = wl - wf
-        return StateVector([rho + dt * rho_dot, fp._wrap(psi + dt * psi_dot), fp._wrap(beta + dt * beta_dot)])
+        return StateVector(fp.euler_transition(state.state_vector, u, self.d, self.dt)[0])
 
     def jacobian(self, state, u=(0.0, 0.0, 0.0, 0.0), **kwargs):
-        vf, wf, vl, wl = u
-        rho, psi, beta = (float(v) for v in state.state_vector[:, 0])
-        d, dt = self.d, self.dt
-        g = psi + beta
-        cg, sg, cp, sp = math.cos(g), math.sin(g), math.cos(psi), math.sin(psi)
-        a = -vf * sg + d * wf * cg
-        b = -vf * cg - d * wf * sg
-        num = a + vl * sp
-        return np.array([[1.0, dt * num, dt * a],
-                         [-dt * num / rho**2, 1.0 + dt * (b + vl * cp) / rho, dt * b / rho],
-                         [0.0, 0.0, 1.0]])
+        return fp.euler_transition(state.state_vector, u, self.d, self.dt)[1]
 
     def covar(self, **kwargs):
         return CovarianceMatrix(self.Q)
