@@ -50,7 +50,7 @@ def parse_trials(text: str | None, default=(0,)) -> list[int]:
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
-    from ..cli.common import HELP, fail, print_json, print_table, progress, say
+    from ..cli.common import EXIT_FAILURE, HELP, fail, print_json, print_table, progress, say
     from ..scenarios import ScenarioError, builtin_scenarios, load_scenario
 
     # ------------------------------------------------------------------ scenarios
@@ -154,14 +154,17 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the written paths as JSON"),
     ):
         """Write the log of a saved run: RUN_DIR/log.mcap for trial 0, log-trial-N.mcap for others
-        (log.ros2.mcap, log-trial-N.ros2.mcap for ROS 2 bags; .csv for CSV).
+        (the rosbag2 directories log.ros2, log-trial-N.ros2 for ROS 2 bags; .csv for CSV).
 
         By default the first trial of the run is logged; an existing log is replaced only with
         --overwrite.
         """
         from ..simulation import SimulationResult
-        from . import LogError, log_path, write_run_logs
+        from . import LogError, log_format_missing, log_path, write_run_logs
 
+        why = log_format_missing(fmt)
+        if why:
+            fail(why, EXIT_FAILURE)
         try:
             result = SimulationResult.load(run_dir)
         except (FileNotFoundError, KeyError, ValueError) as exc:
