@@ -6,11 +6,11 @@ with ``sin``, a chain of saturating compartments (rational), a Lotka-Volterra fo
 
 * ``exact``: the new engine's generic rank and per-coordinate verdicts (``analyse`` without the
   symbolic extras), wall time;
-* ``symbolic``: the previous path to the rank: sympy derivatives of the outputs to order
-  ``n - 1``, the EOJ, and its floating-point rank at random points (the former
-  ``extended_output_jacobian`` + ``generic_rank``, from
-  ``bench_observability_baseline_symbolic.py``), run in a child process and stopped after
-  ``--cap`` seconds;
+* ``symbolic`` (the named baseline): the previous path to the rank: sympy derivatives of the
+  outputs to order ``n - 1``, the EOJ in closed form (the library's
+  ``extended_output_jacobian``), and its floating-point rank at random points with the former
+  ``1e-8`` threshold (``bench_observability_baseline_symbolic.py``), run in a child process
+  and stopped after ``--cap`` seconds;
 * their ratio, and whether the ranks agree.
 
 Then, for every model of ``examples/models`` (the known answers), the exact engine's time for the
@@ -69,14 +69,12 @@ def new_engine(n: int, seed: int):
 
 
 def _old_rank(n: int, seed: int, out):
-    import bench_observability_baseline_symbolic as old
+    from bench_observability_baseline_symbolic import symbolic_path_rank
+    from omniform.observability.model import ObservabilityModel
 
     fam, xs, us, f, h = suite_model(n)
     t0 = time.perf_counter()
-    m = old.ObservabilityModel(xs, us, f, h)
-    e = old.extended_output_jacobian(m)
-    syms = old._symbols_of(e.matrix, m, e.extra_symbols)
-    r = old.generic_rank(e.matrix, syms, seed=seed)
+    r = symbolic_path_rank(ObservabilityModel(xs, us, f, h), seed=seed)
     out.put((time.perf_counter() - t0, r))
 
 
