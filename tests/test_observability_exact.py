@@ -17,6 +17,7 @@ from omniform.observability import symbolic as S
 from omniform.observability.analysis import analyse
 from omniform.observability.cli import register
 from omniform.observability.exact import (
+    GRID,
     PRIME,
     LoweringError,
     _trig_normal,
@@ -108,7 +109,11 @@ def test_error_probability_and_certainty():
     for c in (0.9, 1 - 1e-12):
         er = exact_generic_rank(m, certainty=c)
         assert er.error_probability <= 1 - c
-        assert er.error_probability == pytest.approx((er.degree / PRIME) ** er.trials)
+        # psi and beta have declared ranges: drawn from the grid of GRID - 1 rationals
+        assert er.error_probability == pytest.approx((er.degree / (GRID - 1)) ** er.trials)
+    free = S.ObservabilityModel(m.states, m.inputs, m.f, m.h)
+    er = exact_generic_rank(free)
+    assert er.error_probability == pytest.approx((er.degree / (PRIME - 1)) ** er.trials)
 
 
 def test_lowering_rejects_what_it_cannot_make_exact():

@@ -32,7 +32,7 @@ from .extras import (
     row_labels,
     unobservable_directions,
 )
-from .model import ObservabilityModel, derivative_symbol
+from .model import ObservabilityModel, derivative_symbol, resolve_branches
 
 __all__ = [
     "BlockAnalysis",
@@ -271,7 +271,7 @@ def analyse(model: ObservabilityModel, input_derivatives: bool = False, use_bloc
     t0 = time.perf_counter()
     if not 0.0 < certainty < 1.0:
         raise ValueError("certainty must lie strictly between 0 and 1")
-    aug = model.augmented()
+    aug = resolve_branches(model.augmented())
     if input_derivatives:
         aug = aug.with_input_orders(max(aug.n - 1, 0))
     parts = find_blocks(aug) if use_blocks else [(tuple(range(aug.n)), tuple(range(aug.m)))]

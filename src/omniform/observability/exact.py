@@ -47,6 +47,10 @@ __all__ = [
     "exact_generic_rank",
     "matrix_generic_rank",
     "matrix_values_mod",
+    "GRID",
+    "SampleBox",
+    "sample_box",
+    "random_point",
 ]
 
 #: The modulus: the largest prime below 2**28 with ``p % 4 == 3``. Products of two residues fit
@@ -123,6 +127,7 @@ class Program:
         self.symbol_node: dict = {}
         self.trig_args: list = []
         self.exp_args: list = []
+        self.node_arg: dict = {}  # sin and exp node -> its sympy argument
 
     def _add_node(self, node) -> int:
         self.nodes.append(node)
@@ -205,11 +210,14 @@ class Program:
                 self.nodes[s] = ("sin", ai, c)
                 self.memo[key] = (s, c)
                 self.trig_args.append(a)
+                self.node_arg[s] = a
             s, c = self.memo[key]
             return s if isinstance(e, sp.sin) else c
         if isinstance(e, sp.exp):
             self.exp_args.append(e.args[0])
-            return self._add_node(("exp", self.lower(e.args[0])))
+            idx = self._add_node(("exp", self.lower(e.args[0])))
+            self.node_arg[idx] = e.args[0]
+            return idx
         if isinstance(e, sp.log):
             a = self.lower(e.args[0])
             g = self._add_node(("inv", a))
@@ -388,28 +396,106 @@ class Point:
     exps: dict = field(default_factory=dict)
 
 
-def _circle(rng: np.random.Generator, p: int):
-    while True:
-        t = int(rng.integers(0, p))
-        den = (1 + t * t) % p
-        if den:
-            iv = _inv(den, p)
-            return 2 * t % p * iv % p, (1 - t * t) % p * iv % p
+#: Rationals drawn inside a declared range lie on the grid ``low + (high - low) k / GRID``,
+#: ``k = 1 ... GRID - 1``: ``GRID - 1`` distinct residues modulo p, the set size of the
+#: Schwartz-Zippel bound.
+GRID = 2**27
+
+
+@dataclass(frozen=True)
+class SampleBox:
+    """Where :func:`random_point` draws, from a model's declared ``sample_ranges``.
+
+    Attributes
+    ----------
+    symbols : dict of sympy.Symbol to (Fraction, Fraction)
+        Declared ranges: these symbols are rationals on the grid inside them.
+    circles : dict of int to (Fraction, Fraction)
+        ``sin`` node -> range of ``t = tan(a / 2)`` when the argument ``a`` covers less than a
+        period on the box: the circle point ``((1 - t^2), 2t) / (1 + t^2)`` then lies on the arc
+        of the angles the box allows.
+    exps : dict of int to (Fraction, Fraction)
+        ``exp`` node -> range of its value when its argument is bounded on the box.
+    """
+
+    symbols: dict = field(default_factory=dict)
+    circles: dict = field(default_factory=dict)
+    exps: dict = field(default_factory=dict)
+
+    def set_size(self, p: int = PRIME) -> int:
+        """Fewest values any coordinate of the point is drawn from (``D / set_size`` bounds
+        the probability that a nonzero polynomial of degree ``D`` vanishes at the point)."""
+        return GRID - 1 if (self.symbols or self.circles or self.exps) else p - 1
+
+
+def _fraction(x) -> "Fraction":
+    from fractions import Fraction
+
+    return Fraction(float(x))
+
+
+def sample_box(prog: Program, ranges: Mapping) -> SampleBox:
+    """The :class:`SampleBox` of a program for the declared ``ranges`` (symbol -> (low,
+    high))."""
+    from .model import interval_of
+
+    ranges = {k: v for k, v in dict(ranges).items()}
+    symbols = {k: (_fraction(lo), _fraction(hi)) for k, (lo, hi) in ranges.items()}
+    circles, exps = {}, {}
+    if not ranges:
+        return SampleBox()
+    for i, a in prog.node_arg.items():
+        if not a.free_symbols <= set(ranges):
+            continue
+        ival = interval_of(a, ranges)
+        lo, hi = float(ival.a), float(ival.b)
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            continue
+        if prog.nodes[i][0] == "exp":
+            if hi < 700:
+                exps[i] = (_fraction(math.exp(lo)), _fraction(math.exp(hi)))
+            continue
+        if hi - lo >= 2 * math.pi:
+            continue
+        shift = 2 * math.pi * round((lo + hi) / (4 * math.pi))
+        lo, hi = lo - shift, hi - shift
+        if -math.pi < lo and hi < math.pi:
+            circles[i] = (_fraction(math.tan(lo / 2)), _fraction(math.tan(hi / 2)))
+    return SampleBox(symbols, circles, exps)
+
+
+def _draw(rng: np.random.Generator, p: int, interval=None) -> int:
+    """A residue: uniform over ``1 ... p - 1``, or the grid rational inside ``interval``."""
+    if interval is None:
+        return int(rng.integers(1, p))
+    lo, hi = interval
+    x = lo + (hi - lo) * int(rng.integers(1, GRID)) / GRID
+    return x.numerator % p * _inv(x.denominator, p) % p
+
+
+def _circle(t: int, p: int):
+    """The rational point of the circle with parameter ``t``: ``(sin, cos)``; ``1 + t^2`` never
+    vanishes modulo p since ``p % 4 == 3``."""
+    iv = _inv((1 + t * t) % p, p)
+    return 2 * t % p * iv % p, (1 - t * t) % p * iv % p
 
 
 def random_point(prog: Program, rng: np.random.Generator, inputs=(), orders=None,
-                 p: int = PRIME) -> Point:
-    """Draw every symbol, input coefficient, circle point and exponential value of ``prog``."""
+                 p: int = PRIME, box: SampleBox | None = None) -> Point:
+    """Draw every symbol, input coefficient, circle point and exponential value of ``prog``,
+    inside ``box`` where it declares a range (input derivatives are never bounded)."""
     orders = orders or {}
-    values = {s: int(rng.integers(1, p)) for s in prog.symbol_node}
-    series = {u: [values.get(u, int(rng.integers(1, p)))]
-              + [int(rng.integers(1, p)) for _ in range(orders.get(u, 0))] for u in inputs}
+    box = box or SampleBox()
+    values = {s: _draw(rng, p, box.symbols.get(s)) for s in prog.symbol_node}
+    series = {u: [values.get(u, _draw(rng, p, box.symbols.get(u)))]
+              + [_draw(rng, p) for _ in range(orders.get(u, 0))] for u in inputs}
     circles, exps = {}, {}
     for i, node in enumerate(prog.nodes):
         if node[0] == "sin":
-            circles[i] = _circle(rng, p)
+            arc = box.circles.get(i)
+            circles[i] = _circle(_draw(rng, p, arc) if arc else int(rng.integers(0, p)), p)
         elif node[0] == "exp":
-            exps[i] = int(rng.integers(1, p))
+            exps[i] = _draw(rng, p, box.exps.get(i))
     return Point(values, series, circles, exps)
 
 
@@ -737,14 +823,16 @@ class ExactRank:
     free_columns: tuple = ()
 
 
-def trials_for(certainty: float, degree: int, p: int = PRIME) -> int:
-    """Independent points needed for ``P(error) <= 1 - certainty`` given ``D / p`` per point."""
+def trials_for(certainty: float, degree: int, p: int = PRIME, size: int | None = None) -> int:
+    """Independent points needed for ``P(error) <= 1 - certainty`` given ``D / size`` per point
+    (``size``: values each coordinate is drawn from, ``p`` by default)."""
     if not 0.0 < certainty < 1.0:
         raise ValueError("certainty must lie strictly between 0 and 1")
-    eps = degree / p
+    size = p if size is None else size
+    eps = degree / size
     if eps >= 1.0:
-        raise ValueError(f"degree bound {degree} exceeds the prime {p}: the model is too large "
-                         "for a stated error probability")
+        raise ValueError(f"degree bound {degree} exceeds the {size} values a coordinate is "
+                         "drawn from: the model is too large for a stated error probability")
     return max(1, math.ceil(math.log(1.0 - certainty) / math.log(eps)))
 
 
@@ -770,7 +858,17 @@ def exact_generic_rank(model, seed: int = 0, certainty: float = 1 - 1e-9,
     Returns
     -------
     ExactRank
+
+    Notes
+    -----
+    Symbols with a declared ``sample_ranges`` entry are drawn as rationals inside it, and
+    ``sin``/``cos`` of arguments bounded there on the arc the box allows (:func:`sample_box`);
+    branches (``Abs``, ``Max``, ``Piecewise``, ...) are resolved on the box first
+    (:func:`~.model.resolve_branches`). The error bound is then ``(D / (GRID - 1)) ** trials``.
     """
+    from .model import resolve_branches
+
+    model = resolve_branches(model)
     low = lower_model(model)
     coords = tuple(model.states) + tuple(model.unknown_parameters)
     d = len(coords)
@@ -780,11 +878,14 @@ def exact_generic_rank(model, seed: int = 0, certainty: float = 1 - 1e-9,
         raise ValueError(f"derivative order {order} is above the supported 126")
     rng = np.random.default_rng(seed)
     D = degree_bound(model, order, d)
-    T = trials_for(certainty, D)
+    box = sample_box(low.program, model.sample_ranges)
+    size = box.set_size(PRIME)
+    T = trials_for(certainty, D, PRIME, size)
     best, results, points = -1, [], []
     for _ in range(T):
         for _attempt in range(max_resample):
-            pt = random_point(low.program, rng, model.inputs, dict(model.input_orders))
+            pt = random_point(low.program, rng, model.inputs, dict(model.input_orders),
+                              PRIME, box)
             try:
                 M, labels = taylor_rows(low, pt, order)
                 break
@@ -810,7 +911,7 @@ def exact_generic_rank(model, seed: int = 0, certainty: float = 1 - 1e-9,
         if first is None:
             first = (M, labels, kept, K, pivots)
     M, labels, kept, K, pivots = first
-    eps = D / PRIME
+    eps = D / size
     return ExactRank(coords, best, order, tuple(observable), K,
                      tuple(labels[r] for r in kept), T, D, float(eps**T), PRIME, M,
                      tuple(labels), tuple(points),

@@ -24,6 +24,8 @@ __all__ = [
     "load_user_model",
     "leader_follower_model",
     "leader_follower_operating_points",
+    "interval_of",
+    "resolve_branches",
 ]
 
 
@@ -58,10 +60,14 @@ class ObservabilityModel:
     name : str
         Shown in reports.
     sample_ranges : mapping of sympy.Symbol to (low, high), optional
-        Where real points are drawn for the numeric checks and for the operating sets. Symbols
-        not listed are drawn from ``(0.5, 2)`` if declared positive and from ``(-2, 2)``
-        otherwise. (The exact generic rank is sampled over a prime field, where ranges have no
-        meaning; for analytic models the generic rank on any open set is the same.)
+        The open box the analysis is about. The exact engine draws the listed symbols as
+        rationals inside their ranges and the circle points of ``sin``/``cos`` on the arc their
+        argument covers there (:func:`~.exact.random_point`); ``Abs``, ``sign``, ``Heaviside``,
+        ``Max``, ``Min`` and ``Piecewise`` are resolved on the box (:func:`resolve_branches`),
+        so a model whose generic rank differs outside the box gets the in-box answer. The real
+        sample point of the numeric directions is drawn inside the ranges too; symbols not
+        listed there come from ``(0.5, 2)`` if declared positive and from ``(-2, 2)``
+        otherwise.
     unknown_parameters : sequence of sympy.Symbol, optional
         Constants to identify: treated as states with zero rate, each gets a verdict.
     input_orders : mapping of sympy.Symbol to int, optional
@@ -171,6 +177,142 @@ class ObservabilityModel:
                                   self.output_names, self.name, self.sample_ranges,
                                   self.unknown_parameters,
                                   tuple((u, order) for u in self.inputs))
+
+
+# --------------------------------------------------------------------------------------------
+# The declared box: intervals and branches
+# --------------------------------------------------------------------------------------------
+
+
+def interval_of(e: sp.Expr, box: Mapping):
+    """An ``mpmath.iv`` interval enclosing the values of ``e`` for its symbols in ``box``
+    (symbol -> (low, high)); symbols outside the box range over the reals, or the positive
+    reals if declared positive. Functions without an interval rule give the whole line."""
+    from mpmath import inf, iv
+
+    whole = iv.mpf([-inf, inf])
+
+    def go(x):
+        if x.is_Symbol:
+            if x in box:
+                lo, hi = box[x]
+                return iv.mpf([float(lo), float(hi)])
+            return iv.mpf([0, inf]) if x.is_positive else whole
+        if x.is_number:
+            if x.is_real is False:
+                return whole
+            return iv.mpf(str(sp.N(x, 30)))
+        try:
+            if x.is_Add:
+                out = go(x.args[0])
+                for a in x.args[1:]:
+                    out = out + go(a)
+                return out
+            if x.is_Mul:
+                out = go(x.args[0])
+                for a in x.args[1:]:
+                    out = out * go(a)
+                return out
+            if x.is_Pow:
+                b, k = x.args
+                if k.is_Integer:
+                    return go(b) ** int(k)
+                if k.is_Rational and k.q == 2:
+                    return iv.sqrt(go(b)) ** int(k.p)
+                return whole
+            rule = {sp.sin: iv.sin, sp.cos: iv.cos, sp.exp: iv.exp, sp.log: iv.log,
+                    sp.Abs: abs}.get(type(x))
+            if rule is not None:
+                return rule(go(x.args[0]))
+        except (ValueError, ZeroDivisionError, TypeError):
+            return whole
+        return whole
+
+    return go(sp.sympify(e))
+
+
+def _sign_on_box(a: sp.Expr, box: Mapping, where: sp.Expr) -> int:
+    """+1 or -1: the sign of ``a`` throughout the box; a ValueError naming ``sample_ranges``
+    when the box does not fix it."""
+    ival = interval_of(a, box)
+    if ival.a > 0:
+        return 1
+    if ival.b < 0:
+        return -1
+    raise ValueError(f"sample_ranges: the sign of {a} in {where} is not fixed on the declared "
+                     "ranges; declare ranges of its symbols on which it is (the analysis is "
+                     "about the declared box)")
+
+
+def _holds_on_box(cond, box: Mapping, where) -> bool | None:
+    """True or False when the condition of a ``Piecewise`` branch is decided on the whole box."""
+    if cond in (sp.true, True):
+        return True
+    if cond in (sp.false, False):
+        return False
+    if isinstance(cond, sp.And):
+        got = [_holds_on_box(c, box, where) for c in cond.args]
+        return False if False in got else (True if all(got) else None)
+    if isinstance(cond, sp.Or):
+        got = [_holds_on_box(c, box, where) for c in cond.args]
+        return True if True in got else (False if all(g is False for g in got) else None)
+    if isinstance(cond, (sp.StrictGreaterThan, sp.GreaterThan)):
+        return _sign_on_box(cond.lhs - cond.rhs, box, where) > 0
+    if isinstance(cond, (sp.StrictLessThan, sp.LessThan)):
+        return _sign_on_box(cond.rhs - cond.lhs, box, where) > 0
+    raise ValueError(f"sample_ranges: cannot decide the condition {cond} of {where} on the "
+                     "declared ranges (use <, <=, >, >=, And, Or)")
+
+
+def _resolve(e: sp.Expr, box: Mapping) -> sp.Expr:
+    if not e.args or e.is_Atom:
+        return e
+    if isinstance(e, sp.Piecewise):
+        for expr, cond in e.args:
+            if _holds_on_box(cond, box, e):
+                return _resolve(expr, box)
+        raise ValueError(f"sample_ranges: no branch of {e} holds on the declared ranges")
+    args = [_resolve(a, box) for a in e.args]
+    if isinstance(e, sp.Abs):
+        return args[0] * _sign_on_box(args[0], box, e)
+    if isinstance(e, sp.sign):
+        return sp.Integer(_sign_on_box(args[0], box, e))
+    if isinstance(e, sp.Heaviside):
+        return sp.Integer(1 if _sign_on_box(args[0], box, e) > 0 else 0)
+    if isinstance(e, (sp.Max, sp.Min)):
+        best = args[0]
+        for a in args[1:]:
+            bigger = _sign_on_box(a - best, box, e) > 0
+            best = a if bigger == isinstance(e, sp.Max) else best
+        return best
+    return e.func(*args) if tuple(args) != e.args else e
+
+
+_BRANCHED = (sp.Abs, sp.sign, sp.Heaviside, sp.Max, sp.Min, sp.Piecewise)
+
+
+def resolve_branches(model: "ObservabilityModel") -> "ObservabilityModel":
+    """The model with ``Abs``, ``sign``, ``Heaviside``, ``Max``, ``Min`` and ``Piecewise``
+    replaced by the branch that holds throughout its declared box (``sample_ranges``, with the
+    positivity of symbols declared positive).
+
+    On the box the result is the model itself, and analytic, so its generic rank is the rank
+    of the model at almost every point of the box; outside the box the model may have another.
+
+    Raises
+    ------
+    ValueError
+        Naming ``sample_ranges`` when the box does not decide a branch.
+    """
+    exprs = model.f + model.h
+    if not any(e.has(*_BRANCHED) for e in exprs):
+        return model
+    box = dict(model.sample_ranges)
+    f = tuple(_resolve(e, box) for e in model.f)
+    h = tuple(_resolve(e, box) for e in model.h)
+    return ObservabilityModel(model.states, model.inputs, f, h, model.parameters,
+                              model.output_names, model.name, model.sample_ranges,
+                              model.unknown_parameters, model.input_orders)
 
 
 def derivative_symbol(name: str, order: int, **assumptions) -> sp.Symbol:
