@@ -18,7 +18,7 @@ from typing import Mapping
 
 import sympy as sp
 
-from .exact import ExactRank, exact_generic_rank, matrix_generic_rank
+from .exact import ExactRank, NumericKernel, exact_generic_rank, matrix_generic_rank, numeric_kernel
 from .extras import (
     Budget,
     ExtendedOutputJacobian,
@@ -131,6 +131,9 @@ class BlockAnalysis:
     directions : tuple of dict or None
         Basis of the unobservable directions as formulas (nonzero components), or None when the
         symbolic step was skipped.
+    numeric : NumericKernel or None
+        The same basis (same free columns, same zero pattern) as numbers at a real sample point
+        (:func:`~.exact.numeric_kernel`); always there for a rank-deficient block.
     certifying_minors : tuple of Minor
         Nonzero ``n x n`` minors with the lowest total derivative order (full-rank blocks).
     rank_drop : RankDrop or None
@@ -154,6 +157,7 @@ class BlockAnalysis:
     exact: ExactRank | None
     model: ObservabilityModel = field(repr=False, default=None)
     input_derivatives: bool = False
+    numeric: NumericKernel | None = None
 
     @cached_property
     def eoj(self) -> ExtendedOutputJacobian:
@@ -282,16 +286,21 @@ def analyse(model: ObservabilityModel, input_derivatives: bool = False, use_bloc
     for b, (si, oi) in enumerate(parts):
         sub = _sub_model(aug, si, oi)
         er = exact_generic_rank(sub, seed=seed + 7919 * b, certainty=share) if oi else None
-        exact.append((sub, si, oi, er))
+        # the directions as numbers come with the rank: one more point, in floating point
+        nk = (numeric_kernel(sub, er, seed + 7919 * b)
+              if er is not None and er.rank < len(si) else None)
+        exact.append((sub, si, oi, er, nk))
     t_rank = time.perf_counter() - t0
     budget = Budget(symbolic_budget)
     blocks, cache = [], {}
-    for b, (sub, si, oi, er) in enumerate(exact):
+    for b, (sub, si, oi, er, nk) in enumerate(exact):
         tag = f"block {b + 1}: " if len(parts) > 1 else ""
         if er is None:
             blocks.append(BlockAnalysis(sub.states, (), 0, (False,) * len(si), (),
                                         tuple({s: sp.Integer(1)} for s in sub.states), (), None,
-                                        (), None, sub, input_derivatives))
+                                        (), None, sub, input_derivatives,
+                                        NumericKernel({}, tuple({s: 1.0} for s in sub.states),
+                                                      0.0)))
             continue
         labels = er.row_labels
         indep = tuple(row_labels(sub, er.independent_rows))
@@ -331,7 +340,7 @@ def analyse(model: ObservabilityModel, input_derivatives: bool = False, use_bloc
             minors, drop, directions = _rename(((), None, cache[key]["directions"]), sub, back)
         blocks.append(BlockAnalysis(sub.states, sub.output_names, er.rank, er.observable, indep,
                                     directions, minors, drop, tuple(budget.skipped[before:]), er,
-                                    sub, False))
+                                    sub, False, nk))
     total = sum(bl.rank for bl in blocks)
     err = sum(bl.exact.error_probability for bl in blocks if bl.exact is not None)
     extra_syms = tuple(derivative_symbol(str(u), k) for u, r in aug.input_orders

@@ -51,6 +51,9 @@ __all__ = [
     "SampleBox",
     "sample_box",
     "random_point",
+    "real_point",
+    "NumericKernel",
+    "numeric_kernel",
 ]
 
 #: The modulus: the largest prime below 2**28 with ``p % 4 == 3``. Products of two residues fit
@@ -90,7 +93,7 @@ def _rational_mod(q: sp.Rational, p: int = PRIME) -> int:
 # Lowering: sympy expressions -> a straight-line program of rational operations and atoms
 # --------------------------------------------------------------------------------------------
 
-# Node kinds: ("var", name) ("const", residue) ("add", a, b) ("mul", a, b) ("inv", a)
+# Node kinds: ("var", name) ("const", residue, real value) ("add", a, b) ("mul", a, b) ("inv", a)
 # ("sin", a, partner) ("cos", a, partner) ("exp", a) ("sqrt", a) ("dlog", a, g) for log/atan:
 # c' = a' g, ("atan2", N, D, P1, P2): c' = N' P1 + D' P2.
 _OPAQUE = ("dlog", "atan2")
@@ -136,7 +139,7 @@ class Program:
     def const(self, q) -> int:
         key = ("const", _rational_mod(q))
         if key not in self.memo:
-            self.memo[key] = self._add_node(key)
+            self.memo[key] = self._add_node(key + (float(sp.Rational(q)),))
         return self.memo[key]
 
     def lower(self, e: sp.Expr) -> int:
@@ -499,35 +502,135 @@ def random_point(prog: Program, rng: np.random.Generator, inputs=(), orders=None
     return Point(values, series, circles, exps)
 
 
-def evaluate_series(low: LoweredModel, point: Point, order: int, p: int = PRIME):
+class _Modular:
+    """Arithmetic of the Taylor recurrences on residues modulo p (int64 arrays)."""
+
+    dtype = np.int64
+
+    def __init__(self, p: int):
+        self.p = p
+
+    def red(self, x):
+        return x % self.p
+
+    def neg(self, x):
+        return (self.p - x) % self.p
+
+    def cauchy(self, A, B):
+        return _cauchy(A, B, self.p)
+
+    def dmul(self, x, y):
+        return _dmul(x, y, self.p)
+
+    def scale(self, x, c):
+        return _dscale(x, c, self.p)
+
+    def dinv(self, x):
+        return _dinv(x, self.p)
+
+    def inv(self, k):
+        return _inv(k, self.p)
+
+    def sqrt(self, a):
+        return _sqrt_mod(int(a), self.p)
+
+    def rows(self, A, w):
+        return A * w[:, None] % self.p
+
+    def sincos(self, i, a0, point):
+        return point.circles[i]
+
+    def exp(self, i, a0, point):
+        return point.exps[i]
+
+
+class _Real:
+    """The same recurrences in floating point, at a real point (for the numeric directions)."""
+
+    dtype = np.float64
+
+    def red(self, x):
+        return x
+
+    def neg(self, x):
+        return -x
+
+    def cauchy(self, A, B):
+        Br = B[::-1]
+        out = np.empty(A.shape[1])
+        out[0] = A[:, 0] @ Br[:, 0]
+        out[1:] = A[:, 0] @ Br[:, 1:] + Br[:, 0] @ A[:, 1:]
+        return out
+
+    def dmul(self, x, y):
+        out = np.empty_like(x)
+        out[0] = x[0] * y[0]
+        out[1:] = x[0] * y[1:] + y[0] * x[1:]
+        return out
+
+    def scale(self, x, c):
+        return x * c
+
+    def dinv(self, x):
+        if x[0] == 0:
+            raise ZeroDivisionError
+        out = np.empty_like(x)
+        out[0] = 1.0 / x[0]
+        out[1:] = -x[1:] / x[0] ** 2
+        return out
+
+    def inv(self, k):
+        return 1.0 / k
+
+    def sqrt(self, a):
+        if not a > 0:
+            raise ZeroDivisionError
+        return math.sqrt(a)
+
+    def rows(self, A, w):
+        return A * w[:, None]
+
+    def sincos(self, i, a0, point):
+        return math.sin(a0), math.cos(a0)
+
+    def exp(self, i, a0, point):
+        return math.exp(a0)
+
+
+def evaluate_series(low: LoweredModel, point: Point, order: int, p: int | None = PRIME):
     """Taylor coefficients ``0..order`` of every node along the solution, with tangents.
+
+    ``p = None`` evaluates in floating point at a real point (``point.values`` and
+    ``point.inputs`` real; ``sin``, ``cos``, ``exp`` and square roots of the actual values).
 
     Returns
     -------
-    S : ndarray, shape (nodes, order + 1, 1 + d), int64
+    S : ndarray, shape (nodes, order + 1, 1 + d), int64 (float64 for ``p = None``)
         ``S[i, k, 0]`` is the ``k``-th coefficient of node ``i``, ``S[i, k, 1:]`` its gradient
         with respect to the coordinates (states, then unknown parameters).
 
     Raises
     ------
     ZeroDivisionError
-        When the point meets a denominator (or a square root) that vanishes modulo p.
+        When the point meets a denominator (or a square root) that vanishes modulo p (is zero,
+        or negative under a root, at a real point).
     """
+    ar = _Real() if p is None else _Modular(p)
     prog = low.program
     coords = list(low.states) + list(low.unknown)
     d = len(coords)
     col = {s: j for j, s in enumerate(coords)}
     nn = len(prog.nodes)
     K = order + 1
-    S = np.zeros((nn, K, 1 + d), dtype=np.int64)
+    S = np.zeros((nn, K, 1 + d), dtype=ar.dtype)
     state_rate = {prog.symbol_node[s]: low.f_nodes[j] for j, s in enumerate(low.states)
                   if s in prog.symbol_node}
-    weights = np.arange(K, dtype=np.int64)
-    inv_k = [0] + [_inv(k, p) for k in range(1, K)]
+    weights = np.arange(K, dtype=ar.dtype)
+    inv_k = [0] + [ar.inv(k) for k in range(1, K)]
     for i, node in enumerate(prog.nodes):  # constants and inputs are known for every order
         kind = node[0]
         if kind == "const":
-            S[i, 0, 0] = node[1]
+            S[i, 0, 0] = node[1] if p is not None else node[2]
         elif kind == "var":
             s = node[1]
             role = prog.roles[s]
@@ -542,80 +645,77 @@ def evaluate_series(low: LoweredModel, point: Point, order: int, p: int = PRIME)
     for k in range(K):
         if k > 0:
             for vi, fi in state_rate.items():
-                S[vi, k] = _dscale(S[fi, k - 1], inv_k[k], p)
+                S[vi, k] = ar.scale(S[fi, k - 1], inv_k[k])
         for i, node in enumerate(prog.nodes):
             kind = node[0]
             if kind in ("const", "var", "cos"):
                 continue
             if kind == "add":
-                S[i, k] = (S[node[1], k] + S[node[2], k]) % p
+                S[i, k] = ar.red(S[node[1], k] + S[node[2], k])
             elif kind == "mul":
-                S[i, k] = _cauchy(S[node[1], :k + 1], S[node[2], :k + 1], p)
+                S[i, k] = ar.cauchy(S[node[1], :k + 1], S[node[2], :k + 1])
             elif kind == "inv":
                 a = S[node[1]]
                 if k == 0:
-                    S[i, 0] = _dinv(a[0], p)
+                    S[i, 0] = ar.dinv(a[0])
                 else:
-                    acc = _cauchy(a[1:k + 1], S[i, :k], p)
-                    S[i, k] = _dmul((p - acc) % p, S[i, 0], p)
+                    acc = ar.cauchy(a[1:k + 1], S[i, :k])
+                    S[i, k] = ar.dmul(ar.neg(acc), S[i, 0])
             elif kind == "sin":
                 a, c = S[node[1]], node[2]
                 if k == 0:
-                    sv, cv = point.circles[i]
+                    sv, cv = ar.sincos(i, a[0, 0], point)
                     S[i, 0, 0], S[c, 0, 0] = sv, cv
-                    S[i, 0, 1:] = cv * a[0, 1:] % p
-                    S[c, 0, 1:] = (p - sv) * a[0, 1:] % p
+                    S[i, 0, 1:] = ar.red(cv * a[0, 1:])
+                    S[c, 0, 1:] = ar.red(ar.neg(sv) * a[0, 1:])
                 else:
-                    ja = _dscale_rows(a[1:k + 1], weights[1:k + 1], p)
-                    s_k = _cauchy(ja, S[c, :k], p)
-                    c_k = _cauchy(ja, S[i, :k], p)
-                    S[i, k] = _dscale(s_k, inv_k[k], p)
-                    S[c, k] = _dscale((p - c_k) % p, inv_k[k], p)
+                    ja = ar.rows(a[1:k + 1], weights[1:k + 1])
+                    s_k = ar.cauchy(ja, S[c, :k])
+                    c_k = ar.cauchy(ja, S[i, :k])
+                    S[i, k] = ar.scale(s_k, inv_k[k])
+                    S[c, k] = ar.scale(ar.neg(c_k), inv_k[k])
             elif kind == "exp":
                 a = S[node[1]]
                 if k == 0:
-                    w = point.exps[i]
+                    w = ar.exp(i, a[0, 0], point)
                     S[i, 0, 0] = w
-                    S[i, 0, 1:] = w * a[0, 1:] % p
+                    S[i, 0, 1:] = ar.red(w * a[0, 1:])
                 else:
-                    ja = _dscale_rows(a[1:k + 1], weights[1:k + 1], p)
-                    S[i, k] = _dscale(_cauchy(ja, S[i, :k], p), inv_k[k], p)
+                    ja = ar.rows(a[1:k + 1], weights[1:k + 1])
+                    S[i, k] = ar.scale(ar.cauchy(ja, S[i, :k]), inv_k[k])
             elif kind == "sqrt":
                 a = S[node[1]]
                 if k == 0:
-                    r = _sqrt_mod(int(a[0, 0]), p)
+                    r = ar.sqrt(a[0, 0])
                     S[i, 0, 0] = r
-                    S[i, 0, 1:] = a[0, 1:] * _inv(2 * r, p) % p
+                    S[i, 0, 1:] = ar.red(a[0, 1:] * ar.inv(2 * r))
                 else:
-                    acc = _cauchy(S[i, 1:k], S[i, 1:k], p) if k > 1 else np.zeros(
-                        1 + d, dtype=np.int64)
-                    two_w0 = _dscale(S[i, 0], 2, p)
-                    S[i, k] = _dmul((a[k] - acc) % p, _dinv(two_w0, p), p)
+                    acc = ar.cauchy(S[i, 1:k], S[i, 1:k]) if k > 1 else np.zeros(
+                        1 + d, dtype=ar.dtype)
+                    two_w0 = ar.scale(S[i, 0], 2)
+                    S[i, k] = ar.dmul(ar.red(a[k] - acc), ar.dinv(two_w0))
             elif kind == "dlog":
                 a, g = S[node[1]], S[node[2]]
                 if k == 0:
                     S[i, 0, 0] = 0  # the value itself is never used (checked when lowering)
-                    S[i, 0, 1:] = g[0, 0] * a[0, 1:] % p
+                    S[i, 0, 1:] = ar.red(g[0, 0] * a[0, 1:])
                 else:
-                    ja = _dscale_rows(a[1:k + 1], weights[1:k + 1], p)
-                    S[i, k] = _dscale(_cauchy(ja, g[:k], p), inv_k[k], p)
+                    ja = ar.rows(a[1:k + 1], weights[1:k + 1])
+                    S[i, k] = ar.scale(ar.cauchy(ja, g[:k]), inv_k[k])
             elif kind == "atan2":
                 num, den, p1, p2 = (S[j] for j in node[1:])
                 if k == 0:
                     S[i, 0, 0] = 0
-                    S[i, 0, 1:] = (p1[0, 0] * num[0, 1:] % p + p2[0, 0] * den[0, 1:] % p) % p
+                    S[i, 0, 1:] = ar.red(ar.red(p1[0, 0] * num[0, 1:])
+                                         + ar.red(p2[0, 0] * den[0, 1:]))
                 else:
-                    jn = _dscale_rows(num[1:k + 1], weights[1:k + 1], p)
-                    jd = _dscale_rows(den[1:k + 1], weights[1:k + 1], p)
-                    acc = (_cauchy(jn, p1[:k], p) + _cauchy(jd, p2[:k], p)) % p
-                    S[i, k] = _dscale(acc, inv_k[k], p)
+                    jn = ar.rows(num[1:k + 1], weights[1:k + 1])
+                    jd = ar.rows(den[1:k + 1], weights[1:k + 1])
+                    acc = ar.red(ar.cauchy(jn, p1[:k]) + ar.cauchy(jd, p2[:k]))
+                    S[i, k] = ar.scale(acc, inv_k[k])
             else:  # pragma: no cover - every kind is handled above
                 raise AssertionError(kind)
     return S
-
-
-def _dscale_rows(A: np.ndarray, w: np.ndarray, p: int) -> np.ndarray:
-    return A * w[:, None] % p
 
 
 def taylor_rows(low: LoweredModel, point: Point, order: int, p: int = PRIME):
@@ -985,3 +1085,103 @@ def _evaluate_plain(prog: Program, pt: Point, p: int = PRIME) -> list:
             raise LoweringError("atan, atan2 and log values are not computed by the exact "
                                 "engine; differentiate them first")
     return vals
+
+
+# --------------------------------------------------------------------------------------------
+# The kernel at a real point: unobservable directions as numbers
+# --------------------------------------------------------------------------------------------
+
+
+def real_point(prog: Program, rng: np.random.Generator, ranges: Mapping, inputs=(),
+               orders=None) -> Point:
+    """A real point: symbols uniform in their declared range, else in ``(0.5, 2)`` if declared
+    positive and in ``(-2, 2)`` otherwise; input derivative coefficients in ``(-1, 1)``."""
+    orders = orders or {}
+    ranges = dict(ranges)
+
+    def draw(s):
+        lo, hi = ranges.get(s, (0.5, 2.0) if s.is_positive else (-2.0, 2.0))
+        return float(rng.uniform(lo, hi))
+
+    values = {s: draw(s) for s in prog.symbol_node}
+    series = {u: [values.get(u, draw(u))] + [float(rng.uniform(-1, 1))
+                                             for _ in range(orders.get(u, 0))] for u in inputs}
+    return Point(values, series)
+
+
+@dataclass(frozen=True)
+class NumericKernel:
+    """A basis of the unobservable directions at one real point.
+
+    Attributes
+    ----------
+    point : dict of sympy.Symbol to float
+        The point (states, unknown parameters, inputs and parameters that appear).
+    vectors : tuple of dict of sympy.Symbol to float
+        One per free column of the exact kernel (component 1 there, 0 in the other free
+        columns), nonzero components only; a component the exact kernel has zero is left out.
+    residual : float
+        Largest ``|R v| / (|R| |v|)`` over the vectors, ``R`` the independent rows there.
+    """
+
+    point: dict
+    vectors: tuple
+    residual: float
+
+
+def numeric_kernel(model, exact: ExactRank, seed: int = 0, max_resample: int = 20,
+                   max_condition: float = 1e12) -> NumericKernel:
+    """Basis of the kernel of the EOJ of ``model`` at a random real point (Taylor-mode rows in
+    floating point, :func:`evaluate_series` with ``p = None``), in the reduced form of the exact
+    kernel of ``exact``: the same free columns and zero pattern, so the two bases are the same
+    vector fields.
+
+    No threshold decides anything here: the dimension and the pattern come from ``exact``, and
+    only the values are computed in floating point at the point. Points where the independent
+    rows are singular or ill-conditioned (``max_condition``) are drawn again.
+    """
+    from .model import resolve_branches
+
+    model = resolve_branches(model)
+    coords = tuple(model.states) + tuple(model.unknown_parameters)
+    free = list(exact.free_columns)
+    if not free:
+        return NumericKernel({}, (), 0.0)
+    piv = [c for c in range(len(coords)) if c not in set(free)]
+    low = lower_model(model)
+    rng = np.random.default_rng(seed)
+    top = max((k for _, k in exact.independent_rows), default=0)
+    for _attempt in range(max_resample):
+        pt = real_point(low.program, rng, model.sample_ranges, model.inputs,
+                        dict(model.input_orders))
+        try:
+            S = evaluate_series(low, pt, top, None)
+        except (ZeroDivisionError, ValueError, OverflowError):
+            continue
+        R = np.array([S[low.h_nodes[i], k, 1:] for i, k in exact.independent_rows],
+                     dtype=float).reshape(len(exact.independent_rows), len(coords))
+        if not np.all(np.isfinite(R)):
+            continue
+        scale = np.abs(R).max(axis=1, keepdims=True)
+        scale[scale == 0] = 1.0
+        Rs = R / scale
+        A = Rs[:, piv]
+        if A.size and np.linalg.cond(A) > max_condition:
+            continue
+        X = np.linalg.solve(A, -Rs[:, free]) if A.size else np.zeros((0, len(free)))
+        vectors, residual = [], 0.0
+        for j, c in enumerate(free):
+            v = np.zeros(len(coords))
+            v[c] = 1.0
+            v[piv] = X[:, j]
+            v[exact.kernel[j] == 0] = 0.0  # exact zeros (the pattern of the exact kernel)
+            residual = max(residual, float(np.abs(Rs @ v).max(initial=0.0)
+                                           / max(np.abs(v).max(), 1e-300)))
+            vectors.append({coords[i]: float(v[i]) for i in range(len(coords)) if v[i] != 0})
+        every = {**pt.values, **{u: c[0] for u, c in pt.inputs.items()}}
+        order = list(coords) + list(model.inputs) + list(model.parameters)
+        shown = {x: every[x] for x in order if x in every}
+        shown.update({x: v for x, v in every.items() if x not in shown})
+        return NumericKernel(shown, tuple(vectors), residual)
+    raise RuntimeError(f"{max_resample} real points all met a singular or ill-conditioned "
+                       "row set")

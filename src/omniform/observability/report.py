@@ -24,21 +24,26 @@ def _s(e) -> str | None:
     return None if e is None else sp.sstr(e)
 
 
-def _direction(vec, er, coords) -> dict:
-    return {str(k): _s(v) for k, v in vec.items()}
+#: How a direction is given: a formula in the model's symbols, or numbers at a sample point.
+CLOSED_FORM = "closed form"
+NUMERIC = "numeric at the sample point"
+
+
+def _g(x: float) -> float:
+    return float(f"{x:.10g}")
 
 
 def _block_dict(bl) -> dict:
     d = bl.rank_drop
     er = bl.exact
+    nk = bl.numeric
+    numeric = [{str(k): _g(v) for k, v in vec.items()} for vec in (nk.vectors if nk else ())]
     if bl.directions is not None:
-        directions = [_direction(v, er, bl.states) for v in bl.directions]
-    elif er is not None:
-        # formula skipped: the coordinates each kernel vector moves (exact, modulo p)
-        directions = [{str(bl.states[j]): None for j in range(len(bl.states)) if row[j]}
-                      for row in er.kernel]
+        directions = [{str(k): _s(v) for k, v in vec.items()} for vec in bl.directions]
+        forms = [CLOSED_FORM] * len(directions)
     else:
-        directions = [{str(s): None} for s in bl.states]
+        # the formulas were skipped: the same basis as numbers at the sample point
+        directions, forms = numeric, [NUMERIC] * len(numeric)
     out = {
         "states": [str(x) for x in bl.states],
         "outputs": list(bl.outputs),
@@ -47,6 +52,9 @@ def _block_dict(bl) -> dict:
         "independent_rows": list(bl.independent_rows),
         "eoj_rows": list(row_labels(bl.model, er.row_labels)) if er is not None else [],
         "unobservable_directions": directions,
+        "unobservable_direction_forms": forms,
+        "unobservable_directions_numeric": numeric,
+        "direction_sample_point": {str(k): _g(v) for k, v in (nk.point if nk else {}).items()},
         "certifying_minors": [
             {"rows": list(m.rows), "determinant": _s(m.determinant),
              "in_output_derivatives": _s(m.in_output_derivatives)}
@@ -84,8 +92,10 @@ def to_dict(analysis: ObservabilityAnalysis, cases: dict | None = None) -> dict:
     dict
         ``states`` (name -> ``"observable"`` | ``"unobservable"``), ``unknown_parameters``
         (name -> ``"identifiable"`` | ``"unidentifiable"``), ``unobservable_directions`` (a
-        basis: one dict coordinate -> component per direction, nonzero components only, the
-        component ``null`` where its formula was skipped), ``generic_rank``, ``n`` (states plus
+        basis: one dict coordinate -> component per direction, nonzero components only: a
+        formula string, or a number at the block's ``direction_sample_point`` where the formula
+        was skipped), ``unobservable_direction_forms`` (per direction ``"closed form"`` or
+        ``"numeric at the sample point"``), ``generic_rank``, ``n`` (states plus
         unknown parameters), ``observable``, ``error_probability`` and ``certainty``; the model
         (``model``, ``state_names``, ``inputs``, ``parameters``, ``input_derivative_symbols``,
         ``outputs``, ``f``, ``h``); ``blocks`` (each with its rank, verdicts, certifying minors
@@ -95,7 +105,7 @@ def to_dict(analysis: ObservabilityAnalysis, cases: dict | None = None) -> dict:
     """
     m = analysis.model
     blocks = [_block_dict(bl) for bl in analysis.blocks]
-    minors, drops, directions = [], [], []
+    minors, drops, directions, forms = [], [], [], []
     for b, bl in enumerate(blocks):
         for mi in bl["certifying_minors"]:
             minors.append({"block": b, **mi})
@@ -104,6 +114,7 @@ def to_dict(analysis: ObservabilityAnalysis, cases: dict | None = None) -> dict:
             drops.append({"block": b, "all_of": rd["all_of"], "solved_for": rd["solved_for"],
                           "solution": rd["solution"], "reduced": rd["reduced"]})
         directions += bl["unobservable_directions"]
+        forms += bl["unobservable_direction_forms"]
     verdicts = analysis.verdicts
     out = {
         "model": m.name,
@@ -111,6 +122,7 @@ def to_dict(analysis: ObservabilityAnalysis, cases: dict | None = None) -> dict:
         "unknown_parameters": {str(s): "identifiable" if verdicts[s] else "unidentifiable"
                                for s in m.unknown_parameters},
         "unobservable_directions": directions,
+        "unobservable_direction_forms": forms,
         "generic_rank": analysis.generic_rank,
         "n": analysis.n,
         "observable": analysis.observable,
@@ -166,7 +178,8 @@ def _verdict(data: dict) -> str:
 
 
 def _vec(d: dict) -> str:
-    return "(" + ", ".join(f"{k}: {'?' if v is None else v}" for k, v in d.items()) + ")"
+    return "(" + ", ".join(f"{k}: {v:.6g}" if isinstance(v, float) else f"{k}: {v}"
+                           for k, v in d.items()) + ")"
 
 
 def to_text(analysis: ObservabilityAnalysis, cases: dict | None = None) -> str:
@@ -200,10 +213,14 @@ def to_text(analysis: ObservabilityAnalysis, cases: dict | None = None) -> str:
     if data["unobservable_directions"]:
         lines.append("Unobservable directions (a basis; moving along them leaves every output "
                      "unchanged to first order):")
-        for d in data["unobservable_directions"]:
-            lines.append(f"  {_vec(d)}")
-        if any(v is None for d in data["unobservable_directions"] for v in d.values()):
-            lines.append("  (? : closed form skipped, see --symbolic-budget)")
+        for d, form in zip(data["unobservable_directions"],
+                           data["unobservable_direction_forms"]):
+            lines.append(f"  {_vec(d)}" + ("" if form == CLOSED_FORM else "   [numeric]"))
+        for b, bl in enumerate(data["blocks"]):
+            if NUMERIC in bl["unobservable_direction_forms"]:
+                at = ", ".join(f"{k} = {v:.4g}" for k, v in bl["direction_sample_point"].items())
+                lines.append(f"  [numeric]: closed form skipped (see --symbolic-budget); the "
+                             f"basis at the sample point {at}")
     nb = len(data["blocks"])
     if nb > 1:
         sizes = ", ".join(str(len(b["states"])) for b in data["blocks"])
