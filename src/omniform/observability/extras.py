@@ -467,36 +467,90 @@ def tidy(expr: sp.Expr) -> sp.Expr:
     return min(cand, key=sp.count_ops)
 
 
+#: Conditions up to this many operations are rewritten with :func:`tidy` (``sin``/``cos`` of
+#: sums, seconds on long expressions); longer ones are only factored.
+TIDY_OPS = 300
+
+
+def _present(expr: sp.Expr) -> sp.Expr:
+    return tidy(expr) if sp.count_ops(expr) <= TIDY_OPS else sp.factor(expr)
+
+
+class _LazyRows:
+    """Closed-form EOJ rows ``d(y_i^(k))`` formed only up to the highest order asked for."""
+
+    def __init__(self, model: ObservabilityModel, input_derivatives: bool):
+        self.model, self.input_derivatives = model, input_derivatives
+        self.top, self.ders = -1, None
+
+    def row(self, i: int, k: int) -> list:
+        if k > self.top:
+            self.ders, _ = output_derivatives(self.model, k, self.input_derivatives)
+            self.top = k
+        return [sp.diff(self.ders[i][k], s) for s in self.model.states]
+
+
 def rank_drop(model: ObservabilityModel, input_derivatives: bool = False, seed: int = 0,
               max_conditions: int = 8, max_combinations: int = 2000) -> RankDrop:
-    """Factored conditions under which the rank of a full-rank block drops (all minors vanish
-    after eliminating constant rows). Minors that vanish identically are recognised exactly, by
-    their values modulo p at random points."""
-    mat = extended_output_jacobian(model, None, input_derivatives).matrix
-    states, parameters = set(model.states), set(model.parameters)
-    symbols = [s for s in (list(model.states) + list(model.inputs) + list(model.parameters))]
-    n = mat.cols
-    r0, red = _eliminate_constant_rows(mat)
-    k = n - r0
+    """Factored conditions under which the rank of a full-rank block drops.
+
+    The rows are chosen by the exact engine: the Taylor-mode EOJ modulo p at two random points
+    (:func:`~.exact.taylor_rows`) tells which rows are constant (equal at both points) and which
+    sets of ``n`` rows have a nonzero minor; only the rows of those minors are formed in closed
+    form (up to their own derivative order, not ``n - 1``), and only their determinants are
+    computed and factored. With ``C`` the constant rows (rank ``r0``), the rank is
+    ``r0 + rank`` of the other rows reduced by ``C``, so it drops exactly where every minor made
+    of ``r0`` independent constant rows and ``n - r0`` others vanishes; up to ``max_conditions``
+    of these (lowest derivative orders first, of at most ``max_combinations`` candidates) are
+    returned, numerators with constant and non-vanishing factors removed.
+    """
+    from .exact import PRIME, _echelon, lower_model, random_point, sample_box, taylor_rows
+    from .model import resolve_branches
+
+    model = resolve_branches(model)
+    work = model.with_input_orders(model.n - 1) if input_derivatives else model
+    low = lower_model(work)
+    box = sample_box(low.program, work.sample_ranges)
+    rng = np.random.default_rng(seed)
+    n = model.n
+    pts = []
+    while len(pts) < 2:
+        for _attempt in range(50):
+            try:
+                pts.append(taylor_rows(low, random_point(low.program, rng, work.inputs,
+                                                         dict(work.input_orders), PRIME, box),
+                                       n - 1))
+                break
+            except ZeroDivisionError:
+                continue
+        else:
+            raise RuntimeError("50 random points all met a vanishing denominator")
+    (A, labels), (B, _) = pts
+    by_order = sorted(range(len(labels)), key=lambda r: (labels[r][1], labels[r][0]))
+    const = [r for r in by_order if np.array_equal(A[r], B[r])]
+    _, _, const_basis = _echelon(A, PRIME, const)
+    k = n - len(const_basis)
     if k == 0:
         return RankDrop(all_of=(), never=True)
-    vals = (matrix_values_mod(red, symbols, np.random.default_rng(seed), 2) if red.rows
-            else np.zeros((2, 0, k), dtype=np.int64))
+    others = [r for r in by_order if r not in const and (A[r].any() or B[r].any())]
+    lazy = _LazyRows(model, input_derivatives)
     conds = []
-    for count, combo in enumerate(itertools.combinations(range(red.rows), k)):
+    for count, combo in enumerate(itertools.combinations(others, k)):
         if count >= max_combinations:
             break
-        if all(rank_mod(v[list(combo)]) < k for v in vals):
-            continue
-        det = _det_berkowitz(red.extract(list(combo), list(range(k))))
-        c = _clean_factor(det)
+        rows = list(const_basis) + list(combo)
+        if all(len(_echelon(M[rows], PRIME)[1]) < n for M in (A, B)):
+            continue  # this minor vanishes identically (exactly, modulo p)
+        mat = sp.Matrix([lazy.row(*labels[r]) for r in rows])
+        c = _clean_factor(_det(mat))
         if c == 1 or (c.is_number and c != 0):
             return RankDrop(all_of=(), never=True)
         if c != 0 and c not in conds:
             conds.append(c)
         if len(conds) >= max_conditions:
             break
-    conds = sorted((_clean_factor(tidy(c)) for c in conds), key=sp.count_ops)
+    states, parameters = set(model.states), set(model.parameters)
+    conds = sorted((_clean_factor(_present(c)) for c in conds), key=sp.count_ops)
     if len(conds) < 2:
         return RankDrop(all_of=tuple(conds))
     first = conds[0]
@@ -527,7 +581,7 @@ def rank_drop(model: ObservabilityModel, input_derivatives: bool = False, seed: 
             break
     if best is None:
         return RankDrop(tuple(conds))
-    reduced = tuple(_clean_factor(tidy(r)) for r in best[3])
+    reduced = tuple(_clean_factor(_present(r)) for r in best[3])
     return RankDrop(tuple(conds), best[1], tidy(best[2]), reduced)
 
 
@@ -537,23 +591,35 @@ def rank_drop(model: ObservabilityModel, input_derivatives: bool = False, seed: 
 
 
 def _circle_reduce(expr: sp.Expr, circle: list) -> sp.Expr:
-    """Reduce a polynomial modulo ``s^2 + c^2 - 1`` for each (s, c) pair of ``circle``."""
-    for s_sym, c_sym in circle:
-        if expr.has(s_sym):
-            expr = sp.rem(sp.expand(expr), s_sym**2 + c_sym**2 - 1, s_sym)
+    """Reduce a polynomial by the relations ``(z, z^2)`` of ``circle``: ``sin^2 = 1 - cos^2``
+    for each angle, ``r^2 = Q`` for each square root ``r = sqrt(Q)``."""
+    for z, square in circle:
+        if expr.has(z):
+            expr = sp.rem(sp.expand(expr), z**2 - square, z)
     return sp.expand(expr)
 
 
 def _circle_symbols(expr):
-    """Polynomial variables for ``sin``/``cos`` of each angle of ``expr``: the (s, c) pairs,
-    the substitution into them and the one back."""
+    """Polynomial variables for ``sin``/``cos`` of each angle and for each square root of
+    ``expr``: the relations ``(z, z^2)`` (:func:`_circle_reduce`), the substitution into the
+    variables and the one back."""
     trig = sorted({a.args[0] for a in expr.atoms(sp.sin, sp.cos)}, key=str)
     circle, to_sym, back = [], {}, {}
     for a in trig:
         s_sym, c_sym = sp.Dummy("s"), sp.Dummy("c")
-        circle.append((s_sym, c_sym))
+        circle.append((s_sym, 1 - c_sym**2))
         to_sym[sp.sin(a)], to_sym[sp.cos(a)] = s_sym, c_sym
         back[s_sym], back[c_sym] = sp.sin(a), sp.cos(a)
+    roots = {}
+    for a in expr.atoms(sp.Pow):
+        if a.exp.is_Rational and a.exp.q == 2:
+            roots.setdefault(a.base, []).append(a)
+    for base in sorted(roots, key=str):
+        r = sp.Dummy("r")
+        circle.append((r, base.xreplace(to_sym)))
+        back[r] = sp.sqrt(base)
+        for a in roots[base]:
+            to_sym[a] = r ** int(2 * a.exp)
     return circle, to_sym, back
 
 
