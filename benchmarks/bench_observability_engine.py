@@ -18,7 +18,7 @@ ranks and verdicts and the time with the closed forms (directions, minors, rank-
 under ``--budget`` seconds.
 
     python benchmarks/bench_observability_engine.py [--cap 60] [--sizes 3-20] [--seed 0]
-                                                   [--budget 10]
+                                                   [--budget 10] [--seeds 1]
 """
 
 from __future__ import annotations
@@ -99,19 +99,28 @@ def main() -> None:
     ap.add_argument("--cap", type=float, default=60.0, help="seconds for the symbolic path")
     ap.add_argument("--sizes", default="3-20")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="run the exact engine with seeds seed ... seed + seeds - 1 and report "
+                         "its slowest time and whether every seed gave the same rank")
     ap.add_argument("--budget", type=float, default=10.0,
                     help="seconds of closed forms per example model")
     args = ap.parse_args()
     lo, _, hi = args.sizes.partition("-")
     sizes = range(int(lo), int(hi or lo) + 1)
     new_engine(3, args.seed)  # imports and caches warm
-    print(f"{'n':>3} {'family':20s} {'exact s':>8} {'rank':>5} {'obs':>4} "
+    seeds = range(args.seed, args.seed + max(args.seeds, 1))
+    head = "exact s" if len(seeds) == 1 else f"max of {len(seeds)}"
+    print(f"{'n':>3} {'family':20s} {head:>10} {'rank':>5} {'obs':>4} "
           f"{'symbolic s':>11} {'rank':>5} {'ratio':>8}")
     total_new = 0.0
     for n in sizes:
         fam = suite_model(n)[0]
-        t_new, r_new, n_obs = new_engine(n, args.seed)
-        total_new += t_new
+        runs = [new_engine(n, s) for s in seeds]
+        t_new = max(r[0] for r in runs)
+        r_new, n_obs = runs[0][1], runs[0][2]
+        if any(r[1:] != (r_new, n_obs) for r in runs):
+            r_new = f"{r_new} !"  # the seeds disagree
+        total_new += runs[0][0]
         t_old, r_old = old_engine(n, args.seed, args.cap)
         if t_old is None:
             old_txt, ratio = f"> {args.cap:.0f} (cap)", f"> {args.cap / t_new:.0f}x"
@@ -119,9 +128,9 @@ def main() -> None:
         else:
             old_txt, ratio = f"{t_old:.2f}", f"{t_old / t_new:.1f}x"
             r_txt = str(r_old) + ("" if r_old == r_new else " !")
-        print(f"{n:>3} {fam:20s} {t_new:8.3f} {r_new:>5} {n_obs:>4} {old_txt:>11} "
+        print(f"{n:>3} {fam:20s} {t_new:10.3f} {r_new:>5} {n_obs:>4} {old_txt:>11} "
               f"{r_txt:>5} {ratio:>8}", flush=True)
-    print(f"exact engine, whole suite: {total_new:.2f} s")
+    print(f"exact engine, whole suite (seed {args.seed}): {total_new:.2f} s")
     print()
     examples(args.seed, args.budget)
 

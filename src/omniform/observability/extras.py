@@ -473,7 +473,7 @@ TIDY_OPS = 300
 
 
 def _present(expr: sp.Expr) -> sp.Expr:
-    return tidy(expr) if sp.count_ops(expr) <= TIDY_OPS else sp.factor(expr)
+    return tidy(expr) if sp.count_ops(expr) <= TIDY_OPS else sp.factor(sp.expand_trig(expr))
 
 
 class _LazyRows:
