@@ -61,7 +61,7 @@ def main(argv=None):
     rows = []
 
     def row(case, n, threads, wall, cpu, fs):
-        rows.append((case, n, threads, wall, cpu, wall / fs * 1e9))
+        rows.append((case, n, threads, wall, cpu, wall / fs * 1e9, cpu / fs * 1e9))
 
     os.sched_setaffinity(0, {cores[0]})
     from baseline_filterpy import run_baseline
@@ -69,7 +69,7 @@ def main(argv=None):
     nb_ = 2 if not args.quick else 1
     w, c, _ = timed(lambda: run_baseline(sc, trials=nb_, seed=0), 1)
     row("baseline: filterpy EKF, Python loops", nb_, 1, w, c, nb_ * K * q)
-    base = rows[-1][-1]
+    base, base_cpu = rows[-1][-2], rows[-1][-1]
     for kernel, rng in (("soa", "counter"), ("soa", "exact"), ("scalar", "exact")):
         run_campaign(sc.model_copy(update={"duration": 0.5}), trials=8, rng=rng, kernel=kernel, threads=1)
         w, c, _ = timed(lambda: run_campaign(sc, trials=N, seed=0, rng=rng, kernel=kernel, threads=1), args.runs)
@@ -96,13 +96,15 @@ def main(argv=None):
                            s["overhead_per_task_s"]))
     print(f"load average at end: {load()}")
     print()
-    print(f"{'case':48s} {'N':>6s} {'thr':>4s} {'wall s':>8s} {'cpu s':>8s} {'ns/fs':>10s} {'vs baseline':>12s}")
-    for case, n, thr, w, c, ns_fs in rows:
-        print(f"{case:48s} {n:6d} {thr:4d} {w:8.2f} {c:8.2f} {ns_fs:10.1f} {base / ns_fs:11.0f}×")
+    print(f"{'case':48s} {'N':>6s} {'thr':>4s} {'wall s':>8s} {'cpu s':>8s} {'ns/fs':>10s} {'vs baseline':>12s}"
+          f" {'cpu ns/fs':>10s} {'cpu vs base':>12s}")
+    for case, n, thr, w, c, ns_fs, cpu_fs in rows:
+        print(f"{case:48s} {n:6d} {thr:4d} {w:8.2f} {c:8.2f} {ns_fs:10.1f} {base / ns_fs:11.0f}×"
+              f" {cpu_fs:10.1f} {base_cpu / cpu_fs:11.0f}×")
     by = {r[0]: r for r in rows}
     if "campaign soa counter, 2 threads" in by:
-        r1 = by["campaign soa counter, 1 thread (2 cores free)"][-1]
-        r2 = by["campaign soa counter, 2 threads"][-1]
+        r1 = by["campaign soa counter, 1 thread (2 cores free)"][-2]
+        r2 = by["campaign soa counter, 2 threads"][-2]
         print(f"2 threads / 1 thread: {r1 / r2:.2f}×")
     print()
     print("Dask sweep, 3 grid points × %d trials, tasks of 100 trials (LocalCluster)" % ns)

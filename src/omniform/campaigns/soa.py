@@ -47,6 +47,9 @@ from .vmath import vatan2, vsincos, vwrap
 __all__ = ["BLOCKS", "soa_refusal", "run_soa_batch", "RNG_MODES", "LANES", "HEALTH_COUNTS"]
 
 _JIT = dict(cache=True, error_model="numpy", inline="always")
+#: Floating-point licence of the kernel: fused multiply-adds only (no ``nnan``/``ninf``: the
+#: covariance check and divergence detection test for NaN and infinity).
+_FASTMATH = {"contract"}
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
@@ -331,6 +334,18 @@ _L2 = 2 * LANES
 
 
 @nb.njit(**_JIT)
+def three_normals(noise, seed, trial, k, stream, i, c, blk, j):
+    """Standard normals of channels 0-2 of follower ``i`` at step ``k``: from ``noise``
+    (C, q, 3, blocks, LANES) at chunk step ``c``, block ``blk``, lane ``j`` (exact mode), or
+    drawn in place from the counter-based generator when ``noise`` is ``None``."""
+    if noise is None:
+        z0, z1 = crng.normal_pair(seed, trial, k, stream, i, 0)
+        z2, _z3 = crng.normal_pair(seed, trial, k, stream, i, 1)
+        return z0, z1, z2
+    return noise[c, i, 0, blk, j], noise[c, i, 1, blk, j], noise[c, i, 2, blk, j]
+
+
+@nb.njit(**_JIT)
 def sensor_stage(z, meas, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, d, sig_xi, sig_psi, sig_eta):
     """True polar state and the noisy view angles of follower ``i`` (:func:`angle_sensor_block`).
 
@@ -342,13 +357,7 @@ def sensor_stage(z, meas, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, d, sig_xi
         fth = z[_F2 + j]
         rho, psi, beta, cpt, spt, cf, sf, xi, eta = angle_sensor_block(
             fx, fy, fth, lx, ly, lth, cl, sl, d)
-        if meas is None:
-            z0, z1 = crng.normal_pair(seed, tr[j], k, crng.STREAM_MEASUREMENT, i, 0)
-            z2, _z3 = crng.normal_pair(seed, tr[j], k, crng.STREAM_MEASUREMENT, i, 1)
-        else:
-            z0 = meas[c, i, 0, blk, j]
-            z1 = meas[c, i, 1, blk, j]
-            z2 = meas[c, i, 2, blk, j]
+        z0, z1, z2 = three_normals(meas, seed, tr[j], k, crng.STREAM_MEASUREMENT, i, c, blk, j)
         z[_XI + j] = vwrap(xi + z0 * sig_xi)
         z[_PSIM + j] = vwrap(psi + z1 * sig_psi)
         z[_ETA + j] = vwrap(eta + z2 * sig_eta)
@@ -569,13 +578,7 @@ def control_predict_stage(z, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2,
 def truth_noise_stage(z, proc, chol, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, d):
     """Process noise of the truth (:func:`truth_noise_block`), ``w = chol @ n``."""
     for j in range(LANES):
-        if proc is None:
-            w0, w1 = crng.normal_pair(seed, tr[j], k, crng.STREAM_PROCESS, i, 0)
-            w2, _w3 = crng.normal_pair(seed, tr[j], k, crng.STREAM_PROCESS, i, 1)
-        else:
-            w0 = proc[c, i, 0, blk, j]
-            w1 = proc[c, i, 1, blk, j]
-            w2 = proc[c, i, 2, blk, j]
+        w0, w1, w2 = three_normals(proc, seed, tr[j], k, crng.STREAM_PROCESS, i, c, blk, j)
         x0 = chol[0, 0] * w0 + chol[0, 1] * w1 + chol[0, 2] * w2
         x1 = chol[1, 0] * w0 + chol[1, 1] * w1 + chol[1, 2] * w2
         x2 = chol[2, 0] * w0 + chol[2, 1] * w1 + chol[2, 2] * w2
@@ -610,7 +613,7 @@ def record_state(z, r, rec_s_true, rec_s_est, rec_P, rec_follower, i, blk):
 # ---------------------------------------------------------------------------- kernel
 
 
-@nb.njit(cache=True, error_model="numpy", nogil=True)
+@nb.njit(cache=True, error_model="numpy", nogil=True, fastmath=_FASTMATH)
 def soa_chunk(
     blk0, blk1, k0, C, K_total, seed, trials, u_leader, LT, seg_of_step,
     Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, nis_alarm, blob,
