@@ -95,3 +95,20 @@ def test_json_says_which_form_each_direction_is_in():
     assert all(isinstance(v, str) for v in full["unobservable_directions"][0].values())
     assert full["blocks"][0]["unobservable_directions_numeric"]  # the numbers are always there
     assert set(full["unobservable_directions"][0]) == set(vec)  # same zero pattern
+
+
+def test_largest_deficient_example_gets_numeric_directions_with_the_rank():
+    model, _ = load_user_model(MODELS / "spring_chain_relative.py")
+    a = analyse(model, symbolic_budget=0)
+    (bl,) = a.blocks
+    assert a.generic_rank == 18 and bl.directions is None
+    q = [s for s in bl.states if str(s).startswith("q")]
+    p = [s for s in bl.states if str(s).startswith("p")]
+    got = sorted((tuple(sorted(map(str, vec))), tuple(vec.values())) for vec in bl.numeric.vectors)
+    want = sorted([(tuple(sorted(map(str, q))), (1.0,) * 10), (tuple(sorted(map(str, p))),
+                                                                 (1.0,) * 10)])
+    assert [g[0] for g in got] == [w[0] for w in want]
+    for (_, vals), _w in zip(got, want):
+        assert np.allclose(vals, 1.0, rtol=1e-9)
+    data = to_dict(a)
+    assert data["unobservable_direction_forms"] == [NUMERIC, NUMERIC]

@@ -93,7 +93,7 @@ def _rational_mod(q: sp.Rational, p: int = PRIME) -> int:
 # Lowering: sympy expressions -> a straight-line program of rational operations and atoms
 # --------------------------------------------------------------------------------------------
 
-# Node kinds: ("var", name) ("const", residue, real value) ("add", a, b) ("mul", a, b) ("inv", a)
+# Node kinds: ("var", name) ("const", residue, (numerator, denominator)) ("add", a, b) ("mul", a, b) ("inv", a)
 # ("sin", a, partner) ("cos", a, partner) ("exp", a) ("sqrt", a) ("dlog", a, g) for log/atan:
 # c' = a' g, ("atan2", N, D, P1, P2): c' = N' P1 + D' P2.
 _OPAQUE = ("dlog", "atan2")
@@ -139,7 +139,8 @@ class Program:
     def const(self, q) -> int:
         key = ("const", _rational_mod(q))
         if key not in self.memo:
-            self.memo[key] = self._add_node(key + (float(sp.Rational(q)),))
+            q = sp.Rational(q)
+            self.memo[key] = self._add_node(key + ((int(q.p), int(q.q)),))
         return self.memo[key]
 
     def lower(self, e: sp.Expr) -> int:
@@ -540,6 +541,9 @@ class _Modular:
     def sincos(self, i, a0, point):
         return point.circles[i]
 
+    def const(self, node):
+        return node[1]
+
     def exp(self, i, a0, point):
         return point.exps[i]
 
@@ -596,12 +600,53 @@ class _Real:
     def exp(self, i, a0, point):
         return math.exp(a0)
 
+    def const(self, node):
+        return node[2][0] / node[2][1]
 
-def evaluate_series(low: LoweredModel, point: Point, order: int, p: int | None = PRIME):
+
+class _Multi(_Real):
+    """The floating-point recurrences in ``mpmath`` multiprecision (object arrays), for rows too
+    ill-conditioned for double precision (high derivative orders)."""
+
+    dtype = object
+
+    def __init__(self):
+        import mpmath
+
+        self.mp = mpmath.mp  # the caller sets the precision (mpmath.workdps)
+
+    def cauchy(self, A, B):
+        Br = B[::-1]
+        out = np.empty(A.shape[1], dtype=object)
+        out[0] = A[:, 0] @ Br[:, 0]
+        out[1:] = A[:, 0] @ Br[:, 1:] + Br[:, 0] @ A[:, 1:]
+        return out
+
+    def inv(self, k):
+        return self.mp.mpf(1) / k
+
+    def sqrt(self, a):
+        if not a > 0:
+            raise ZeroDivisionError
+        return self.mp.sqrt(a)
+
+    def sincos(self, i, a0, point):
+        return self.mp.sin(a0), self.mp.cos(a0)
+
+    def exp(self, i, a0, point):
+        return self.mp.exp(a0)
+
+    def const(self, node):
+        return self.mp.mpf(node[2][0]) / node[2][1]
+
+
+def evaluate_series(low: LoweredModel, point: Point, order: int, p: int | None = PRIME,
+                    dps: int | None = None):
     """Taylor coefficients ``0..order`` of every node along the solution, with tangents.
 
     ``p = None`` evaluates in floating point at a real point (``point.values`` and
-    ``point.inputs`` real; ``sin``, ``cos``, ``exp`` and square roots of the actual values).
+    ``point.inputs`` real; ``sin``, ``cos``, ``exp`` and square roots of the actual values), in
+    double precision or, with ``dps``, with that many decimal digits (``mpmath``).
 
     Returns
     -------
@@ -615,7 +660,15 @@ def evaluate_series(low: LoweredModel, point: Point, order: int, p: int | None =
         When the point meets a denominator (or a square root) that vanishes modulo p (is zero,
         or negative under a root, at a real point).
     """
-    ar = _Real() if p is None else _Modular(p)
+    if p is None and dps:
+        import mpmath
+
+        with mpmath.workdps(dps):
+            return _evaluate(low, point, order, _Multi())
+    return _evaluate(low, point, order, _Real() if p is None else _Modular(p))
+
+
+def _evaluate(low: LoweredModel, point: Point, order: int, ar):
     prog = low.program
     coords = list(low.states) + list(low.unknown)
     d = len(coords)
@@ -630,7 +683,7 @@ def evaluate_series(low: LoweredModel, point: Point, order: int, p: int | None =
     for i, node in enumerate(prog.nodes):  # constants and inputs are known for every order
         kind = node[0]
         if kind == "const":
-            S[i, 0, 0] = node[1] if p is not None else node[2]
+            S[i, 0, 0] = ar.const(node)
         elif kind == "var":
             s = node[1]
             role = prog.roles[s]
@@ -1129,16 +1182,64 @@ class NumericKernel:
     residual: float
 
 
-def numeric_kernel(model, exact: ExactRank, seed: int = 0, max_resample: int = 20,
-                   max_condition: float = 1e12) -> NumericKernel:
+def _solve_reduced(R: list, piv: list, free: list, max_condition: float, mp=None):
+    """Reduced-form kernel vectors of the rows ``R`` (lists of numbers): ``v[free_j] = 1``, 0 at
+    the other free columns, ``R[:, piv] v[piv] = -R[:, free_j]``. In double precision
+    (``mp=None``) or in ``mpmath`` at its working precision. None when ``R[:, piv]`` has a
+    condition number above ``max_condition``; else (vectors as float arrays, residual)."""
+    d = len(piv) + len(free)
+    if mp is None:
+        Rs = np.array(R, dtype=float).reshape(len(R), d)
+        if not np.all(np.isfinite(Rs)):
+            return None
+        scale = np.abs(Rs).max(axis=1, keepdims=True)
+        scale[scale == 0] = 1.0
+        Rs = Rs / scale
+        A = Rs[:, piv]
+        if A.size and not np.linalg.cond(A) <= max_condition:
+            return None
+        X = np.linalg.solve(A, -Rs[:, free]) if A.size else np.zeros((0, len(free)))
+    else:
+        rows = []
+        for r in R:
+            m = max((abs(x) for x in r), default=0) or 1
+            rows.append([x / m for x in r])
+        A = mp.matrix([[r[c] for c in piv] for r in rows]) if piv else None
+        X = np.zeros((len(piv), len(free)))
+        if A is not None:
+            try:
+                cond = mp.mnorm(A, 1) * mp.mnorm(mp.inverse(A), 1)
+            except ZeroDivisionError:
+                return None
+            if not cond <= max_condition:
+                return None
+            for j, c in enumerate(free):
+                x = mp.lu_solve(A, mp.matrix([-r[c] for r in rows]))
+                X[:, j] = [float(x[i]) for i in range(len(piv))]
+        Rs = np.array([[float(x) for x in r] for r in rows], dtype=float).reshape(len(R), d)
+    vectors, residual = [], 0.0
+    for j, c in enumerate(free):
+        v = np.zeros(d)
+        v[c] = 1.0
+        v[piv] = X[:, j]
+        residual = max(residual, float(np.abs(Rs @ v).max(initial=0.0) / np.abs(v).max()))
+        vectors.append(v)
+    return vectors, residual
+
+
+def numeric_kernel(model, exact: ExactRank, seed: int = 0, max_resample: int = 10,
+                   max_condition: float = 1e12, digits=(50, 120)) -> NumericKernel:
     """Basis of the kernel of the EOJ of ``model`` at a random real point (Taylor-mode rows in
     floating point, :func:`evaluate_series` with ``p = None``), in the reduced form of the exact
     kernel of ``exact``: the same free columns and zero pattern, so the two bases are the same
     vector fields.
 
     No threshold decides anything here: the dimension and the pattern come from ``exact``, and
-    only the values are computed in floating point at the point. Points where the independent
-    rows are singular or ill-conditioned (``max_condition``) are drawn again.
+    only the values are computed in floating point at the point. Rows of high derivative order
+    are ill-conditioned in double precision; where the rows' condition number exceeds
+    ``max_condition`` they are computed again at the same point with ``digits`` decimal digits
+    (``mpmath``), each allowed a condition number up to ``10 ** (digits - 12)``. Points where
+    even that fails, or that meet a vanishing denominator, are drawn again.
     """
     from .model import resolve_branches
 
@@ -1151,32 +1252,32 @@ def numeric_kernel(model, exact: ExactRank, seed: int = 0, max_resample: int = 2
     low = lower_model(model)
     rng = np.random.default_rng(seed)
     top = max((k for _, k in exact.independent_rows), default=0)
+
+    def rows(S):
+        return [list(S[low.h_nodes[i], k, 1:]) for i, k in exact.independent_rows]
+
     for _attempt in range(max_resample):
         pt = real_point(low.program, rng, model.sample_ranges, model.inputs,
                         dict(model.input_orders))
         try:
-            S = evaluate_series(low, pt, top, None)
+            got = _solve_reduced(rows(evaluate_series(low, pt, top, None)), piv, free,
+                                 max_condition)
+            for dps in digits:
+                if got is not None:
+                    break
+                import mpmath
+
+                with mpmath.workdps(dps):
+                    got = _solve_reduced(rows(evaluate_series(low, pt, top, None, dps)), piv,
+                                         free, 10.0 ** (dps - 12), mpmath.mp)
         except (ZeroDivisionError, ValueError, OverflowError):
             continue
-        R = np.array([S[low.h_nodes[i], k, 1:] for i, k in exact.independent_rows],
-                     dtype=float).reshape(len(exact.independent_rows), len(coords))
-        if not np.all(np.isfinite(R)):
+        if got is None:
             continue
-        scale = np.abs(R).max(axis=1, keepdims=True)
-        scale[scale == 0] = 1.0
-        Rs = R / scale
-        A = Rs[:, piv]
-        if A.size and np.linalg.cond(A) > max_condition:
-            continue
-        X = np.linalg.solve(A, -Rs[:, free]) if A.size else np.zeros((0, len(free)))
-        vectors, residual = [], 0.0
-        for j, c in enumerate(free):
-            v = np.zeros(len(coords))
-            v[c] = 1.0
-            v[piv] = X[:, j]
+        vecs, residual = got
+        vectors = []
+        for j, v in enumerate(vecs):
             v[exact.kernel[j] == 0] = 0.0  # exact zeros (the pattern of the exact kernel)
-            residual = max(residual, float(np.abs(Rs @ v).max(initial=0.0)
-                                           / max(np.abs(v).max(), 1e-300)))
             vectors.append({coords[i]: float(v[i]) for i in range(len(coords)) if v[i] != 0})
         every = {**pt.values, **{u: c[0] for u, c in pt.inputs.items()}}
         order = list(coords) + list(model.inputs) + list(model.parameters)
