@@ -132,25 +132,33 @@ def main() -> None:
               f"{r_txt:>5} {ratio:>8}", flush=True)
     print(f"exact engine, whole suite (seed {args.seed}): {total_new:.2f} s")
     print()
-    examples(args.seed, args.budget)
+    examples(seeds, args.budget)
 
 
-def examples(seed: int, budget: float) -> None:
+def examples(seeds, budget: float) -> None:
     from omniform.observability.analysis import analyse
     from omniform.observability.model import load_user_model
 
     root = Path(__file__).resolve().parents[1] / "examples" / "models"
+    seeds = list(seeds)
     print(f"{'example model':40s} {'d':>3} {'rank':>5} {'ranks+verdicts s':>17} "
           f"{'with closed forms s':>20}  skipped")
+    if len(seeds) > 1:
+        print(f"(ranks+verdicts: slowest of seeds {seeds[0]}-{seeds[-1]}, a ! if they disagree; "
+              f"closed forms: seed {seeds[0]})")
     for path in sorted(root.glob("*.py")):
         model, _ = load_user_model(path)
+        t_rank, ranks = 0.0, set()
+        for seed in seeds:
+            t0 = time.perf_counter()
+            a = analyse(model, seed=seed, extras=False)
+            t_rank = max(t_rank, time.perf_counter() - t0)
+            ranks.add((a.generic_rank, tuple(a.verdicts.values())))
         t0 = time.perf_counter()
-        a = analyse(model, seed=seed, extras=False)
-        t_rank = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        b = analyse(model, seed=seed, symbolic_budget=budget)
+        b = analyse(model, seed=seeds[0], symbolic_budget=budget)
         t_all = time.perf_counter() - t0
-        print(f"{path.stem:40s} {a.n:>3} {a.generic_rank:>5} {t_rank:17.3f} {t_all:20.2f}  "
+        rank = f"{a.generic_rank}" + (" !" if len(ranks) > 1 else "")
+        print(f"{path.stem:40s} {a.n:>3} {rank:>5} {t_rank:17.3f} {t_all:20.2f}  "
               f"{', '.join(b.skipped) or '-'}", flush=True)
 
 
