@@ -78,10 +78,12 @@ def test_three_modes_coalesce_near_each_cusp(ipc17):
         assert dist[2] < 0.2 and (len(dist) == 3 or dist[3] > 2 * dist[2])
 
 
-def test_grid_independent(ipc17):
+def test_grid_cross_check_agrees(ipc17):
+    """The grid-seeded search (an independent source of candidates) finds the same cusps at
+    rho1 = 17 on a coarse and a fine grid."""
     d, cusps = ipc17
-    coarse = find_cusps(d, 17.0, grid=121)
-    fine = find_cusps(d, 17.0, grid=481)
+    coarse = find_cusps(d, 17.0, grid=121, method="grid")
+    fine = find_cusps(d, 17.0, grid=481, method="grid")
     for other in (coarse, fine):
         assert len(other) == len(cusps)
         np.testing.assert_allclose([[c.rho2, c.rho3] for c in other], [[c.rho2, c.rho3] for c in cusps], atol=1e-9)

@@ -135,18 +135,30 @@ def dkp_cmd(design: str = typer.Argument(..., help="design name or file"),
 @app.command("cusps")
 def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
               rho1: float = typer.Option(..., "--rho1", help="the constant input of the section"),
-              grid: int = typer.Option(241, "--grid", min=41, max=2001, help="torus samples per axis for seeding"),
+              method: str = typer.Option("elimination", "--method",
+                                         help="candidates from the exact eliminant (complete) or from a torus grid (cross-check)"),
+              grid: int = typer.Option(241, "--grid", min=41, max=2001, help="torus samples per axis (--method grid)"),
               certificate: bool = typer.Option(False, "--certificate", help="include each cusp's certificate"),
               as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """All cusp points of the joint-space section rho1 = const (certified)."""
-    from .section import find_cusps
+    from .elimination import EliminationError
+    from .section import METHODS, search_cusps
 
+    if method not in METHODS:
+        _fail(f"--method: must be one of {', '.join(METHODS)}, got {method!r}")
     d = _design(design)
     _check_rho1(d, rho1)
-    cusps = find_cusps(d, rho1, grid=grid)
+    try:
+        found = search_cusps(d, rho1, grid=grid, method=method)
+    except EliminationError as exc:
+        _fail(f"{exc} (try --method grid)")
+    cusps = found.cusps
     rows = [{**c.as_dict(), **({"certificate": c.certificate()} if certificate else {})} for c in cusps]
     if as_json:
-        _json({"design": d.name, "rho1": rho1, "cusps": rows})
+        out = {"design": d.name, "rho1": rho1, "cusps": rows, "method": method}
+        if found.eliminant is not None:
+            out["eliminant"] = found.eliminant.as_dict()
+        _json(out)
         return
     t = Table(title=f"{d.name}: {len(cusps)} cusp points in the section rho1 = {rho1:g}")
     for col in ("#", "rho2", "rho3", "x", "y", "theta [deg]", "branch"):
@@ -155,6 +167,11 @@ def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
         t.add_row(str(i), f"{c['rho2']:.6f}", f"{c['rho3']:.6f}", f"{c['x']:.6f}", f"{c['y']:.6f}",
                   f"{c['theta_deg']:.4f}", c["branch"])
     out_console.print(t)
+    if found.eliminant is not None:
+        e = found.eliminant
+        out_console.print(f"eliminant E(x), x = tan(phi/2): degree {e.degree}, {len(e.x_roots)} real roots "
+                          f"(isolated exactly); {found.candidates} candidates, dropped: "
+                          + (", ".join(f"{k} {v}" for k, v in sorted(found.rejected.items())) or "none"))
 
 
 @app.command("range")

@@ -39,7 +39,7 @@ from . import kinematics as kin
 from .design import Design
 from .dkp import RHO, T, dkp_polynomial, shift_polynomial
 
-__all__ = ["SectionConditions", "Cusp", "section_conditions", "find_cusps", "branches",
+__all__ = ["SectionConditions", "Cusp", "CuspSearch", "section_conditions", "find_cusps", "search_cusps", "branches",
            "section_map", "triple_root_newton", "shift_matrix"]
 
 PHI, THETA = sp.symbols("phi theta", real=True)
@@ -301,29 +301,101 @@ def _scale(design: Design, rho1: float) -> float:
     return 1.0 + np.max(np.abs(design.base)) + np.max(np.abs(design.b)) + abs(rho1) + np.max(design.link)
 
 
-def find_cusps(design: Design, rho1: float, grid: int = 241, tol: float = 1e-9) -> list[Cusp]:
-    """All cusp points of the section ``rho1`` (see the module docstring for the method).
+@dataclass(frozen=True)
+class CuspSearch:
+    """All cusps of one section with how they were found.
+
+    Attributes
+    ----------
+    cusps : list of Cusp
+    method : str
+        ``"elimination"`` (candidates from the exact eliminant, :mod:`cuspidal.elimination`) or
+        ``"grid"`` (candidates from sign changes on a torus grid, an independent cross-check).
+    candidates : int
+        Seeds handed to Newton's method (all branches).
+    rejected : dict
+        Reason -> number of converged or unconverged candidates that were dropped (candidates that
+        converged onto an already certified cusp are not counted).
+    eliminant : Eliminant or None
+        The exact elimination (method ``"elimination"``).
+    """
+
+    design: str
+    rho1: float
+    method: str
+    cusps: list
+    candidates: int
+    rejected: dict
+    eliminant: object = None
+
+    def as_dict(self) -> dict:
+        out = {"design": self.design, "rho1": self.rho1, "method": self.method, "cusps": len(self.cusps),
+               "candidates": self.candidates, "rejected": dict(self.rejected)}
+        if self.eliminant is not None:
+            out["eliminant"] = self.eliminant.as_dict()
+        return out
+
+
+METHODS = ("elimination", "grid")
+_MEMO: dict = {}
+
+
+def find_cusps(design: Design, rho1: float, grid: int = 241, tol: float = 1e-9,
+               method: str = "elimination") -> list[Cusp]:
+    """All cusp points of the section ``rho1``: ``search_cusps(...).cusps``.
 
     Parameters
     ----------
     grid : int
-        Samples per axis of the torus; the seeds are then solved to machine precision, so ``grid``
-        only has to separate cusps from each other and from nodes of the singular curve.
+        Samples per axis of the torus for ``method="grid"`` (ignored by ``"elimination"``).
     tol : float
         Residual bound (relative to the design's size squared) for a converged cusp.
+    method : {"elimination", "grid"}
+        Source of the Newton seeds, see :func:`search_cusps`.
 
     Returns
     -------
     list of Cusp
         Sorted by branch, then ``rho2``.
     """
-    cond = section_conditions(design)
+    return search_cusps(design, rho1, grid=grid, tol=tol, method=method).cusps
+
+
+def search_cusps(design: Design, rho1: float, grid: int = 241, tol: float = 1e-9,
+                 method: str = "elimination") -> CuspSearch:
+    """All cusp points of the section ``rho1``, with the record of the search.
+
+    ``method="elimination"`` (default) takes its candidates from the exact eliminant of the
+    section (:func:`cuspidal.elimination.eliminate`): every cusp projects to an exactly isolated
+    real root of one univariate polynomial, so no cusp is missed and no sampling parameter
+    enters. ``method="grid"`` seeds from the cells of a ``grid x grid`` torus sampling where both
+    ``S`` and ``C`` change sign: complete only when the grid separates the cusps; it is kept as an
+    independent cross-check. Both polish every candidate with the same damped Newton method on
+    the four defining equations and certify it (branch read off the configuration; no serial
+    singularity, zero-length leg or vanishing row of ``N``; isolated, i.e. a well-conditioned
+    Jacobian; a triple root of the DKP polynomial with non-zero third derivative). Results are
+    memoised per design and section.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    key = (design.name, design.source, design.kinds, str(design.sym), design.param_value,
+           float(rho1), method, int(grid) if method == "grid" else 0, float(tol))
+    hit = _MEMO.get(key)
+    if hit is None:
+        hit = _search(design, float(rho1), grid, tol, method)
+        if len(_MEMO) > 4096:
+            _MEMO.clear()
+        _MEMO[key] = hit
+    return hit
+
+
+def _grid_seeds(design, cond, rho1, grid):
+    """``(phi, theta)`` seeds per branch from the sign changes of ``S`` and ``C`` on the torus."""
     p = design.param_value
-    scale = _scale(design, rho1)
     pad = 0.15  # the torus is sampled past its seam so no cusp sits on the sampling's edge
     ax = np.linspace(-np.pi - pad, np.pi + pad, grid)
     PH, TH = np.meshgrid(ax, ax)
-    found: list[Cusp] = []
+    out = {}
     for br in branches(design):
         # clipped past a PRR leg's reach, so the curve is followed right up to the reach boundary
         # where two branches join (a seed there may converge on either; the branch is then read
@@ -334,27 +406,54 @@ def find_cusps(design: Design, rho1: float, grid: int = 241, tol: float = 1e-9) 
         if not np.any(cells):
             continue
         # C only at the corners of the cells the singular curve passes through
-        corner = np.zeros_like(cells, dtype=bool)
         corner = np.pad(cells, ((0, 1), (0, 1))) | np.pad(cells, ((1, 0), (0, 1))) \
             | np.pad(cells, ((0, 1), (1, 0))) | np.pad(cells, ((1, 0), (1, 0)))
         C = np.full(S.shape, np.nan)
         C[corner] = cond.C_value(PH[corner], TH[corner], rho1, r2[corner], r3[corner], p)
-        both = cells & _sign_change_cells(C)
-        iy, ix = np.nonzero(both)
-        if len(iy) == 0:
-            continue
-        g = np.stack([0.5 * (ax[ix] + ax[ix + 1]), 0.5 * (ax[iy] + ax[iy + 1])], -1)
+        iy, ix = np.nonzero(cells & _sign_change_cells(C))
+        if len(iy):
+            out[br] = np.stack([0.5 * (ax[ix] + ax[ix + 1]), 0.5 * (ax[iy] + ax[iy + 1])], -1)
+    return out
+
+
+def _search(design, rho1, grid, tol, method) -> CuspSearch:
+    cond = section_conditions(design)
+    p = design.param_value
+    scale = _scale(design, rho1)
+    elim = None
+    if method == "grid":
+        seeds = _grid_seeds(design, cond, rho1, grid)
+    else:
+        from .elimination import eliminate
+
+        elim = eliminate(design, rho1)
+        pts = elim.seeds()
+        seeds = {br: pts for br in branches(design)} if len(pts) else {}
+    found: list[Cusp] = []
+    rejected: dict = {}
+    n_cand = 0
+    weights = scale ** np.array([2.0, 2.0, 4.0, 6.0])
+    for br, g in seeds.items():
         g2, g3 = section_map(design, rho1, g[:, 0], g[:, 1], br, clip=True)
-        weights = scale ** np.array([2.0, 2.0, 4.0, 6.0])
-        V, res = _newton(cond, np.column_stack([g, g2, g3]), rho1, p, weights)
+        v0 = np.column_stack([g, g2, g3])
+        v0 = v0[np.all(np.isfinite(v0), -1)]
+        n_cand += len(v0)
+        if not len(v0):
+            continue
+        V, res = _newton(cond, v0, rho1, p, weights)
         for v, r in zip(V, res):
-            if not np.isfinite(r) or r > tol or any(_near_found(c, v) for c in found):
+            if not np.isfinite(r) or r > tol:
+                rejected["not converged"] = rejected.get("not converged", 0) + 1
                 continue
-            cusp = _certify(design, cond, rho1, v, float(r), scale)
-            if cusp is not None:
+            if any(_near_found(c, v) for c in found):
+                continue
+            cusp, why = _certify(design, cond, rho1, v, float(r), scale)
+            if cusp is None:
+                rejected[why] = rejected.get(why, 0) + 1
+            elif not any(_same(cusp, c) for c in found):
                 found.append(cusp)
     found.sort(key=lambda c: (c.branch, c.rho2, c.rho3))
-    return found
+    return CuspSearch(design.name, float(rho1), method, found, n_cand, rejected, elim)
 
 
 def _sign_change_cells(Z: np.ndarray) -> np.ndarray:
@@ -391,22 +490,22 @@ def _certify(design, cond, rho1, v, res, scale):
     for i in (1, 2):
         if design.kinds[i] == "PRR":
             if abs(jik[i]) < 1e-9 * scale:
-                return None  # on the reach boundary: a serial singularity, not a cusp of a branch
+                return None, "serial singularity (PRR reach boundary)"
             br[i] = int(np.sign(jik[i]))
         elif rho[i] <= 1e-9 * scale:
-            return None  # a zero or negative leg length
+            return None, "zero or negative leg length"
     rows = cond.N_rows(v, rho1, design.param_value)
     if np.min(np.linalg.norm(rows, axis=-1)) < 1e-8 * scale**2:
-        return None  # a vanishing row of DG: not a cusp of the section map
+        return None, "vanishing row of N"
     J = cond.jacobian(v, rho1, design.param_value)
     jc = float(np.linalg.cond(J))
     if not np.isfinite(jc) or jc > 1e10:
-        return None  # not an isolated solution of the defining conditions
+        return None, "not isolated (singular Jacobian)"
     tay = taylor_at(design, rho, theta)
     if np.max(np.abs(tay[:3])) > 1e-6 or abs(tay[3]) < 1e-6:
-        return None  # not a triple root of the DKP polynomial
+        return None, "not a triple root of the DKP polynomial"
     return Cusp(float(rho1), float(v[2]), float(v[3]), float(X[0]), float(X[1]), theta, phi,
-                branch_label(design, br), res, jc, tuple(float(x) for x in tay))
+                branch_label(design, br), res, jc, tuple(float(x) for x in tay)), ""
 
 
 def shift_matrix(n: int, theta0: float) -> np.ndarray:

@@ -1,0 +1,428 @@
+"""All cusps of a section by elimination: one univariate polynomial, exact real-root isolation.
+
+The defining conditions of a section (:mod:`cuspidal.section`) are polynomial in
+``(cos phi, sin phi, cos theta, sin theta)`` and in the inputs of the PRR legs. This module
+eliminates everything but ``x = tan(phi/2)``, exactly, over the rationals (python-flint):
+
+1. **Dimensions and the section exact.** The design's dimensions are exact rationals (the YAML
+   numbers read as decimals), ``rho1`` and a family parameter are converted with
+   ``Fraction(repr(v))``. A PRR guide direction ``u`` enters only through ``rho u = r (u/u_x)``,
+   so with the unknown ``r = u_x rho`` the equations stay rational.
+2. **The PRR inputs.** For a PRR leg, ``F_i = 0`` is a quadratic in its input ``r_i`` (leading
+   coefficient ``|v|^2``), ``S`` is linear in it (row ``i`` of ``N`` is) and ``C`` is reduced
+   modulo ``F_i`` to a linear polynomial. With ``S = A_0 + A_1 r``, ``C = B_0 + B_1 r``,
+   ``F = r^2 + P r + Q``, the pair
+
+       K_1 = A_0^2 - P A_0 A_1 + Q A_1^2,        K_2 = A_1 B_0 - A_0 B_1
+
+   vanishes wherever ``F``, ``S`` and ``C`` have a common root ``r`` (an identity, no division:
+   at such a root ``A_0 = -A_1 r`` makes ``K_1 = A_1^2 F(r)`` and ``K_2 = A_1 C``). Unlike the two
+   resultants ``Res_r(F, S)`` and ``Res_r(F, C)``, it does not pair ``S = 0`` on one branch with
+   ``C = 0`` on the other. The second PRR input is removed the same way (``K_1, K_2`` reduced
+   modulo its quadratic). RPR inputs do not enter ``S`` and ``C`` at all.
+3. **Half-angle substitution.** ``cos phi = (1 - x^2)/(1 + x^2)``, ``sin phi = 2x/(1 + x^2)``,
+   likewise ``y = tan(theta/2)``; multiplied by ``(1 + x^2)^k (1 + y^2)^m`` (``k, m`` the
+   trigonometric degrees) the two conditions become polynomials ``G_1(x, y)``, ``G_2(x, y)``.
+4. **The eliminant** ``E(x) = Res_y(G_1, G_2)``, factored over the rationals; the real roots of
+   every factor are isolated exactly (``fmpz_poly.complex_roots``: validated balls, real roots
+   returned with an exactly zero imaginary part).
+5. **Points at infinity** of the substitution, ``phi = pi`` or ``theta = pi``, are handled on the
+   lines themselves: there the conditions are univariate and their exact gcd gives the
+   candidates (and the corner ``phi = theta = pi`` is evaluated exactly).
+
+Every cusp of the section is a common zero of ``G_1`` and ``G_2`` (or lies on a line at
+infinity), so its ``x`` is a real root of ``E``: the candidate set is complete, and no grid or
+sampling parameter enters. The converse does not hold: ``E`` also vanishes at the projections of
+extraneous points (complex ``y``, the circular points ``x = +-i``, points where ``A_0 = A_1 = 0``,
+where a row of ``N`` vanishes, leg lengths of the wrong sign, coincident leading coefficients in
+``y``). Each candidate ``(x, y)`` is therefore back-substituted (real roots ``y`` of
+``G_1(x, .)`` and ``G_2(x, .)``, inputs from the inverse kinematics on every branch), polished by
+Newton's method on the four defining equations and certified (:func:`cuspidal.section.find_cusps`);
+what fails is dropped with its reason recorded in :class:`Eliminant` / ``CuspSearch``.
+
+What is certified: the real-root isolation of ``E`` is exact; each reported cusp is a Newton-
+certified isolated solution (converged residual, well-conditioned Jacobian) of the defining
+conditions that is a triple root of the DKP polynomial. What is not: the back-substitution and the
+polish run in floating point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from fractions import Fraction
+from functools import lru_cache
+
+import flint
+import numpy as np
+import sympy as sp
+
+from .design import Design
+from .dkp import RHO
+from .section import PHI, THETA, section_conditions
+
+__all__ = ["EliminationError", "Eliminant", "TrigSystem", "trig_system", "eliminate", "exact"]
+
+_GENS = ("cp", "sp", "ct", "st", "r1", "r2", "r3", "p")
+_CTX = flint.fmpq_mpoly_ctx.get(_GENS, "lex")
+_XY = flint.fmpq_mpoly_ctx.get(("x", "y"), "lex")
+_X1 = flint.fmpq_mpoly_ctx.get(("x",), "lex")
+_SYMS = sp.symbols(" ".join(_GENS))
+
+
+class EliminationError(ValueError):
+    """The elimination cannot run on this design or section (message says why)."""
+
+
+def exact(value) -> Fraction:
+    """A float or int as the exact rational of its shortest decimal form (``0.1 -> 1/10``)."""
+    if isinstance(value, Fraction):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return Fraction(int(value))
+    v = float(value)
+    if not np.isfinite(v):
+        raise EliminationError(f"not a finite number: {value!r}")
+    return Fraction(repr(v))
+
+
+def _q(f: Fraction) -> flint.fmpq:
+    return flint.fmpq(f.numerator, f.denominator)
+
+
+@dataclass(frozen=True)
+class TrigSystem:
+    """The defining conditions of a design as exact polynomials (python-flint ``fmpq_mpoly``).
+
+    Generators ``(cp, sp, ct, st, r1, r2, r3, p)``: ``cos phi, sin phi, cos theta, sin theta``, the
+    three inputs (``r_i = u_x rho_i``, or ``u_y rho_i``, for a PRR leg with unit guide ``u``) and the family
+    parameter. ``F`` maps the index (1 or 2) of each PRR leg among legs 2 and 3 to its constraint,
+    divided by its leading coefficient in ``r_i`` (monic).
+    """
+
+    S: object
+    C: object
+    F: dict
+    scale: tuple  # rho_i = scale_i * r_i (1 for RPR legs)
+
+
+def _to_flint(expr: sp.Expr, where: str):
+    poly = sp.Poly(sp.expand(expr), *_SYMS)
+    if not poly.domain.is_QQ and not poly.domain.is_ZZ:
+        raise EliminationError(
+            f"{where}: the elimination needs rational dimensions (got coefficients in {poly.domain}); "
+            "give pivots, origins, guide directions, links and platform points as decimals or fractions")
+    return _CTX.from_dict({m: flint.fmpq(int(sp.Rational(c).p), int(sp.Rational(c).q)) for m, c in poly.terms()})
+
+
+def _build(design: Design) -> TrigSystem:
+    cond = section_conditions(design)
+    cp, s_p, ct, st, r1, r2, r3, p = _SYMS
+    rep = {sp.cos(PHI): cp, sp.sin(PHI): s_p, sp.cos(THETA): ct, sp.sin(THETA): st,
+           design.param_symbol: p}
+    scale = []
+    rvars = (r1, r2, r3)
+    for i in range(3):
+        if design.kinds[i] == "PRR":
+            # rho u = r (k u) with k = 1/u_x (or 1/u_y): k u = (1, u_y/u_x) is rational for any
+            # rational guide direction, so the equations stay rational in r = rho/k
+            ux, uy = design.sym["u"][i]
+            k = sp.nsimplify(1 / ux) if ux != 0 else sp.nsimplify(1 / uy)
+            if not all(sp.nsimplify(c * k).is_rational for c in (ux, uy)):
+                raise EliminationError(f"legs.{i}.direction: the elimination needs a rational guide direction")
+            rep[RHO[i]] = rvars[i] * k
+            scale.append(float(k))
+        else:
+            rep[RHO[i]] = rvars[i]
+            scale.append(1.0)
+    sub = lambda e: sp.expand(e.xreplace(rep))  # noqa: E731
+    S = _to_flint(sub(cond.S), "S")
+    C = _to_flint(sub(cond.C), "C")
+    F = {}
+    for j, i in enumerate((1, 2)):
+        if design.kinds[i] == "PRR":
+            Fi = _to_flint(sub(cond.F[j]), f"F{i + 1}")
+            lc = _coeffs(Fi, 5 + j)[2]
+            if not lc.is_constant():
+                raise EliminationError(f"F{i + 1}: leading coefficient in rho{i + 1} is not constant")
+            F[j + 1] = Fi * (1 / lc.leading_coefficient())
+    return TrigSystem(S, C, F, tuple(scale))
+
+
+def trig_system(design: Design) -> TrigSystem:
+    """The design's :class:`TrigSystem` (built once, cached on the design)."""
+    cached = design.__dict__.get("_trig")
+    if cached is None:
+        key = (design.name, design.source, design.kinds, str(design.sym))
+        _KEYED[key] = design
+        cached = _trig_cached(key)
+        object.__setattr__(design, "_trig", cached)
+    return cached
+
+
+_KEYED: dict = {}
+
+
+@lru_cache(maxsize=32)
+def _trig_cached(key) -> TrigSystem:
+    return _build(_KEYED[key])
+
+
+def _coeffs(poly, var: int) -> list:
+    """Coefficients of ``poly`` in generator ``var`` (lowest first), each free of it."""
+    parts: dict = {}
+    ctx = poly.context()
+    for m, c in poly.to_dict().items():
+        k = m[var]
+        mm = list(m)
+        mm[var] = 0
+        parts.setdefault(k, {})[tuple(mm)] = c
+    n = max(parts, default=0)
+    return [ctx.from_dict(parts.get(k, {})) for k in range(n + 1)]
+
+
+def _reduce_linear(poly, F, var: int):
+    """``poly`` modulo the monic quadratic ``F`` in generator ``var``: ``(c0, c1)`` with
+    ``poly = c0 + c1 r (mod F)``."""
+    Q, P, _ = _coeffs(F, var)
+    cs = _coeffs(poly, var)
+    while len(cs) > 2:  # r^n = r^(n-2) r^2 = r^(n-2) (-P r - Q)
+        top = cs.pop()
+        n = len(cs)  # degree of top was n
+        cs[n - 1] = cs[n - 1] - top * P
+        cs[n - 2] = cs[n - 2] - top * Q
+    while len(cs) < 2:
+        cs.append(poly.context().from_dict({}))
+    return cs[0], cs[1]
+
+
+def _eliminate_input(K1, K2, F, var: int):
+    """One PRR input out of the pair ``(K1 = 0 [linear in r], K2 = 0)`` given ``F(r) = 0``."""
+    Q, P, _ = _coeffs(F, var)
+    A0, A1 = _reduce_linear(K1, F, var)
+    B0, B1 = _reduce_linear(K2, F, var)
+    return A0 * A0 - P * A0 * A1 + Q * A1 * A1, A1 * B0 - A0 * B1
+
+
+def _half_angle(poly):
+    """``(cp, sp, ct, st)``-polynomial -> ``G(x, y)`` (times ``(1 + x^2)^k (1 + y^2)^m``)."""
+    terms = poly.to_dict()
+    if not terms:
+        return _XY.from_dict({}), 0, 0
+    kx = int(max(m[0] + m[1] for m in terms))
+    ky = int(max(m[2] + m[3] for m in terms))
+    x, y = _XY.gens()
+    pw: dict = {}
+
+    def power(base, n, key):
+        if (key, n) not in pw:
+            pw[(key, n)] = base**n
+        return pw[(key, n)]
+
+    out = _XY.from_dict({})
+    for m, c in terms.items():
+        a, b, cc, dd = m[:4]
+        out += (c * power(1 - x * x, a, 0) * power(2 * x, b, 1) * power(1 + x * x, kx - a - b, 2)
+                * power(1 - y * y, cc, 3) * power(2 * y, dd, 4) * power(1 + y * y, ky - cc - dd, 5))
+    return out, kx, ky
+
+
+def _strip_circular(G):
+    """``G`` without its factors ``1 + x^2`` and ``1 + y^2`` (no real zeros; they appear where the
+    trigonometric degree drops once ``cos^2 + sin^2 = 1`` is used)."""
+    x, y = _XY.gens()
+    for w in (1 + x * x, 1 + y * y):
+        while not G.is_zero():
+            q, r = divmod(G, w)
+            if not r.is_zero():
+                break
+            G = q
+    return G
+
+
+def _on_line(poly, fixed: str):
+    """The ``(cp, sp, ct, st)``-polynomial on ``phi = pi`` (``fixed='phi'``) or ``theta = pi``, as a
+    univariate polynomial in the other half-angle tangent (``fmpq_poly``)."""
+    terms = poly.to_dict()
+    t = flint.fmpq_poly([0, 1])
+    one = flint.fmpq_poly([1])
+    out = flint.fmpq_poly([])
+    if not terms:
+        return out
+    if fixed == "phi":
+        k = max(m[2] + m[3] for m in terms)
+        for m, c in terms.items():
+            if m[1]:
+                continue  # sin(pi) = 0
+            out += c * (-1) ** m[0] * (1 - t * t) ** m[2] * (2 * t) ** m[3] * (one + t * t) ** (k - m[2] - m[3])
+    else:
+        k = max(m[0] + m[1] for m in terms)
+        for m, c in terms.items():
+            if m[3]:
+                continue
+            out += c * (-1) ** m[2] * (1 - t * t) ** m[0] * (2 * t) ** m[1] * (one + t * t) ** (k - m[0] - m[1])
+    return out
+
+
+def _corner(poly) -> bool:
+    """Whether the polynomial vanishes at ``phi = theta = pi``."""
+    val = flint.fmpq(0)
+    for m, c in poly.to_dict().items():
+        if m[1] == 0 and m[3] == 0:
+            val += c * (-1) ** (m[0] + m[2])
+    return val == 0
+
+
+def _real_roots(f) -> list[float]:
+    """Exactly isolated real roots of a univariate rational polynomial, as floats (ball midpoints)."""
+    if f.degree() < 1:
+        return []
+    z = f.numer() if isinstance(f, flint.fmpq_poly) else f
+    out = []
+    for r, _m in z.complex_roots():
+        if r.imag.is_zero():
+            out.append(float(r.real.mid()))
+    return out
+
+
+def _as_fmpq_poly_x(poly) -> flint.fmpq_poly:
+    d = poly.to_dict()
+    n = max((m[0] for m in d), default=-1)
+    c = [flint.fmpq(0)] * (n + 1)
+    for m, v in d.items():
+        c[m[0]] = v
+    return flint.fmpq_poly(c)
+
+
+@dataclass(frozen=True)
+class Eliminant:
+    """The exact elimination of one section.
+
+    Attributes
+    ----------
+    rho1 : Fraction
+        The section, as the exact rational it was computed at.
+    degree : int
+        Degree of ``E(x) = Res_y(G_1, G_2)``.
+    factors : list of (int, int, int)
+        ``(degree, multiplicity, number of real roots)`` of each irreducible factor of ``E`` over Q.
+    x_roots : ndarray
+        All real roots of ``E`` (each isolated exactly; the float is the ball's midpoint).
+    line_candidates : list of (float, float)
+        Candidate ``(phi, theta)`` on the lines at infinity ``phi = pi`` / ``theta = pi``.
+    g_degrees : tuple
+        ``(deg_x G_1, deg_y G_1, deg_x G_2, deg_y G_2)``.
+    """
+
+    rho1: Fraction
+    degree: int
+    factors: list
+    x_roots: np.ndarray
+    line_candidates: list
+    g_degrees: tuple
+    G1: object = field(repr=False)
+    G2: object = field(repr=False)
+
+    def as_dict(self) -> dict:
+        return {"rho1": str(self.rho1), "eliminant_degree": self.degree,
+                "factors": [{"degree": d, "multiplicity": m, "real_roots": r} for d, m, r in self.factors],
+                "real_roots": len(self.x_roots), "line_candidates": len(self.line_candidates),
+                "G_degrees": list(self.g_degrees)}
+
+    def seeds(self) -> np.ndarray:
+        """Candidate ``(phi, theta)`` of every cusp, shape ``(n, 2)``.
+
+        For each real root ``x`` of ``E``: the real roots ``y`` of ``G_1(x, .)`` that are close to a
+        root of ``G_2(x, .)`` (a loose floating-point pairing, ``1e-3`` relative: Newton's method
+        and the certification decide), plus the candidates on the lines at infinity.
+        """
+        out = [np.array(self.line_candidates, float).reshape(-1, 2)]
+        if self.x_roots.size:
+            roots = [_y_roots(G, self.x_roots) for G in (self.G1, self.G2)]
+            for x0, y1, y2 in zip(self.x_roots, *roots):
+                if not len(y1) or not len(y2):
+                    continue
+                near = np.min(np.abs(y1.real[:, None] - y2[None, :]), -1) <= 1e-3 * (1 + np.abs(y1))
+                keep = near & (np.abs(y1.imag) <= 1e-3 * (1 + np.abs(y1)))
+                ys = y1.real[keep]
+                if len(ys):
+                    out.append(np.column_stack([np.full(len(ys), 2 * np.arctan(x0)), 2 * np.arctan(ys)]))
+        return np.concatenate(out, 0)
+
+
+def _y_roots(G, xs) -> list:
+    """Complex roots in ``y`` of ``G(x, y)`` at each ``x`` in ``xs`` (floating point)."""
+    cy = _coeffs(G, 1)  # polynomials in x, lowest power of y first
+    vals = np.array([[_eval_x(c, x0) for c in cy] for x0 in xs]).reshape(len(xs), len(cy))
+    out = []
+    for row in vals:
+        row = row[::-1]
+        nz = np.flatnonzero(row != 0)
+        if len(nz) == 0:
+            out.append(np.zeros(0, complex))
+            continue
+        row = row[nz[0]:] / np.max(np.abs(row))
+        out.append(np.roots(row).astype(complex) if len(row) > 1 else np.zeros(0, complex))
+    return out
+
+
+def _eval_x(c, x0: float) -> float:
+    d = c.to_dict()
+    if not d:
+        return 0.0
+    n = max(m[0] for m in d)
+    a = np.zeros(n + 1)
+    for m, v in d.items():
+        a[m[0]] = float(v)
+    return float(np.polynomial.polynomial.polyval(x0, a))
+
+
+def eliminate(design: Design, rho1: float) -> Eliminant:
+    """Eliminate the section ``rho1`` of ``design`` to ``E(x)`` and isolate its real roots.
+
+    See the module docstring for the steps and for what is exact.
+
+    Raises
+    ------
+    EliminationError
+        If the dimensions are not rational, or the two conditions share a curve component
+        (then ``E`` vanishes identically and the projection argument does not apply).
+    """
+    sysm = trig_system(design)
+    vals = {"r1": _q(exact(rho1)), "p": _q(exact(design.param_value))}
+    S, C = sysm.S.subs(vals), sysm.C.subs(vals)
+    K1, K2 = S, C
+    for j, var in ((1, 5), (2, 6)):
+        if j in sysm.F:
+            K1, K2 = _eliminate_input(K1, K2, sysm.F[j].subs(vals), var)
+    for j, var in ((1, 5), (2, 6)):
+        if j in sysm.F:  # the second removal re-introduces no input, check the first did not leak
+            assert K1.degrees()[var] == 0 and K2.degrees()[var] == 0
+    G1, G2 = _strip_circular(_half_angle(K1)[0]), _strip_circular(_half_angle(K2)[0])
+    if G1.is_zero() or G2.is_zero():
+        raise EliminationError(f"section rho1 = {rho1}: a defining condition vanishes identically")
+    g = G1.gcd(G2)
+    if not g.is_constant():
+        raise EliminationError(
+            f"section rho1 = {rho1}: the conditions share a curve component (gcd of degrees {g.degrees()}); "
+            "the section is degenerate for the elimination")
+    E = G1.resultant(G2, "y")
+    Ex = _X1.from_dict({(m[0],): c for m, c in E.to_dict().items()})
+    _, facs = Ex.factor()
+    factors, roots = [], []
+    for f, mult in facs:
+        fx = _as_fmpq_poly_x(f)
+        rr = _real_roots(fx)
+        factors.append((int(fx.degree()), int(mult), len(rr)))
+        roots += rr
+    line = []
+    for fixed in ("phi", "theta"):
+        l1, l2 = _on_line(K1, fixed), _on_line(K2, fixed)
+        if l1.is_zero() and l2.is_zero():
+            raise EliminationError(f"section rho1 = {rho1}: both conditions vanish on {fixed} = pi")
+        gl = l2 if l1.is_zero() else l1 if l2.is_zero() else l1.gcd(l2)
+        for t in _real_roots(gl):
+            line.append((np.pi, 2 * np.arctan(t)) if fixed == "phi" else (2 * np.arctan(t), np.pi))
+    if _corner(K1) and _corner(K2):
+        line.append((np.pi, np.pi))
+    dg = tuple(int(v) for v in (*G1.degrees(), *G2.degrees()))
+    return Eliminant(exact(rho1), int(_as_fmpq_poly_x(Ex).degree()), factors, np.array(sorted(roots)), line, dg, G1, G2)
