@@ -1,20 +1,24 @@
 """cuspidal benchmarks: DKP solve, all cusps of a section, range sweep, each against a named baseline.
 
-    .venv/bin/python benchmarks/bench_cuspidal.py            # ~3 min on a quiet machine
-    .venv/bin/python benchmarks/bench_cuspidal.py --quick    # smoke run
+    taskset -c 0 .venv/bin/python benchmarks/bench_cuspidal.py            # ~4 min on a quiet machine
+    taskset -c 0 .venv/bin/python benchmarks/bench_cuspidal.py --quick    # smoke run
 
-Costs are CPU time of this process (the machine is shared; wall time printed beside it), after a
-first call that derives and compiles the closed forms. "vs baseline" is the baseline's cost divided
-by the row's (higher is faster).
+Costs are CPU time of this process and wall time (pinned to one core with ``taskset -c 0``; the
+machine is shared, so wall time is the CPU time plus the waiting), after a first call that derives
+and compiles the closed forms. Memoised results are cleared before every timed call. "vs baseline"
+is the baseline's CPU cost divided by the row's (higher is faster).
 
 Baselines
 ---------
 * DKP: ``scipy.optimize.fsolve`` on the three constraints from 24 starts (theta on a grid, (x, y)
   from the linear equations), solutions merged — what one writes without the elimination. It is
   also scored on how many of the real modes it finds.
-* cusps of a section: the same certified pipeline seeded from a dense 801 x 801 torus grid
-  instead of the default 241 x 241 (a dense grid search is the usual way to be sure).
-* range sweep: no baseline (the target is an absolute 60 s).
+* cusps of a section: the grid method (the certified pipeline seeded from sign changes on a
+  241 x 241 torus grid, and a dense 801 x 801 one, the usual way to be more sure) against the
+  exact elimination (``method="elimination"``, the default), which has no grid to tune.
+* range sweep: the same sweep counting each section with the grid method (201 x 201) against the
+  elimination (``ipc-3rpr``); ``rpr2prr-d1`` sweeps with the grid (its eliminant is too costly
+  for a sweep, see docs/cuspidal.md).
 """
 
 from __future__ import annotations
@@ -33,12 +37,14 @@ from cuspidal import kinematics as kin  # noqa: E402
 from cuspidal.design import load_design  # noqa: E402
 from cuspidal.dkp import pose_from_theta, solve_dkp  # noqa: E402
 from cuspidal.joint_space import sweep_range  # noqa: E402
+from cuspidal import section  # noqa: E402
 from cuspidal.section import find_cusps  # noqa: E402
 
 
 def _cost(fn, repeat):
     c0, w0 = time.process_time(), time.perf_counter()
     for _ in range(repeat):
+        section._MEMO.clear()
         out = fn()
     return (time.process_time() - c0) / repeat, (time.perf_counter() - w0) / repeat, out
 
@@ -73,24 +79,31 @@ def main(argv=None):
     c, w, sol = _cost(lambda: solve_dkp(d1, [1.0, -1.5, 1.5]), n)
     rows.append(("DKP rpr2prr-d1 rho=(1,-1.5,1.5)", "cuspidal solve_dkp", c, w, f"{len(sol)} modes", None))
 
-    for design, rho1 in ((ipc, 17.0), (d1, 1.0)):
-        r = 1 if args.quick else 3
-        cb, wb, base = _cost(lambda: find_cusps(design, rho1, grid=801), 1)
+    def same(a, b):
+        return len(a) == len(b) and np.allclose([[x.rho2, x.rho3] for x in a], [[x.rho2, x.rho3] for x in b], atol=1e-8)
+
+    for design, rho1 in ((ipc, 17.0), (ipc, 1.66), (d1, 1.0)):
+        r = 1 if args.quick or design is d1 else 3
+        cb, wb, base = _cost(lambda: find_cusps(design, rho1, method="grid"), r)
+        cd, wd, dense = _cost(lambda: find_cusps(design, rho1, method="grid", grid=801), 1)
         c, w, cusps = _cost(lambda: find_cusps(design, rho1), r)
-        same = len(base) == len(cusps) and np.allclose([[x.rho2, x.rho3] for x in base],
-                                                       [[x.rho2, x.rho3] for x in cusps], atol=1e-8)
         label = f"cusps {design.name} rho1={rho1:g}"
-        rows.append((label, "baseline grid 801", cb, wb, f"{len(base)} cusps", 1.0))
-        rows.append((label, "cuspidal grid 241", c, w, f"{len(cusps)} cusps, same={same}", cb / c))
+        rows.append((label, "baseline grid 241", cb, wb, f"{len(base)} cusps", 1.0))
+        rows.append((label, "grid 801", cd, wd, f"{len(dense)} cusps", cb / cd))
+        rows.append((label, "cuspidal elimination", c, w, f"{len(cusps)} cusps, same as grid 241: {same(base, cusps)}", cb / c))
 
     for design in (ipc, d1):
         kw = dict(samples=5, refine=1) if args.quick else {}
-        c, w, sw = _cost(lambda: sweep_range(design, **kw), 1)
-        ex = ", ".join(f"[{a:.4g}, {b:.4g}]" for a, b in sw.existence)
-        rows.append((f"range {design.name} rho1 in {list(design.rho1_range)}", "cuspidal sweep_range", c, w,
-                     f"{len(sw.intervals)} intervals, exist {ex}", None))
+        label = f"range {design.name} rho1 in {list(design.rho1_range)}"
+        cb, wb, sb = _cost(lambda: sweep_range(design, method="grid", **kw), 1)
+        ex = ", ".join(f"[{a:.4g}, {b:.4g}]" for a, b in sb.existence)
+        rows.append((label, "baseline sweep grid", cb, wb, f"{len(sb.intervals)} intervals, exist {ex}", 1.0))
+        if design is ipc:
+            c, w, sw = _cost(lambda: sweep_range(design, method="elimination", **kw), 1)
+            ex = ", ".join(f"[{a:.4g}, {b:.4g}]" for a, b in sw.existence)
+            rows.append((label, "cuspidal sweep elim.", c, w, f"{len(sw.intervals)} intervals, exist {ex}", cb / c))
 
-    print(f"{'case':44s} {'contender':22s} {'CPU [s]':>10s} {'wall [s]':>10s} {'vs baseline':>12s}  result")
+    print(f"{'case':44s} {'contender':22s} {'CPU':>10s} {'wall':>10s} {'vs baseline':>12s}  result")
     for case, who, c, w, res, ratio in rows:
         rs = "" if ratio is None else f"{ratio:.1f}x"
         unit = (lambda x: f"{x * 1e3:8.3f}ms") if c < 0.1 else (lambda x: f"{x:9.3f}s")

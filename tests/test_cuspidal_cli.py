@@ -41,6 +41,9 @@ def test_cusps_json():
     out = _json("cusps", "ipc-3rpr", "--rho1", "17")
     assert out["rho1"] == 17 and len(out["cusps"]) == 6
     assert set(out["cusps"][0]) == {"rho2", "rho3", "x", "y", "theta_deg", "branch"}
+    assert out["method"] == "elimination" and out["eliminant"]["real_roots"] >= len(out["cusps"])
+    grid = _json("cusps", "ipc-3rpr", "--rho1", "17", "--method", "grid")
+    assert [c["rho2"] for c in grid["cusps"]] == pytest.approx([c["rho2"] for c in out["cusps"]], abs=1e-9)
 
 
 def test_conditions_export():
@@ -66,6 +69,7 @@ def test_transition_writes_json_and_figure(tmp_path):
 @pytest.mark.slow
 def test_range_json_small_interval():
     out = _json("range", "ipc-3rpr", "--rho1-min", "16", "--rho1-max", "18", "--samples", "3")
+    assert out["method"] == "elimination"
     assert out["intervals"][0]["rho1_min"] == 16 and out["intervals"][-1]["rho1_max"] == 18
     assert all(iv["cusps"] == 6 for iv in out["intervals"])
     assert out["existence"] == [[16.0, 18.0]]
@@ -82,6 +86,8 @@ def test_range_json_small_interval():
         (("transition", "ipc-3rpr", "--rho1", "17", "--cusp", "42"), "out of range"),
         (("conditions", "ipc-3rpr", "--latex", "--json"), "one of"),
         (("range", "ipc-3rpr", "--rho1-min", "5", "--rho1-max", "2"), "increasing"),
+        (("range", "ipc-3rpr", "--method", "dense"), "--method"),
+        (("cusps", "ipc-3rpr", "--rho1", "17", "--method", "dense"), "--method"),
         (("family", "ipc-3rpr", "--rho1", "1"), "not a family"),
         (("design", "show", "rpr2prr-family@99"), "outside the family range"),
     ],

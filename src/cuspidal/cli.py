@@ -179,6 +179,8 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
               rho1_min: Optional[float] = typer.Option(None, "--rho1-min", help="default: the design's rho1_range"),
               rho1_max: Optional[float] = typer.Option(None, "--rho1-max"),
               samples: int = typer.Option(61, "--samples", min=2, max=2000, help="sections sampled"),
+              method: str = typer.Option("auto", "--method",
+                                         help="how each section is counted: auto (elimination without PRR inputs, else grid), elimination, grid"),
               out: Optional[Path] = typer.Option(None, "--out", help="also write range.json and the cusp-curve figure here"),
               as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """Range of existence: rho1 intervals with their cusp counts (and the cusp curves)."""
@@ -191,7 +193,9 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
         _fail(f"--rho1-min/--rho1-max: the interval must be increasing, got [{lo}, {hi}]")
     if d.kinds[0] == "RPR" and lo <= 0:
         _fail(f"--rho1-min: leg 1 is an RPR leg, its length must be positive, got {lo}")
-    sw = sweep_range(d, lo, hi, samples=samples)
+    if method not in ("auto", "elimination", "grid"):
+        _fail(f"--method: must be one of auto, elimination, grid, got {method!r}")
+    sw = sweep_range(d, lo, hi, samples=samples, method=method)
     res = sw.as_dict()
     if out is not None:
         from .plots import plot_cusp_curves
@@ -204,7 +208,7 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
     if as_json:
         _json(res)
         return
-    t = Table(title=f"{d.name}: cusp counts over rho1 in [{lo:g}, {hi:g}] ({samples} sections, edges bisected)")
+    t = Table(title=f"{d.name}: cusp counts over rho1 in [{lo:g}, {hi:g}] ({samples} sections by {sw.method}, edges bisected)")
     for col in ("rho1 from", "rho1 to", "cusps"):
         t.add_column(col, justify="right")
     for iv in res["intervals"]:

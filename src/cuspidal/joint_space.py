@@ -3,6 +3,13 @@
 Cusp points of the sections ``rho1 = const`` trace cusp curves in ``(rho1, rho2, rho3)``. The range
 of existence is the set of ``rho1`` whose section carries real cusps; it is reported as intervals
 of constant cusp count, each boundary located by bisection between sweep samples.
+
+Each section is counted by :func:`cuspidal.section.find_cusps`. ``method="auto"`` uses the exact
+elimination where it is cheap (no PRR input among legs 2 and 3: about 0.2 s a section for
+``ipc-3rpr``) and the torus grid otherwise (the eliminant of a section of ``rpr2prr-d1`` has degree
+740 and takes about 20 s, too slow for a sweep of a hundred sections); the method used is recorded
+in the result. The sampling itself is not certified: two count changes closer than the bisection
+resolution, or a pair of cusps that is born and dies between two samples, can be missed.
 """
 
 from __future__ import annotations
@@ -14,7 +21,7 @@ import numpy as np
 from .design import Design
 from .section import Cusp, find_cusps
 
-__all__ = ["RangeSweep", "sweep_range", "family_counts"]
+__all__ = ["RangeSweep", "sweep_range", "family_counts", "auto_method"]
 
 
 @dataclass(frozen=True)
@@ -36,6 +43,7 @@ class RangeSweep:
     counts: np.ndarray
     cusps: list
     intervals: list
+    method: str = "grid"
 
     @property
     def existence(self) -> list[tuple[float, float]]:
@@ -56,12 +64,18 @@ class RangeSweep:
 
     def as_dict(self) -> dict:
         return {"design": self.design, "rho1_min": float(self.rho1[0]), "rho1_max": float(self.rho1[-1]),
-                "samples": len(self.rho1), "intervals": self.intervals,
+                "samples": len(self.rho1), "method": self.method, "intervals": self.intervals,
                 "existence": [list(e) for e in self.existence]}
 
 
+def auto_method(design: Design) -> str:
+    """``"elimination"`` when no PRR input enters the section conditions, else ``"grid"``."""
+    return "grid" if "PRR" in design.kinds[1:] else "elimination"
+
+
 def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float | None = None,
-                samples: int = 61, refine: int = 4, grid: int = 201, progress=None) -> RangeSweep:
+                samples: int = 61, refine: int = 4, grid: int = 201, progress=None,
+                method: str = "auto") -> RangeSweep:
     """Count cusps on ``samples`` sections and bisect every change of count ``refine`` times.
 
     Counts can change by one: for an RPR leg the inputs enter squared, and a cusp leaves the
@@ -73,7 +87,11 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
         Sweep interval; defaults to the design's ``rho1_range``.
     progress : callable, optional
         Called with the number of sections done (for progress bars).
+    method : {"auto", "elimination", "grid"}
+        How each section is counted (see the module docstring); ``grid`` is the torus size for
+        ``"grid"``.
     """
+    method = auto_method(design) if method == "auto" else method
     lo = design.rho1_range[0] if rho1_min is None else rho1_min
     hi = design.rho1_range[1] if rho1_max is None else rho1_max
     if not lo < hi:
@@ -81,7 +99,7 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
     rho1 = np.linspace(lo, hi, samples)
     cusps: list[list[Cusp]] = []
     for k, r in enumerate(rho1):
-        cusps.append(find_cusps(design, float(r), grid=grid))
+        cusps.append(find_cusps(design, float(r), grid=grid, method=method))
         if progress:
             progress(k + 1)
     counts = np.array([len(c) for c in cusps])
@@ -94,7 +112,7 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
         if depth == 0:
             return [(0.5 * (a + b), na, nb)]
         m = 0.5 * (a + b)
-        nm = len(find_cusps(design, m, grid=grid))
+        nm = len(find_cusps(design, m, grid=grid, method=method))
         return edges(a, m, na, nm, depth - 1) + edges(m, b, nm, nb, depth - 1)
 
     breaks = []
@@ -105,9 +123,11 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
         intervals.append({"rho1_min": start, "rho1_max": x, "cusps": left})
         start, current = x, right
     intervals.append({"rho1_min": start, "rho1_max": float(rho1[-1]), "cusps": current})
-    return RangeSweep(design.name, rho1, counts, cusps, intervals)
+    return RangeSweep(design.name, rho1, counts, cusps, intervals, method)
 
 
-def family_counts(design: Design, rho1: float, values, grid: int = 161) -> np.ndarray:
+def family_counts(design: Design, rho1: float, values, grid: int = 161, method: str = "auto") -> np.ndarray:
     """Cusp count of the section ``rho1`` for each value of the family parameter."""
-    return np.array([len(find_cusps(design.with_parameter(float(v)), rho1, grid=grid)) for v in values])
+    method = auto_method(design) if method == "auto" else method
+    return np.array([len(find_cusps(design.with_parameter(float(v)), rho1, grid=grid, method=method))
+                     for v in values])
