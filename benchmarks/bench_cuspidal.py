@@ -36,7 +36,7 @@ from scipy.optimize import fsolve  # noqa: E402
 from cuspidal import kinematics as kin  # noqa: E402
 from cuspidal.design import load_design  # noqa: E402
 from cuspidal.dkp import pose_from_theta, solve_dkp  # noqa: E402
-from cuspidal.joint_space import sweep_range  # noqa: E402
+from cuspidal.joint_space import exact_range, sweep_range  # noqa: E402
 from cuspidal import section  # noqa: E402
 from cuspidal.section import find_cusps  # noqa: E402
 
@@ -102,6 +102,11 @@ def main(argv=None):
             c, w, sw = _cost(lambda: sweep_range(design, method="elimination", **kw), 1)
             ex = ", ".join(f"[{a:.4g}, {b:.4g}]" for a, b in sw.existence)
             rows.append((label, "cuspidal sweep elim.", c, w, f"{len(sw.intervals)} intervals, exist {ex}", cb / c))
+            if not args.quick:
+                c, w, sx = _cost(lambda: exact_range(design), 1)
+                narrow = sum(iv["narrow"] for iv in sx.intervals)
+                rows.append((label, "cuspidal exact range", c, w,
+                             f"{len(sx.intervals)} intervals ({narrow} narrow), {len(sx.critical)} critical values", cb / c))
 
     print(f"{'case':44s} {'contender':22s} {'CPU':>10s} {'wall':>10s} {'vs baseline':>12s}  result")
     for case, who, c, w, res, ratio in rows:

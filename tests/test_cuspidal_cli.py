@@ -87,6 +87,7 @@ def test_range_json_small_interval():
         (("conditions", "ipc-3rpr", "--latex", "--json"), "one of"),
         (("range", "ipc-3rpr", "--rho1-min", "5", "--rho1-max", "2"), "increasing"),
         (("range", "ipc-3rpr", "--method", "dense"), "--method"),
+        (("range", "rpr2prr-d1", "--method", "exact"), "--method exact"),
         (("cusps", "ipc-3rpr", "--rho1", "17", "--method", "dense"), "--method"),
         (("family", "ipc-3rpr", "--rho1", "1"), "not a family"),
         (("design", "show", "rpr2prr-family@99"), "outside the family range"),

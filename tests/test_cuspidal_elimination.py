@@ -119,3 +119,23 @@ def test_prr_design_elimination_agrees_with_grid():
     for c in found.cusps:
         x = np.tan(c.phi / 2)
         assert np.min(np.abs(found.eliminant.x_roots - x)) < 1e-9 * (1 + abs(x))
+
+
+@pytest.mark.slow
+def test_exact_range_boundaries_near_1_66(ipc):
+    """The critical values bracket the short interval of 4 cusps near rho1 = 1.66 that sampled
+    sweeps miss; sections inside each interval (by elimination) agree with its count."""
+    from cuspidal.joint_space import exact_range
+
+    sw = exact_range(ipc, 1.6, 1.7, samples=3)
+    assert [iv["cusps"] for iv in sw.intervals] == [2, 4, 2]
+    a, b = sw.intervals[1]["rho1_min"], sw.intervals[1]["rho1_max"]
+    assert 1.65 < a < b < 1.665 and not sw.intervals[1]["narrow"]
+    for iv in sw.intervals:
+        for f in (0.2, 0.8):
+            r = iv["rho1_min"] + f * (iv["rho1_max"] - iv["rho1_min"])
+            assert len(find_cusps(ipc, r)) == iv["cusps"]
+    # the evenly spaced sweep of the same interval does not see the 4-cusp interval
+    from cuspidal.joint_space import sweep_range
+
+    assert 4 not in [iv["cusps"] for iv in sweep_range(ipc, 1.6, 1.7, samples=5, refine=1, method="elimination").intervals]

@@ -180,7 +180,8 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
               rho1_max: Optional[float] = typer.Option(None, "--rho1-max"),
               samples: int = typer.Option(61, "--samples", min=2, max=2000, help="sections sampled"),
               method: str = typer.Option("auto", "--method",
-                                         help="how each section is counted: auto (elimination without PRR inputs, else grid), elimination, grid"),
+                                         help="auto (elimination without PRR inputs, else grid), elimination, grid: sampled sections counted so; "
+                                              "exact: boundaries from the eliminant's critical values (no PRR inputs)"),
               out: Optional[Path] = typer.Option(None, "--out", help="also write range.json and the cusp-curve figure here"),
               as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """Range of existence: rho1 intervals with their cusp counts (and the cusp curves)."""
@@ -193,9 +194,16 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
         _fail(f"--rho1-min/--rho1-max: the interval must be increasing, got [{lo}, {hi}]")
     if d.kinds[0] == "RPR" and lo <= 0:
         _fail(f"--rho1-min: leg 1 is an RPR leg, its length must be positive, got {lo}")
-    if method not in ("auto", "elimination", "grid"):
-        _fail(f"--method: must be one of auto, elimination, grid, got {method!r}")
-    sw = sweep_range(d, lo, hi, samples=samples, method=method)
+    if method not in ("auto", "elimination", "grid", "exact"):
+        _fail(f"--method: must be one of auto, elimination, grid, exact, got {method!r}")
+    if method == "exact" and "PRR" in d.kinds[1:]:
+        _fail(f"--method exact: needs a design without PRR legs among legs 2 and 3 ({d.name!r} has them)")
+    if method == "exact":
+        from .joint_space import exact_range
+
+        sw = exact_range(d, lo, hi, samples=samples)
+    else:
+        sw = sweep_range(d, lo, hi, samples=samples, method=method)
     res = sw.as_dict()
     if out is not None:
         from .plots import plot_cusp_curves
@@ -212,7 +220,9 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
     for col in ("rho1 from", "rho1 to", "cusps"):
         t.add_column(col, justify="right")
     for iv in res["intervals"]:
-        t.add_row(f"{iv['rho1_min']:.5g}", f"{iv['rho1_max']:.5g}", str(iv["cusps"]))
+        t.add_row(f"{iv['rho1_min']:.10g}" if sw.method == "exact" else f"{iv['rho1_min']:.5g}",
+                  f"{iv['rho1_max']:.10g}" if sw.method == "exact" else f"{iv['rho1_max']:.5g}",
+                  str(iv["cusps"]) + (" (narrow)" if iv.get("narrow") else ""))
     out_console.print(t)
     out_console.print(f"cusp points exist for rho1 in {res['existence'] or 'no interval'}")
 

@@ -60,7 +60,8 @@ from .design import Design
 from .dkp import RHO
 from .section import PHI, THETA, section_conditions
 
-__all__ = ["EliminationError", "Eliminant", "TrigSystem", "trig_system", "eliminate", "exact"]
+__all__ = ["EliminationError", "Eliminant", "TrigSystem", "CriticalValues", "trig_system", "eliminate", "exact",
+           "critical_rho1"]
 
 _GENS = ("cp", "sp", "ct", "st", "r1", "r2", "r3", "p")
 _CTX = flint.fmpq_mpoly_ctx.get(_GENS, "lex")
@@ -426,3 +427,131 @@ def eliminate(design: Design, rho1: float) -> Eliminant:
         line.append((np.pi, np.pi))
     dg = tuple(int(v) for v in (*G1.degrees(), *G2.degrees()))
     return Eliminant(exact(rho1), int(_as_fmpq_poly_x(Ex).degree()), factors, np.array(sorted(roots)), line, dg, G1, G2)
+
+
+# --- the rho1 values where the cusp count of a section can change --------------------------------
+
+_XYR = flint.fmpq_mpoly_ctx.get(("x", "y", "r1"), "lex")
+
+
+def _half_angle_r1(poly):
+    """As :func:`_half_angle`, keeping ``r1``: a polynomial in ``(x, y, r1)``."""
+    terms = poly.to_dict()
+    kx = int(max(m[0] + m[1] for m in terms))
+    ky = int(max(m[2] + m[3] for m in terms))
+    x, y, r1 = _XYR.gens()
+    out = _XYR.from_dict({})
+    for m, c in terms.items():
+        a, b, cc, dd, e = (int(v) for v in m[:5])
+        out += (c * (1 - x * x) ** a * (2 * x) ** b * (1 + x * x) ** (kx - a - b)
+                * (1 - y * y) ** cc * (2 * y) ** dd * (1 + y * y) ** (ky - cc - dd) * r1**e)
+    return out
+
+
+def _x_coeffs(f) -> list:
+    """``f(x, r1)`` as its coefficients in ``x`` (lowest first), each an ``fmpq_poly`` in ``r1``."""
+    d = f.to_dict()
+    nx = max(int(m[0]) for m in d)
+    nr = max(int(m[2]) for m in d)
+    c = [[flint.fmpq(0)] * (nr + 1) for _ in range(nx + 1)]
+    for m, v in d.items():
+        c[int(m[0])][int(m[2])] = v
+    return [flint.fmpq_poly(row) for row in c]
+
+
+def _at(coeffs, k) -> flint.fmpq_poly:
+    return flint.fmpq_poly([c(k) for c in coeffs])
+
+
+def _interpolate(nodes, values) -> flint.fmpq_poly:
+    """The polynomial of degree < len(nodes) through ``(nodes, values)`` (exact, Lagrange)."""
+    t = flint.fmpq_poly([0, 1])
+    M = flint.fmpq_poly([1])
+    for a in nodes:
+        M *= t - a
+    dM = M.derivative()
+    out = flint.fmpq_poly([])
+    for a, v in zip(nodes, values):
+        if v != 0:
+            out += (v / dM(a)) * (M // (t - a))
+    return out
+
+
+def _by_values(fn, degree_bound: int, lcs) -> flint.fmpq_poly:
+    """A univariate polynomial in ``r1`` of degree at most ``degree_bound`` from exact values at
+    integers where none of the leading coefficients ``lcs`` vanishes (so specialising commutes
+    with the discriminant or resultant taken)."""
+    nodes, values, k = [], [], 0
+    while len(nodes) <= degree_bound:
+        if all(lc(k) != 0 for lc in lcs):
+            nodes.append(flint.fmpq(k))
+            values.append(fn(k))
+        k += 1
+    return _interpolate(nodes, values)
+
+
+@dataclass(frozen=True)
+class CriticalValues:
+    """The ``rho1`` values where the real solutions of the section's conditions can change.
+
+    ``values`` are the real roots (isolated exactly, floats of the ball midpoints) in the requested
+    interval of: the leading coefficient in ``x`` of every factor of ``E(x; rho1)``, the
+    discriminant of every factor, and the resultant of every pair of factors. Between two
+    consecutive values no two real projections collide and none passes through ``phi = pi``, so the
+    set of real solutions of the defining conditions, and with it the cusp count, is constant.
+    ``polynomials`` lists ``(what, degree)`` of the univariate polynomials whose roots they are.
+    """
+
+    values: np.ndarray
+    polynomials: list
+    factors: list  # (deg_x, deg_rho1) of the factors of E(x; rho1)
+
+
+def critical_rho1(design: Design, lo: float, hi: float) -> CriticalValues:
+    """Exact critical values of ``rho1`` in ``(lo, hi)`` for a design without PRR inputs.
+
+    ``E(x; rho1) = Res_y(G_1, G_2)`` with ``rho1`` kept symbolic, factored over Q (the factors free of
+    ``x`` and the circular factor ``1 + x^2`` dropped); discriminants and pairwise resultants are
+    computed from exact values at integer ``rho1`` and interpolated (their degree in ``rho1`` is
+    bounded by the Sylvester matrix), then their real roots isolated exactly.
+
+    Raises
+    ------
+    EliminationError
+        If legs 2 or 3 are PRR legs (the eliminant with ``rho1`` symbolic is too large).
+    """
+    if "PRR" in design.kinds[1:]:
+        raise EliminationError("exact critical values of rho1 need a design without PRR legs among legs 2 and 3")
+    sysm = trig_system(design)
+    vals = {"p": _q(exact(design.param_value))}
+    G1 = _half_angle_r1(sysm.S.subs(vals))
+    G2 = _half_angle_r1(sysm.C.subs(vals))
+    E = G1.resultant(G2, "y")
+    x = _XYR.gens()[0]
+    _, facs = E.factor()
+    fs = [f for f, _m in facs if f.degrees()[0] > 0 and f != 1 + x * x]
+    cs = [_x_coeffs(f) for f in fs]
+    polys, what = [], []
+    for i, c in enumerate(cs):
+        n, d = len(c) - 1, max(cc.degree() for cc in c)
+        polys.append(c[-1])
+        what.append((f"leading coefficient of factor {i}", int(c[-1].degree())))
+        if n >= 2:
+            D = _by_values(lambda k, c=c: _at(c, k).discriminant(), (2 * n - 1) * d, [c[-1]])
+            polys.append(D)
+            what.append((f"discriminant of factor {i}", int(D.degree())))
+        for j in range(i):
+            c2 = cs[j]
+            n2, d2 = len(c2) - 1, max(cc.degree() for cc in c2)
+            R = _by_values(lambda k, c=c, c2=c2: _at(c, k).resultant(_at(c2, k)), n * d2 + n2 * d, [c[-1], c2[-1]])
+            polys.append(R)
+            what.append((f"resultant of factors {j} and {i}", int(R.degree())))
+    out = []
+    for P in polys:
+        if P.degree() < 1:
+            continue
+        _, pf = P.factor()
+        for f, _m in pf:
+            out += [r for r in _real_roots(f) if lo < r < hi]
+    vals_ = np.unique(np.round(np.array(sorted(out)), 15))
+    return CriticalValues(vals_, what, [(int(f.degrees()[0]), int(f.degrees()[2])) for f in fs])

@@ -21,7 +21,7 @@ import numpy as np
 from .design import Design
 from .section import Cusp, find_cusps
 
-__all__ = ["RangeSweep", "sweep_range", "family_counts", "auto_method"]
+__all__ = ["RangeSweep", "sweep_range", "exact_range", "family_counts", "auto_method"]
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,7 @@ class RangeSweep:
     cusps: list
     intervals: list
     method: str = "grid"
+    critical: list | None = None
 
     @property
     def existence(self) -> list[tuple[float, float]]:
@@ -65,6 +66,7 @@ class RangeSweep:
     def as_dict(self) -> dict:
         return {"design": self.design, "rho1_min": float(self.rho1[0]), "rho1_max": float(self.rho1[-1]),
                 "samples": len(self.rho1), "method": self.method, "intervals": self.intervals,
+                **({"critical_rho1": self.critical} if self.critical is not None else {}),
                 "existence": [list(e) for e in self.existence]}
 
 
@@ -131,3 +133,50 @@ def family_counts(design: Design, rho1: float, values, grid: int = 161, method: 
     method = auto_method(design) if method == "auto" else method
     return np.array([len(find_cusps(design.with_parameter(float(v)), rho1, grid=grid, method=method))
                      for v in values])
+
+
+def exact_range(design: Design, rho1_min: float | None = None, rho1_max: float | None = None,
+                samples: int = 61, progress=None, narrow_width: float = 1e-4) -> RangeSweep:
+    """Range of existence with exact interval boundaries (designs without PRR inputs).
+
+    The candidate boundaries are the critical values of :func:`cuspidal.elimination.critical_rho1`
+    (real roots, isolated exactly, of discriminants, resultants and leading coefficients of the
+    eliminant with ``rho1`` symbolic); on each open interval between two consecutive ones the
+    cusp count is constant, so one section in its middle counts it (by elimination). Neighbouring
+    intervals with equal counts are merged. ``samples`` further sections, evenly spaced, give the
+    cusp curves. Unlike :func:`sweep_range` no interval can fall between samples; what remains
+    floating point is the certification of the cusps of each middle section. An interval
+    narrower than ``narrow_width`` (relative) lies next to a point where several cusps coalesce;
+    its section holds cusps closer together than the certification separates (about 1e-6), so its
+    count is flagged ``narrow`` and is not reliable (``ipc-3rpr`` has four such intervals in
+    [1, 40], the narrowest 8.6e-9 wide).
+
+    Returns
+    -------
+    RangeSweep
+        ``method = "exact"``; ``intervals`` also carry, per interval, the section it was counted at
+        (``rho1_count``); ``critical`` lists all critical values in the interval.
+    """
+    from .elimination import critical_rho1
+
+    lo = design.rho1_range[0] if rho1_min is None else rho1_min
+    hi = design.rho1_range[1] if rho1_max is None else rho1_max
+    if not lo < hi:
+        raise ValueError(f"rho1 interval must be increasing, got [{lo}, {hi}]")
+    cv = critical_rho1(design, lo, hi)
+    edges = [float(lo), *[float(v) for v in cv.values], float(hi)]
+    intervals = []
+    for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        m = 0.5 * (a + b)
+        n = len(find_cusps(design, m, method="elimination"))
+        narrow = (b - a) < narrow_width * (1 + abs(m))
+        if intervals and intervals[-1]["cusps"] == n and not narrow and not intervals[-1]["narrow"]:
+            intervals[-1]["rho1_max"] = b
+        else:
+            intervals.append({"rho1_min": a, "rho1_max": b, "cusps": n, "rho1_count": m, "narrow": bool(narrow)})
+        if progress:
+            progress(k + 1)
+    rho1 = np.linspace(lo, hi, samples)
+    cusps = [find_cusps(design, float(r), method="elimination") for r in rho1]
+    counts = np.array([len(c) for c in cusps])
+    return RangeSweep(design.name, rho1, counts, cusps, intervals, "exact", [float(v) for v in cv.values])
