@@ -44,6 +44,13 @@ What is certified: the real-root isolation of ``E`` is exact; each reported cusp
 certified isolated solution (converged residual, well-conditioned Jacobian) of the defining
 conditions that is a triple root of the DKP polynomial. What is not: the back-substitution and the
 polish run in floating point.
+
+Degrees (measured, ``cuspidal cusps DESIGN --rho1 V --json``, key ``eliminant``): ``ipc-3rpr``
+(three RPR legs, ``G_1 = S``, ``G_2 = C`` of degrees (4, 4) and (6, 6)): ``E`` of degree 46, the
+cusps on its factor of degree 24, about 30 ms; ``rpr2prr-d1`` (two PRR inputs eliminated,
+``G_1, G_2`` of degree (20, 20)): degree 740, the cusps on a factor of degree 96, about 10 s of
+CPU, nearly all in the bivariate resultant. :func:`critical_rho1` keeps ``rho1`` symbolic (designs
+without PRR inputs) to locate the ``rho1`` where the cusp count can change.
 """
 
 from __future__ import annotations

@@ -19,8 +19,10 @@ Together with the leg constraints ``f_2 = f_3 = 0`` this is a square polynomial 
 equivalent characterisation is the triple root of the DKP polynomial: ``P = P' = P'' = 0``,
 ``P''' != 0`` in ``t = tan(theta/2)``.
 
-All cusps of a section: on each branch, the torus is sampled; every cell in which both closed-form
-functions ``S`` and ``C`` change sign (so the singular curve and the cusp condition cross there)
+All cusps of a section (:func:`search_cusps`): the candidates come from the exact eliminant of
+the section (:mod:`cuspidal.elimination`: one univariate polynomial whose exactly isolated real
+roots contain the projections of all cusps), or, as an independent cross-check, from every cell
+of a torus grid in which both closed-form functions ``S`` and ``C`` change sign. Each candidate
 seeds a damped Newton method on the four defining equations, and every converged point is
 certified (isolated: non-singular Jacobian of the system; a triple root of the DKP polynomial at
 its ``theta``; no vanishing row of ``N``).
