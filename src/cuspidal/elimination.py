@@ -57,7 +57,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from fractions import Fraction
-from functools import lru_cache
 
 import flint
 import numpy as np
@@ -65,7 +64,7 @@ import sympy as sp
 
 from .design import Design
 from .dkp import RHO
-from .section import PHI, THETA, section_conditions
+from .section import PHI, THETA, cached_on_design, section_conditions
 
 __all__ = ["EliminationError", "Eliminant", "TrigSystem", "CriticalValues", "trig_system", "eliminate", "exact",
            "critical_rho1"]
@@ -130,7 +129,7 @@ def _build(design: Design) -> TrigSystem:
     scale = []
     rvars = (r1, r2, r3)
     for i in range(3):
-        if design.kinds[i] == "PRR":
+        if design.kinds[i] == "PRR" and i > 0:  # rho1 is given: it stays as it is
             # rho u = r (k u) with k = 1/u_x (or 1/u_y): k u = (1, u_y/u_x) is rational for any
             # rational guide direction, so the equations stay rational in r = rho/k
             ux, uy = design.sym["u"][i]
@@ -157,22 +156,8 @@ def _build(design: Design) -> TrigSystem:
 
 
 def trig_system(design: Design) -> TrigSystem:
-    """The design's :class:`TrigSystem` (built once, cached on the design)."""
-    cached = design.__dict__.get("_trig")
-    if cached is None:
-        key = (design.name, design.source, design.kinds, str(design.sym))
-        _KEYED[key] = design
-        cached = _trig_cached(key)
-        object.__setattr__(design, "_trig", cached)
-    return cached
-
-
-_KEYED: dict = {}
-
-
-@lru_cache(maxsize=32)
-def _trig_cached(key) -> TrigSystem:
-    return _build(_KEYED[key])
+    """The design's :class:`TrigSystem` (built once per design content, kept on the design)."""
+    return cached_on_design(design, "_trig", _build)
 
 
 def _coeffs(poly, var: int) -> list:

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import asdict, dataclass
-from functools import lru_cache
 
 import numpy as np
 import sympy as sp
@@ -140,23 +139,25 @@ def _build(design: Design) -> SectionConditions:
                              _scalar(S, args), _scalar(C, args), _vec(list(N), args))
 
 
-_KEYED: dict = {}
+_BY_CONTENT: dict = {}
 
 
-@lru_cache(maxsize=32)
-def _cached(key) -> SectionConditions:
-    return _build(_KEYED[key])
+def cached_on_design(design: Design, attr: str, build):
+    """``build(design)``, derived once per design content (members of a family share it, as their
+    dimensions are the same expressions of the parameter) and kept on the design as ``attr``."""
+    cached = design.__dict__.get(attr)
+    if cached is None:
+        key = (attr, design.name, design.source, design.kinds, str(design.sym))
+        cached = _BY_CONTENT.get(key)
+        if cached is None:
+            cached = _BY_CONTENT[key] = build(design)
+        object.__setattr__(design, attr, cached)
+    return cached
 
 
 def section_conditions(design: Design) -> SectionConditions:
     """The design's defining conditions (derived on first use, cached per design/family)."""
-    cached = design.__dict__.get("_section")
-    if cached is None:
-        key = (design.name, design.source, design.kinds, str(design.sym))
-        _KEYED[key] = design
-        cached = _cached(key)
-        object.__setattr__(design, "_section", cached)
-    return cached
+    return cached_on_design(design, "_section", _build)
 
 
 def branches(design: Design) -> list[tuple[int, int, int]]:
