@@ -70,3 +70,36 @@ def test_roughening_spreads_by_the_rule(rng):
     out = roughen(x, 0.2, n)
     E = x.max(axis=0) - x.min(axis=0)
     np.testing.assert_allclose(out - x, 0.2 * E * 1000 ** (-1 / 3) * n, rtol=1e-9, atol=1e-15)
+
+
+def test_compiled_resampling_equals_the_reference(rng):
+    """The filter's fused resampling of selected blocks selects the particles of
+    :func:`systematic_resample`, roughens them by :func:`roughen` with its floor, wraps the
+    angles and hands on their sines and cosines; the other blocks are left alone."""
+    from omniform.estimation.pf import _resample_rows
+    from omniform.geometry import wrap_angle
+
+    B, M = 5, 300
+    x = np.stack([rng.uniform(0.2, 0.6, (B, M)), rng.uniform(-np.pi, np.pi, (B, M)),
+                  rng.uniform(-np.pi, np.pi, (B, M))], -1)
+    w = rng.dirichlet(np.full(M, 0.2), size=B)
+    rows = np.array([0, 2, 3])
+    u = rng.random(rows.size)
+    jitter = rng.standard_normal((rows.size, M, 3))
+    floor = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # block 2: a floor on rho
+    out, trig = x.copy(), np.full((B, M, 4), np.nan)
+    _resample_rows(x, w, u, rows, jitter, 0.2, floor, out, trig)
+    ref = np.take_along_axis(x[rows], systematic_resample(w[rows], u)[..., None], axis=-2)
+    ref = roughen(ref, 0.2, jitter, floor[:, None, :])
+    ref[..., 1:] = wrap_angle(ref[..., 1:])
+    np.testing.assert_allclose(out[rows], ref, rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(out[[1, 4]], x[[1, 4]])
+    np.testing.assert_allclose(trig[rows], np.stack([np.cos(ref[..., 1]), np.sin(ref[..., 1]),
+                                                     np.cos(ref[..., 2]), np.sin(ref[..., 2])], -1),
+                               atol=1e-14)
+    assert np.isnan(trig[[1, 4]]).all()
+    # without roughening the resampled blocks hold copies of the selected particles only
+    out2 = x.copy()
+    _resample_rows(x, w, u, rows, np.empty((0, M, 3)), 0.2, floor, out2, trig)
+    idx = systematic_resample(w[rows], u)
+    np.testing.assert_array_equal(out2[rows], np.take_along_axis(x[rows], idx[..., None], axis=-2))

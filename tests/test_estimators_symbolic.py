@@ -70,11 +70,17 @@ def test_compiled_prediction_equals_symbolic(points):
 def test_particle_kernel_equals_symbolic(points):
     s, u_f, u_l, d, dt = points
     out = np.empty((len(s), 1, 3))
-    _propagate(s[:, None, :].copy(), np.concatenate([u_f, u_l], -1), d, dt, np.zeros((0, 3, 3)),
-               np.zeros((len(s), 1, 3)), out)
+    trig = np.stack([np.cos(s[:, 1]), np.sin(s[:, 1]), np.cos(s[:, 2]), np.sin(s[:, 2])], -1)[:, None, :]
+    out_trig = np.empty((len(s), 1, 4))
+    _propagate(s[:, None, :].copy(), trig, np.concatenate([u_f, u_l], -1), d, dt, np.zeros((0, 3, 3)),
+               np.zeros((len(s), 1, 3)), out, out_trig)
     Gam = _sym("transition", *points)
     np.testing.assert_allclose(out[:, 0, 0], Gam[:, 0], rtol=1e-12)
     np.testing.assert_allclose(wrap_angle(out[:, 0, 1:] - Gam[:, 1:]), 0, atol=1e-12)
+    # the trigonometry handed to the next step is that of the new angles
+    np.testing.assert_allclose(out_trig[:, 0], np.stack([np.cos(out[:, 0, 1]), np.sin(out[:, 0, 1]),
+                                                         np.cos(out[:, 0, 2]), np.sin(out[:, 0, 2])], -1),
+                               atol=1e-15)
 
 
 def test_true_transition_jacobian_tends_to_the_model_jacobian(points):

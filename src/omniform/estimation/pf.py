@@ -17,19 +17,22 @@ follower. Each step:
 * the moments ``s, P`` handed downstream are the weighted mean (circular for the angles) and
   covariance (wrapped residuals); the NIS and the gate use the predicted moments.
 
-Random numbers come from one generator per trial (the trial's estimator stream), so a trial
-replays alone.
+Random numbers come from one generator per trial (the trial's estimator stream): the process
+noise every step, the resampling uniforms and the roughening jitter at the steps where one of
+the trial's blocks resamples, so a trial replays alone. The work is batched over all blocks
+(trials x followers) and particles in compiled loops; the sines and cosines of the particles'
+angles are computed once each time the particles move and serve the moments and the next
+prediction.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
-import numpy as np
-
 import math
 
 import numba as nb
+import numpy as np
 
 from ..geometry import wrap_angle
 from .base import ALL, Estimator, register
@@ -78,6 +81,9 @@ class PFBelief(NamedTuple):
     spread : ndarray, shape (..., 3), or None
         Six standard deviations of the last prediction's process noise: the least spread
         roughening assumes.
+    trig : ndarray, shape (..., M, 4), or None
+        ``(cos psi, sin psi, cos beta, sin beta)`` of the particles, computed once when they
+        move and used by the moments and the next prediction (``None``: not yet computed).
     """
 
     s: np.ndarray
@@ -86,6 +92,7 @@ class PFBelief(NamedTuple):
     logw: np.ndarray
     rngs: list
     spread: np.ndarray | None = None
+    trig: np.ndarray | None = None
 
 
 def normalize_log_weights(logw):
@@ -142,6 +149,8 @@ def roughen(x, K, normals, min_spread=0.0):
 
 @nb.njit(cache=True, inline="always")
 def _wrap1(a):
+    if a > -math.pi and a <= math.pi:
+        return a
     w = a - 2.0 * math.pi * np.rint(a / (2.0 * math.pi))
     if w <= -math.pi:
         w += 2.0 * math.pi
@@ -149,7 +158,21 @@ def _wrap1(a):
 
 
 @nb.njit(cache=True)
-def _moments(x, w, s, P):
+def _trig(x, trig):
+    """``trig[b, m] = (cos psi, sin psi, cos beta, sin beta)`` of the particles ``x`` (B, M, 3)."""
+    B, M = x.shape[0], x.shape[1]
+    for b in range(B):
+        for m in range(M):
+            trig[b, m, 0] = math.cos(x[b, m, 1])
+            trig[b, m, 1] = math.sin(x[b, m, 1])
+            trig[b, m, 2] = math.cos(x[b, m, 2])
+            trig[b, m, 3] = math.sin(x[b, m, 2])
+
+
+@nb.njit(cache=True)
+def _moments(x, trig, w, s, P):
+    """Weighted mean (circular for the angles, from the cached ``trig``) and covariance
+    (wrapped residuals) of the rows of ``x`` (B, M, 3) with weights ``w`` (B, M)."""
     B, M = w.shape
     for b in range(B):
         r0 = 0.0
@@ -157,10 +180,10 @@ def _moments(x, w, s, P):
         for m in range(M):
             wm = w[b, m]
             r0 += wm * x[b, m, 0]
-            sn1 += wm * math.sin(x[b, m, 1])
-            cs1 += wm * math.cos(x[b, m, 1])
-            sn2 += wm * math.sin(x[b, m, 2])
-            cs2 += wm * math.cos(x[b, m, 2])
+            cs1 += wm * trig[b, m, 0]
+            sn1 += wm * trig[b, m, 1]
+            cs2 += wm * trig[b, m, 2]
+            sn2 += wm * trig[b, m, 3]
         s[b, 0] = r0
         s[b, 1] = math.atan2(sn1, cs1)
         s[b, 2] = math.atan2(sn2, cs2)
@@ -185,10 +208,13 @@ def _moments(x, w, s, P):
 
 
 @nb.njit(cache=True)
-def _propagate(x, u, d, dt, L, n, out):
+def _propagate(x, trig, u, d, dt, L, n, out, out_trig):
     """Euler model of Sec. III-E (eq. 2) on every particle, plus ``L n``; angles wrapped.
-    ``x``, ``n``, ``out`` (B, M, 3); ``u`` (B, 4) = (v_F, omega_F, v_L, omega_L); ``d`` (B,);
-    ``L`` (B, 3, 3) (empty: no noise)."""
+
+    ``x``, ``n``, ``out`` (B, M, 3); ``trig`` (B, M, 4) the cached ``(cos psi, sin psi, cos beta,
+    sin beta)`` of ``x`` (``gamma = beta + psi`` by the addition formulas), ``out_trig`` receives
+    those of ``out``; ``u`` (B, 4) = (v_F, omega_F, v_L, omega_L); ``d`` (B,); ``L`` (B, 3, 3)
+    (empty: no noise)."""
     B, M = x.shape[0], x.shape[1]
     noisy = L.shape[0] > 0
     for b in range(B):
@@ -196,31 +222,156 @@ def _propagate(x, u, d, dt, L, n, out):
         db = d[b]
         for m in range(M):
             rho, psi, beta = x[b, m, 0], x[b, m, 1], x[b, m, 2]
-            g = beta + psi
-            cg, sg = math.cos(g), math.sin(g)
-            r = rho + dt * (vf * cg + db * wf * sg - vl * math.cos(psi))
-            p = psi + dt * ((-vf * sg + db * wf * cg + vl * math.sin(psi)) / rho - wl)
+            cp, sp, cb, sb = trig[b, m, 0], trig[b, m, 1], trig[b, m, 2], trig[b, m, 3]
+            cg = cb * cp - sb * sp
+            sg = sb * cp + cb * sp
+            r = rho + dt * (vf * cg + db * wf * sg - vl * cp)
+            p = psi + dt * ((-vf * sg + db * wf * cg + vl * sp) / rho - wl)
             q = beta + dt * (wl - wf)
             if noisy:
                 n0, n1, n2 = n[b, m, 0], n[b, m, 1], n[b, m, 2]
                 r += L[b, 0, 0] * n0 + L[b, 0, 1] * n1 + L[b, 0, 2] * n2
                 p += L[b, 1, 0] * n0 + L[b, 1, 1] * n1 + L[b, 1, 2] * n2
                 q += L[b, 2, 0] * n0 + L[b, 2, 1] * n1 + L[b, 2, 2] * n2
+            p = _wrap1(p)
+            q = _wrap1(q)
             out[b, m, 0] = r
-            out[b, m, 1] = _wrap1(p)
-            out[b, m, 2] = _wrap1(q)
+            out[b, m, 1] = p
+            out[b, m, 2] = q
+            out_trig[b, m, 0] = math.cos(p)
+            out_trig[b, m, 1] = math.sin(p)
+            out_trig[b, m, 2] = math.cos(q)
+            out_trig[b, m, 3] = math.sin(q)
 
 
-def weighted_moments(x, w):
+@nb.njit(cache=True)
+def _reweight(x, logw, y, Rinv, out_logw, w, ess):
+    """Log-weights plus the log-likelihood of ``y`` (eq. 16), normalised; weights and ESS.
+
+    ``x`` (B, M, 3), ``logw`` (B, M); ``y`` (B, 2) with missing or refused components zero and
+    ``Rinv`` (B, 2, 2) the inverse of ``R`` with their rows and columns zero; writes the
+    normalised log-weights ``out_logw``, the weights ``w`` (B, M) and ``ess`` (B,)."""
+    B, M = logw.shape
+    for b in range(B):
+        i00, i01, i10, i11 = Rinv[b, 0, 0], Rinv[b, 0, 1], Rinv[b, 1, 0], Rinv[b, 1, 1]
+        y0, y1 = y[b, 0], y[b, 1]
+        mx = -np.inf
+        for m in range(M):
+            r0 = _wrap1(y0 - x[b, m, 1])
+            r1 = _wrap1(y1 - x[b, m, 2])
+            lw = logw[b, m] - 0.5 * (r0 * (i00 * r0 + i01 * r1) + r1 * (i10 * r0 + i11 * r1))
+            out_logw[b, m] = lw
+            if lw > mx:
+                mx = lw
+        tot = 0.0
+        for m in range(M):
+            tot += math.exp(out_logw[b, m] - mx)
+        shift = mx + math.log(tot)
+        sq = 0.0
+        for m in range(M):
+            lw = out_logw[b, m] - shift
+            out_logw[b, m] = lw
+            wm = math.exp(lw)
+            w[b, m] = wm
+            sq += wm * wm
+        ess[b] = 1.0 / sq
+
+
+@nb.njit(cache=True)
+def _resample_rows(x, w, u, rows, jitter, K, floor, out, out_trig):
+    """Systematic resampling (:func:`systematic_resample`) and roughening (:func:`roughen`) of
+    the blocks ``rows`` of ``x`` (B, M, 3) into ``out``, with the trigonometry of the new
+    particles into ``out_trig`` (B, M, 4).
+
+    ``w`` (B, M) normalised weights; ``u`` (R,) one uniform per resampled block; ``jitter``
+    (R, M, 3) standard normals (empty: no roughening); ``K`` the roughening constant;
+    ``floor`` (R, 3) the least spread per component. The merge below selects the same
+    particles as ``searchsorted(cumsum(w), (u + j) / M, side="right")``.
+    """
+    M = x.shape[1]
+    rough = jitter.shape[0] > 0
+    scale = K * M ** (-1.0 / 3.0)
+    for r in range(rows.shape[0]):
+        b = rows[r]
+        i = 0
+        c = w[b, 0]
+        for j in range(M):
+            pos = (u[r] + j) / M
+            while i < M - 1 and c <= pos:
+                i += 1
+                c += w[b, i]
+            out[b, j, 0] = x[b, i, 0]
+            out[b, j, 1] = x[b, i, 1]
+            out[b, j, 2] = x[b, i, 2]
+        if rough:
+            for k in range(3):
+                lo = out[b, 0, k]
+                hi = lo
+                for j in range(1, M):
+                    v = out[b, j, k]
+                    if v < lo:
+                        lo = v
+                    elif v > hi:
+                        hi = v
+                E = hi - lo
+                if E < floor[r, k]:
+                    E = floor[r, k]
+                for j in range(M):
+                    out[b, j, k] += scale * E * jitter[r, j, k]
+        for j in range(M):
+            p = _wrap1(out[b, j, 1])
+            q = _wrap1(out[b, j, 2])
+            out[b, j, 1] = p
+            out[b, j, 2] = q
+            out_trig[b, j, 0] = math.cos(p)
+            out_trig[b, j, 1] = math.sin(p)
+            out_trig[b, j, 2] = math.cos(q)
+            out_trig[b, j, 3] = math.sin(q)
+
+
+def _rows(a, tail):
+    """``a`` as a contiguous float array of shape (B,) + tail."""
+    return np.ascontiguousarray(a, dtype=float).reshape((-1,) + tail)
+
+
+def weighted_moments(x, w, trig=None):
     """Mean (circular for components 1, 2) and covariance (wrapped residuals) of particles
-    ``x`` (..., M, 3) with normalised weights ``w`` (..., M)."""
+    ``x`` (..., M, 3) with normalised weights ``w`` (..., M); ``trig`` (..., M, 4) the
+    particles' ``(cos psi, sin psi, cos beta, sin beta)`` if already known."""
     batch = x.shape[:-2]
-    xb = np.ascontiguousarray(x, dtype=float).reshape((-1,) + x.shape[-2:])
-    wb = np.ascontiguousarray(w, dtype=float).reshape(xb.shape[:2])
+    M = x.shape[-2]
+    xb = _rows(x, (M, 3))
+    wb = _rows(w, (M,))
+    if trig is None:
+        tb = np.empty(xb.shape[:2] + (4,))
+        _trig(xb, tb)
+    else:
+        tb = _rows(trig, (M, 4))
     s = np.empty((xb.shape[0], 3))
     P = np.empty((xb.shape[0], 3, 3))
-    _moments(xb, wb, s, P)
+    _moments(xb, tb, wb, s, P)
     return s.reshape(batch + (3,)), P.reshape(batch + (3, 3))
+
+
+def _trig_of(belief):
+    """The belief's cached particle trigonometry as (B, M, 4), computed if absent."""
+    M = belief.x.shape[-2]
+    if belief.trig is not None:
+        return _rows(belief.trig, (M, 4))
+    xb = _rows(belief.x, (M, 3))
+    trig = np.empty(xb.shape[:2] + (4,))
+    _trig(xb, trig)
+    return trig
+
+
+def _trial_rows(rngs, B, trial_axes):
+    """``(generator, first row, last row)`` of each trial among the ``B`` flattened blocks."""
+    if trial_axes == 0:
+        return [(rngs[0], 0, B)]
+    if B % len(rngs):
+        raise ValueError(f"the particle filter has {len(rngs)} generators for {B} blocks")
+    per = B // len(rngs)
+    return [(g, i * per, (i + 1) * per) for i, g in enumerate(rngs)]
 
 
 def _normals(rngs, shape, trial_axes):
@@ -228,19 +379,13 @@ def _normals(rngs, shape, trial_axes):
     ``rngs`` one entry each."""
     if trial_axes == 0:
         return rngs[0].standard_normal(shape)
-    lead = shape[:trial_axes]
-    rest = shape[trial_axes:]
-    n = int(np.prod(lead, dtype=int))
+    n = int(np.prod(shape[:trial_axes], dtype=int))
     if len(rngs) != n:
         raise ValueError(f"the particle filter has {len(rngs)} generators for {n} trials")
-    return np.stack([g.standard_normal(rest) for g in rngs]).reshape(shape)
-
-
-def _uniforms(rngs, shape, trial_axes):
-    if trial_axes == 0:
-        return rngs[0].random(shape)
-    rest = shape[trial_axes:]
-    return np.stack([g.random(rest) for g in rngs]).reshape(shape)
+    out = np.empty((n,) + tuple(shape[trial_axes:]))
+    for g, o in zip(rngs, out):
+        g.standard_normal(out=o)
+    return out.reshape(shape)
 
 
 @register
@@ -277,31 +422,36 @@ class PF(Estimator):
         x = s[..., None, :] + (L[..., None, :, :] @ n[..., None])[..., 0]
         x[..., 1:] = wrap_angle(x[..., 1:])
         logw = np.full(x.shape[:-1], -np.log(M))
-        m, Pm = weighted_moments(x, np.exp(logw))
-        return PFBelief(m, Pm, x, logw, rngs)
+        trig = np.empty(x.shape[:-1] + (4,))
+        _trig(_rows(x, (M, 3)), trig.reshape((-1, M, 4)))
+        m, Pm = weighted_moments(x, np.exp(logw), trig)
+        return PFBelief(m, Pm, x, logw, rngs, None, trig)
 
     def predict(self, belief, u_f, u_l, d, dt, Qd):
         x = belief.x
-        batch = x.shape[:-2]
+        batch, M = x.shape[:-2], x.shape[-2]
         u = np.concatenate(np.broadcast_arrays(np.asarray(u_f, dtype=float), np.asarray(u_l, dtype=float)), axis=-1)
-        u = np.ascontiguousarray(np.broadcast_to(u, batch + (4,))).reshape(-1, 4)
-        db = np.ascontiguousarray(np.broadcast_to(np.asarray(d, dtype=float), batch)).reshape(-1)
+        u = _rows(np.broadcast_to(u, batch + (4,)), (4,))
+        db = _rows(np.broadcast_to(np.asarray(d, dtype=float), batch), ())
         Q = self.params.process_inflation * np.asarray(Qd, dtype=float)
-        xb = np.ascontiguousarray(x).reshape((-1,) + x.shape[-2:])
+        xb = _rows(x, (M, 3))
         if np.any(Q):
-            L = np.ascontiguousarray(np.broadcast_to(np.linalg.cholesky(Q), batch + (3, 3))).reshape(-1, 3, 3)
+            L = _rows(np.broadcast_to(np.linalg.cholesky(Q), batch + (3, 3)), (3, 3))
             n = _normals(belief.rngs, x.shape, self._trial_axes(belief.s)).reshape(xb.shape)
         else:
             L, n = np.zeros((0, 3, 3)), xb
         out = np.empty_like(xb)
-        _propagate(xb, u, db, float(dt), L, n, out)
+        trig = np.empty(xb.shape[:2] + (4,))
+        _propagate(xb, _trig_of(belief), u, db, float(dt), L, n, out, trig)
         xf = out.reshape(x.shape)
-        s, P = weighted_moments(xf, np.exp(belief.logw))
+        trig = trig.reshape(x.shape[:-1] + (4,))
+        s, P = weighted_moments(xf, np.exp(belief.logw), trig)
         spread = 6.0 * np.sqrt(np.diagonal(np.broadcast_to(Q, batch + (3, 3)), axis1=-2, axis2=-1))
-        return belief._replace(s=s, P=P, x=xf, spread=spread)
+        return belief._replace(s=s, P=P, x=xf, spread=spread, trig=trig)
 
     def update(self, belief, y, R, gate=None, force=None):
-        s, P, x, logw = belief.s, belief.P, belief.x, belief.logw
+        s, P, x = belief.s, belief.P, belief.x
+        batch, M = x.shape[:-2], x.shape[-2]
         y = np.asarray(y, dtype=float)
         used = ~np.isnan(y)
         m = used.astype(float)
@@ -318,35 +468,56 @@ class PF(Estimator):
         rejected = gate_refusals(nis, used, gate, force)
         used = used & ~rejected[..., None]
         R_inv = R_inv * (~rejected)[..., None, None]
-        r = wrap_angle(np.where(used, y, 0.0)[..., None, :] - x[..., 1:3]) * used[..., None, :]
-        loglik = -0.5 * np.einsum("...mi,...ij,...mj->...m", r, R_inv, r)
-        logw = normalize_log_weights(logw + loglik)
-        w = np.exp(logw)
-        M = x.shape[-2]
-        ta = self._trial_axes(s)
-        low = effective_sample_size(w) < self.params.ess_threshold * M
-        # drawn every step whether or not a block resamples, so that a trial's stream does
-        # not depend on the other trials of the batch
-        u = _uniforms(belief.rngs, low.shape, ta)
-        jitter = _normals(belief.rngs, x.shape, ta) if self.params.roughening > 0 else None
+        B = int(np.prod(batch, dtype=int))
+        logw, w, ess = np.empty((B, M)), np.empty((B, M)), np.empty(B)
+        _reweight(_rows(x, (M, 3)), _rows(belief.logw, (M,)),
+                  _rows(np.broadcast_to(np.where(used, y, 0.0), batch + (2,)), (2,)),
+                  _rows(np.broadcast_to(R_inv, batch + (2, 2)), (2, 2)), logw, w, ess)
+        low = ess < self.params.ess_threshold * M
+        xb, trig = _rows(x, (M, 3)), _trig_of(belief)
         if low.any():
-            idx = systematic_resample(w, u)
-            xr = np.take_along_axis(x, idx[..., None], axis=-2)
-            if jitter is not None:
-                floor = 0.0 if belief.spread is None else belief.spread[..., None, :]
-                xr = roughen(xr, self.params.roughening, jitter, floor)
-                xr[..., 1:] = wrap_angle(xr[..., 1:])
-            x = np.where(low[..., None, None], xr, x)
-            logw = np.where(low[..., None], -np.log(M), logw)
-            w = np.exp(logw)
-        s_post, P_post = weighted_moments(x, w)
+            xb, trig = self._resample(belief, xb, trig, w, low)
+            logw[low] = -np.log(M)
+            w[low] = 1.0 / M
+        s_post = np.empty((B, 3))
+        P_post = np.empty((B, 3, 3))
+        _moments(xb, trig, w, s_post, P_post)
+        s_post, P_post = s_post.reshape(batch + (3,)), P_post.reshape(batch + (3, 3))
         upd = UpdateResult(s=s_post, P=P_post, innovation=nu, S=S, nis=nis, used=used, rejected=rejected)
-        return PFBelief(s_post, P_post, x, logw, belief.rngs, belief.spread), upd
+        return PFBelief(s_post, P_post, xb.reshape(x.shape), logw.reshape(batch + (M,)), belief.rngs,
+                        belief.spread, trig.reshape(x.shape[:-1] + (4,))), upd
+
+    def _resample(self, belief, xb, trig, w, low):
+        """Systematic resampling and roughening of the blocks ``low`` (B,) of the flattened
+        particles ``xb`` (B, M, 3); returns new particles and their trigonometric values.
+
+        A trial's generator draws (one uniform per resampled block, then their jitter) only at
+        the steps where one of its blocks resamples, so its stream does not depend on the
+        other trials."""
+        B, M = w.shape
+        rows = np.flatnonzero(low)
+        rough = self.params.roughening > 0
+        u = np.empty(rows.size)
+        jitter = np.empty((rows.size if rough else 0, M, 3))
+        start = 0
+        for g, a, b in _trial_rows(belief.rngs, B, self._trial_axes(belief.s)):
+            n = int(np.count_nonzero(low[a:b]))
+            if n:
+                u[start:start + n] = g.random(n)
+                if rough:
+                    g.standard_normal(out=jitter[start:start + n])
+                start += n
+        floor = np.zeros((rows.size, 3)) if belief.spread is None else \
+            np.ascontiguousarray(_rows(belief.spread, (3,))[rows])
+        xb, trig = xb.copy(), trig.copy()
+        _resample_rows(_rows(belief.x, (M, 3)), w, u, rows, jitter, float(self.params.roughening),
+                       floor, xb, trig)
+        return xb, trig
 
     def floor_range(self, belief, rho_floor):
         if not (belief.x[..., 0] < rho_floor).any():
             return belief
         x = belief.x.copy()
         x[..., 0] = np.maximum(x[..., 0], rho_floor)
-        s, P = weighted_moments(x, np.exp(belief.logw))
+        s, P = weighted_moments(x, np.exp(belief.logw), belief.trig)
         return belief._replace(s=s, P=P, x=x)
