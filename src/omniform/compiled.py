@@ -8,12 +8,16 @@ Each block does for one follower what the batched numpy functions do for many:
 * :func:`control_block` -- :func:`omniform.control.formation_control` (eqs. 19-20);
 * :func:`controller_block` -- every compiled ``controller.kind`` (:mod:`omniform.control`),
   dispatched on :data:`CONTROLLER_CODES`, and :func:`safety_block`, the CBF safety filter;
-* :func:`predict_block` -- :func:`omniform.estimation.ekf_predict` (Sec. III-E);
+* :func:`predict_block` -- :func:`omniform.estimation.ekf_predict` (Sec. III-E), from
+  :func:`transition_block` (the Euler step and its Jacobian) and
+  :func:`covariance_predict_block`;
 * :func:`estimator_update_block`, :func:`estimator_predict_block` -- the update (with the range
   floor and the covariance repair) and the prediction of the estimator chosen by its
   ``kernel_id`` (:mod:`omniform.estimation.base`): the EKF, or the EKF in inverse-range
   coordinates (:class:`omniform.estimation.mp_ekf.MPEKF`) which carries ``(1/rho, psi, beta)``
-  between steps and hands the polar moments to the rest of the loop;
+  between steps and hands the polar moments to the rest of the loop, the unscented filter,
+  or the iterated EKF (:func:`iekf_update_block`, made of the EKF's blocks), which carries
+  the posterior and inputs of its last prediction as well;
 * :func:`node_step` -- :func:`omniform.simulation.closed_loop_update` followed by
   :func:`~omniform.simulation.closed_loop_predict` for the ``q`` followers of one leader,
   with the loop's health logic (range floor, covariance repair, lost-follower timeout,
@@ -34,11 +38,13 @@ __all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step"
            "pack_params", "ControlKernelParams", "CONTROLLER_CODES", "pack_controller",
            "controller_block", "safety_block", "CTRL_STATE_DIM", "node_predict",
            "initial_controller_state", "estimator_update_block", "estimator_predict_block",
-           "EST_EKF", "EST_MP_EKF", "EST_UKF", "ukf_update_block",
+           "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "ukf_update_block",
+           "transition_block", "covariance_predict_block", "iekf_update_block",
+           "IEKF_STATE_SIZE", "IEKF_COV_COLUMNS",
            "ukf_predict_block"]
 
 #: ``kernel_id`` of the estimators with a compiled block.
-EST_EKF, EST_MP_EKF, EST_UKF = 0, 1, 2
+EST_EKF, EST_MP_EKF, EST_UKF, EST_IEKF = 0, 1, 2, 3
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -409,20 +415,32 @@ def safety_block(s_post, u, vl, d, cpar, active, A, b, C):
 
 
 @nb.njit(inline="always", **_JIT)
-def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_s, out_P, T, A):
-    """EKF prediction of one follower through the Euler model; writes ``out_s``, ``out_P``."""
+def transition_block(s0, s1, s2, vf, wf, vl, wl, d, dt, cg, sg, cp, sp):
+    """Euler step of the model (eq. 2, Sec. III-E) of one follower and its Jacobian.
+
+    ``cg, sg, cp, sp`` are the cosine and sine of ``gamma = beta + psi`` and of ``psi``. Returns
+    ``(rho', psi', beta', a01, a02, a10, a11, a12)``: the next state, angles not wrapped, and
+    the entries of ``A = I + dt ds'/ds``, whose rows are ``(1, a01, a02)``,
+    ``(a10, a11, a12)``, ``(0, 0, 1)``.
+    """
     a = -vf * sg + d * wf * cg
     bb = -vf * cg - d * wf * sg
     num = a + vl * sp
     rho_dot = vf * cg + d * wf * sg - vl * cp
     psi_dot = num / s0 - wl
     beta_dot = wl - wf
-    # A = I + dt ds'/ds has rows (1, a01, a02), (a10, a11, a12), (0, 0, 1)
     a01 = dt * (a + vl * sp)
     a02 = dt * a
     a10 = dt * (-num / (s0 * s0))
     a11 = 1.0 + dt * ((bb + vl * cp) / s0)
     a12 = dt * (bb / s0)
+    return s0 + dt * rho_dot, s1 + dt * psi_dot, s2 + dt * beta_dot, a01, a02, a10, a11, a12
+
+
+@nb.njit(inline="always", **_JIT)
+def covariance_predict_block(P, a01, a02, a10, a11, a12, Qd, out_P, T):
+    """``out_P = A P A^T + Qd`` (symmetric) for the Jacobian entries of
+    :func:`transition_block`; ``T`` (3, 3) is scratch."""
     for c in range(3):  # T = A P
         p0 = P[0, c]
         p1 = P[1, c]
@@ -446,9 +464,111 @@ def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_
     out_P[1, 0] = out_P[0, 1]
     out_P[2, 0] = out_P[0, 2]
     out_P[2, 1] = out_P[1, 2]
-    out_s[0] = s0 + dt * rho_dot
-    out_s[1] = wrap(s1 + dt * psi_dot)
-    out_s[2] = wrap(s2 + dt * beta_dot)
+
+
+@nb.njit(inline="always", **_JIT)
+def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_s, out_P, T, A):
+    """EKF prediction of one follower through the Euler model; writes ``out_s``, ``out_P``."""
+    n0, n1, n2, a01, a02, a10, a11, a12 = transition_block(s0, s1, s2, vf, wf, vl, wl, d, dt,
+                                                           cg, sg, cp, sp)
+    covariance_predict_block(P, a01, a02, a10, a11, a12, Qd, out_P, T)
+    out_s[0] = n0
+    out_s[1] = wrap(n1)
+    out_s[2] = wrap(n2)
+
+
+#: Layout of the iterated EKF's kernel state: ``x`` holds the prediction ``s(k|k-1)``, the
+#: posterior it started from ``s(k-1|k-1)``, the inputs ``(v_F, omega_F, v_L, omega_L)``, the
+#: marker offset ``d``, the period ``dt`` and a flag (1: a prediction has been made);
+#: ``Px`` (3, 9) holds ``P(k|k-1)``, ``P(k-1|k-1)`` and the prediction's ``Qd`` side by side.
+IEKF_STATE_SIZE, IEKF_COV_COLUMNS = 13, 9
+
+
+@nb.njit(inline="always", **_JIT)
+def _iekf_linearize(x0, x, Px, xi0, xi1, xi2, s_pred, P_pred, T):
+    """Prediction of the iterated EKF linearised about ``xi``: ``s_pred = Gamma(xi) +
+    A (x0 - xi)`` and ``P_pred = A P0 A^T + Qd`` (:func:`transition_block`,
+    :func:`covariance_predict_block`); returns the Jacobian entries of ``A``."""
+    vf, wf, vl, wl, d, dt = x[6], x[7], x[8], x[9], x[10], x[11]
+    g = xi1 + xi2
+    n0, n1, n2, a01, a02, a10, a11, a12 = transition_block(
+        xi0, xi1, xi2, vf, wf, vl, wl, d, dt, math.cos(g), math.sin(g), math.cos(xi1), math.sin(xi1))
+    r0 = x0[0] - xi0
+    r1 = wrap(x0[1] - xi1)
+    r2 = wrap(x0[2] - xi2)
+    s_pred[0] = n0 + r0 + a01 * r1 + a02 * r2
+    s_pred[1] = wrap(n1 + a10 * r0 + a11 * r1 + a12 * r2)
+    s_pred[2] = wrap(n2 + r2)
+    covariance_predict_block(Px[:, 3:6], a01, a02, a10, a11, a12, Px[:, 6:9], P_pred, T)
+    return a01, a02, a10, a11, a12
+
+
+@nb.njit(inline="always", **_JIT)
+def iekf_update_block(x, Px, y0, y1, m0, m1, R, gate, force, epar, Pp, T, A, Kg, sig):
+    """:class:`omniform.estimation.iekf.IEKF` update of one follower: the EKF update
+    (:func:`update_block`), then Gauss-Newton iterates that relinearise the transition about
+    the smoothed ``s(k-1|k)`` and update again (:func:`transition_block`,
+    :func:`covariance_predict_block`, :func:`update_block`).
+
+    ``x`` (13,), ``Px`` (3, 9): the kernel state (:data:`IEKF_STATE_SIZE`); ``Pp`` (3, 3) holds
+    ``P(k|k-1)`` on entry and receives the posterior. ``epar`` = ``(iterations, tolerance)``;
+    ``T, A`` (3, 3), ``Kg`` (3, 2) and ``sig`` (7, 3) are scratch. Returns
+    ``(s0, s1, s2, nis, rejected)`` (NIS and refusal of the first iterate, as the EKF's).
+    """
+    o0, o1, o2, nis, rej = update_block(x, Pp, y0, y1, m0, m1, R, gate, force, T, A, Kg)
+    iterations = int(epar[0])
+    tol = epar[1]
+    if rej or x[12] < 0.5 or iterations <= 1:
+        return o0, o1, o2, nis, rej
+    x0 = x[3:6]
+    P0 = Px[:, 3:6]
+    s_pred = sig[0]
+    P_pred = sig[4:7]
+    for j in range(3):
+        s_pred[j] = x[j]
+        for c in range(3):
+            P_pred[j, c] = Px[j, c]
+    # iterate 1 (the EKF) is linearised about x0
+    xi0, xi1, xi2 = x0[0], x0[1], x0[2]
+    g = xi1 + xi2
+    _, _, _, a01, a02, a10, a11, a12 = transition_block(
+        xi0, xi1, xi2, x[6], x[7], x[8], x[9], x[10], x[11], math.cos(g), math.sin(g),
+        math.cos(xi1), math.sin(xi1))
+    no_gate = gate[:0]
+    for _ in range(iterations - 1):
+        # smooth back: s(k-1|k) = x0 + P0 A^T P_pred^-1 (s(k|k) - s_pred)
+        r0 = o0 - s_pred[0]
+        r1 = wrap(o1 - s_pred[1])
+        r2 = wrap(o2 - s_pred[2])
+        c00 = P_pred[1, 1] * P_pred[2, 2] - P_pred[1, 2] * P_pred[2, 1]
+        c01 = P_pred[0, 2] * P_pred[2, 1] - P_pred[0, 1] * P_pred[2, 2]
+        c02 = P_pred[0, 1] * P_pred[1, 2] - P_pred[0, 2] * P_pred[1, 1]
+        c10 = P_pred[1, 2] * P_pred[2, 0] - P_pred[1, 0] * P_pred[2, 2]
+        c11 = P_pred[0, 0] * P_pred[2, 2] - P_pred[0, 2] * P_pred[2, 0]
+        c12 = P_pred[0, 2] * P_pred[1, 0] - P_pred[0, 0] * P_pred[1, 2]
+        c20 = P_pred[1, 0] * P_pred[2, 1] - P_pred[1, 1] * P_pred[2, 0]
+        c21 = P_pred[0, 1] * P_pred[2, 0] - P_pred[0, 0] * P_pred[2, 1]
+        c22 = P_pred[0, 0] * P_pred[1, 1] - P_pred[0, 1] * P_pred[1, 0]
+        det = P_pred[0, 0] * c00 + P_pred[0, 1] * c10 + P_pred[0, 2] * c20
+        z0 = (c00 * r0 + c01 * r1 + c02 * r2) / det
+        z1 = (c10 * r0 + c11 * r1 + c12 * r2) / det
+        z2 = (c20 * r0 + c21 * r1 + c22 * r2) / det
+        v0 = z0 + a10 * z1
+        v1 = a01 * z0 + a11 * z1
+        v2 = a02 * z0 + a12 * z1 + z2
+        n0 = x0[0] + P0[0, 0] * v0 + P0[0, 1] * v1 + P0[0, 2] * v2
+        n1 = wrap(x0[1] + P0[1, 0] * v0 + P0[1, 1] * v1 + P0[1, 2] * v2)
+        n2 = wrap(x0[2] + P0[2, 0] * v0 + P0[2, 1] * v1 + P0[2, 2] * v2)
+        change = max(abs(n0 - xi0), abs(wrap(n1 - xi1)), abs(wrap(n2 - xi2)))
+        if change < tol:
+            break
+        xi0, xi1, xi2 = n0, n1, n2
+        a01, a02, a10, a11, a12 = _iekf_linearize(x0, x, Px, xi0, xi1, xi2, s_pred, P_pred, T)
+        for j in range(3):
+            for c in range(3):
+                Pp[j, c] = P_pred[j, c]
+        o0, o1, o2, _, _ = update_block(s_pred, Pp, y0, y1, m0, m1, R, no_gate, False, T, A, Kg)
+    return o0, o1, o2, nis, False
 
 
 @nb.njit(**_JIT)
@@ -694,6 +814,9 @@ def estimator_update_block(kind, epar, x, Px, y0, y1, m0, m1, R, gate, force, rh
             Pp[r, c] = Px[r, c]
     if kind == EST_UKF:
         x0, x1, x2, nis, rej = ukf_update_block(x, Pp, y0, y1, m0, m1, R, gate, force, epar, sig)
+    elif kind == EST_IEKF:
+        x0, x1, x2, nis, rej = iekf_update_block(x, Px, y0, y1, m0, m1, R, gate, force, epar, Pp,
+                                                 T, A, Kg, sig)
     else:
         x0, x1, x2, nis, rej = update_block(x, Pp, y0, y1, m0, m1, R, gate, force, T, A, Kg)
     if kind == EST_MP_EKF:
@@ -721,6 +844,23 @@ def estimator_predict_block(kind, epar, s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg
         ukf_predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, Qd, out_x, out_Px, epar, sig)
         return
     predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_x, out_Px, T, A)
+    if kind == EST_IEKF:
+        # keep what the next update's iterates relinearise from
+        out_x[3] = s0
+        out_x[4] = s1
+        out_x[5] = s2
+        out_x[6] = vf
+        out_x[7] = wf
+        out_x[8] = vl
+        out_x[9] = wl
+        out_x[10] = d
+        out_x[11] = dt
+        out_x[12] = 1.0
+        for r in range(3):
+            for c in range(3):
+                out_Px[r, 3 + c] = P[r, c]
+                out_Px[r, 6 + c] = Qd[r, c]
+        return
     if kind == EST_MP_EKF:
         rho = out_x[0]
         a = -1.0 / (rho * rho)

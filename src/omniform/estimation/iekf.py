@@ -7,8 +7,14 @@ step, the maximum a posteriori problem of ``(s(k-1), s(k))`` given ``s(k-1|k-1),
 ``s(k) = Gamma(s(k-1), u) + w`` with ``w ~ N(0, Qd)`` and ``y(k)``, by Gauss-Newton: iterate
 ``i`` linearises ``Gamma`` about the smoothed ``s_i(k-1|k)``, runs the Kalman prediction and
 update on that linearisation, and smooths back (the one-step iterated extended Kalman
-smoother). The first iterate is the EKF. The filter therefore keeps the previous posterior and
-the inputs of the last prediction in its belief.
+smoother). The first iterate is the EKF. Each block (trial, follower) iterates until its own
+smoothed estimate moves by less than ``tolerance``, so a block's result does not depend on the
+others of the batch. The filter therefore keeps the previous posterior and the inputs of the
+last prediction in its belief.
+
+The compiled block (:func:`omniform.compiled.iekf_update_block`) is made of the EKF's blocks
+and carries the same belief packed into its kernel state
+(:data:`omniform.compiled.IEKF_STATE_SIZE`).
 """
 
 from __future__ import annotations
@@ -74,6 +80,37 @@ class IEKF(Estimator):
     kind = "iekf"
     Params = IEKFParams
     capabilities = ALL
+    compiled = ALL
+    kernel_id = 3
+
+    def kernel_params(self):
+        return np.array([float(self.params.iterations), self.params.tolerance])
+
+    def kernel_state(self, belief):
+        s, P = np.asarray(belief.s, dtype=float), np.asarray(belief.P, dtype=float)
+        batch = s.shape[:-1]
+        x = np.zeros(batch + (13,))
+        Px = np.zeros(batch + (3, 9))
+        x[..., :3], Px[..., :3] = s, P
+        if belief.inputs is not None:
+            u_f, u_l, d, dt, Qd = belief.inputs
+            x[..., 3:6], Px[..., 3:6] = belief.s_prev, belief.P_prev
+            x[..., 6:8] = np.broadcast_to(u_f, batch + (2,))
+            x[..., 8:10] = np.broadcast_to(u_l, batch + (2,))
+            x[..., 10] = np.broadcast_to(d, batch)
+            x[..., 11] = dt
+            x[..., 12] = 1.0
+            Px[..., 6:9] = np.broadcast_to(Qd, batch + (3, 3))
+        return x, Px
+
+    def from_kernel_state(self, x, Px):
+        x, Px = np.asarray(x, dtype=float), np.asarray(Px, dtype=float)
+        if not (x[..., 12] > 0.5).all():
+            return IEKFBelief(x[..., :3].copy(), Px[..., :3].copy())
+        # the loop predicts every block over the same interval
+        inputs = (x[..., 6:8].copy(), x[..., 8:10].copy(), x[..., 10].copy(), float(x.reshape(-1, 13)[0, 11]),
+                  Px[..., 6:9].copy())
+        return IEKFBelief(x[..., :3].copy(), Px[..., :3].copy(), x[..., 3:6].copy(), Px[..., 3:6].copy(), inputs)
 
     @classmethod
     def from_config(cls, cfg):
@@ -96,18 +133,26 @@ class IEKF(Estimator):
         # iterate 1 is the EKF: the transition linearised about x0, prediction belief.s, P
         xi, F = x0, discrete_transition_jacobian(x0, u_f, u_l, d, dt)
         s_pred, P_pred, post = belief.s, belief.P, upd
+        # blocks still iterating: the refused ones keep the prior and need none
+        active = ~upd.rejected
         for _ in range(self.params.iterations - 1):
+            if not active.any():
+                break
             # smooth back: s(k-1|k) = x0 + G (s(k|k) - s_pred), G = P0 F^T P_pred^-1
             G = P0 @ np.swapaxes(F, -1, -2) @ np.linalg.inv(P_pred)
             x_new = _wrap_state(x0 + (G @ _residual(post.s, s_pred)[..., None])[..., 0])
-            if np.abs(_residual(x_new, xi)).max(initial=0.0) < self.params.tolerance:
+            active = active & (np.abs(_residual(x_new, xi)).max(axis=-1) >= self.params.tolerance)
+            if not active.any():
                 break
             # relinearise about the smoothed estimate: Gamma(xi) + F (x0 - xi)
-            xi, F = x_new, discrete_transition_jacobian(x_new, u_f, u_l, d, dt)
-            s_pred = _wrap_state(discrete_transition(xi, u_f, u_l, d, dt)
-                                 + (F @ _residual(x0, xi)[..., None])[..., 0])
-            P_pred = _symmetrize(F @ P0 @ np.swapaxes(F, -1, -2) + Qd)
-            post = ekf_update(s_pred, P_pred, y, R)
+            a1, a2 = active[..., None], active[..., None, None]
+            xi = np.where(a1, x_new, xi)
+            F = np.where(a2, discrete_transition_jacobian(xi, u_f, u_l, d, dt), F)
+            s_pred = np.where(a1, _wrap_state(discrete_transition(xi, u_f, u_l, d, dt)
+                                              + (F @ _residual(x0, xi)[..., None])[..., 0]), s_pred)
+            P_pred = np.where(a2, _symmetrize(F @ P0 @ np.swapaxes(F, -1, -2) + Qd), P_pred)
+            new = ekf_update(s_pred, P_pred, y, R)
+            post = replace(post, s=np.where(a1, new.s, post.s), P=np.where(a2, new.P, post.P))
         s = np.where(ok, post.s, upd.s)
         P = np.where(ok[..., None], post.P, upd.P)
         return IEKFBelief(s, P), replace(upd, s=s, P=P)
