@@ -157,16 +157,21 @@ def _wrap1(a):
     return w
 
 
+@nb.njit(cache=True, inline="always")
+def _set_trig(trig, b, m, psi, beta):
+    trig[b, m, 0] = math.cos(psi)
+    trig[b, m, 1] = math.sin(psi)
+    trig[b, m, 2] = math.cos(beta)
+    trig[b, m, 3] = math.sin(beta)
+
+
 @nb.njit(cache=True)
 def _trig(x, trig):
     """``trig[b, m] = (cos psi, sin psi, cos beta, sin beta)`` of the particles ``x`` (B, M, 3)."""
     B, M = x.shape[0], x.shape[1]
     for b in range(B):
         for m in range(M):
-            trig[b, m, 0] = math.cos(x[b, m, 1])
-            trig[b, m, 1] = math.sin(x[b, m, 1])
-            trig[b, m, 2] = math.cos(x[b, m, 2])
-            trig[b, m, 3] = math.sin(x[b, m, 2])
+            _set_trig(trig, b, m, x[b, m, 1], x[b, m, 2])
 
 
 @nb.njit(cache=True)
@@ -238,10 +243,7 @@ def _propagate(x, trig, u, d, dt, L, n, out, out_trig):
             out[b, m, 0] = r
             out[b, m, 1] = p
             out[b, m, 2] = q
-            out_trig[b, m, 0] = math.cos(p)
-            out_trig[b, m, 1] = math.sin(p)
-            out_trig[b, m, 2] = math.cos(q)
-            out_trig[b, m, 3] = math.sin(q)
+            _set_trig(out_trig, b, m, p, q)
 
 
 @nb.njit(cache=True)
@@ -323,10 +325,7 @@ def _resample_rows(x, w, u, rows, jitter, K, floor, out, out_trig):
             q = _wrap1(out[b, j, 2])
             out[b, j, 1] = p
             out[b, j, 2] = q
-            out_trig[b, j, 0] = math.cos(p)
-            out_trig[b, j, 1] = math.sin(p)
-            out_trig[b, j, 2] = math.cos(q)
-            out_trig[b, j, 3] = math.sin(q)
+            _set_trig(out_trig, b, j, p, q)
 
 
 def _rows(a, tail):
