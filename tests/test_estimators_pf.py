@@ -87,11 +87,15 @@ def test_compiled_resampling_equals_the_reference(rng):
     u = rng.random(rows.size)
     jitter = rng.standard_normal((rows.size, M, 3))
     floor = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # block 2: a floor on rho
+    for shrink in (False, True):
+        out = x.copy()
+        _resample_rows(x, w, u, rows, jitter, 0.2, floor, shrink, out, np.empty((B, M, 4)))
+        ref = np.take_along_axis(x[rows], systematic_resample(w[rows], u)[..., None], axis=-2)
+        ref = roughen(ref, 0.2, jitter, floor[:, None, :], shrink=shrink, angles=(1, 2))
+        ref[..., 1:] = wrap_angle(ref[..., 1:])
+        np.testing.assert_allclose(out[rows], ref, rtol=1e-12, atol=1e-13)
     out, trig = x.copy(), np.full((B, M, 4), np.nan)
-    _resample_rows(x, w, u, rows, jitter, 0.2, floor, out, trig)
-    ref = np.take_along_axis(x[rows], systematic_resample(w[rows], u)[..., None], axis=-2)
-    ref = roughen(ref, 0.2, jitter, floor[:, None, :])
-    ref[..., 1:] = wrap_angle(ref[..., 1:])
+    _resample_rows(x, w, u, rows, jitter, 0.2, floor, True, out, trig)
     np.testing.assert_allclose(out[rows], ref, rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(out[[1, 4]], x[[1, 4]])
     np.testing.assert_allclose(trig[rows], np.stack([np.cos(ref[..., 1]), np.sin(ref[..., 1]),
@@ -100,6 +104,31 @@ def test_compiled_resampling_equals_the_reference(rng):
     assert np.isnan(trig[[1, 4]]).all()
     # without roughening the resampled blocks hold copies of the selected particles only
     out2 = x.copy()
-    _resample_rows(x, w, u, rows, np.empty((0, M, 3)), 0.2, floor, out2, trig)
+    _resample_rows(x, w, u, rows, np.empty((0, M, 3)), 0.2, floor, True, out2, trig)
     idx = systematic_resample(w[rows], u)
     np.testing.assert_array_equal(out2[rows], np.take_along_axis(x[rows], idx[..., None], axis=-2))
+
+
+def test_shrunk_roughening_keeps_mean_and_variance(rng):
+    """Gordon's jitter adds (K E)^2 M^(-2/3) to the variance at every resampling; drawn towards
+    the mean first, the cloud keeps its mean and variance (to Monte Carlo accuracy: the jitter's
+    own sample mean and variance), and an angle cloud straddling +-pi is not taken as 2 pi wide."""
+    M = 20_000
+    x = np.stack([rng.gamma(4.0, 0.05, M), np.pi + 0.02 * rng.standard_normal(M),
+                  0.3 + 0.01 * rng.standard_normal(M)], -1)
+    x[:, 1] = (x[:, 1] + np.pi) % (2 * np.pi) - np.pi  # straddles +-pi
+    n = rng.standard_normal(x.shape)
+    plain = roughen(x, 0.5, n, angles=(1, 2))
+    kept = roughen(x, 0.5, n, shrink=True, angles=(1, 2))
+    r = x - x[:1]
+    r[:, 1:] = (r[:, 1:] + np.pi) % (2 * np.pi) - np.pi
+    var = r.var(axis=0)
+    sd_jitter = 0.5 * (r.max(axis=0) - r.min(axis=0)) * M ** (-1 / 3)
+    assert np.all(sd_jitter[1:] < 0.02)  # the angle spread is that of the wrapped residuals
+    for out, extra in ((plain, sd_jitter**2), (kept, 0.0)):
+        d = out - x[:1]
+        d[:, 1:] = (d[:, 1:] + np.pi) % (2 * np.pi) - np.pi
+        assert np.all(np.abs(d.mean(axis=0) - r.mean(axis=0)) < 5 * sd_jitter / np.sqrt(M))
+        # sample variance of a sum: bound by 5 standard errors of a variance estimate
+        assert np.all(np.abs(d.var(axis=0) - (var + extra)) < 5 * (var + extra) * np.sqrt(2 / M) + 5 * sd_jitter**2 * np.sqrt(2 / M))
+    assert np.all(plain.var(axis=0)[[0, 2]] > var[[0, 2]] * 1.005)  # the plain jitter adds variance

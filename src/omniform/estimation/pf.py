@@ -57,12 +57,16 @@ class PFParams(NamedTuple):
         Roughening constant ``K``.
     process_inflation : float
         The particles' process noise is this times the filter's ``Qd``.
+    shrink : bool
+        Draw the resampled particles towards their mean before roughening so that the jitter
+        keeps the cloud's variance (:func:`roughen`).
     """
 
     particles: int = 400
     ess_threshold: float = 0.5
     roughening: float = 0.2
     process_inflation: float = 1.0
+    shrink: bool = True
 
 
 class PFBelief(NamedTuple):
@@ -135,16 +139,35 @@ def systematic_resample(w, u):
     return idx.reshape(batch + (M,))
 
 
-def roughen(x, K, normals, min_spread=0.0):
-    """Roughening jitter ``K E M^(-1/n)`` per component (``E``: max - min over the particles,
-    at least ``min_spread``, which keeps a cloud resampled onto one particle from collapsing).
+def roughen(x, K, normals, min_spread=0.0, shrink=False, angles=()):
+    """Roughening jitter of standard deviation ``K E M^(-1/n)`` per component (Gordon, Salmond &
+    Smith 1993).
 
-    ``x`` (..., M, n); ``normals`` standard normals of the same shape; ``min_spread`` broadcast
-    against (..., 1, n).
+    ``E`` is the spread (max - min) of the component over the particles, at least
+    ``min_spread`` (which keeps a cloud resampled onto one particle from collapsing); for the
+    components listed in ``angles`` it is taken over residuals about the first particle,
+    wrapped, so a cloud straddling +-pi is not taken as 2 pi wide. With ``shrink`` the
+    particles are first drawn towards their mean by ``a = sqrt(1 - sd_jitter^2 / var)`` per
+    component (Liu & West 2001), so that the jitter keeps the cloud's mean and variance
+    instead of adding ``(K E)^2 M^(-2/n)`` at every resampling; ``a = 0`` when the jitter alone
+    exceeds the variance. Angles are returned unwrapped.
+
+    ``x`` (..., M, n) equally weighted (resampled) particles; ``normals`` standard normals of the
+    same shape; ``min_spread`` broadcast against (..., 1, n).
     """
     M, n = x.shape[-2], x.shape[-1]
-    E = np.maximum(x.max(axis=-2, keepdims=True) - x.min(axis=-2, keepdims=True), min_spread)
-    return x + K * E * M ** (-1.0 / n) * normals
+    ref = x[..., :1, :]
+    r = x - ref
+    if len(angles):
+        r[..., list(angles)] = wrap_angle(r[..., list(angles)])
+    E = np.maximum(r.max(axis=-2, keepdims=True) - r.min(axis=-2, keepdims=True), min_spread)
+    sd = K * E * M ** (-1.0 / n)
+    if not shrink:
+        return ref + r + sd * normals
+    mu = r.mean(axis=-2, keepdims=True)
+    var = (r * r).mean(axis=-2, keepdims=True) - mu * mu
+    a = np.sqrt(np.clip(1.0 - np.divide(sd * sd, var, out=np.full_like(var, np.inf), where=var > 0), 0.0, None))
+    return ref + mu + a * (r - mu) + sd * normals
 
 
 @nb.njit(cache=True, inline="always")
@@ -280,14 +303,14 @@ def _reweight(x, logw, y, Rinv, out_logw, w, ess):
 
 
 @nb.njit(cache=True)
-def _resample_rows(x, w, u, rows, jitter, K, floor, out, out_trig):
+def _resample_rows(x, w, u, rows, jitter, K, floor, shrink, out, out_trig):
     """Systematic resampling (:func:`systematic_resample`) and roughening (:func:`roughen`) of
     the blocks ``rows`` of ``x`` (B, M, 3) into ``out``, with the trigonometry of the new
     particles into ``out_trig`` (B, M, 4).
 
     ``w`` (B, M) normalised weights; ``u`` (R,) one uniform per resampled block; ``jitter``
     (R, M, 3) standard normals (empty: no roughening); ``K`` the roughening constant;
-    ``floor`` (R, 3) the least spread per component. The merge below selects the same
+    ``floor`` (R, 3) the least spread per component; ``shrink`` as in :func:`roughen`. The merge below selects the same
     particles as ``searchsorted(cumsum(w), (u + j) / M, side="right")``.
     """
     M = x.shape[1]
@@ -307,19 +330,32 @@ def _resample_rows(x, w, u, rows, jitter, K, floor, out, out_trig):
             out[b, j, 2] = x[b, i, 2]
         if rough:
             for k in range(3):
-                lo = out[b, 0, k]
-                hi = lo
-                for j in range(1, M):
-                    v = out[b, j, k]
+                ref = out[b, 0, k]
+                lo = hi = tot = tot2 = 0.0
+                for j in range(M):
+                    v = out[b, j, k] - ref
+                    if k > 0:
+                        v = _wrap1(v)
                     if v < lo:
                         lo = v
                     elif v > hi:
                         hi = v
+                    tot += v
+                    tot2 += v * v
                 E = hi - lo
                 if E < floor[r, k]:
                     E = floor[r, k]
+                sd = scale * E
+                mu = tot / M
+                a = 1.0
+                if shrink:
+                    var = tot2 / M - mu * mu
+                    a = math.sqrt(max(1.0 - sd * sd / var, 0.0)) if var > 0.0 else 0.0
                 for j in range(M):
-                    out[b, j, k] += scale * E * jitter[r, j, k]
+                    v = out[b, j, k] - ref
+                    if k > 0:
+                        v = _wrap1(v)
+                    out[b, j, k] = ref + mu + a * (v - mu) + sd * jitter[r, j, k]
         for j in range(M):
             p = _wrap1(out[b, j, 1])
             q = _wrap1(out[b, j, 2])
@@ -400,7 +436,8 @@ class PF(Estimator):
     def from_config(cls, cfg):
         c = cfg.pf
         return cls(PFParams(particles=c.particles, ess_threshold=c.ess_threshold,
-                            roughening=c.roughening, process_inflation=c.process_inflation))
+                            roughening=c.roughening, process_inflation=c.process_inflation,
+                            shrink=c.shrink))
 
     @staticmethod
     def _trial_axes(s):
@@ -510,7 +547,7 @@ class PF(Estimator):
             np.ascontiguousarray(_rows(belief.spread, (3,))[rows])
         xb, trig = xb.copy(), trig.copy()
         _resample_rows(_rows(belief.x, (M, 3)), w, u, rows, jitter, float(self.params.roughening),
-                       floor, xb, trig)
+                       floor, bool(self.params.shrink), xb, trig)
         return xb, trig
 
     def floor_range(self, belief, rho_floor):

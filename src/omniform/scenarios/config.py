@@ -349,6 +349,10 @@ class PFConfig(_Model):
         "K E M^(-1/3) per component after resampling (E: the particles' spread)")
     process_inflation: NonNegNum = Field(
         default=1.0, description="the particles' process noise is this times the filter's Q")
+    shrink: bool = Field(
+        default=True, description="draw the resampled particles towards their mean before "
+        "roughening so that the jitter keeps the cloud's variance (Liu & West); false: the "
+        "jitter adds its variance at every resampling")
 
 
 class Estimator(_Model):
