@@ -17,10 +17,10 @@ runner = CliRunner()
 
 
 def test_rows_agree_with_simulate_and_the_bound_is_below_the_error():
-    sc = load_scenario("paper-sim", ["duration=8"])
-    res = compare_estimators(sc, ["ekf", "iekf"], trials=3, seed=4)
-    assert res.meta["paths"] == {"ekf": "compiled", "iekf": "numpy"}
-    for kind in ("ekf", "iekf"):
+    sc = load_scenario("paper-sim", ["duration=8", "estimator.pf.particles=100"])
+    res = compare_estimators(sc, ["ekf", "pf"], trials=3, seed=4)
+    assert res.meta["paths"] == {"ekf": "compiled", "pf": "numpy"}
+    for kind in ("ekf", "pf"):
         ref = simulate(sc.model_copy(update={"estimator": sc.estimator.model_copy(update={"kind": kind})}),
                        trials=3, seed=4)
         summ = ref.summary()["segments"]

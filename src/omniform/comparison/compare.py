@@ -120,11 +120,10 @@ def run_estimator(sc: Scenario, kind: str, trials: int, seed: int) -> EstimatorR
         from ..simulation.params import leader_inputs
 
         u_leader = leader_inputs(sk, t)
-    from ..simulation.closed_loop import initial_state
+    from ..simulation.closed_loop import prior_covariance
 
-    _, _, prior = initial_state(sk, params, 1)
     bound = posterior_crb(
-        s_true, u_f, u_leader, params.d, sk.dt, prior.P[0], true_measurement_covariance(sk.sensor.sigma),
+        s_true, u_f, u_leader, params.d, sk.dt, prior_covariance(sk), true_measurement_covariance(sk.sensor.sigma),
         params.Qd if sk.truth.process_noise else None, present=present,
     ).mean(axis=0)
     return EstimatorRun(kind, path, t, s_true, s_est, P, nis, bound, wall)

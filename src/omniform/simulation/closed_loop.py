@@ -81,6 +81,13 @@ class VisionStats:
         return out
 
 
+def prior_covariance(sc: Scenario) -> np.ndarray:
+    """The prior ``P(0|-1)`` (q, 3, 3) of the scenario (``estimator.P0_diag``): what the
+    estimator starts from and the bound's prior information, whatever moments a sampling
+    estimator's initial belief happens to have."""
+    return np.stack([np.diag(r) for r in sc.per_follower(sc.estimator.P0_diag)])
+
+
 def initial_state(sc: Scenario, params: LoopParams, n_trials: int, seed: int | None = None,
                   trial_indices=None):
     """True initial poses and the estimator's prior ``s(0|-1), P(0|-1)`` for ``n_trials``
@@ -94,7 +101,7 @@ def initial_state(sc: Scenario, params: LoopParams, n_trials: int, seed: int | N
     followers = follower_poses_from_polar(leader, np.broadcast_to(s0, (n_trials,) + s0.shape), params.d)
     s_hat = s0.copy()
     s_hat[:, 0] *= sc.estimator.initial_range_scale
-    P0 = np.stack([np.diag(r) for r in sc.per_follower(sc.estimator.P0_diag)])
+    P0 = prior_covariance(sc)
     s_prior = np.broadcast_to(s_hat, (n_trials,) + s_hat.shape).copy()
     P_prior = np.broadcast_to(P0, (n_trials,) + P0.shape).copy()
     rngs = None
@@ -179,7 +186,7 @@ def simulate(
     u_leader = leader_inputs(sc, t)
 
     leader, followers, prior = initial_state(sc, params, N, seed, indices)
-    P0 = prior.P
+    P0 = prior_covariance(sc)
     seqs = [trial_seed_sequence(seed, int(i)) for i in indices]
     is_vision = sc.sensor.kind == "vision"
     rngs = stream_generators(seed, indices, STREAM_RENDER) if is_vision else None
