@@ -37,7 +37,7 @@ from omniform.scenarios import Scenario
 from omniform.sensing import true_view_angles
 from omniform.simulation import LoopParams, leader_inputs, trial_seed_sequence
 
-__all__ = ["FollowerEKF", "make_filters", "filterpy_step", "run_baseline"]
+__all__ = ["FollowerEKF", "euler_transition", "make_filters", "filterpy_step", "run_baseline"]
 
 _C = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
 
@@ -76,25 +76,30 @@ class FollowerEKF(ExtendedKalmanFilter):
         self.dt = dt
 
     def predict_x(self, u=0):
-        vf, wf, vl, wl = u
-        rho, psi, beta = self.x
-        d, dt = self.d, self.dt
-        g = psi + beta
-        cg, sg, cp, sp = math.cos(g), math.sin(g), math.cos(psi), math.sin(psi)
-        a = -vf * sg + d * wf * cg
-        b = -vf * cg - d * wf * sg
-        num = a + vl * sp
-        self.F = np.array(
-            [
-                [1.0, dt * num, dt * a],
-                [-dt * num / rho**2, 1.0 + dt * (b + vl * cp) / rho, dt * b / rho],
-                [0.0, 0.0, 1.0],
-            ]
-        )
-        rho_dot = vf * cg + d * wf * sg - vl * cp
-        psi_dot = num / rho - wl
-        beta_dot = wl - wf
-        self.x = np.array([rho + dt * rho_dot, _wrap(psi + dt * psi_dot), _wrap(beta + dt * beta_dot)])
+        self.x, self.F = euler_transition(self.x, u, self.d, self.dt)
+
+
+def euler_transition(x, u, d, dt):
+    """``(Gamma(s, u), dGamma/ds)``: the Euler transition ``s + T_c G(s) u`` of one follower
+    (eq. 2, angles wrapped) and its Jacobian at ``s``; ``u = (v_F, omega_F, v_L, omega_L)``."""
+    vf, wf, vl, wl = u
+    rho, psi, beta = (float(v) for v in np.ravel(x))
+    g = psi + beta
+    cg, sg, cp, sp = math.cos(g), math.sin(g), math.cos(psi), math.sin(psi)
+    a = -vf * sg + d * wf * cg
+    b = -vf * cg - d * wf * sg
+    num = a + vl * sp
+    F = np.array(
+        [
+            [1.0, dt * num, dt * a],
+            [-dt * num / rho**2, 1.0 + dt * (b + vl * cp) / rho, dt * b / rho],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    rho_dot = vf * cg + d * wf * sg - vl * cp
+    psi_dot = num / rho - wl
+    beta_dot = wl - wf
+    return np.array([rho + dt * rho_dot, _wrap(psi + dt * psi_dot), _wrap(beta + dt * beta_dot)]), F
 
 
 def control(s, s_des, k, d, vl, wl, rho_min=1e-3, v_max=None, omega_max=None):
@@ -153,8 +158,8 @@ def filterpy_step(filters, y, u_leader, params: LoopParams, last=False):
     return s, P, u_f
 
 
-def run_baseline(sc: Scenario, trials: int, seed: int, trial_indices=None):
-    """Run the closed loop of ``sc`` trial by trial with filterpy.
+def run_baseline(sc: Scenario, trials: int, seed: int, trial_indices=None, make=None, step=None):
+    """Run the closed loop of ``sc`` trial by trial with filterpy (or another filter bank).
 
     Parameters
     ----------
@@ -166,6 +171,10 @@ def run_baseline(sc: Scenario, trials: int, seed: int, trial_indices=None):
         Root seed; trial ``i`` draws from ``trial_seed_sequence(seed, i)`` as omniform does.
     trial_indices : sequence of int, optional
         Run only these trials.
+    make, step : callable, optional
+        Another filter bank in the same loop: ``make(sc, params)`` builds it (default
+        :func:`make_filters`), ``step(bank, y, u_leader, params, last)`` runs one on-robot step
+        as :func:`filterpy_step` does (``benchmarks/baseline_stonesoup.py`` passes Stone Soup's).
 
     Returns
     -------
@@ -177,6 +186,7 @@ def run_baseline(sc: Scenario, trials: int, seed: int, trial_indices=None):
         raise ValueError("the baseline runs the noisy-angle sensor only")
     if sc.estimator.nis_gate is not None or sc.faults.active:
         raise ValueError("the baseline has no NIS gate and no fault injection")
+    make, step = make or make_filters, step or filterpy_step
     indices = list(range(trials)) if trial_indices is None else [int(i) for i in trial_indices]
     params = LoopParams.from_scenario(sc)
     q, K, dt = params.q, sc.steps, sc.dt
@@ -198,12 +208,12 @@ def run_baseline(sc: Scenario, trials: int, seed: int, trial_indices=None):
         proc_rng = np.random.Generator(np.random.PCG64(proc_seq))
         leader = np.asarray(sc.leader.initial_pose, dtype=float)
         followers = follower_poses_from_polar(leader, s0_true, params.d)
-        filters = make_filters(sc, params)
+        filters = make(sc, params)
         for k in range(K):
             noise = meas_rng.standard_normal((q, 3))
             ang = wrap_angle(true_view_angles(leader, followers, params.d) + noise * sigma)
             y = np.column_stack([ang[:, 1], wrap_angle(-ang[:, 0] + ang[:, 2] + np.pi)])
-            s, P, u_f = filterpy_step(filters, y, u_leader[k], params, last=k + 1 == K)
+            s, P, u_f = step(filters, y, u_leader[k], params, last=k + 1 == K)
             out["s_true"][n, k] = polar_from_poses(leader, followers, params.d)
             out["s_est"][n, k] = s
             out["P"][n, k] = P
