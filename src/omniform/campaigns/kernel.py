@@ -3,11 +3,16 @@
 The kernel performs, for a block of trials and a chunk of steps, exactly the operations of the
 reference loop :func:`omniform.simulation.simulate` with the noisy-angle sensor — view angles
 (eq. 3), the estimator's update with the range floor and the covariance repair (the blocks of
-:mod:`omniform.compiled` for the estimators that declare a compiled path), the scenario's
+:mod:`omniform.compiled` for the estimators that declare a compiled path: ``ekf``, ``iekf``,
+``ukf``, ``mp-ekf``), the scenario's
 controller (eqs. (19)-(20) by default) and safety filter, the estimator's prediction and the
 exact unicycle step (eq. 1) — written
 as scalar loops so that nothing is allocated per step. ``tests/test_campaigns.py`` checks that
 it reproduces the reference path.
+
+numba caches a compiled function by the time stamp of its own source file only: the blocks of
+:mod:`omniform.compiled` are inlined here, so a change to them must come with a change to this
+file (or a cleared ``__pycache__``) for a cached kernel to be rebuilt.
 """
 
 from __future__ import annotations
