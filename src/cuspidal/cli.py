@@ -135,18 +135,30 @@ def dkp_cmd(design: str = typer.Argument(..., help="design name or file"),
 @app.command("cusps")
 def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
               rho1: float = typer.Option(..., "--rho1", help="the constant input of the section"),
-              grid: int = typer.Option(241, "--grid", min=41, max=2001, help="torus samples per axis for seeding"),
+              method: str = typer.Option("elimination", "--method",
+                                         help="candidates from the exact eliminant (complete) or from a torus grid (cross-check)"),
+              grid: int = typer.Option(241, "--grid", min=41, max=2001, help="torus samples per axis (--method grid)"),
               certificate: bool = typer.Option(False, "--certificate", help="include each cusp's certificate"),
               as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """All cusp points of the joint-space section rho1 = const (certified)."""
-    from .section import find_cusps
+    from .elimination import EliminationError
+    from .section import METHODS, search_cusps
 
+    if method not in METHODS:
+        _fail(f"--method: must be one of {', '.join(METHODS)}, got {method!r}")
     d = _design(design)
     _check_rho1(d, rho1)
-    cusps = find_cusps(d, rho1, grid=grid)
+    try:
+        found = search_cusps(d, rho1, grid=grid, method=method)
+    except EliminationError as exc:
+        _fail(f"{exc} (try --method grid)")
+    cusps = found.cusps
     rows = [{**c.as_dict(), **({"certificate": c.certificate()} if certificate else {})} for c in cusps]
     if as_json:
-        _json({"design": d.name, "rho1": rho1, "cusps": rows})
+        out = {"design": d.name, "rho1": rho1, "cusps": rows, "method": method}
+        if found.eliminant is not None:
+            out["eliminant"] = found.eliminant.as_dict()
+        _json(out)
         return
     t = Table(title=f"{d.name}: {len(cusps)} cusp points in the section rho1 = {rho1:g}")
     for col in ("#", "rho2", "rho3", "x", "y", "theta [deg]", "branch"):
@@ -155,6 +167,11 @@ def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
         t.add_row(str(i), f"{c['rho2']:.6f}", f"{c['rho3']:.6f}", f"{c['x']:.6f}", f"{c['y']:.6f}",
                   f"{c['theta_deg']:.4f}", c["branch"])
     out_console.print(t)
+    if found.eliminant is not None:
+        e = found.eliminant
+        out_console.print(f"eliminant E(x), x = tan(phi/2): degree {e.degree}, {len(e.x_roots)} real roots "
+                          f"(isolated exactly); {found.candidates} candidates, dropped: "
+                          + (", ".join(f"{k} {v}" for k, v in sorted(found.rejected.items())) or "none"))
 
 
 @app.command("range")
@@ -162,6 +179,9 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
               rho1_min: Optional[float] = typer.Option(None, "--rho1-min", help="default: the design's rho1_range"),
               rho1_max: Optional[float] = typer.Option(None, "--rho1-max"),
               samples: int = typer.Option(61, "--samples", min=2, max=2000, help="sections sampled"),
+              method: str = typer.Option("auto", "--method",
+                                         help="auto (elimination without PRR inputs, else grid), elimination, grid: sampled sections counted so; "
+                                              "exact: boundaries from the eliminant's critical values (no PRR inputs)"),
               out: Optional[Path] = typer.Option(None, "--out", help="also write range.json and the cusp-curve figure here"),
               as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """Range of existence: rho1 intervals with their cusp counts (and the cusp curves)."""
@@ -174,7 +194,16 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
         _fail(f"--rho1-min/--rho1-max: the interval must be increasing, got [{lo}, {hi}]")
     if d.kinds[0] == "RPR" and lo <= 0:
         _fail(f"--rho1-min: leg 1 is an RPR leg, its length must be positive, got {lo}")
-    sw = sweep_range(d, lo, hi, samples=samples)
+    if method not in ("auto", "elimination", "grid", "exact"):
+        _fail(f"--method: must be one of auto, elimination, grid, exact, got {method!r}")
+    if method == "exact" and "PRR" in d.kinds[1:]:
+        _fail(f"--method exact: needs a design without PRR legs among legs 2 and 3 ({d.name!r} has them)")
+    if method == "exact":
+        from .joint_space import exact_range
+
+        sw = exact_range(d, lo, hi, samples=samples)
+    else:
+        sw = sweep_range(d, lo, hi, samples=samples, method=method)
     res = sw.as_dict()
     if out is not None:
         from .plots import plot_cusp_curves
@@ -187,11 +216,13 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
     if as_json:
         _json(res)
         return
-    t = Table(title=f"{d.name}: cusp counts over rho1 in [{lo:g}, {hi:g}] ({samples} sections, edges bisected)")
+    t = Table(title=f"{d.name}: cusp counts over rho1 in [{lo:g}, {hi:g}] ({samples} sections by {sw.method}, edges bisected)")
     for col in ("rho1 from", "rho1 to", "cusps"):
         t.add_column(col, justify="right")
     for iv in res["intervals"]:
-        t.add_row(f"{iv['rho1_min']:.5g}", f"{iv['rho1_max']:.5g}", str(iv["cusps"]))
+        t.add_row(f"{iv['rho1_min']:.10g}" if sw.method == "exact" else f"{iv['rho1_min']:.5g}",
+                  f"{iv['rho1_max']:.10g}" if sw.method == "exact" else f"{iv['rho1_max']:.5g}",
+                  str(iv["cusps"]) + (" (narrow)" if iv.get("narrow") else ""))
     out_console.print(t)
     out_console.print(f"cusp points exist for rho1 in {res['existence'] or 'no interval'}")
 
