@@ -107,3 +107,25 @@ def test_file_that_is_not_a_design(tmp_path):
     assert res.exit_code == 3
     assert "unknown key" in res.output and "Traceback" not in res.output
     _ = np
+
+
+def test_without_python_flint_the_elimination_names_its_extra():
+    """A core install (no python-flint): the exact elimination says which extra brings it and
+    exits 1; the grid search and the DKP still run."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['flint'] = None; from cuspidal.cli import main; "
+            "sys.argv = ['cuspidal'] + sys.argv[1:]; main()")
+
+    def run(*args):
+        return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600)
+
+    r = run("cusps", "ipc-3rpr", "--rho1", "17")
+    assert r.returncode == 1, r.stderr
+    assert "pip install 'omniform[cuspidal]'" in r.stderr and "Traceback" not in r.stderr
+    r = run("cusps", "ipc-3rpr", "--rho1", "17", "--method", "grid", "--json")
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads(r.stdout)["cusps"]) == 6
+    r = run("dkp", "ipc-3rpr", "--rho", "14.98,15.38,12", "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["solutions"]

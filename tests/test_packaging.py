@@ -26,7 +26,7 @@ def test_license_is_an_spdx_string_with_its_file():
 
 def test_core_leaves_the_heavy_parts_to_extras():
     core = " ".join(PYPROJECT["project"]["dependencies"]).lower()
-    for heavy in ("opencv", "imageio", "ffmpeg", "scipy", "filterpy", "pytest"):
+    for heavy in ("opencv", "imageio", "ffmpeg", "scipy", "filterpy", "pytest", "mcap", "flint", "dask"):
         assert heavy not in core, heavy
     extras = PYPROJECT["project"]["optional-dependencies"]
     assert any(d.startswith("opencv-python-headless") for d in extras["vision"])

@@ -141,7 +141,7 @@ def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
               certificate: bool = typer.Option(False, "--certificate", help="include each cusp's certificate"),
               as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """All cusp points of the joint-space section rho1 = const (certified)."""
-    from .elimination import EliminationError
+    from .optional import EliminationError
     from .section import METHODS, search_cusps
 
     if method not in METHODS:
@@ -405,8 +405,18 @@ def animate_cmd(design: str = typer.Argument(..., help="design name or file"),
 
 
 def main() -> None:
-    """Entry point of the ``cuspidal`` console script."""
-    app()
+    """Entry point of the ``cuspidal`` console script.
+
+    A command that needs an extra that is not installed (the exact elimination: python-flint)
+    says which, exit code 1.
+    """
+    from .optional import MissingExtra
+
+    try:
+        app(standalone_mode=True)
+    except MissingExtra as exc:
+        console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        raise SystemExit(1) from None
 
 
 if __name__ == "__main__":

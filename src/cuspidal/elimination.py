@@ -58,11 +58,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from fractions import Fraction
 
-import flint
 import numpy as np
 import sympy as sp
 
 from .design import Design
+from .optional import EliminationError, import_flint
+
+flint = import_flint()  # the 'cuspidal' extra; MissingExtra names it when absent
 from .dkp import RHO
 from .section import PHI, THETA, cached_on_design, section_conditions
 
@@ -74,10 +76,6 @@ _CTX = flint.fmpq_mpoly_ctx.get(_GENS, "lex")
 _XY = flint.fmpq_mpoly_ctx.get(("x", "y"), "lex")
 _X1 = flint.fmpq_mpoly_ctx.get(("x",), "lex")
 _SYMS = sp.symbols(" ".join(_GENS))
-
-
-class EliminationError(ValueError):
-    """The elimination cannot run on this design or section (message says why)."""
 
 
 def exact(value) -> Fraction:
