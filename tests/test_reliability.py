@@ -192,35 +192,76 @@ def test_stop_on_lost():
 
 
 # ---------------------------------------------------------------- nothing lost
+#: Run the campaign command, holding the process still (asleep in the progress callback) once
+#: ``HOLD_AFTER`` trials are saved and saying so by creating the file ``HOLD_FLAG``: the test
+#: then signals a process whose saved batches it knows, at a moment it chooses, instead of
+#: racing a run that may finish (or be mid-write) first on a loaded machine.
+_HELD_CLI = """
+import os, sys, time
+from pathlib import Path
+import omniform.campaigns.engine as engine
+
+run, hold_after, flag = engine.run_campaign, int(os.environ["HOLD_AFTER"]), Path(os.environ["HOLD_FLAG"])
+
+def held(*args, progress=None, **kw):
+    def step(done, total):
+        if progress is not None:
+            progress(done, total)
+        if done >= hold_after and not flag.exists():
+            flag.touch()
+            time.sleep(600)
+    return run(*args, progress=step, **kw)
+
+engine.run_campaign = held
+from omniform.cli import main
+sys.argv[0] = "omniform"
+main()
+"""
+
+
 def _campaign_cmd(out, extra=()):
-    return [sys.executable, "-m", "omniform.cli", "campaign", "--out", str(out), "-n", "24",
-            "--batch-size", "3", "--seed", "9", "--set", "duration=20", "--quiet", *extra]
+    return ["campaign", "--out", str(out), "-n", "24", "--batch-size", "3", "--seed", "9",
+            "--set", "duration=20", "--quiet", *extra]
+
+
+def _cli(args, **kw):
+    return subprocess.run([sys.executable, "-m", "omniform.cli", *args], **kw)
+
+
+def _held(args, tmp_path, hold_after, **kw):
+    """The CLI with ``args``, started and waited for until it holds after ``hold_after``
+    trials; returns the process."""
+    flag = tmp_path / "held"
+    env = {**os.environ, "HOLD_AFTER": str(hold_after), "HOLD_FLAG": str(flag)}
+    proc = subprocess.Popen([sys.executable, "-c", _HELD_CLI, *args], env=env, **kw)
+    deadline = time.time() + 600  # a first run may compile the kernel
+    while time.time() < deadline and not flag.exists() and proc.poll() is None:
+        time.sleep(0.05)
+    assert flag.exists() and proc.poll() is None, "the campaign did not reach its hold point"
+    return proc
+
+
+def _finished_batches(out):
+    return sorted((out / "batches").glob("batch-[0-9][0-9][0-9][0-9][0-9].npz"))
 
 
 @pytest.mark.slow
 def test_killed_campaign_resumes_to_identical_results(tmp_path):
     ref = tmp_path / "ref"
-    subprocess.run(_campaign_cmd(ref), check=True, timeout=600)
+    _cli(_campaign_cmd(ref), check=True, timeout=600)
     out = tmp_path / "killed"
-    proc = subprocess.Popen(_campaign_cmd(out))
-    deadline = time.time() + 300
-    while time.time() < deadline:
-        if len(list((out / "batches").glob("batch-*.npz"))) >= 2 or proc.poll() is not None:
-            break
-        time.sleep(0.02)
-    killed = proc.poll() is None
-    if killed:
-        os.kill(proc.pid, signal.SIGKILL)
+    proc = _held(_campaign_cmd(out), tmp_path, hold_after=6)  # two batches of 3 saved
+    os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    assert killed, "the campaign finished before it could be killed"
+    assert len(_finished_batches(out)) == 2
     assert not (out / "summary.json").exists()
     # without --resume it refuses to touch the partial campaign
-    r = subprocess.run(_campaign_cmd(out), capture_output=True, text=True)
+    r = _cli(_campaign_cmd(out), capture_output=True, text=True)
     assert r.returncode == EXIT_BAD_INPUT and "--resume" in r.stderr
-    subprocess.run(_campaign_cmd(out, ["--resume"]), check=True, timeout=600)
+    _cli(_campaign_cmd(out, ["--resume"]), check=True, timeout=600)
     a = json.loads((ref / "summary.json").read_text())
     b = json.loads((out / "summary.json").read_text())
-    assert b["batches_resumed"] >= 2
+    assert b["batches_resumed"] == 2
     assert a["segments"] == b["segments"]
     assert (ref / "trials.csv").read_text() == (out / "trials.csv").read_text()
 
@@ -228,14 +269,54 @@ def test_killed_campaign_resumes_to_identical_results(tmp_path):
 @pytest.mark.slow
 def test_interrupted_campaign_says_how_to_resume(tmp_path):
     out = tmp_path / "int"
-    proc = subprocess.Popen(_campaign_cmd(out), stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while time.time() < deadline and not list((out / "batches").glob("batch-*.npz")):
-        time.sleep(0.02)
+    proc = _held(_campaign_cmd(out), tmp_path, hold_after=3, stderr=subprocess.PIPE, text=True)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130
-    assert "--resume" in err
+    assert proc.returncode == 130, err
+    assert "1 finished batch(es)" in err and "--resume" in err
+    assert len(_finished_batches(out)) == 1
+
+
+def test_an_interrupt_while_a_batch_is_written_leaves_it_whole(tmp_path, monkeypatch):
+    """Ctrl-C at any moment of an atomic ``.npz`` write (the signal raised at every line the
+    write runs in turn) surfaces as ``KeyboardInterrupt``, never as another error, and leaves
+    the file absent or whole -- without the deferral, ``zipfile``'s cleanup turned some of
+    these interrupts into a ``ValueError``, which the command reported as bad input (exit 3)."""
+    from omniform.files import write_npz
+
+    data = {"a": np.arange(6.0).reshape(2, 3), "b": np.array(3)}
+    path = tmp_path / "batch-00000.npz"
+    outcomes = set()
+    n = 0
+    while True:
+        n += 1
+        count = [0]
+
+        def tracer(frame, event, arg, n=n):
+            count[0] += 1
+            if count[0] == n:
+                signal.raise_signal(signal.SIGINT)
+            return tracer
+
+        path.unlink(missing_ok=True)
+        sys.settrace(tracer)
+        try:
+            write_npz(path, data)
+            outcome = "completed"
+        except KeyboardInterrupt:
+            outcome = "interrupted"
+        finally:
+            sys.settrace(None)
+        if path.exists():
+            with np.load(path) as z:
+                assert sorted(z.files) == ["a", "b"]
+                np.testing.assert_array_equal(z["a"], data["a"])
+        if outcome == "completed" and count[0] < n:
+            break  # the signal point lies beyond the write: every point was tried
+        assert outcome == "interrupted"
+        outcomes.add(path.exists())
+    assert outcomes == {False, True} and n > 100
+    assert not list(tmp_path.glob("*.tmp"))
 
 
 def test_fault_table_example_runs():

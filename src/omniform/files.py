@@ -9,7 +9,8 @@
   deeper than :data:`MAX_YAML_DEPTH` and duplicate keys.
 * :func:`dumps_json` / :func:`write_json` write strictly valid JSON (RFC 8259): a non-finite
   number becomes ``null``, never ``NaN`` or ``Infinity``.
-* :func:`load_npz` opens a saved ``.npz`` (no pickles) or raises :class:`FileError`.
+* :func:`load_npz` opens a saved ``.npz`` (no pickles) or raises :class:`FileError`;
+  :func:`write_npz` writes one atomically, Ctrl-C held until it is whole.
 * :class:`OutputDir` owns a run's output directory through a manifest
   (``.omniform-manifest.json``): ``overwrite`` removes only the files omniform wrote there
   (those the manifest lists), a lock keeps two runs out of one directory, and the manifest says
@@ -19,11 +20,14 @@
 from __future__ import annotations
 
 import codecs
+import contextlib
 import errno
 import json
 import math
 import os
+import signal
 import stat
+import threading
 import time
 from pathlib import Path
 
@@ -32,7 +36,7 @@ import yaml
 
 __all__ = [
     "FileError", "check_file", "read_text", "read_bytes", "load_yaml", "parse_yaml", "read_json", "load_npz",
-    "finite_or_none", "dumps_json", "write_json", "write_text", "OutputDir", "MANIFEST", "LOCK",
+    "finite_or_none", "dumps_json", "write_json", "write_text", "write_npz", "interrupts_deferred", "OutputDir", "MANIFEST", "LOCK",
     "MAX_TEXT_BYTES", "MAX_YAML_DEPTH", "describe_os_error",
 ]
 
@@ -267,6 +271,44 @@ def write_text(path, text: str) -> Path:
 def write_json(path, obj, indent: int | None = 2) -> Path:
     """Write ``obj`` as strictly valid JSON (see :func:`dumps_json`), atomically."""
     return write_text(path, dumps_json(obj, indent=indent) + "\n")
+
+
+@contextlib.contextmanager
+def interrupts_deferred():
+    """Hold Ctrl-C (SIGINT) while the block runs, and raise it as ``KeyboardInterrupt`` when
+    the block ends.
+
+    For writes that must not be cut in half: a ``KeyboardInterrupt`` raised inside
+    ``zipfile`` can leave the archive's cleanup to fail with a ``ValueError`` ("Can't close
+    the ZIP file while there is an open writing handle") that replaces the interrupt, so an
+    interrupted run would end as if its input were bad. Outside the main thread (where Python
+    delivers signals) the block runs unchanged.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if held:
+            signal.raise_signal(signal.SIGINT)
+
+
+def write_npz(path, data: dict, compressed: bool = False) -> Path:
+    """Write the arrays ``data`` as an ``.npz`` (``compressed``: deflated) through
+    ``<name>.tmp`` and a rename, with Ctrl-C held until the file is complete
+    (:func:`interrupts_deferred`): the file is either absent or whole, and an interrupt
+    surfaces as ``KeyboardInterrupt`` once it is written."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with interrupts_deferred():
+        with open(tmp, "wb") as fh:
+            (np.savez_compressed if compressed else np.savez)(fh, **data)
+        tmp.replace(path)
+    return path
 
 
 # ---------------------------------------------------------------------- output directories

@@ -96,7 +96,7 @@ def register(app: typer.Typer) -> None:
                     )
                 _write_results(out, sc, res)
         except KeyboardInterrupt:
-            done = len(list((out / "batches").glob("batch-*.npz")))
+            done = len(list((out / "batches").glob("batch-[0-9]*.npz")))
             typer.echo(
                 f"interrupted: {done} finished batch(es) are saved in {out}; "
                 "run the same command with --resume to continue", err=True
@@ -247,17 +247,14 @@ def _cell(v):
 
 def _write_results(out: Path, sc, res) -> None:
     """Write the campaign's files, each atomically, ``summary.json`` (strict JSON) last."""
-    from ..files import write_json, write_text
+    from ..files import write_json, write_npz, write_text
 
     write_text(out / "scenario.yaml", yaml.safe_dump(sc.to_dict(), sort_keys=False))
     write_text(out / "trials.csv", res.trials_csv())
-    with open(out / "nees.tmp.npz", "wb") as fh:
-        np.savez(fh, t=np.arange(res.nees.size) * sc.dt, nees=res.nees)
-    (out / "nees.tmp.npz").replace(out / "nees.npz")
+    write_npz(out / "nees.npz", {"t": np.arange(res.nees.size) * sc.dt, "nees": res.nees})
     if res.timeseries is not None:
-        with open(out / "timeseries.tmp.npz", "wb") as fh:
-            np.savez_compressed(fh, **res.timeseries)  # memory-mapped series are written in chunks
-        (out / "timeseries.tmp.npz").replace(out / "timeseries.npz")
+        # memory-mapped series are written in chunks
+        write_npz(out / "timeseries.npz", res.timeseries, compressed=True)
         for p in (out / "batches").glob("series-*.npy"):
             p.unlink()
     write_json(out / "summary.json", res.summary)
