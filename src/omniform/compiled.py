@@ -41,7 +41,7 @@ __all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step"
            "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "ukf_update_block",
            "transition_block", "covariance_predict_block", "iekf_update_block",
            "IEKF_STATE_SIZE", "IEKF_COV_COLUMNS",
-           "ukf_predict_block"]
+           "ukf_predict_block", "masked_innovation"]
 
 #: ``kernel_id`` of the estimators with a compiled block.
 EST_EKF, EST_MP_EKF, EST_UKF, EST_IEKF = 0, 1, 2, 3
@@ -94,6 +94,39 @@ def wrap(a):
 
 
 @nb.njit(inline="always", **_JIT)
+def masked_innovation(S00, S01, S10, S11, y0, y1, z0, z1, m0, m1, gate, force):
+    """Innovation, inverse innovation covariance, NIS and gate of a masked 2-component
+    measurement, shared by every compiled update.
+
+    ``S`` is the unmasked innovation covariance ``P_zz + R`` of the measurement
+    ``(y0, y1)`` with predicted value ``(z0, z1)`` and presence ``(m0, m1)`` in {0, 1}. An
+    absent component gets unit variance and no correlation, so its row of the inverse is the
+    unit row and its innovation is zero: the update then acts through the present component
+    only, as the numpy filters do by dropping it. ``gate`` (3,) holds the NIS thresholds by
+    number of present components (empty: no gate); ``force`` bypasses it.
+
+    Returns ``(nu0, nu1, Sm, Si, nis, rejected)``: the wrapped, masked innovation, the masked
+    ``S`` and its inverse as ``(00, 01, 10, 11)`` tuples, the NIS ``nu^T S^-1 nu`` and whether
+    the gate refused the measurement.
+    """
+    S00 = S00 * m0 + (1.0 - m0)
+    S11 = S11 * m1 + (1.0 - m1)
+    S01 = S01 * m0 * m1
+    S10 = S10 * m0 * m1
+    det = S00 * S11 - S01 * S10
+    i00 = S11 / det
+    i01 = -S01 / det
+    i10 = -S10 / det
+    i11 = S00 / det
+    nu0 = wrap((y0 if m0 > 0.0 else 0.0) - z0) * m0
+    nu1 = wrap((y1 if m1 > 0.0 else 0.0) - z1) * m1
+    nis = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i10 * nu0 + i11 * nu1)
+    n_used = int(m0 + m1)
+    rejected = gate.shape[0] > 0 and n_used > 0 and not force and nis > gate[n_used]
+    return nu0, nu1, (S00, S01, S10, S11), (i00, i01, i10, i11), nis, rejected
+
+
+@nb.njit(inline="always", **_JIT)
 def update_block(s, P, y0, y1, m0, m1, R, gate, force, T, A, Kg):
     """EKF update of one follower. ``P`` (3, 3) is overwritten with the posterior.
 
@@ -107,25 +140,16 @@ def update_block(s, P, y0, y1, m0, m1, R, gate, force, T, A, Kg):
     s0 = s[0]
     s1 = s[1]
     s2 = s[2]
-    R00 = R[0, 0] * m0 + (1.0 - m0)
+    nu0, nu1, _, Si, nis, rejected = masked_innovation(
+        P[1, 1] + R[0, 0], P[1, 2] + R[0, 1], P[2, 1] + R[1, 0], P[2, 2] + R[1, 1],
+        y0, y1, s1, s2, m0, m1, gate, force)
+    i00, i01, i10, i11 = Si
+    if rejected:
+        return s0, wrap(s1), wrap(s2), nis, True
+    R00 = R[0, 0] * m0 + (1.0 - m0)  # the masked R of the Joseph form below
     R01 = R[0, 1] * m0 * m1
     R10 = R[1, 0] * m0 * m1
     R11 = R[1, 1] * m1 + (1.0 - m1)
-    S00 = m0 * P[1, 1] * m0 + R00
-    S01 = m0 * P[1, 2] * m1 + R01
-    S10 = m1 * P[2, 1] * m0 + R10
-    S11 = m1 * P[2, 2] * m1 + R11
-    det = S00 * S11 - S01 * S10
-    i00 = S11 / det
-    i01 = -S01 / det
-    i10 = -S10 / det
-    i11 = S00 / det
-    nu0 = wrap((y0 if m0 > 0.0 else 0.0) - s1) * m0
-    nu1 = wrap((y1 if m1 > 0.0 else 0.0) - s2) * m1
-    nis = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i10 * nu0 + i11 * nu1)
-    n_used = int(m0 + m1)
-    if gate.shape[0] > 0 and n_used > 0 and not force and nis > gate[n_used]:
-        return s0, wrap(s1), wrap(s2), nis, True
     for r in range(3):
         a0 = P[r, 1] * m0
         a1 = P[r, 2] * m1
@@ -706,20 +730,12 @@ def ukf_update_block(s, P, y0, y1, m0, m1, R, gate, force, epar, sig):
         X11 += w * e1 * r1
         X20 += w * e2 * r0
         X21 += w * e2 * r1
-    S00 = (S00 + R[0, 0]) * m0 + (1.0 - m0)
-    S11 = (S11 + R[1, 1]) * m1 + (1.0 - m1)
-    S01m = (S01 + R[0, 1]) * m0 * m1
-    S10m = (S01 + R[1, 0]) * m0 * m1
-    det = S00 * S11 - S01m * S10m
-    i00 = S11 / det
-    i01 = -S01m / det
-    i10 = -S10m / det
-    i11 = S00 / det
-    nu0 = wrap((y0 if m0 > 0.0 else 0.0) - zp0) * m0
-    nu1 = wrap((y1 if m1 > 0.0 else 0.0) - zp1) * m1
-    nis = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i10 * nu0 + i11 * nu1)
-    n_used = int(m0 + m1)
-    if gate.shape[0] > 0 and n_used > 0 and not force and nis > gate[n_used]:
+    nu0, nu1, Sm, Si, nis, rejected = masked_innovation(
+        S00 + R[0, 0], S01 + R[0, 1], S01 + R[1, 0], S11 + R[1, 1],
+        y0, y1, zp0, zp1, m0, m1, gate, force)
+    S00, S01m, S10m, S11 = Sm
+    i00, i01, i10, i11 = Si
+    if rejected:
         return s[0], wrap(s[1]), wrap(s[2]), nis, True
     X00 *= m0
     X10 *= m0

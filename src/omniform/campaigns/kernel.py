@@ -4,7 +4,7 @@ The kernel performs, for a block of trials and a chunk of steps, exactly the ope
 reference loop :func:`omniform.simulation.simulate` with the noisy-angle sensor — view angles
 (eq. 3), the estimator's update with the range floor and the covariance repair (the blocks of
 :mod:`omniform.compiled` for the estimators that declare a compiled path: ``ekf``, ``iekf``,
-``ukf``, ``mp-ekf``), the scenario's
+``ukf``, ``mp-ekf``, whose updates share ``masked_innovation``), the scenario's
 controller (eqs. (19)-(20) by default) and safety filter, the estimator's prediction and the
 exact unicycle step (eq. 1) — written
 as scalar loops so that nothing is allocated per step. ``tests/test_campaigns.py`` checks that
