@@ -192,33 +192,6 @@ def test_stop_on_lost():
 
 
 # ---------------------------------------------------------------- nothing lost
-#: Run the campaign command, holding the process still (asleep in the progress callback) once
-#: ``HOLD_AFTER`` trials are saved and saying so by creating the file ``HOLD_FLAG``: the test
-#: then signals a process whose saved batches it knows, at a moment it chooses, instead of
-#: racing a run that may finish (or be mid-write) first on a loaded machine.
-_HELD_CLI = """
-import os, sys, time
-from pathlib import Path
-import omniform.campaigns.engine as engine
-
-run, hold_after, flag = engine.run_campaign, int(os.environ["HOLD_AFTER"]), Path(os.environ["HOLD_FLAG"])
-
-def held(*args, progress=None, **kw):
-    def step(done, total):
-        if progress is not None:
-            progress(done, total)
-        if done >= hold_after and not flag.exists():
-            flag.touch()
-            time.sleep(600)
-    return run(*args, progress=step, **kw)
-
-engine.run_campaign = held
-from omniform.cli import main
-sys.argv[0] = "omniform"
-main()
-"""
-
-
 def _campaign_cmd(out, extra=()):
     return ["campaign", "--out", str(out), "-n", "24", "--batch-size", "3", "--seed", "9",
             "--set", "duration=20", "--quiet", *extra]
@@ -228,17 +201,12 @@ def _cli(args, **kw):
     return subprocess.run([sys.executable, "-m", "omniform.cli", *args], **kw)
 
 
-def _held(args, tmp_path, hold_after, **kw):
-    """The CLI with ``args``, started and waited for until it holds after ``hold_after``
-    trials; returns the process."""
-    flag = tmp_path / "held"
-    env = {**os.environ, "HOLD_AFTER": str(hold_after), "HOLD_FLAG": str(flag)}
-    proc = subprocess.Popen([sys.executable, "-c", _HELD_CLI, *args], env=env, **kw)
-    deadline = time.time() + 600  # a first run may compile the kernel
-    while time.time() < deadline and not flag.exists() and proc.poll() is None:
-        time.sleep(0.05)
-    assert flag.exists() and proc.poll() is None, "the campaign did not reach its hold point"
-    return proc
+def _held(args, tmp_path, hold_after, **popen):
+    """The campaign command held still once ``hold_after`` trials are saved (``held_cli``)."""
+    from held_cli import held_process
+
+    return held_process("omniform.campaigns.engine:run_campaign", hold_after, args,
+                        tmp_path / "held", **popen)
 
 
 def _finished_batches(out):

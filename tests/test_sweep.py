@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -100,27 +99,26 @@ def test_a_killed_worker_changes_nothing(cluster, reference, tmp_path):
 
 def test_interrupted_sweep_resumes_to_identical_results(cluster, reference, tmp_path):
     lc, client = cluster
+    from held_cli import held_process
+
     out = tmp_path / "sweep"
-    cmd = [sys.executable, "-m", "omniform.cli", "sweep", "--out", str(out), "--scheduler",
-           lc.scheduler_address, "-n", str(TRIALS), "--block", "1", "--seed", "7", "--quiet",
+    cmd = ["sweep", "--out", str(out), "--scheduler", lc.scheduler_address, "-n", str(TRIALS),
+           "--block", "1", "--seed", "7", "--quiet",
            *sum((["--grid", g] for g in GRID), []), *sum((["--set", s] for s in BASE), [])]
-    proc = subprocess.Popen(cmd, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    # held still (asleep in its progress callback) once 3 tasks are saved, then interrupted:
+    # tasks already sent keep running on the workers, but no more are saved
+    proc = held_process("omniform.campaigns.sweep:run_sweep", 3, cmd, tmp_path / "held",
+                        start_new_session=True, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.time() + 240
-        while time.time() < deadline and proc.poll() is None:
-            if len(list((out / "tasks").glob("p*.npz"))) >= 3:
-                break
-            time.sleep(0.2)
-        assert proc.poll() is None, "the sweep ended before it could be interrupted"
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 130 and "--resume" in err
-    saved = len(list((out / "tasks").glob("p*.npz")))
-    assert 3 <= saved < 96
+    assert proc.returncode == 130 and "--resume" in err, err
+    saved = len(list((out / "tasks").glob("p*-b*.npz")))
+    assert saved == 3 and "3 finished task(s)" in err
     r = runner.invoke(app, ["sweep", "--out", str(out), "--grid", GRID[0], "--grid", GRID[1],
                             "-n", str(TRIALS), "--block", "1", "--seed", "7", "--set", BASE[0]])
     assert r.exit_code == EXIT_BAD_INPUT and "--resume" in r.output

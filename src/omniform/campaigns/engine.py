@@ -22,7 +22,7 @@ import numpy as np
 
 from ..estimation import nees_band
 from ..estimation.base import Capabilities, intersect, make_estimator, refusal
-from ..files import FileError, read_json, write_json
+from ..files import FileError, read_json, write_json, write_npz
 from ..scenarios import Scenario
 from ..scenarios.limits import campaign_bytes, check_run_size
 from ..simulation.closed_loop import NOISE_CHUNK, NoiseStreams, initial_state, trial_seed_sequence
@@ -32,7 +32,7 @@ from ..compiled import initial_controller_state, pack_controller, pack_params
 from .kernel import run_chunk
 from .soa import HEALTH_COUNTS, RNG_MODES, default_threads, run_soa_batch, soa_refusal, soa_static
 
-__all__ = ["CampaignResult", "run_campaign", "TRIAL_COLUMNS", "kernel_inputs", "check_campaign_scenario",
+__all__ = ["CampaignResult", "run_campaign", "CampaignSetup", "prepare_campaign", "TRIAL_COLUMNS", "kernel_inputs", "check_campaign_scenario",
            "check_campaign_size"]
 
 #: Per-trial columns independent of the tracts (``finite``: 1 if every statistic of the trial
@@ -263,9 +263,7 @@ def _loop_row(sums, count, rate_count, min_distance) -> dict:
 
 def _save_batch(path: Path, data: dict, campaign: str, bi: int) -> None:
     """Write a batch with its identity: the campaign's configuration hash and its index."""
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, **data, campaign=np.asarray(campaign), batch_index=np.asarray(bi))
-    tmp.replace(path)
+    write_npz(path, {**data, "campaign": np.asarray(campaign), "batch_index": np.asarray(bi)})
 
 
 #: Keys every batch file holds besides the recorded time series.
@@ -311,6 +309,54 @@ def _load_batch(path: Path, campaign: str, bi: int, idx, K: int, S: int, record_
 _REC_KEYS = ("s_true", "s_est", "P", "u_follower", "leader_pose", "follower_pose", "nis")
 
 
+@dataclass(frozen=True)
+class CampaignSetup:
+    """The inputs of a campaign that depend on its scenario only, built once by
+    :func:`prepare_campaign` and read (never written) by every batch.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The scenario it was built for (checked by identity in :func:`run_campaign`).
+    request : (str, str)
+        The ``kernel`` and ``rng`` asked for; ``kernel``, ``rng`` and ``notes`` are what
+        :func:`select_kernel` chose.
+    params : LoopParams
+    static : tuple
+        The kernel's run-constant arrays.
+    t, segs, seg_of_step
+        Sample times, leader tracts and the tract of every step.
+    """
+
+    scenario: Scenario
+    request: tuple
+    kernel: str
+    rng: str
+    notes: list
+    params: LoopParams
+    static: tuple
+    t: np.ndarray
+    segs: list
+    seg_of_step: np.ndarray
+
+
+def prepare_campaign(sc: Scenario, kernel: str = "auto", rng: str = "exact") -> CampaignSetup:
+    """Select the kernel (:func:`select_kernel`) and build the run-constant inputs of ``sc``:
+    loop parameters, leader inputs and path, tracts, packed gains and thresholds."""
+    chosen, rng_used, notes = select_kernel(sc, kernel, rng)
+    params = LoopParams.from_scenario(sc)
+    t, u_leader, segs, seg_of_step, fpar = kernel_inputs(sc, params)
+    chol = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else np.zeros((0, 3, 3))
+    static = (t, u_leader, segs, seg_of_step, fpar, chol, np.ascontiguousarray(params.d),
+              np.ascontiguousarray(params.Qd), np.ascontiguousarray(params.R),
+              np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.controller.base.k),
+              *pack_controller(params.controller, params.safety))
+    if chosen == "soa":
+        static = static + soa_static(sc, params, u_leader, t)
+    return CampaignSetup(scenario=sc, request=(kernel, rng), kernel=chosen, rng=rng_used, notes=notes,
+                         params=params, static=static, t=t, segs=segs, seg_of_step=seg_of_step)
+
+
 def run_campaign(
     sc: Scenario,
     trials: int | None = None,
@@ -324,6 +370,7 @@ def run_campaign(
     rng: str = "exact",
     kernel: str = "auto",
     threads: int | None = None,
+    setup: "CampaignSetup | None" = None,
 ) -> CampaignResult:
     """Run Monte Carlo trials of ``sc`` with the compiled closed loop.
 
@@ -356,8 +403,15 @@ def run_campaign(
     threads : int, optional
         Threads over trial blocks (default: every core this process may use); results do not
         depend on it.
+    setup : CampaignSetup, optional
+        The run-constant inputs, from :func:`prepare_campaign` for this very ``sc``, ``kernel``
+        and ``rng`` (a caller that runs many campaigns of one scenario builds them once).
     """
-    kernel, rng, notes = select_kernel(sc, kernel, rng)
+    if setup is None:
+        setup = prepare_campaign(sc, kernel, rng)
+    elif setup.scenario is not sc or setup.request != (kernel, rng):
+        raise ValueError("setup was prepared for another scenario, kernel or rng")
+    kernel, rng, notes = setup.kernel, setup.rng, setup.notes
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     n = sc.trials if trials is None else int(trials)
@@ -365,19 +419,11 @@ def run_campaign(
     indices = np.arange(n) if trial_indices is None else np.asarray(trial_indices, dtype=np.int64)
     N = len(indices)
     check_campaign_size(sc, N, batch_size, record_every, to_disk=out_dir is not None)
-    params = LoopParams.from_scenario(sc)
+    params, static, t, segs, seg_of_step = setup.params, setup.static, setup.t, setup.segs, setup.seg_of_step
     q, K = params.q, sc.steps
-    t, u_leader, segs, seg_of_step, fpar = kernel_inputs(sc, params)
     S = len(segs)
-    chol = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else np.zeros((0, 3, 3))
-    static = (t, u_leader, segs, seg_of_step, fpar, chol, np.ascontiguousarray(params.d),
-              np.ascontiguousarray(params.Qd), np.ascontiguousarray(params.R),
-              np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.controller.base.k),
-              *pack_controller(params.controller, params.safety))
     seg_steps = np.bincount(seg_of_step, minlength=S).astype(float)
     rate_steps = np.bincount(seg_of_step[1:], minlength=S).astype(float)
-    if kernel == "soa":
-        static = static + soa_static(sc, params, u_leader, t)
 
     batch_dir = None
     if out_dir is not None:

@@ -4,7 +4,9 @@
 task per (grid point, block of trials) to a Dask cluster -- a ``LocalCluster`` of worker
 processes on this machine by default, any running scheduler by address -- and saves each task's
 per-trial rows as it finishes (``tasks/pNNNN-bNNNNN.npz``, written atomically), so that an
-interrupted sweep continues with ``resume=True``. Trial ``i`` of every grid point draws the
+interrupted sweep continues with ``resume=True``. Each worker loads the compiled kernel once
+when it joins and builds each grid point's run-constant inputs once, for all the tasks of that
+point it runs (:mod:`omniform.campaigns.sweep_worker`). Trial ``i`` of every grid point draws the
 noise of trial ``i`` of the root seed (common random numbers: differences between grid points
 are not masked by different noise), so every number is a function of (grid point, trial)
 alone, whatever the task size, the worker count or the order tasks finish in.
@@ -28,6 +30,7 @@ import numpy as np
 import yaml
 
 from ..estimation import nees_band
+from ..files import write_npz
 from ..scenarios import Scenario, load_scenario
 from ..simulation.params import leader_segments, tract_index
 from ..simulation.result import tract_row
@@ -63,26 +66,6 @@ def sweep_points(scenario: str, overrides, axes) -> list[tuple[tuple, Scenario]]
         sets = list(overrides) + [f"{k}={json.dumps(v)}" for (k, _), v in zip(axes, values)]
         out.append((values, load_scenario(scenario, sets)))
     return out
-
-
-def _task(scenario: dict, seed: int, trials: np.ndarray, rng: str) -> dict:
-    """One task: the trials ``trials`` of one grid point, on one worker thread."""
-    from .engine import run_campaign
-
-    sc = Scenario.model_validate(scenario)
-    res = run_campaign(sc, seed=seed, trial_indices=trials, rng=rng, threads=1,
-                       batch_size=max(1, len(trials)))
-    out = {f"col_{c}": res.trials[c] for c in res.columns}
-    out["nees_sum"] = res.nees * len(trials)
-    out["wall_time_s"] = np.array(res.summary["wall_time_s"])
-    out["kernel"] = np.array(res.summary["kernel"])
-    return out
-
-
-def _save(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, **data)
-    tmp.replace(path)
 
 
 def _aggregate(sc: Scenario, blocks: list[dict]) -> tuple[dict, dict]:
@@ -135,7 +118,12 @@ class SweepResult:
         One row per grid point: the axis values, the whole-run metrics and, per tract ``j``,
         ``<metric>_<j>``.
     summary : dict
-        Sweep identity, counts, wall time, tasks run and resumed.
+        Sweep identity, counts, tasks run and resumed, and times: ``wall_time_s`` (all of
+        it), ``startup_s`` (connecting to or starting the cluster and loading the kernel on
+        every worker), ``tasks_wall_time_s`` (the rest), ``kernel_time_s`` (the tasks' batch
+        loops, summed); when tasks ran, ``ns_per_follower_step`` (``tasks_wall_time_s`` per
+        follower-step run) and ``overhead_per_task_s`` (worker time not spent in batch loops,
+        per task: ``tasks_wall_time_s`` × workers − their batch loops, over the tasks).
     trials : list of dict
         Per grid point, the per-trial table (as a campaign's).
     """
@@ -258,25 +246,32 @@ def run_sweep(
     if progress is not None:
         progress(len(done), n_total)
     t0 = time.perf_counter()
+    t_ready = t0
     n_workers = None
     ran_time = 0.0
     if todo:
         from dask.distributed import as_completed
 
+        from .sweep_worker import WarmUp, run_task
+
         own = client is None
         if own:
             client, cluster = _client(scheduler, workers)
         try:
+            # every worker loads the kernel once, now and whenever one (re)joins
+            client.register_plugin(WarmUp(dicts[todo[0][0]], rng), name=WarmUp.name)
             n_workers = len(client.scheduler_info().get("workers", {}))
+            t_ready = time.perf_counter()
+            keys = [f"{digest}-p{p}" for p in range(len(points))]
             futs = {}
             for p, bi, idx, path in todo:
-                f = client.submit(_task, dicts[p], seed, idx, rng, key=f"omniform-{digest}-p{p}-b{bi}",
-                                  pure=False, retries=3)
+                f = client.submit(run_task, keys[p], dicts[p], seed, idx, rng,
+                                  key=f"omniform-{digest}-p{p}-b{bi}", pure=False, retries=3)
                 futs[f] = (p, bi, path)
             for fut in as_completed(list(futs)):
                 p, bi, path = futs[fut]
                 data = fut.result()
-                _save(path, data)
+                write_npz(path, data)
                 done[p, bi] = data
                 ran_time += float(data["wall_time_s"])
                 fut.release()
@@ -287,7 +282,8 @@ def run_sweep(
                 client.close()
                 if cluster is not None:
                     cluster.close()
-    wall = time.perf_counter() - t0
+    t_end = time.perf_counter()
+    wall = t_end - t0
 
     results, per_trials = [], []
     for p, (values, sc) in enumerate(points):
@@ -308,13 +304,16 @@ def run_sweep(
         "tasks_resumed": resumed,
         "workers": n_workers,
         "wall_time_s": wall,
+        "startup_s": t_ready - t0,
+        "tasks_wall_time_s": t_end - t_ready,
         "follower_steps": int(sum(sc.q * sc.steps for _, sc in points) * trials),
         "kernel_time_s": task_time,
     }
     if ran:
         fs_ran = summary["follower_steps"] * ran / n_total
-        summary["ns_per_follower_step"] = wall / fs_ran * 1e9
-        summary["overhead_per_task_s"] = max(0.0, (wall * (n_workers or 1) - ran_time) / ran)
+        busy = (t_end - t_ready) * (n_workers or 1)
+        summary["ns_per_follower_step"] = (t_end - t_ready) / fs_ran * 1e9
+        summary["overhead_per_task_s"] = max(0.0, (busy - ran_time) / ran)
     return SweepResult(axes=list(axes), points=results, table=_table(axes, results), summary=summary,
                        trials=per_trials)
 
