@@ -41,12 +41,22 @@ def start(argv):
     main()
 
 
+def _sigint_default():
+    """In the child before it starts: Ctrl-C as a terminal delivers it. A process started in
+    the background by a shell without job control inherits SIGINT *ignored*, and Python then
+    installs no ``KeyboardInterrupt`` handler: an interruption test would wait in vain."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def held_process(target, hold_after, args, flag, timeout=600, **popen):
     """Start the command ``args`` held after ``hold_after`` units and wait until it holds
     (``timeout`` s: a first run may compile the kernel); returns the ``Popen``."""
     import subprocess
 
-    proc = subprocess.Popen([sys.executable, __file__, target, str(hold_after), str(flag), *args], **popen)
+    proc = subprocess.Popen([sys.executable, __file__, target, str(hold_after), str(flag), *args],
+                            preexec_fn=_sigint_default, **popen)
     deadline = time.time() + timeout
     while time.time() < deadline and not Path(flag).exists() and proc.poll() is None:
         time.sleep(0.05)
