@@ -136,7 +136,8 @@ def register(app: typer.Typer) -> None:
         seed: Optional[int] = typer.Option(None, "--seed", min=0, help="root seed"),
         set_: list[str] = typer.Option([], "--set", help="override a field at every point: path=value"),
         rng: str = typer.Option("counter", "--rng", help="noise: counter or exact"),
-        block: int = typer.Option(256, "--block", min=1, help="trials per task (unit of saving)"),
+        block: int = typer.Option(256, "--block", min=1,
+                                  help="trials per task (unit of saving; best a multiple of 32)"),
         scheduler: Optional[str] = typer.Option(
             None, "--scheduler", help="address of a running Dask scheduler (default: a local cluster)"
         ),
@@ -190,7 +191,7 @@ def register(app: typer.Typer) -> None:
             print_table(
                 f"{res.summary['grid_points']} grid points × {trials} trials, "
                 f"{res.summary['tasks']} tasks ({res.summary['tasks_resumed']} resumed), "
-                f"{res.summary['wall_time_s']:.1f} s",
+                f"{res.summary['wall_time_s']:.1f} s ({res.summary['startup_s']:.1f} s start-up)",
                 cols, [[_cell(res.table[c][r]) for c in cols] for r in range(len(res.points))],
             )
             say(f"results in {out}")

@@ -192,7 +192,9 @@ def run_sweep(
         Root seed (default: the scenario's).
     rng : {"counter", "exact"}
     block : int
-        Trials per task (the unit of saving and resuming).
+        Trials per task (the unit of saving and resuming). A task costs about 15 ms besides
+        its trials; 256 trials of a 40 s, two-follower scenario take about 0.25 s in the
+        kernel. A multiple of 32 (the kernel's lane block) wastes no lanes.
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:8786``); default: a ``LocalCluster``
         of ``workers`` processes (default: one per core), closed at the end.
