@@ -120,10 +120,14 @@ class SweepResult:
     summary : dict
         Sweep identity, counts, tasks run and resumed, and times: ``wall_time_s`` (all of
         it), ``startup_s`` (connecting to or starting the cluster and loading the kernel on
-        every worker), ``tasks_wall_time_s`` (the rest), ``kernel_time_s`` (the tasks' batch
+        every worker), ``tasks_wall_time_s`` (from then to the last task saved; closing an own
+        cluster is in neither), ``kernel_time_s`` (the tasks' batch
         loops, summed); when tasks ran, ``ns_per_follower_step`` (``tasks_wall_time_s`` per
         follower-step run) and ``overhead_per_task_s`` (worker time not spent in batch loops,
-        per task: ``tasks_wall_time_s`` × workers − their batch loops, over the tasks).
+        per task: ``tasks_wall_time_s`` × workers − their batch loops, over the tasks), of
+        which ``in_task_overhead_s`` inside the task (the grid point's setup on a worker's
+        first task of it, the campaign's bookkeeping) and the rest in Dask (scheduling,
+        transfer, idle workers).
     trials : list of dict
         Per grid point, the per-trial table (as a campaign's).
     """
@@ -250,7 +254,7 @@ def run_sweep(
     t0 = time.perf_counter()
     t_ready = t0
     n_workers = None
-    ran_time = 0.0
+    ran_time = in_task = 0.0
     if todo:
         from dask.distributed import as_completed
 
@@ -276,16 +280,19 @@ def run_sweep(
                 write_npz(path, data)
                 done[p, bi] = data
                 ran_time += float(data["wall_time_s"])
+                in_task += float(data["task_s"])
                 fut.release()
                 if progress is not None:
                     progress(len(done), n_total)
+            t_end = time.perf_counter()
         finally:
             if own:
                 client.close()
                 if cluster is not None:
                     cluster.close()
-    t_end = time.perf_counter()
-    wall = t_end - t0
+    else:
+        t_end = t0
+    wall = time.perf_counter() - t0
 
     results, per_trials = [], []
     for p, (values, sc) in enumerate(points):
@@ -316,6 +323,7 @@ def run_sweep(
         busy = (t_end - t_ready) * (n_workers or 1)
         summary["ns_per_follower_step"] = (t_end - t_ready) / fs_ran * 1e9
         summary["overhead_per_task_s"] = max(0.0, (busy - ran_time) / ran)
+        summary["in_task_overhead_s"] = (in_task - ran_time) / ran
     return SweepResult(axes=list(axes), points=results, table=_table(axes, results), summary=summary,
                        trials=per_trials)
 

@@ -50,10 +50,12 @@ def run_task(key: str, scenario: dict, seed: int, trials: np.ndarray, rng: str) 
     """One task: the trials ``trials`` of grid point ``key``, on one thread of this worker.
 
     Returns the per-trial columns (``col_<name>``), the per-step NEES sum over these trials,
-    the time spent in the campaign's batch loop (``wall_time_s``) and the kernel's name.
+    the time spent in the campaign's batch loop (``wall_time_s``) and in this function
+    (``task_s``), and the kernel's name.
     """
     from .engine import run_campaign
 
+    t0 = time.perf_counter()
     setup = point_setup(key, scenario, rng)
     res = run_campaign(setup.scenario, seed=seed, trial_indices=trials, rng=rng, threads=1,
                        batch_size=max(1, len(trials)), setup=setup)
@@ -61,6 +63,7 @@ def run_task(key: str, scenario: dict, seed: int, trials: np.ndarray, rng: str) 
     out["nees_sum"] = res.nees * len(trials)
     out["wall_time_s"] = np.array(res.summary["wall_time_s"])
     out["kernel"] = np.array(res.summary["kernel"])
+    out["task_s"] = np.array(time.perf_counter() - t0)
     return out
 
 
