@@ -114,7 +114,8 @@ def main(argv=None):
                 total = time.perf_counter() - w0
             s = res.summary
             sweep_rows.append((block, workers, s["tasks"], total, s["startup_s"], s["tasks_wall_time_s"],
-                               s["ns_per_follower_step"], s["overhead_per_task_s"], s["in_task_overhead_s"]))
+                               s["ns_per_follower_step"], s["overhead_per_task_s"], s["in_task_overhead_s"],
+                               s["cpu_per_task_s"]["campaign"], s["cpu_per_task_s"]["task"]))
     print(f"load average at end: {load()}")
     print()
     ss_cpu = rows[1][-1]
@@ -133,12 +134,13 @@ def main(argv=None):
     print()
     print(f"Dask sweep, 3 grid points × {ns} trials of {min(duration, 20.0):g} s (LocalCluster); start-up: "
           "cluster start and kernel loading on every worker; ns/fs and overhead over the tasks "
-          "(overhead: worker time outside the batch loops per task; in task: the part inside the task)")
+          "(overhead: worker time outside the batch loops per task; in task: the part inside the task;\n"
+          "cpu/task: CPU time of a task's thread, cpu outside: the part of it outside run_campaign)")
     print(f"{'block':>6s} {'workers':>7s} {'tasks':>6s} {'total s':>8s} {'start-up s':>11s} {'tasks s':>8s}"
-          f" {'ns/fs':>8s} {'overhead/task s':>16s} {'in task s':>10s}")
-    for block, workers, tasks, total, start, wall, ns_fs, over, in_task in sweep_rows:
+          f" {'ns/fs':>8s} {'overhead/task s':>16s} {'in task s':>10s} {'cpu/task s':>11s} {'cpu outside s':>14s}")
+    for block, workers, tasks, total, start, wall, ns_fs, over, in_task, cpu_c, cpu_t in sweep_rows:
         print(f"{block:6d} {workers:7d} {tasks:6d} {total:8.2f} {start:11.2f} {wall:8.2f} {ns_fs:8.1f} {over:16.4f}"
-              f" {in_task:10.4f}")
+              f" {in_task:10.4f} {cpu_t:11.4f} {cpu_t - cpu_c:14.4f}")
     by_block = {}
     for r in sweep_rows:
         by_block.setdefault(r[0], {})[r[1]] = r

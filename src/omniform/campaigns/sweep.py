@@ -127,7 +127,8 @@ class SweepResult:
         per task: ``tasks_wall_time_s`` × workers − their batch loops, over the tasks), of
         which ``in_task_overhead_s`` inside the task (the grid point's setup on a worker's
         first task of it, the campaign's bookkeeping) and the rest in Dask (scheduling,
-        transfer, idle workers).
+        transfer, idle workers); ``cpu_per_task_s``: the task thread's CPU time per task in
+        the campaign and in the whole task (what a loaded machine does not inflate).
     trials : list of dict
         Per grid point, the per-trial table (as a campaign's).
     """
@@ -196,9 +197,10 @@ def run_sweep(
         Root seed (default: the scenario's).
     rng : {"counter", "exact"}
     block : int
-        Trials per task (the unit of saving and resuming). A task costs about 15 ms besides
-        its trials; 256 trials of a 40 s, two-follower scenario take about 0.25 s in the
-        kernel. A multiple of 32 (the kernel's lane block) wastes no lanes.
+        Trials per task (the unit of saving and resuming). Besides its trials a task costs
+        about 5 ms in Dask, and a worker's first task of a grid point builds the point's
+        setup (tens of ms); 256 trials of a 40 s, two-follower scenario take about 0.25 s in
+        the kernel. A multiple of 32 (the kernel's lane block) wastes no lanes.
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:8786``); default: a ``LocalCluster``
         of ``workers`` processes (default: one per core), closed at the end.
@@ -254,7 +256,7 @@ def run_sweep(
     t0 = time.perf_counter()
     t_ready = t0
     n_workers = None
-    ran_time = in_task = 0.0
+    ran_time = in_task = cpu_task = cpu_campaign = 0.0
     if todo:
         from dask.distributed import as_completed
 
@@ -281,6 +283,8 @@ def run_sweep(
                 done[p, bi] = data
                 ran_time += float(data["wall_time_s"])
                 in_task += float(data["task_s"])
+                cpu_task += float(data["task_cpu_s"])
+                cpu_campaign += float(data["campaign_cpu_s"])
                 fut.release()
                 if progress is not None:
                     progress(len(done), n_total)
@@ -324,6 +328,7 @@ def run_sweep(
         summary["ns_per_follower_step"] = (t_end - t_ready) / fs_ran * 1e9
         summary["overhead_per_task_s"] = max(0.0, (busy - ran_time) / ran)
         summary["in_task_overhead_s"] = (in_task - ran_time) / ran
+        summary["cpu_per_task_s"] = {"campaign": cpu_campaign / ran, "task": cpu_task / ran}
     return SweepResult(axes=list(axes), points=results, table=_table(axes, results), summary=summary,
                        trials=per_trials)
 

@@ -51,19 +51,24 @@ def run_task(key: str, scenario: dict, seed: int, trials: np.ndarray, rng: str) 
 
     Returns the per-trial columns (``col_<name>``), the per-step NEES sum over these trials,
     the time spent in the campaign's batch loop (``wall_time_s``) and in this function
-    (``task_s``), and the kernel's name.
+    (``task_s``), the CPU time of this thread in the function (``task_cpu_s``) and in the
+    campaign (``campaign_cpu_s``), and the kernel's name.
     """
     from .engine import run_campaign
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     setup = point_setup(key, scenario, rng)
+    c1 = time.thread_time()
     res = run_campaign(setup.scenario, seed=seed, trial_indices=trials, rng=rng, threads=1,
                        batch_size=max(1, len(trials)), setup=setup)
+    c2 = time.thread_time()
     out = {f"col_{c}": res.trials[c] for c in res.columns}
     out["nees_sum"] = res.nees * len(trials)
     out["wall_time_s"] = np.array(res.summary["wall_time_s"])
     out["kernel"] = np.array(res.summary["kernel"])
+    out["campaign_cpu_s"] = np.array(c2 - c1)
     out["task_s"] = np.array(time.perf_counter() - t0)
+    out["task_cpu_s"] = np.array(time.thread_time() - c0)
     return out
 
 
