@@ -245,7 +245,18 @@ def test_interrupted_campaign_says_how_to_resume(tmp_path):
     assert len(_finished_batches(out)) == 1
 
 
-def test_an_interrupt_while_a_batch_is_written_leaves_it_whole(tmp_path, monkeypatch):
+@pytest.fixture
+def sigint_raises():
+    """Ctrl-C as a terminal delivers it, whatever this process inherited (started in the
+    background by a shell without job control, it has SIGINT ignored)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_an_interrupt_while_a_batch_is_written_leaves_it_whole(tmp_path, sigint_raises):
     """Ctrl-C at any moment of an atomic ``.npz`` write (the signal raised at every line the
     write runs in turn) surfaces as ``KeyboardInterrupt``, never as another error, and leaves
     the file absent or whole -- without the deferral, ``zipfile``'s cleanup turned some of
