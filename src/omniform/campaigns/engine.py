@@ -408,10 +408,9 @@ def run_campaign(
         and ``rng`` (a caller that runs many campaigns of one scenario builds them once).
     """
     if setup is None:
-        setup = prepare_campaign(sc, kernel, rng)
+        select_kernel(sc, kernel, rng)  # what no kernel runs is refused first
     elif setup.scenario is not sc or setup.request != (kernel, rng):
         raise ValueError("setup was prepared for another scenario, kernel or rng")
-    kernel, rng, notes = setup.kernel, setup.rng, setup.notes
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     n = sc.trials if trials is None else int(trials)
@@ -419,6 +418,9 @@ def run_campaign(
     indices = np.arange(n) if trial_indices is None else np.asarray(trial_indices, dtype=np.int64)
     N = len(indices)
     check_campaign_size(sc, N, batch_size, record_every, to_disk=out_dir is not None)
+    if setup is None:  # after the size check: the setup holds arrays as long as the run
+        setup = prepare_campaign(sc, kernel, rng)
+    kernel, rng, notes = setup.kernel, setup.rng, setup.notes
     params, static, t, segs, seg_of_step = setup.params, setup.static, setup.t, setup.segs, setup.seg_of_step
     q, K = params.q, sc.steps
     S = len(segs)

@@ -221,6 +221,11 @@ def run_sweep(
     if rng not in RNG_MODES:
         raise ValueError(f"rng must be one of {', '.join(RNG_MODES)}, got {rng!r}")
     points = sweep_points(scenario, overrides, axes)
+    from .engine import check_campaign_size, select_kernel
+
+    for _, sc in points:  # refused here, before any worker builds or allocates anything
+        select_kernel(sc, "auto", rng)
+        check_campaign_size(sc, min(trials, block), block)
     seed = points[0][1].seed if seed is None else int(seed)
     dicts = [sc.to_dict() for _, sc in points]
     config = {"points": dicts, "axes": [[k, v] for k, v in axes], "trials": int(trials),
