@@ -256,7 +256,8 @@ def sigint_raises():
         signal.signal(signal.SIGINT, previous)
 
 
-def test_an_interrupt_while_a_batch_is_written_leaves_it_whole(tmp_path, sigint_raises):
+@pytest.mark.parametrize("options", [{}, {"compressed": True, "level": 1}], ids=["plain", "deflate-1"])
+def test_an_interrupt_while_a_batch_is_written_leaves_it_whole(tmp_path, sigint_raises, options):
     """Ctrl-C at any moment of an atomic ``.npz`` write (the signal raised at every line the
     write runs in turn) surfaces as ``KeyboardInterrupt``, never as another error, and leaves
     the file absent or whole -- without the deferral, ``zipfile``'s cleanup turned some of
@@ -280,7 +281,7 @@ def test_an_interrupt_while_a_batch_is_written_leaves_it_whole(tmp_path, sigint_
         path.unlink(missing_ok=True)
         sys.settrace(tracer)
         try:
-            write_npz(path, data)
+            write_npz(path, data, **options)
             outcome = "completed"
         except KeyboardInterrupt:
             outcome = "interrupted"
@@ -296,6 +297,28 @@ def test_an_interrupt_while_a_batch_is_written_leaves_it_whole(tmp_path, sigint_
         outcomes.add(path.exists())
     assert outcomes == {False, True} and n > 100
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_write_npz_deflate_level_round_trips_and_checks_its_arguments(tmp_path):
+    """Every writer of ``.npz`` files goes through ``write_npz``: the level-1 deflate of saved
+    runs reads back exactly and is compressed; a level without compression, or out of 1-9,
+    is refused before anything is written."""
+    import zipfile
+
+    from omniform.files import write_npz
+
+    data = {"x": np.zeros((200, 50)), "k": np.arange(7)}
+    path = write_npz(tmp_path / "run.npz", data, compressed=True, level=1)
+    with np.load(path) as z:
+        np.testing.assert_array_equal(z["x"], data["x"])
+        np.testing.assert_array_equal(z["k"], data["k"])
+    with zipfile.ZipFile(path) as zf:
+        info = zf.getinfo("x.npy")
+        assert info.compress_type == zipfile.ZIP_DEFLATED and info.compress_size < info.file_size / 10
+    for bad in ({"level": 1}, {"compressed": True, "level": 0}, {"compressed": True, "level": 10}):
+        with pytest.raises(ValueError, match="level"):
+            write_npz(tmp_path / "bad.npz", data, **bad)
+    assert not list(tmp_path.glob("bad*"))
 
 
 def test_fault_table_example_runs():

@@ -28,6 +28,7 @@ import os
 import signal
 import stat
 import threading
+import zipfile
 import time
 from pathlib import Path
 
@@ -297,18 +298,46 @@ def interrupts_deferred():
             signal.raise_signal(signal.SIGINT)
 
 
-def write_npz(path, data: dict, compressed: bool = False) -> Path:
-    """Write the arrays ``data`` as an ``.npz`` (``compressed``: deflated) through
-    ``<name>.tmp`` and a rename, with Ctrl-C held until the file is complete
-    (:func:`interrupts_deferred`): the file is either absent or whole, and an interrupt
-    surfaces as ``KeyboardInterrupt`` once it is written."""
+def write_npz(path, data: dict, compressed: bool = False, level: int | None = None) -> Path:
+    """Write the arrays ``data`` as an ``.npz`` through ``<name>.tmp`` and a rename, with
+    Ctrl-C held until the file is complete (:func:`interrupts_deferred`): the file is either
+    absent or whole, and an interrupt surfaces as ``KeyboardInterrupt`` once it is written.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write.
+    data : dict of str to array_like
+        The arrays, by name (no pickled objects).
+    compressed : bool
+        Deflate the members (as ``np.savez_compressed``).
+    level : int, optional
+        Deflate level 1-9 when ``compressed`` (``None``: zlib's default, as
+        ``np.savez_compressed``). Level 1 suits float data, which gains little from higher
+        levels at several times the cost.
+    """
+    if level is not None and not (compressed and 1 <= int(level) <= 9):
+        raise ValueError(f"level must be 1-9 and needs compressed=True, got {level!r}")
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     with interrupts_deferred():
-        with open(tmp, "wb") as fh:
-            (np.savez_compressed if compressed else np.savez)(fh, **data)
+        if compressed:
+            _write_deflated(tmp, data, level)
+        else:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **data)
         tmp.replace(path)
     return path
+
+
+def _write_deflated(path: Path, data: dict, level: int | None) -> None:
+    """The members of ``data`` deflated at ``level`` into the archive ``path``; a function of
+    its own so that the archive and its handles are finalised when it returns (inside the
+    caller's deferral), not later."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as zf:
+        for name, value in data.items():
+            with zf.open(name + ".npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(value), allow_pickle=False)
 
 
 # ---------------------------------------------------------------------- output directories

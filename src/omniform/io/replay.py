@@ -217,10 +217,9 @@ class ReplayResult:
         for n in ("s_true", "s_est_logged", "P_logged"):
             if getattr(self, n) is not None:
                 arrays[n] = getattr(self, n)
-        tmp = out / "replay.tmp.npz"
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(out / "replay.npz")
-        from ..files import write_json, write_text
+        from ..files import write_json, write_npz, write_text
+
+        write_npz(out / "replay.npz", arrays, compressed=True)
 
         write_text(out / "scenario.yaml", yaml.safe_dump(self.scenario, sort_keys=False))
         write_json(out / "summary.json", self.summary())

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..files import load_npz, write_json
+from ..files import load_npz, write_json, write_npz
 from ..geometry import wrap_angle
 from ..models.leader_follower import det_jbar, polar_rates, polar_rates_jacobian_state
 
@@ -401,7 +401,7 @@ def monitor_run_dir(run_dir, gramian_window=None, weak_fraction=0.1, smooth=0.5)
             })
         summary["sources"][name] = per_f
     arrays["t"] = t
-    np.savez_compressed(run_dir / "observability.npz", **arrays)
+    write_npz(run_dir / "observability.npz", arrays, compressed=True)
     write_json(run_dir / "observability.json", summary)
     summary["results"] = results
     summary["weak"] = weak_by_source

@@ -9,7 +9,7 @@ import numpy as np
 import yaml
 
 from ..estimation import nees_band
-from ..files import FileError, load_npz, load_yaml, read_json, write_json, write_text
+from ..files import FileError, load_npz, load_yaml, read_json, write_json, write_npz, write_text
 from ..estimation.consistency import estimation_error
 from .params import tract_index, tracts
 
@@ -252,12 +252,12 @@ class SimulationResult:
                 dec = {"t": arrays["t"][::step], "trial_indices": ti, "every": np.asarray(step)}
                 kept = [n for n in _PER_TRIAL if n in arrays]
                 dec.update({n: arrays[n][:, ::step] for n in kept})
-                _atomic_savez(out / "trials-decimated.npz", dec)
+                write_npz(out / "trials-decimated.npz", dec, compressed=True, level=1)
                 for n in kept:
                     arrays[n] = arrays[n][pos]
                 arrays["trial_indices"] = ti[pos]
                 arrays["nees_trials"] = np.asarray(self.nees_trials or self.trials)
-            _atomic_savez(out / "timeseries.npz", arrays)
+            write_npz(out / "timeseries.npz", arrays, compressed=True, level=1)
         else:
             for stale in ("timeseries.npz", "trials-decimated.npz"):
                 (out / stale).unlink(missing_ok=True)
@@ -322,19 +322,6 @@ class SimulationResult:
                        nees_trials=nees_trials, **arrays)
         except TypeError as exc:  # an array the result needs is absent
             raise FileError(f"saved run {run / 'timeseries.npz'}: incomplete ({exc})") from None
-
-
-def _atomic_savez(path: Path, arrays: dict) -> None:
-    """``np.savez_compressed`` at deflate level 1: float data gains little from higher levels,
-    which are several times slower."""
-    import zipfile
-
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
-        for name, value in arrays.items():
-            with zf.open(name + ".npy", "w", force_zip64=True) as f:
-                np.lib.format.write_array(f, np.asanyarray(value), allow_pickle=False)
-    tmp.replace(path)
 
 
 def tract_row(seg, nees_seg, band, rho_ms, form_ms, det_j_medians, loop=None) -> dict:
