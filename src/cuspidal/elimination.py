@@ -55,6 +55,7 @@ without PRR inputs) to locate the ``rho1`` where the cusp count can change.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -68,7 +69,7 @@ flint = import_flint()  # the 'cuspidal' extra; MissingExtra names it when absen
 from .dkp import RHO
 from .section import PHI, THETA, cached_on_design, section_conditions
 
-__all__ = ["EliminationError", "Eliminant", "TrigSystem", "CriticalValues", "trig_system", "eliminate", "exact",
+__all__ = ["EliminationError", "Eliminant", "TrigSystem", "CriticalValues", "trig_system", "eliminate", "exact", "resultant_y",
            "critical_rho1"]
 
 _GENS = ("cp", "sp", "ct", "st", "r1", "r2", "r3", "p")
@@ -284,6 +285,113 @@ def _as_fmpq_poly_x(poly) -> flint.fmpq_poly:
     return flint.fmpq_poly(c)
 
 
+# --- the resultant in y: evaluation, interpolation and Chinese remaindering ---------------------
+
+_PRIMES: list[int] = []
+_P_BITS = 50  # primes below 2^50 and evaluation points below 2^12: every product fits in int64
+
+
+def _prime(k: int) -> int:
+    """The ``k``-th prime below ``2^50`` (descending)."""
+    while len(_PRIMES) <= k:
+        q = (_PRIMES[-1] if _PRIMES else 1 << _P_BITS) - 1
+        while not flint.fmpz(q).is_prime():
+            q -= 1
+        _PRIMES.append(q)
+    return _PRIMES[k]
+
+
+def _int_coeffs(G) -> dict:
+    """``G(x, y)`` times the lcm of its denominators: ``{(i, j): int}`` (same zeros)."""
+    d = G.to_dict()
+    den = 1
+    for v in d.values():
+        den = den * int(v.q) // math.gcd(den, int(v.q))
+    return {(int(m[0]), int(m[1])): int(v * den) for m, v in d.items()}
+
+
+def resultant_y(G1, G2) -> flint.fmpz_poly:
+    """``Res_y(G_1, G_2)`` (up to a nonzero rational factor) as an integer polynomial in ``x``.
+
+    Multi-modular evaluation/interpolation, exact:
+
+    * **Degree bound.** The Sylvester matrix has ``deg_y G_2`` rows of ``G_1``'s coefficients (each
+      of degree ``<= deg_x G_1`` in ``x``) and ``deg_y G_1`` rows of ``G_2``'s, so
+      ``deg E <= D = deg_y G_2 deg_x G_1 + deg_y G_1 deg_x G_2`` (the Bezout number of the two
+      curves).
+    * **Coefficient bound.** The determinant is a sum over permutations of products of one entry
+      per row, so ``||E||_1 <= prod_rows sum_j ||entry_j||_1 = ||G_1||_1^(deg_y G_2) ||G_2||_1^(deg_y G_1)``
+      (``||.||_1``: sum of the absolute values of the coefficients); every coefficient of ``E``
+      lies in ``(-B, B)`` with ``B`` this product.
+    * **Modulo a prime** ``p < 2^50``: ``G_1``, ``G_2`` are evaluated at ``D + 1`` integers ``x = t``
+      where neither leading coefficient in ``y`` vanishes mod ``p`` (then the formal degrees in ``y``
+      are kept and evaluation commutes with the Sylvester determinant), the univariate resultants
+      are taken (``nmod_poly``) and interpolated (Lagrange; ``deg E <= D`` makes it exact).
+    * **Chinese remaindering** over primes until their product exceeds ``2B``; the balanced
+      residues are then the coefficients of ``E``: no probabilistic step, no early termination.
+
+    The result equals ``c Res_y(G_1, G_2)`` with ``c`` the product of the integer scalings of
+    ``G_1`` and ``G_2`` to their powers (tested against flint's ``fmpq_mpoly.resultant``).
+    """
+    a, b = _int_coeffs(G1), _int_coeffs(G2)
+    if not a or not b:
+        return flint.fmpz_poly([])
+    dx1, dy1 = max(m[0] for m in a), max(m[1] for m in a)
+    dx2, dy2 = max(m[0] for m in b), max(m[1] for m in b)
+    D = dy2 * dx1 + dy1 * dx2
+    bound = (sum(abs(v) for v in a.values()) ** dy2) * (sum(abs(v) for v in b.values()) ** dy1)
+    dx = max(dx1, dx2)
+    cube = []  # per polynomial: rows x^i, columns y^j
+    for d, dy in ((a, dy1), (b, dy2)):
+        c = [[0] * (dy + 1) for _ in range(dx + 1)]
+        for (i, j), v in d.items():
+            c[i][j] = v
+        cube.append(c)
+    npts = D + 1 + 64
+    if npts >= 1 << 12:
+        raise EliminationError(f"the resultant's degree bound {D} is beyond this implementation (4031)")
+    T = np.arange(npts, dtype=np.int64)[:, None]
+    coeffs, mod, k = [0] * (D + 1), 1, 0
+    while mod <= 2 * bound:
+        p = _prime(k)
+        k += 1
+        vals = []
+        for c in cube:  # Horner in x for all points and all powers of y at once
+            cm = np.array([[v % p for v in row] for row in c], dtype=np.int64)
+            acc = np.zeros((npts, cm.shape[1]), np.int64)
+            for i in range(dx, -1, -1):
+                acc = (acc * T + cm[i]) % p
+            vals.append(acc)
+        ok = np.flatnonzero((vals[0][:, -1] != 0) & (vals[1][:, -1] != 0))[:D + 1]
+        if len(ok) < D + 1:  # a leading coefficient with many roots mod p: take the next prime
+            continue
+        X = flint.nmod_poly([0, 1], p)
+        M = flint.nmod_poly([1], p)
+        pts = ok.tolist()
+        for t in pts:
+            M *= X - t
+        dM = M.derivative()
+        E = flint.nmod_poly([], p)
+        for t, ra, rb in zip(pts, vals[0][ok].tolist(), vals[1][ok].tolist()):
+            v = flint.nmod_poly(ra, p).resultant(flint.nmod_poly(rb, p))
+            if v != 0:
+                E += (v / dM(t)) * (M // (X - t))
+        e = [int(c) for c in E.coeffs()]
+        e += [0] * (D + 1 - len(e))
+        inv = pow(mod % p, -1, p)
+        coeffs = [c + mod * (((ei - c) * inv) % p) for c, ei in zip(coeffs, e)]
+        mod *= p
+    half = mod // 2
+    return flint.fmpz_poly([c - mod if c > half else c for c in coeffs])
+
+
+def _resultant_mpoly(G1, G2) -> flint.fmpz_poly:
+    """``Res_y(G_1, G_2)`` by flint's bivariate ``fmpq_mpoly.resultant`` (the previous method; kept
+    as the reference for the tests and the benchmark)."""
+    E = G1.resultant(G2, "y")
+    return _as_fmpq_poly_x(_X1.from_dict({(m[0],): c for m, c in E.to_dict().items()})).numer()
+
+
 @dataclass(frozen=True)
 class Eliminant:
     """The exact elimination of one section.
@@ -312,6 +420,7 @@ class Eliminant:
     g_degrees: tuple
     G1: object = field(repr=False)
     G2: object = field(repr=False)
+    E: object = field(default=None, repr=False)  # the eliminant, an fmpz_poly
 
     def as_dict(self) -> dict:
         return {"rho1": str(self.rho1), "eliminant_degree": self.degree,
@@ -342,8 +451,11 @@ class Eliminant:
 
 def _y_roots(G, xs) -> list:
     """Complex roots in ``y`` of ``G(x, y)`` at each ``x`` in ``xs`` (floating point)."""
-    cy = _coeffs(G, 1)  # polynomials in x, lowest power of y first
-    vals = np.array([[_eval_x(c, x0) for c in cy] for x0 in xs]).reshape(len(xs), len(cy))
+    d = G.to_dict()
+    A = np.zeros((max(int(m[1]) for m in d) + 1, max(int(m[0]) for m in d) + 1))
+    for m, v in d.items():
+        A[int(m[1]), int(m[0])] = float(v)  # row: power of y, column: power of x
+    vals = np.polynomial.polynomial.polyval(np.asarray(xs, float), A.T).T.reshape(len(xs), len(A))
     out = []
     for row in vals:
         row = row[::-1]
@@ -356,21 +468,17 @@ def _y_roots(G, xs) -> list:
     return out
 
 
-def _eval_x(c, x0: float) -> float:
-    d = c.to_dict()
-    if not d:
-        return 0.0
-    n = max(m[0] for m in d)
-    a = np.zeros(n + 1)
-    for m, v in d.items():
-        a[m[0]] = float(v)
-    return float(np.polynomial.polynomial.polyval(x0, a))
-
-
-def eliminate(design: Design, rho1: float) -> Eliminant:
+def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Eliminant:
     """Eliminate the section ``rho1`` of ``design`` to ``E(x)`` and isolate its real roots.
 
     See the module docstring for the steps and for what is exact.
+
+    Parameters
+    ----------
+    resultant : {"modular", "mpoly"}
+        How ``Res_y(G_1, G_2)`` is computed: :func:`resultant_y` (default), or flint's bivariate
+        resultant (the previous method, several times slower on designs with PRR legs; the same
+        polynomial up to a constant factor).
 
     Raises
     ------
@@ -396,14 +504,14 @@ def eliminate(design: Design, rho1: float) -> Eliminant:
         raise EliminationError(
             f"section rho1 = {rho1}: the conditions share a curve component (gcd of degrees {g.degrees()}); "
             "the section is degenerate for the elimination")
-    E = G1.resultant(G2, "y")
-    Ex = _X1.from_dict({(m[0],): c for m, c in E.to_dict().items()})
+    Ex = (resultant_y if resultant == "modular" else _resultant_mpoly)(G1, G2)
+    if Ex.is_zero():
+        raise EliminationError(f"section rho1 = {rho1}: the eliminant vanishes identically")
     _, facs = Ex.factor()
     factors, roots = [], []
     for f, mult in facs:
-        fx = _as_fmpq_poly_x(f)
-        rr = _real_roots(fx)
-        factors.append((int(fx.degree()), int(mult), len(rr)))
+        rr = _real_roots(f)
+        factors.append((int(f.degree()), int(mult), len(rr)))
         roots += rr
     line = []
     for fixed in ("phi", "theta"):
@@ -416,7 +524,7 @@ def eliminate(design: Design, rho1: float) -> Eliminant:
     if _corner(K1) and _corner(K2):
         line.append((np.pi, np.pi))
     dg = tuple(int(v) for v in (*G1.degrees(), *G2.degrees()))
-    return Eliminant(exact(rho1), int(_as_fmpq_poly_x(Ex).degree()), factors, np.array(sorted(roots)), line, dg, G1, G2)
+    return Eliminant(exact(rho1), int(Ex.degree()), factors, np.array(sorted(roots)), line, dg, G1, G2, Ex)
 
 
 # --- the rho1 values where the cusp count of a section can change --------------------------------
