@@ -186,19 +186,62 @@ class DKPSolutions:
 
 
 def pose_from_theta(design: Design, rho, theta) -> np.ndarray:
-    """``X(theta)`` from the two linear equations ``f_i - f_1 = 0`` (batched in ``theta``)."""
-    theta = np.asarray(theta, float)
-    a, r = kin.circles(design, rho)
-    Rm = kin.rotation(theta)
+    """``X(theta)`` from the two linear equations ``f_i - f_1 = 0`` (batched in ``theta``).
+
+    With ``e_i = b_i - b_1``, ``d_i = a_i - a_1`` and ``Z = B_1 - a_1``, ``f_i - f_1 = 0`` reads
+    ``2 (R e_i - d_i) . Z = -(|e_i|^2 + |d_i|^2 - r_i^2 + r_1^2 - 2 d_i . R e_i)`` (``i = 2, 3``),
+    a 2 x 2 system solved by Cramer's rule; NaN where it is singular.
+    """
+    a, r = kin.circles(design, np.asarray(rho, float))
+    return _pose(design, a, r, np.asarray(theta, float))
+
+
+def _pose(design: Design, a, r, theta) -> np.ndarray:
+    """:func:`pose_from_theta` given the legs' circles ``a`` (centres), ``r`` (radii)."""
+    c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
     e = design.b[1:] - design.b[0]
-    Re = np.einsum("...jk,ik->...ij", Rm, e)
     d = a[1:] - a[0]
-    M = 2.0 * (Re - d)
-    k = -(np.sum(e**2, -1) + np.sum(d**2, -1) - r[1:] ** 2 + r[0] ** 2 - 2 * np.sum(d * Re, -1))
-    Z = kin._solve(M, k)
-    B1 = a[0] + Z
-    P = B1 - np.einsum("...jk,k->...j", Rm, design.b[0])
-    return np.concatenate([P, theta[..., None]], -1)
+    rex, rey = c * e[:, 0] - s * e[:, 1], s * e[:, 0] + c * e[:, 1]  # (..., 2): R e_i
+    m0, m1 = 2.0 * (rex - d[..., 0]), 2.0 * (rey - d[..., 1])
+    k = -(np.sum(e**2, -1) + np.sum(d**2, -1) - r[..., 1:] ** 2 + r[..., :1] ** 2
+          - 2.0 * (d[..., 0] * rex + d[..., 1] * rey))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        det = m0[..., 0] * m1[..., 1] - m1[..., 0] * m0[..., 1]
+        zx = (k[..., 0] * m1[..., 1] - m1[..., 0] * k[..., 1]) / det
+        zy = (m0[..., 0] * k[..., 1] - k[..., 0] * m0[..., 1]) / det
+    b0 = design.b[0]
+    x = a[..., 0, 0] + zx - (c[..., 0] * b0[0] - s[..., 0] * b0[1])
+    y = a[..., 0, 1] + zy - (s[..., 0] * b0[0] + c[..., 0] * b0[1])
+    return np.stack([x, y, theta], -1)
+
+
+def _f_and_j(design: Design, a, r, X):
+    """``f(X, rho)`` and ``J_DKP`` (:func:`cuspidal.kinematics.residual_and_jacobian`) for poses
+    ``X`` of shape ``(m, 3)`` given the circles of one ``rho``."""
+    c, s = np.cos(X[:, 2:3]), np.sin(X[:, 2:3])
+    bx, by = design.b[:, 0], design.b[:, 1]
+    rx, ry = c * bx - s * by, s * bx + c * by
+    dx, dy = X[:, 0:1] + rx - a[:, 0], X[:, 1:2] + ry - a[:, 1]
+    return dx * dx + dy * dy - r * r, 2.0 * np.stack([dx, dy, dy * rx - dx * ry], -1)
+
+
+def _real_thetas(c: np.ndarray) -> np.ndarray:
+    """``theta = 2 atan t`` for the real roots ``t`` of ``P`` (coefficients highest first, scaled
+    to ``max |c| = 1``), plus ``theta = pi`` when the leading coefficient has vanished (the root
+    went to ``t = infinity``). One eigenvalue call on the companion matrix."""
+    nz = np.flatnonzero(np.abs(c) > 1e-12)
+    lead_lost = nz[0] > 0
+    c = c[nz[0]:]
+    n = len(c) - 1
+    if n >= 1:
+        A = np.eye(n, k=-1)
+        A[0] = -c[1:] / c[0]
+        roots = np.linalg.eigvals(A)
+        real = roots.real[np.abs(roots.imag) <= 1e-6 * (1 + np.abs(roots))]
+    else:
+        real = np.zeros(0)
+    th = 2 * np.arctan(real)
+    return np.append(th, np.pi) if lead_lost else th
 
 
 def solve_dkp(design: Design, rho, tol: float = 1e-8) -> DKPSolutions:
@@ -209,36 +252,36 @@ def solve_dkp(design: Design, rho, tol: float = 1e-8) -> DKPSolutions:
     where the leading coefficient vanishes) is recovered by testing ``theta = pi``.
     """
     rho = np.asarray(rho, float).reshape(3)
-    poly = dkp_polynomial(design)
-    c = poly.coeffs(rho, design.param_value)
+    c = dkp_polynomial(design).coeffs(rho, design.param_value)
     scale = np.max(np.abs(c))
     if not np.isfinite(scale) or scale == 0:
         return _empty(rho)
-    c = c / scale
-    nz = np.flatnonzero(np.abs(c) > 1e-12)
-    lead_lost = nz[0] > 0
-    roots = np.roots(c[nz[0]:])
-    real = roots[np.abs(roots.imag) <= 1e-6 * (1 + np.abs(roots))].real
-    thetas = list(2 * np.arctan(real))
-    if lead_lost:
-        thetas.append(np.pi)
-    if not thetas:
+    thetas = _real_thetas(c / scale)
+    if not len(thetas):
         return _empty(rho)
-    X = kin.polish(design, pose_from_theta(design, rho, np.array(thetas)), rho)
-    X[:, 2] = np.angle(np.exp(1j * X[:, 2]))
+    a, r = kin.circles(design, rho)
+    X = _pose(design, a, r, thetas)
+    X = X[np.all(np.isfinite(X), -1)]
     size = 1.0 + np.max(np.abs(design.base)) + np.max(np.abs(design.b)) + np.max(np.abs(rho))
-    f, J = kin.residual_and_jacobian(design, X, rho)
-    res = np.max(np.abs(f), -1) / size**2
+    for _ in range(4):  # Newton on f(X, rho) = 0, batched over the candidates
+        f, J = _f_and_j(design, a, r, X)
+        step = kin._solve(J, f)
+        step[~np.isfinite(step)] = 0.0
+        X = X - step
+        if np.max(np.abs(step), initial=0.0) < 1e-13 * (1.0 + np.max(np.abs(X), initial=0.0)):
+            break
+    X[:, 2] = np.angle(np.exp(1j * X[:, 2]))
+    f, J = _f_and_j(design, a, r, X)
+    res = np.max(np.abs(f), -1, initial=0.0) / size**2
     ok = np.isfinite(res) & (res < tol)
-    X, res = X[ok], res[ok]
-    order = np.argsort(X[:, 2])
-    X, res = X[order], res[order]
-    keep = []
-    for i in range(len(X)):  # a double root polished twice is one mode
-        if not any(np.max(np.abs(X[i] - X[j])) < 1e-7 * size for j in keep):
-            keep.append(i)
-    X, res, J = X[keep], res[keep], J[ok][order][keep]
-    return DKPSolutions(rho, X, np.linalg.det(J), kin.det_j_ikp(design, X, rho), res)
+    order = np.flatnonzero(ok)[np.argsort(X[ok, 2])]
+    X, res, J = X[order], res[order], J[order]
+    close = np.max(np.abs(X[:, None] - X[None]), -1) < 1e-7 * size  # a double root polished twice
+    keep = ~np.any(np.tril(close, -1), 1)                            # is one mode
+    X, res, J = X[keep], res[keep], J[keep]
+    # J_IKP is diagonal: -2 rho_i (RPR), -2 d_i . u_i (PRR), and the first two columns of J_DKP are 2 d_i
+    jikp = np.where(design.is_prr, -(J[..., 0] * design.u[:, 0] + J[..., 1] * design.u[:, 1]), -2.0 * rho)
+    return DKPSolutions(rho, X, np.linalg.det(J), np.prod(jikp, -1), res)
 
 
 def _empty(rho):
