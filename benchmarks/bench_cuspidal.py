@@ -15,10 +15,11 @@ Baselines
   also scored on how many of the real modes it finds.
 * cusps of a section: the grid method (the certified pipeline seeded from sign changes on a
   241 x 241 torus grid, and a dense 801 x 801 one, the usual way to be more sure) against the
-  exact elimination (``method="elimination"``, the default), which has no grid to tune.
+  exact elimination (``method="elimination"``, the default), which has no grid to tune. The
+  elimination is also timed with the previous eliminant, flint's bivariate resultant
+  (``eliminate(..., resultant="mpoly")``), as the named baseline of the multi-modular one.
 * range sweep: the same sweep counting each section with the grid method (201 x 201) against the
-  elimination (``ipc-3rpr``); ``rpr2prr-d1`` sweeps with the grid (its eliminant is too costly
-  for a sweep, see docs/cuspidal.md).
+  elimination (every sampled section counted completely), and for ``ipc-3rpr`` the exact range.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from cuspidal import kinematics as kin  # noqa: E402
 from cuspidal.design import load_design  # noqa: E402
 from cuspidal.dkp import pose_from_theta, solve_dkp  # noqa: E402
 from cuspidal.joint_space import exact_range, sweep_range  # noqa: E402
-from cuspidal import section  # noqa: E402
+from cuspidal import elimination, section  # noqa: E402
 from cuspidal.section import find_cusps  # noqa: E402
 
 
@@ -82,15 +83,28 @@ def main(argv=None):
     def same(a, b):
         return len(a) == len(b) and np.allclose([[x.rho2, x.rho3] for x in a], [[x.rho2, x.rho3] for x in b], atol=1e-8)
 
+    def previous(design, rho1):
+        """The elimination with the previous eliminant (flint's bivariate resultant)."""
+        fast = elimination.resultant_y
+        elimination.resultant_y = elimination._resultant_mpoly
+        try:
+            return find_cusps(design, rho1)
+        finally:
+            elimination.resultant_y = fast
+
     for design, rho1 in ((ipc, 17.0), (ipc, 1.66), (d1, 1.0)):
         r = 1 if args.quick or design is d1 else 3
         cb, wb, base = _cost(lambda: find_cusps(design, rho1, method="grid"), r)
         cd, wd, dense = _cost(lambda: find_cusps(design, rho1, method="grid", grid=801), 1)
+        cp, wp, prev = _cost(lambda: previous(design, rho1), 1)
         c, w, cusps = _cost(lambda: find_cusps(design, rho1), r)
         label = f"cusps {design.name} rho1={rho1:g}"
         rows.append((label, "baseline grid 241", cb, wb, f"{len(base)} cusps", 1.0))
         rows.append((label, "grid 801", cd, wd, f"{len(dense)} cusps", cb / cd))
-        rows.append((label, "cuspidal elimination", c, w, f"{len(cusps)} cusps, same as grid 241: {same(base, cusps)}", cb / c))
+        rows.append((label, "elim. bivariate res.", cp, wp, f"{len(prev)} cusps (previous eliminant)", cb / cp))
+        rows.append((label, "cuspidal elimination", c, w,
+                     f"{len(cusps)} cusps, same as grid 241: {same(base, cusps)}, as previous: {same(prev, cusps)}; "
+                     f"{cp / c:.1f}x the previous", cb / c))
 
     for design in (ipc, d1):
         kw = dict(samples=5, refine=1) if args.quick else {}
@@ -98,10 +112,10 @@ def main(argv=None):
         cb, wb, sb = _cost(lambda: sweep_range(design, method="grid", **kw), 1)
         ex = ", ".join(f"[{a:.4g}, {b:.4g}]" for a, b in sb.existence)
         rows.append((label, "baseline sweep grid", cb, wb, f"{len(sb.intervals)} intervals, exist {ex}", 1.0))
+        c, w, sw = _cost(lambda: sweep_range(design, method="elimination", **kw), 1)
+        ex = ", ".join(f"[{a:.4g}, {b:.4g}]" for a, b in sw.existence)
+        rows.append((label, "cuspidal sweep elim.", c, w, f"{len(sw.intervals)} intervals, exist {ex}", cb / c))
         if design is ipc:
-            c, w, sw = _cost(lambda: sweep_range(design, method="elimination", **kw), 1)
-            ex = ", ".join(f"[{a:.4g}, {b:.4g}]" for a, b in sw.existence)
-            rows.append((label, "cuspidal sweep elim.", c, w, f"{len(sw.intervals)} intervals, exist {ex}", cb / c))
             if not args.quick:
                 c, w, sx = _cost(lambda: exact_range(design), 1)
                 narrow = sum(iv["narrow"] for iv in sx.intervals)

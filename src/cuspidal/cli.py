@@ -197,7 +197,9 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
     if method not in ("auto", "elimination", "grid", "exact"):
         _fail(f"--method: must be one of auto, elimination, grid, exact, got {method!r}")
     if method == "exact" and "PRR" in d.kinds[1:]:
-        _fail(f"--method exact: needs a design without PRR legs among legs 2 and 3 ({d.name!r} has them)")
+        _fail(f"--method exact: needs a design without PRR legs among legs 2 and 3 ({d.name!r} has them; with "
+              "rho1 symbolic its eliminant has degree up to 576 in rho1, see docs/cuspidal.md); "
+              "--method elimination counts every section exactly")
     if method == "exact":
         from .joint_space import exact_range
 

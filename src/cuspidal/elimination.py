@@ -48,9 +48,25 @@ polish run in floating point.
 Degrees (measured, ``cuspidal cusps DESIGN --rho1 V --json``, key ``eliminant``): ``ipc-3rpr``
 (three RPR legs, ``G_1 = S``, ``G_2 = C`` of degrees (4, 4) and (6, 6)): ``E`` of degree 46, the
 cusps on its factor of degree 24, about 30 ms; ``rpr2prr-d1`` (two PRR inputs eliminated,
-``G_1, G_2`` of degree (20, 20)): degree 740, the cusps on a factor of degree 96, about 10 s of
-CPU, nearly all in the bivariate resultant. :func:`critical_rho1` keeps ``rho1`` symbolic (designs
-without PRR inputs) to locate the ``rho1`` where the cusp count can change.
+``G_1, G_2`` of degree (20, 20), Bezout bound 800) at ``rho1 = 1``: ``E`` of degree 740 =
+96 (the cusp factor, 24 real roots) + 448 (``(1 + x^2)^224``) + 196 (twelve further factors of
+degrees 1, 2, 4 and 16, most of them repeated, whose real roots the certification rejects).
+
+Where the spurious factors come from, and why they are not divided out first: ``x = +-i`` are the
+circular points of the half-angle substitution. Writing a condition as ``sum_m a_m(y) e^{i m phi}``
+(``|m| <= k``), ``G(x, y) = sum_m a_m (1 + i x)^(k+m) (1 - i x)^(k-m)``, so ``G(+-i, y)`` is a multiple
+of the extreme coefficient ``a_(-+k)(y)`` alone; the extreme coefficients of the two conditions share
+roots, and the curves meet above ``x = +-i`` with high multiplicity. ``G_1`` and ``G_2`` are
+irreducible over Q (checked with ``fmpq_mpoly.factor``) and free of ``1 + x^2`` after
+:func:`_strip_circular`, so no factor can be divided out of them before the resultant; what made
+the section fast is the resultant itself. flint's bivariate ``fmpq_mpoly.resultant`` (the previous
+method, kept as ``resultant="mpoly"``) spends about 4 s on it; :func:`resultant_y` computes the
+same polynomial exactly by evaluation at integers, univariate resultants modulo 50-bit primes,
+interpolation and Chinese remaindering up to a proven coefficient bound, in about 0.7 s, and the
+factorisation of ``E`` over Q then takes about 13 ms, circular factor included. A whole section
+of ``rpr2prr-d1`` (elimination, seeds, Newton, certification) takes about 1.1 s of CPU.
+:func:`critical_rho1` keeps ``rho1`` symbolic (designs without PRR inputs) to locate the ``rho1``
+where the cusp count can change.
 """
 
 from __future__ import annotations
@@ -616,10 +632,21 @@ def critical_rho1(design: Design, lo: float, hi: float) -> CriticalValues:
     Raises
     ------
     EliminationError
-        If legs 2 or 3 are PRR legs (the eliminant with ``rho1`` symbolic is too large).
+        If legs 2 or 3 are PRR legs. Why: for ``rpr2prr-d1`` with ``rho1`` symbolic, ``G_1`` and
+        ``G_2`` have degrees (24, 24, 12) in ``(x, y, rho1)`` (1829 and 3879 terms), so
+        ``E(x; rho1)`` has degree up to 576 in ``rho1`` (``24 * 12 + 24 * 12``) and about 800 in
+        ``x``. Interpolating it alone takes 577 exact sections (:func:`resultant_y`, about 0.7 s
+        each: some 7 min of CPU), and the discriminant of its cusp factor (degree 96 in ``x``) has a
+        degree bound in ``rho1`` in the tens of thousands; against the 60 s budget of a range
+        sweep this is not attempted. Such designs are swept with every section counted exactly
+        (:func:`cuspidal.joint_space.sweep_range` with ``method="elimination"``) and the
+        boundaries bisected.
     """
     if "PRR" in design.kinds[1:]:
-        raise EliminationError("exact critical values of rho1 need a design without PRR legs among legs 2 and 3")
+        raise EliminationError(
+            "exact critical values of rho1 need a design without PRR legs among legs 2 and 3 (with rho1 "
+            "symbolic the eliminant has degree up to 576 in rho1: hundreds of exact sections before any "
+            "discriminant); sweep with --method elimination instead")
     sysm = trig_system(design)
     vals = {"p": _q(exact(design.param_value))}
     G1 = _half_angle_r1(sysm.S.subs(vals))

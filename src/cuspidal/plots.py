@@ -68,11 +68,15 @@ def _bounds(curves, cusps, pad=0.08):
     return lo - pad * span, hi + pad * span
 
 
-def plot_section(design: Design, rho1: float, cusps, path: Path, counts_n: int = 70, curves=None,
+def plot_section(design: Design, rho1: float, cusps, path: Path, counts_n: int = 121, curves=None,
                  window=None, ax=None, title: str | None = None):
     """Singular curves of the section ``rho1`` in (rho2, rho3), cusps marked, mode counts shaded."""
     curves = singular_curves(design, rho1) if curves is None else curves
     lo, hi = _bounds(curves, cusps) if window is None else window
+    lo = np.array(lo, float)
+    for k in (0, 1):  # an RPR input is a leg length: rho_i < 0 is no configuration (the DKP would
+        if design.kinds[k + 1] == "RPR":  # count the modes of |rho_i| there)
+            lo[k] = max(lo[k], 0.0)
     own = ax is None
     if own:
         fig, ax = plt.subplots(figsize=(7.5, 6.5))
@@ -181,7 +185,7 @@ def plot_transition(design: Design, transition, cusps, path: Path, curves=None):
     r = transition.radius
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(12, 5.2))
     window = (np.array([c.rho2 - 3 * r, c.rho3 - 3 * r]), np.array([c.rho2 + 3 * r, c.rho3 + 3 * r]))
-    plot_section(design, rho1, cusps, path, counts_n=60, curves=curves, window=window, ax=a0,
+    plot_section(design, rho1, cusps, path, counts_n=100, curves=curves, window=window, ax=a0,
                  title=f"loop around cusp at ($\\rho_2$, $\\rho_3$) = ({c.rho2:.4g}, {c.rho3:.4g})")
     L = transition.path.rho
     a0.plot(L[:, 1], L[:, 2], "k-", lw=1.8, label="loop")
