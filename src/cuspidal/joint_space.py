@@ -21,7 +21,7 @@ import numpy as np
 from .design import Design
 from .section import Cusp, find_cusps
 
-__all__ = ["RangeSweep", "sweep_range", "exact_range", "family_counts", "auto_method"]
+__all__ = ["RangeSweep", "sweep_range", "exact_range", "family_counts", "auto_method", "short_decimal"]
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,34 @@ class RangeSweep:
                 "existence": [list(e) for e in self.existence]}
 
 
+def short_decimal(a: float, b: float) -> float:
+    """The decimal with the fewest digits in the middle half of ``[a, b]`` (``a < b``).
+
+    Where a section is placed inside a bracket is free; the elimination reads ``rho1`` as the exact
+    rational of its decimal form, and the eliminant's coefficients grow with its height (the
+    conditions have degree 12 in ``rho1`` for ``rpr2prr-d1``: a section at ``rho1 = 0.1158`` takes
+    about 3x as long as at ``1``, at ``0.115833333333333`` about 10x). Sweeps therefore place their
+    sections at short decimals.
+    """
+    lo, hi = a + 0.25 * (b - a), b - 0.25 * (b - a)
+    m = 0.5 * (a + b)
+    for digits in range(0, 17):
+        v = round(m, digits)
+        if lo <= v <= hi:
+            return float(v)
+    return float(m)
+
+
+def _samples(lo: float, hi: float, samples: int) -> np.ndarray:
+    """``samples`` sections from ``lo`` to ``hi`` (the ends as given), each interior one moved by at
+    most a quarter step to a short decimal (:func:`short_decimal`)."""
+    r = np.linspace(lo, hi, samples)
+    if samples > 2:
+        h = r[1] - r[0]
+        r[1:-1] = [short_decimal(v - 0.5 * h, v + 0.5 * h) for v in r[1:-1]]
+    return r
+
+
 def auto_method(design: Design) -> str:
     """``"elimination"`` when no PRR input enters the section conditions, else ``"grid"``."""
     return "grid" if "PRR" in design.kinds[1:] else "elimination"
@@ -98,7 +126,7 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
     hi = design.rho1_range[1] if rho1_max is None else rho1_max
     if not lo < hi:
         raise ValueError(f"rho1 interval must be increasing, got [{lo}, {hi}]")
-    rho1 = np.linspace(lo, hi, samples)
+    rho1 = _samples(lo, hi, samples)
     cusps: list[list[Cusp]] = []
     for k, r in enumerate(rho1):
         cusps.append(find_cusps(design, float(r), grid=grid, method=method))
@@ -113,7 +141,7 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
             return []
         if depth == 0:
             return [(0.5 * (a + b), na, nb)]
-        m = 0.5 * (a + b)
+        m = short_decimal(a, b)
         nm = len(find_cusps(design, m, grid=grid, method=method))
         return edges(a, m, na, nm, depth - 1) + edges(m, b, nm, nb, depth - 1)
 
@@ -167,7 +195,7 @@ def exact_range(design: Design, rho1_min: float | None = None, rho1_max: float |
     edges = [float(lo), *[float(v) for v in cv.values], float(hi)]
     intervals = []
     for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
-        m = 0.5 * (a + b)
+        m = short_decimal(a, b)
         n = len(find_cusps(design, m, method="elimination"))
         narrow = (b - a) < narrow_width * (1 + abs(m))
         if intervals and intervals[-1]["cusps"] == n and not narrow and not intervals[-1]["narrow"]:
@@ -176,7 +204,7 @@ def exact_range(design: Design, rho1_min: float | None = None, rho1_max: float |
             intervals.append({"rho1_min": a, "rho1_max": b, "cusps": n, "rho1_count": m, "narrow": bool(narrow)})
         if progress:
             progress(k + 1)
-    rho1 = np.linspace(lo, hi, samples)
+    rho1 = _samples(lo, hi, samples)
     cusps = [find_cusps(design, float(r), method="elimination") for r in rho1]
     counts = np.array([len(c) for c in cusps])
     return RangeSweep(design.name, rho1, counts, cusps, intervals, "exact", [float(v) for v in cv.values])

@@ -101,7 +101,7 @@ def plot_section(design: Design, rho1: float, cusps, path: Path, counts_n: int =
     ax.set_xlabel(r"$\rho_2$")
     ax.set_ylabel(r"$\rho_3$")
     ax.set_title(title or f"{design.name}: joint-space section $\\rho_1$ = {rho1:g}, {len(cusps)} cusp points")
-    ax.legend(loc="upper left", fontsize=7, framealpha=0.8)
+    ax.legend(loc="best", fontsize=7, framealpha=0.8)  # not over a cusp
     if own:
         fig.tight_layout()
         fig.savefig(path, dpi=120)
@@ -185,7 +185,7 @@ def plot_transition(design: Design, transition, cusps, path: Path, curves=None):
     r = transition.radius
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(12, 5.2))
     window = (np.array([c.rho2 - 3 * r, c.rho3 - 3 * r]), np.array([c.rho2 + 3 * r, c.rho3 + 3 * r]))
-    plot_section(design, rho1, cusps, path, counts_n=100, curves=curves, window=window, ax=a0,
+    plot_section(design, rho1, cusps, path, counts_n=80, curves=curves, window=window, ax=a0,
                  title=f"loop around cusp at ($\\rho_2$, $\\rho_3$) = ({c.rho2:.4g}, {c.rho3:.4g})")
     L = transition.path.rho
     a0.plot(L[:, 1], L[:, 2], "k-", lw=1.8, label="loop")
