@@ -101,10 +101,10 @@ def plot_section(design: Design, rho1: float, cusps, path: Path, counts_n: int =
     ax.set_xlabel(r"$\rho_2$")
     ax.set_ylabel(r"$\rho_3$")
     ax.set_title(title or f"{design.name}: joint-space section $\\rho_1$ = {rho1:g}, {len(cusps)} cusp points")
-    ax.legend(loc="best", fontsize=7, framealpha=0.8)  # not over a cusp
-    if own:
+    if own:  # below the axes, where it hides no cusp
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize=7)
         fig.tight_layout()
-        fig.savefig(path, dpi=120)
+        fig.savefig(path, dpi=120, bbox_inches="tight")
         plt.close(fig)
     return path
 
