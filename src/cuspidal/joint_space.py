@@ -5,10 +5,11 @@ of existence is the set of ``rho1`` whose section carries real cusps; it is repo
 of constant cusp count, each boundary located by bisection between sweep samples.
 
 Each section is counted by :func:`cuspidal.section.find_cusps`. ``method="auto"`` uses the exact
-elimination where it is cheap (no PRR input among legs 2 and 3: about 0.2 s a section for
+elimination where it is cheap (no PRR input among legs 2 and 3: about 0.05 s a section for
 ``ipc-3rpr``) and the torus grid otherwise (the eliminant of a section of ``rpr2prr-d1`` has degree
-740 and takes about 20 s, too slow for a sweep of a hundred sections); the method used is recorded
-in the result. The sampling itself is not certified: two count changes closer than the bisection
+740 and takes 1 to 4 s, so a complete sweep of about a hundred sections takes about 200 s of CPU,
+``method="elimination"``, against about 40 s by the grid, whose counts can miss close cusps);
+the method used is recorded in the result. The sampling itself is not certified: two count changes closer than the bisection
 resolution, or a pair of cusps that is born and dies between two samples, can be missed.
 """
 
