@@ -93,3 +93,41 @@ def test_prr_section_agrees_with_grid(rho1):
     assert len(elim) >= len(grid)
     for c in grid:
         assert np.min(np.max(np.abs(P - [c.rho2, c.rho3]), -1)) < 1e-9
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_interpolate_mod_through_the_points(seed):
+    """The product-tree interpolation against an independent one: the interpolant takes the given
+    values at arbitrary (non-consecutive, odd-count) nodes and has degree below their number."""
+    from cuspidal.elimination import _interpolate_mod, _prime
+
+    rng = np.random.default_rng(seed)
+    p = _prime(0)
+    pts = sorted(rng.choice(4000, size=37 + seed, replace=False).tolist())
+    vals = [int(v) for v in rng.integers(0, 2**40, size=len(pts))]
+    E = _interpolate_mod(pts, [flint.nmod(v, p) for v in vals], p)
+    assert E.degree() < len(pts)
+    assert [int(E(t)) for t in pts] == [v % p for v in vals]
+    ref = flint.fmpq_poly([0])  # exact Lagrange over Q, reduced mod p
+    X = flint.fmpq_poly([0, 1])
+    for t, v in zip(pts, vals):
+        L = flint.fmpq_poly([v])
+        for s in pts:
+            if s != t:
+                L *= (X - s) / (t - s)
+        ref += L
+    assert [int(c.p) * pow(int(c.q), -1, p) % p for c in ref.coeffs()] == [int(c) for c in E.coeffs()]
+
+
+def test_coefficient_bound_holds_on_a_prr_section():
+    """The Goldstein--Graham bound exceeds every coefficient of the eliminant (rpr2prr-d1, where
+    it is within about 280 bits of the largest coefficient) and is below the row 1-norm product."""
+    from cuspidal.elimination import _coefficient_bound, _int_coeffs
+
+    e = eliminate(load_design("rpr2prr-d1"), 1.0)
+    a, b = _int_coeffs(e.G1), _int_coeffs(e.G2)
+    dy1, dy2 = max(m[1] for m in a), max(m[1] for m in b)
+    B = _coefficient_bound(a, dy1, dy2) * _coefficient_bound(b, dy2, dy1)
+    top = max(abs(int(c)) for c in e.E.coeffs())
+    assert top < B < (sum(map(abs, a.values())) ** dy2) * (sum(map(abs, b.values())) ** dy1)
+    assert B.bit_length() - top.bit_length() < 400

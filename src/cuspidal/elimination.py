@@ -326,6 +326,37 @@ def _int_coeffs(G) -> dict:
     return {(int(m[0]), int(m[1])): int(v * den) for m, v in d.items()}
 
 
+def _coefficient_bound(d: dict, dy: int, rows: int) -> int:
+    """``ceil(W^(rows/2))`` with ``W = sum_j ||g_j||_1^2``, ``g_j(x)`` the coefficient of ``y^j`` in
+    ``{(i, j): int}``: the Goldstein--Graham factor of ``rows`` Sylvester rows (see
+    :func:`resultant_y`)."""
+    w = [0] * (dy + 1)
+    for (_, j), v in d.items():
+        w[j] += abs(v)
+    W = sum(v * v for v in w) ** rows
+    r = math.isqrt(W)
+    return r if r * r == W else r + 1
+
+
+def _interpolate_mod(pts: list, values: list, p: int) -> flint.nmod_poly:
+    """The polynomial of degree ``< len(pts)`` through ``(pts[i], values[i])`` modulo ``p``.
+
+    Lagrange in barycentric form, ``E = sum_t w_t prod_(s != t) (X - s)`` with
+    ``w_t = values_t / M'(t)``, ``M = prod_t (X - t)``, the sum combined pairwise over a product
+    tree (``N_(L u R) = N_L M_R + N_R M_L``): about ``2 len(pts)`` products of balanced degrees.
+    """
+    tree = [[flint.nmod_poly([-t % p, 1], p) for t in pts]]
+    while len(tree[-1]) > 1:
+        lv = tree[-1]
+        tree.append([lv[i] * lv[i + 1] if i + 1 < len(lv) else lv[i] for i in range(0, len(lv), 2)])
+    dM = tree[-1][0].derivative()
+    num = [flint.nmod_poly([v / dM(t)], p) for t, v in zip(pts, values)]
+    for lv in tree[:-1]:
+        num = [num[i] * lv[i + 1] + num[i + 1] * lv[i] if i + 1 < len(lv) else num[i]
+               for i in range(0, len(lv), 2)]
+    return num[0]
+
+
 def resultant_y(G1, G2) -> flint.fmpz_poly:
     """``Res_y(G_1, G_2)`` (up to a nonzero rational factor) as an integer polynomial in ``x``.
 
@@ -335,14 +366,18 @@ def resultant_y(G1, G2) -> flint.fmpz_poly:
       of degree ``<= deg_x G_1`` in ``x``) and ``deg_y G_1`` rows of ``G_2``'s, so
       ``deg E <= D = deg_y G_2 deg_x G_1 + deg_y G_1 deg_x G_2`` (the Bezout number of the two
       curves).
-    * **Coefficient bound.** The determinant is a sum over permutations of products of one entry
-      per row, so ``||E||_1 <= prod_rows sum_j ||entry_j||_1 = ||G_1||_1^(deg_y G_2) ||G_2||_1^(deg_y G_1)``
-      (``||.||_1``: sum of the absolute values of the coefficients); every coefficient of ``E``
-      lies in ``(-B, B)`` with ``B`` this product.
+    * **Coefficient bound** (Goldstein--Graham). On the unit circle ``|z| = 1`` every entry
+      ``g_j(z)`` of the Sylvester matrix is at most ``||g_j||_1`` in modulus (``||.||_1``: sum of the
+      absolute values of the coefficients), so by Hadamard's inequality ``|E(z)|`` is at most
+      ``B = (sum_j ||g_(1,j)||_1^2)^(deg_y G_2 / 2) (sum_j ||g_(2,j)||_1^2)^(deg_y G_1 / 2)``, and by
+      Parseval every coefficient of ``E`` is at most ``||E||_2 <= max_(|z|=1) |E(z)| <= B`` in
+      modulus (for ``rpr2prr-d1``: 2592 bits against 2649 for the product of the rows' 1-norms;
+      the coefficients reach 2317 bits).
     * **Modulo a prime** ``p < 2^50``: ``G_1``, ``G_2`` are evaluated at ``D + 1`` integers ``x = t``
       where neither leading coefficient in ``y`` vanishes mod ``p`` (then the formal degrees in ``y``
       are kept and evaluation commutes with the Sylvester determinant), the univariate resultants
-      are taken (``nmod_poly``) and interpolated (Lagrange; ``deg E <= D`` makes it exact).
+      are taken (``nmod_poly``) and interpolated (:func:`_interpolate_mod`, barycentric Lagrange over
+      a product tree; ``deg E <= D`` makes it exact).
     * **Chinese remaindering** over primes until their product exceeds ``2B``; the balanced
       residues are then the coefficients of ``E``: no probabilistic step, no early termination.
 
@@ -355,7 +390,7 @@ def resultant_y(G1, G2) -> flint.fmpz_poly:
     dx1, dy1 = max(m[0] for m in a), max(m[1] for m in a)
     dx2, dy2 = max(m[0] for m in b), max(m[1] for m in b)
     D = dy2 * dx1 + dy1 * dx2
-    bound = (sum(abs(v) for v in a.values()) ** dy2) * (sum(abs(v) for v in b.values()) ** dy1)
+    bound = _coefficient_bound(a, dy1, dy2) * _coefficient_bound(b, dy2, dy1) + 1
     dx = max(dx1, dx2)
     cube = []  # per polynomial: rows x^i, columns y^j
     for d, dy in ((a, dy1), (b, dy2)):
@@ -381,17 +416,10 @@ def resultant_y(G1, G2) -> flint.fmpz_poly:
         ok = np.flatnonzero((vals[0][:, -1] != 0) & (vals[1][:, -1] != 0))[:D + 1]
         if len(ok) < D + 1:  # a leading coefficient with many roots mod p: take the next prime
             continue
-        X = flint.nmod_poly([0, 1], p)
-        M = flint.nmod_poly([1], p)
         pts = ok.tolist()
-        for t in pts:
-            M *= X - t
-        dM = M.derivative()
-        E = flint.nmod_poly([], p)
-        for t, ra, rb in zip(pts, vals[0][ok].tolist(), vals[1][ok].tolist()):
-            v = flint.nmod_poly(ra, p).resultant(flint.nmod_poly(rb, p))
-            if v != 0:
-                E += (v / dM(t)) * (M // (X - t))
+        res = [flint.nmod_poly(ra, p).resultant(flint.nmod_poly(rb, p))
+               for ra, rb in zip(vals[0][ok].tolist(), vals[1][ok].tolist())]
+        E = _interpolate_mod(pts, res, p)
         e = [int(c) for c in E.coeffs()]
         e += [0] * (D + 1 - len(e))
         inv = pow(mod % p, -1, p)
