@@ -183,6 +183,7 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
                                          help="auto (elimination without PRR inputs, else grid), elimination, grid: sampled sections counted so; "
                                               "exact: boundaries from the eliminant's critical values (no PRR inputs)"),
               out: Optional[Path] = typer.Option(None, "--out", help="also write range.json and the cusp-curve figure here"),
+              jobs: int = typer.Option(1, "--jobs", min=1, help="worker processes counting the sections (same result; CPU time about the same, wall time divided)"),
               as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """Range of existence: rho1 intervals with their cusp counts (and the cusp curves)."""
     from .joint_space import sweep_range
@@ -205,7 +206,7 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
 
         sw = exact_range(d, lo, hi, samples=samples)
     else:
-        sw = sweep_range(d, lo, hi, samples=samples, method=method)
+        sw = sweep_range(d, lo, hi, samples=samples, method=method, jobs=jobs)
     res = sw.as_dict()
     if out is not None:
         from .plots import plot_cusp_curves

@@ -15,7 +15,7 @@ resolution, or a pair of cusps that is born and dies between two samples, can be
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -104,9 +104,50 @@ def auto_method(design: Design) -> str:
     return "grid" if "PRR" in design.kinds[1:] else "elimination"
 
 
+def _section_cusps(design: Design, rho1: float, grid: int, method: str) -> list[Cusp]:
+    """One section (module level, so a worker process can run it)."""
+    return find_cusps(design, rho1, grid=grid, method=method)
+
+
+class _Sections:
+    """Counts sections in this process (``jobs=1``) or on a pool of ``jobs`` worker processes."""
+
+    def __init__(self, design: Design, grid: int, method: str, jobs: int, progress):
+        self.design, self.grid, self.method, self.progress, self.done = design, grid, method, progress, 0
+        self.pool = None
+        if jobs > 1:
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.pool = ProcessPoolExecutor(jobs)
+            # a fresh copy: the derived closed forms cached on the design do not pickle
+            self.shipped = replace(design)
+
+    def __call__(self, rho1s) -> list[list[Cusp]]:
+        rho1s = [float(r) for r in rho1s]
+        if self.pool is None:
+            out = []
+            for r in rho1s:
+                out.append(_section_cusps(self.design, r, self.grid, self.method))
+                self._tick(1)
+            return out
+        n = len(rho1s)
+        out = list(self.pool.map(_section_cusps, [self.shipped] * n, rho1s, [self.grid] * n, [self.method] * n))
+        self._tick(n)
+        return out
+
+    def _tick(self, n):
+        self.done += n
+        if self.progress:
+            self.progress(self.done)
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown()
+
+
 def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float | None = None,
                 samples: int = 61, refine: int = 4, grid: int = 201, progress=None,
-                method: str = "auto") -> RangeSweep:
+                method: str = "auto", jobs: int = 1) -> RangeSweep:
     """Count cusps on ``samples`` sections and bisect every change of count ``refine`` times.
 
     Counts can change by one: for an RPR leg the inputs enter squared, and a cusp leaves the
@@ -121,34 +162,39 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
     method : {"auto", "elimination", "grid"}
         How each section is counted (see the module docstring); ``grid`` is the torus size for
         ``"grid"``.
+    jobs : int
+        Worker processes counting the sections (``concurrent.futures.ProcessPoolExecutor``); 1
+        (default) counts them in this process. The sections of one stage (the samples, then each
+        bisection level of all brackets together) are independent, so the result does not depend
+        on ``jobs``; the CPU time is about the same, the wall time divided by up to ``jobs``.
     """
     method = auto_method(design) if method == "auto" else method
     lo = design.rho1_range[0] if rho1_min is None else rho1_min
     hi = design.rho1_range[1] if rho1_max is None else rho1_max
     if not lo < hi:
         raise ValueError(f"rho1 interval must be increasing, got [{lo}, {hi}]")
+    if jobs < 1:
+        raise ValueError(f"jobs must be at least 1, got {jobs}")
     rho1 = _samples(lo, hi, samples)
-    cusps: list[list[Cusp]] = []
-    for k, r in enumerate(rho1):
-        cusps.append(find_cusps(design, float(r), grid=grid, method=method))
-        if progress:
-            progress(k + 1)
-    counts = np.array([len(c) for c in cusps])
-
-    def edges(a, b, na, nb, depth):
-        """Breakpoints ``(rho1, count left, count right)`` between ``a`` and ``b`` (bisection that
-        splits into both halves when a third count shows up in between)."""
-        if na == nb:
-            return []
-        if depth == 0:
-            return [(0.5 * (a + b), na, nb)]
-        m = short_decimal(a, b)
-        nm = len(find_cusps(design, m, grid=grid, method=method))
-        return edges(a, m, na, nm, depth - 1) + edges(m, b, nm, nb, depth - 1)
-
-    breaks = []
-    for k in range(samples - 1):
-        breaks += edges(float(rho1[k]), float(rho1[k + 1]), int(counts[k]), int(counts[k + 1]), refine)
+    count = _Sections(design, grid, method, jobs, progress)
+    try:
+        cusps: list[list[Cusp]] = count(rho1)
+        counts = np.array([len(c) for c in cusps])
+        # bisection, level by level over all brackets (the sections of a level counted together):
+        # a bracket whose ends differ is split at a short decimal into both halves, down to
+        # ``refine`` levels; a breakpoint is then placed in the middle of the last bracket
+        brackets = [(float(rho1[k]), float(rho1[k + 1]), int(counts[k]), int(counts[k + 1]))
+                    for k in range(samples - 1) if counts[k] != counts[k + 1]]
+        for _ in range(refine):
+            if not brackets:
+                break
+            mids = [short_decimal(a, b) for a, b, _, _ in brackets]
+            nm = [len(c) for c in count(mids)]
+            brackets = [h for (a, b, na, nb), m, n in zip(brackets, mids, nm)
+                        for h in ((a, m, na, n), (m, b, n, nb)) if h[2] != h[3]]
+    finally:
+        count.close()
+    breaks = [(0.5 * (a + b), na, nb) for a, b, na, nb in sorted(brackets)]
     intervals, start, current = [], float(rho1[0]), int(counts[0])
     for x, left, right in breaks:
         intervals.append({"rho1_min": start, "rho1_max": x, "cusps": left})
