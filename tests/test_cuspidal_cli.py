@@ -75,6 +75,13 @@ def test_range_json_small_interval():
     assert out["existence"] == [[16.0, 18.0]]
 
 
+def test_range_jobs_gives_the_same_json():
+    """``--jobs 2`` (two worker processes) reports what one process reports, count changes included."""
+    args = ("range", "ipc-3rpr", "--rho1-min", "1", "--rho1-max", "30", "--samples", "7")
+    one, two = _json(*args), _json(*args, "--jobs", "2")
+    assert len(one["intervals"]) >= 2 and one == two
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [

@@ -62,9 +62,15 @@ irreducible over Q (checked with ``fmpq_mpoly.factor``) and free of ``1 + x^2`` 
 the section fast is the resultant itself. flint's bivariate ``fmpq_mpoly.resultant`` (the previous
 method, kept as ``resultant="mpoly"``) spends about 4 s on it; :func:`resultant_y` computes the
 same polynomial exactly by evaluation at integers, univariate resultants modulo 50-bit primes,
-interpolation and Chinese remaindering up to a proven coefficient bound, in about 0.7 s, and the
-factorisation of ``E`` over Q then takes about 13 ms, circular factor included. A whole section
-of ``rpr2prr-d1`` (elimination, seeds, Newton, certification) takes about 1.1 s of CPU.
+interpolation and Chinese remaindering up to a proven coefficient bound, in about 0.7 to 0.9 s
+(52 primes for ``rpr2prr-d1``; per prime about 5 ms for the evaluation at 801 points, 14 ms for
+the 801 univariate resultants, 11 ms for the interpolation over a product tree, which took 19 ms
+as a sum of 801 Lagrange terms), and the factorisation of ``E`` over Q then takes about 13 ms,
+circular factor included. Measured and not used: flint's ``nmod_mpoly.resultant`` modulo one
+prime (0.16 s a prime), the 801 resultants over Z (``fmpz_poly.resultant``, 1.4 s), one
+interpolation modulo the product of the primes (1.2 s). A whole section of ``rpr2prr-d1``
+(elimination, seeds, Newton, certification) takes about 1.1 to 3 s of CPU, the Newton polish and
+certification of the candidates on all four branches about 0.6 s of it.
 :func:`critical_rho1` keeps ``rho1`` symbolic (designs without PRR inputs) to locate the ``rho1``
 where the cusp count can change.
 """

@@ -9,7 +9,9 @@ elimination where it is cheap (no PRR input among legs 2 and 3: about 0.05 s a s
 ``ipc-3rpr``) and the torus grid otherwise (the eliminant of a section of ``rpr2prr-d1`` has degree
 740 and takes 1 to 4 s, so a complete sweep of about a hundred sections takes about 200 s of CPU,
 ``method="elimination"``, against about 40 s by the grid, whose counts can miss close cusps);
-the method used is recorded in the result. The sampling itself is not certified: two count changes closer than the bisection
+the method used is recorded in the result. ``jobs`` worker processes count the sections of each
+stage (the samples, then each bisection level of all brackets at once): the same result, the
+wall time divided by up to ``jobs``, the CPU time not reduced. The sampling itself is not certified: two count changes closer than the bisection
 resolution, or a pair of cusps that is born and dies between two samples, can be missed.
 """
 
