@@ -81,6 +81,7 @@ def _compare(sc, trials=3, seed=4, health=True):
     np.testing.assert_allclose(ts["follower_pose"][..., :2], ref.follower_pose[..., :2], atol=1e-9)
     np.testing.assert_allclose(ts["leader_pose"], ref.leader_pose, atol=1e-12)
     np.testing.assert_allclose(res.nees, ref.nees, rtol=1e-9)
+    np.testing.assert_allclose(ts["nis"], ref.nis, rtol=1e-9, atol=1e-9)  # the update's NIS
     for a, b in zip(res.summary["segments"], ref.summary()["segments"], strict=True):
         for key in ("rho_error_rms", "formation_error_rms", "det_j_median_abs", "nees_median"):
             assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-12)

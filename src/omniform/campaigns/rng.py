@@ -8,11 +8,21 @@ a 64-bit key into 128 random bits. Nothing is carried from one draw to the next,
 * a compiled loop over trials draws its noise in place, vectorised, with no buffer.
 
 Layout of one draw: key ``(seed mod 2**32, seed div 2**32)``; counter ``(step, trial, stream
-* 2**20 + unit, pair)``. Its four words give two 53-bit uniforms ``u1, u2`` in ``(0, 1)`` and,
-by Box-Muller, the normals ``sqrt(-2 ln u1) (cos, sin)(2 pi u2 - pi)`` of channels ``2 pair``
-and ``2 pair + 1``. ``unit`` is the follower, ``stream`` one of :data:`STREAM_MEASUREMENT`,
+* 2**20 + unit, block)``. Its four 32-bit words ``w0 .. w3`` give the uniforms
+``u_c = (w_c + 1/2) 2**-32`` in ``(0, 1)`` of channels ``4 block + c`` and, by Box-Muller on
+the pairs ``(u0, u1)`` and ``(u2, u3)``, the normals ``sqrt(-2 ln u0) (cos, sin)(2 pi u1 - pi)``
+and ``sqrt(-2 ln u2) (cos, sin)(2 pi u3 - pi)`` of the same four channels: one block per
+follower-step gives the three normals of the sensor (or of the truth's process noise).
+``unit`` is the follower, ``stream`` one of :data:`STREAM_MEASUREMENT`,
 :data:`STREAM_PROCESS`, :data:`STREAM_FAULT_UNIFORM`, :data:`STREAM_FAULT_NORMAL` (the same
 numbering as the trial's child streams in :mod:`omniform.simulation.closed_loop`).
+
+Resolution. A uniform takes one of ``2**32`` values, ``2**-33`` apart from 0 and 1 at the
+ends: the normals are therefore bounded by ``sqrt(-2 ln 2**-33) = 6.76`` (a true normal passes
+6.66 with probability ``2.7e-11``; a campaign of 1000 trials x 4000 steps x 2 followers x 3
+channels draws ``2.4e7``), and the radius is quantised most in the far tail (two neighbouring
+``u0`` near ``2**-32`` give radii ``6.66`` and ``6.60``). Below ``4 sigma`` (the bulk of every
+statistic the campaign reports) neighbouring radii are less than ``1e-6`` apart.
 
 ``tests/test_rng.py`` checks the Random123 known-answer vectors, the uniform and normal
 distributions and the independence from batch and thread layout.
@@ -25,9 +35,9 @@ import math
 import numba as nb
 import numpy as np
 
-from .vmath import vlog, vsincos
+from .vmath import bits_to_double, vlog, vsincos
 
-__all__ = ["philox4x32", "uniform_pair", "normal_pair", "normal", "uniform", "normals",
+__all__ = ["philox4x32", "uniform4", "normal4", "normal", "uniform", "normals", "uniforms",
            "STREAM_MEASUREMENT", "STREAM_PROCESS", "STREAM_FAULT_UNIFORM", "STREAM_FAULT_NORMAL"]
 
 _JIT = dict(cache=True, error_model="numpy", inline="always")
@@ -41,7 +51,8 @@ _W1 = np.uint64(0xBB67AE85)
 _MASK = np.uint64(0xFFFFFFFF)
 _R2, _R3, _R4, _R5, _R6, _R7, _R8, _R9 = (np.uint64(r) for r in range(2, 10))
 _S32 = np.uint64(32)
-_TWO_M53 = 2.0**-53
+_ONE_BITS = np.uint64(0x3FF0000000000000)
+_ONE_LESS_HALF = 1.0 - 2.0**-33
 _TWO_PI = 2.0 * math.pi
 
 
@@ -78,69 +89,96 @@ def philox4x32(c0, c1, c2, c3, k0, k1):
 
 
 @nb.njit(**_JIT)
-def _counter(seed, trial, step, stream, unit, pair):
+def _counter(seed, trial, step, stream, unit, block):
     s = np.uint64(seed)
     return (np.uint64(step) & _MASK, np.uint64(trial) & _MASK,
-            (np.uint64(stream) << np.uint64(20)) + np.uint64(unit), np.uint64(pair),
+            (np.uint64(stream) << np.uint64(20)) + np.uint64(unit), np.uint64(block),
             s & _MASK, s >> _S32)
 
 
 @nb.njit(**_JIT)
-def _unit53(hi, lo):
-    # 53 bits -> (0, 1), never 0 or 1
-    bits = (hi << np.uint64(21)) ^ (lo >> np.uint64(11))
-    return (float(np.int64(bits)) + 0.5) * _TWO_M53
+def _unit32(w):
+    # 32 bits -> (0, 1), never 0 or 1: (w + 1/2) 2**-32, exactly, as 1 + w 2**-32 (the word in
+    # the top of the mantissa; no integer-to-float conversion, which AVX2 lacks) less 1 - 2**-33
+    return bits_to_double((w << np.uint64(20)) | _ONE_BITS) - _ONE_LESS_HALF
 
 
 @nb.njit(**_JIT)
-def uniform_pair(seed, trial, step, stream, unit, pair):
-    """Uniforms in ``(0, 1)`` of channels ``2 pair`` and ``2 pair + 1``."""
-    c0, c1, c2, c3, k0, k1 = _counter(seed, trial, step, stream, unit, pair)
+def uniform4(seed, trial, step, stream, unit, block):
+    """Uniforms in ``(0, 1)`` of channels ``4 block .. 4 block + 3`` (one Philox block)."""
+    c0, c1, c2, c3, k0, k1 = _counter(seed, trial, step, stream, unit, block)
     w0, w1, w2, w3 = philox4x32(c0, c1, c2, c3, k0, k1)
-    return _unit53(w0, w1), _unit53(w2, w3)
+    return _unit32(w0), _unit32(w1), _unit32(w2), _unit32(w3)
 
 
 @nb.njit(**_JIT)
-def normal_pair(seed, trial, step, stream, unit, pair):
-    """Standard normals of channels ``2 pair`` and ``2 pair + 1`` (Box-Muller)."""
-    u1, u2 = uniform_pair(seed, trial, step, stream, unit, pair)
+def _box_muller(u1, u2):
     r = math.sqrt(-2.0 * vlog(u1))
     s, c = vsincos(_TWO_PI * u2 - math.pi)
     return r * c, r * s
 
 
 @nb.njit(**_JIT)
+def normal4(seed, trial, step, stream, unit, block):
+    """Standard normals of channels ``4 block .. 4 block + 3`` (Box-Muller on the uniform
+    pairs of :func:`uniform4`)."""
+    u0, u1, u2, u3 = uniform4(seed, trial, step, stream, unit, block)
+    a, b = _box_muller(u0, u1)
+    c, e = _box_muller(u2, u3)
+    return a, b, c, e
+
+
+@nb.njit(**_JIT)
+def _pick4(a, b, c, e, channel):
+    r = channel & 3
+    return a if r == 0 else (b if r == 1 else (c if r == 2 else e))
+
+
+@nb.njit(**_JIT)
 def normal(seed, trial, step, stream, unit, channel):
     """The standard normal of one channel."""
-    a, b = normal_pair(seed, trial, step, stream, unit, channel >> 1)
-    return b if channel & 1 else a
+    a, b, c, e = normal4(seed, trial, step, stream, unit, channel >> 2)
+    return _pick4(a, b, c, e, channel)
 
 
 @nb.njit(**_JIT)
 def uniform(seed, trial, step, stream, unit, channel):
     """The uniform in ``(0, 1)`` of one channel."""
-    a, b = uniform_pair(seed, trial, step, stream, unit, channel >> 1)
-    return b if channel & 1 else a
+    a, b, c, e = uniform4(seed, trial, step, stream, unit, channel >> 2)
+    return _pick4(a, b, c, e, channel)
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _fill_normals(out, seed, trials, step0, stream):
+def _fill(out, seed, trials, step0, stream, normal_numbers):
     C, q, n, B = out.shape
     for c in range(C):
         for i in range(q):
-            for j in range(0, n, 2):
+            for j in range(0, n, 4):
                 for b in range(B):
-                    a, z = normal_pair(seed, trials[b], step0 + c, stream, i, j >> 1)
-                    out[c, i, j, b] = a
-                    if j + 1 < n:
-                        out[c, i, j + 1, b] = z
+                    if normal_numbers:
+                        w = normal4(seed, trials[b], step0 + c, stream, i, j >> 2)
+                    else:
+                        w = uniform4(seed, trials[b], step0 + c, stream, i, j >> 2)
+                    for m in range(min(4, n - j)):
+                        out[c, i, j + m, b] = w[m]
+
+
+def _draw(seed, trials, steps, units, channels, stream, normal_numbers):
+    trials = np.ascontiguousarray(trials, dtype=np.int64)
+    steps = range(steps) if isinstance(steps, int) else steps
+    if len(steps) > 1 and steps.step != 1:
+        raise ValueError("steps must be a contiguous range")
+    out = np.empty((len(steps), units, channels, trials.size))
+    _fill(out, int(seed), trials, int(steps[0]) if len(steps) else 0, int(stream), normal_numbers)
+    return out
 
 
 def normals(seed: int, trials, steps, units: int, channels: int, stream: int = STREAM_MEASUREMENT):
     """Normals of ``trials`` at steps ``steps`` (a range), as an array (steps, units, channels,
     trials) -- the numbers the kernel draws in place, for tests and replays."""
-    trials = np.ascontiguousarray(trials, dtype=np.int64)
-    steps = range(steps) if isinstance(steps, int) else steps
-    out = np.empty((len(steps), units, channels, trials.size))
-    _fill_normals(out, int(seed), trials, int(steps[0]) if len(steps) else 0, int(stream))
-    return out
+    return _draw(seed, trials, steps, units, channels, stream, True)
+
+
+def uniforms(seed: int, trials, steps, units: int, channels: int, stream: int = STREAM_FAULT_UNIFORM):
+    """Uniforms in ``(0, 1)`` laid out as :func:`normals`."""
+    return _draw(seed, trials, steps, units, channels, stream, False)

@@ -318,12 +318,13 @@ def truth_noise_block(fx, fy, fth, lx, ly, lth, cl, sl, d, w0, w1, w2):
  _VMKX, _VMKY, _VBAD, _VLOST, _VVF, _VWF, _VDJ, _VNEES,  # step values
  _VARHO, _VAFORM, _VAL0, _VAL1, _VAL2, _VAL3, _VAL4,  # running sums of the current tract
  _VH0, _VH1, _VH2, _VH3, _VFS0, _VFS1,  # run-long counts, final squared errors
- NZ) = range(51)
+ _VNIS,  # the update's NIS (recorded)
+ NZ) = range(52)
 #: Offsets of the lane variables in a follower's row.
 (_F0, _F1, _F2, _S0, _S1, _S2, _P00, _P01, _P02, _P11, _P12, _P22, _UN, _NR, _DR, _UPV, _UPW,
  _RHO, _PSI, _BETA, _CPT, _SPT, _CF, _SF, _XI, _PSIM, _ETA, _M0, _M1, _MKX, _MKY, _BAD, _LOST,
  _VF, _WF, _DJ, _NEES, _ARHO, _AFORM, _AL0, _AL1, _AL2, _AL3, _AL4, _H0, _H1, _H2, _H3,
- _FS0, _FS1) = (v * LANES for v in range(NZ))
+ _FS0, _FS1, _NIS) = (v * LANES for v in range(NZ))
 _L2 = 2 * LANES
 
 
@@ -339,8 +340,7 @@ def three_normals(noise, seed, trial, k, stream, i, c, blk, j):
     (C, q, 3, blocks, LANES) at chunk step ``c``, block ``blk``, lane ``j`` (exact mode), or
     drawn in place from the counter-based generator when ``noise`` is ``None``."""
     if noise is None:
-        z0, z1 = crng.normal_pair(seed, trial, k, stream, i, 0)
-        z2, _z3 = crng.normal_pair(seed, trial, k, stream, i, 1)
+        z0, z1, z2, _z3 = crng.normal4(seed, trial, k, stream, i, 0)
         return z0, z1, z2
     return noise[c, i, 0, blk, j], noise[c, i, 1, blk, j], noise[c, i, 2, blk, j]
 
@@ -381,16 +381,12 @@ def fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, lost_blob, p_out, s
         if fault_u is None:
             t = tr[j]
             st = crng.STREAM_FAULT_UNIFORM
-            uo0, uo1 = crng.uniform_pair(seed, t, k, st, i, 0)
-            uo2, us0 = crng.uniform_pair(seed, t, k, st, i, 1)
-            us1, us2 = crng.uniform_pair(seed, t, k, st, i, 2)
-            uv0, uv1 = crng.uniform_pair(seed, t, k, st, i, 3)
-            uv2, _ud0 = crng.uniform_pair(seed, t, k, st, i, 4)
-            _ud1, ud2 = crng.uniform_pair(seed, t, k, st, i, 5)
-            ulead, _ux = crng.uniform_pair(seed, t, k, st, 0, 4)
-            sn = crng.STREAM_FAULT_NORMAL
-            no0, no1 = crng.normal_pair(seed, t, k, sn, i, 0)
-            no2, _no3 = crng.normal_pair(seed, t, k, sn, i, 1)
+            # channels a * 3 + component of the draws (a: outlier, spurious, value, drop)
+            uo0, uo1, uo2, us0 = crng.uniform4(seed, t, k, st, i, 0)
+            us1, us2, uv0, uv1 = crng.uniform4(seed, t, k, st, i, 1)
+            uv2, _ud0, _ud1, ud2 = crng.uniform4(seed, t, k, st, i, 2)
+            _l0, ulead, _l1, _l2 = crng.uniform4(seed, t, k, st, 0, 2)  # the leader's drop
+            no0, no1, no2, _no3 = crng.normal4(seed, t, k, crng.STREAM_FAULT_NORMAL, i, 0)
         else:
             uo0 = fault_u[c, 0, i, 0, blk, j]
             uo1 = fault_u[c, 0, i, 1, blk, j]
@@ -453,6 +449,7 @@ def update_stage(z, ring, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
         z[_P22 + j] = q22
         z[_BAD + j] = 1.0 if bad else 0.0
         z[_LOST + j] = 1.0 if lost else 0.0
+        z[_NIS + j] = nis
 
 
 _P_OFF = ((_P00, _P01, _P02), (_P01, _P11, _P12), (_P02, _P12, _P22))
@@ -590,9 +587,11 @@ def truth_noise_stage(z, proc, chol, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl
 
 
 @nb.njit(**_JIT)
-def record_state(z, r, rec_s_true, rec_s_est, rec_P, rec_follower, i, blk):
-    """The true state, the posterior and the pose (before the step) of follower ``i``."""
+def record_state(z, r, rec_s_true, rec_s_est, rec_P, rec_follower, rec_nis, i, blk):
+    """The true state, the posterior, the update's NIS and the pose (before the step) of
+    follower ``i``."""
     for j in range(LANES):
+        rec_nis[r, i, blk, j] = z[_NIS + j]
         rec_s_true[r, i, 0, blk, j] = z[_RHO + j]
         rec_s_true[r, i, 1, blk, j] = z[_PSI + j]
         rec_s_true[r, i, 2, blk, j] = z[_BETA + j]
@@ -610,6 +609,17 @@ def record_state(z, r, rec_s_true, rec_s_est, rec_P, rec_follower, i, blk):
         rec_follower[r, i, 2, blk, j] = z[_F2 + j]
 
 
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def tract_medians(buf, n, blk, out, tmp):
+    """``out[j]`` = the median of ``buf[:n, blk, j]`` for every lane ``j`` (the tract's values
+    of one lane gathered into ``tmp``, then :func:`numpy.median`'s selection: the middle value,
+    or the mean of the two middle values, as numpy computes it)."""
+    for j in range(LANES):
+        for m in range(n):
+            tmp[m] = buf[m, blk, j]
+        out[j] = np.median(tmp[:n])
+
+
 # ---------------------------------------------------------------------------- kernel
 
 
@@ -618,8 +628,8 @@ def soa_chunk(
     blk0, blk1, k0, C, K_total, seed, trials, u_leader, LT, seg_of_step,
     Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, nis_alarm, blob,
     meas_noise, proc_chol, proc_noise, fault_u, fault_n, has_proc, faults_on,
-    acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, det_chunk,
-    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower,
+    acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, seg_start, det_buf, det_med,
+    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower, rec_nis,
 ):
     """Advance the lane blocks ``blk0 .. blk1 - 1`` (:data:`LANES` lanes each) by steps
     ``k0 .. k0 + C - 1``. Blocks share nothing, so threads may run disjoint ranges of blocks
@@ -641,8 +651,10 @@ def soa_chunk(
     Outputs (lanes split): at the end of each tract its sums go to ``acc_rho``, ``acc_form``
     (S, ...), ``acc_loop`` (S, 5, ...) and its smallest distance to ``min_dist`` (S, ...);
     ``nees_lane`` (C, ...) each step's 3q-state NEES (summed over the steps in ``acc_nees``
-    (...)), ``det_chunk`` (C, ...) ``det J_bar`` of
-    follower 1. Every ``rec_every``-th step (> 0) the state goes to the ``rec_*`` arrays.
+    (...)); ``|det J_bar|`` of follower 1 goes to ``det_buf`` (L, ...) at the step's place in
+    its tract (tract ``j`` starts at step ``seg_start[j]``; ``L`` the longest tract) and at the
+    end of the tract its median to ``det_med`` (S, ...). Every ``rec_every``-th step (> 0) the
+    state goes to the ``rec_*`` arrays.
     """
     q = Z.shape[1]
     W = ring.shape[2] // _L2
@@ -665,6 +677,7 @@ def soa_chunk(
     p_drop = hpar[_H_P_DROP]
     gate1 = gate[1]
     gate2 = gate[2]
+    med_tmp = np.empty(det_buf.shape[0])
     for blk in range(blk0, blk1):
         tr = trials[blk]
         dm = dmin_run[blk]
@@ -698,7 +711,8 @@ def soa_chunk(
                              rho_floor, eig_floor)
                 alarm_repair_stage(z, nis_alarm, eig_floor)
                 if recording:
-                    record_state(z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower, i, blk)
+                    record_state(z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower,
+                                 rec_nis, i, blk)
                 control_predict_stage(
                     z, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
                     gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
@@ -714,9 +728,10 @@ def soa_chunk(
             # per-step values of the block: NEES, det J_bar of follower 1, smallest distance
             z0 = Z[blk, 0]
             ne = nees_lane[c, blk]
+            db = det_buf[k - seg_start[seg], blk]
             for j in range(LANES):
                 ne[j] = z0[_NEES + j]
-                det_chunk[c, blk, j] = z0[_DJ + j]
+                db[j] = abs(z0[_DJ + j])
             for i in range(1, q):
                 zi = Z[blk, i]
                 for j in range(LANES):
@@ -749,6 +764,7 @@ def soa_chunk(
                 for j in range(LANES):
                     min_dist[seg, blk, j] = dm[j]
                     dm[j] = np.inf
+                tract_medians(det_buf, k + 1 - seg_start[seg], blk, det_med[seg, blk], med_tmp)
 
 
 # ---------------------------------------------------------------------------- driver
@@ -811,6 +827,48 @@ class _ExactFaultDraws:
         return u, n
 
 
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def _to_lanes(buf, out):
+    """Trial-major draws ``buf`` (nblk LANES, C, q, n) as ``out`` (C, q, n, nblk, LANES), one
+    block of lanes at a time (its rows stay in cache while the steps advance)."""
+    C, q, n, nblk, L = out.shape
+    for blk in range(nblk):
+        for c in range(C):
+            for i in range(q):
+                for m in range(n):
+                    for j in range(L):
+                        out[c, i, m, blk, j] = buf[blk * L + j, c, i, m]
+
+
+class _ExactNoise:
+    """The trials' measurement and process-noise normals (the streams of ``simulate``,
+    :class:`omniform.simulation.closed_loop.NoiseStreams`), drawn chunk by chunk straight into
+    reused trial-major buffers (``Generator.standard_normal(out=...)``, one call per trial and
+    stream) and laid out as lanes by a compiled transpose. Padded lanes stay zero."""
+
+    def __init__(self, seed, idx, q, has_proc, C, nblk):
+        from ..simulation.closed_loop import NoiseStreams, trial_seed_sequence
+
+        dims = [3, 3 if has_proc else 0]
+        self.gens = NoiseStreams([trial_seed_sequence(seed, int(i)) for i in idx], q, dims).gens
+        self.bufs = [np.zeros((nblk * LANES, C, q, 3)) if n else None for n in dims]
+        self.outs = [np.zeros((C, q, 3, nblk, LANES)) if n else _EMPTY5 for n in dims]
+
+    def chunk(self, steps):
+        """The lane-major normals of the next ``steps`` steps: ``(meas, proc)``."""
+        for s, (buf, out) in enumerate(zip(self.bufs, self.outs)):
+            if buf is None:
+                continue
+            if steps == buf.shape[1]:
+                for b, g in enumerate(self.gens):
+                    g[s].standard_normal(out=buf[b])
+            else:  # the last, shorter chunk
+                for b, g in enumerate(self.gens):
+                    buf[b, :steps] = g[s].standard_normal((steps,) + buf.shape[2:])
+            _to_lanes(buf, out)
+        return self.outs[0], self.outs[1]
+
+
 def default_threads() -> int:
     """The cores this process may run on."""
     try:
@@ -852,7 +910,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     Every buffer is allocated here, for this batch: nothing is carried from one batch to the
     next.
     """
-    from ..simulation.closed_loop import NoiseStreams, initial_state, trial_seed_sequence
+    from ..simulation.closed_loop import initial_state
 
     if rng not in RNG_MODES:
         raise ValueError(f"rng must be one of {', '.join(RNG_MODES)}, got {rng!r}")
@@ -875,7 +933,6 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     acc_loop, min_dist = np.zeros((S, 5, nblk, LANES)), np.full((S, nblk, LANES), np.inf)
     C = min(chunk, K)
     nees_lane = np.zeros((C, nblk, LANES))
-    det_chunk = np.zeros((C, nblk, LANES))
     nees_sum = np.zeros(K)
     acc_nees = np.zeros((nblk, LANES))
     trials = np.ascontiguousarray(idx, dtype=np.int64)
@@ -884,17 +941,16 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     nr = nblk if record_every > 0 else 0
     rec = dict(s_true=np.zeros((Kr, q, 3, nr, LANES)), s_est=np.zeros((Kr, q, 3, nr, LANES)),
                P=np.zeros((Kr, q, 6, nr, LANES)), u=np.zeros((Kr, q, 2, nr, LANES)),
-               follower=np.zeros((Kr, q, 3, nr, LANES)))
+               follower=np.zeros((Kr, q, 3, nr, LANES)), nis=np.zeros((Kr, q, nr, LANES)))
     # per-tract medians of |det J_bar| from one buffer as long as the longest tract
     seg_len = np.bincount(seg_of_step, minlength=S)
-    seg_start = np.concatenate([[0], np.cumsum(seg_len)[:-1]])
-    det_buf = np.zeros((int(seg_len.max()), B))
-    det_med = np.zeros((S, B))
+    seg_start = np.concatenate([[0], np.cumsum(seg_len)[:-1]]).astype(np.int64)
+    det_buf = np.zeros((int(seg_len.max()), nblk, LANES))
+    det_med = np.zeros((S, nblk, LANES))
     exact = rng == "exact"
     has_proc = chol.shape[0] > 0
     faults_on = bool(sc.faults.active)
-    streams = (NoiseStreams([trial_seed_sequence(seed, int(i)) for i in idx], q, [3, 3 if has_proc else 0])
-               if exact else None)
+    streams = _ExactNoise(seed, idx, q, has_proc, C, nblk) if exact else None
     fdraws = _ExactFaultDraws(seed, idx, q) if exact and faults_on else None
     n_threads = max(1, min(int(threads or default_threads()), nblk))
     pool = ThreadPoolExecutor(n_threads) if n_threads > 1 else None
@@ -906,9 +962,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
             steps = min(C, K - k0)
             meas = proc = fu = fn = None
             if exact:
-                m, p = streams.chunk(steps)
-                meas = _noise_lanes(m, nblk)
-                proc = _noise_lanes(p, nblk) if has_proc else _EMPTY5
+                meas, proc = streams.chunk(steps)
                 if fdraws is not None:
                     u, n = fdraws.chunk(steps)
                     fu, fn = _noise_lanes(np.moveaxis(u, -1, 0), nblk), _noise_lanes(np.moveaxis(n, -1, 0), nblk)
@@ -918,8 +972,9 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                 k0, steps, K, seed, trials_l, u_leader, LT, seg_of_step,
                 Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, params.nis_alarm, blob,
                 meas, chol_k, proc, fu, fn, has_proc, faults_on,
-                acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, det_chunk,
-                record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"], rec["follower"],
+                acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, seg_start, det_buf,
+                det_med, record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"],
+                rec["follower"], rec["nis"],
             )
             if pool is None:
                 soa_chunk(0, nblk, *args)
@@ -928,13 +983,6 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                     fut.result()
             nl = _unlanes(nees_lane[:steps], B)
             nees_sum[k0 : k0 + steps] = nl.sum(axis=1)
-            dets = _unlanes(det_chunk[:steps], B)
-            for j in np.unique(seg_of_step[k0 : k0 + steps]):
-                ks = np.flatnonzero(seg_of_step[k0 : k0 + steps] == j)
-                pos = k0 + ks - seg_start[j]
-                det_buf[pos] = np.abs(dets[ks])
-                if pos[-1] == seg_len[j] - 1:  # tract complete
-                    det_med[j] = np.median(det_buf[: seg_len[j]], axis=0)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -943,7 +991,8 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     final_sq = _unlanes(np.moveaxis(lane_sum[:, _VFS0:_VFS0 + 2], 1, 0), B)
     out = dict(
         trial=trials.copy(), acc_rho=_unlanes(acc_rho, B).T.copy(), acc_form=_unlanes(acc_form, B).T.copy(),
-        acc_nees=_unlanes(acc_nees, B).copy(), final_sq=final_sq.T.copy(), det_med=det_med.T.copy(),
+        acc_nees=_unlanes(acc_nees, B).copy(), final_sq=final_sq.T.copy(),
+        det_med=_unlanes(det_med, B).T.copy(),
         nees_sum=nees_sum, health=health.T.copy(),
         acc_loop=np.ascontiguousarray(np.moveaxis(_unlanes(acc_loop, B), -1, 0)),
         min_dist=_unlanes(min_dist, B).T.copy(),
@@ -956,8 +1005,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
             rec_P=np.moveaxis(P9, -1, 0), rec_u_follower=np.moveaxis(r["u"], -1, 0),
             rec_leader_pose=np.broadcast_to(LT[::record_every, :3], (B, Kr, 3)).copy(),
             rec_follower_pose=np.moveaxis(r["follower"], -1, 0),
-            # the vectorised kernel does not record the NIS: NaN says so
-            rec_nis=np.full((B, Kr, q), np.nan),
+            rec_nis=np.moveaxis(r["nis"], -1, 0),
         )
         out = {k: np.ascontiguousarray(v) for k, v in out.items()}
     return out
