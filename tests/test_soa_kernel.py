@@ -204,3 +204,48 @@ def test_kernel_choice_follows_declared_blocks():
     with pytest.raises(ValueError, match="gate"):
         select_kernel(gated, "scalar")
     assert select_kernel(gated)[0] == "soa"
+
+
+# ---------------------------------------------------------------- leader table, medians
+
+
+def _leader_step_by_step(sc, u_leader):
+    from omniform.models import unicycle_step
+
+    K = u_leader.shape[0]
+    poses = np.empty((K, 3))
+    pose = np.asarray(sc.leader.initial_pose, dtype=float)[None, :]
+    for k in range(K):
+        poses[k] = pose[0]
+        if k + 1 < K:
+            pose = unicycle_step(pose, u_leader[k : k + 1, 0], u_leader[k : k + 1, 1], sc.dt)
+    return poses
+
+
+@pytest.mark.parametrize("name", ["paper-sim", "paper-experiment", "crossing", "paper-sim-active"])
+def test_leader_table_is_unicycle_step_bit_for_bit(name):
+    """The vectorised leader path equals ``unicycle_step`` applied step after step, exactly."""
+    from omniform.campaigns.soa import leader_table
+    from omniform.simulation.params import leader_inputs
+
+    sc = load_scenario(name, ["duration=30.0"])
+    u = np.ascontiguousarray(leader_inputs(sc, np.arange(sc.steps) * sc.dt))
+    LT = leader_table(sc, u)
+    np.testing.assert_array_equal(LT[:, :3], _leader_step_by_step(sc, u))
+    np.testing.assert_array_equal(LT[:, 3], np.cos(LT[:, 2]))
+
+
+def test_compiled_tract_medians_equal_numpy():
+    """Odd and even tract lengths, ties, one value: the lane-wise median of the kernel's bounded
+    buffer equals ``np.median``."""
+    from omniform.campaigns.soa import LANES, tract_medians
+
+    rng = np.random.default_rng(5)
+    buf = rng.standard_normal((41, 3, LANES))
+    buf[:, 1, :5] = np.round(buf[:, 1, :5])  # ties
+    out = np.empty(LANES)
+    tmp = np.empty(41)
+    for n in (1, 2, 17, 40, 41):
+        for blk in range(3):
+            tract_medians(buf, n, blk, out, tmp)
+            np.testing.assert_array_equal(out, np.median(buf[:n, blk], axis=0))

@@ -772,19 +772,38 @@ def soa_chunk(
 
 def leader_table(sc, u_leader) -> np.ndarray:
     """The leader's pose and ``cos, sin`` of its heading at every step, ``(K, 5)``: the same
-    numbers as ``simulate``'s (the leader's path does not depend on the trial)."""
-    from ..models import unicycle_step
+    numbers as ``simulate``'s (the leader's path does not depend on the trial).
 
+    :func:`omniform.models.unicycle_step` applied step after step, with its operations in its
+    order: the chord ``v dt sinc(omega dt / 2 pi)`` and the mean heading's ``cos``, ``sin`` are
+    elementwise over the steps (numpy, all steps at once); only the recursions are sequential,
+    the heading ``theta_{k+1} = wrap(theta_k + omega_k dt)`` (compiled, :func:`vwrap` is
+    ``wrap_angle`` bit for bit) and the positions ``x_{k+1} = x_k + chord_k cos(mid_k)``
+    (``np.add.accumulate``, left to right).
+    """
     K = u_leader.shape[0]
     LT = np.empty((K, 5))
-    pose = np.asarray(sc.leader.initial_pose, dtype=float)[None, :]
-    for k in range(K):
-        LT[k, :3] = pose[0]
-        if k + 1 < K:
-            pose = unicycle_step(pose, u_leader[k : k + 1, 0], u_leader[k : k + 1, 1], sc.dt)
+    pose = np.asarray(sc.leader.initial_pose, dtype=float)
+    v = np.ascontiguousarray(u_leader[: K - 1, 0], dtype=float)
+    dth = np.ascontiguousarray(u_leader[: K - 1, 1], dtype=float) * sc.dt
+    chord = v * sc.dt * np.sinc(dth / (2.0 * np.pi))
+    th = _heading_recursion(float(pose[2]), dth)
+    mid = th[:-1] + 0.5 * dth
+    LT[:, 0] = np.add.accumulate(np.concatenate([[pose[0]], chord * np.cos(mid)]))
+    LT[:, 1] = np.add.accumulate(np.concatenate([[pose[1]], chord * np.sin(mid)]))
+    LT[:, 2] = th
     LT[:, 3] = np.cos(LT[:, 2])
     LT[:, 4] = np.sin(LT[:, 2])
     return LT
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _heading_recursion(th0, dth):
+    th = np.empty(dth.size + 1)
+    th[0] = th0
+    for k in range(dth.size):
+        th[k + 1] = vwrap(th[k] + dth[k])
+    return th
 
 
 def blob_table(sc, t, q) -> np.ndarray:
