@@ -4,7 +4,8 @@ compiler emitted for it.
 
     .venv/bin/python benchmarks/profile_soa.py            # pins itself to core 0
 
-Each stage runs ``--reps`` times on the same block (its state stays finite: the stages are
+Each stage is called as the kernel calls it (the whole state array ``Z`` (1, 1, NZ LANES)
+and the block and follower indices) and runs ``--reps`` times on the same block (its state stays finite: the stages are
 run in their order, as a follower-step). Reported: CPU time per lane (one follower-step of one
 trial) and, from the stage's assembly, packed (``ymm``/``zmm``) against scalar (``sd``)
 arithmetic. The sum of the stages is set against the whole kernel's cost per follower-step.
@@ -61,19 +62,19 @@ def _faults(reps, z, fu, fn, seed, tr):
 @nb.njit(error_model="numpy")
 def _update(reps, z, ring):
     for r in range(reps):
-        soa.update_stage(z, ring, r % 10, 0.01, 1.0, 1e-4, 0.0, 1e-4, np.inf, np.inf, 0.01, 1e-12)
+        soa.update_stage(z, ring, 0, 0, r % 10, 0.01, 1.0, 1e-4, 0.0, 1e-4, np.inf, np.inf, 0.01, 1e-12)
 
 
 @nb.njit(error_model="numpy")
 def _repair(reps, z, nis_alarm):
     for r in range(reps):
-        soa.alarm_repair_stage(z, nis_alarm, 1e-12)
+        soa.alarm_repair_stage(z, 0, 0, nis_alarm, 1e-12)
 
 
 @nb.njit(error_model="numpy")
 def _control(reps, z, d):
     for r in range(reps):
-        soa.control_predict_stage(z, False, False, 0.01, d, 0.3, 0.05, 0.995, 0.0998, 1.0, 2.0, 1.0, 1.0,
+        soa.control_predict_stage(z, 0, 0, False, False, 0.01, d, 0.3, 0.05, 0.995, 0.0998, 1.0, 2.0, 1.0, 1.0,
                                   0.05, 1.0, 1.0, False, False, False, 1e-6, 0.0, 0.0, 1e-6, 0.0, 1e-6)
 
 
@@ -94,7 +95,7 @@ def block_state():
     zv[soa._VS1] = 2.1
     zv[soa._VS2] = 0.0
     zv[soa._VP00], zv[soa._VP11], zv[soa._VP22] = 1e-2, 1e-3, 1e-3
-    return zv.reshape(-1)
+    return zv.reshape(1, 1, -1)
 
 
 def timed(fn, reps, *args):
@@ -111,13 +112,13 @@ def main(argv=None):
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}; LANES = {LANES}")
     n = args.reps
-    tr = np.arange(LANES, dtype=np.int64)
-    ring = np.zeros(10 * 2 * LANES)
+    tr = np.arange(LANES, dtype=np.int64).reshape(1, LANES)
+    ring = np.zeros((1, 1, 10 * 2 * LANES))
     alarm = np.full(21, np.inf)
     meas = np.random.default_rng(1).standard_normal((1, 1, 3, 1, LANES))
     fu = np.random.default_rng(2).random((1, 4, 1, 3, 1, LANES))
     fn = np.random.default_rng(3).standard_normal((1, 1, 3, 1, LANES))
-    chol = np.eye(3) * 1e-3
+    chol = (np.eye(3) * 1e-3)[None]
     rows = []
     z = block_state()
     for name, f, a in (

@@ -305,9 +305,9 @@ def truth_noise_block(fx, fy, fth, lx, ly, lth, cl, sl, d, w0, w1, w2):
 
 # ---------------------------------------------------------------------------- lane layout
 #
-# Every lane variable of a follower lives in one contiguous row ``z = Z[block, follower]`` at
+# Every lane variable of a follower lives in one contiguous row ``Z[block, follower]`` at
 # offset ``v * LANES`` (``v`` a compile-time constant below), so that inside a stage's loop over
-# the lanes ``j`` every load and store is ``z[const + j]``: the compiler sees the distances
+# the lanes ``j`` every load and store is ``Z[block, follower, const + j]``: the compiler sees the distances
 # between them and vectorises the loop (rows of a 2-D scratch with a run-time stride defeat its
 # dependence analysis). Loops run over all :data:`LANES` lanes of a block, a compile-time trip
 # count; a last, partial block is padded with copies of a real trial and its lanes dropped.
@@ -331,7 +331,10 @@ _L2 = 2 * LANES
 # ---------------------------------------------------------------------------- stages
 #
 # A stage is one loop over the lanes of a block for one follower; it calls the blocks above
-# (inlined) and reads and writes the follower's row ``z`` (and, where named, a read-only input).
+# (inlined) and reads and writes the follower's row ``Z[blk, i]`` (and, where named, a
+# read-only input). The arrays are indexed whole, never sliced into views inside the loop: a
+# view costs two atomic reference-count updates, and threads updating the count of one array
+# contend for its cache line.
 
 
 @nb.njit(**_JIT)
@@ -346,40 +349,40 @@ def three_normals(noise, seed, trial, k, stream, i, c, blk, j):
 
 
 @nb.njit(**_JIT)
-def sensor_stage(z, meas, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, d, sig_xi, sig_psi, sig_eta):
+def sensor_stage(Z, meas, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, d, sig_xi, sig_psi, sig_eta):
     """True polar state and the noisy view angles of follower ``i`` (:func:`angle_sensor_block`).
 
     Noise from ``meas[c, i, :, blk]`` (exact mode) or drawn in place for the trials ``tr``
     (counter mode, ``meas`` is ``None``)."""
     for j in range(LANES):
-        fx = z[_F0 + j]
-        fy = z[_F1 + j]
-        fth = z[_F2 + j]
+        fx = Z[blk, i, _F0 + j]
+        fy = Z[blk, i, _F1 + j]
+        fth = Z[blk, i, _F2 + j]
         rho, psi, beta, cpt, spt, cf, sf, xi, eta = angle_sensor_block(
             fx, fy, fth, lx, ly, lth, cl, sl, d)
-        z0, z1, z2 = three_normals(meas, seed, tr[j], k, crng.STREAM_MEASUREMENT, i, c, blk, j)
-        z[_XI + j] = vwrap(xi + z0 * sig_xi)
-        z[_PSIM + j] = vwrap(psi + z1 * sig_psi)
-        z[_ETA + j] = vwrap(eta + z2 * sig_eta)
-        z[_M0 + j] = 1.0
-        z[_M1 + j] = 1.0
-        z[_RHO + j] = rho
-        z[_PSI + j] = psi
-        z[_BETA + j] = beta
-        z[_CPT + j] = cpt
-        z[_SPT + j] = spt
-        z[_CF + j] = cf
-        z[_SF + j] = sf
-        z[_MKX + j] = fx + d * cf
-        z[_MKY + j] = fy + d * sf
+        z0, z1, z2 = three_normals(meas, seed, trials[blk, j], k, crng.STREAM_MEASUREMENT, i, c, blk, j)
+        Z[blk, i, _XI + j] = vwrap(xi + z0 * sig_xi)
+        Z[blk, i, _PSIM + j] = vwrap(psi + z1 * sig_psi)
+        Z[blk, i, _ETA + j] = vwrap(eta + z2 * sig_eta)
+        Z[blk, i, _M0 + j] = 1.0
+        Z[blk, i, _M1 + j] = 1.0
+        Z[blk, i, _RHO + j] = rho
+        Z[blk, i, _PSI + j] = psi
+        Z[blk, i, _BETA + j] = beta
+        Z[blk, i, _CPT + j] = cpt
+        Z[blk, i, _SPT + j] = spt
+        Z[blk, i, _CF + j] = cf
+        Z[blk, i, _SF + j] = sf
+        Z[blk, i, _MKX + j] = fx + d * cf
+        Z[blk, i, _MKY + j] = fy + d * sf
 
 
 @nb.njit(**_JIT)
-def fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, lost_blob, p_out, sig_out, p_sp, p_drop):
+def fault_stage(Z, fault_u, fault_n, seed, trials, k, i, c, blk, lost_blob, p_out, sig_out, p_sp, p_drop):
     """Injected faults on the view angles and the masks of follower ``i`` (:func:`fault_block`)."""
     for j in range(LANES):
         if fault_u is None:
-            t = tr[j]
+            t = trials[blk, j]
             st = crng.STREAM_FAULT_UNIFORM
             # channels a * 3 + component of the draws (a: outlier, spurious, value, drop)
             uo0, uo1, uo2, us0 = crng.uniform4(seed, t, k, st, i, 0)
@@ -402,67 +405,67 @@ def fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, lost_blob, p_out, s
             no0 = fault_n[c, i, 0, blk, j]
             no1 = fault_n[c, i, 1, blk, j]
             no2 = fault_n[c, i, 2, blk, j]
-        z[_XI + j] = fault_block(z[_XI + j], uo0, no0, us0, uv0, p_out, sig_out, p_sp)
-        z[_PSIM + j] = fault_block(z[_PSIM + j], uo1, no1, us1, uv1, p_out, sig_out, p_sp)
-        z[_ETA + j] = fault_block(z[_ETA + j], uo2, no2, us2, uv2, p_out, sig_out, p_sp)
+        Z[blk, i, _XI + j] = fault_block(Z[blk, i, _XI + j], uo0, no0, us0, uv0, p_out, sig_out, p_sp)
+        Z[blk, i, _PSIM + j] = fault_block(Z[blk, i, _PSIM + j], uo1, no1, us1, uv1, p_out, sig_out, p_sp)
+        Z[blk, i, _ETA + j] = fault_block(Z[blk, i, _ETA + j], uo2, no2, us2, uv2, p_out, sig_out, p_sp)
         lead_gone = (ulead < p_drop) | lost_blob
-        z[_M0 + j] = 0.0 if lead_gone else 1.0
-        z[_M1 + j] = 0.0 if (lead_gone | (ud2 < p_drop)) else 1.0
+        Z[blk, i, _M0 + j] = 0.0 if lead_gone else 1.0
+        Z[blk, i, _M1 + j] = 0.0 if (lead_gone | (ud2 < p_drop)) else 1.0
 
 
 @nb.njit(**_JIT)
-def update_stage(z, ring, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
+def update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
                  rho_floor, eig_floor):
     """EKF update (:func:`ekf_update_block`) and health (``closed_loop_update``): range floor,
     lost-follower timeout, running NIS over the ring ``ring`` (slot ``slot``), covariance
-    check. The posterior replaces the prior in ``z``."""
+    check. The posterior replaces the prior in ``Z``."""
     for j in range(LANES):
-        y1 = vwrap(-z[_XI + j] + z[_ETA + j] + _PI)
-        un = z[_UN + j]
+        y1 = vwrap(-Z[blk, i, _XI + j] + Z[blk, i, _ETA + j] + _PI)
+        un = Z[blk, i, _UN + j]
         was_lost = un * dt > lost_timeout
         s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
-            z[_S0 + j], z[_S1 + j], z[_S2 + j], z[_P00 + j], z[_P01 + j], z[_P02 + j],
-            z[_P11 + j], z[_P12 + j], z[_P22 + j], z[_PSIM + j], y1, z[_M0 + j], z[_M1 + j],
+            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j], Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
+            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j], Z[blk, i, _PSIM + j], y1, Z[blk, i, _M0 + j], Z[blk, i, _M1 + j],
             R00, R01, R11, gate1, gate2, was_lost)
         s0 = s0 if s0 > rho_floor else rho_floor
         un = 0.0 if used > 0.5 else un + 1.0
         lost = un * dt > lost_timeout
         new_nis = nis if used > 0.5 else 0.0
-        nr = z[_NR + j] + (new_nis - ring[slot * _L2 + j])
-        dr = z[_DR + j] + (used - ring[slot * _L2 + LANES + j])
-        ring[slot * _L2 + j] = new_nis
-        ring[slot * _L2 + LANES + j] = used
+        nr = Z[blk, i, _NR + j] + (new_nis - ring[blk, i, slot * _L2 + j])
+        dr = Z[blk, i, _DR + j] + (used - ring[blk, i, slot * _L2 + LANES + j])
+        ring[blk, i, slot * _L2 + j] = new_nis
+        ring[blk, i, slot * _L2 + LANES + j] = used
         bad = not covariance_ok(q00, q01, q02, q11, q12, q22, eig_floor)
-        z[_UN + j] = un
-        z[_NR + j] = nr
-        z[_DR + j] = dr
-        z[_H0 + j] += 1.0 if rej else 0.0
-        z[_H1 + j] += 1.0 if lost else 0.0
-        z[_S0 + j] = s0
-        z[_S1 + j] = s1
-        z[_S2 + j] = s2
-        z[_P00 + j] = q00
-        z[_P01 + j] = q01
-        z[_P02 + j] = q02
-        z[_P11 + j] = q11
-        z[_P12 + j] = q12
-        z[_P22 + j] = q22
-        z[_BAD + j] = 1.0 if bad else 0.0
-        z[_LOST + j] = 1.0 if lost else 0.0
-        z[_NIS + j] = nis
+        Z[blk, i, _UN + j] = un
+        Z[blk, i, _NR + j] = nr
+        Z[blk, i, _DR + j] = dr
+        Z[blk, i, _H0 + j] += 1.0 if rej else 0.0
+        Z[blk, i, _H1 + j] += 1.0 if lost else 0.0
+        Z[blk, i, _S0 + j] = s0
+        Z[blk, i, _S1 + j] = s1
+        Z[blk, i, _S2 + j] = s2
+        Z[blk, i, _P00 + j] = q00
+        Z[blk, i, _P01 + j] = q01
+        Z[blk, i, _P02 + j] = q02
+        Z[blk, i, _P11 + j] = q11
+        Z[blk, i, _P12 + j] = q12
+        Z[blk, i, _P22 + j] = q22
+        Z[blk, i, _BAD + j] = 1.0 if bad else 0.0
+        Z[blk, i, _LOST + j] = 1.0 if lost else 0.0
+        Z[blk, i, _NIS + j] = nis
 
 
 _P_OFF = ((_P00, _P01, _P02), (_P01, _P11, _P12), (_P02, _P12, _P22))
 
 
 @nb.njit(cache=True, error_model="numpy")
-def repair_lane(z, j, floor):
+def repair_lane(Z, blk, i, j, floor):
     """Lift the eigenvalues of lane ``j``'s posterior covariance to ``floor`` (the rare repair
     of ``closed_loop_update``; not vectorised, run only on the lanes that need it)."""
     P = np.empty((3, 3))
     for r in range(3):
         for c in range(3):
-            v = z[_P_OFF[r][c] + j]
+            v = Z[blk, i, _P_OFF[r][c] + j]
             if math.isnan(v):
                 v = floor
             elif math.isinf(v):
@@ -476,41 +479,41 @@ def repair_lane(z, j, floor):
             acc = 0.0
             for m in range(3):
                 acc += V[r, m] * w[m] * V[c, m]
-            z[_P_OFF[r][c] + j] = acc
+            Z[blk, i, _P_OFF[r][c] + j] = acc
 
 
 @nb.njit(**_JIT)
-def alarm_repair_stage(z, nis_alarm, eig_floor):
+def alarm_repair_stage(Z, blk, i, nis_alarm, eig_floor):
     """The running-NIS alarm (a table look-up by degrees of freedom, which would keep the
     update from vectorising) and the covariance repair on the lanes the update flagged."""
     for j in range(LANES):
-        z[_H2 + j] += 1.0 if z[_NR + j] > nis_alarm[int(z[_DR + j] + 0.5)] else 0.0
-        if z[_BAD + j] > 0.5:
-            repair_lane(z, j, eig_floor)
-            z[_H3 + j] += 1.0
+        Z[blk, i, _H2 + j] += 1.0 if Z[blk, i, _NR + j] > nis_alarm[int(Z[blk, i, _DR + j] + 0.5)] else 0.0
+        if Z[blk, i, _BAD + j] > 0.5:
+            repair_lane(Z, blk, i, j, eig_floor)
+            Z[blk, i, _H3 + j] += 1.0
 
 
 @nb.njit(**_JIT)
-def control_predict_stage(z, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
+def control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
                           w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22):
     """NEES, control (:func:`feedback_linearization_block`), ``det J_bar``, the loop metrics,
     the EKF prediction (:func:`ekf_predict_block`) and the world step (:func:`unicycle_block`)
-    of follower ``i``; the prediction replaces the posterior in ``z``."""
+    of follower ``i``; the prediction replaces the posterior in ``Z``."""
     for j in range(LANES):
-        rho_t = z[_RHO + j]
-        s0 = z[_S0 + j]
-        s1 = z[_S1 + j]
-        s2 = z[_S2 + j]
-        p00 = z[_P00 + j]
-        p01 = z[_P01 + j]
-        p02 = z[_P02 + j]
-        p11 = z[_P11 + j]
-        p12 = z[_P12 + j]
-        p22 = z[_P22 + j]
+        rho_t = Z[blk, i, _RHO + j]
+        s0 = Z[blk, i, _S0 + j]
+        s1 = Z[blk, i, _S1 + j]
+        s2 = Z[blk, i, _S2 + j]
+        p00 = Z[blk, i, _P00 + j]
+        p01 = Z[blk, i, _P01 + j]
+        p02 = Z[blk, i, _P02 + j]
+        p11 = Z[blk, i, _P11 + j]
+        p12 = Z[blk, i, _P12 + j]
+        p22 = Z[blk, i, _P22 + j]
         # NEES of the block (consistency.nees) by cofactors
         e0 = rho_t - s0
-        e1 = vwrap(z[_PSI + j] - s1)
-        e2 = vwrap(z[_BETA + j] - s2)
+        e1 = vwrap(Z[blk, i, _PSI + j] - s1)
+        e2 = vwrap(Z[blk, i, _BETA + j] - s2)
         c00 = p11 * p22 - p12 * p12
         c01 = p12 * p02 - p01 * p22
         c02 = p01 * p12 - p11 * p02
@@ -520,93 +523,93 @@ def control_predict_stage(z, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2,
         detP = p00 * c00 + p01 * c01 + p02 * c02
         quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
                 + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
-        z[_NEES + j] = quad / detP
+        Z[blk, i, _NEES + j] = quad / detP
         vf, wf, cg, sg, cp, sp = feedback_linearization_block(
             s0, s1, s2, rd, pd, g1, g2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w)
-        stop = stop_lost & (z[_LOST + j] > 0.5)
+        stop = stop_lost & (Z[blk, i, _LOST + j] > 0.5)
         vf = 0.0 if stop else vf
         wf = 0.0 if stop else wf
         # det J_bar on the true state (models.det_jbar)
-        cpt = z[_CPT + j]
-        spt = z[_SPT + j]
-        cf = z[_CF + j]
-        sf = z[_SF + j]
+        cpt = Z[blk, i, _CPT + j]
+        spt = Z[blk, i, _SPT + j]
+        cf = Z[blk, i, _CF + j]
+        sf = Z[blk, i, _SF + j]
         cbt = cl * cf + sl * sf
         sbt = sl * cf - cl * sf
         sgt = sbt * cpt + cbt * spt
         cgt = cbt * cpt - sbt * spt
-        z[_DJ + j] = (-vf * sgt + d * wf * cgt + vl * spt) / (rho_t * rho_t)
-        z[_VF + j] = vf
-        z[_WF + j] = wf
+        Z[blk, i, _DJ + j] = (-vf * sgt + d * wf * cgt + vl * spt) / (rho_t * rho_t)
+        Z[blk, i, _VF + j] = vf
+        Z[blk, i, _WF + j] = wf
         ef = rho_t - rd
-        ep = vwrap(z[_PSI + j] - pd)
-        dv = (vf - z[_UPV + j]) / dt
-        dw = (wf - z[_UPW + j]) / dt
-        z[_AL0 + j] += ep * ep
-        z[_AL1 + j] += vf * vf
-        z[_AL2 + j] += wf * wf
-        z[_AL3 + j] += 0.0 if first else dv * dv
-        z[_AL4 + j] += 0.0 if first else dw * dw
-        z[_UPV + j] = vf
-        z[_UPW + j] = wf
-        z[_ARHO + j] += e0 * e0
-        z[_AFORM + j] += ef * ef
-        z[_FS0 + j] = e0 * e0 if last else z[_FS0 + j]
-        z[_FS1 + j] = ef * ef if last else z[_FS1 + j]
+        ep = vwrap(Z[blk, i, _PSI + j] - pd)
+        dv = (vf - Z[blk, i, _UPV + j]) / dt
+        dw = (wf - Z[blk, i, _UPW + j]) / dt
+        Z[blk, i, _AL0 + j] += ep * ep
+        Z[blk, i, _AL1 + j] += vf * vf
+        Z[blk, i, _AL2 + j] += wf * wf
+        Z[blk, i, _AL3 + j] += 0.0 if first else dv * dv
+        Z[blk, i, _AL4 + j] += 0.0 if first else dw * dw
+        Z[blk, i, _UPV + j] = vf
+        Z[blk, i, _UPW + j] = wf
+        Z[blk, i, _ARHO + j] += e0 * e0
+        Z[blk, i, _AFORM + j] += ef * ef
+        Z[blk, i, _FS0 + j] = e0 * e0 if last else Z[blk, i, _FS0 + j]
+        Z[blk, i, _FS1 + j] = ef * ef if last else Z[blk, i, _FS1 + j]
         n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
             s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
             cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22)
-        z[_S0 + j] = n0
-        z[_S1 + j] = n1
-        z[_S2 + j] = n2
-        z[_P00 + j] = o00
-        z[_P01 + j] = o01
-        z[_P02 + j] = o02
-        z[_P11 + j] = o11
-        z[_P12 + j] = o12
-        z[_P22 + j] = o22
-        nx, ny, nth = unicycle_block(z[_F0 + j], z[_F1 + j], z[_F2 + j], cf, sf, vf, wf, dt)
-        z[_F0 + j] = nx
-        z[_F1 + j] = ny
-        z[_F2 + j] = nth
+        Z[blk, i, _S0 + j] = n0
+        Z[blk, i, _S1 + j] = n1
+        Z[blk, i, _S2 + j] = n2
+        Z[blk, i, _P00 + j] = o00
+        Z[blk, i, _P01 + j] = o01
+        Z[blk, i, _P02 + j] = o02
+        Z[blk, i, _P11 + j] = o11
+        Z[blk, i, _P12 + j] = o12
+        Z[blk, i, _P22 + j] = o22
+        nx, ny, nth = unicycle_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j], cf, sf, vf, wf, dt)
+        Z[blk, i, _F0 + j] = nx
+        Z[blk, i, _F1 + j] = ny
+        Z[blk, i, _F2 + j] = nth
 
 
 @nb.njit(**_JIT)
-def truth_noise_stage(z, proc, chol, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, d):
+def truth_noise_stage(Z, proc, chol, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, d):
     """Process noise of the truth (:func:`truth_noise_block`), ``w = chol @ n``."""
     for j in range(LANES):
-        w0, w1, w2 = three_normals(proc, seed, tr[j], k, crng.STREAM_PROCESS, i, c, blk, j)
-        x0 = chol[0, 0] * w0 + chol[0, 1] * w1 + chol[0, 2] * w2
-        x1 = chol[1, 0] * w0 + chol[1, 1] * w1 + chol[1, 2] * w2
-        x2 = chol[2, 0] * w0 + chol[2, 1] * w1 + chol[2, 2] * w2
-        nx, ny, nth = truth_noise_block(z[_F0 + j], z[_F1 + j], z[_F2 + j], lx, ly, lth, cl, sl,
+        w0, w1, w2 = three_normals(proc, seed, trials[blk, j], k, crng.STREAM_PROCESS, i, c, blk, j)
+        x0 = chol[i, 0, 0] * w0 + chol[i, 0, 1] * w1 + chol[i, 0, 2] * w2
+        x1 = chol[i, 1, 0] * w0 + chol[i, 1, 1] * w1 + chol[i, 1, 2] * w2
+        x2 = chol[i, 2, 0] * w0 + chol[i, 2, 1] * w1 + chol[i, 2, 2] * w2
+        nx, ny, nth = truth_noise_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j], lx, ly, lth, cl, sl,
                                         d, x0, x1, x2)
-        z[_F0 + j] = nx
-        z[_F1 + j] = ny
-        z[_F2 + j] = nth
+        Z[blk, i, _F0 + j] = nx
+        Z[blk, i, _F1 + j] = ny
+        Z[blk, i, _F2 + j] = nth
 
 
 @nb.njit(**_JIT)
-def record_state(z, r, rec_s_true, rec_s_est, rec_P, rec_follower, rec_nis, i, blk):
+def record_state(Z, r, rec_s_true, rec_s_est, rec_P, rec_follower, rec_nis, i, blk):
     """The true state, the posterior, the update's NIS and the pose (before the step) of
     follower ``i``."""
     for j in range(LANES):
-        rec_nis[r, i, blk, j] = z[_NIS + j]
-        rec_s_true[r, i, 0, blk, j] = z[_RHO + j]
-        rec_s_true[r, i, 1, blk, j] = z[_PSI + j]
-        rec_s_true[r, i, 2, blk, j] = z[_BETA + j]
-        rec_s_est[r, i, 0, blk, j] = z[_S0 + j]
-        rec_s_est[r, i, 1, blk, j] = z[_S1 + j]
-        rec_s_est[r, i, 2, blk, j] = z[_S2 + j]
-        rec_P[r, i, 0, blk, j] = z[_P00 + j]
-        rec_P[r, i, 1, blk, j] = z[_P01 + j]
-        rec_P[r, i, 2, blk, j] = z[_P02 + j]
-        rec_P[r, i, 3, blk, j] = z[_P11 + j]
-        rec_P[r, i, 4, blk, j] = z[_P12 + j]
-        rec_P[r, i, 5, blk, j] = z[_P22 + j]
-        rec_follower[r, i, 0, blk, j] = z[_F0 + j]
-        rec_follower[r, i, 1, blk, j] = z[_F1 + j]
-        rec_follower[r, i, 2, blk, j] = z[_F2 + j]
+        rec_nis[r, i, blk, j] = Z[blk, i, _NIS + j]
+        rec_s_true[r, i, 0, blk, j] = Z[blk, i, _RHO + j]
+        rec_s_true[r, i, 1, blk, j] = Z[blk, i, _PSI + j]
+        rec_s_true[r, i, 2, blk, j] = Z[blk, i, _BETA + j]
+        rec_s_est[r, i, 0, blk, j] = Z[blk, i, _S0 + j]
+        rec_s_est[r, i, 1, blk, j] = Z[blk, i, _S1 + j]
+        rec_s_est[r, i, 2, blk, j] = Z[blk, i, _S2 + j]
+        rec_P[r, i, 0, blk, j] = Z[blk, i, _P00 + j]
+        rec_P[r, i, 1, blk, j] = Z[blk, i, _P01 + j]
+        rec_P[r, i, 2, blk, j] = Z[blk, i, _P02 + j]
+        rec_P[r, i, 3, blk, j] = Z[blk, i, _P11 + j]
+        rec_P[r, i, 4, blk, j] = Z[blk, i, _P12 + j]
+        rec_P[r, i, 5, blk, j] = Z[blk, i, _P22 + j]
+        rec_follower[r, i, 0, blk, j] = Z[blk, i, _F0 + j]
+        rec_follower[r, i, 1, blk, j] = Z[blk, i, _F1 + j]
+        rec_follower[r, i, 2, blk, j] = Z[blk, i, _F2 + j]
 
 
 @nb.njit(cache=True, error_model="numpy", nogil=True)
@@ -679,8 +682,6 @@ def soa_chunk(
     gate2 = gate[2]
     med_tmp = np.empty(det_buf.shape[0])
     for blk in range(blk0, blk1):
-        tr = trials[blk]
-        dm = dmin_run[blk]
         for c in range(C):
             k = k0 + c
             if k >= K_total:
@@ -699,71 +700,63 @@ def soa_chunk(
             tract_end = last or seg_of_step[kn] != seg
             recording = rec_every > 0 and k % rec_every == 0
             for i in range(q):
-                z = Z[blk, i]
                 di = d[i]
-                sensor_stage(z, meas_noise, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, di,
+                sensor_stage(Z, meas_noise, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, di,
                              sig_xi, sig_psi, sig_eta)
                 if faults_on:
-                    fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, blob[k, i] != 0,
+                    fault_stage(Z, fault_u, fault_n, seed, trials, k, i, c, blk, blob[k, i] != 0,
                                 p_out, sig_out, p_sp, p_drop)
-                update_stage(z, ring[blk, i], slot, dt, lost_timeout, R[i, 0, 0],
+                update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R[i, 0, 0],
                              0.5 * (R[i, 0, 1] + R[i, 1, 0]), R[i, 1, 1], gate1, gate2,
                              rho_floor, eig_floor)
-                alarm_repair_stage(z, nis_alarm, eig_floor)
+                alarm_repair_stage(Z, blk, i, nis_alarm, eig_floor)
                 if recording:
-                    record_state(z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower,
+                    record_state(Z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower,
                                  rec_nis, i, blk)
                 control_predict_stage(
-                    z, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
+                    Z, blk, i, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
                     gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
                     Qd[i, 0, 0], 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0]), 0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0]),
                     Qd[i, 1, 1], 0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1]), Qd[i, 2, 2])
                 if has_proc:
-                    truth_noise_stage(z, proc_noise, proc_chol[i], seed, tr, k, i, c, blk,
+                    truth_noise_stage(Z, proc_noise, proc_chol, seed, trials, k, i, c, blk,
                                       LT[kn, 0], LT[kn, 1], LT[kn, 2], LT[kn, 3], LT[kn, 4], di)
                 if recording:
                     for j in range(LANES):
-                        rec_u[k // rec_every, i, 0, blk, j] = z[_VF + j]
-                        rec_u[k // rec_every, i, 1, blk, j] = z[_WF + j]
+                        rec_u[k // rec_every, i, 0, blk, j] = Z[blk, i, _VF + j]
+                        rec_u[k // rec_every, i, 1, blk, j] = Z[blk, i, _WF + j]
             # per-step values of the block: NEES, det J_bar of follower 1, smallest distance
-            z0 = Z[blk, 0]
-            ne = nees_lane[c, blk]
-            db = det_buf[k - seg_start[seg], blk]
+            pos = k - seg_start[seg]
             for j in range(LANES):
-                ne[j] = z0[_NEES + j]
-                db[j] = abs(z0[_DJ + j])
+                nees_lane[c, blk, j] = Z[blk, 0, _NEES + j]
+                det_buf[pos, blk, j] = abs(Z[blk, 0, _DJ + j])
             for i in range(1, q):
-                zi = Z[blk, i]
                 for j in range(LANES):
-                    ne[j] += zi[_NEES + j]
-            an = acc_nees[blk]
+                    nees_lane[c, blk, j] += Z[blk, i, _NEES + j]
             for j in range(LANES):
-                an[j] += ne[j]
+                acc_nees[blk, j] += nees_lane[c, blk, j]
             for i in range(q):
-                zi = Z[blk, i]
                 for j in range(LANES):
-                    dm[j] = min(dm[j], zi[_RHO + j])
+                    dmin_run[blk, j] = min(dmin_run[blk, j], Z[blk, i, _RHO + j])
                 for i2 in range(i + 1, q):
-                    z2 = Z[blk, i2]
                     for j in range(LANES):
-                        dx = zi[_MKX + j] - z2[_MKX + j]
-                        dy = zi[_MKY + j] - z2[_MKY + j]
-                        dm[j] = min(dm[j], math.sqrt(dx * dx + dy * dy))
+                        dx = Z[blk, i, _MKX + j] - Z[blk, i2, _MKX + j]
+                        dy = Z[blk, i, _MKY + j] - Z[blk, i2, _MKY + j]
+                        dmin_run[blk, j] = min(dmin_run[blk, j], math.sqrt(dx * dx + dy * dy))
             if tract_end:  # hand the tract's sums over and restart them
                 for i in range(q):
-                    zi = Z[blk, i]
                     for j in range(LANES):
-                        acc_rho[seg, blk, j] += zi[_ARHO + j]
-                        acc_form[seg, blk, j] += zi[_AFORM + j]
-                        zi[_ARHO + j] = 0.0
-                        zi[_AFORM + j] = 0.0
+                        acc_rho[seg, blk, j] += Z[blk, i, _ARHO + j]
+                        acc_form[seg, blk, j] += Z[blk, i, _AFORM + j]
+                        Z[blk, i, _ARHO + j] = 0.0
+                        Z[blk, i, _AFORM + j] = 0.0
                     for a in range(5):
                         for j in range(LANES):
-                            acc_loop[seg, a, blk, j] += zi[_AL0 + a * LANES + j]
-                            zi[_AL0 + a * LANES + j] = 0.0
+                            acc_loop[seg, a, blk, j] += Z[blk, i, _AL0 + a * LANES + j]
+                            Z[blk, i, _AL0 + a * LANES + j] = 0.0
                 for j in range(LANES):
-                    min_dist[seg, blk, j] = dm[j]
-                    dm[j] = np.inf
+                    min_dist[seg, blk, j] = dmin_run[blk, j]
+                    dmin_run[blk, j] = np.inf
                 tract_medians(det_buf, k + 1 - seg_start[seg], blk, det_med[seg, blk], med_tmp)
 
 
