@@ -307,8 +307,8 @@ def truth_noise_block(fx, fy, fth, lx, ly, lth, cl, sl, d, w0, w1, w2):
 #
 # Every lane variable of a follower lives in one contiguous row ``Z[block, follower]`` at
 # offset ``v * LANES`` (``v`` a compile-time constant below), so that inside a stage's loop over
-# the lanes ``j`` every load and store is ``Z[block, follower, const + j]``: the compiler sees the distances
-# between them and vectorises the loop (rows of a 2-D scratch with a run-time stride defeat its
+# the lanes ``j`` every load and store is ``Z[block, follower, const + j]``: the compiler sees
+# the distances between them and vectorises the loop (rows of a 2-D scratch with a run-time stride defeat its
 # dependence analysis). Loops run over all :data:`LANES` lanes of a block, a compile-time trip
 # count; a last, partial block is padded with copies of a real trial and its lanes dropped.
 
@@ -424,8 +424,10 @@ def update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, 
         un = Z[blk, i, _UN + j]
         was_lost = un * dt > lost_timeout
         s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
-            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j], Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
-            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j], Z[blk, i, _PSIM + j], y1, Z[blk, i, _M0 + j], Z[blk, i, _M1 + j],
+            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
+            Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
+            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
+            Z[blk, i, _PSIM + j], y1, Z[blk, i, _M0 + j], Z[blk, i, _M1 + j],
             R00, R01, R11, gate1, gate2, was_lost)
         s0 = s0 if s0 > rho_floor else rho_floor
         un = 0.0 if used > 0.5 else un + 1.0
@@ -568,7 +570,8 @@ def control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd,
         Z[blk, i, _P11 + j] = o11
         Z[blk, i, _P12 + j] = o12
         Z[blk, i, _P22 + j] = o22
-        nx, ny, nth = unicycle_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j], cf, sf, vf, wf, dt)
+        nx, ny, nth = unicycle_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j],
+                                     cf, sf, vf, wf, dt)
         Z[blk, i, _F0 + j] = nx
         Z[blk, i, _F1 + j] = ny
         Z[blk, i, _F2 + j] = nth
@@ -582,8 +585,8 @@ def truth_noise_stage(Z, proc, chol, seed, trials, k, i, c, blk, lx, ly, lth, cl
         x0 = chol[i, 0, 0] * w0 + chol[i, 0, 1] * w1 + chol[i, 0, 2] * w2
         x1 = chol[i, 1, 0] * w0 + chol[i, 1, 1] * w1 + chol[i, 1, 2] * w2
         x2 = chol[i, 2, 0] * w0 + chol[i, 2, 1] * w1 + chol[i, 2, 2] * w2
-        nx, ny, nth = truth_noise_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j], lx, ly, lth, cl, sl,
-                                        d, x0, x1, x2)
+        nx, ny, nth = truth_noise_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j],
+                                        lx, ly, lth, cl, sl, d, x0, x1, x2)
         Z[blk, i, _F0 + j] = nx
         Z[blk, i, _F1 + j] = ny
         Z[blk, i, _F2 + j] = nth
