@@ -9,7 +9,8 @@
   deeper than :data:`MAX_YAML_DEPTH` and duplicate keys.
 * :func:`dumps_json` / :func:`write_json` write strictly valid JSON (RFC 8259): a non-finite
   number becomes ``null``, never ``NaN`` or ``Infinity``.
-* :func:`load_npz` opens a saved ``.npz`` (no pickles) or raises :class:`FileError`.
+* :func:`load_npz` opens a saved ``.npz`` (no pickles) or raises :class:`FileError`;
+  :func:`write_npz` writes one atomically, Ctrl-C held until it is whole.
 * :class:`OutputDir` owns a run's output directory through a manifest
   (``.omniform-manifest.json``): ``overwrite`` removes only the files omniform wrote there
   (those the manifest lists), a lock keeps two runs out of one directory, and the manifest says
@@ -19,11 +20,15 @@
 from __future__ import annotations
 
 import codecs
+import contextlib
 import errno
 import json
 import math
 import os
+import signal
 import stat
+import threading
+import zipfile
 import time
 from pathlib import Path
 
@@ -32,7 +37,7 @@ import yaml
 
 __all__ = [
     "FileError", "check_file", "read_text", "read_bytes", "load_yaml", "parse_yaml", "read_json", "load_npz",
-    "finite_or_none", "dumps_json", "write_json", "write_text", "OutputDir", "MANIFEST", "LOCK",
+    "finite_or_none", "dumps_json", "write_json", "write_text", "write_npz", "interrupts_deferred", "OutputDir", "MANIFEST", "LOCK",
     "MAX_TEXT_BYTES", "MAX_YAML_DEPTH", "describe_os_error",
 ]
 
@@ -267,6 +272,72 @@ def write_text(path, text: str) -> Path:
 def write_json(path, obj, indent: int | None = 2) -> Path:
     """Write ``obj`` as strictly valid JSON (see :func:`dumps_json`), atomically."""
     return write_text(path, dumps_json(obj, indent=indent) + "\n")
+
+
+@contextlib.contextmanager
+def interrupts_deferred():
+    """Hold Ctrl-C (SIGINT) while the block runs, and raise it as ``KeyboardInterrupt`` when
+    the block ends.
+
+    For writes that must not be cut in half: a ``KeyboardInterrupt`` raised inside
+    ``zipfile`` can leave the archive's cleanup to fail with a ``ValueError`` ("Can't close
+    the ZIP file while there is an open writing handle") that replaces the interrupt, so an
+    interrupted run would end as if its input were bad. Outside the main thread (where Python
+    delivers signals) the block runs unchanged.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if held:
+            signal.raise_signal(signal.SIGINT)
+
+
+def write_npz(path, data: dict, compressed: bool = False, level: int | None = None) -> Path:
+    """Write the arrays ``data`` as an ``.npz`` through ``<name>.tmp`` and a rename, with
+    Ctrl-C held until the file is complete (:func:`interrupts_deferred`): the file is either
+    absent or whole, and an interrupt surfaces as ``KeyboardInterrupt`` once it is written.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write.
+    data : dict of str to array_like
+        The arrays, by name (no pickled objects).
+    compressed : bool
+        Deflate the members (as ``np.savez_compressed``).
+    level : int, optional
+        Deflate level 1-9 when ``compressed`` (``None``: zlib's default, as
+        ``np.savez_compressed``). Level 1 suits float data, which gains little from higher
+        levels at several times the cost.
+    """
+    if level is not None and not (compressed and 1 <= int(level) <= 9):
+        raise ValueError(f"level must be 1-9 and needs compressed=True, got {level!r}")
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with interrupts_deferred():
+        if compressed:
+            _write_deflated(tmp, data, level)
+        else:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **data)
+        tmp.replace(path)
+    return path
+
+
+def _write_deflated(path: Path, data: dict, level: int | None) -> None:
+    """The members of ``data`` deflated at ``level`` into the archive ``path``; a function of
+    its own so that the archive and its handles are finalised when it returns (inside the
+    caller's deferral), not later."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as zf:
+        for name, value in data.items():
+            with zf.open(name + ".npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(value), allow_pickle=False)
 
 
 # ---------------------------------------------------------------------- output directories
