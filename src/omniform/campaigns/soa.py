@@ -305,10 +305,10 @@ def truth_noise_block(fx, fy, fth, lx, ly, lth, cl, sl, d, w0, w1, w2):
 
 # ---------------------------------------------------------------------------- lane layout
 #
-# Every lane variable of a follower lives in one contiguous row ``z = Z[block, follower]`` at
+# Every lane variable of a follower lives in one contiguous row ``Z[block, follower]`` at
 # offset ``v * LANES`` (``v`` a compile-time constant below), so that inside a stage's loop over
-# the lanes ``j`` every load and store is ``z[const + j]``: the compiler sees the distances
-# between them and vectorises the loop (rows of a 2-D scratch with a run-time stride defeat its
+# the lanes ``j`` every load and store is ``Z[block, follower, const + j]``: the compiler sees
+# the distances between them and vectorises the loop (rows of a 2-D scratch with a run-time stride defeat its
 # dependence analysis). Loops run over all :data:`LANES` lanes of a block, a compile-time trip
 # count; a last, partial block is padded with copies of a real trial and its lanes dropped.
 
@@ -318,19 +318,23 @@ def truth_noise_block(fx, fy, fth, lx, ly, lth, cl, sl, d, w0, w1, w2):
  _VMKX, _VMKY, _VBAD, _VLOST, _VVF, _VWF, _VDJ, _VNEES,  # step values
  _VARHO, _VAFORM, _VAL0, _VAL1, _VAL2, _VAL3, _VAL4,  # running sums of the current tract
  _VH0, _VH1, _VH2, _VH3, _VFS0, _VFS1,  # run-long counts, final squared errors
- NZ) = range(51)
+ _VNIS,  # the update's NIS (recorded)
+ NZ) = range(52)
 #: Offsets of the lane variables in a follower's row.
 (_F0, _F1, _F2, _S0, _S1, _S2, _P00, _P01, _P02, _P11, _P12, _P22, _UN, _NR, _DR, _UPV, _UPW,
  _RHO, _PSI, _BETA, _CPT, _SPT, _CF, _SF, _XI, _PSIM, _ETA, _M0, _M1, _MKX, _MKY, _BAD, _LOST,
  _VF, _WF, _DJ, _NEES, _ARHO, _AFORM, _AL0, _AL1, _AL2, _AL3, _AL4, _H0, _H1, _H2, _H3,
- _FS0, _FS1) = (v * LANES for v in range(NZ))
+ _FS0, _FS1, _NIS) = (v * LANES for v in range(NZ))
 _L2 = 2 * LANES
 
 
 # ---------------------------------------------------------------------------- stages
 #
 # A stage is one loop over the lanes of a block for one follower; it calls the blocks above
-# (inlined) and reads and writes the follower's row ``z`` (and, where named, a read-only input).
+# (inlined) and reads and writes the follower's row ``Z[blk, i]`` (and, where named, a
+# read-only input). The arrays are indexed whole, never sliced into views inside the loop: a
+# view costs two atomic reference-count updates, and threads updating the count of one array
+# contend for its cache line.
 
 
 @nb.njit(**_JIT)
@@ -339,58 +343,53 @@ def three_normals(noise, seed, trial, k, stream, i, c, blk, j):
     (C, q, 3, blocks, LANES) at chunk step ``c``, block ``blk``, lane ``j`` (exact mode), or
     drawn in place from the counter-based generator when ``noise`` is ``None``."""
     if noise is None:
-        z0, z1 = crng.normal_pair(seed, trial, k, stream, i, 0)
-        z2, _z3 = crng.normal_pair(seed, trial, k, stream, i, 1)
+        z0, z1, z2, _z3 = crng.normal4(seed, trial, k, stream, i, 0)
         return z0, z1, z2
     return noise[c, i, 0, blk, j], noise[c, i, 1, blk, j], noise[c, i, 2, blk, j]
 
 
 @nb.njit(**_JIT)
-def sensor_stage(z, meas, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, d, sig_xi, sig_psi, sig_eta):
+def sensor_stage(Z, meas, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, d, sig_xi, sig_psi, sig_eta):
     """True polar state and the noisy view angles of follower ``i`` (:func:`angle_sensor_block`).
 
     Noise from ``meas[c, i, :, blk]`` (exact mode) or drawn in place for the trials ``tr``
     (counter mode, ``meas`` is ``None``)."""
     for j in range(LANES):
-        fx = z[_F0 + j]
-        fy = z[_F1 + j]
-        fth = z[_F2 + j]
+        fx = Z[blk, i, _F0 + j]
+        fy = Z[blk, i, _F1 + j]
+        fth = Z[blk, i, _F2 + j]
         rho, psi, beta, cpt, spt, cf, sf, xi, eta = angle_sensor_block(
             fx, fy, fth, lx, ly, lth, cl, sl, d)
-        z0, z1, z2 = three_normals(meas, seed, tr[j], k, crng.STREAM_MEASUREMENT, i, c, blk, j)
-        z[_XI + j] = vwrap(xi + z0 * sig_xi)
-        z[_PSIM + j] = vwrap(psi + z1 * sig_psi)
-        z[_ETA + j] = vwrap(eta + z2 * sig_eta)
-        z[_M0 + j] = 1.0
-        z[_M1 + j] = 1.0
-        z[_RHO + j] = rho
-        z[_PSI + j] = psi
-        z[_BETA + j] = beta
-        z[_CPT + j] = cpt
-        z[_SPT + j] = spt
-        z[_CF + j] = cf
-        z[_SF + j] = sf
-        z[_MKX + j] = fx + d * cf
-        z[_MKY + j] = fy + d * sf
+        z0, z1, z2 = three_normals(meas, seed, trials[blk, j], k, crng.STREAM_MEASUREMENT, i, c, blk, j)
+        Z[blk, i, _XI + j] = vwrap(xi + z0 * sig_xi)
+        Z[blk, i, _PSIM + j] = vwrap(psi + z1 * sig_psi)
+        Z[blk, i, _ETA + j] = vwrap(eta + z2 * sig_eta)
+        Z[blk, i, _M0 + j] = 1.0
+        Z[blk, i, _M1 + j] = 1.0
+        Z[blk, i, _RHO + j] = rho
+        Z[blk, i, _PSI + j] = psi
+        Z[blk, i, _BETA + j] = beta
+        Z[blk, i, _CPT + j] = cpt
+        Z[blk, i, _SPT + j] = spt
+        Z[blk, i, _CF + j] = cf
+        Z[blk, i, _SF + j] = sf
+        Z[blk, i, _MKX + j] = fx + d * cf
+        Z[blk, i, _MKY + j] = fy + d * sf
 
 
 @nb.njit(**_JIT)
-def fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, lost_blob, p_out, sig_out, p_sp, p_drop):
+def fault_stage(Z, fault_u, fault_n, seed, trials, k, i, c, blk, lost_blob, p_out, sig_out, p_sp, p_drop):
     """Injected faults on the view angles and the masks of follower ``i`` (:func:`fault_block`)."""
     for j in range(LANES):
         if fault_u is None:
-            t = tr[j]
+            t = trials[blk, j]
             st = crng.STREAM_FAULT_UNIFORM
-            uo0, uo1 = crng.uniform_pair(seed, t, k, st, i, 0)
-            uo2, us0 = crng.uniform_pair(seed, t, k, st, i, 1)
-            us1, us2 = crng.uniform_pair(seed, t, k, st, i, 2)
-            uv0, uv1 = crng.uniform_pair(seed, t, k, st, i, 3)
-            uv2, _ud0 = crng.uniform_pair(seed, t, k, st, i, 4)
-            _ud1, ud2 = crng.uniform_pair(seed, t, k, st, i, 5)
-            ulead, _ux = crng.uniform_pair(seed, t, k, st, 0, 4)
-            sn = crng.STREAM_FAULT_NORMAL
-            no0, no1 = crng.normal_pair(seed, t, k, sn, i, 0)
-            no2, _no3 = crng.normal_pair(seed, t, k, sn, i, 1)
+            # channels a * 3 + component of the draws (a: outlier, spurious, value, drop)
+            uo0, uo1, uo2, us0 = crng.uniform4(seed, t, k, st, i, 0)
+            us1, us2, uv0, uv1 = crng.uniform4(seed, t, k, st, i, 1)
+            uv2, _ud0, _ud1, ud2 = crng.uniform4(seed, t, k, st, i, 2)
+            _l0, ulead, _l1, _l2 = crng.uniform4(seed, t, k, st, 0, 2)  # the leader's drop
+            no0, no1, no2, _no3 = crng.normal4(seed, t, k, crng.STREAM_FAULT_NORMAL, i, 0)
         else:
             uo0 = fault_u[c, 0, i, 0, blk, j]
             uo1 = fault_u[c, 0, i, 1, blk, j]
@@ -406,66 +405,69 @@ def fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, lost_blob, p_out, s
             no0 = fault_n[c, i, 0, blk, j]
             no1 = fault_n[c, i, 1, blk, j]
             no2 = fault_n[c, i, 2, blk, j]
-        z[_XI + j] = fault_block(z[_XI + j], uo0, no0, us0, uv0, p_out, sig_out, p_sp)
-        z[_PSIM + j] = fault_block(z[_PSIM + j], uo1, no1, us1, uv1, p_out, sig_out, p_sp)
-        z[_ETA + j] = fault_block(z[_ETA + j], uo2, no2, us2, uv2, p_out, sig_out, p_sp)
+        Z[blk, i, _XI + j] = fault_block(Z[blk, i, _XI + j], uo0, no0, us0, uv0, p_out, sig_out, p_sp)
+        Z[blk, i, _PSIM + j] = fault_block(Z[blk, i, _PSIM + j], uo1, no1, us1, uv1, p_out, sig_out, p_sp)
+        Z[blk, i, _ETA + j] = fault_block(Z[blk, i, _ETA + j], uo2, no2, us2, uv2, p_out, sig_out, p_sp)
         lead_gone = (ulead < p_drop) | lost_blob
-        z[_M0 + j] = 0.0 if lead_gone else 1.0
-        z[_M1 + j] = 0.0 if (lead_gone | (ud2 < p_drop)) else 1.0
+        Z[blk, i, _M0 + j] = 0.0 if lead_gone else 1.0
+        Z[blk, i, _M1 + j] = 0.0 if (lead_gone | (ud2 < p_drop)) else 1.0
 
 
 @nb.njit(**_JIT)
-def update_stage(z, ring, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
+def update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
                  rho_floor, eig_floor):
     """EKF update (:func:`ekf_update_block`) and health (``closed_loop_update``): range floor,
     lost-follower timeout, running NIS over the ring ``ring`` (slot ``slot``), covariance
-    check. The posterior replaces the prior in ``z``."""
+    check. The posterior replaces the prior in ``Z``."""
     for j in range(LANES):
-        y1 = vwrap(-z[_XI + j] + z[_ETA + j] + _PI)
-        un = z[_UN + j]
+        y1 = vwrap(-Z[blk, i, _XI + j] + Z[blk, i, _ETA + j] + _PI)
+        un = Z[blk, i, _UN + j]
         was_lost = un * dt > lost_timeout
         s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
-            z[_S0 + j], z[_S1 + j], z[_S2 + j], z[_P00 + j], z[_P01 + j], z[_P02 + j],
-            z[_P11 + j], z[_P12 + j], z[_P22 + j], z[_PSIM + j], y1, z[_M0 + j], z[_M1 + j],
+            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
+            Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
+            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
+            Z[blk, i, _PSIM + j], y1, Z[blk, i, _M0 + j], Z[blk, i, _M1 + j],
             R00, R01, R11, gate1, gate2, was_lost)
         s0 = s0 if s0 > rho_floor else rho_floor
         un = 0.0 if used > 0.5 else un + 1.0
         lost = un * dt > lost_timeout
         new_nis = nis if used > 0.5 else 0.0
-        nr = z[_NR + j] + (new_nis - ring[slot * _L2 + j])
-        dr = z[_DR + j] + (used - ring[slot * _L2 + LANES + j])
-        ring[slot * _L2 + j] = new_nis
-        ring[slot * _L2 + LANES + j] = used
+        nr = Z[blk, i, _NR + j] + (new_nis - ring[blk, i, slot * _L2 + j])
+        dr = Z[blk, i, _DR + j] + (used - ring[blk, i, slot * _L2 + LANES + j])
+        ring[blk, i, slot * _L2 + j] = new_nis
+        ring[blk, i, slot * _L2 + LANES + j] = used
         bad = not covariance_ok(q00, q01, q02, q11, q12, q22, eig_floor)
-        z[_UN + j] = un
-        z[_NR + j] = nr
-        z[_DR + j] = dr
-        z[_H0 + j] += 1.0 if rej else 0.0
-        z[_H1 + j] += 1.0 if lost else 0.0
-        z[_S0 + j] = s0
-        z[_S1 + j] = s1
-        z[_S2 + j] = s2
-        z[_P00 + j] = q00
-        z[_P01 + j] = q01
-        z[_P02 + j] = q02
-        z[_P11 + j] = q11
-        z[_P12 + j] = q12
-        z[_P22 + j] = q22
-        z[_BAD + j] = 1.0 if bad else 0.0
-        z[_LOST + j] = 1.0 if lost else 0.0
+        Z[blk, i, _UN + j] = un
+        Z[blk, i, _NR + j] = nr
+        Z[blk, i, _DR + j] = dr
+        Z[blk, i, _H0 + j] += 1.0 if rej else 0.0
+        Z[blk, i, _H1 + j] += 1.0 if lost else 0.0
+        Z[blk, i, _S0 + j] = s0
+        Z[blk, i, _S1 + j] = s1
+        Z[blk, i, _S2 + j] = s2
+        Z[blk, i, _P00 + j] = q00
+        Z[blk, i, _P01 + j] = q01
+        Z[blk, i, _P02 + j] = q02
+        Z[blk, i, _P11 + j] = q11
+        Z[blk, i, _P12 + j] = q12
+        Z[blk, i, _P22 + j] = q22
+        Z[blk, i, _BAD + j] = 1.0 if bad else 0.0
+        Z[blk, i, _LOST + j] = 1.0 if lost else 0.0
+        Z[blk, i, _NIS + j] = nis
 
 
 _P_OFF = ((_P00, _P01, _P02), (_P01, _P11, _P12), (_P02, _P12, _P22))
 
 
 @nb.njit(cache=True, error_model="numpy")
-def repair_lane(z, j, floor):
+def repair_lane(Z, blk, i, j, floor):
     """Lift the eigenvalues of lane ``j``'s posterior covariance to ``floor`` (the rare repair
     of ``closed_loop_update``; not vectorised, run only on the lanes that need it)."""
     P = np.empty((3, 3))
     for r in range(3):
         for c in range(3):
-            v = z[_P_OFF[r][c] + j]
+            v = Z[blk, i, _P_OFF[r][c] + j]
             if math.isnan(v):
                 v = floor
             elif math.isinf(v):
@@ -479,41 +481,41 @@ def repair_lane(z, j, floor):
             acc = 0.0
             for m in range(3):
                 acc += V[r, m] * w[m] * V[c, m]
-            z[_P_OFF[r][c] + j] = acc
+            Z[blk, i, _P_OFF[r][c] + j] = acc
 
 
 @nb.njit(**_JIT)
-def alarm_repair_stage(z, nis_alarm, eig_floor):
+def alarm_repair_stage(Z, blk, i, nis_alarm, eig_floor):
     """The running-NIS alarm (a table look-up by degrees of freedom, which would keep the
     update from vectorising) and the covariance repair on the lanes the update flagged."""
     for j in range(LANES):
-        z[_H2 + j] += 1.0 if z[_NR + j] > nis_alarm[int(z[_DR + j] + 0.5)] else 0.0
-        if z[_BAD + j] > 0.5:
-            repair_lane(z, j, eig_floor)
-            z[_H3 + j] += 1.0
+        Z[blk, i, _H2 + j] += 1.0 if Z[blk, i, _NR + j] > nis_alarm[int(Z[blk, i, _DR + j] + 0.5)] else 0.0
+        if Z[blk, i, _BAD + j] > 0.5:
+            repair_lane(Z, blk, i, j, eig_floor)
+            Z[blk, i, _H3 + j] += 1.0
 
 
 @nb.njit(**_JIT)
-def control_predict_stage(z, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
+def control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
                           w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22):
     """NEES, control (:func:`feedback_linearization_block`), ``det J_bar``, the loop metrics,
     the EKF prediction (:func:`ekf_predict_block`) and the world step (:func:`unicycle_block`)
-    of follower ``i``; the prediction replaces the posterior in ``z``."""
+    of follower ``i``; the prediction replaces the posterior in ``Z``."""
     for j in range(LANES):
-        rho_t = z[_RHO + j]
-        s0 = z[_S0 + j]
-        s1 = z[_S1 + j]
-        s2 = z[_S2 + j]
-        p00 = z[_P00 + j]
-        p01 = z[_P01 + j]
-        p02 = z[_P02 + j]
-        p11 = z[_P11 + j]
-        p12 = z[_P12 + j]
-        p22 = z[_P22 + j]
+        rho_t = Z[blk, i, _RHO + j]
+        s0 = Z[blk, i, _S0 + j]
+        s1 = Z[blk, i, _S1 + j]
+        s2 = Z[blk, i, _S2 + j]
+        p00 = Z[blk, i, _P00 + j]
+        p01 = Z[blk, i, _P01 + j]
+        p02 = Z[blk, i, _P02 + j]
+        p11 = Z[blk, i, _P11 + j]
+        p12 = Z[blk, i, _P12 + j]
+        p22 = Z[blk, i, _P22 + j]
         # NEES of the block (consistency.nees) by cofactors
         e0 = rho_t - s0
-        e1 = vwrap(z[_PSI + j] - s1)
-        e2 = vwrap(z[_BETA + j] - s2)
+        e1 = vwrap(Z[blk, i, _PSI + j] - s1)
+        e2 = vwrap(Z[blk, i, _BETA + j] - s2)
         c00 = p11 * p22 - p12 * p12
         c01 = p12 * p02 - p01 * p22
         c02 = p01 * p12 - p11 * p02
@@ -523,91 +525,105 @@ def control_predict_stage(z, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2,
         detP = p00 * c00 + p01 * c01 + p02 * c02
         quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
                 + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
-        z[_NEES + j] = quad / detP
+        Z[blk, i, _NEES + j] = quad / detP
         vf, wf, cg, sg, cp, sp = feedback_linearization_block(
             s0, s1, s2, rd, pd, g1, g2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w)
-        stop = stop_lost & (z[_LOST + j] > 0.5)
+        stop = stop_lost & (Z[blk, i, _LOST + j] > 0.5)
         vf = 0.0 if stop else vf
         wf = 0.0 if stop else wf
         # det J_bar on the true state (models.det_jbar)
-        cpt = z[_CPT + j]
-        spt = z[_SPT + j]
-        cf = z[_CF + j]
-        sf = z[_SF + j]
+        cpt = Z[blk, i, _CPT + j]
+        spt = Z[blk, i, _SPT + j]
+        cf = Z[blk, i, _CF + j]
+        sf = Z[blk, i, _SF + j]
         cbt = cl * cf + sl * sf
         sbt = sl * cf - cl * sf
         sgt = sbt * cpt + cbt * spt
         cgt = cbt * cpt - sbt * spt
-        z[_DJ + j] = (-vf * sgt + d * wf * cgt + vl * spt) / (rho_t * rho_t)
-        z[_VF + j] = vf
-        z[_WF + j] = wf
+        Z[blk, i, _DJ + j] = (-vf * sgt + d * wf * cgt + vl * spt) / (rho_t * rho_t)
+        Z[blk, i, _VF + j] = vf
+        Z[blk, i, _WF + j] = wf
         ef = rho_t - rd
-        ep = vwrap(z[_PSI + j] - pd)
-        dv = (vf - z[_UPV + j]) / dt
-        dw = (wf - z[_UPW + j]) / dt
-        z[_AL0 + j] += ep * ep
-        z[_AL1 + j] += vf * vf
-        z[_AL2 + j] += wf * wf
-        z[_AL3 + j] += 0.0 if first else dv * dv
-        z[_AL4 + j] += 0.0 if first else dw * dw
-        z[_UPV + j] = vf
-        z[_UPW + j] = wf
-        z[_ARHO + j] += e0 * e0
-        z[_AFORM + j] += ef * ef
-        z[_FS0 + j] = e0 * e0 if last else z[_FS0 + j]
-        z[_FS1 + j] = ef * ef if last else z[_FS1 + j]
+        ep = vwrap(Z[blk, i, _PSI + j] - pd)
+        dv = (vf - Z[blk, i, _UPV + j]) / dt
+        dw = (wf - Z[blk, i, _UPW + j]) / dt
+        Z[blk, i, _AL0 + j] += ep * ep
+        Z[blk, i, _AL1 + j] += vf * vf
+        Z[blk, i, _AL2 + j] += wf * wf
+        Z[blk, i, _AL3 + j] += 0.0 if first else dv * dv
+        Z[blk, i, _AL4 + j] += 0.0 if first else dw * dw
+        Z[blk, i, _UPV + j] = vf
+        Z[blk, i, _UPW + j] = wf
+        Z[blk, i, _ARHO + j] += e0 * e0
+        Z[blk, i, _AFORM + j] += ef * ef
+        Z[blk, i, _FS0 + j] = e0 * e0 if last else Z[blk, i, _FS0 + j]
+        Z[blk, i, _FS1 + j] = ef * ef if last else Z[blk, i, _FS1 + j]
         n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
             s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
             cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22)
-        z[_S0 + j] = n0
-        z[_S1 + j] = n1
-        z[_S2 + j] = n2
-        z[_P00 + j] = o00
-        z[_P01 + j] = o01
-        z[_P02 + j] = o02
-        z[_P11 + j] = o11
-        z[_P12 + j] = o12
-        z[_P22 + j] = o22
-        nx, ny, nth = unicycle_block(z[_F0 + j], z[_F1 + j], z[_F2 + j], cf, sf, vf, wf, dt)
-        z[_F0 + j] = nx
-        z[_F1 + j] = ny
-        z[_F2 + j] = nth
+        Z[blk, i, _S0 + j] = n0
+        Z[blk, i, _S1 + j] = n1
+        Z[blk, i, _S2 + j] = n2
+        Z[blk, i, _P00 + j] = o00
+        Z[blk, i, _P01 + j] = o01
+        Z[blk, i, _P02 + j] = o02
+        Z[blk, i, _P11 + j] = o11
+        Z[blk, i, _P12 + j] = o12
+        Z[blk, i, _P22 + j] = o22
+        nx, ny, nth = unicycle_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j],
+                                     cf, sf, vf, wf, dt)
+        Z[blk, i, _F0 + j] = nx
+        Z[blk, i, _F1 + j] = ny
+        Z[blk, i, _F2 + j] = nth
 
 
 @nb.njit(**_JIT)
-def truth_noise_stage(z, proc, chol, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, d):
+def truth_noise_stage(Z, proc, chol, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, d):
     """Process noise of the truth (:func:`truth_noise_block`), ``w = chol @ n``."""
     for j in range(LANES):
-        w0, w1, w2 = three_normals(proc, seed, tr[j], k, crng.STREAM_PROCESS, i, c, blk, j)
-        x0 = chol[0, 0] * w0 + chol[0, 1] * w1 + chol[0, 2] * w2
-        x1 = chol[1, 0] * w0 + chol[1, 1] * w1 + chol[1, 2] * w2
-        x2 = chol[2, 0] * w0 + chol[2, 1] * w1 + chol[2, 2] * w2
-        nx, ny, nth = truth_noise_block(z[_F0 + j], z[_F1 + j], z[_F2 + j], lx, ly, lth, cl, sl,
-                                        d, x0, x1, x2)
-        z[_F0 + j] = nx
-        z[_F1 + j] = ny
-        z[_F2 + j] = nth
+        w0, w1, w2 = three_normals(proc, seed, trials[blk, j], k, crng.STREAM_PROCESS, i, c, blk, j)
+        x0 = chol[i, 0, 0] * w0 + chol[i, 0, 1] * w1 + chol[i, 0, 2] * w2
+        x1 = chol[i, 1, 0] * w0 + chol[i, 1, 1] * w1 + chol[i, 1, 2] * w2
+        x2 = chol[i, 2, 0] * w0 + chol[i, 2, 1] * w1 + chol[i, 2, 2] * w2
+        nx, ny, nth = truth_noise_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j],
+                                        lx, ly, lth, cl, sl, d, x0, x1, x2)
+        Z[blk, i, _F0 + j] = nx
+        Z[blk, i, _F1 + j] = ny
+        Z[blk, i, _F2 + j] = nth
 
 
 @nb.njit(**_JIT)
-def record_state(z, r, rec_s_true, rec_s_est, rec_P, rec_follower, i, blk):
-    """The true state, the posterior and the pose (before the step) of follower ``i``."""
+def record_state(Z, r, rec_s_true, rec_s_est, rec_P, rec_follower, rec_nis, i, blk):
+    """The true state, the posterior, the update's NIS and the pose (before the step) of
+    follower ``i``."""
     for j in range(LANES):
-        rec_s_true[r, i, 0, blk, j] = z[_RHO + j]
-        rec_s_true[r, i, 1, blk, j] = z[_PSI + j]
-        rec_s_true[r, i, 2, blk, j] = z[_BETA + j]
-        rec_s_est[r, i, 0, blk, j] = z[_S0 + j]
-        rec_s_est[r, i, 1, blk, j] = z[_S1 + j]
-        rec_s_est[r, i, 2, blk, j] = z[_S2 + j]
-        rec_P[r, i, 0, blk, j] = z[_P00 + j]
-        rec_P[r, i, 1, blk, j] = z[_P01 + j]
-        rec_P[r, i, 2, blk, j] = z[_P02 + j]
-        rec_P[r, i, 3, blk, j] = z[_P11 + j]
-        rec_P[r, i, 4, blk, j] = z[_P12 + j]
-        rec_P[r, i, 5, blk, j] = z[_P22 + j]
-        rec_follower[r, i, 0, blk, j] = z[_F0 + j]
-        rec_follower[r, i, 1, blk, j] = z[_F1 + j]
-        rec_follower[r, i, 2, blk, j] = z[_F2 + j]
+        rec_nis[r, i, blk, j] = Z[blk, i, _NIS + j]
+        rec_s_true[r, i, 0, blk, j] = Z[blk, i, _RHO + j]
+        rec_s_true[r, i, 1, blk, j] = Z[blk, i, _PSI + j]
+        rec_s_true[r, i, 2, blk, j] = Z[blk, i, _BETA + j]
+        rec_s_est[r, i, 0, blk, j] = Z[blk, i, _S0 + j]
+        rec_s_est[r, i, 1, blk, j] = Z[blk, i, _S1 + j]
+        rec_s_est[r, i, 2, blk, j] = Z[blk, i, _S2 + j]
+        rec_P[r, i, 0, blk, j] = Z[blk, i, _P00 + j]
+        rec_P[r, i, 1, blk, j] = Z[blk, i, _P01 + j]
+        rec_P[r, i, 2, blk, j] = Z[blk, i, _P02 + j]
+        rec_P[r, i, 3, blk, j] = Z[blk, i, _P11 + j]
+        rec_P[r, i, 4, blk, j] = Z[blk, i, _P12 + j]
+        rec_P[r, i, 5, blk, j] = Z[blk, i, _P22 + j]
+        rec_follower[r, i, 0, blk, j] = Z[blk, i, _F0 + j]
+        rec_follower[r, i, 1, blk, j] = Z[blk, i, _F1 + j]
+        rec_follower[r, i, 2, blk, j] = Z[blk, i, _F2 + j]
+
+
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def tract_medians(buf, n, blk, out, tmp):
+    """``out[j]`` = the median of ``buf[:n, blk, j]`` for every lane ``j`` (the tract's values
+    of one lane gathered into ``tmp``, then :func:`numpy.median`'s selection: the middle value,
+    or the mean of the two middle values, as numpy computes it)."""
+    for j in range(LANES):
+        for m in range(n):
+            tmp[m] = buf[m, blk, j]
+        out[j] = np.median(tmp[:n])
 
 
 # ---------------------------------------------------------------------------- kernel
@@ -618,8 +634,8 @@ def soa_chunk(
     blk0, blk1, k0, C, K_total, seed, trials, u_leader, LT, seg_of_step,
     Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, nis_alarm, blob,
     meas_noise, proc_chol, proc_noise, fault_u, fault_n, has_proc, faults_on,
-    acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, det_chunk,
-    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower,
+    acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, seg_start, det_buf, det_med,
+    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower, rec_nis,
 ):
     """Advance the lane blocks ``blk0 .. blk1 - 1`` (:data:`LANES` lanes each) by steps
     ``k0 .. k0 + C - 1``. Blocks share nothing, so threads may run disjoint ranges of blocks
@@ -641,8 +657,10 @@ def soa_chunk(
     Outputs (lanes split): at the end of each tract its sums go to ``acc_rho``, ``acc_form``
     (S, ...), ``acc_loop`` (S, 5, ...) and its smallest distance to ``min_dist`` (S, ...);
     ``nees_lane`` (C, ...) each step's 3q-state NEES (summed over the steps in ``acc_nees``
-    (...)), ``det_chunk`` (C, ...) ``det J_bar`` of
-    follower 1. Every ``rec_every``-th step (> 0) the state goes to the ``rec_*`` arrays.
+    (...)); ``|det J_bar|`` of follower 1 goes to ``det_buf`` (L, ...) at the step's place in
+    its tract (tract ``j`` starts at step ``seg_start[j]``; ``L`` the longest tract) and at the
+    end of the tract its median to ``det_med`` (S, ...). Every ``rec_every``-th step (> 0) the
+    state goes to the ``rec_*`` arrays.
     """
     q = Z.shape[1]
     W = ring.shape[2] // _L2
@@ -665,9 +683,8 @@ def soa_chunk(
     p_drop = hpar[_H_P_DROP]
     gate1 = gate[1]
     gate2 = gate[2]
+    med_tmp = np.empty(det_buf.shape[0])
     for blk in range(blk0, blk1):
-        tr = trials[blk]
-        dm = dmin_run[blk]
         for c in range(C):
             k = k0 + c
             if k >= K_total:
@@ -686,69 +703,64 @@ def soa_chunk(
             tract_end = last or seg_of_step[kn] != seg
             recording = rec_every > 0 and k % rec_every == 0
             for i in range(q):
-                z = Z[blk, i]
                 di = d[i]
-                sensor_stage(z, meas_noise, seed, tr, k, i, c, blk, lx, ly, lth, cl, sl, di,
+                sensor_stage(Z, meas_noise, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, di,
                              sig_xi, sig_psi, sig_eta)
                 if faults_on:
-                    fault_stage(z, fault_u, fault_n, seed, tr, k, i, c, blk, blob[k, i] != 0,
+                    fault_stage(Z, fault_u, fault_n, seed, trials, k, i, c, blk, blob[k, i] != 0,
                                 p_out, sig_out, p_sp, p_drop)
-                update_stage(z, ring[blk, i], slot, dt, lost_timeout, R[i, 0, 0],
+                update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R[i, 0, 0],
                              0.5 * (R[i, 0, 1] + R[i, 1, 0]), R[i, 1, 1], gate1, gate2,
                              rho_floor, eig_floor)
-                alarm_repair_stage(z, nis_alarm, eig_floor)
+                alarm_repair_stage(Z, blk, i, nis_alarm, eig_floor)
                 if recording:
-                    record_state(z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower, i, blk)
+                    record_state(Z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower,
+                                 rec_nis, i, blk)
                 control_predict_stage(
-                    z, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
+                    Z, blk, i, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
                     gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
                     Qd[i, 0, 0], 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0]), 0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0]),
                     Qd[i, 1, 1], 0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1]), Qd[i, 2, 2])
                 if has_proc:
-                    truth_noise_stage(z, proc_noise, proc_chol[i], seed, tr, k, i, c, blk,
+                    truth_noise_stage(Z, proc_noise, proc_chol, seed, trials, k, i, c, blk,
                                       LT[kn, 0], LT[kn, 1], LT[kn, 2], LT[kn, 3], LT[kn, 4], di)
                 if recording:
                     for j in range(LANES):
-                        rec_u[k // rec_every, i, 0, blk, j] = z[_VF + j]
-                        rec_u[k // rec_every, i, 1, blk, j] = z[_WF + j]
+                        rec_u[k // rec_every, i, 0, blk, j] = Z[blk, i, _VF + j]
+                        rec_u[k // rec_every, i, 1, blk, j] = Z[blk, i, _WF + j]
             # per-step values of the block: NEES, det J_bar of follower 1, smallest distance
-            z0 = Z[blk, 0]
-            ne = nees_lane[c, blk]
+            pos = k - seg_start[seg]
             for j in range(LANES):
-                ne[j] = z0[_NEES + j]
-                det_chunk[c, blk, j] = z0[_DJ + j]
+                nees_lane[c, blk, j] = Z[blk, 0, _NEES + j]
+                det_buf[pos, blk, j] = abs(Z[blk, 0, _DJ + j])
             for i in range(1, q):
-                zi = Z[blk, i]
                 for j in range(LANES):
-                    ne[j] += zi[_NEES + j]
-            an = acc_nees[blk]
+                    nees_lane[c, blk, j] += Z[blk, i, _NEES + j]
             for j in range(LANES):
-                an[j] += ne[j]
+                acc_nees[blk, j] += nees_lane[c, blk, j]
             for i in range(q):
-                zi = Z[blk, i]
                 for j in range(LANES):
-                    dm[j] = min(dm[j], zi[_RHO + j])
+                    dmin_run[blk, j] = min(dmin_run[blk, j], Z[blk, i, _RHO + j])
                 for i2 in range(i + 1, q):
-                    z2 = Z[blk, i2]
                     for j in range(LANES):
-                        dx = zi[_MKX + j] - z2[_MKX + j]
-                        dy = zi[_MKY + j] - z2[_MKY + j]
-                        dm[j] = min(dm[j], math.sqrt(dx * dx + dy * dy))
+                        dx = Z[blk, i, _MKX + j] - Z[blk, i2, _MKX + j]
+                        dy = Z[blk, i, _MKY + j] - Z[blk, i2, _MKY + j]
+                        dmin_run[blk, j] = min(dmin_run[blk, j], math.sqrt(dx * dx + dy * dy))
             if tract_end:  # hand the tract's sums over and restart them
                 for i in range(q):
-                    zi = Z[blk, i]
                     for j in range(LANES):
-                        acc_rho[seg, blk, j] += zi[_ARHO + j]
-                        acc_form[seg, blk, j] += zi[_AFORM + j]
-                        zi[_ARHO + j] = 0.0
-                        zi[_AFORM + j] = 0.0
+                        acc_rho[seg, blk, j] += Z[blk, i, _ARHO + j]
+                        acc_form[seg, blk, j] += Z[blk, i, _AFORM + j]
+                        Z[blk, i, _ARHO + j] = 0.0
+                        Z[blk, i, _AFORM + j] = 0.0
                     for a in range(5):
                         for j in range(LANES):
-                            acc_loop[seg, a, blk, j] += zi[_AL0 + a * LANES + j]
-                            zi[_AL0 + a * LANES + j] = 0.0
+                            acc_loop[seg, a, blk, j] += Z[blk, i, _AL0 + a * LANES + j]
+                            Z[blk, i, _AL0 + a * LANES + j] = 0.0
                 for j in range(LANES):
-                    min_dist[seg, blk, j] = dm[j]
-                    dm[j] = np.inf
+                    min_dist[seg, blk, j] = dmin_run[blk, j]
+                    dmin_run[blk, j] = np.inf
+                tract_medians(det_buf, k + 1 - seg_start[seg], blk, det_med[seg, blk], med_tmp)
 
 
 # ---------------------------------------------------------------------------- driver
@@ -756,19 +768,38 @@ def soa_chunk(
 
 def leader_table(sc, u_leader) -> np.ndarray:
     """The leader's pose and ``cos, sin`` of its heading at every step, ``(K, 5)``: the same
-    numbers as ``simulate``'s (the leader's path does not depend on the trial)."""
-    from ..models import unicycle_step
+    numbers as ``simulate``'s (the leader's path does not depend on the trial).
 
+    :func:`omniform.models.unicycle_step` applied step after step, with its operations in its
+    order: the chord ``v dt sinc(omega dt / 2 pi)`` and the mean heading's ``cos``, ``sin`` are
+    elementwise over the steps (numpy, all steps at once); only the recursions are sequential,
+    the heading ``theta_{k+1} = wrap(theta_k + omega_k dt)`` (compiled, :func:`vwrap` is
+    ``wrap_angle`` bit for bit) and the positions ``x_{k+1} = x_k + chord_k cos(mid_k)``
+    (``np.add.accumulate``, left to right).
+    """
     K = u_leader.shape[0]
     LT = np.empty((K, 5))
-    pose = np.asarray(sc.leader.initial_pose, dtype=float)[None, :]
-    for k in range(K):
-        LT[k, :3] = pose[0]
-        if k + 1 < K:
-            pose = unicycle_step(pose, u_leader[k : k + 1, 0], u_leader[k : k + 1, 1], sc.dt)
+    pose = np.asarray(sc.leader.initial_pose, dtype=float)
+    v = np.ascontiguousarray(u_leader[: K - 1, 0], dtype=float)
+    dth = np.ascontiguousarray(u_leader[: K - 1, 1], dtype=float) * sc.dt
+    chord = v * sc.dt * np.sinc(dth / (2.0 * np.pi))
+    th = _heading_recursion(float(pose[2]), dth)
+    mid = th[:-1] + 0.5 * dth
+    LT[:, 0] = np.add.accumulate(np.concatenate([[pose[0]], chord * np.cos(mid)]))
+    LT[:, 1] = np.add.accumulate(np.concatenate([[pose[1]], chord * np.sin(mid)]))
+    LT[:, 2] = th
     LT[:, 3] = np.cos(LT[:, 2])
     LT[:, 4] = np.sin(LT[:, 2])
     return LT
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _heading_recursion(th0, dth):
+    th = np.empty(dth.size + 1)
+    th[0] = th0
+    for k in range(dth.size):
+        th[k + 1] = vwrap(th[k] + dth[k])
+    return th
 
 
 def blob_table(sc, t, q) -> np.ndarray:
@@ -809,6 +840,48 @@ class _ExactFaultDraws:
                 u[c, ..., b] = g.random((4, q, 3))
                 n[c, ..., b] = g.standard_normal((q, 3))
         return u, n
+
+
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def _to_lanes(buf, out):
+    """Trial-major draws ``buf`` (nblk LANES, C, q, n) as ``out`` (C, q, n, nblk, LANES), one
+    block of lanes at a time (its rows stay in cache while the steps advance)."""
+    C, q, n, nblk, L = out.shape
+    for blk in range(nblk):
+        for c in range(C):
+            for i in range(q):
+                for m in range(n):
+                    for j in range(L):
+                        out[c, i, m, blk, j] = buf[blk * L + j, c, i, m]
+
+
+class _ExactNoise:
+    """The trials' measurement and process-noise normals (the streams of ``simulate``,
+    :class:`omniform.simulation.closed_loop.NoiseStreams`), drawn chunk by chunk straight into
+    reused trial-major buffers (``Generator.standard_normal(out=...)``, one call per trial and
+    stream) and laid out as lanes by a compiled transpose. Padded lanes stay zero."""
+
+    def __init__(self, seed, idx, q, has_proc, C, nblk):
+        from ..simulation.closed_loop import NoiseStreams, trial_seed_sequence
+
+        dims = [3, 3 if has_proc else 0]
+        self.gens = NoiseStreams([trial_seed_sequence(seed, int(i)) for i in idx], q, dims).gens
+        self.bufs = [np.zeros((nblk * LANES, C, q, 3)) if n else None for n in dims]
+        self.outs = [np.zeros((C, q, 3, nblk, LANES)) if n else _EMPTY5 for n in dims]
+
+    def chunk(self, steps):
+        """The lane-major normals of the next ``steps`` steps: ``(meas, proc)``."""
+        for s, (buf, out) in enumerate(zip(self.bufs, self.outs)):
+            if buf is None:
+                continue
+            if steps == buf.shape[1]:
+                for b, g in enumerate(self.gens):
+                    g[s].standard_normal(out=buf[b])
+            else:  # the last, shorter chunk
+                for b, g in enumerate(self.gens):
+                    buf[b, :steps] = g[s].standard_normal((steps,) + buf.shape[2:])
+            _to_lanes(buf, out)
+        return self.outs[0], self.outs[1]
 
 
 def default_threads() -> int:
@@ -852,7 +925,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     Every buffer is allocated here, for this batch: nothing is carried from one batch to the
     next.
     """
-    from ..simulation.closed_loop import NoiseStreams, initial_state, trial_seed_sequence
+    from ..simulation.closed_loop import initial_state
 
     if rng not in RNG_MODES:
         raise ValueError(f"rng must be one of {', '.join(RNG_MODES)}, got {rng!r}")
@@ -875,7 +948,6 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     acc_loop, min_dist = np.zeros((S, 5, nblk, LANES)), np.full((S, nblk, LANES), np.inf)
     C = min(chunk, K)
     nees_lane = np.zeros((C, nblk, LANES))
-    det_chunk = np.zeros((C, nblk, LANES))
     nees_sum = np.zeros(K)
     acc_nees = np.zeros((nblk, LANES))
     trials = np.ascontiguousarray(idx, dtype=np.int64)
@@ -884,17 +956,16 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     nr = nblk if record_every > 0 else 0
     rec = dict(s_true=np.zeros((Kr, q, 3, nr, LANES)), s_est=np.zeros((Kr, q, 3, nr, LANES)),
                P=np.zeros((Kr, q, 6, nr, LANES)), u=np.zeros((Kr, q, 2, nr, LANES)),
-               follower=np.zeros((Kr, q, 3, nr, LANES)))
+               follower=np.zeros((Kr, q, 3, nr, LANES)), nis=np.zeros((Kr, q, nr, LANES)))
     # per-tract medians of |det J_bar| from one buffer as long as the longest tract
     seg_len = np.bincount(seg_of_step, minlength=S)
-    seg_start = np.concatenate([[0], np.cumsum(seg_len)[:-1]])
-    det_buf = np.zeros((int(seg_len.max()), B))
-    det_med = np.zeros((S, B))
+    seg_start = np.concatenate([[0], np.cumsum(seg_len)[:-1]]).astype(np.int64)
+    det_buf = np.zeros((int(seg_len.max()), nblk, LANES))
+    det_med = np.zeros((S, nblk, LANES))
     exact = rng == "exact"
     has_proc = chol.shape[0] > 0
     faults_on = bool(sc.faults.active)
-    streams = (NoiseStreams([trial_seed_sequence(seed, int(i)) for i in idx], q, [3, 3 if has_proc else 0])
-               if exact else None)
+    streams = _ExactNoise(seed, idx, q, has_proc, C, nblk) if exact else None
     fdraws = _ExactFaultDraws(seed, idx, q) if exact and faults_on else None
     n_threads = max(1, min(int(threads or default_threads()), nblk))
     pool = ThreadPoolExecutor(n_threads) if n_threads > 1 else None
@@ -906,9 +977,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
             steps = min(C, K - k0)
             meas = proc = fu = fn = None
             if exact:
-                m, p = streams.chunk(steps)
-                meas = _noise_lanes(m, nblk)
-                proc = _noise_lanes(p, nblk) if has_proc else _EMPTY5
+                meas, proc = streams.chunk(steps)
                 if fdraws is not None:
                     u, n = fdraws.chunk(steps)
                     fu, fn = _noise_lanes(np.moveaxis(u, -1, 0), nblk), _noise_lanes(np.moveaxis(n, -1, 0), nblk)
@@ -918,8 +987,9 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                 k0, steps, K, seed, trials_l, u_leader, LT, seg_of_step,
                 Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, params.nis_alarm, blob,
                 meas, chol_k, proc, fu, fn, has_proc, faults_on,
-                acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, det_chunk,
-                record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"], rec["follower"],
+                acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, seg_start, det_buf,
+                det_med, record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"],
+                rec["follower"], rec["nis"],
             )
             if pool is None:
                 soa_chunk(0, nblk, *args)
@@ -928,13 +998,6 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                     fut.result()
             nl = _unlanes(nees_lane[:steps], B)
             nees_sum[k0 : k0 + steps] = nl.sum(axis=1)
-            dets = _unlanes(det_chunk[:steps], B)
-            for j in np.unique(seg_of_step[k0 : k0 + steps]):
-                ks = np.flatnonzero(seg_of_step[k0 : k0 + steps] == j)
-                pos = k0 + ks - seg_start[j]
-                det_buf[pos] = np.abs(dets[ks])
-                if pos[-1] == seg_len[j] - 1:  # tract complete
-                    det_med[j] = np.median(det_buf[: seg_len[j]], axis=0)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -943,7 +1006,8 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     final_sq = _unlanes(np.moveaxis(lane_sum[:, _VFS0:_VFS0 + 2], 1, 0), B)
     out = dict(
         trial=trials.copy(), acc_rho=_unlanes(acc_rho, B).T.copy(), acc_form=_unlanes(acc_form, B).T.copy(),
-        acc_nees=_unlanes(acc_nees, B).copy(), final_sq=final_sq.T.copy(), det_med=det_med.T.copy(),
+        acc_nees=_unlanes(acc_nees, B).copy(), final_sq=final_sq.T.copy(),
+        det_med=_unlanes(det_med, B).T.copy(),
         nees_sum=nees_sum, health=health.T.copy(),
         acc_loop=np.ascontiguousarray(np.moveaxis(_unlanes(acc_loop, B), -1, 0)),
         min_dist=_unlanes(min_dist, B).T.copy(),
@@ -956,8 +1020,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
             rec_P=np.moveaxis(P9, -1, 0), rec_u_follower=np.moveaxis(r["u"], -1, 0),
             rec_leader_pose=np.broadcast_to(LT[::record_every, :3], (B, Kr, 3)).copy(),
             rec_follower_pose=np.moveaxis(r["follower"], -1, 0),
-            # the vectorised kernel does not record the NIS: NaN says so
-            rec_nis=np.full((B, Kr, q), np.nan),
+            rec_nis=np.moveaxis(r["nis"], -1, 0),
         )
         out = {k: np.ascontiguousarray(v) for k, v in out.items()}
     return out
