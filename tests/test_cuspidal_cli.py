@@ -136,3 +136,24 @@ def test_without_python_flint_the_elimination_names_its_extra():
     assert len(json.loads(r.stdout)["cusps"]) == 6
     r = run("dkp", "ipc-3rpr", "--rho", "14.98,15.38,12", "--json")
     assert r.returncode == 0 and json.loads(r.stdout)["solutions"]
+
+
+def test_section_legend_names_only_the_branches_drawn_in_its_window():
+    """A zoomed section (the transition figure's window) names in its legend exactly the
+    branches of the singular curve that have points inside the window -- none of the others."""
+    import matplotlib.pyplot as plt
+
+    from cuspidal.design import load_design
+    from cuspidal.plots import plot_section, singular_curves
+
+    d = load_design("rpr2prr-d1")
+    curves = singular_curves(d, 1.0)
+    lo, hi = np.array([-0.67, 1.33]), np.array([-0.05, 1.95])  # 3 loop radii around cusp 0
+    inside = {lab for lab, lines in curves for ln in lines
+              if np.any((ln[:, 2] >= lo[0]) & (ln[:, 2] <= hi[0]) & (ln[:, 3] >= lo[1]) & (ln[:, 3] <= hi[1]))}
+    fig, ax = plt.subplots()
+    plot_section(d, 1.0, [], None, counts_n=0, curves=curves, window=(lo, hi), ax=ax)
+    named = {t.split("branch ")[-1] for t in (h.get_label() for h in ax.get_lines()) if not t.startswith("_")}
+    plt.close(fig)
+    assert named == inside
+    assert 0 < len(inside) < len(curves)  # the window shows some branches and hides others
