@@ -95,6 +95,7 @@ def test_range_jobs_gives_the_same_json():
         (("range", "ipc-3rpr", "--rho1-min", "5", "--rho1-max", "2"), "increasing"),
         (("range", "ipc-3rpr", "--method", "dense"), "--method"),
         (("range", "rpr2prr-d1", "--method", "exact"), "--method exact"),
+        (("range", "ipc-3rpr", "--method", "exact", "--jobs", "2"), "--jobs"),
         (("cusps", "ipc-3rpr", "--rho1", "17", "--method", "dense"), "--method"),
         (("family", "ipc-3rpr", "--rho1", "1"), "not a family"),
         (("design", "show", "rpr2prr-family@99"), "outside the family range"),

@@ -332,3 +332,16 @@ def test_fault_table_example_runs():
     rows = mod.fault_table(trials=2, seed=0, extra=["duration=3"])
     assert len(rows) == 2 * len(mod.FAULTS)
     assert all(r[2] <= r[3] == 2 for r in rows)
+
+
+@pytest.mark.parametrize("options", [{}, {"compressed": True, "level": 1}], ids=["plain", "deflate-1"])
+def test_write_npz_failure_is_a_file_error_and_leaves_no_temporary(tmp_path, options):
+    """An ``.npz`` that cannot be written (here: its directory is a file) is refused as
+    ``write_text`` refuses text -- a ``FileError`` naming the path -- with no ``.tmp`` left."""
+    from omniform.files import FileError, write_npz
+
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("x")
+    with pytest.raises(FileError, match="cannot write"):
+        write_npz(blocker / "out.npz", {"a": np.zeros(3)}, **options)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["not-a-dir"]

@@ -201,6 +201,9 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
         _fail(f"--method exact: needs a design without PRR legs among legs 2 and 3 ({d.name!r} has them; with "
               "rho1 symbolic its eliminant has degree up to 576 in rho1, see docs/cuspidal.md); "
               "--method elimination counts every section exactly")
+    if method == "exact" and jobs > 1:
+        _fail("--jobs: the exact range runs in one process (its critical values come from one "
+              "eliminant); --jobs applies to --method auto, elimination and grid")
     if method == "exact":
         from .joint_space import exact_range
 

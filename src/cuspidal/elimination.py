@@ -63,7 +63,7 @@ the section fast is the resultant itself. flint's bivariate ``fmpq_mpoly.resulta
 method, kept as ``resultant="mpoly"``) spends about 4 s on it; :func:`resultant_y` computes the
 same polynomial exactly by evaluation at integers, univariate resultants modulo 50-bit primes,
 interpolation and Chinese remaindering up to a proven coefficient bound, in about 0.7 to 0.9 s
-(52 primes for ``rpr2prr-d1``; per prime about 5 ms for the evaluation at 801 points, 14 ms for
+(27 primes for ``rpr2prr-d1`` at ``rho1 = 1``, more where ``rho1`` is a longer decimal; per prime about 5 ms for the evaluation at 801 points, 14 ms for
 the 801 univariate resultants, 11 ms for the interpolation over a product tree, which took 19 ms
 as a sum of 801 Lagrange terms), and the factorisation of ``E`` over Q then takes about 13 ms,
 circular factor included. Measured and not used: flint's ``nmod_mpoly.resultant`` modulo one
@@ -377,8 +377,8 @@ def resultant_y(G1, G2) -> flint.fmpz_poly:
       absolute values of the coefficients), so by Hadamard's inequality ``|E(z)|`` is at most
       ``B = (sum_j ||g_(1,j)||_1^2)^(deg_y G_2 / 2) (sum_j ||g_(2,j)||_1^2)^(deg_y G_1 / 2)``, and by
       Parseval every coefficient of ``E`` is at most ``||E||_2 <= max_(|z|=1) |E(z)| <= B`` in
-      modulus (for ``rpr2prr-d1``: 2592 bits against 2649 for the product of the rows' 1-norms;
-      the coefficients reach 2317 bits).
+      modulus (for ``rpr2prr-d1`` at ``rho1 = 1``: a bound of 1296 bits; the coefficients reach
+      1016 bits).
     * **Modulo a prime** ``p < 2^50``: ``G_1``, ``G_2`` are evaluated at ``D + 1`` integers ``x = t``
       where neither leading coefficient in ``y`` vanishes mod ``p`` (then the formal degrees in ``y``
       are kept and evaluation commutes with the Sylvester determinant), the univariate resultants

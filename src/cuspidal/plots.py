@@ -88,15 +88,14 @@ def plot_section(design: Design, rho1: float, cusps, path: Path, counts_n: int =
         cf = ax.contourf(r2, r3, counts, levels=levels, cmap="Greys", alpha=0.55)
         cb = plt.colorbar(cf, ax=ax, ticks=range(0, 7))
         cb.set_label("real assembly modes")
-    labelled = False
     for k, (lab, lines) in enumerate(curves):
         named = False  # a branch is named in the legend only where it is drawn in the window
         for ln in lines:
             seen = bool(np.any((ln[:, 2] >= lo[0]) & (ln[:, 2] <= hi[0]) & (ln[:, 3] >= lo[1]) & (ln[:, 3] <= hi[1])))
             label = None
-            if seen and not named and (len(curves) > 1 or not labelled):
+            if seen and not named:
                 label = f"singular curve, branch {lab}" if len(curves) > 1 else "singular curve"
-                named = labelled = True
+                named = True
             ax.plot(ln[:, 2], ln[:, 3], "-", lw=1.2, color=BRANCH_COLOURS[k % 4], label=label)
     for i, c in enumerate(cusps):
         ax.plot(c.rho2, c.rho3, "r*", ms=11, mec="k", mew=0.5, label="cusp" if i == 0 else None)

@@ -256,6 +256,12 @@ def dumps_json(obj, indent: int | None = None) -> str:
     return json.dumps(finite_or_none(obj), indent=indent, allow_nan=False)
 
 
+def _discard(tmp: Path) -> None:
+    """Remove a temporary file if it is there (its directory may itself be what failed)."""
+    with contextlib.suppress(OSError):
+        tmp.unlink()
+
+
 def write_text(path, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary name and a rename (no half files)."""
     path = Path(path)
@@ -264,7 +270,7 @@ def write_text(path, text: str) -> Path:
         tmp.write_text(text)
         tmp.replace(path)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
+        _discard(tmp)
         raise FileError(f"cannot write {path}: {describe_os_error(exc)}") from None
     return path
 
@@ -321,12 +327,16 @@ def write_npz(path, data: dict, compressed: bool = False, level: int | None = No
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     with interrupts_deferred():
-        if compressed:
-            _write_deflated(tmp, data, level)
-        else:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **data)
-        tmp.replace(path)
+        try:
+            if compressed:
+                _write_deflated(tmp, data, level)
+            else:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, **data)
+            tmp.replace(path)
+        except OSError as exc:  # as write_text: no half file left, the reason named
+            _discard(tmp)
+            raise FileError(f"cannot write {path}: {describe_os_error(exc)}") from None
     return path
 
 

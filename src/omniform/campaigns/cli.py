@@ -255,7 +255,7 @@ def _write_results(out: Path, sc, res) -> None:
     write_npz(out / "nees.npz", {"t": np.arange(res.nees.size) * sc.dt, "nees": res.nees})
     if res.timeseries is not None:
         # memory-mapped series are written in chunks
-        write_npz(out / "timeseries.npz", res.timeseries, compressed=True)
+        write_npz(out / "timeseries.npz", res.timeseries, compressed=True, level=1)
         for p in (out / "batches").glob("series-*.npy"):
             p.unlink()
     write_json(out / "summary.json", res.summary)

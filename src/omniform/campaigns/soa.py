@@ -352,8 +352,8 @@ def three_normals(noise, seed, trial, k, stream, i, c, blk, j):
 def sensor_stage(Z, meas, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, d, sig_xi, sig_psi, sig_eta):
     """True polar state and the noisy view angles of follower ``i`` (:func:`angle_sensor_block`).
 
-    Noise from ``meas[c, i, :, blk]`` (exact mode) or drawn in place for the trials ``tr``
-    (counter mode, ``meas`` is ``None``)."""
+    Noise from ``meas[c, i, :, blk]`` (exact mode) or drawn in place for the trials
+    ``trials[blk]`` (counter mode, ``meas`` is ``None``)."""
     for j in range(LANES):
         fx = Z[blk, i, _F0 + j]
         fy = Z[blk, i, _F1 + j]

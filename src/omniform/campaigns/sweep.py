@@ -30,7 +30,7 @@ import numpy as np
 import yaml
 
 from ..estimation import nees_band
-from ..files import write_npz
+from ..files import write_json, write_npz, write_text
 from ..scenarios import Scenario, load_scenario
 from ..simulation.params import leader_segments, tract_index
 from ..simulation.result import tract_row
@@ -199,7 +199,7 @@ def run_sweep(
     block : int
         Trials per task (the unit of saving and resuming). Besides its trials a task costs
         about 5 ms in Dask, and a worker's first task of a grid point builds the point's
-        setup (tens of ms); 256 trials of a 40 s, two-follower scenario take about 0.25 s in
+        setup (about 10 ms); 256 trials of a 40 s, two-follower scenario take about 0.25 s in
         the kernel. A multiple of 32 (the kernel's lane block) wastes no lanes.
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:8786``); default: a ``LocalCluster``
@@ -346,7 +346,7 @@ def write_sweep(out_dir, res: SweepResult) -> list[Path]:
     cols = list(res.table)
     n = len(res.points)
     lines = [",".join(cols)] + [",".join(_fmt(res.table[c][r]) for c in cols) for r in range(n)]
-    _atomic(out / "sweep.csv", "\n".join(lines) + "\n")
+    write_text(out / "sweep.csv", "\n".join(lines) + "\n")
     written.append(out / "sweep.csv")
     try:
         import pyarrow as pa
@@ -358,7 +358,7 @@ def write_sweep(out_dir, res: SweepResult) -> list[Path]:
         pq.write_table(pa.table({c: res.table[c] for c in cols}), tmp)
         tmp.replace(out / "sweep.parquet")
         written.append(out / "sweep.parquet")
-    _atomic(out / "sweep.json", json.dumps({"summary": res.summary, "points": res.points}, indent=2))
+    write_json(out / "sweep.json", {"summary": res.summary, "points": res.points})
     written.append(out / "sweep.json")
     fig = plot_sweep(res)
     if fig is not None:
@@ -372,12 +372,6 @@ def write_sweep(out_dir, res: SweepResult) -> list[Path]:
 
 def _fmt(v) -> str:
     return repr(float(v)) if isinstance(v, float) else str(v)
-
-
-def _atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 _LABELS = {"rho_error_rms": "RMS range error (m)", "formation_error_rms": "RMS formation error (m)",
