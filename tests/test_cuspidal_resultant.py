@@ -50,11 +50,12 @@ def _sylvester(f, g, y) -> sp.Matrix:
 
 
 def test_resultant_y_with_rational_coefficients_and_degree_drop():
-    """A leading coefficient in y that vanishes at small integers (those points are skipped) and
-    rational coefficients (scaled to integers: the result is proportional)."""
+    """A leading coefficient in y that vanishes at roots of unity (x = 1, x = -1: evaluation points
+    of every transform, where the formal resultant takes over) and rational coefficients (scaled to
+    integers: the result is proportional)."""
     x, y = _XY.gens()
-    G1 = (x * (x - 1) * (x - 2)) * y**3 + flint.fmpq(1, 3) * x * y - 7
-    G2 = (x - 3) * y**2 + flint.fmpq(5, 7) * y + x**2
+    G1 = (x * (x - 1) * (x + 1)) * y**3 + flint.fmpq(1, 3) * x * y - 7
+    G2 = (x - 1) * y**2 + flint.fmpq(5, 7) * y + x**2
     ref = G1.resultant(G2, "y")
     ref = flint.fmpq_poly([ref.to_dict().get((k, 0), 0) for k in range(20)])
     assert _proportional(resultant_y(G1, G2), ref.numer())
@@ -93,30 +94,6 @@ def test_prr_section_agrees_with_grid(rho1):
     assert len(elim) >= len(grid)
     for c in grid:
         assert np.min(np.max(np.abs(P - [c.rho2, c.rho3]), -1)) < 1e-9
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_interpolate_mod_through_the_points(seed):
-    """The product-tree interpolation against an independent one: the interpolant takes the given
-    values at arbitrary (non-consecutive, odd-count) nodes and has degree below their number."""
-    from cuspidal.elimination import _interpolate_mod, _prime
-
-    rng = np.random.default_rng(seed)
-    p = _prime(0)
-    pts = sorted(rng.choice(4000, size=37 + seed, replace=False).tolist())
-    vals = [int(v) for v in rng.integers(0, 2**40, size=len(pts))]
-    E = _interpolate_mod(pts, [flint.nmod(v, p) for v in vals], p)
-    assert E.degree() < len(pts)
-    assert [int(E(t)) for t in pts] == [v % p for v in vals]
-    ref = flint.fmpq_poly([0])  # exact Lagrange over Q, reduced mod p
-    X = flint.fmpq_poly([0, 1])
-    for t, v in zip(pts, vals):
-        L = flint.fmpq_poly([v])
-        for s in pts:
-            if s != t:
-                L *= (X - s) / (t - s)
-        ref += L
-    assert [int(c.p) * pow(int(c.q), -1, p) % p for c in ref.coeffs()] == [int(c) for c in E.coeffs()]
 
 
 def test_coefficient_bound_holds_on_a_prr_section():

@@ -180,7 +180,7 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
               rho1_max: Optional[float] = typer.Option(None, "--rho1-max"),
               samples: int = typer.Option(61, "--samples", min=2, max=2000, help="sections sampled"),
               method: str = typer.Option("auto", "--method",
-                                         help="auto (elimination without PRR inputs, else grid), elimination, grid: sampled sections counted so; "
+                                         help="auto (elimination when python-flint is installed, else grid), elimination, grid: sampled sections counted so; "
                                               "exact: boundaries from the eliminant's critical values (no PRR inputs)"),
               out: Optional[Path] = typer.Option(None, "--out", help="also write range.json and the cusp-curve figure here"),
               jobs: int = typer.Option(1, "--jobs", min=1, help="worker processes counting the sections (same result; CPU time about the same, wall time divided)"),

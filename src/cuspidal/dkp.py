@@ -142,12 +142,14 @@ def shift_polynomial(coeffs: np.ndarray, theta0: float) -> np.ndarray:
     n = len(c) - 1
     ct, st = np.cos(theta0 / 2), np.sin(theta0 / 2)
     # multiply through by cos^n(theta0/2) to stay bounded: t = (ct t' + st)/(ct - st t')
-    num = np.polynomial.polynomial.Polynomial([st, ct])
-    den = np.polynomial.polynomial.Polynomial([ct, -st])
-    out = np.polynomial.polynomial.Polynomial([0.0])
+    num, den = [np.ones(1)], [np.ones(1)]  # powers 0..n of (st + ct t') and (ct - st t')
+    for _ in range(n):
+        num.append(np.convolve(num[-1], [st, ct]))
+        den.append(np.convolve(den[-1], [ct, -st]))
+    out = np.zeros(n + 1)
     for k, ck in enumerate(c):
-        out = out + ck * num**k * den ** (n - k)
-    return out.coef[::-1]
+        out += ck * np.convolve(num[k], den[n - k])
+    return np.trim_zeros(out, "b")[::-1] if np.any(out) else np.zeros(1)
 
 
 @dataclass(frozen=True)

@@ -85,6 +85,7 @@ import numpy as np
 import sympy as sp
 
 from .design import Design
+from . import modular
 from .optional import EliminationError, import_flint
 
 flint = import_flint()  # the 'cuspidal' extra; MissingExtra names it when absent
@@ -218,7 +219,11 @@ def _eliminate_input(K1, K2, F, var: int):
 
 
 def _half_angle(poly):
-    """``(cp, sp, ct, st)``-polynomial -> ``G(x, y)`` (times ``(1 + x^2)^k (1 + y^2)^m``)."""
+    """``(cp, sp, ct, st)``-polynomial -> ``G(x, y)`` (times ``(1 + x^2)^k (1 + y^2)^m``).
+
+    Separable: the terms are grouped by their powers of ``(cp, sp)``, the ``y``-polynomial of each
+    group is summed first, and each group contributes one product of a polynomial in ``x`` alone
+    and one in ``y`` alone."""
     terms = poly.to_dict()
     if not terms:
         return _XY.from_dict({}), 0, 0
@@ -232,11 +237,14 @@ def _half_angle(poly):
             pw[(key, n)] = base**n
         return pw[(key, n)]
 
-    out = _XY.from_dict({})
+    groups: dict = {}
     for m, c in terms.items():
-        a, b, cc, dd = m[:4]
-        out += (c * power(1 - x * x, a, 0) * power(2 * x, b, 1) * power(1 + x * x, kx - a - b, 2)
-                * power(1 - y * y, cc, 3) * power(2 * y, dd, 4) * power(1 + y * y, ky - cc - dd, 5))
+        a, b, cc, dd = (int(v) for v in m[:4])
+        Y = c * power(1 - y * y, cc, 3) * power(2 * y, dd, 4) * power(1 + y * y, ky - cc - dd, 5)
+        groups[(a, b)] = groups[(a, b)] + Y if (a, b) in groups else Y
+    out = _XY.from_dict({})
+    for (a, b), Y in groups.items():
+        out += power(1 - x * x, a, 0) * power(2 * x, b, 1) * power(1 + x * x, kx - a - b, 2) * Y
     return out, kx, ky
 
 
@@ -309,27 +317,35 @@ def _as_fmpq_poly_x(poly) -> flint.fmpq_poly:
 
 # --- the resultant in y: evaluation, interpolation and Chinese remaindering ---------------------
 
-_PRIMES: list[int] = []
-_P_BITS = 50  # primes below 2^50 and evaluation points below 2^12: every product fits in int64
+_INV = np.zeros((0, 0), np.uint64)  # _INV[j, i] = p_j^-1 mod p_i (j < i), grown on demand
 
 
-def _prime(k: int) -> int:
-    """The ``k``-th prime below ``2^50`` (descending)."""
-    while len(_PRIMES) <= k:
-        q = (_PRIMES[-1] if _PRIMES else 1 << _P_BITS) - 1
-        while not flint.fmpz(q).is_prime():
-            q -= 1
-        _PRIMES.append(q)
-    return _PRIMES[k]
+def _primes(k: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """The first ``k`` NTT primes (:func:`cuspidal.modular.ntt_prime`), the inverses Garner's
+    algorithm needs, and the roots of unity of order ``2^NTT_BITS``."""
+    global _INV
+    pg = [modular.ntt_prime(i, lambda q: flint.fmpz(q).is_prime()) for i in range(k)]
+    if _INV.shape[0] < k:
+        inv = np.zeros((k, k), np.uint64)
+        for i in range(k):
+            for j in range(i):
+                inv[j, i] = pow(pg[j][0], -1, pg[i][0])
+        _INV = inv
+    return np.array([q for q, _ in pg], np.uint64), _INV[:k, :k], [g for _, g in pg]
 
 
 def _int_coeffs(G) -> dict:
-    """``G(x, y)`` times the lcm of its denominators: ``{(i, j): int}`` (same zeros)."""
+    """The primitive integer multiple of ``G(x, y)``: times the lcm of its denominators, divided by
+    the gcd of the numerators, ``{(i, j): int}`` (same zeros). The content matters: at
+    ``rho1 = 2.0375`` that of ``G_1`` and ``G_2`` of ``rpr2prr-d1`` has 30 bits each, which would
+    raise the eliminant's coefficients, hence the number of primes, by 1200 bits."""
     d = G.to_dict()
     den = 1
     for v in d.values():
         den = den * int(v.q) // math.gcd(den, int(v.q))
-    return {(int(m[0]), int(m[1])): int(v * den) for m, v in d.items()}
+    out = {(int(m[0]), int(m[1])): int(v * den) for m, v in d.items()}
+    g = math.gcd(*out.values()) if out else 1
+    return {m: v // g for m, v in out.items()} if g > 1 else out
 
 
 def _coefficient_bound(d: dict, dy: int, rows: int) -> int:
@@ -342,25 +358,6 @@ def _coefficient_bound(d: dict, dy: int, rows: int) -> int:
     W = sum(v * v for v in w) ** rows
     r = math.isqrt(W)
     return r if r * r == W else r + 1
-
-
-def _interpolate_mod(pts: list, values: list, p: int) -> flint.nmod_poly:
-    """The polynomial of degree ``< len(pts)`` through ``(pts[i], values[i])`` modulo ``p``.
-
-    Lagrange in barycentric form, ``E = sum_t w_t prod_(s != t) (X - s)`` with
-    ``w_t = values_t / M'(t)``, ``M = prod_t (X - t)``, the sum combined pairwise over a product
-    tree (``N_(L u R) = N_L M_R + N_R M_L``): about ``2 len(pts)`` products of balanced degrees.
-    """
-    tree = [[flint.nmod_poly([-t % p, 1], p) for t in pts]]
-    while len(tree[-1]) > 1:
-        lv = tree[-1]
-        tree.append([lv[i] * lv[i + 1] if i + 1 < len(lv) else lv[i] for i in range(0, len(lv), 2)])
-    dM = tree[-1][0].derivative()
-    num = [flint.nmod_poly([v / dM(t)], p) for t, v in zip(pts, values)]
-    for lv in tree[:-1]:
-        num = [num[i] * lv[i + 1] + num[i + 1] * lv[i] if i + 1 < len(lv) else num[i]
-               for i in range(0, len(lv), 2)]
-    return num[0]
 
 
 def resultant_y(G1, G2) -> flint.fmpz_poly:
@@ -379,16 +376,20 @@ def resultant_y(G1, G2) -> flint.fmpz_poly:
       Parseval every coefficient of ``E`` is at most ``||E||_2 <= max_(|z|=1) |E(z)| <= B`` in
       modulus (for ``rpr2prr-d1`` at ``rho1 = 1``: a bound of 1296 bits; the coefficients reach
       1016 bits).
-    * **Modulo a prime** ``p < 2^50``: ``G_1``, ``G_2`` are evaluated at ``D + 1`` integers ``x = t``
-      where neither leading coefficient in ``y`` vanishes mod ``p`` (then the formal degrees in ``y``
-      are kept and evaluation commutes with the Sylvester determinant), the univariate resultants
-      are taken (``nmod_poly``) and interpolated (:func:`_interpolate_mod`, barycentric Lagrange over
-      a product tree; ``deg E <= D`` makes it exact).
-    * **Chinese remaindering** over primes until their product exceeds ``2B``; the balanced
-      residues are then the coefficients of ``E``: no probabilistic step, no early termination.
+    * **Modulo a prime** ``p = c 2^16 + 1 < 2^50``, in compiled code
+      (:func:`cuspidal.modular.image_mod_p`): ``G_1``, ``G_2`` are evaluated at the ``N``-th roots
+      of unity (``N`` the power of two above ``D``) by number-theoretic transforms, the formal
+      Sylvester resultants (formal degrees in ``y``, so no point is skipped where a leading
+      coefficient vanishes) are taken at every point, fraction-free with one batched inversion,
+      and interpolated by the inverse transform; ``deg E <= D < N`` makes it exact, and the
+      coefficients above ``D`` are checked to vanish.
+    * **Chinese remaindering** (Garner's mixed radix, :func:`cuspidal.modular.garner`) over primes
+      until their product exceeds ``2B``; the balanced residues are then the coefficients of
+      ``E``: no probabilistic step, no early termination.
 
-    The result equals ``c Res_y(G_1, G_2)`` with ``c`` the product of the integer scalings of
-    ``G_1`` and ``G_2`` to their powers (tested against flint's ``fmpq_mpoly.resultant``).
+    The result equals ``c Res_y(G_1, G_2)`` with ``c`` the product of the rational scalings of
+    ``G_1`` and ``G_2`` to their primitive integer multiples, raised to their powers (tested
+    against the Sylvester determinant and flint's ``fmpq_mpoly.resultant``).
     """
     a, b = _int_coeffs(G1), _int_coeffs(G2)
     if not a or not b:
@@ -397,42 +398,38 @@ def resultant_y(G1, G2) -> flint.fmpz_poly:
     dx2, dy2 = max(m[0] for m in b), max(m[1] for m in b)
     D = dy2 * dx1 + dy1 * dx2
     bound = _coefficient_bound(a, dy1, dy2) * _coefficient_bound(b, dy2, dy1) + 1
-    dx = max(dx1, dx2)
-    cube = []  # per polynomial: rows x^i, columns y^j
-    for d, dy in ((a, dy1), (b, dy2)):
-        c = [[0] * (dy + 1) for _ in range(dx + 1)]
-        for (i, j), v in d.items():
-            c[i][j] = v
-        cube.append(c)
-    npts = D + 1 + 64
-    if npts >= 1 << 12:
-        raise EliminationError(f"the resultant's degree bound {D} is beyond this implementation (4031)")
-    T = np.arange(npts, dtype=np.int64)[:, None]
-    coeffs, mod, k = [0] * (D + 1), 1, 0
+    N = 1 << max(1, D.bit_length())  # the power of two above D
+    if N > 1 << modular.NTT_BITS:
+        raise EliminationError(f"the resultant's degree bound {D} is beyond this implementation "
+                               f"({(1 << modular.NTT_BITS) - 1})")
+    k, mod = 0, 1
     while mod <= 2 * bound:
-        p = _prime(k)
+        mod *= modular.ntt_prime(k, lambda q: flint.fmpz(q).is_prime())[0]
         k += 1
-        vals = []
-        for c in cube:  # Horner in x for all points and all powers of y at once
-            cm = np.array([[v % p for v in row] for row in c], dtype=np.int64)
-            acc = np.zeros((npts, cm.shape[1]), np.int64)
-            for i in range(dx, -1, -1):
-                acc = (acc * T + cm[i]) % p
-            vals.append(acc)
-        ok = np.flatnonzero((vals[0][:, -1] != 0) & (vals[1][:, -1] != 0))[:D + 1]
-        if len(ok) < D + 1:  # a leading coefficient with many roots mod p: take the next prime
-            continue
-        pts = ok.tolist()
-        res = [flint.nmod_poly(ra, p).resultant(flint.nmod_poly(rb, p))
-               for ra, rb in zip(vals[0][ok].tolist(), vals[1][ok].tolist())]
-        E = _interpolate_mod(pts, res, p)
-        e = [int(c) for c in E.coeffs()]
-        e += [0] * (D + 1 - len(e))
-        inv = pow(mod % p, -1, p)
-        coeffs = [c + mod * (((ei - c) * inv) % p) for c, ei in zip(coeffs, e)]
-        mod *= p
-    half = mod // 2
-    return flint.fmpz_poly([c - mod if c > half else c for c in coeffs])
+    primes, inv, roots = _primes(k)
+    layout = []
+    for d, dy in ((a, dy1), (b, dy2)):
+        keys = list(d)
+        layout.append((dy, np.array([j for _, j in keys]), np.array([i for i, _ in keys]), [d[m] for m in keys]))
+    R = np.empty((k, D + 1), np.uint64)
+    for i in range(k):
+        p, rows = int(primes[i]), []
+        for dy, jj, ii, vals in layout:
+            c = np.zeros((dy + 1, N), np.uint64)
+            c[jj, ii] = np.array([v % p for v in vals], np.uint64)
+            rows.append(c)
+        w = pow(roots[i], (1 << modular.NTT_BITS) // N, p)  # of order N
+        img, ok = modular.image_mod_p(rows[0], rows[1], primes[i], np.uint64(w), D)
+        if not ok:
+            raise EliminationError(f"internal: the resultant modulo {p} exceeds its degree bound {D}")
+        R[i] = img[:D + 1]
+    V = modular.garner(R, primes, inv)
+    E, P = flint.fmpz_poly([]), 1
+    for i in range(k):
+        E += flint.fmpz_poly(V[i].tolist()) * P
+        P *= int(primes[i])
+    half = P // 2
+    return flint.fmpz_poly([c - P if c > half else c for c in (int(v) for v in E.coeffs())])
 
 
 def _resultant_mpoly(G1, G2) -> flint.fmpz_poly:

@@ -4,11 +4,11 @@ Cusp points of the sections ``rho1 = const`` trace cusp curves in ``(rho1, rho2,
 of existence is the set of ``rho1`` whose section carries real cusps; it is reported as intervals
 of constant cusp count, each boundary located by bisection between sweep samples.
 
-Each section is counted by :func:`cuspidal.section.find_cusps`. ``method="auto"`` uses the exact
-elimination where it is cheap (no PRR input among legs 2 and 3: about 0.05 s a section for
-``ipc-3rpr``) and the torus grid otherwise (the eliminant of a section of ``rpr2prr-d1`` has degree
-740 and takes 1 to 4 s, so a complete sweep of about a hundred sections takes about 200 s of CPU,
-``method="elimination"``, against about 40 s by the grid, whose counts can miss close cusps);
+Each section is counted by :func:`cuspidal.section.find_cusps`. ``method="auto"`` counts every
+section completely by the exact elimination (about 0.05 s a section for ``ipc-3rpr``; 0.15 to
+0.6 s for ``rpr2prr-d1``, whose eliminant has degree 740, so its sweep of about 80 sections takes
+about 35 s of CPU) when python-flint is installed, and on the torus grid otherwise (about 40 s
+for ``rpr2prr-d1``; its counts can miss close cusps);
 the method used is recorded in the result. ``jobs`` worker processes count the sections of each
 stage (the samples, then each bisection level of all brackets at once): the same result, the
 wall time divided by up to ``jobs``, the CPU time not reduced. The sampling itself is not certified: two count changes closer than the bisection
@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .design import Design
+from .optional import MissingExtra, import_flint
 from .section import Cusp, find_cusps
 
 __all__ = ["RangeSweep", "sweep_range", "exact_range", "family_counts", "auto_method", "short_decimal"]
@@ -102,8 +103,13 @@ def _samples(lo: float, hi: float, samples: int) -> np.ndarray:
 
 
 def auto_method(design: Design) -> str:
-    """``"elimination"`` when no PRR input enters the section conditions, else ``"grid"``."""
-    return "grid" if "PRR" in design.kinds[1:] else "elimination"
+    """``"elimination"`` (every section counted completely) when python-flint, the ``cuspidal``
+    extra, is installed, else ``"grid"``; the same for every design."""
+    try:
+        import_flint()
+    except MissingExtra:
+        return "grid"
+    return "elimination"
 
 
 def _section_cusps(design: Design, rho1: float, grid: int, method: str) -> list[Cusp]:

@@ -434,15 +434,15 @@ def _search(design, rho1, grid, tol, method) -> CuspSearch:
         seeds = {br: pts for br in branches(design)} if len(pts) else {}
     found: list[Cusp] = []
     rejected: dict = {}
-    n_cand = 0
     weights = scale ** np.array([2.0, 2.0, 4.0, 6.0])
-    for br, g in seeds.items():
+    starts = []
+    for br, g in seeds.items():  # every branch's starts in one batch (the branch enters only here)
         g2, g3 = section_map(design, rho1, g[:, 0], g[:, 1], br, clip=True)
         v0 = np.column_stack([g, g2, g3])
-        v0 = v0[np.all(np.isfinite(v0), -1)]
-        n_cand += len(v0)
-        if not len(v0):
-            continue
+        starts.append(v0[np.all(np.isfinite(v0), -1)])
+    v0 = np.concatenate(starts, 0) if starts else np.zeros((0, 4))
+    n_cand = len(v0)
+    if n_cand:
         V, res = _newton(cond, v0, rho1, p, weights)
         for v, r in zip(V, res):
             if not np.isfinite(r) or r > tol:
