@@ -15,9 +15,10 @@ Baselines
   also scored on how many of the real modes it finds.
 * cusps of a section: the grid method (the certified pipeline seeded from sign changes on a
   241 x 241 torus grid, and a dense 801 x 801 one, the usual way to be more sure) against the
-  exact elimination (``method="elimination"``, the default), which has no grid to tune. The
-  elimination is also timed with the previous eliminant, flint's bivariate resultant
-  (``eliminate(..., resultant="mpoly")``), as the named baseline of the multi-modular one.
+  exact elimination (``method="elimination"``, the default), which has no grid to tune.
+* the eliminant of a section alone: flint's bivariate resultant (``eliminate(...,
+  resultant="mpoly")``) as the named baseline of the multi-modular one (``resultant_y``), at a
+  section of height 0 (rho1 = 1) and one of a four-digit decimal (rho1 = 2.0375 = 163/80).
 * range sweep: the same sweep counting each section with the grid method (201 x 201) against the
   elimination (every sampled section counted completely), and for ``ipc-3rpr`` the exact range.
 """
@@ -38,7 +39,8 @@ from cuspidal import kinematics as kin  # noqa: E402
 from cuspidal.design import load_design  # noqa: E402
 from cuspidal.dkp import pose_from_theta, solve_dkp  # noqa: E402
 from cuspidal.joint_space import exact_range, sweep_range  # noqa: E402
-from cuspidal import elimination, section  # noqa: E402
+from cuspidal import section  # noqa: E402
+from cuspidal.elimination import eliminate  # noqa: E402
 from cuspidal.section import find_cusps  # noqa: E402
 
 
@@ -83,28 +85,24 @@ def main(argv=None):
     def same(a, b):
         return len(a) == len(b) and np.allclose([[x.rho2, x.rho3] for x in a], [[x.rho2, x.rho3] for x in b], atol=1e-8)
 
-    def previous(design, rho1):
-        """The elimination with the previous eliminant (flint's bivariate resultant)."""
-        fast = elimination.resultant_y
-        elimination.resultant_y = elimination._resultant_mpoly
-        try:
-            return find_cusps(design, rho1)
-        finally:
-            elimination.resultant_y = fast
-
-    for design, rho1 in ((ipc, 17.0), (ipc, 1.66), (d1, 1.0)):
+    for design, rho1 in ((ipc, 17.0), (ipc, 1.66), (d1, 1.0), (d1, 2.0375)):
         r = 1 if args.quick or design is d1 else 3
         cb, wb, base = _cost(lambda: find_cusps(design, rho1, method="grid"), r)
         cd, wd, dense = _cost(lambda: find_cusps(design, rho1, method="grid", grid=801), 1)
-        cp, wp, prev = _cost(lambda: previous(design, rho1), 1)
         c, w, cusps = _cost(lambda: find_cusps(design, rho1), r)
         label = f"cusps {design.name} rho1={rho1:g}"
         rows.append((label, "baseline grid 241", cb, wb, f"{len(base)} cusps", 1.0))
         rows.append((label, "grid 801", cd, wd, f"{len(dense)} cusps", cb / cd))
-        rows.append((label, "elim. bivariate res.", cp, wp, f"{len(prev)} cusps (previous eliminant)", cb / cp))
         rows.append((label, "cuspidal elimination", c, w,
-                     f"{len(cusps)} cusps, same as grid 241: {same(base, cusps)}, as previous: {same(prev, cusps)}; "
-                     f"{cp / c:.1f}x the previous", cb / c))
+                     f"{len(cusps)} cusps, same as grid 241: {same(base, cusps)}", cb / c))
+        # the eliminant alone: flint's bivariate resultant (the named baseline) against resultant_y
+        if not (args.quick and design is d1):
+            cp, wp, old = _cost(lambda: eliminate(design, rho1, resultant="mpoly"), 1)
+            c, w, new = _cost(lambda: eliminate(design, rho1), r)
+            label = f"eliminant {design.name} rho1={rho1:g}"
+            prop = (new.E * old.E.leading_coefficient() - old.E * new.E.leading_coefficient()).is_zero()
+            rows.append((label, "baseline bivariate res.", cp, wp, f"degree {old.degree}", 1.0))
+            rows.append((label, "cuspidal resultant_y", c, w, f"degree {new.degree}, proportional: {prop}", cp / c))
 
     for design in (ipc, d1):
         kw = dict(samples=5, refine=1) if args.quick else {}
