@@ -60,17 +60,13 @@ roots, and the curves meet above ``x = +-i`` with high multiplicity. ``G_1`` and
 irreducible over Q (checked with ``fmpq_mpoly.factor``) and free of ``1 + x^2`` after
 :func:`_strip_circular`, so no factor can be divided out of them before the resultant; what made
 the section fast is the resultant itself. flint's bivariate ``fmpq_mpoly.resultant`` (the previous
-method, kept as ``resultant="mpoly"``) spends about 4 s on it; :func:`resultant_y` computes the
-same polynomial exactly by evaluation at integers, univariate resultants modulo 50-bit primes,
-interpolation and Chinese remaindering up to a proven coefficient bound, in about 0.7 to 0.9 s
-(27 primes for ``rpr2prr-d1`` at ``rho1 = 1``, more where ``rho1`` is a longer decimal; per prime about 5 ms for the evaluation at 801 points, 14 ms for
-the 801 univariate resultants, 11 ms for the interpolation over a product tree, which took 19 ms
-as a sum of 801 Lagrange terms), and the factorisation of ``E`` over Q then takes about 13 ms,
-circular factor included. Measured and not used: flint's ``nmod_mpoly.resultant`` modulo one
-prime (0.16 s a prime), the 801 resultants over Z (``fmpz_poly.resultant``, 1.4 s), one
-interpolation modulo the product of the primes (1.2 s). A whole section of ``rpr2prr-d1``
-(elimination, seeds, Newton, certification) takes about 1.1 to 3 s of CPU, the Newton polish and
-certification of the candidates on all four branches about 0.6 s of it.
+method, kept as ``resultant="mpoly"``) spends 4.8 s on it at ``rho1 = 1`` and 18 s at
+``rho1 = 2.0375``; :func:`resultant_y` computes the same polynomial exactly by evaluation at roots
+of unity, univariate resultants modulo 50-bit primes and interpolation, all in compiled code
+(:mod:`cuspidal.modular`), and Chinese remaindering up to a proven coefficient bound: 0.17 s and
+0.36 s (27 and 56 primes, about 4 ms a prime). The factorisation of ``E`` over Q then takes about
+13 ms, circular factor included. A whole section of ``rpr2prr-d1`` (elimination, seeds, Newton,
+certification) takes 0.3 to 0.6 s of CPU (``benchmarks/bench_cuspidal.py``).
 :func:`critical_rho1` keeps ``rho1`` symbolic (designs without PRR inputs) to locate the ``rho1``
 where the cusp count can change.
 """
