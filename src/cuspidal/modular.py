@@ -326,17 +326,22 @@ def garner(R, primes, inv):
     """
     k, n = R.shape
     V = np.empty_like(R)
-    for c in range(n):
-        for i in range(k):
-            p = primes[i]
-            pinv = 1.0 / float(p)
-            t = R[i, c]
-            for j in range(i):
-                v = V[j, c]
+    t = np.empty(n, np.uint64)
+    for i in range(k):  # the coefficients innermost: independent products, no latency chain
+        p = primes[i]
+        pinv = 1.0 / float(p)
+        for c in range(n):
+            t[c] = R[i, c]
+        for j in range(i):
+            w = inv[j, i]
+            Vj = V[j]
+            for c in range(n):
+                v = Vj[c]
                 if v >= p:
                     v -= p
-                t = _mul(_sub(t, v, p), inv[j, i], p, pinv)
-            V[i, c] = t
+                t[c] = _mul(_sub(t[c], v, p), w, p, pinv)
+        for c in range(n):
+            V[i, c] = t[c]
     return V
 
 
