@@ -313,7 +313,7 @@ def _as_fmpq_poly_x(poly) -> flint.fmpq_poly:
 
 # --- the resultant in y: evaluation, interpolation and Chinese remaindering ---------------------
 
-_INV = np.zeros((0, 0), np.uint64)  # _INV[j, i] = p_j^-1 mod p_i (j < i), grown on demand
+_INV = np.zeros((0, 0))  # _INV[j, i] = p_j^-1 mod p_i (j < i), grown on demand
 
 
 def _primes(k: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
@@ -321,13 +321,25 @@ def _primes(k: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
     algorithm needs, and the roots of unity of order ``2^NTT_BITS``."""
     global _INV
     pg = [modular.ntt_prime(i, lambda q: flint.fmpz(q).is_prime()) for i in range(k)]
+    primes = np.array([q for q, _ in pg], float)
     if _INV.shape[0] < k:
-        inv = np.zeros((k, k), np.uint64)
-        for i in range(k):
-            for j in range(i):
-                inv[j, i] = pow(pg[j][0], -1, pg[i][0])
-        _INV = inv
-    return np.array([q for q, _ in pg], np.uint64), _INV[:k, :k], [g for _, g in pg]
+        _INV = modular.inverse_table(primes)
+    return primes, _INV[:k, :k], [g for _, g in pg]
+
+
+def _limbs(vals: list) -> tuple[np.ndarray, np.ndarray]:
+    """Limbs of ``|v|`` (:data:`cuspidal.modular.LIMB_BITS` bits, lowest first) and signs."""
+    b = modular.LIMB_BITS
+    T = max(1, max(abs(v).bit_length() for v in vals) // b + 1)
+    L = np.zeros((len(vals), T))
+    mask = (1 << b) - 1
+    for c, v in enumerate(vals):
+        a, t = abs(v), 0
+        while a:
+            L[c, t] = a & mask
+            a >>= b
+            t += 1
+    return L, np.array([v < 0 for v in vals])
 
 
 def _int_coeffs(G) -> dict:
@@ -406,23 +418,24 @@ def resultant_y(G1, G2) -> flint.fmpz_poly:
     layout = []
     for d, dy in ((a, dy1), (b, dy2)):
         keys = list(d)
-        layout.append((dy, np.array([j for _, j in keys]), np.array([i for i, _ in keys]), [d[m] for m in keys]))
-    R = np.empty((k, D + 1), np.uint64)
+        res = modular.residues(*_limbs([d[m] for m in keys]), primes)  # every coefficient mod every prime
+        layout.append((dy, np.array([j for _, j in keys]), np.array([i for i, _ in keys]), res))
+    R = np.empty((k, D + 1))
     for i in range(k):
         p, rows = int(primes[i]), []
-        for dy, jj, ii, vals in layout:
-            c = np.zeros((dy + 1, N), np.uint64)
-            c[jj, ii] = np.array([v % p for v in vals], np.uint64)
+        for dy, jj, ii, res in layout:
+            c = np.zeros((dy + 1, N))
+            c[jj, ii] = res[i]
             rows.append(c)
         w = pow(roots[i], (1 << modular.NTT_BITS) // N, p)  # of order N
-        img, ok = modular.image_mod_p(rows[0], rows[1], primes[i], np.uint64(w), D)
+        img, ok = modular.image_mod_p(rows[0], rows[1], primes[i], float(w), D)
         if not ok:
             raise EliminationError(f"internal: the resultant modulo {p} exceeds its degree bound {D}")
         R[i] = img[:D + 1]
     V = modular.garner(R, primes, inv)
     E, P = flint.fmpz_poly([]), 1
     for i in range(k):
-        E += flint.fmpz_poly(V[i].tolist()) * P
+        E += flint.fmpz_poly(V[i].astype(np.int64).tolist()) * P
         P *= int(primes[i])
     half = P // 2
     return flint.fmpz_poly([c - P if c > half else c for c in (int(v) for v in E.coeffs())])
