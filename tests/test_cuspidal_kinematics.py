@@ -65,3 +65,30 @@ def test_det_j_dkp_vanishes_when_leg_lines_concur():
     Xo = X + np.array([0.0, 0.0, 0.3])
     Jo = kin.j_dkp(dc, Xo, kin.ikp(dc, Xo))
     assert abs(np.linalg.det(Jo)) > 1e-3 * np.prod(np.linalg.norm(Jo, axis=-1))
+
+
+@pytest.mark.parametrize("name", DESIGNS)
+def test_precomputed_circles_give_the_same_numbers(name):
+    """The DKP solver evaluates many poses at one rho with the legs' circles computed once:
+    every kinematic function gives, bit for bit, what it gives computing them itself, and
+    really uses the circles it is given."""
+    d = load_design(name)
+    rng = np.random.default_rng(4)
+    X0, rho = _pose_and_rho(d, rng)
+    X = X0 + rng.normal(0, 1e-3, (7, 3))  # poses near an assembly mode of rho
+    given = kin.circles(d, rho)
+    # f from the platform points, independently of the shared leg geometry
+    a, r = given
+    d_i = kin.platform_points(d, X) - a
+    np.testing.assert_allclose(kin.constraints(d, X, rho), np.sum(d_i**2, -1) - r**2,
+                               rtol=1e-12, atol=1e-12 * np.max(r**2))
+    for fn in (kin.constraints, kin.j_dkp, kin.j_ikp, kin.polish):
+        np.testing.assert_array_equal(fn(d, X, rho, circles=given), fn(d, X, rho), err_msg=fn.__name__)
+    f, J = kin.residual_and_jacobian(d, X, rho, circles=given)
+    f0, J0 = kin.residual_and_jacobian(d, X, rho)
+    np.testing.assert_array_equal(f, f0)
+    np.testing.assert_array_equal(J, J0)
+    moved = (a + 0.5, r)  # other centres: other numbers
+    assert not np.allclose(kin.constraints(d, X, rho, circles=moved), f)
+    np.testing.assert_allclose(kin.constraints(d, kin.polish(d, X, rho, circles=given), rho), 0,
+                               atol=1e-9 * (1 + np.max(r**2)))

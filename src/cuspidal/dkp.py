@@ -215,16 +215,6 @@ def _pose(design: Design, a, r, theta) -> np.ndarray:
     return np.stack([x, y, theta], -1)
 
 
-def _f_and_j(design: Design, a, r, X):
-    """``f(X, rho)`` and ``J_DKP`` (:func:`cuspidal.kinematics.residual_and_jacobian`) for poses
-    ``X`` of shape ``(m, 3)`` given the circles of one ``rho``."""
-    c, s = np.cos(X[:, 2:3]), np.sin(X[:, 2:3])
-    bx, by = design.b[:, 0], design.b[:, 1]
-    rx, ry = c * bx - s * by, s * bx + c * by
-    dx, dy = X[:, 0:1] + rx - a[:, 0], X[:, 1:2] + ry - a[:, 1]
-    return dx * dx + dy * dy - r * r, 2.0 * np.stack([dx, dy, dy * rx - dx * ry], -1)
-
-
 def _real_thetas(c: np.ndarray) -> np.ndarray:
     """``theta = 2 atan t`` for the real roots ``t`` of ``P`` (coefficients highest first, scaled
     to ``max |c| = 1``), plus ``theta = pi`` when the leading coefficient has vanished (the root
@@ -263,15 +253,9 @@ def solve_dkp(design: Design, rho, tol: float = 1e-8) -> DKPSolutions:
     X = _pose(design, a, r, thetas)
     X = X[np.all(np.isfinite(X), -1)]
     size = 1.0 + np.max(np.abs(design.base)) + np.max(np.abs(design.b)) + np.max(np.abs(rho))
-    for _ in range(4):  # Newton on f(X, rho) = 0, batched over the candidates
-        f, J = _f_and_j(design, a, r, X)
-        step = kin._solve(J, f)
-        step[~np.isfinite(step)] = 0.0
-        X = X - step
-        if np.max(np.abs(step), initial=0.0) < 1e-13 * (1.0 + np.max(np.abs(X), initial=0.0)):
-            break
+    X = kin.polish(design, X, rho, iterations=4, circles=(a, r))  # batched over the candidates
     X[:, 2] = np.angle(np.exp(1j * X[:, 2]))
-    f, J = _f_and_j(design, a, r, X)
+    f, J = kin.residual_and_jacobian(design, X, rho, circles=(a, r))
     res = np.max(np.abs(f), -1, initial=0.0) / size**2
     ok = np.isfinite(res) & (res < tol)
     order = np.flatnonzero(ok)[np.argsort(X[ok, 2])]
@@ -279,8 +263,7 @@ def solve_dkp(design: Design, rho, tol: float = 1e-8) -> DKPSolutions:
     close = np.max(np.abs(X[:, None] - X[None]), -1) < 1e-7 * size  # a double root polished twice
     keep = ~np.any(np.tril(close, -1), 1)                            # is one mode
     X, res, J = X[keep], res[keep], J[keep]
-    # J_IKP is diagonal: -2 rho_i (RPR), -2 d_i . u_i (PRR), and the first two columns of J_DKP are 2 d_i
-    jikp = np.where(design.is_prr, -(J[..., 0] * design.u[:, 0] + J[..., 1] * design.u[:, 1]), -2.0 * rho)
+    jikp = kin.j_ikp(design, X, rho, circles=(a, r))
     return DKPSolutions(rho, X, np.linalg.det(J), np.prod(jikp, -1), res)
 
 

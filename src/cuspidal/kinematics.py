@@ -50,11 +50,34 @@ def circles(design: Design, rho):
     return a, r
 
 
-def constraints(design: Design, X, rho) -> np.ndarray:
-    """``f_i(X, rho)``, shape ``(..., 3)``."""
-    a, r = circles(design, rho)
-    d = platform_points(design, X) - a
-    return np.einsum("...ij,...ij->...i", d, d) - r**2
+def _given(design: Design, rho, given):
+    """The legs' circles of ``rho``: ``given`` if the caller computed them (:func:`circles`),
+    else computed here."""
+    return circles(design, rho) if given is None else given
+
+
+def _legs(design: Design, X, a):
+    """``d_i = B_i - a_i`` as ``(dx, dy)`` and ``R(theta) b_i`` as ``(rx, ry)``, each
+    ``(..., 3)``, for poses ``X`` and leg centres ``a`` ``(..., 3, 2)``: the one place the
+    constraints and both Jacobians take their geometry from."""
+    X = np.asarray(X, float)
+    c, s = np.cos(X[..., 2])[..., None], np.sin(X[..., 2])[..., None]
+    bx, by = design.b[:, 0], design.b[:, 1]
+    rx, ry = c * bx - s * by, s * bx + c * by
+    dx = X[..., 0:1] + rx - a[..., 0]
+    dy = X[..., 1:2] + ry - a[..., 1]
+    return dx, dy, rx, ry
+
+
+def constraints(design: Design, X, rho, circles=None) -> np.ndarray:
+    """``f_i(X, rho)``, shape ``(..., 3)``.
+
+    ``circles``, optional: the legs' circles ``(a, r)`` of ``rho`` from :func:`circles`, for a
+    caller that evaluates many poses at one ``rho`` (as here and in the functions below).
+    """
+    a, r = _given(design, rho, circles)
+    dx, dy, _, _ = _legs(design, X, a)
+    return dx * dx + dy * dy - r**2
 
 
 def ikp(design: Design, X, branch=(1, 1, 1), clip: bool = False):
@@ -86,23 +109,17 @@ def ikp(design: Design, X, branch=(1, 1, 1), clip: bool = False):
     return out
 
 
-def j_dkp(design: Design, X, rho) -> np.ndarray:
-    """``J_DKP = df/dX``, shape ``(..., 3, 3)``."""
-    X = np.asarray(X, float)
-    a, _ = circles(design, rho)
-    Rb = np.einsum("...jk,ik->...ij", rotation(X[..., 2]), design.b)
-    d = X[..., None, :2] + Rb - a
-    m = -d[..., 0] * Rb[..., 1] + d[..., 1] * Rb[..., 0]
-    return 2.0 * np.concatenate([d, m[..., None]], -1)
+def j_dkp(design: Design, X, rho, circles=None) -> np.ndarray:
+    """``J_DKP = df/dX``, shape ``(..., 3, 3)`` (``circles`` as in :func:`constraints`)."""
+    return residual_and_jacobian(design, X, rho, circles)[1]
 
 
-def j_ikp(design: Design, X, rho) -> np.ndarray:
-    """Diagonal of ``J_IKP = df/drho``, shape ``(..., 3)``."""
+def j_ikp(design: Design, X, rho, circles=None) -> np.ndarray:
+    """Diagonal of ``J_IKP = df/drho``, shape ``(..., 3)``: ``-2 rho_i`` (RPR), ``-2 d_i . u_i``
+    (PRR) (``circles`` as in :func:`constraints`)."""
     rho = np.asarray(rho, float)
-    a, _ = circles(design, rho)
-    d = platform_points(design, X) - a
-    du = np.einsum("...ij,ij->...i", d, design.u)
-    return np.where(design.is_prr, -2.0 * du, -2.0 * rho)
+    dx, dy, _, _ = _legs(design, X, _given(design, rho, circles)[0])
+    return np.where(design.is_prr, -2.0 * (dx * design.u[:, 0] + dy * design.u[:, 1]), -2.0 * rho)
 
 
 def det_j_dkp(design: Design, X, rho) -> np.ndarray:
@@ -121,25 +138,23 @@ def _solve(J, f):
         return np.einsum("...ij,...j->...i", np.linalg.pinv(J), f)
 
 
-def residual_and_jacobian(design: Design, X, rho):
-    """``f(X, rho)`` and ``J_DKP`` in one pass (shared trigonometry), for Newton loops."""
-    X = np.asarray(X, float)
-    a, r = circles(design, rho)
-    c, s = np.cos(X[..., 2])[..., None], np.sin(X[..., 2])[..., None]
-    bx, by = design.b[:, 0], design.b[:, 1]
-    rx, ry = c * bx - s * by, s * bx + c * by
-    dx = X[..., 0:1] + rx - a[..., 0]
-    dy = X[..., 1:2] + ry - a[..., 1]
+def residual_and_jacobian(design: Design, X, rho, circles=None):
+    """``f(X, rho)`` ``(..., 3)`` and ``J_DKP`` ``(..., 3, 3)`` in one pass (shared
+    trigonometry), for Newton loops (``circles`` as in :func:`constraints`)."""
+    a, r = _given(design, rho, circles)
+    dx, dy, rx, ry = _legs(design, X, a)
     f = dx * dx + dy * dy - r**2
     J = 2.0 * np.stack([dx, dy, -dx * ry + dy * rx], -1)
     return f, J
 
 
-def polish(design: Design, X, rho, iterations: int = 3, tol: float = 1e-13) -> np.ndarray:
-    """Newton steps on ``f(X, rho) = 0`` for fixed ``rho`` (batched), stopping once converged."""
+def polish(design: Design, X, rho, iterations: int = 3, tol: float = 1e-13, circles=None) -> np.ndarray:
+    """Newton steps on ``f(X, rho) = 0`` for fixed ``rho`` (batched), stopping once converged
+    (``circles`` as in :func:`constraints`)."""
     X = np.array(X, float)
+    circles = _given(design, rho, circles)
     for _ in range(iterations):
-        f, J = residual_and_jacobian(design, X, rho)
+        f, J = residual_and_jacobian(design, X, rho, circles)
         step = _solve(J, f)
         step = np.where(np.isfinite(step), step, 0.0)
         X = X - step
