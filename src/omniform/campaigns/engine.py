@@ -16,7 +16,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -33,7 +33,7 @@ from .kernel import run_chunk
 from .soa import HEALTH_COUNTS, RNG_MODES, default_threads, run_soa_batch, soa_refusal, soa_static
 
 __all__ = ["CampaignResult", "run_campaign", "CampaignSetup", "prepare_campaign", "TRIAL_COLUMNS", "kernel_inputs", "check_campaign_scenario",
-           "check_campaign_size"]
+           "check_campaign_size", "Tracts", "KernelStatic"]
 
 #: Per-trial columns independent of the tracts (``finite``: 1 if every statistic of the trial
 #: is finite, 0 if the trial diverged, its non-finite cells then empty; ``nees_mean``: time
@@ -183,13 +183,94 @@ def check_campaign_size(sc: Scenario, trials: int, batch_size: int, record_every
         "--record-every")
 
 
+class Tracts(NamedTuple):
+    """The run's samples and the leader's tracts they fall in: the one computation the kernels,
+    the campaign's summary and a sweep's aggregation all take them from.
+
+    Attributes
+    ----------
+    t : ndarray, shape (K,)
+        Sample times ``k dt``, s.
+    segs : list of dict
+        The leader's tracts (:func:`~omniform.simulation.params.leader_segments`).
+    seg_of_step : ndarray of int64, shape (K,)
+        The tract of every sample (:func:`~omniform.simulation.params.tract_index`).
+    """
+
+    t: np.ndarray
+    segs: list
+    seg_of_step: np.ndarray
+
+    @classmethod
+    def of(cls, sc: Scenario) -> "Tracts":
+        t = np.arange(sc.steps) * sc.dt
+        segs = leader_segments(sc)
+        return cls(t, segs, tract_index(t, [seg["t1"] for seg in segs], sc.dt).astype(np.int64))
+
+    @property
+    def steps(self) -> np.ndarray:
+        """Samples per tract, shape (S,), float: what the per-tract means divide by."""
+        return np.bincount(self.seg_of_step, minlength=len(self.segs)).astype(float)
+
+    @property
+    def rate_steps(self) -> np.ndarray:
+        """Samples ``k >= 1`` per tract, shape (S,), float: those with a rate (a difference to
+        the previous sample)."""
+        return np.bincount(self.seg_of_step[1:], minlength=len(self.segs)).astype(float)
+
+
+class KernelStatic(NamedTuple):
+    """The kernels' run-constant inputs, by name (built by :func:`prepare_campaign`, read and
+    never written by every batch).
+
+    Attributes
+    ----------
+    t, segs, seg_of_step
+        As in :class:`Tracts` (:attr:`tracts` gives them back as one).
+    u_leader : ndarray, shape (K, 2)
+        Leader input ``(v_L, omega_L)`` at every sample.
+    fpar : ndarray
+        Packed loop parameters (:func:`omniform.compiled.pack_params`).
+    chol : ndarray, shape (q, 3, 3) or (0, 3, 3)
+        Cholesky factors of ``Qd`` when the truth has process noise, else empty.
+    d, Qd, R, s_des, gains : ndarray
+        Marker offsets, process and measurement noise, desired states and base gains of the
+        loop parameters, contiguous.
+    ccode, cpar
+        The packed controller (:func:`omniform.compiled.pack_controller`).
+    leader_table, health, gate, blob
+        The vectorised kernel's further inputs (:func:`~omniform.campaigns.soa.soa_static`);
+        ``None`` for the scalar kernel.
+    """
+
+    t: np.ndarray
+    u_leader: np.ndarray
+    segs: list
+    seg_of_step: np.ndarray
+    fpar: np.ndarray
+    chol: np.ndarray
+    d: np.ndarray
+    Qd: np.ndarray
+    R: np.ndarray
+    s_des: np.ndarray
+    gains: np.ndarray
+    ccode: object
+    cpar: object
+    leader_table: object = None
+    health: object = None
+    gate: object = None
+    blob: object = None
+
+    @property
+    def tracts(self) -> Tracts:
+        return Tracts(self.t, self.segs, self.seg_of_step)
+
+
 def kernel_inputs(sc: Scenario, params: LoopParams):
-    """Arrays the kernel needs that do not change within a run."""
-    K = sc.steps
-    t = np.arange(K) * sc.dt
+    """Arrays the kernel needs that do not change within a run: ``t``, ``u_leader``, ``segs``,
+    ``seg_of_step`` and ``fpar`` (as in :class:`KernelStatic`)."""
+    t, segs, seg_of_step = Tracts.of(sc)
     u_leader = np.ascontiguousarray(leader_inputs(sc, t))
-    segs = leader_segments(sc)
-    seg_of_step = tract_index(t, [seg["t1"] for seg in segs], sc.dt).astype(np.int64)
     fpar = pack_params(params, sc.sensor.sigma)
     return t, u_leader, segs, seg_of_step, fpar
 
@@ -207,8 +288,8 @@ def _config_hash(sc: Scenario, seed: int, indices, batch_size: int, record_every
 
 def _run_batch(sc, params, static, seed, idx, record_every):
     """Run one batch of trials; returns a dict of arrays (what a batch file holds)."""
-    t, u_leader, segs, seg_of_step, fpar, chol, d, Qd, R, s_des, gains, ccode, cpar = static
-    q, K, S = params.q, sc.steps, len(segs)
+    u_leader, seg_of_step, chol = static.u_leader, static.seg_of_step, static.chol
+    q, K, S = params.q, sc.steps, len(static.segs)
     B = len(idx)
     leader, followers, prior = initial_state(sc, params, B, seed, idx)
     est = params.estimator
@@ -239,10 +320,11 @@ def _run_batch(sc, params, static, seed, idx, record_every):
         run_chunk(
             k0, u_leader, seg_of_step, leader, followers, s_prior, P_prior,
             meas, chol, proc if proc is not None else empty_noise,
-            d, Qd, R, s_des, gains, fpar, ar, af, an, fin, nees_sum, det_j1,
+            static.d, static.Qd, static.R, static.s_des, static.gains, static.fpar,
+            ar, af, an, fin, nees_sum, det_j1,
             record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u_follower"],
             rec["leader_pose"], rec["follower_pose"], rec["nis"], est.kernel_id, epar,
-            ccode, cpar, ctrl, u_prev, acc_loop, min_dist,
+            static.ccode, static.cpar, ctrl, u_prev, acc_loop, min_dist,
         )
     det_med = np.stack([np.median(np.abs(det_j1[:, seg_of_step == j]), axis=1) for j in range(S)], 1)
     out = dict(
@@ -322,10 +404,9 @@ class CampaignSetup:
         The ``kernel`` and ``rng`` asked for; ``kernel``, ``rng`` and ``notes`` are what
         :func:`select_kernel` chose.
     params : LoopParams
-    static : tuple
-        The kernel's run-constant arrays.
-    t, segs, seg_of_step
-        Sample times, leader tracts and the tract of every step.
+    static : KernelStatic
+        The kernel's run-constant arrays, the samples and tracts among them
+        (``static.tracts``).
     """
 
     scenario: Scenario
@@ -334,27 +415,25 @@ class CampaignSetup:
     rng: str
     notes: list
     params: LoopParams
-    static: tuple
-    t: np.ndarray
-    segs: list
-    seg_of_step: np.ndarray
+    static: KernelStatic
 
 
 def prepare_campaign(sc: Scenario, kernel: str = "auto", rng: str = "exact") -> CampaignSetup:
     """Select the kernel (:func:`select_kernel`) and build the run-constant inputs of ``sc``:
-    loop parameters, leader inputs and path, tracts, packed gains and thresholds."""
+    loop parameters, leader inputs and path, tracts, packed gains and thresholds. They depend
+    on ``sc``, ``kernel`` and ``rng`` only, not on the seed or the trials."""
     chosen, rng_used, notes = select_kernel(sc, kernel, rng)
     params = LoopParams.from_scenario(sc)
     t, u_leader, segs, seg_of_step, fpar = kernel_inputs(sc, params)
     chol = np.linalg.cholesky(params.Qd) if sc.truth.process_noise else np.zeros((0, 3, 3))
-    static = (t, u_leader, segs, seg_of_step, fpar, chol, np.ascontiguousarray(params.d),
-              np.ascontiguousarray(params.Qd), np.ascontiguousarray(params.R),
-              np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.controller.base.k),
-              *pack_controller(params.controller, params.safety))
-    if chosen == "soa":
-        static = static + soa_static(sc, params, u_leader, t)
+    static = KernelStatic(
+        t, u_leader, segs, seg_of_step, fpar, chol, np.ascontiguousarray(params.d),
+        np.ascontiguousarray(params.Qd), np.ascontiguousarray(params.R),
+        np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.controller.base.k),
+        *pack_controller(params.controller, params.safety),
+        *(soa_static(sc, params, u_leader, t) if chosen == "soa" else ()))
     return CampaignSetup(scenario=sc, request=(kernel, rng), kernel=chosen, rng=rng_used, notes=notes,
-                         params=params, static=static, t=t, segs=segs, seg_of_step=seg_of_step)
+                         params=params, static=static)
 
 
 def run_campaign(
@@ -421,11 +500,12 @@ def run_campaign(
     if setup is None:  # after the size check: the setup holds arrays as long as the run
         setup = prepare_campaign(sc, kernel, rng)
     kernel, rng, notes = setup.kernel, setup.rng, setup.notes
-    params, static, t, segs, seg_of_step = setup.params, setup.static, setup.t, setup.segs, setup.seg_of_step
+    params, static = setup.params, setup.static
+    tracts = static.tracts
+    t, segs, seg_of_step = tracts
+    seg_steps, rate_steps = tracts.steps, tracts.rate_steps
     q, K = params.q, sc.steps
     S = len(segs)
-    seg_steps = np.bincount(seg_of_step, minlength=S).astype(float)
-    rate_steps = np.bincount(seg_of_step[1:], minlength=S).astype(float)
 
     batch_dir = None
     if out_dir is not None:

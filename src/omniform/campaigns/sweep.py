@@ -32,7 +32,6 @@ import yaml
 from ..estimation import nees_band
 from ..files import write_json, write_npz, write_text
 from ..scenarios import Scenario, load_scenario
-from ..simulation.params import leader_segments, tract_index
 from ..simulation.result import tract_row
 
 __all__ = ["parse_grid", "sweep_points", "run_sweep", "SweepResult", "plot_sweep", "METRICS"]
@@ -74,10 +73,11 @@ def _aggregate(sc: Scenario, blocks: list[dict]) -> tuple[dict, dict]:
     trials = {c: np.concatenate([b[f"col_{c}"] for b in blocks]) for c in cols}
     N = trials["trial"].size
     nees_k = sum(b["nees_sum"] for b in blocks) / N
-    segs = leader_segments(sc)
-    t = np.arange(sc.steps) * sc.dt
-    seg_of_step = tract_index(t, [s["t1"] for s in segs], sc.dt)
-    counts = np.bincount(seg_of_step, minlength=len(segs))
+    from .engine import Tracts
+
+    tracts = Tracts.of(sc)
+    _, segs, seg_of_step = tracts
+    counts = tracts.steps
     band = nees_band(N, 3 * sc.q)
     rows, ms_rho, ms_form = [], 0.0, 0.0
     for j, seg in enumerate(segs):
