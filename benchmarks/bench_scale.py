@@ -72,34 +72,38 @@ def main(argv=None):
     sc = load_scenario("paper-sim", [f"duration={duration}"])
     q, K = sc.q, sc.steps
     print(f"load average at start: {load()}; cores {cores}; scenario paper-sim, {duration:g} s, q = {q}")
-    rows = []
+    rows = {}  # case -> its row, in the order measured
 
     def row(case, n, threads, wall, cpu, fs):
-        rows.append((case, n, threads, wall, cpu, wall / fs * 1e9, cpu / fs * 1e9))
+        rows[case] = dict(case=case, n=n, threads=threads, wall=wall, cpu=cpu, ns_fs=wall / fs * 1e9,
+                          cpu_ns_fs=cpu / fs * 1e9)
 
     os.sched_setaffinity(0, {cores[0]})
     from baseline_filterpy import run_baseline
 
     nb_ = 2 if not args.quick else 1
     w, c, _ = timed(lambda: run_baseline(sc, trials=nb_, seed=0), 1)
-    row("baseline: filterpy EKF, Python loops", nb_, 1, w, c, nb_ * K * q)
-    base, base_cpu = rows[-1][-2], rows[-1][-1]
+    filterpy = "baseline: filterpy EKF, Python loops"
+    row(filterpy, nb_, 1, w, c, nb_ * K * q)
+    base, base_cpu = rows[filterpy]["ns_fs"], rows[filterpy]["cpu_ns_fs"]
     # Stone Soup costs about 1 ms a follower-step: one trial of a shorter run of the same scenario
     from baseline_stonesoup import run_baseline as run_stonesoup
 
     ss_sc = sc.model_copy(update={"duration": min(duration, 10.0)})
     w, c, _ = timed(lambda: run_stonesoup(ss_sc, trials=1, seed=0), 1)
-    row(f"baseline: Stone Soup EKF ({ss_sc.duration:g} s run)", 1, 1, w, c, ss_sc.steps * q)
+    stonesoup = f"baseline: Stone Soup EKF ({ss_sc.duration:g} s run)"
+    row(stonesoup, 1, 1, w, c, ss_sc.steps * q)
     for kernel, rng in (("soa", "counter"), ("soa", "exact"), ("scalar", "exact")):
         run_campaign(sc.model_copy(update={"duration": 0.5}), trials=8, rng=rng, kernel=kernel, threads=1)
         w, c, _ = timed(lambda: run_campaign(sc, trials=N, seed=0, rng=rng, kernel=kernel, threads=1), args.runs)
         row(f"campaign {kernel} kernel, rng {rng}", N, 1, w, c, N * K * q)
     os.sched_setaffinity(0, set(cores))
+    one_thread, two_threads = "campaign soa counter, 1 thread (2 cores free)", "campaign soa counter, 2 threads"
     if len(cores) > 1:
-        one = timed(lambda: run_campaign(sc, trials=N, seed=0, rng="counter", threads=1), args.runs)
-        two = timed(lambda: run_campaign(sc, trials=N, seed=0, rng="counter", threads=2), args.runs)
-        row("campaign soa counter, 1 thread (2 cores free)", N, 1, one[0], one[1], N * K * q)
-        row("campaign soa counter, 2 threads", N, 2, two[0], two[1], N * K * q)
+        w1, c1, _ = timed(lambda: run_campaign(sc, trials=N, seed=0, rng="counter", threads=1), args.runs)
+        w2, c2, _ = timed(lambda: run_campaign(sc, trials=N, seed=0, rng="counter", threads=2), args.runs)
+        row(one_thread, N, 1, w1, c1, N * K * q)
+        row(two_threads, N, 2, w2, c2, N * K * q)
     from omniform.campaigns.sweep import parse_grid, run_sweep
 
     grid = parse_grid(["estimator.initial_range_scale=1.2,1.5,2.0"])
@@ -113,41 +117,45 @@ def main(argv=None):
                                 block=block, workers=workers)
                 total = time.perf_counter() - w0
             s = res.summary
-            sweep_rows.append((block, workers, s["tasks"], total, s["startup_s"], s["tasks_wall_time_s"],
-                               s["ns_per_follower_step"], s["overhead_per_task_s"], s["in_task_overhead_s"],
-                               s["cpu_per_task_s"]["campaign"], s["cpu_per_task_s"]["task"]))
+            sweep_rows.append(dict(block=block, workers=workers, tasks=s["tasks"], total=total,
+                                   startup=s["startup_s"], warm_up=s["warm_up_s"], tasks_wall=s["tasks_wall_time_s"],
+                                   ns_fs=s["ns_per_follower_step"], overhead=s["overhead_per_task_s"],
+                                   in_task=s["in_task_overhead_s"], cpu_campaign=s["cpu_per_task_s"]["campaign"],
+                                   cpu_task=s["cpu_per_task_s"]["task"]))
     print(f"load average at end: {load()}")
     print()
-    ss_cpu = rows[1][-1]
+    ss_cpu = rows[stonesoup]["cpu_ns_fs"]
     print("vs baseline: against filterpy (wall); cpu vs base: against filterpy, cpu vs SS: against "
           "Stone Soup (CPU time)")
     print(f"{'case':48s} {'N':>6s} {'thr':>4s} {'wall s':>8s} {'cpu s':>8s} {'ns/fs':>10s} {'vs baseline':>12s}"
           f" {'cpu ns/fs':>10s} {'cpu vs base':>12s} {'cpu vs SS':>10s}")
-    for case, n, thr, w, c, ns_fs, cpu_fs in rows:
-        print(f"{case:48s} {n:6d} {thr:4d} {w:8.2f} {c:8.2f} {ns_fs:10.1f} {_ratio(base / ns_fs):>12s}"
-              f" {cpu_fs:10.1f} {_ratio(base_cpu / cpu_fs):>12s} {_ratio(ss_cpu / cpu_fs):>10s}")
-    by = {r[0]: r for r in rows}
-    if "campaign soa counter, 2 threads" in by:
-        r1 = by["campaign soa counter, 1 thread (2 cores free)"][-2]
-        r2 = by["campaign soa counter, 2 threads"][-2]
-        print(f"2 threads / 1 thread: {r1 / r2:.2f}×")
+    for r in rows.values():
+        print(f"{r['case']:48s} {r['n']:6d} {r['threads']:4d} {r['wall']:8.2f} {r['cpu']:8.2f} {r['ns_fs']:10.1f}"
+              f" {_ratio(base / r['ns_fs']):>12s} {r['cpu_ns_fs']:10.1f} {_ratio(base_cpu / r['cpu_ns_fs']):>12s}"
+              f" {_ratio(ss_cpu / r['cpu_ns_fs']):>10s}")
+    if two_threads in rows:
+        print(f"2 threads / 1 thread: {rows[one_thread]['ns_fs'] / rows[two_threads]['ns_fs']:.2f}×")
     print()
     print(f"Dask sweep, 3 grid points × {ns} trials of {min(duration, 20.0):g} s (LocalCluster); start-up: "
-          "cluster start and kernel loading on every worker; ns/fs and overhead over the tasks "
+          "cluster start and kernel loading on every worker (warm-up: the longest worker's loading); "
+          "ns/fs and overhead over the tasks "
           "(overhead: worker time outside the batch loops per task; in task: the part inside the task;\n"
           "cpu/task: CPU time of a task's thread, cpu outside: the part of it outside run_campaign)")
-    print(f"{'block':>6s} {'workers':>7s} {'tasks':>6s} {'total s':>8s} {'start-up s':>11s} {'tasks s':>8s}"
-          f" {'ns/fs':>8s} {'overhead/task s':>16s} {'in task s':>10s} {'cpu/task s':>11s} {'cpu outside s':>14s}")
-    for block, workers, tasks, total, start, wall, ns_fs, over, in_task, cpu_c, cpu_t in sweep_rows:
-        print(f"{block:6d} {workers:7d} {tasks:6d} {total:8.2f} {start:11.2f} {wall:8.2f} {ns_fs:8.1f} {over:16.4f}"
-              f" {in_task:10.4f} {cpu_t:11.4f} {cpu_t - cpu_c:14.4f}")
+    print(f"{'block':>6s} {'workers':>7s} {'tasks':>6s} {'total s':>8s} {'start-up s':>11s} {'warm-up s':>10s}"
+          f" {'tasks s':>8s} {'ns/fs':>8s} {'overhead/task s':>16s} {'in task s':>10s} {'cpu/task s':>11s}"
+          f" {'cpu outside s':>14s}")
+    for r in sweep_rows:
+        print(f"{r['block']:6d} {r['workers']:7d} {r['tasks']:6d} {r['total']:8.2f} {r['startup']:11.2f}"
+              f" {r['warm_up']:10.2f} {r['tasks_wall']:8.2f} {r['ns_fs']:8.1f} {r['overhead']:16.4f}"
+              f" {r['in_task']:10.4f} {r['cpu_task']:11.4f} {r['cpu_task'] - r['cpu_campaign']:14.4f}")
     by_block = {}
     for r in sweep_rows:
-        by_block.setdefault(r[0], {})[r[1]] = r
-    for block, r in by_block.items():
-        if 1 in r and 2 in r:
-            print(f"tasks of {block}: 2 workers / 1 worker: {r[1][5] / r[2][5]:.2f}× on the tasks, "
-                  f"{r[1][3] / r[2][3]:.2f}× with start-up")
+        by_block.setdefault(r["block"], {})[r["workers"]] = r
+    for block, by_workers in by_block.items():
+        if 1 in by_workers and 2 in by_workers:
+            one, two = by_workers[1], by_workers[2]
+            print(f"tasks of {block}: 2 workers / 1 worker: {one['tasks_wall'] / two['tasks_wall']:.2f}× on the "
+                  f"tasks, {one['total'] / two['total']:.2f}× with start-up")
 
 
 if __name__ == "__main__":

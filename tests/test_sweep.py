@@ -1,5 +1,7 @@
 """Sweeps on a real Dask cluster of two worker processes: results equal to local campaigns,
-survival of a killed worker, resume after an interruption, files and figure."""
+survival of a killed worker, resume after an interruption, files and figure, the warm-up
+plugin (on every worker, a restarted one included; its failure stopping the sweep; removed
+from a cluster that is not the sweep's own)."""
 
 import json
 import os
@@ -13,7 +15,7 @@ from typer.testing import CliRunner
 
 from omniform.campaigns import run_campaign
 from omniform.campaigns.sweep import parse_grid, run_sweep, sweep_points
-from omniform.cli import EXIT_BAD_INPUT, app
+from omniform.cli import EXIT_BAD_INPUT, EXIT_FAILURE, app
 
 pytestmark = pytest.mark.slow
 
@@ -41,6 +43,16 @@ def reference(cluster, tmp_path_factory):
     _, client = cluster
     return run_sweep("paper-sim", parse_grid(GRID), TRIALS, tmp_path_factory.mktemp("ref"),
                      overrides=BASE, seed=7, block=BLOCK, client=client)
+
+
+def _warm_ups(client) -> dict:
+    """The sweep warm-up plugins on the scheduler and on every worker."""
+    def mine(names):
+        return sorted(n for n in names if n.startswith("omniform-warm-up"))
+
+    on = {"scheduler": client.run_on_scheduler(lambda dask_scheduler: mine(dask_scheduler.worker_plugins))}
+    on.update(client.run(lambda dask_worker: mine(dask_worker.plugins)))
+    return {k: v for k, v in on.items() if v}
 
 
 def _same(a, b):
@@ -117,6 +129,7 @@ def test_interrupted_sweep_resumes_to_identical_results(cluster, reference, tmp_
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert proc.returncode == 130 and "--resume" in err, err
+    assert not _warm_ups(client)  # interrupted, it still left the cluster as it found it
     saved = len(list((out / "tasks").glob("p*-b*.npz")))
     assert saved == 3 and "3 finished task(s)" in err
     r = runner.invoke(app, ["sweep", "--out", str(out), "--grid", GRID[0], "--grid", GRID[1],
@@ -165,3 +178,77 @@ def test_campaign_on_a_scheduler(cluster, tmp_path):
     assert summary["trials"] == 20 and summary["tasks"] == 4
     for a, b in zip(summary["segments"], local.summary["segments"], strict=True):
         assert a["rho_error_rms"] == pytest.approx(b["rho_error_rms"], rel=1e-12)
+
+
+def test_a_sweep_leaves_a_cluster_that_is_not_its_own_as_it_found_it(cluster, tmp_path):
+    lc, client = cluster
+    assert not _warm_ups(client)
+    during = []
+    res = run_sweep("paper-sim", parse_grid([GRID[0]]), 8, tmp_path, overrides=BASE, seed=7, block=4,
+                    scheduler=lc.scheduler_address, progress=lambda done, total: during.append(_warm_ups(client)))
+    # while it ran, the scheduler and both workers held its warm-up plugin; after, none does
+    assert len(during[-1]) == 3, during
+    assert not _warm_ups(client)
+    s = res.summary
+    assert s["workers"] == 2 and 0 < s["warm_up_s"] <= s["startup_s"]
+
+
+def _kernel_loaded() -> bool:
+    from omniform.campaigns.soa import soa_chunk
+
+    return len(soa_chunk.signatures) > 0
+
+
+def test_the_warm_up_loads_the_kernel_on_every_worker_a_restarted_one_included(cluster):
+    lc, client = cluster
+    from omniform.campaigns.sweep_worker import WarmUp, warm_up_report
+
+    # a fresh process has not loaded the kernel: what the check below sees is the plugin's doing
+    fresh = subprocess.run([sys.executable, "-c", "from omniform.campaigns.soa import soa_chunk; "
+                            "print(len(soa_chunk.signatures))"], capture_output=True, text=True, check=True)
+    assert fresh.stdout.strip() == "0"
+    from omniform.scenarios import load_scenario
+
+    name = "omniform-warm-up-test"
+    client.register_plugin(WarmUp(load_scenario("paper-sim", BASE).to_dict(), "counter"), name=name)
+    try:
+        reports = client.run(warm_up_report, name)
+        assert len(reports) == 2
+        assert all(r["error"] is None and r["seconds"] > 0 for r in reports.values()), reports
+        pids = client.run(os.getpid)
+        restarted = sorted(pids)[0]
+        client.restart_workers([restarted], timeout=120)
+        client.wait_for_workers(2, timeout=120)
+        new = {w: p for w, p in client.run(os.getpid).items() if p not in pids.values()}
+        assert len(new) == 1, new
+        (worker,) = new
+        report = client.run(warm_up_report, name, workers=[worker])[worker]
+        assert report["error"] is None and report["seconds"] > 0
+        ran = client.run(lambda dask_worker: dask_worker.state.executed_count, workers=[worker])[worker]
+        assert ran == 0 and client.run(_kernel_loaded, workers=[worker])[worker]
+    finally:
+        client.unregister_worker_plugin(name)
+
+
+def test_a_failed_warm_up_stops_the_sweep_and_says_where(tmp_path, monkeypatch):
+    from dask.distributed import Client, LocalCluster
+
+    import omniform.campaigns.engine as engine
+    from omniform.campaigns.sweep import WorkerSetupError
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no kernel on this worker")
+
+    # workers in this process, so that the patched engine is the one they run
+    with LocalCluster(n_workers=1, processes=False, threads_per_worker=1, dashboard_address=":0",
+                      worker_dashboard_address=None, scheduler_port=0) as lc, Client(lc) as client:
+        monkeypatch.setattr(engine, "run_campaign", broken)
+        (address,) = client.scheduler_info()["workers"]
+        with pytest.raises(WorkerSetupError, match=f"failed on 1 of 1 worker.*{address}: RuntimeError: no kernel"):
+            run_sweep("paper-sim", [], 8, tmp_path / "api", overrides=BASE, block=4, client=client)
+        assert not list((tmp_path / "api" / "tasks").glob("*.npz"))
+        assert not _warm_ups(client)
+        r = runner.invoke(app, ["sweep", "--out", str(tmp_path / "cli"), "--grid", GRID[0], "-n", "8",
+                                "--set", BASE[0], "--scheduler", lc.scheduler_address])
+        assert r.exit_code == EXIT_FAILURE and "RuntimeError: no kernel on this worker" in r.output, r.output
+        assert not _warm_ups(client)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 from typing import Optional
@@ -155,7 +154,7 @@ def register(app: typer.Typer) -> None:
         OUT/tasks as they end; an interrupted sweep continues with --resume.
         """
         from ..scenarios import ScenarioError
-        from .sweep import parse_grid, run_sweep, write_sweep
+        from .sweep import WorkerSetupError, parse_grid, run_sweep, write_sweep
 
         try:
             axes = parse_grid(grid)
@@ -178,6 +177,8 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"interrupted: {done} finished task(s) are saved in {out}; "
                        "run the same command with --resume to continue", err=True)
             raise typer.Exit(EXIT_INTERRUPTED)
+        except WorkerSetupError as exc:
+            fail(str(exc), EXIT_FAILURE)
         except (ScenarioError, ValueError, OSError) as exc:
             fail(str(exc), EXIT_BAD_INPUT)
         write_sweep(out, res)
@@ -191,7 +192,7 @@ def register(app: typer.Typer) -> None:
             print_table(
                 f"{res.summary['grid_points']} grid points × {trials} trials, "
                 f"{res.summary['tasks']} tasks ({res.summary['tasks_resumed']} resumed), "
-                f"{res.summary['wall_time_s']:.1f} s ({res.summary['startup_s']:.1f} s start-up)",
+                f"{res.summary['wall_time_s']:.1f} s ({_startup(res.summary)})",
                 cols, [[_cell(res.table[c][r]) for c in cols] for r in range(len(res.points))],
             )
             say(f"results in {out}")
@@ -207,7 +208,7 @@ def register(app: typer.Typer) -> None:
 
     def _distributed_campaign(out, scenario, set_, sc, n, seed, rng, block, scheduler, resume, quiet, as_json):
         from ..scenarios import ScenarioError
-        from .sweep import run_sweep
+        from .sweep import WorkerSetupError, run_sweep
 
         try:
             with progress(quiet or as_json) as prog:
@@ -221,6 +222,8 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"interrupted: finished tasks are saved in {out}; run the same command "
                        "with --resume to continue", err=True)
             raise typer.Exit(EXIT_INTERRUPTED)
+        except WorkerSetupError as exc:
+            fail(str(exc), EXIT_FAILURE)
         except (ScenarioError, ValueError, OSError) as exc:
             fail(str(exc), EXIT_BAD_INPUT)
         point = res.points[0]["summary"]
@@ -233,13 +236,23 @@ def register(app: typer.Typer) -> None:
             ",".join(repr(float(tab[c][r])) if tab[c].dtype.kind == "f" else str(int(tab[c][r])) for c in cols)
             for r in range(len(tab["trial"]))
         ]
-        (out / "trials.csv").write_text("\n".join(lines) + "\n")
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        from ..files import write_json, write_text
+
+        write_text(out / "trials.csv", "\n".join(lines) + "\n")
+        write_json(out / "summary.json", summary)  # strict JSON, last
         if as_json:
             print_json(summary)
         elif not quiet:
             print_segments(summary, f"{sc.name}: {n} trials on {scheduler}, {res.summary['wall_time_s']:.1f} s")
             say(f"results in {out}")
+
+
+def _startup(summary: dict) -> str:
+    """``"x s start-up"``, with the kernel's loading on the workers when the sweep ran tasks."""
+    text = f"{summary['startup_s']:.1f} s start-up"
+    if summary.get("warm_up_s") is not None:
+        text += f", {summary['warm_up_s']:.1f} s of it loading the kernel"
+    return text
 
 
 def _cell(v):

@@ -22,6 +22,7 @@ import hashlib
 import itertools
 import json
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -30,11 +31,12 @@ import numpy as np
 import yaml
 
 from ..estimation import nees_band
-from ..files import write_json, write_npz, write_text
+from ..files import read_json, write_json, write_npz, write_text
 from ..scenarios import Scenario, load_scenario
 from ..simulation.result import tract_row
 
-__all__ = ["parse_grid", "sweep_points", "run_sweep", "SweepResult", "plot_sweep", "METRICS"]
+__all__ = ["parse_grid", "sweep_points", "run_sweep", "SweepResult", "plot_sweep", "METRICS",
+           "WorkerSetupError"]
 
 #: Metrics of a grid point over the whole run, shown in the figure.
 METRICS = ("rho_error_rms", "formation_error_rms", "nees_in_band")
@@ -65,6 +67,11 @@ def sweep_points(scenario: str, overrides, axes) -> list[tuple[tuple, Scenario]]
         sets = list(overrides) + [f"{k}={json.dumps(v)}" for (k, _), v in zip(axes, values)]
         out.append((values, load_scenario(scenario, sets)))
     return out
+
+
+class WorkerSetupError(RuntimeError):
+    """A worker could not load the sweep's kernel (its warm-up failed); the message names the
+    workers and what failed. Raised before any task is sent: the tasks would fail the same way."""
 
 
 def _aggregate(sc: Scenario, blocks: list[dict]) -> tuple[dict, dict]:
@@ -120,7 +127,8 @@ class SweepResult:
     summary : dict
         Sweep identity, counts, tasks run and resumed, and times: ``wall_time_s`` (all of
         it), ``startup_s`` (connecting to or starting the cluster and loading the kernel on
-        every worker), ``tasks_wall_time_s`` (from then to the last task saved; closing an own
+        every worker), ``warm_up_s`` (of it, the longest worker's kernel loading, read from
+        the workers; ``None`` when no task ran), ``tasks_wall_time_s`` (from then to the last task saved; closing an own
         cluster is in neither), ``kernel_time_s`` (the tasks' batch
         loops, summed); when tasks ran, ``ns_per_follower_step`` (``tasks_wall_time_s`` per
         follower-step run) and ``overhead_per_task_s`` (worker time not spent in batch loops,
@@ -203,7 +211,9 @@ def run_sweep(
         the kernel. A multiple of 32 (the kernel's lane block) wastes no lanes.
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:8786``); default: a ``LocalCluster``
-        of ``workers`` processes (default: one per core), closed at the end.
+        of ``workers`` processes (default: one per core), closed at the end. A cluster that
+        is not the sweep's own (``scheduler`` or ``client``) is left as it was found: the
+        warm-up plugin is removed from it when the sweep ends, however it ends.
     resume : bool
         Reuse the task files in ``out_dir`` (same configuration only): the result is
         identical to that of an uninterrupted sweep.
@@ -211,6 +221,11 @@ def run_sweep(
         ``progress(done_tasks, total_tasks)``.
     client : dask.distributed.Client, optional
         Use this client (and its cluster) instead of connecting.
+
+    Raises
+    ------
+    WorkerSetupError
+        If loading the kernel failed on a worker (before any task is sent).
     """
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
@@ -236,13 +251,12 @@ def run_sweep(
     task_dir.mkdir(parents=True, exist_ok=True)
     cpath = out / "sweep-config.json"
     if cpath.is_file():
-        old = json.loads(cpath.read_text()).get("config")
-        if old != digest:
+        old = read_json(cpath, "sweep configuration")
+        if not isinstance(old, dict) or old.get("config") != digest:
             raise ValueError(f"{out} holds a sweep with another configuration; use a new --out directory")
         if not resume and any(task_dir.glob("*.npz")):
             raise ValueError(f"{out} holds a partial sweep; pass --resume to continue it")
-    cpath.write_text(json.dumps({"config": digest, **{k: v for k, v in config.items() if k != "points"}},
-                                indent=2))
+    write_json(cpath, {"config": digest, **{k: v for k, v in config.items() if k != "points"}})
 
     blocks = [np.arange(b0, min(trials, b0 + block)) for b0 in range(0, trials, block)]
     todo, done = [], {}
@@ -260,25 +274,27 @@ def run_sweep(
         progress(len(done), n_total)
     t0 = time.perf_counter()
     t_ready = t0
-    n_workers = None
+    n_workers = warm_up = None
     ran_time = in_task = cpu_task = cpu_campaign = 0.0
     if todo:
         from dask.distributed import as_completed
 
-        from .sweep_worker import WarmUp, run_task
+        from .sweep_worker import WarmUp, run_task, warm_up_report
 
-        own = client is None
-        if own:
-            client, cluster = _client(scheduler, workers)
+        own_client, cluster = client is None, None
+        if own_client:
+            client, cluster = _client(scheduler, workers)  # cluster: None for a scheduler's
+        plugin, sent = f"{WarmUp.name}-{digest}", False
         try:
             # every worker loads the kernel once, now and whenever one (re)joins
-            client.register_plugin(WarmUp(dicts[todo[0][0]], rng), name=WarmUp.name)
+            sent = True  # from here the scheduler may hold it, even if Ctrl-C cuts the call short
+            client.register_plugin(WarmUp(dicts[todo[0][0]], rng), name=plugin)
+            warm_up = _warm_up(client.run(warm_up_report, plugin))
             n_workers = len(client.scheduler_info().get("workers", {}))
             t_ready = time.perf_counter()
-            keys = [f"{digest}-p{p}" for p in range(len(points))]
             futs = {}
             for p, bi, idx, path in todo:
-                f = client.submit(run_task, keys[p], dicts[p], seed, idx, rng,
+                f = client.submit(run_task, dicts[p], seed, idx, rng,
                                   key=f"omniform-{digest}-p{p}-b{bi}", pure=False, retries=3)
                 futs[f] = (p, bi, path)
             for fut in as_completed(list(futs)):
@@ -295,7 +311,9 @@ def run_sweep(
                     progress(len(done), n_total)
             t_end = time.perf_counter()
         finally:
-            if own:
+            if sent and cluster is None:  # not our cluster: leave it as we found it
+                _unregister(client, plugin)
+            if own_client:
                 client.close()
                 if cluster is not None:
                     cluster.close()
@@ -323,6 +341,7 @@ def run_sweep(
         "workers": n_workers,
         "wall_time_s": wall,
         "startup_s": t_ready - t0,
+        "warm_up_s": warm_up,
         "tasks_wall_time_s": t_end - t_ready,
         "follower_steps": int(sum(sc.q * sc.steps for _, sc in points) * trials),
         "kernel_time_s": task_time,
@@ -336,6 +355,34 @@ def run_sweep(
         summary["cpu_per_task_s"] = {"campaign": cpu_campaign / ran, "task": cpu_task / ran}
     return SweepResult(axes=list(axes), points=results, table=_table(axes, results), summary=summary,
                        trials=per_trials)
+
+
+def _warm_up(reports: dict) -> float | None:
+    """The longest warm-up among the workers' ``reports`` (address -> what
+    :func:`~omniform.campaigns.sweep_worker.warm_up_report` read there), or
+    :class:`WorkerSetupError` naming every worker where it failed."""
+    failed = {w: r["error"] for w, r in reports.items() if r is not None and r["error"] is not None}
+    if failed:
+        named = "; ".join(f"{w}: {e}" for w, e in sorted(failed.items())[:3])
+        more = f" (and {len(failed) - 3} more)" if len(failed) > 3 else ""
+        raise WorkerSetupError(f"loading the campaign kernel failed on {len(failed)} of "
+                               f"{len(reports)} worker(s), so no task was sent: {named}{more}")
+    seconds = [r["seconds"] for r in reports.values() if r is not None and r["seconds"] is not None]
+    return max(seconds) if seconds else None
+
+
+def _unregister(client, name: str) -> None:
+    """Remove the warm-up plugin ``name`` from a cluster that outlives the sweep, if it is
+    there; if the cluster cannot be reached, say so (a warning) rather than hide what the
+    sweep raised."""
+    try:
+        client.unregister_worker_plugin(name)
+    except ValueError as exc:
+        if "does not exist" not in str(exc):  # else never registered: nothing to remove
+            raise
+    except Exception as exc:  # noqa: BLE001 - scheduler gone, connection lost, timeout
+        warnings.warn(f"the sweep's warm-up plugin {name} could not be removed from the cluster: "
+                      f"{type(exc).__name__}: {exc}", RuntimeWarning, stacklevel=3)
 
 
 def write_sweep(out_dir, res: SweepResult) -> list[Path]:

@@ -1,12 +1,13 @@
-"""What a sweep runs on a Dask worker: its tasks, the per-process cache of grid points and the
-plugin that loads the compiled kernel once per worker.
+"""What a sweep runs on a Dask worker: its tasks, the per-process cache of grid points' setups
+and the plugin that loads the compiled kernel once per worker.
 
 A task is a block of trials of one grid point. What does not depend on the trials -- the
 validated scenario and its :class:`~omniform.campaigns.engine.CampaignSetup` (loop parameters,
 leader path, packed gains) -- is built by the first task of a grid point that a worker runs
-and kept for the next ones (:func:`point_setup`); the kernel's machine code is loaded from
-numba's cache by :class:`WarmUp` when the worker joins, not by its first task. Only the
-per-trial rows travel back.
+and kept for the next ones (:func:`point_setup`), keyed on what the setup is built from (the
+scenario and the noise mode), so tasks of any seed, trials and task size share it; the
+kernel's machine code is loaded from numba's cache by :class:`WarmUp` when the worker joins,
+not by its first task. Only the per-trial rows travel back.
 
 This module imports :mod:`distributed`; :mod:`omniform.campaigns.sweep` imports it only when
 a sweep runs.
@@ -14,6 +15,8 @@ a sweep runs.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from collections import OrderedDict
 
@@ -22,22 +25,34 @@ from distributed import WorkerPlugin
 
 from ..scenarios import Scenario
 
-__all__ = ["run_task", "point_setup", "WarmUp", "SETUP_CACHE_SIZE"]
+__all__ = ["run_task", "point_setup", "setup_key", "WarmUp", "warm_up_report", "SETUP_CACHE_SIZE"]
 
 #: Grid points whose setup a worker process keeps (least recently used dropped first).
 SETUP_CACHE_SIZE = 32
 _SETUPS: OrderedDict = OrderedDict()
+#: The kernel a sweep asks for (the setup depends on it, the scenario and the noise mode).
+KERNEL = "auto"
 
 
-def point_setup(key: str, scenario: dict, rng: str):
-    """The campaign setup of grid point ``key`` (``scenario`` as a dict), built on first use
-    in this process and then reused: the setup is read-only to the kernel, so every task of
-    the point gets the numbers a fresh build would give (``tests/test_sweep_setup.py``)."""
+def setup_key(scenario: dict, rng: str) -> str:
+    """The cache key of a setup: a digest of exactly what :func:`prepare_campaign
+    <omniform.campaigns.engine.prepare_campaign>` builds it from (the scenario, the kernel
+    and the noise mode), so it cannot disagree with the setup it names."""
+    blob = json.dumps({"scenario": scenario, "kernel": KERNEL, "rng": rng}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def point_setup(scenario: dict, rng: str):
+    """The campaign setup of the grid point ``scenario`` (a dict), built on first use in this
+    process and then reused, the :data:`SETUP_CACHE_SIZE` most recently used kept: the setup
+    is read-only to the kernel, so every task of the point gets the numbers a fresh build
+    would give (``tests/test_sweep_setup.py``)."""
     from .engine import prepare_campaign
 
+    key = setup_key(scenario, rng)
     hit = _SETUPS.get(key)
     if hit is None:
-        hit = prepare_campaign(Scenario.model_validate(scenario), "auto", rng)
+        hit = prepare_campaign(Scenario.model_validate(scenario), KERNEL, rng)
         _SETUPS[key] = hit
         while len(_SETUPS) > SETUP_CACHE_SIZE:
             _SETUPS.popitem(last=False)
@@ -46,8 +61,9 @@ def point_setup(key: str, scenario: dict, rng: str):
     return hit
 
 
-def run_task(key: str, scenario: dict, seed: int, trials: np.ndarray, rng: str) -> dict:
-    """One task: the trials ``trials`` of grid point ``key``, on one thread of this worker.
+def run_task(scenario: dict, seed: int, trials: np.ndarray, rng: str) -> dict:
+    """One task: the trials ``trials`` of seed ``seed`` at grid point ``scenario``, on one
+    thread of this worker.
 
     Returns the per-trial columns (``col_<name>``), the per-step NEES sum over these trials,
     the time spent in the campaign's batch loop (``wall_time_s``) and in this function
@@ -57,10 +73,10 @@ def run_task(key: str, scenario: dict, seed: int, trials: np.ndarray, rng: str) 
     from .engine import run_campaign
 
     t0, c0 = time.perf_counter(), time.thread_time()
-    setup = point_setup(key, scenario, rng)
+    setup = point_setup(scenario, rng)
     c1 = time.thread_time()
-    res = run_campaign(setup.scenario, seed=seed, trial_indices=trials, rng=rng, threads=1,
-                       batch_size=max(1, len(trials)), setup=setup)
+    res = run_campaign(setup.scenario, seed=seed, trial_indices=trials, rng=rng, kernel=KERNEL,
+                       threads=1, batch_size=max(1, len(trials)), setup=setup)
     c2 = time.thread_time()
     out = {f"col_{c}": res.trials[c] for c in res.columns}
     out["nees_sum"] = res.nees * len(trials)
@@ -80,7 +96,13 @@ class WarmUp(WorkerPlugin):
     worker pays it. ``setup`` runs a two-step, one-trial campaign of the sweep's first grid
     point in the worker, which loads exactly the kernel specialisation the tasks call. It
     runs on the workers present at registration and on any that join later (a restarted
-    worker included). A failure is recorded, not raised: the tasks then report it.
+    worker included).
+
+    ``setup`` never raises (a raising plugin is only logged on a worker that joins later):
+    it records how long it took (``seconds``) and what failed (``error``, ``None`` if
+    nothing), and the sweep reads both from every worker (:func:`warm_up_report`): it
+    reports the time in its summary and stops, naming the worker and the error, if any
+    warm-up failed.
     """
 
     name = "omniform-warm-up"
@@ -98,7 +120,16 @@ class WarmUp(WorkerPlugin):
         try:
             sc = Scenario.model_validate(self.scenario)
             tiny = Scenario.model_validate({**self.scenario, "duration": 2 * sc.dt})
-            run_campaign(tiny, trials=1, seed=0, rng=self.rng, threads=1)
-        except Exception as exc:  # noqa: BLE001 - the tasks raise it where it is seen
-            self.error = repr(exc)
+            run_campaign(tiny, trials=1, seed=0, rng=self.rng, kernel=KERNEL, threads=1)
+        except Exception as exc:  # noqa: BLE001 - reported by the sweep through warm_up_report
+            self.error = f"{type(exc).__name__}: {exc}"
         self.seconds = time.perf_counter() - t0
+
+
+def warm_up_report(name: str, dask_worker=None) -> dict | None:
+    """What the warm-up plugin registered as ``name`` recorded on this worker (run with
+    ``client.run``): ``{"seconds", "error"}``, or ``None`` if the plugin is not there."""
+    plugin = dask_worker.plugins.get(name)
+    if plugin is None:
+        return None
+    return {"seconds": plugin.seconds, "error": plugin.error}
