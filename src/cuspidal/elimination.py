@@ -63,10 +63,10 @@ the section fast is the resultant itself. flint's bivariate ``fmpq_mpoly.resulta
 method, kept as ``resultant="mpoly"``) spends 4.8 s on it at ``rho1 = 1`` and 18 s at
 ``rho1 = 2.0375``; :func:`resultant_y` computes the same polynomial exactly by evaluation at roots
 of unity, univariate resultants modulo 50-bit primes and interpolation, all in compiled code
-(:mod:`cuspidal.modular`), and Chinese remaindering up to a proven coefficient bound: 0.17 s and
-0.36 s (27 and 56 primes, about 4 ms a prime). The factorisation of ``E`` over Q then takes about
+(:mod:`cuspidal.modular`), and Chinese remaindering up to a proven coefficient bound: 0.10 s and
+0.19 s (27 and 56 primes, about 2 to 3 ms a prime). The factorisation of ``E`` over Q then takes about
 13 ms, circular factor included. A whole section of ``rpr2prr-d1`` (elimination, seeds, Newton,
-certification) takes 0.3 to 0.6 s of CPU (``benchmarks/bench_cuspidal.py``).
+certification) takes 0.2 to 0.45 s of CPU (``benchmarks/bench_cuspidal.py``).
 :func:`critical_rho1` keeps ``rho1`` symbolic (designs without PRR inputs) to locate the ``rho1``
 where the cusp count can change.
 """

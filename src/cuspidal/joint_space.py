@@ -5,9 +5,9 @@ of existence is the set of ``rho1`` whose section carries real cusps; it is repo
 of constant cusp count, each boundary located by bisection between sweep samples.
 
 Each section is counted by :func:`cuspidal.section.find_cusps`. ``method="auto"`` counts every
-section completely by the exact elimination (about 0.05 s a section for ``ipc-3rpr``; 0.15 to
-0.6 s for ``rpr2prr-d1``, whose eliminant has degree 740, so its sweep of about 80 sections takes
-about 35 s of CPU) when python-flint is installed, and on the torus grid otherwise (about 40 s
+section completely by the exact elimination (about 0.02 s a section for ``ipc-3rpr``; 0.2 to
+0.45 s for ``rpr2prr-d1``, whose eliminant has degree 740, so its sweep of about 80 sections takes
+about 30 s of CPU) when python-flint is installed, and on the torus grid otherwise (about 40 s
 for ``rpr2prr-d1``; its counts can miss close cusps);
 the method used is recorded in the result. ``jobs`` worker processes count the sections of each
 stage (the samples, then each bisection level of all brackets at once): the same result, the
