@@ -99,6 +99,8 @@ def test_range_jobs_gives_the_same_json():
         (("cusps", "ipc-3rpr", "--rho1", "17", "--method", "dense"), "--method"),
         (("family", "ipc-3rpr", "--rho1", "1"), "not a family"),
         (("design", "show", "rpr2prr-family@99"), "outside the family range"),
+        # a section whose exact rational is too tall for the elimination: refused, with what to do
+        (("cusps", "ipc-3rpr", "--rho1", "1e-300"), "fewer significant digits"),
     ],
 )
 def test_bad_input_exit_3(args, needle):
@@ -158,3 +160,23 @@ def test_section_legend_names_only_the_branches_drawn_in_its_window():
     plt.close(fig)
     assert named == inside
     assert 0 < len(inside) < len(curves)  # the window shows some branches and hides others
+
+
+def test_a_refused_section_is_bad_input_for_every_command(tmp_path):
+    """Through the console entry point (``main``): a section the elimination refuses (here a
+    rational too tall) gives its message and exit code 3, no traceback, whichever command met it."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import cuspidal
+
+    env = {**os.environ, "PYTHONPATH": str(Path(cuspidal.__file__).resolve().parents[1])}  # the code under test
+    for cmd in (["transition", "ipc-3rpr", "--rho1", "1e-300", "--cusp", "0"],
+                ["plot", "ipc-3rpr", "--rho1", "1e-300", "--what", "section"]):
+        res = subprocess.run([sys.executable, "-m", "cuspidal.cli", *cmd], capture_output=True, text=True,
+                             timeout=600, cwd=tmp_path, env=env)
+        out = res.stdout + res.stderr
+        assert res.returncode == 3, out
+        assert "fewer significant digits" in out and "Traceback" not in out

@@ -108,3 +108,17 @@ def test_coefficient_bound_holds_on_a_prr_section():
     top = max(abs(int(c)) for c in e.E.coeffs())
     assert top < B < (sum(map(abs, a.values())) ** dy2) * (sum(map(abs, b.values())) ** dy1)
     assert B.bit_length() - top.bit_length() < 400
+
+
+def test_y_roots_survive_coefficients_and_abscissae_beyond_double_range():
+    """Seeds in y at huge x and with huge coefficients (extreme sections): the scaled and the exact
+    fallback evaluations give the roots a moderate example gives."""
+    from cuspidal.elimination import _y_roots
+
+    x, y = _XY.gens()
+    big = flint.fmpq(10) ** 400
+    G = big * (y * y - 2) * (x**3 + 1) + (y - 3) * x  # at |x| >> 1: roots near +-sqrt(2)
+    for xs in ([2.0, 10.0], [1e200, -1e250]):
+        for r in _y_roots(G, xs):
+            assert np.allclose(np.sort(r.real), [-np.sqrt(2), np.sqrt(2)], rtol=1e-9)
+            assert np.allclose(r.imag, 0, atol=1e-12)

@@ -414,15 +414,20 @@ def main() -> None:
     """Entry point of the ``cuspidal`` console script.
 
     A command that needs an extra that is not installed (the exact elimination: python-flint)
-    says which, exit code 1.
+    says which, exit code 1. A section the elimination refuses (see
+    :class:`cuspidal.optional.EliminationError`: a degenerate section, a rational too tall) is bad
+    input, whatever command asked for it: its message, exit code 3.
     """
-    from .optional import MissingExtra
+    from .optional import EliminationError, MissingExtra
 
     try:
         app(standalone_mode=True)
     except MissingExtra as exc:
         console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
         raise SystemExit(1) from None
+    except EliminationError as exc:
+        console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        raise SystemExit(EXIT_BAD_INPUT) from None
 
 
 if __name__ == "__main__":

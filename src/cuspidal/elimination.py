@@ -314,6 +314,16 @@ def _as_fmpq_poly_x(poly) -> flint.fmpq_poly:
 # --- the resultant in y: evaluation, interpolation and Chinese remaindering ---------------------
 
 _INV = np.zeros((0, 0))  # _INV[j, i] = p_j^-1 mod p_i (j < i), grown on demand
+#: Largest coefficient bound :func:`resultant_y` accepts, in bits. The number of primes grows
+#: with it linearly, Garner's algorithm and the factorisation of ``E`` faster: a section of
+#: ``rpr2prr-d1`` at a 15-digit decimal (``rho1 = 3.14159265358979``) needs about 15,600 bits and
+#: 318 primes (about 1 s); ``rho1 = 1e-300`` (the rational ``10^-300``) would need about ten times
+#: as many and is refused.
+MAX_BOUND_BITS = 40_000
+#: Largest height (bits of the numerator or the denominator) of ``rho1`` as an exact rational
+#: that :func:`eliminate` accepts: ``1e-45`` (150 bits) costs 0.3 s on ``ipc-3rpr``, ``1e-77``
+#: (256 bits) 3 s, ``1e-300`` minutes (the real-root isolation of coefficients that tall).
+MAX_RHO1_BITS = 192
 
 
 def _primes(k: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
@@ -406,6 +416,10 @@ def resultant_y(G1, G2) -> flint.fmpz_poly:
     dx2, dy2 = max(m[0] for m in b), max(m[1] for m in b)
     D = dy2 * dx1 + dy1 * dx2
     bound = _coefficient_bound(a, dy1, dy2) * _coefficient_bound(b, dy2, dy1) + 1
+    if bound.bit_length() > MAX_BOUND_BITS:
+        raise EliminationError(
+            f"the eliminant's coefficients are bounded by 2^{bound.bit_length()}, beyond the "
+            f"2^{MAX_BOUND_BITS} this implementation goes to (about {MAX_BOUND_BITS // (modular.P_BITS - 1)} primes)")
     N = 1 << max(1, D.bit_length())  # the power of two above D
     if N > 1 << modular.NTT_BITS:
         raise EliminationError(f"the resultant's degree bound {D} is beyond this implementation "
@@ -506,12 +520,26 @@ class Eliminant:
 
 
 def _y_roots(G, xs) -> list:
-    """Complex roots in ``y`` of ``G(x, y)`` at each ``x`` in ``xs`` (floating point)."""
+    """Complex roots in ``y`` of ``G(x, y)`` at each ``x`` in ``xs`` (floating point).
+
+    The coefficients are scaled by one power of two so that none overflows a double; a row
+    ``G(x, .)`` that still overflows (large ``x`` or extreme sections) is evaluated exactly over
+    Q at the float ``x`` and normalised before it is rounded."""
     d = G.to_dict()
+    top = max(abs(int(v.p)).bit_length() - int(v.q).bit_length() for v in d.values())
+    shift = flint.fmpq(2) ** max(0, top - 900)
     A = np.zeros((max(int(m[1]) for m in d) + 1, max(int(m[0]) for m in d) + 1))
     for m, v in d.items():
-        A[int(m[1]), int(m[0])] = float(v)  # row: power of y, column: power of x
-    vals = np.polynomial.polynomial.polyval(np.asarray(xs, float), A.T).T.reshape(len(xs), len(A))
+        A[int(m[1]), int(m[0])] = float(v / shift)  # row: power of y, column: power of x
+    with np.errstate(all="ignore"):
+        vals = np.polynomial.polynomial.polyval(np.asarray(xs, float), A.T).T.reshape(len(xs), len(A))
+    for k in np.flatnonzero(~np.all(np.isfinite(vals), -1)):
+        x0 = flint.fmpq(*Fraction(float(xs[k])).as_integer_ratio())
+        exact_row = [flint.fmpq(0)] * len(A)
+        for m, v in d.items():
+            exact_row[int(m[1])] += v * x0 ** int(m[0])
+        big = max(abs(c) for c in exact_row)
+        vals[k] = [float(c / big) if big != 0 else 0.0 for c in exact_row]
     out = []
     for row in vals:
         row = row[::-1]
@@ -522,6 +550,13 @@ def _y_roots(G, xs) -> list:
         row = row[nz[0]:] / np.max(np.abs(row))
         out.append(np.roots(row).astype(complex) if len(row) > 1 else np.zeros(0, complex))
     return out
+
+
+def _too_tall(rho1, why: str) -> str:
+    q = exact(rho1)
+    return (f"section rho1 = {rho1} (an exact rational whose numerator and denominator have "
+            f"{q.numerator.bit_length()} and {q.denominator.bit_length()} bits): {why}; the cost grows "
+            "with the digits of rho1 (its exponent included), give it with fewer significant digits")
 
 
 def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Eliminant:
@@ -539,11 +574,17 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
     Raises
     ------
     EliminationError
-        If the dimensions are not rational, or the two conditions share a curve component
+        If ``rho1`` as an exact rational is taller than :data:`MAX_RHO1_BITS` or its eliminant's
+        coefficient bound exceeds :data:`MAX_BOUND_BITS`, the dimensions are not rational, or the
+        two conditions share a curve component
         (then ``E`` vanishes identically and the projection argument does not apply).
     """
+    q = exact(rho1)
+    height = max(q.numerator.bit_length(), q.denominator.bit_length())
+    if height > MAX_RHO1_BITS:
+        raise EliminationError(_too_tall(rho1, f"beyond the {MAX_RHO1_BITS} bits the elimination goes to"))
     sysm = trig_system(design)
-    vals = {"r1": _q(exact(rho1)), "p": _q(exact(design.param_value))}
+    vals = {"r1": _q(q), "p": _q(exact(design.param_value))}
     S, C = sysm.S.subs(vals), sysm.C.subs(vals)
     K1, K2 = S, C
     for j, var in ((1, 5), (2, 6)):
@@ -560,7 +601,10 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
         raise EliminationError(
             f"section rho1 = {rho1}: the conditions share a curve component (gcd of degrees {g.degrees()}); "
             "the section is degenerate for the elimination")
-    Ex = (resultant_y if resultant == "modular" else _resultant_mpoly)(G1, G2)
+    try:
+        Ex = (resultant_y if resultant == "modular" else _resultant_mpoly)(G1, G2)
+    except EliminationError as exc:
+        raise EliminationError(_too_tall(rho1, str(exc))) from None
     if Ex.is_zero():
         raise EliminationError(f"section rho1 = {rho1}: the eliminant vanishes identically")
     _, facs = Ex.factor()
