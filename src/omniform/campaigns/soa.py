@@ -40,6 +40,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba as nb
 import numpy as np
 
+from ..compiled import EST_EKF, EST_IEKF, EST_UKF
 from ..estimation.base import Capabilities
 from . import rng as crng
 from .vmath import vatan2, vsincos, vwrap
@@ -50,13 +51,18 @@ _JIT = dict(cache=True, error_model="numpy", inline="always")
 #: Floating-point licence of the kernel: fused multiply-adds only (no ``nnan``/``ninf``: the
 #: covariance check and divergence detection test for NaN and infinity).
 _FASTMATH = {"contract"}
+#: The stages of the estimators other than the EKF are compiled on their own and called (not
+#: inlined) from :func:`soa_chunk`: each is compiled once for both noise modes, and the
+#: kernel's compile time stays that of the EKF's (a call per follower and block of lanes costs
+#: nothing beside the loop over the lanes).
+_OWN_STAGE = dict(cache=True, error_model="numpy", nogil=True, fastmath=_FASTMATH)
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
 #: What the kernel implements, by component: a scenario naming anything else runs elsewhere.
 BLOCKS = {
     "sensor": ("angles",),
-    "estimator": ("ekf",),
+    "estimator": ("ekf", "iekf", "ukf"),
     "controller": ("paper",),
 }
 #: Loop features the kernel implements around its blocks (every one of
@@ -132,6 +138,54 @@ def fault_block(ang, u_out, n_out, u_sp, u_sp_val, p_out, sig_out, p_sp):
 
 
 @nb.njit(**_JIT)
+def masked_innovation_block(S00, S01, S11, y0, y1, z0, z1, m0, m1, gate1, gate2, force):
+    """Innovation, inverse innovation covariance, NIS and gate of a masked two-component
+    measurement, shared by every update block (:func:`omniform.compiled.masked_innovation`).
+
+    ``S00, S01, S11`` is the unmasked innovation covariance ``P_zz + R`` of the measurement
+    ``(y0, y1)`` with predicted value ``(z0, z1)`` and presence ``m0, m1`` in {0, 1}: an absent
+    component gets unit variance and no correlation, hence a zero innovation. ``gate1, gate2``
+    are the NIS thresholds for one and two components (``inf``: no gate); ``force`` bypasses
+    the gate.
+
+    Returns ``nu0, nu1``, the masked ``S`` (``S00, S01, S11``), its inverse (``i00, i01,
+    i11``), the NIS, the number of present components and whether the gate refused them.
+    """
+    S00 = S00 * m0 + (1.0 - m0)
+    S01 = S01 * m0 * m1
+    S11 = S11 * m1 + (1.0 - m1)
+    det = S00 * S11 - S01 * S01
+    i00 = S11 / det
+    i01 = -S01 / det
+    i11 = S00 / det
+    nu0 = vwrap((y0 if m0 > 0.0 else 0.0) - z0) * m0
+    nu1 = vwrap((y1 if m1 > 0.0 else 0.0) - z1) * m1
+    nis = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i01 * nu0 + i11 * nu1)
+    n_used = m0 + m1
+    thr = gate2 if n_used > 1.5 else gate1
+    rejected = (n_used > 0.5) & (nis > thr) & (not force)
+    return nu0, nu1, S00, S01, S11, i00, i01, i11, nis, n_used, rejected
+
+
+@nb.njit(**_JIT)
+def keep_prior_block(rejected, s0, s1, s2, p00, p01, p02, p11, p12, p22,
+                     n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, n_used):
+    """The posterior of an update block, or the (wrapped) prior where the gate refused the
+    measurement: ``(s0, s1, s2, p00, p01, p02, p11, p12, p22, nis, used, rejected)``."""
+    n0 = s0 if rejected else n0
+    n1 = vwrap(s1) if rejected else n1
+    n2 = vwrap(s2) if rejected else n2
+    q00 = p00 if rejected else q00
+    q01 = p01 if rejected else q01
+    q02 = p02 if rejected else q02
+    q11 = p11 if rejected else q11
+    q12 = p12 if rejected else q12
+    q22 = p22 if rejected else q22
+    used = 0.0 if rejected else n_used
+    return n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, used, rejected
+
+
+@nb.njit(**_JIT)
 def ekf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
                      R00, R01, R11, gate1, gate2, force):
     """Masked EKF update with ``y = (psi, beta) = C s + v`` (eq. 16), Joseph form.
@@ -142,22 +196,11 @@ def ekf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
     Returns the posterior ``(s0, s1, s2, p00, p01, p02, p11, p12, p22)``, the NIS, the number of
     components used and whether the gate refused the measurement.
     """
-    R00e = R00 * m0 + (1.0 - m0)
+    nu0, nu1, _S00, _S01, _S11, i00, i01, i11, nis, n_used, rejected = masked_innovation_block(
+        p11 + R00, p12 + R01, p22 + R11, y0, y1, s1, s2, m0, m1, gate1, gate2, force)
+    R00e = R00 * m0 + (1.0 - m0)  # the masked R of the Joseph form
     R01e = R01 * m0 * m1
     R11e = R11 * m1 + (1.0 - m1)
-    S00 = m0 * p11 * m0 + R00e
-    S01 = m0 * p12 * m1 + R01e
-    S11 = m1 * p22 * m1 + R11e
-    det = S00 * S11 - S01 * S01
-    i00 = S11 / det
-    i01 = -S01 / det
-    i11 = S00 / det
-    nu0 = vwrap((y0 if m0 > 0.0 else 0.0) - s1) * m0
-    nu1 = vwrap((y1 if m1 > 0.0 else 0.0) - s2) * m1
-    nis = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i01 * nu0 + i11 * nu1)
-    n_used = m0 + m1
-    thr = gate2 if n_used > 1.5 else gate1
-    rejected = (n_used > 0.5) & (nis > thr) & (not force)
     # K = P C^T S^-1, C selecting (psi, beta) of the present components
     a00 = p01 * m0
     a01 = p02 * m1
@@ -202,18 +245,8 @@ def ekf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
     q11 = T11 - T11 * k10 - T12 * k11 + r10 * K10 + r11 * K11
     q12 = T12 - T11 * k20 - T12 * k21 + r10 * K20 + r11 * K21
     q22 = T22 - T21 * k20 - T22 * k21 + r20 * K20 + r21 * K21
-    # a refused measurement leaves the (wrapped) prior
-    n0 = s0 if rejected else n0
-    n1 = vwrap(s1) if rejected else n1
-    n2 = vwrap(s2) if rejected else n2
-    q00 = p00 if rejected else q00
-    q01 = p01 if rejected else q01
-    q02 = p02 if rejected else q02
-    q11 = p11 if rejected else q11
-    q12 = p12 if rejected else q12
-    q22 = p22 if rejected else q22
-    used = 0.0 if rejected else n_used
-    return n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, used, rejected
+    return keep_prior_block(rejected, s0, s1, s2, p00, p01, p02, p11, p12, p22,
+                            n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, n_used)
 
 
 @nb.njit(**_JIT)
@@ -246,9 +279,15 @@ def feedback_linearization_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl
 
 
 @nb.njit(**_JIT)
-def ekf_predict_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
-                      cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22):
-    """EKF prediction through the Euler model (Sec. III-E): ``s(k+1|k)`` and ``A P A^T + Qd``."""
+def transition_block(s0, s1, s2, vf, wf, vl, wl, d, dt, cg, sg, cp, sp):
+    """Euler step of the model (eq. 2, Sec. III-E) and its Jacobian
+    (:func:`omniform.compiled.transition_block`), from ``cos, sin`` of ``gamma = beta + psi``
+    and of ``psi``.
+
+    Returns ``(rho', psi', beta', a01, a02, a10, a11, a12)``: the next state, angles not
+    wrapped, and the entries of ``A = I + dt ds'/ds`` (rows ``(1, a01, a02)``,
+    ``(a10, a11, a12)``, ``(0, 0, 1)``).
+    """
     a = -vf * sg + d * wf * cg
     bb = -vf * cg - d * wf * sg
     num = a + vl * sp
@@ -259,6 +298,13 @@ def ekf_predict_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, 
     a10 = dt * (-num / (s0 * s0))
     a11 = 1.0 + dt * ((bb + vl * cp) / s0)
     a12 = dt * (bb / s0)
+    return s0 + dt * rho_dot, s1 + dt * psi_dot, s2 + dt * (wl - wf), a01, a02, a10, a11, a12
+
+
+@nb.njit(**_JIT)
+def covariance_predict_block(p00, p01, p02, p11, p12, p22, a01, a02, a10, a11, a12,
+                             Q00, Q01, Q02, Q11, Q12, Q22):
+    """``A P A^T + Qd`` (upper triangle) for the Jacobian entries of :func:`transition_block`."""
     # T = A P (rows), then T A^T
     T00 = p00 + a01 * p01 + a02 * p02
     T01 = p01 + a01 * p11 + a02 * p12
@@ -272,8 +318,236 @@ def ekf_predict_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, 
     o11 = a10 * T10 + a11 * T11 + a12 * T12 + Q11
     o12 = T12 + Q12
     o22 = p22 + Q22
-    return (s0 + dt * rho_dot, vwrap(s1 + dt * psi_dot), vwrap(s2 + dt * (wl - wf)),
-            o00, o01, o02, o11, o12, o22)
+    return o00, o01, o02, o11, o12, o22
+
+
+@nb.njit(**_JIT)
+def ekf_predict_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
+                      cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22):
+    """EKF prediction through the Euler model (Sec. III-E): ``s(k+1|k)`` and ``A P A^T + Qd``."""
+    n0, n1, n2, a01, a02, a10, a11, a12 = transition_block(s0, s1, s2, vf, wf, vl, wl, d, dt,
+                                                           cg, sg, cp, sp)
+    o00, o01, o02, o11, o12, o22 = covariance_predict_block(
+        p00, p01, p02, p11, p12, p22, a01, a02, a10, a11, a12, Q00, Q01, Q02, Q11, Q12, Q22)
+    return n0, vwrap(n1), vwrap(n2), o00, o01, o02, o11, o12, o22
+
+
+@nb.njit(**_JIT)
+def iekf_smooth_block(o0, o1, o2, t0, t1, t2, c00, c01, c02, c11, c12, c22,
+                      x0, x1, x2, b00, b01, b02, b11, b12, b22, a01, a02, a10, a11, a12):
+    """Smoothed ``s(k-1|k) = x0 + P0 A^T P_pred^-1 (s(k|k) - s_pred)`` of the iterated EKF
+    (:func:`omniform.compiled.iekf_update_block`): ``o`` the posterior, ``t, c`` the prediction
+    and its covariance, ``x, b`` the posterior ``x0, P0`` the prediction started from, ``a``
+    the Jacobian entries of the linearisation. ``P_pred^-1 r`` by cofactors."""
+    r0 = o0 - t0
+    r1 = vwrap(o1 - t1)
+    r2 = vwrap(o2 - t2)
+    d00 = c11 * c22 - c12 * c12
+    d01 = c02 * c12 - c01 * c22
+    d02 = c01 * c12 - c02 * c11
+    d11 = c00 * c22 - c02 * c02
+    d12 = c02 * c01 - c00 * c12
+    d22 = c00 * c11 - c01 * c01
+    det = c00 * d00 + c01 * d01 + c02 * d02
+    z0 = (d00 * r0 + d01 * r1 + d02 * r2) / det
+    z1 = (d01 * r0 + d11 * r1 + d12 * r2) / det
+    z2 = (d02 * r0 + d12 * r1 + d22 * r2) / det
+    v0 = z0 + a10 * z1
+    v1 = a01 * z0 + a11 * z1
+    v2 = a02 * z0 + a12 * z1 + z2
+    return (x0 + b00 * v0 + b01 * v1 + b02 * v2, vwrap(x1 + b01 * v0 + b11 * v1 + b12 * v2),
+            vwrap(x2 + b02 * v0 + b12 * v1 + b22 * v2))
+
+
+@nb.njit(**_JIT)
+def iekf_linearize_block(xi0, xi1, xi2, x0, x1, x2, b00, b01, b02, b11, b12, b22,
+                         vf, wf, vl, wl, d, dt, Q00, Q01, Q02, Q11, Q12, Q22):
+    """Prediction of the iterated EKF linearised about ``xi``: ``Gamma(xi) + A (x0 - xi)`` and
+    ``A P0 A^T + Qd`` (:func:`transition_block`, :func:`covariance_predict_block`).
+
+    Returns the prediction ``(t0, t1, t2)``, its covariance (six entries) and the Jacobian
+    entries ``a01, a02, a10, a11, a12``.
+    """
+    sg, cg = vsincos(xi1 + xi2)
+    sp, cp = vsincos(xi1)
+    n0, n1, n2, a01, a02, a10, a11, a12 = transition_block(xi0, xi1, xi2, vf, wf, vl, wl, d, dt,
+                                                           cg, sg, cp, sp)
+    r0 = x0 - xi0
+    r1 = vwrap(x1 - xi1)
+    r2 = vwrap(x2 - xi2)
+    c00, c01, c02, c11, c12, c22 = covariance_predict_block(
+        b00, b01, b02, b11, b12, b22, a01, a02, a10, a11, a12, Q00, Q01, Q02, Q11, Q12, Q22)
+    return (n0 + r0 + a01 * r1 + a02 * r2, vwrap(n1 + a10 * r0 + a11 * r1 + a12 * r2),
+            vwrap(n2 + r2), c00, c01, c02, c11, c12, c22, a01, a02, a10, a11, a12)
+
+
+@nb.njit(**_JIT)
+def ukf_sigma_block(p00, p01, p02, p11, p12, p22, lam):
+    """The columns of ``L``, ``L L^T = (3 + lam) P`` (Cholesky): ``l00, l10, l20, l11, l21,
+    l22``; the sigma points are ``s``, ``s + L_k``, ``s - L_k``
+    (:func:`omniform.estimation.ukf.sigma_points`)."""
+    c = 3.0 + lam
+    l00 = math.sqrt(c * p00)
+    l10 = c * p01 / l00
+    l20 = c * p02 / l00
+    l11 = math.sqrt(c * p11 - l10 * l10)
+    l21 = (c * p12 - l20 * l10) / l11
+    l22 = math.sqrt(c * p22 - l20 * l20 - l21 * l21)
+    return l00, l10, l20, l11, l21, l22
+
+
+@nb.njit(**_JIT)
+def _circular_add(a, w, sn, cs):
+    """``sn + w sin a, cs + w cos a`` (a term of a circular mean)."""
+    sa, ca = vsincos(a)
+    return sn + w * sa, cs + w * ca
+
+
+@nb.njit(**_JIT)
+def _ukf_cross_add(w, e0, e1, e2, r0, r1, acc):
+    """One sigma point's terms of ``P_zz`` and ``P_xz`` added to the sums ``acc``."""
+    S00, S01, S11, X00, X01, X10, X11, X20, X21 = acc
+    return (S00 + w * r0 * r0, S01 + w * r0 * r1, S11 + w * r1 * r1, X00 + w * e0 * r0,
+            X01 + w * e0 * r1, X10 + w * e1 * r0, X11 + w * e1 * r1, X20 + w * e2 * r0,
+            X21 + w * e2 * r1)
+
+
+@nb.njit(**_JIT)
+def ukf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
+                     R00, R01, R11, gate1, gate2, force, lam, wm0, wc0, wi):
+    """:class:`omniform.estimation.ukf.UKF` update (:func:`omniform.compiled.ukf_update_block`):
+    sigma points of the prior, circular means of ``h = (psi, beta)`` (eq. 16), wrapped
+    residuals, ``P - K S K^T``. ``lam, wm0, wc0, wi`` are the scaling and the weights (of the
+    centre, and of each other point). Arguments and returns as :func:`ekf_update_block`."""
+    l00, l10, l20, l11, l21, l22 = ukf_sigma_block(p00, p01, p02, p11, p12, p22, lam)
+    # the angles (psi, beta) of the points 0, 1..3 (s + L_k) and 4..6 (s - L_k)
+    u1, v1, w1 = s1 + l10, s1 + l11, s1
+    u2, v2, w2 = s2 + l20, s2 + l21, s2 + l22
+    g1, h1, k1 = s1 - l10, s1 - l11, s1
+    g2, h2, k2 = s2 - l20, s2 - l21, s2 - l22
+    sa, ca = vsincos(s1)
+    sb, cb = vsincos(s2)
+    sn0, cs0, sn1, cs1 = wm0 * sa, wm0 * ca, wm0 * sb, wm0 * cb
+    sn0, cs0 = _circular_add(u1, wi, sn0, cs0)
+    sn1, cs1 = _circular_add(u2, wi, sn1, cs1)
+    sn0, cs0 = _circular_add(v1, wi, sn0, cs0)
+    sn1, cs1 = _circular_add(v2, wi, sn1, cs1)
+    sn0, cs0 = _circular_add(w1, wi, sn0, cs0)
+    sn1, cs1 = _circular_add(w2, wi, sn1, cs1)
+    sn0, cs0 = _circular_add(g1, wi, sn0, cs0)
+    sn1, cs1 = _circular_add(g2, wi, sn1, cs1)
+    sn0, cs0 = _circular_add(h1, wi, sn0, cs0)
+    sn1, cs1 = _circular_add(h2, wi, sn1, cs1)
+    sn0, cs0 = _circular_add(k1, wi, sn0, cs0)
+    sn1, cs1 = _circular_add(k2, wi, sn1, cs1)
+    zp0 = vatan2(sn0, cs0)
+    zp1 = vatan2(sn1, cs1)
+    acc = _ukf_cross_add(wc0, s0 - s0, vwrap(s1 - s1), vwrap(s2 - s2), vwrap(s1 - zp0), vwrap(s2 - zp1),
+                         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    acc = _ukf_cross_add(wi, (s0 + l00) - s0, vwrap(u1 - s1), vwrap(u2 - s2), vwrap(u1 - zp0), vwrap(u2 - zp1), acc)
+    acc = _ukf_cross_add(wi, s0 - s0, vwrap(v1 - s1), vwrap(v2 - s2), vwrap(v1 - zp0), vwrap(v2 - zp1), acc)
+    acc = _ukf_cross_add(wi, s0 - s0, vwrap(w1 - s1), vwrap(w2 - s2), vwrap(w1 - zp0), vwrap(w2 - zp1), acc)
+    acc = _ukf_cross_add(wi, (s0 - l00) - s0, vwrap(g1 - s1), vwrap(g2 - s2), vwrap(g1 - zp0), vwrap(g2 - zp1), acc)
+    acc = _ukf_cross_add(wi, s0 - s0, vwrap(h1 - s1), vwrap(h2 - s2), vwrap(h1 - zp0), vwrap(h2 - zp1), acc)
+    S00, S01, S11, X00, X01, X10, X11, X20, X21 = _ukf_cross_add(
+        wi, s0 - s0, vwrap(k1 - s1), vwrap(k2 - s2), vwrap(k1 - zp0), vwrap(k2 - zp1), acc)
+    nu0, nu1, S00, S01, S11, i00, i01, i11, nis, n_used, rejected = masked_innovation_block(
+        S00 + R00, S01 + R01, S11 + R11, y0, y1, zp0, zp1, m0, m1, gate1, gate2, force)
+    X00 *= m0
+    X10 *= m0
+    X20 *= m0
+    X01 *= m1
+    X11 *= m1
+    X21 *= m1
+    K00 = X00 * i00 + X01 * i01
+    K01 = X00 * i01 + X01 * i11
+    K10 = X10 * i00 + X11 * i01
+    K11 = X10 * i01 + X11 * i11
+    K20 = X20 * i00 + X21 * i01
+    K21 = X20 * i01 + X21 * i11
+    n0 = s0 + K00 * nu0 + K01 * nu1
+    n1 = vwrap(s1 + K10 * nu0 + K11 * nu1)
+    n2 = vwrap(s2 + K20 * nu0 + K21 * nu1)
+    # P - K S K^T
+    t00 = K00 * S00 + K01 * S01
+    t01 = K00 * S01 + K01 * S11
+    t10 = K10 * S00 + K11 * S01
+    t11 = K10 * S01 + K11 * S11
+    t20 = K20 * S00 + K21 * S01
+    t21 = K20 * S01 + K21 * S11
+    q00 = p00 - (t00 * K00 + t01 * K01)
+    q01 = p01 - (t00 * K10 + t01 * K11)
+    q02 = p02 - (t00 * K20 + t01 * K21)
+    q11 = p11 - (t10 * K10 + t11 * K11)
+    q12 = p12 - (t10 * K20 + t11 * K21)
+    q22 = p22 - (t20 * K20 + t21 * K21)
+    return keep_prior_block(rejected, s0, s1, s2, p00, p01, p02, p11, p12, p22,
+                            n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, n_used)
+
+
+@nb.njit(**_JIT)
+def _ukf_point(rho, psi, beta, vf, wf, vl, wl, d, dt):
+    """One sigma point through the Euler model (eq. 2), angles wrapped."""
+    sg, cg = vsincos(beta + psi)
+    sp, cp = vsincos(psi)
+    return (rho + dt * (vf * cg + d * wf * sg - vl * cp),
+            vwrap(psi + dt * ((-vf * sg + d * wf * cg + vl * sp) / rho - wl)),
+            vwrap(beta + dt * (wl - wf)))
+
+
+@nb.njit(**_JIT)
+def _ukf_mean_add(w, r, a, b, acc):
+    """One point's terms of the mean (arithmetic in ``rho``, circular in the angles) added to
+    the sums ``acc``."""
+    rm, sn1, cs1, sn2, cs2 = acc
+    sa, ca = vsincos(a)
+    sb, cb = vsincos(b)
+    return rm + w * r, sn1 + w * sa, cs1 + w * ca, sn2 + w * sb, cs2 + w * cb
+
+
+@nb.njit(**_JIT)
+def _ukf_cov_add(w, r, a, b, m0, m1, m2, acc):
+    """One point's terms of the predicted covariance (wrapped angle residuals) added to the
+    sums ``acc``."""
+    c00, c01, c02, c11, c12, c22 = acc
+    e0 = r - m0
+    e1 = vwrap(a - m1)
+    e2 = vwrap(b - m2)
+    return (c00 + w * e0 * e0, c01 + w * e0 * e1, c02 + w * e0 * e2, c11 + w * e1 * e1,
+            c12 + w * e1 * e2, c22 + w * e2 * e2)
+
+
+@nb.njit(**_JIT)
+def ukf_predict_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
+                      Q00, Q01, Q02, Q11, Q12, Q22, lam, wm0, wc0, wi):
+    """:class:`omniform.estimation.ukf.UKF` prediction (:func:`omniform.compiled.ukf_predict_block`):
+    the seven sigma points of the posterior through the Euler model (eq. 2, Sec. III-E), their
+    mean (circular in the angles) and covariance plus ``Qd``. Returns as :func:`ekf_predict_block`."""
+    l00, l10, l20, l11, l21, l22 = ukf_sigma_block(p00, p01, p02, p11, p12, p22, lam)
+    r0, a0, b0 = _ukf_point(s0, s1, s2, vf, wf, vl, wl, d, dt)
+    r1, a1, b1 = _ukf_point(s0 + l00, s1 + l10, s2 + l20, vf, wf, vl, wl, d, dt)
+    r2, a2, b2 = _ukf_point(s0, s1 + l11, s2 + l21, vf, wf, vl, wl, d, dt)
+    r3, a3, b3 = _ukf_point(s0, s1, s2 + l22, vf, wf, vl, wl, d, dt)
+    r4, a4, b4 = _ukf_point(s0 - l00, s1 - l10, s2 - l20, vf, wf, vl, wl, d, dt)
+    r5, a5, b5 = _ukf_point(s0, s1 - l11, s2 - l21, vf, wf, vl, wl, d, dt)
+    r6, a6, b6 = _ukf_point(s0, s1, s2 - l22, vf, wf, vl, wl, d, dt)
+    acc = _ukf_mean_add(wm0, r0, a0, b0, (0.0, 0.0, 0.0, 0.0, 0.0))
+    acc = _ukf_mean_add(wi, r1, a1, b1, acc)
+    acc = _ukf_mean_add(wi, r2, a2, b2, acc)
+    acc = _ukf_mean_add(wi, r3, a3, b3, acc)
+    acc = _ukf_mean_add(wi, r4, a4, b4, acc)
+    acc = _ukf_mean_add(wi, r5, a5, b5, acc)
+    rm, sn1, cs1, sn2, cs2 = _ukf_mean_add(wi, r6, a6, b6, acc)
+    m1 = vatan2(sn1, cs1)
+    m2 = vatan2(sn2, cs2)
+    c = _ukf_cov_add(wc0, r0, a0, b0, rm, m1, m2, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    c = _ukf_cov_add(wi, r1, a1, b1, rm, m1, m2, c)
+    c = _ukf_cov_add(wi, r2, a2, b2, rm, m1, m2, c)
+    c = _ukf_cov_add(wi, r3, a3, b3, rm, m1, m2, c)
+    c = _ukf_cov_add(wi, r4, a4, b4, rm, m1, m2, c)
+    c = _ukf_cov_add(wi, r5, a5, b5, rm, m1, m2, c)
+    c00, c01, c02, c11, c12, c22 = _ukf_cov_add(wi, r6, a6, b6, rm, m1, m2, c)
+    return rm, m1, m2, c00 + Q00, c01 + Q01, c02 + Q02, c11 + Q11, c12 + Q12, c22 + Q22
 
 
 @nb.njit(**_JIT)
@@ -414,47 +688,247 @@ def fault_stage(Z, fault_u, fault_n, seed, trials, k, i, c, blk, lost_blob, p_ou
 
 
 @nb.njit(**_JIT)
+def _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, rho_floor, eig_floor,
+                   s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej):
+    """Health of lane ``j`` after its update (``closed_loop_update``): range floor,
+    lost-follower timeout, running NIS over the ring (slot ``slot``), covariance check; the
+    posterior replaces the prior in ``Z``."""
+    un = Z[blk, i, _UN + j]
+    s0 = s0 if s0 > rho_floor else rho_floor
+    un = 0.0 if used > 0.5 else un + 1.0
+    lost = un * dt > lost_timeout
+    new_nis = nis if used > 0.5 else 0.0
+    nr = Z[blk, i, _NR + j] + (new_nis - ring[blk, i, slot * _L2 + j])
+    dr = Z[blk, i, _DR + j] + (used - ring[blk, i, slot * _L2 + LANES + j])
+    ring[blk, i, slot * _L2 + j] = new_nis
+    ring[blk, i, slot * _L2 + LANES + j] = used
+    bad = not covariance_ok(q00, q01, q02, q11, q12, q22, eig_floor)
+    Z[blk, i, _UN + j] = un
+    Z[blk, i, _NR + j] = nr
+    Z[blk, i, _DR + j] = dr
+    Z[blk, i, _H0 + j] += 1.0 if rej else 0.0
+    Z[blk, i, _H1 + j] += 1.0 if lost else 0.0
+    Z[blk, i, _S0 + j] = s0
+    Z[blk, i, _S1 + j] = s1
+    Z[blk, i, _S2 + j] = s2
+    Z[blk, i, _P00 + j] = q00
+    Z[blk, i, _P01 + j] = q01
+    Z[blk, i, _P02 + j] = q02
+    Z[blk, i, _P11 + j] = q11
+    Z[blk, i, _P12 + j] = q12
+    Z[blk, i, _P22 + j] = q22
+    Z[blk, i, _BAD + j] = 1.0 if bad else 0.0
+    Z[blk, i, _LOST + j] = 1.0 if lost else 0.0
+    Z[blk, i, _NIS + j] = nis
+
+
+@nb.njit(**_JIT)
+def _measurement(Z, blk, i, j, dt, lost_timeout):
+    """Lane ``j``'s measurement ``(psi, beta)`` (``beta = -xi + eta + pi``), its masks and
+    whether the follower was lost before the update (the gate is then bypassed)."""
+    y1 = vwrap(-Z[blk, i, _XI + j] + Z[blk, i, _ETA + j] + _PI)
+    was_lost = Z[blk, i, _UN + j] * dt > lost_timeout
+    return Z[blk, i, _PSIM + j], y1, Z[blk, i, _M0 + j], Z[blk, i, _M1 + j], was_lost
+
+
+@nb.njit(**_JIT)
 def update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
                  rho_floor, eig_floor):
-    """EKF update (:func:`ekf_update_block`) and health (``closed_loop_update``): range floor,
-    lost-follower timeout, running NIS over the ring ``ring`` (slot ``slot``), covariance
-    check. The posterior replaces the prior in ``Z``."""
+    """EKF update (:func:`ekf_update_block`) and health (:func:`_update_health`) of follower
+    ``i``. The posterior replaces the prior in ``Z``."""
     for j in range(LANES):
-        y1 = vwrap(-Z[blk, i, _XI + j] + Z[blk, i, _ETA + j] + _PI)
-        un = Z[blk, i, _UN + j]
-        was_lost = un * dt > lost_timeout
+        y0, y1, m0, m1, was_lost = _measurement(Z, blk, i, j, dt, lost_timeout)
         s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
             Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
             Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
             Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
-            Z[blk, i, _PSIM + j], y1, Z[blk, i, _M0 + j], Z[blk, i, _M1 + j],
-            R00, R01, R11, gate1, gate2, was_lost)
-        s0 = s0 if s0 > rho_floor else rho_floor
-        un = 0.0 if used > 0.5 else un + 1.0
-        lost = un * dt > lost_timeout
-        new_nis = nis if used > 0.5 else 0.0
-        nr = Z[blk, i, _NR + j] + (new_nis - ring[blk, i, slot * _L2 + j])
-        dr = Z[blk, i, _DR + j] + (used - ring[blk, i, slot * _L2 + LANES + j])
-        ring[blk, i, slot * _L2 + j] = new_nis
-        ring[blk, i, slot * _L2 + LANES + j] = used
-        bad = not covariance_ok(q00, q01, q02, q11, q12, q22, eig_floor)
-        Z[blk, i, _UN + j] = un
-        Z[blk, i, _NR + j] = nr
-        Z[blk, i, _DR + j] = dr
-        Z[blk, i, _H0 + j] += 1.0 if rej else 0.0
-        Z[blk, i, _H1 + j] += 1.0 if lost else 0.0
-        Z[blk, i, _S0 + j] = s0
-        Z[blk, i, _S1 + j] = s1
-        Z[blk, i, _S2 + j] = s2
-        Z[blk, i, _P00 + j] = q00
-        Z[blk, i, _P01 + j] = q01
-        Z[blk, i, _P02 + j] = q02
-        Z[blk, i, _P11 + j] = q11
-        Z[blk, i, _P12 + j] = q12
-        Z[blk, i, _P22 + j] = q22
-        Z[blk, i, _BAD + j] = 1.0 if bad else 0.0
-        Z[blk, i, _LOST + j] = 1.0 if lost else 0.0
+            y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
+        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, rho_floor, eig_floor,
+                       s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej)
+
+
+@nb.njit(**_OWN_STAGE)
+def ukf_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
+                     rho_floor, eig_floor, epar):
+    """:func:`update_stage` with the unscented update (:func:`ukf_update_block`); ``epar`` =
+    ``(lam, Wm0, Wc0, Wi)`` (``UKF.kernel_params``)."""
+    lam = epar[0]
+    wm0 = epar[1]
+    wc0 = epar[2]
+    wi = epar[3]
+    for j in range(LANES):
+        y0, y1, m0, m1, was_lost = _measurement(Z, blk, i, j, dt, lost_timeout)
+        s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ukf_update_block(
+            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
+            Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
+            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
+            y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost, lam, wm0, wc0, wi)
+        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, rho_floor, eig_floor,
+                       s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej)
+
+
+# The iterated EKF's lane variables, in a row ``E[block, follower]`` of their own (empty for
+# the other estimators): the posterior ``x0, P0`` its prediction started from, and the
+# iterate's posterior, linearisation point, Jacobian entries and flags. Its prediction and
+# covariance live in the prior's places of ``Z``.
+(_VX0, _VX1, _VX2, _VB00, _VB01, _VB02, _VB11, _VB12, _VB22,
+ _VO0, _VO1, _VO2, _VQ00, _VQ01, _VQ02, _VQ11, _VQ12, _VQ22,
+ _VXI0, _VXI1, _VXI2, _VA01, _VA02, _VA10, _VA11, _VA12, _VACT, _VUSED, _VREJ, _VY1,
+ NE) = range(31)
+(_X0, _X1, _X2, _B00, _B01, _B02, _B11, _B12, _B22, _O0, _O1, _O2, _Q00, _Q01, _Q02, _Q11,
+ _Q12, _Q22, _XI0, _XI1, _XI2, _A01, _A02, _A10, _A11, _A12, _ACT, _USED, _REJ, _Y1) = (
+    v * LANES for v in range(NE))
+
+
+@nb.njit(**_OWN_STAGE)
+def iekf_first_stage(Z, E, blk, i, has_prev, dt, lost_timeout, R00, R01, R11, gate1, gate2,
+                     vl, wl, d):
+    """The iterated EKF's first iterate, the EKF update (:func:`ekf_update_block`), into
+    ``E``; the lanes with a previous prediction (``has_prev``) and an accepted measurement
+    go on iterating, linearised about ``x0`` with the inputs of the last prediction
+    (``v_F, omega_F`` of ``Z``, ``vl, wl``, ``d``)."""
+    for j in range(LANES):
+        y0, y1, m0, m1, was_lost = _measurement(Z, blk, i, j, dt, lost_timeout)
+        o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
+            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
+            Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
+            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
+            y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
+        x0 = E[blk, i, _X0 + j]
+        x1 = E[blk, i, _X1 + j]
+        x2 = E[blk, i, _X2 + j]
+        sg, cg = vsincos(x1 + x2)
+        sp, cp = vsincos(x1)
+        _, _, _, a01, a02, a10, a11, a12 = transition_block(
+            x0, x1, x2, Z[blk, i, _VF + j], Z[blk, i, _WF + j], vl, wl, d, dt, cg, sg, cp, sp)
+        E[blk, i, _O0 + j] = o0
+        E[blk, i, _O1 + j] = o1
+        E[blk, i, _O2 + j] = o2
+        E[blk, i, _Q00 + j] = q00
+        E[blk, i, _Q01 + j] = q01
+        E[blk, i, _Q02 + j] = q02
+        E[blk, i, _Q11 + j] = q11
+        E[blk, i, _Q12 + j] = q12
+        E[blk, i, _Q22 + j] = q22
+        E[blk, i, _XI0 + j] = x0
+        E[blk, i, _XI1 + j] = x1
+        E[blk, i, _XI2 + j] = x2
+        E[blk, i, _A01 + j] = a01
+        E[blk, i, _A02 + j] = a02
+        E[blk, i, _A10 + j] = a10
+        E[blk, i, _A11 + j] = a11
+        E[blk, i, _A12 + j] = a12
+        E[blk, i, _ACT + j] = 1.0 if (has_prev & (not rej)) else 0.0
+        E[blk, i, _USED + j] = used
+        E[blk, i, _REJ + j] = 1.0 if rej else 0.0
+        E[blk, i, _Y1 + j] = y1
         Z[blk, i, _NIS + j] = nis
+
+
+@nb.njit(**_OWN_STAGE)
+def iekf_iterate_stage(Z, E, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
+                       Q00, Q01, Q02, Q11, Q12, Q22):
+    """One Gauss-Newton iterate of the iterated EKF on the lanes still iterating
+    (:func:`omniform.compiled.iekf_update_block`): smooth back (:func:`iekf_smooth_block`);
+    a lane whose smoothed ``s(k-1|k)`` moved by less than ``tol`` stops, the others
+    relinearise about it (:func:`iekf_linearize_block`) and update again without the gate.
+    Returns the number of lanes still iterating."""
+    n_active = 0.0
+    inf = np.inf
+    for j in range(LANES):
+        act = E[blk, i, _ACT + j] > 0.5
+        t0 = Z[blk, i, _S0 + j]
+        t1 = Z[blk, i, _S1 + j]
+        t2 = Z[blk, i, _S2 + j]
+        c00 = Z[blk, i, _P00 + j]
+        c01 = Z[blk, i, _P01 + j]
+        c02 = Z[blk, i, _P02 + j]
+        c11 = Z[blk, i, _P11 + j]
+        c12 = Z[blk, i, _P12 + j]
+        c22 = Z[blk, i, _P22 + j]
+        x0 = E[blk, i, _X0 + j]
+        x1 = E[blk, i, _X1 + j]
+        x2 = E[blk, i, _X2 + j]
+        b00 = E[blk, i, _B00 + j]
+        b01 = E[blk, i, _B01 + j]
+        b02 = E[blk, i, _B02 + j]
+        b11 = E[blk, i, _B11 + j]
+        b12 = E[blk, i, _B12 + j]
+        b22 = E[blk, i, _B22 + j]
+        xi0 = E[blk, i, _XI0 + j]
+        xi1 = E[blk, i, _XI1 + j]
+        xi2 = E[blk, i, _XI2 + j]
+        n0, n1, n2 = iekf_smooth_block(
+            E[blk, i, _O0 + j], E[blk, i, _O1 + j], E[blk, i, _O2 + j], t0, t1, t2,
+            c00, c01, c02, c11, c12, c22, x0, x1, x2, b00, b01, b02, b11, b12, b22,
+            E[blk, i, _A01 + j], E[blk, i, _A02 + j], E[blk, i, _A10 + j],
+            E[blk, i, _A11 + j], E[blk, i, _A12 + j])
+        change = max(abs(n0 - xi0), abs(vwrap(n1 - xi1)), abs(vwrap(n2 - xi2)))
+        act = act & (change >= tol)
+        u0, u1, u2, e00, e01, e02, e11, e12, e22, a01, a02, a10, a11, a12 = iekf_linearize_block(
+            n0, n1, n2, x0, x1, x2, b00, b01, b02, b11, b12, b22,
+            Z[blk, i, _VF + j], Z[blk, i, _WF + j], vl, wl, d, dt, Q00, Q01, Q02, Q11, Q12, Q22)
+        o0, o1, o2, q00, q01, q02, q11, q12, q22, _, _, _ = ekf_update_block(
+            u0, u1, u2, e00, e01, e02, e11, e12, e22,
+            Z[blk, i, _PSIM + j], E[blk, i, _Y1 + j], Z[blk, i, _M0 + j], Z[blk, i, _M1 + j],
+            R00, R01, R11, inf, inf, False)
+        Z[blk, i, _S0 + j] = u0 if act else t0
+        Z[blk, i, _S1 + j] = u1 if act else t1
+        Z[blk, i, _S2 + j] = u2 if act else t2
+        Z[blk, i, _P00 + j] = e00 if act else c00
+        Z[blk, i, _P01 + j] = e01 if act else c01
+        Z[blk, i, _P02 + j] = e02 if act else c02
+        Z[blk, i, _P11 + j] = e11 if act else c11
+        Z[blk, i, _P12 + j] = e12 if act else c12
+        Z[blk, i, _P22 + j] = e22 if act else c22
+        E[blk, i, _XI0 + j] = n0 if act else xi0
+        E[blk, i, _XI1 + j] = n1 if act else xi1
+        E[blk, i, _XI2 + j] = n2 if act else xi2
+        E[blk, i, _A01 + j] = a01 if act else E[blk, i, _A01 + j]
+        E[blk, i, _A02 + j] = a02 if act else E[blk, i, _A02 + j]
+        E[blk, i, _A10 + j] = a10 if act else E[blk, i, _A10 + j]
+        E[blk, i, _A11 + j] = a11 if act else E[blk, i, _A11 + j]
+        E[blk, i, _A12 + j] = a12 if act else E[blk, i, _A12 + j]
+        E[blk, i, _O0 + j] = o0 if act else E[blk, i, _O0 + j]
+        E[blk, i, _O1 + j] = o1 if act else E[blk, i, _O1 + j]
+        E[blk, i, _O2 + j] = o2 if act else E[blk, i, _O2 + j]
+        E[blk, i, _Q00 + j] = q00 if act else E[blk, i, _Q00 + j]
+        E[blk, i, _Q01 + j] = q01 if act else E[blk, i, _Q01 + j]
+        E[blk, i, _Q02 + j] = q02 if act else E[blk, i, _Q02 + j]
+        E[blk, i, _Q11 + j] = q11 if act else E[blk, i, _Q11 + j]
+        E[blk, i, _Q12 + j] = q12 if act else E[blk, i, _Q12 + j]
+        E[blk, i, _Q22 + j] = q22 if act else E[blk, i, _Q22 + j]
+        E[blk, i, _ACT + j] = 1.0 if act else 0.0
+        n_active += 1.0 if act else 0.0
+    return n_active
+
+
+@nb.njit(**_OWN_STAGE)
+def iekf_finish_stage(Z, E, ring, blk, i, slot, dt, lost_timeout, rho_floor, eig_floor):
+    """The iterated EKF's posterior (the last iterate's, with the first iterate's NIS, use
+    and refusal) through :func:`_update_health`."""
+    for j in range(LANES):
+        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, rho_floor, eig_floor,
+                       E[blk, i, _O0 + j], E[blk, i, _O1 + j], E[blk, i, _O2 + j],
+                       E[blk, i, _Q00 + j], E[blk, i, _Q01 + j], E[blk, i, _Q02 + j],
+                       E[blk, i, _Q11 + j], E[blk, i, _Q12 + j], E[blk, i, _Q22 + j],
+                       Z[blk, i, _NIS + j], E[blk, i, _USED + j], E[blk, i, _REJ + j] > 0.5)
+
+
+@nb.njit(**_OWN_STAGE)
+def iekf_keep_stage(Z, E, blk, i):
+    """Keep the (floored, repaired) posterior the coming prediction starts from: the next
+    update's iterates relinearise from it."""
+    for j in range(LANES):
+        E[blk, i, _X0 + j] = Z[blk, i, _S0 + j]
+        E[blk, i, _X1 + j] = Z[blk, i, _S1 + j]
+        E[blk, i, _X2 + j] = Z[blk, i, _S2 + j]
+        E[blk, i, _B00 + j] = Z[blk, i, _P00 + j]
+        E[blk, i, _B01 + j] = Z[blk, i, _P01 + j]
+        E[blk, i, _B02 + j] = Z[blk, i, _P02 + j]
+        E[blk, i, _B11 + j] = Z[blk, i, _P11 + j]
+        E[blk, i, _B12 + j] = Z[blk, i, _P12 + j]
+        E[blk, i, _B22 + j] = Z[blk, i, _P22 + j]
 
 
 _P_OFF = ((_P00, _P01, _P02), (_P01, _P11, _P12), (_P02, _P12, _P22))
@@ -496,85 +970,125 @@ def alarm_repair_stage(Z, blk, i, nis_alarm, eig_floor):
 
 
 @nb.njit(**_JIT)
+def _control_lane(Z, blk, i, j, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
+                  w_max, sat_v, sat_w, stop_lost):
+    """NEES, control (:func:`feedback_linearization_block`), ``det J_bar`` and the loop
+    metrics of lane ``j``. Returns the posterior ``(s, P)`` (nine values), the command and the
+    ``cos, sin`` of ``gamma`` and ``psi`` of the estimate and of the follower's heading."""
+    rho_t = Z[blk, i, _RHO + j]
+    s0 = Z[blk, i, _S0 + j]
+    s1 = Z[blk, i, _S1 + j]
+    s2 = Z[blk, i, _S2 + j]
+    p00 = Z[blk, i, _P00 + j]
+    p01 = Z[blk, i, _P01 + j]
+    p02 = Z[blk, i, _P02 + j]
+    p11 = Z[blk, i, _P11 + j]
+    p12 = Z[blk, i, _P12 + j]
+    p22 = Z[blk, i, _P22 + j]
+    # NEES of the block (consistency.nees) by cofactors
+    e0 = rho_t - s0
+    e1 = vwrap(Z[blk, i, _PSI + j] - s1)
+    e2 = vwrap(Z[blk, i, _BETA + j] - s2)
+    c00 = p11 * p22 - p12 * p12
+    c01 = p12 * p02 - p01 * p22
+    c02 = p01 * p12 - p11 * p02
+    c11 = p00 * p22 - p02 * p02
+    c12 = p01 * p02 - p00 * p12
+    c22 = p00 * p11 - p01 * p01
+    detP = p00 * c00 + p01 * c01 + p02 * c02
+    quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
+            + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
+    Z[blk, i, _NEES + j] = quad / detP
+    vf, wf, cg, sg, cp, sp = feedback_linearization_block(
+        s0, s1, s2, rd, pd, g1, g2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w)
+    stop = stop_lost & (Z[blk, i, _LOST + j] > 0.5)
+    vf = 0.0 if stop else vf
+    wf = 0.0 if stop else wf
+    # det J_bar on the true state (models.det_jbar)
+    cpt = Z[blk, i, _CPT + j]
+    spt = Z[blk, i, _SPT + j]
+    cf = Z[blk, i, _CF + j]
+    sf = Z[blk, i, _SF + j]
+    cbt = cl * cf + sl * sf
+    sbt = sl * cf - cl * sf
+    sgt = sbt * cpt + cbt * spt
+    cgt = cbt * cpt - sbt * spt
+    Z[blk, i, _DJ + j] = (-vf * sgt + d * wf * cgt + vl * spt) / (rho_t * rho_t)
+    Z[blk, i, _VF + j] = vf
+    Z[blk, i, _WF + j] = wf
+    ef = rho_t - rd
+    ep = vwrap(Z[blk, i, _PSI + j] - pd)
+    dv = (vf - Z[blk, i, _UPV + j]) / dt
+    dw = (wf - Z[blk, i, _UPW + j]) / dt
+    Z[blk, i, _AL0 + j] += ep * ep
+    Z[blk, i, _AL1 + j] += vf * vf
+    Z[blk, i, _AL2 + j] += wf * wf
+    Z[blk, i, _AL3 + j] += 0.0 if first else dv * dv
+    Z[blk, i, _AL4 + j] += 0.0 if first else dw * dw
+    Z[blk, i, _UPV + j] = vf
+    Z[blk, i, _UPW + j] = wf
+    Z[blk, i, _ARHO + j] += e0 * e0
+    Z[blk, i, _AFORM + j] += ef * ef
+    Z[blk, i, _FS0 + j] = e0 * e0 if last else Z[blk, i, _FS0 + j]
+    Z[blk, i, _FS1 + j] = ef * ef if last else Z[blk, i, _FS1 + j]
+    return s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, cg, sg, cp, sp, cf, sf
+
+
+@nb.njit(**_JIT)
+def _prior_and_world(Z, blk, i, j, n0, n1, n2, o00, o01, o02, o11, o12, o22, cf, sf, vf, wf, dt):
+    """The prediction replaces the posterior of lane ``j``; the follower moves
+    (:func:`unicycle_block`)."""
+    Z[blk, i, _S0 + j] = n0
+    Z[blk, i, _S1 + j] = n1
+    Z[blk, i, _S2 + j] = n2
+    Z[blk, i, _P00 + j] = o00
+    Z[blk, i, _P01 + j] = o01
+    Z[blk, i, _P02 + j] = o02
+    Z[blk, i, _P11 + j] = o11
+    Z[blk, i, _P12 + j] = o12
+    Z[blk, i, _P22 + j] = o22
+    nx, ny, nth = unicycle_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j],
+                                 cf, sf, vf, wf, dt)
+    Z[blk, i, _F0 + j] = nx
+    Z[blk, i, _F1 + j] = ny
+    Z[blk, i, _F2 + j] = nth
+
+
+@nb.njit(**_JIT)
 def control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
                           w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22):
-    """NEES, control (:func:`feedback_linearization_block`), ``det J_bar``, the loop metrics,
-    the EKF prediction (:func:`ekf_predict_block`) and the world step (:func:`unicycle_block`)
-    of follower ``i``; the prediction replaces the posterior in ``Z``."""
+    """NEES, control, ``det J_bar`` and the loop metrics (:func:`_control_lane`), the EKF
+    prediction (:func:`ekf_predict_block`) and the world step (:func:`unicycle_block`) of
+    follower ``i``; the prediction replaces the posterior in ``Z``."""
     for j in range(LANES):
-        rho_t = Z[blk, i, _RHO + j]
-        s0 = Z[blk, i, _S0 + j]
-        s1 = Z[blk, i, _S1 + j]
-        s2 = Z[blk, i, _S2 + j]
-        p00 = Z[blk, i, _P00 + j]
-        p01 = Z[blk, i, _P01 + j]
-        p02 = Z[blk, i, _P02 + j]
-        p11 = Z[blk, i, _P11 + j]
-        p12 = Z[blk, i, _P12 + j]
-        p22 = Z[blk, i, _P22 + j]
-        # NEES of the block (consistency.nees) by cofactors
-        e0 = rho_t - s0
-        e1 = vwrap(Z[blk, i, _PSI + j] - s1)
-        e2 = vwrap(Z[blk, i, _BETA + j] - s2)
-        c00 = p11 * p22 - p12 * p12
-        c01 = p12 * p02 - p01 * p22
-        c02 = p01 * p12 - p11 * p02
-        c11 = p00 * p22 - p02 * p02
-        c12 = p01 * p02 - p00 * p12
-        c22 = p00 * p11 - p01 * p01
-        detP = p00 * c00 + p01 * c01 + p02 * c02
-        quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
-                + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
-        Z[blk, i, _NEES + j] = quad / detP
-        vf, wf, cg, sg, cp, sp = feedback_linearization_block(
-            s0, s1, s2, rd, pd, g1, g2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w)
-        stop = stop_lost & (Z[blk, i, _LOST + j] > 0.5)
-        vf = 0.0 if stop else vf
-        wf = 0.0 if stop else wf
-        # det J_bar on the true state (models.det_jbar)
-        cpt = Z[blk, i, _CPT + j]
-        spt = Z[blk, i, _SPT + j]
-        cf = Z[blk, i, _CF + j]
-        sf = Z[blk, i, _SF + j]
-        cbt = cl * cf + sl * sf
-        sbt = sl * cf - cl * sf
-        sgt = sbt * cpt + cbt * spt
-        cgt = cbt * cpt - sbt * spt
-        Z[blk, i, _DJ + j] = (-vf * sgt + d * wf * cgt + vl * spt) / (rho_t * rho_t)
-        Z[blk, i, _VF + j] = vf
-        Z[blk, i, _WF + j] = wf
-        ef = rho_t - rd
-        ep = vwrap(Z[blk, i, _PSI + j] - pd)
-        dv = (vf - Z[blk, i, _UPV + j]) / dt
-        dw = (wf - Z[blk, i, _UPW + j]) / dt
-        Z[blk, i, _AL0 + j] += ep * ep
-        Z[blk, i, _AL1 + j] += vf * vf
-        Z[blk, i, _AL2 + j] += wf * wf
-        Z[blk, i, _AL3 + j] += 0.0 if first else dv * dv
-        Z[blk, i, _AL4 + j] += 0.0 if first else dw * dw
-        Z[blk, i, _UPV + j] = vf
-        Z[blk, i, _UPW + j] = wf
-        Z[blk, i, _ARHO + j] += e0 * e0
-        Z[blk, i, _AFORM + j] += ef * ef
-        Z[blk, i, _FS0 + j] = e0 * e0 if last else Z[blk, i, _FS0 + j]
-        Z[blk, i, _FS1 + j] = ef * ef if last else Z[blk, i, _FS1 + j]
+        s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, cg, sg, cp, sp, cf, sf = _control_lane(
+            Z, blk, i, j, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
+            w_max, sat_v, sat_w, stop_lost)
         n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
             s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
             cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22)
-        Z[blk, i, _S0 + j] = n0
-        Z[blk, i, _S1 + j] = n1
-        Z[blk, i, _S2 + j] = n2
-        Z[blk, i, _P00 + j] = o00
-        Z[blk, i, _P01 + j] = o01
-        Z[blk, i, _P02 + j] = o02
-        Z[blk, i, _P11 + j] = o11
-        Z[blk, i, _P12 + j] = o12
-        Z[blk, i, _P22 + j] = o22
-        nx, ny, nth = unicycle_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j],
-                                     cf, sf, vf, wf, dt)
-        Z[blk, i, _F0 + j] = nx
-        Z[blk, i, _F1 + j] = ny
-        Z[blk, i, _F2 + j] = nth
+        _prior_and_world(Z, blk, i, j, n0, n1, n2, o00, o01, o02, o11, o12, o22, cf, sf, vf, wf, dt)
+
+
+@nb.njit(**_OWN_STAGE)
+def control_ukf_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min,
+                              v_max, w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22,
+                              epar):
+    """:func:`control_predict_stage` with the unscented prediction (:func:`ukf_predict_block`);
+    ``epar`` = ``(lam, Wm0, Wc0, Wi)`` (``UKF.kernel_params``). Under 30 arguments: a call
+    with more is compiled as ``f(*args)``, which numba does not inline."""
+    lam = epar[0]
+    wm0 = epar[1]
+    wc0 = epar[2]
+    wi = epar[3]
+    for j in range(LANES):
+        s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, _cg, _sg, _cp, _sp, cf, sf = _control_lane(
+            Z, blk, i, j, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
+            w_max, sat_v, sat_w, stop_lost)
+        n0, n1, n2, o00, o01, o02, o11, o12, o22 = ukf_predict_block(
+            s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
+            Q00, Q01, Q02, Q11, Q12, Q22, lam, wm0, wc0, wi)
+        _prior_and_world(Z, blk, i, j, n0, n1, n2, o00, o01, o02, o11, o12, o22, cf, sf, vf, wf, dt)
 
 
 @nb.njit(**_JIT)
@@ -635,7 +1149,7 @@ def soa_chunk(
     Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, nis_alarm, blob,
     meas_noise, proc_chol, proc_noise, fault_u, fault_n, has_proc, faults_on,
     acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, seg_start, det_buf, det_med,
-    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower, rec_nis,
+    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower, rec_nis, est_kind, epar, E,
 ):
     """Advance the lane blocks ``blk0 .. blk1 - 1`` (:data:`LANES` lanes each) by steps
     ``k0 .. k0 + C - 1``. Blocks share nothing, so threads may run disjoint ranges of blocks
@@ -661,6 +1175,11 @@ def soa_chunk(
     its tract (tract ``j`` starts at step ``seg_start[j]``; ``L`` the longest tract) and at the
     end of the tract its median to ``det_med`` (S, ...). Every ``rec_every``-th step (> 0) the
     state goes to the ``rec_*`` arrays.
+
+    The estimator's blocks are chosen by ``est_kind`` (its ``kernel_id``: EKF, UKF or
+    iterated EKF) with its ``kernel_params`` ``epar``, once per follower and stage, outside
+    the loops over lanes; ``E`` (blocks, q, NE * LANES) holds the iterated EKF's own lane
+    variables (empty for the other estimators).
     """
     q = Z.shape[1]
     W = ring.shape[2] // _L2
@@ -691,6 +1210,8 @@ def soa_chunk(
                 break
             vl = u_leader[k, 0]
             wl = u_leader[k, 1]
+            vl_prev = u_leader[max(k - 1, 0), 0]  # the inputs of the last prediction
+            wl_prev = u_leader[max(k - 1, 0), 1]
             lx = LT[k, 0]
             ly = LT[k, 1]
             lth = LT[k, 2]
@@ -709,18 +1230,47 @@ def soa_chunk(
                 if faults_on:
                     fault_stage(Z, fault_u, fault_n, seed, trials, k, i, c, blk, blob[k, i] != 0,
                                 p_out, sig_out, p_sp, p_drop)
-                update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R[i, 0, 0],
-                             0.5 * (R[i, 0, 1] + R[i, 1, 0]), R[i, 1, 1], gate1, gate2,
-                             rho_floor, eig_floor)
+                R00 = R[i, 0, 0]
+                R01 = 0.5 * (R[i, 0, 1] + R[i, 1, 0])
+                R11 = R[i, 1, 1]
+                Q00 = Qd[i, 0, 0]
+                Q01 = 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0])
+                Q02 = 0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0])
+                Q11 = Qd[i, 1, 1]
+                Q12 = 0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1])
+                Q22 = Qd[i, 2, 2]
+                if est_kind == EST_UKF:
+                    ukf_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1,
+                                     gate2, rho_floor, eig_floor, epar)
+                elif est_kind == EST_IEKF:
+                    iekf_first_stage(Z, E, blk, i, k > 0, dt, lost_timeout, R00, R01, R11, gate1,
+                                     gate2, vl_prev, wl_prev, di)
+                    if k > 0:
+                        for _it in range(int(epar[0]) - 1):
+                            if iekf_iterate_stage(Z, E, blk, i, dt, R00, R01, R11, vl_prev, wl_prev,
+                                                  di, epar[1], Q00, Q01, Q02, Q11, Q12, Q22) == 0.0:
+                                break
+                    iekf_finish_stage(Z, E, ring, blk, i, slot, dt, lost_timeout, rho_floor,
+                                      eig_floor)
+                else:
+                    update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1,
+                                 gate2, rho_floor, eig_floor)
                 alarm_repair_stage(Z, blk, i, nis_alarm, eig_floor)
                 if recording:
                     record_state(Z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower,
                                  rec_nis, i, blk)
-                control_predict_stage(
-                    Z, blk, i, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
-                    gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
-                    Qd[i, 0, 0], 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0]), 0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0]),
-                    Qd[i, 1, 1], 0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1]), Qd[i, 2, 2])
+                if est_kind == EST_IEKF:
+                    iekf_keep_stage(Z, E, blk, i)
+                if est_kind == EST_UKF:
+                    control_ukf_predict_stage(
+                        Z, blk, i, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
+                        gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
+                        Q00, Q01, Q02, Q11, Q12, Q22, epar)
+                else:
+                    control_predict_stage(
+                        Z, blk, i, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
+                        gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
+                        Q00, Q01, Q02, Q11, Q12, Q22)
                 if has_proc:
                     truth_noise_stage(Z, proc_noise, proc_chol, seed, trials, k, i, c, blk,
                                       LT[kn, 0], LT[kn, 1], LT[kn, 2], LT[kn, 3], LT[kn, 4], di)
@@ -942,6 +1492,10 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     P6 = prior.P.reshape(B, q, 9)[:, :, [0, 1, 2, 4, 5, 8]]
     Zv[:, :, _VP00:_VP00 + 6] = np.moveaxis(_lanes(np.moveaxis(P6, 0, -1), nblk), 2, 0)
     Z = Zv.reshape(nblk, q, NZ * LANES)
+    est = params.estimator
+    est_kind = int(est.kernel_id)
+    epar = np.ascontiguousarray(est.kernel_params(), dtype=float)
+    E = np.zeros((nblk, q, NE * LANES if est_kind == EST_IEKF else 0))
     ring = np.zeros((nblk, q, W * _L2))
     dmin_run = np.full((nblk, LANES), np.inf)
     acc_rho, acc_form = np.zeros((S, nblk, LANES)), np.zeros((S, nblk, LANES))
@@ -989,7 +1543,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                 meas, chol_k, proc, fu, fn, has_proc, faults_on,
                 acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, seg_start, det_buf,
                 det_med, record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"],
-                rec["follower"], rec["nis"],
+                rec["follower"], rec["nis"], est_kind, epar, E,
             )
             if pool is None:
                 soa_chunk(0, nblk, *args)
