@@ -146,6 +146,86 @@ def test_many_followers_equal_simulate():
     _compare(with_followers(_sc(duration=3.0), 5, "circle"), trials=2, seed=1)
 
 
+# ---------------------------------------------------------------- estimator blocks
+
+#: Estimators with blocks in the vectorised kernel besides the EKF.
+ESTIMATOR_BLOCKS = ("iekf", "ukf")
+_GATE_FAULTS = ("estimator.nis_gate=0.99", "faults.outlier_probability=0.03",
+                "faults.spurious_probability=0.02", "faults.drop_probability=0.05",
+                "faults.blob_loss=[[2, 2, 1.5]]", "truth.process_noise=true")
+
+
+@pytest.mark.parametrize("kind", ESTIMATOR_BLOCKS)
+def test_estimator_block_with_gate_faults_and_process_noise_equals_simulate(kind):
+    res, ref = _compare(_sc(f"estimator.kind={kind}", *_GATE_FAULTS))
+    assert res.trials["rejected_steps"].sum() > 0  # the gate did refuse measurements
+    assert np.isnan(ref.y).any()
+
+
+@pytest.mark.parametrize("kind", ESTIMATOR_BLOCKS)
+def test_estimator_block_with_lost_stop_repair_and_saturation_equals_simulate(kind):
+    res, ref = _compare(_sc(f"estimator.kind={kind}", "faults.blob_loss=[[2, 1, 3]]",
+                            "estimator.lost_timeout=0.5", "estimator.on_lost=stop",
+                            "estimator.eigenvalue_floor=1e-3", "controller.v_max=0.35",
+                            "controller.omega_max=0.8", duration=5.0))
+    assert (res.trials["lost_steps"] > 0).all() and (res.trials["repaired_steps"] > 0).all()
+    assert np.abs(ref.u_follower[..., 0]).max() == pytest.approx(0.35)
+
+
+def test_iekf_block_iterates_and_with_one_iteration_is_the_ekf_block():
+    """The iterates move the estimate away from the EKF's (so the equality with ``simulate``
+    above exercises them); with ``iterations = 1`` the iterated block is the EKF's, bit for bit."""
+    sc = _sc("estimator.kind=iekf", duration=4.0)
+    ekf = run_campaign(_sc(duration=4.0), trials=40, seed=6, record_every=1, rng="counter")
+    iekf = run_campaign(sc, trials=40, seed=6, record_every=1, rng="counter")
+    one = run_campaign(_sc("estimator.kind=iekf", "estimator.iekf.iterations=1", duration=4.0),
+                       trials=40, seed=6, record_every=1, rng="counter")
+    assert iekf.summary["kernel"] == one.summary["kernel"] == "soa"
+    assert np.abs(iekf.timeseries["s_est"] - ekf.timeseries["s_est"]).max() > 1e-3
+    for key in ("s_est", "P", "u_follower", "nis"):
+        np.testing.assert_array_equal(one.timeseries[key], ekf.timeseries[key], err_msg=key)
+
+
+@pytest.mark.parametrize("kind", ESTIMATOR_BLOCKS)
+def test_estimator_block_is_independent_of_batch_threads_and_replays_alone(kind):
+    """Counter and exact modes: the same trials whatever the batch size and thread count (the
+    iterated EKF stops iterating a block of lanes when its last lane has converged, and a lane
+    that converged earlier keeps its iterate), and a trial replayed alone."""
+    sc = _sc(f"estimator.kind={kind}", "faults.outlier_probability=0.05", "estimator.nis_gate=0.99",
+             "truth.process_noise=true", duration=2.0)
+    for rng in ("counter", "exact"):
+        one = run_campaign(sc, trials=150, seed=3, rng=rng, batch_size=1000, threads=1)
+        many = run_campaign(sc, trials=150, seed=3, rng=rng, batch_size=70, threads=2)
+        assert one.summary["kernel"] == "soa"
+        for col in one.columns:
+            np.testing.assert_array_equal(one.trials[col], many.trials[col], err_msg=(rng, col))
+        alone = run_campaign(sc, seed=3, trial_indices=[137], rng=rng)
+        for col in one.columns:
+            assert alone.trials[col][0] == one.trials[col][137], (rng, col)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ESTIMATOR_BLOCKS)
+def test_estimator_block_counter_mode_agrees_with_exact_mode_within_monte_carlo_noise(kind):
+    """As :func:`test_counter_mode_agrees_with_simulate_within_monte_carlo_noise` for the
+    estimator's block: per-tract mean squared errors and the mean NEES of 200 counter-mode
+    trials against 200 exact-mode ones (equal to ``simulate``), within 4.5 standard errors of
+    the difference of two independent means."""
+    sc = _sc(f"estimator.kind={kind}", duration=20.0)
+    n = 200
+    a = run_campaign(sc, trials=n, seed=11, rng="counter")
+    b = run_campaign(sc, trials=n, seed=11, rng="exact")
+    assert a.summary["kernel"] == b.summary["kernel"] == "soa"
+    for j in range(len(a.summary["segments"])):
+        for col in ("rho_rms", "formation_rms"):
+            xa = a.trials[f"{col}_{j}"] ** 2
+            xb = b.trials[f"{col}_{j}"] ** 2
+            se = np.sqrt(xa.var(ddof=1) / n + xb.var(ddof=1) / n)
+            assert abs(xa.mean() - xb.mean()) < 4.5 * se, (j, col)
+    za, zb = a.trials["nees_mean"], b.trials["nees_mean"]
+    assert abs(za.mean() - zb.mean()) < 4.5 * np.sqrt(za.var(ddof=1) / n + zb.var(ddof=1) / n)
+
+
 # ---------------------------------------------------------------- counter mode
 
 
@@ -204,6 +284,10 @@ def test_kernel_choice_follows_declared_blocks():
     with pytest.raises(ValueError, match="gate"):
         select_kernel(gated, "scalar")
     assert select_kernel(gated)[0] == "soa"
+    for kind in ESTIMATOR_BLOCKS:
+        assert select_kernel(_sc(f"estimator.kind={kind}"), "auto", "counter") == ("soa", "counter", [])
+    kernel, rng, notes = select_kernel(_sc("estimator.kind=mp-ekf"), "auto", "counter")
+    assert (kernel, rng) == ("scalar", "exact") and "estimator block 'mp-ekf'" in notes[0]
 
 
 # ---------------------------------------------------------------- leader table, medians
