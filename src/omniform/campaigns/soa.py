@@ -40,7 +40,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba as nb
 import numpy as np
 
-from ..compiled import EST_EKF, EST_IEKF, EST_UKF
+from ..compiled import EST_IEKF, EST_MP_EKF, EST_UKF
 from ..estimation.base import Capabilities
 from . import rng as crng
 from .vmath import vatan2, vsincos, vwrap
@@ -62,7 +62,7 @@ _TWO_PI = 2.0 * math.pi
 #: What the kernel implements, by component: a scenario naming anything else runs elsewhere.
 BLOCKS = {
     "sensor": ("angles",),
-    "estimator": ("ekf", "iekf", "ukf"),
+    "estimator": ("ekf", "iekf", "ukf", "mp-ekf"),
     "controller": ("paper",),
 }
 #: Loop features the kernel implements around its blocks (every one of
@@ -688,13 +688,12 @@ def fault_stage(Z, fault_u, fault_n, seed, trials, k, i, c, blk, lost_blob, p_ou
 
 
 @nb.njit(**_JIT)
-def _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, rho_floor, eig_floor,
+def _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
                    s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej):
-    """Health of lane ``j`` after its update (``closed_loop_update``): range floor,
-    lost-follower timeout, running NIS over the ring (slot ``slot``), covariance check; the
-    posterior replaces the prior in ``Z``."""
+    """Health of lane ``j`` after its update (``closed_loop_update``) and its range floor
+    (the estimator's): lost-follower timeout, running NIS over the ring (slot ``slot``),
+    covariance check; the posterior replaces the prior in ``Z``."""
     un = Z[blk, i, _UN + j]
-    s0 = s0 if s0 > rho_floor else rho_floor
     un = 0.0 if used > 0.5 else un + 1.0
     lost = un * dt > lost_timeout
     new_nis = nis if used > 0.5 else 0.0
@@ -743,7 +742,8 @@ def update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, 
             Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
             Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
             y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
-        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, rho_floor, eig_floor,
+        s0 = s0 if s0 > rho_floor else rho_floor
+        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
                        s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej)
 
 
@@ -763,8 +763,44 @@ def ukf_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gat
             Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
             Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
             y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost, lam, wm0, wc0, wi)
-        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, rho_floor, eig_floor,
+        s0 = s0 if s0 > rho_floor else rho_floor
+        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
                        s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej)
+
+
+@nb.njit(**_OWN_STAGE)
+def mp_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
+                    rho_floor, eig_floor, max_range):
+    """:func:`update_stage` of the EKF in inverse-range coordinates
+    (:class:`omniform.estimation.mp_ekf.MPEKF`): the EKF update on ``m = (1/rho, psi, beta)``
+    (``C`` is the same), the inverse range kept in ``[1/max_range, 1/rho_floor]``; the health
+    checks and the repair then act on ``P_m``, and :func:`mp_polar_stage` converts."""
+    r_lo = 1.0 / max_range
+    r_hi = 1.0 / rho_floor
+    for j in range(LANES):
+        y0, y1, m0, m1, was_lost = _measurement(Z, blk, i, j, dt, lost_timeout)
+        r, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
+            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
+            Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
+            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
+            y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
+        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
+                       min(max(r, r_lo), r_hi), s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej)
+
+
+@nb.njit(**_OWN_STAGE)
+def mp_polar_stage(Z, blk, i):
+    """Change of the range coordinate of follower ``i``'s moments in ``Z``: from ``m = (r,
+    psi, beta)`` to polar ``s = (1/r, psi, beta)``, ``P = J P_m J^T`` with ``J = diag(-1/r^2,
+    1, 1)`` (:func:`omniform.estimation.mp_ekf.from_modified_polar`), and the same arithmetic
+    back from polar to ``m`` (``to_modified_polar``, ``J = diag(-1/rho^2, 1, 1)``)."""
+    for j in range(LANES):
+        x = Z[blk, i, _S0 + j]
+        a = -1.0 / (x * x)
+        Z[blk, i, _S0 + j] = 1.0 / x
+        Z[blk, i, _P00 + j] = Z[blk, i, _P00 + j] * a * a
+        Z[blk, i, _P01 + j] = Z[blk, i, _P01 + j] * a
+        Z[blk, i, _P02 + j] = Z[blk, i, _P02 + j] * a
 
 
 # The iterated EKF's lane variables, in a row ``E[block, follower]`` of their own (empty for
@@ -908,8 +944,9 @@ def iekf_finish_stage(Z, E, ring, blk, i, slot, dt, lost_timeout, rho_floor, eig
     """The iterated EKF's posterior (the last iterate's, with the first iterate's NIS, use
     and refusal) through :func:`_update_health`."""
     for j in range(LANES):
-        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, rho_floor, eig_floor,
-                       E[blk, i, _O0 + j], E[blk, i, _O1 + j], E[blk, i, _O2 + j],
+        o0 = E[blk, i, _O0 + j]
+        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
+                       o0 if o0 > rho_floor else rho_floor, E[blk, i, _O1 + j], E[blk, i, _O2 + j],
                        E[blk, i, _Q00 + j], E[blk, i, _Q01 + j], E[blk, i, _Q02 + j],
                        E[blk, i, _Q11 + j], E[blk, i, _Q12 + j], E[blk, i, _Q22 + j],
                        Z[blk, i, _NIS + j], E[blk, i, _USED + j], E[blk, i, _REJ + j] > 0.5)
@@ -1252,10 +1289,15 @@ def soa_chunk(
                                 break
                     iekf_finish_stage(Z, E, ring, blk, i, slot, dt, lost_timeout, rho_floor,
                                       eig_floor)
+                elif est_kind == EST_MP_EKF:
+                    mp_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1,
+                                    gate2, rho_floor, eig_floor, epar[0])
                 else:
                     update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1,
                                  gate2, rho_floor, eig_floor)
                 alarm_repair_stage(Z, blk, i, nis_alarm, eig_floor)
+                if est_kind == EST_MP_EKF:  # the repair acts on P_m; downstream reads polar
+                    mp_polar_stage(Z, blk, i)
                 if recording:
                     record_state(Z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower,
                                  rec_nis, i, blk)
@@ -1271,6 +1313,8 @@ def soa_chunk(
                         Z, blk, i, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
                         gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
                         Q00, Q01, Q02, Q11, Q12, Q22)
+                if est_kind == EST_MP_EKF:
+                    mp_polar_stage(Z, blk, i)
                 if has_proc:
                     truth_noise_stage(Z, proc_noise, proc_chol, seed, trials, k, i, c, blk,
                                       LT[kn, 0], LT[kn, 1], LT[kn, 2], LT[kn, 3], LT[kn, 4], di)
@@ -1488,8 +1532,11 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     leader, followers, prior = initial_state(sc, params, B)
     Zv = np.zeros((nblk, q, NZ, LANES))
     Zv[:, :, _VF0:_VF0 + 3] = np.moveaxis(_lanes(np.moveaxis(followers, 0, -1), nblk), 2, 0)
-    Zv[:, :, _VS0:_VS0 + 3] = np.moveaxis(_lanes(np.moveaxis(prior.s, 0, -1), nblk), 2, 0)
-    P6 = prior.P.reshape(B, q, 9)[:, :, [0, 1, 2, 4, 5, 8]]
+    # the estimator's own moments (kernel_state: the polar ones but for the inverse-range EKF)
+    x, Px = params.estimator.kernel_state(prior.belief)
+    x, Px = np.asarray(x, dtype=float)[..., :3], np.ascontiguousarray(np.asarray(Px, dtype=float)[..., :3, :3])
+    Zv[:, :, _VS0:_VS0 + 3] = np.moveaxis(_lanes(np.moveaxis(x, 0, -1), nblk), 2, 0)
+    P6 = Px.reshape(B, q, 9)[:, :, [0, 1, 2, 4, 5, 8]]
     Zv[:, :, _VP00:_VP00 + 6] = np.moveaxis(_lanes(np.moveaxis(P6, 0, -1), nblk), 2, 0)
     Z = Zv.reshape(nblk, q, NZ * LANES)
     est = params.estimator
