@@ -15,7 +15,23 @@ sensor, estimator or controller is a new block, not a new kernel:
 * :func:`fault_block` -- :class:`omniform.sensing.faults.FaultInjector` (outliers, spurious
   blobs, dropped frames, lost blobs);
 * :func:`ekf_update_block` -- masked EKF update, wrapped innovations, Joseph form, NIS gate
-  (:func:`omniform.estimation.ekf_update`);
+  (:func:`omniform.estimation.ekf_update`), on :func:`masked_innovation_block` (the masked
+  innovation, its covariance's inverse, the NIS and the gate) and :func:`keep_prior_block`
+  (the prior where the gate refuses), which every update block shares;
+* the other estimators' blocks, each the lane form of its scalar compiled block in
+  :mod:`omniform.compiled` (and equal to its numpy reference):
+
+  - ``ukf`` -- :func:`ukf_update_block`, :func:`ukf_predict_block`: the seven scaled sigma
+    points (:func:`ukf_sigma_block`), circular means, ``P - K S K^T``;
+  - ``iekf`` -- the EKF update, then Gauss-Newton iterates (:func:`iekf_smooth_block`,
+    :func:`iekf_linearize_block` on :func:`transition_block` and
+    :func:`covariance_predict_block`, the EKF prediction's own pieces, and the EKF update
+    without the gate). A lane stops iterating when its smoothed ``s(k-1|k)`` moves by less
+    than the tolerance, and keeps its iterate; a block of lanes stops when its last lane has,
+    so the cost is that of the slowest of :data:`LANES` trials;
+  - ``mp-ekf`` -- the EKF update on ``m = (1/rho, psi, beta)``, the inverse range clamped,
+    health and repair on ``P_m``, and the change of coordinates to polar and back around the
+    EKF prediction (:func:`mp_polar_stage`);
 * :func:`health_block` -- range floor, lost-follower timeout, running-NIS alarm, covariance
   check (:func:`omniform.simulation.closed_loop_update`); the rare repair (an eigenvalue lift)
   runs after the loop on the lanes that need it;
@@ -25,7 +41,10 @@ sensor, estimator or controller is a new block, not a new kernel:
   optional process noise.
 
 :data:`BLOCKS` declares what the kernel implements; :func:`soa_refusal` says why a scenario
-needs another kernel. Noise comes either from the trials' numpy streams (``rng="exact"``, the
+needs another kernel. The estimator is chosen per follower and stage outside the loops over
+lanes (its ``kernel_id``); the stages of the estimators other than the EKF are compiled once
+as functions of their own, so that they neither lengthen the EKF's compilation nor compile
+again for each noise mode. Noise comes either from the trials' numpy streams (``rng="exact"``, the
 numbers of ``simulate``) or in place from the counter-based generator of
 :mod:`omniform.campaigns.rng` (``rng="counter"``, the default). Trial blocks run on numba's
 threads; each trial's arithmetic is the same whatever the thread count or batch size.
@@ -803,21 +822,23 @@ def mp_polar_stage(Z, blk, i):
         Z[blk, i, _P02 + j] = Z[blk, i, _P02 + j] * a
 
 
-# The iterated EKF's lane variables, in a row ``E[block, follower]`` of their own (empty for
-# the other estimators): the posterior ``x0, P0`` its prediction started from, and the
-# iterate's posterior, linearisation point, Jacobian entries and flags. Its prediction and
-# covariance live in the prior's places of ``Z``.
+# The iterated EKF's lane variables, after the others in a follower's row of ``Z`` (which is
+# that much longer for this estimator only): the posterior ``x0, P0`` its prediction started
+# from, and the iterate's posterior, linearisation point, Jacobian entries and flags. Its
+# prediction and covariance live in the prior's places. One row for all (not an array of
+# their own) keeps every access at a constant distance from the others, which is what lets
+# the compiler vectorise the stages without run-time alias checks.
 (_VX0, _VX1, _VX2, _VB00, _VB01, _VB02, _VB11, _VB12, _VB22,
  _VO0, _VO1, _VO2, _VQ00, _VQ01, _VQ02, _VQ11, _VQ12, _VQ22,
  _VXI0, _VXI1, _VXI2, _VA01, _VA02, _VA10, _VA11, _VA12, _VACT, _VUSED, _VREJ, _VY1,
  NE) = range(31)
 (_X0, _X1, _X2, _B00, _B01, _B02, _B11, _B12, _B22, _O0, _O1, _O2, _Q00, _Q01, _Q02, _Q11,
  _Q12, _Q22, _XI0, _XI1, _XI2, _A01, _A02, _A10, _A11, _A12, _ACT, _USED, _REJ, _Y1) = (
-    v * LANES for v in range(NE))
+    (NZ + v) * LANES for v in range(NE))
 
 
 @nb.njit(**_OWN_STAGE)
-def iekf_first_stage(Z, E, blk, i, has_prev, dt, lost_timeout, R00, R01, R11, gate1, gate2,
+def iekf_first_stage(Z, blk, i, has_prev, dt, lost_timeout, R00, R01, R11, gate1, gate2,
                      vl, wl, d):
     """The iterated EKF's first iterate, the EKF update (:func:`ekf_update_block`), into
     ``E``; the lanes with a previous prediction (``has_prev``) and an accepted measurement
@@ -830,49 +851,49 @@ def iekf_first_stage(Z, E, blk, i, has_prev, dt, lost_timeout, R00, R01, R11, ga
             Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
             Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
             y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
-        x0 = E[blk, i, _X0 + j]
-        x1 = E[blk, i, _X1 + j]
-        x2 = E[blk, i, _X2 + j]
+        x0 = Z[blk, i, _X0 + j]
+        x1 = Z[blk, i, _X1 + j]
+        x2 = Z[blk, i, _X2 + j]
         sg, cg = vsincos(x1 + x2)
         sp, cp = vsincos(x1)
         _, _, _, a01, a02, a10, a11, a12 = transition_block(
             x0, x1, x2, Z[blk, i, _VF + j], Z[blk, i, _WF + j], vl, wl, d, dt, cg, sg, cp, sp)
-        E[blk, i, _O0 + j] = o0
-        E[blk, i, _O1 + j] = o1
-        E[blk, i, _O2 + j] = o2
-        E[blk, i, _Q00 + j] = q00
-        E[blk, i, _Q01 + j] = q01
-        E[blk, i, _Q02 + j] = q02
-        E[blk, i, _Q11 + j] = q11
-        E[blk, i, _Q12 + j] = q12
-        E[blk, i, _Q22 + j] = q22
-        E[blk, i, _XI0 + j] = x0
-        E[blk, i, _XI1 + j] = x1
-        E[blk, i, _XI2 + j] = x2
-        E[blk, i, _A01 + j] = a01
-        E[blk, i, _A02 + j] = a02
-        E[blk, i, _A10 + j] = a10
-        E[blk, i, _A11 + j] = a11
-        E[blk, i, _A12 + j] = a12
-        E[blk, i, _ACT + j] = 1.0 if (has_prev & (not rej)) else 0.0
-        E[blk, i, _USED + j] = used
-        E[blk, i, _REJ + j] = 1.0 if rej else 0.0
-        E[blk, i, _Y1 + j] = y1
+        Z[blk, i, _O0 + j] = o0
+        Z[blk, i, _O1 + j] = o1
+        Z[blk, i, _O2 + j] = o2
+        Z[blk, i, _Q00 + j] = q00
+        Z[blk, i, _Q01 + j] = q01
+        Z[blk, i, _Q02 + j] = q02
+        Z[blk, i, _Q11 + j] = q11
+        Z[blk, i, _Q12 + j] = q12
+        Z[blk, i, _Q22 + j] = q22
+        Z[blk, i, _XI0 + j] = x0
+        Z[blk, i, _XI1 + j] = x1
+        Z[blk, i, _XI2 + j] = x2
+        Z[blk, i, _A01 + j] = a01
+        Z[blk, i, _A02 + j] = a02
+        Z[blk, i, _A10 + j] = a10
+        Z[blk, i, _A11 + j] = a11
+        Z[blk, i, _A12 + j] = a12
+        Z[blk, i, _ACT + j] = 1.0 if (has_prev & (not rej)) else 0.0
+        Z[blk, i, _USED + j] = used
+        Z[blk, i, _REJ + j] = 1.0 if rej else 0.0
+        Z[blk, i, _Y1 + j] = y1
         Z[blk, i, _NIS + j] = nis
 
 
 @nb.njit(**_OWN_STAGE)
-def iekf_iterate_stage(Z, E, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
+def iekf_iterate_stage(Z, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
                        Q00, Q01, Q02, Q11, Q12, Q22):
     """One Gauss-Newton iterate of the iterated EKF on the lanes still iterating
     (:func:`omniform.compiled.iekf_update_block`): smooth back (:func:`iekf_smooth_block`);
     a lane whose smoothed ``s(k-1|k)`` moved by less than ``tol`` stops, the others
     relinearise about it (:func:`iekf_linearize_block`) and update again without the gate.
     Returns the number of lanes still iterating."""
-    n_active = 0.0
+    n_active = 0  # an integer: a floating-point sum would not vectorise (its order matters)
     inf = np.inf
     for j in range(LANES):
-        act = E[blk, i, _ACT + j] > 0.5
+        act = Z[blk, i, _ACT + j] > 0.5
         t0 = Z[blk, i, _S0 + j]
         t1 = Z[blk, i, _S1 + j]
         t2 = Z[blk, i, _S2 + j]
@@ -882,23 +903,23 @@ def iekf_iterate_stage(Z, E, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
         c11 = Z[blk, i, _P11 + j]
         c12 = Z[blk, i, _P12 + j]
         c22 = Z[blk, i, _P22 + j]
-        x0 = E[blk, i, _X0 + j]
-        x1 = E[blk, i, _X1 + j]
-        x2 = E[blk, i, _X2 + j]
-        b00 = E[blk, i, _B00 + j]
-        b01 = E[blk, i, _B01 + j]
-        b02 = E[blk, i, _B02 + j]
-        b11 = E[blk, i, _B11 + j]
-        b12 = E[blk, i, _B12 + j]
-        b22 = E[blk, i, _B22 + j]
-        xi0 = E[blk, i, _XI0 + j]
-        xi1 = E[blk, i, _XI1 + j]
-        xi2 = E[blk, i, _XI2 + j]
+        x0 = Z[blk, i, _X0 + j]
+        x1 = Z[blk, i, _X1 + j]
+        x2 = Z[blk, i, _X2 + j]
+        b00 = Z[blk, i, _B00 + j]
+        b01 = Z[blk, i, _B01 + j]
+        b02 = Z[blk, i, _B02 + j]
+        b11 = Z[blk, i, _B11 + j]
+        b12 = Z[blk, i, _B12 + j]
+        b22 = Z[blk, i, _B22 + j]
+        xi0 = Z[blk, i, _XI0 + j]
+        xi1 = Z[blk, i, _XI1 + j]
+        xi2 = Z[blk, i, _XI2 + j]
         n0, n1, n2 = iekf_smooth_block(
-            E[blk, i, _O0 + j], E[blk, i, _O1 + j], E[blk, i, _O2 + j], t0, t1, t2,
+            Z[blk, i, _O0 + j], Z[blk, i, _O1 + j], Z[blk, i, _O2 + j], t0, t1, t2,
             c00, c01, c02, c11, c12, c22, x0, x1, x2, b00, b01, b02, b11, b12, b22,
-            E[blk, i, _A01 + j], E[blk, i, _A02 + j], E[blk, i, _A10 + j],
-            E[blk, i, _A11 + j], E[blk, i, _A12 + j])
+            Z[blk, i, _A01 + j], Z[blk, i, _A02 + j], Z[blk, i, _A10 + j],
+            Z[blk, i, _A11 + j], Z[blk, i, _A12 + j])
         change = max(abs(n0 - xi0), abs(vwrap(n1 - xi1)), abs(vwrap(n2 - xi2)))
         act = act & (change >= tol)
         u0, u1, u2, e00, e01, e02, e11, e12, e22, a01, a02, a10, a11, a12 = iekf_linearize_block(
@@ -906,7 +927,7 @@ def iekf_iterate_stage(Z, E, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
             Z[blk, i, _VF + j], Z[blk, i, _WF + j], vl, wl, d, dt, Q00, Q01, Q02, Q11, Q12, Q22)
         o0, o1, o2, q00, q01, q02, q11, q12, q22, _, _, _ = ekf_update_block(
             u0, u1, u2, e00, e01, e02, e11, e12, e22,
-            Z[blk, i, _PSIM + j], E[blk, i, _Y1 + j], Z[blk, i, _M0 + j], Z[blk, i, _M1 + j],
+            Z[blk, i, _PSIM + j], Z[blk, i, _Y1 + j], Z[blk, i, _M0 + j], Z[blk, i, _M1 + j],
             R00, R01, R11, inf, inf, False)
         Z[blk, i, _S0 + j] = u0 if act else t0
         Z[blk, i, _S1 + j] = u1 if act else t1
@@ -917,55 +938,55 @@ def iekf_iterate_stage(Z, E, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
         Z[blk, i, _P11 + j] = e11 if act else c11
         Z[blk, i, _P12 + j] = e12 if act else c12
         Z[blk, i, _P22 + j] = e22 if act else c22
-        E[blk, i, _XI0 + j] = n0 if act else xi0
-        E[blk, i, _XI1 + j] = n1 if act else xi1
-        E[blk, i, _XI2 + j] = n2 if act else xi2
-        E[blk, i, _A01 + j] = a01 if act else E[blk, i, _A01 + j]
-        E[blk, i, _A02 + j] = a02 if act else E[blk, i, _A02 + j]
-        E[blk, i, _A10 + j] = a10 if act else E[blk, i, _A10 + j]
-        E[blk, i, _A11 + j] = a11 if act else E[blk, i, _A11 + j]
-        E[blk, i, _A12 + j] = a12 if act else E[blk, i, _A12 + j]
-        E[blk, i, _O0 + j] = o0 if act else E[blk, i, _O0 + j]
-        E[blk, i, _O1 + j] = o1 if act else E[blk, i, _O1 + j]
-        E[blk, i, _O2 + j] = o2 if act else E[blk, i, _O2 + j]
-        E[blk, i, _Q00 + j] = q00 if act else E[blk, i, _Q00 + j]
-        E[blk, i, _Q01 + j] = q01 if act else E[blk, i, _Q01 + j]
-        E[blk, i, _Q02 + j] = q02 if act else E[blk, i, _Q02 + j]
-        E[blk, i, _Q11 + j] = q11 if act else E[blk, i, _Q11 + j]
-        E[blk, i, _Q12 + j] = q12 if act else E[blk, i, _Q12 + j]
-        E[blk, i, _Q22 + j] = q22 if act else E[blk, i, _Q22 + j]
-        E[blk, i, _ACT + j] = 1.0 if act else 0.0
-        n_active += 1.0 if act else 0.0
+        Z[blk, i, _XI0 + j] = n0 if act else xi0
+        Z[blk, i, _XI1 + j] = n1 if act else xi1
+        Z[blk, i, _XI2 + j] = n2 if act else xi2
+        Z[blk, i, _A01 + j] = a01 if act else Z[blk, i, _A01 + j]
+        Z[blk, i, _A02 + j] = a02 if act else Z[blk, i, _A02 + j]
+        Z[blk, i, _A10 + j] = a10 if act else Z[blk, i, _A10 + j]
+        Z[blk, i, _A11 + j] = a11 if act else Z[blk, i, _A11 + j]
+        Z[blk, i, _A12 + j] = a12 if act else Z[blk, i, _A12 + j]
+        Z[blk, i, _O0 + j] = o0 if act else Z[blk, i, _O0 + j]
+        Z[blk, i, _O1 + j] = o1 if act else Z[blk, i, _O1 + j]
+        Z[blk, i, _O2 + j] = o2 if act else Z[blk, i, _O2 + j]
+        Z[blk, i, _Q00 + j] = q00 if act else Z[blk, i, _Q00 + j]
+        Z[blk, i, _Q01 + j] = q01 if act else Z[blk, i, _Q01 + j]
+        Z[blk, i, _Q02 + j] = q02 if act else Z[blk, i, _Q02 + j]
+        Z[blk, i, _Q11 + j] = q11 if act else Z[blk, i, _Q11 + j]
+        Z[blk, i, _Q12 + j] = q12 if act else Z[blk, i, _Q12 + j]
+        Z[blk, i, _Q22 + j] = q22 if act else Z[blk, i, _Q22 + j]
+        Z[blk, i, _ACT + j] = 1.0 if act else 0.0
+        n_active += 1 if act else 0
     return n_active
 
 
 @nb.njit(**_OWN_STAGE)
-def iekf_finish_stage(Z, E, ring, blk, i, slot, dt, lost_timeout, rho_floor, eig_floor):
+def iekf_finish_stage(Z, ring, blk, i, slot, dt, lost_timeout, rho_floor, eig_floor):
     """The iterated EKF's posterior (the last iterate's, with the first iterate's NIS, use
     and refusal) through :func:`_update_health`."""
     for j in range(LANES):
-        o0 = E[blk, i, _O0 + j]
+        o0 = Z[blk, i, _O0 + j]
         _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
-                       o0 if o0 > rho_floor else rho_floor, E[blk, i, _O1 + j], E[blk, i, _O2 + j],
-                       E[blk, i, _Q00 + j], E[blk, i, _Q01 + j], E[blk, i, _Q02 + j],
-                       E[blk, i, _Q11 + j], E[blk, i, _Q12 + j], E[blk, i, _Q22 + j],
-                       Z[blk, i, _NIS + j], E[blk, i, _USED + j], E[blk, i, _REJ + j] > 0.5)
+                       o0 if o0 > rho_floor else rho_floor, Z[blk, i, _O1 + j], Z[blk, i, _O2 + j],
+                       Z[blk, i, _Q00 + j], Z[blk, i, _Q01 + j], Z[blk, i, _Q02 + j],
+                       Z[blk, i, _Q11 + j], Z[blk, i, _Q12 + j], Z[blk, i, _Q22 + j],
+                       Z[blk, i, _NIS + j], Z[blk, i, _USED + j], Z[blk, i, _REJ + j] > 0.5)
 
 
 @nb.njit(**_OWN_STAGE)
-def iekf_keep_stage(Z, E, blk, i):
+def iekf_keep_stage(Z, blk, i):
     """Keep the (floored, repaired) posterior the coming prediction starts from: the next
     update's iterates relinearise from it."""
     for j in range(LANES):
-        E[blk, i, _X0 + j] = Z[blk, i, _S0 + j]
-        E[blk, i, _X1 + j] = Z[blk, i, _S1 + j]
-        E[blk, i, _X2 + j] = Z[blk, i, _S2 + j]
-        E[blk, i, _B00 + j] = Z[blk, i, _P00 + j]
-        E[blk, i, _B01 + j] = Z[blk, i, _P01 + j]
-        E[blk, i, _B02 + j] = Z[blk, i, _P02 + j]
-        E[blk, i, _B11 + j] = Z[blk, i, _P11 + j]
-        E[blk, i, _B12 + j] = Z[blk, i, _P12 + j]
-        E[blk, i, _B22 + j] = Z[blk, i, _P22 + j]
+        Z[blk, i, _X0 + j] = Z[blk, i, _S0 + j]
+        Z[blk, i, _X1 + j] = Z[blk, i, _S1 + j]
+        Z[blk, i, _X2 + j] = Z[blk, i, _S2 + j]
+        Z[blk, i, _B00 + j] = Z[blk, i, _P00 + j]
+        Z[blk, i, _B01 + j] = Z[blk, i, _P01 + j]
+        Z[blk, i, _B02 + j] = Z[blk, i, _P02 + j]
+        Z[blk, i, _B11 + j] = Z[blk, i, _P11 + j]
+        Z[blk, i, _B12 + j] = Z[blk, i, _P12 + j]
+        Z[blk, i, _B22 + j] = Z[blk, i, _P22 + j]
 
 
 _P_OFF = ((_P00, _P01, _P02), (_P01, _P11, _P12), (_P02, _P12, _P22))
@@ -1186,7 +1207,7 @@ def soa_chunk(
     Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, nis_alarm, blob,
     meas_noise, proc_chol, proc_noise, fault_u, fault_n, has_proc, faults_on,
     acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, seg_start, det_buf, det_med,
-    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower, rec_nis, est_kind, epar, E,
+    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower, rec_nis, est_kind, epar,
 ):
     """Advance the lane blocks ``blk0 .. blk1 - 1`` (:data:`LANES` lanes each) by steps
     ``k0 .. k0 + C - 1``. Blocks share nothing, so threads may run disjoint ranges of blocks
@@ -1213,10 +1234,10 @@ def soa_chunk(
     end of the tract its median to ``det_med`` (S, ...). Every ``rec_every``-th step (> 0) the
     state goes to the ``rec_*`` arrays.
 
-    The estimator's blocks are chosen by ``est_kind`` (its ``kernel_id``: EKF, UKF or
-    iterated EKF) with its ``kernel_params`` ``epar``, once per follower and stage, outside
-    the loops over lanes; ``E`` (blocks, q, NE * LANES) holds the iterated EKF's own lane
-    variables (empty for the other estimators).
+    The estimator's blocks are chosen by ``est_kind`` (its ``kernel_id``: EKF, inverse-range
+    EKF, UKF or iterated EKF) with its ``kernel_params`` ``epar``, once per follower and
+    stage, outside the loops over lanes; for the iterated EKF the rows of ``Z`` are
+    ``(NZ + NE) * LANES`` long (its own lane variables after the others).
     """
     q = Z.shape[1]
     W = ring.shape[2] // _L2
@@ -1280,14 +1301,14 @@ def soa_chunk(
                     ukf_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1,
                                      gate2, rho_floor, eig_floor, epar)
                 elif est_kind == EST_IEKF:
-                    iekf_first_stage(Z, E, blk, i, k > 0, dt, lost_timeout, R00, R01, R11, gate1,
+                    iekf_first_stage(Z, blk, i, k > 0, dt, lost_timeout, R00, R01, R11, gate1,
                                      gate2, vl_prev, wl_prev, di)
                     if k > 0:
                         for _it in range(int(epar[0]) - 1):
-                            if iekf_iterate_stage(Z, E, blk, i, dt, R00, R01, R11, vl_prev, wl_prev,
-                                                  di, epar[1], Q00, Q01, Q02, Q11, Q12, Q22) == 0.0:
+                            if iekf_iterate_stage(Z, blk, i, dt, R00, R01, R11, vl_prev, wl_prev,
+                                                  di, epar[1], Q00, Q01, Q02, Q11, Q12, Q22) == 0:
                                 break
-                    iekf_finish_stage(Z, E, ring, blk, i, slot, dt, lost_timeout, rho_floor,
+                    iekf_finish_stage(Z, ring, blk, i, slot, dt, lost_timeout, rho_floor,
                                       eig_floor)
                 elif est_kind == EST_MP_EKF:
                     mp_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1,
@@ -1302,7 +1323,7 @@ def soa_chunk(
                     record_state(Z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower,
                                  rec_nis, i, blk)
                 if est_kind == EST_IEKF:
-                    iekf_keep_stage(Z, E, blk, i)
+                    iekf_keep_stage(Z, blk, i)
                 if est_kind == EST_UKF:
                     control_ukf_predict_stage(
                         Z, blk, i, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
@@ -1530,7 +1551,11 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     W = params.nis_window
     nblk = (B + LANES - 1) // LANES
     leader, followers, prior = initial_state(sc, params, B)
-    Zv = np.zeros((nblk, q, NZ, LANES))
+    est = params.estimator
+    est_kind = int(est.kernel_id)
+    epar = np.ascontiguousarray(est.kernel_params(), dtype=float)
+    nz = NZ + NE if est_kind == EST_IEKF else NZ
+    Zv = np.zeros((nblk, q, nz, LANES))
     Zv[:, :, _VF0:_VF0 + 3] = np.moveaxis(_lanes(np.moveaxis(followers, 0, -1), nblk), 2, 0)
     # the estimator's own moments (kernel_state: the polar ones but for the inverse-range EKF)
     x, Px = params.estimator.kernel_state(prior.belief)
@@ -1538,11 +1563,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     Zv[:, :, _VS0:_VS0 + 3] = np.moveaxis(_lanes(np.moveaxis(x, 0, -1), nblk), 2, 0)
     P6 = Px.reshape(B, q, 9)[:, :, [0, 1, 2, 4, 5, 8]]
     Zv[:, :, _VP00:_VP00 + 6] = np.moveaxis(_lanes(np.moveaxis(P6, 0, -1), nblk), 2, 0)
-    Z = Zv.reshape(nblk, q, NZ * LANES)
-    est = params.estimator
-    est_kind = int(est.kernel_id)
-    epar = np.ascontiguousarray(est.kernel_params(), dtype=float)
-    E = np.zeros((nblk, q, NE * LANES if est_kind == EST_IEKF else 0))
+    Z = Zv.reshape(nblk, q, nz * LANES)
     ring = np.zeros((nblk, q, W * _L2))
     dmin_run = np.full((nblk, LANES), np.inf)
     acc_rho, acc_form = np.zeros((S, nblk, LANES)), np.zeros((S, nblk, LANES))
@@ -1590,7 +1611,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                 meas, chol_k, proc, fu, fn, has_proc, faults_on,
                 acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, seg_start, det_buf,
                 det_med, record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"],
-                rec["follower"], rec["nis"], est_kind, epar, E,
+                rec["follower"], rec["nis"], est_kind, epar,
             )
             if pool is None:
                 soa_chunk(0, nblk, *args)
