@@ -889,8 +889,7 @@ def iekf_iterate_stage(Z, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
     (:func:`omniform.compiled.iekf_update_block`): smooth back (:func:`iekf_smooth_block`);
     a lane whose smoothed ``s(k-1|k)`` moved by less than ``tol`` stops, the others
     relinearise about it (:func:`iekf_linearize_block`) and update again without the gate.
-    Returns the number of lanes still iterating."""
-    n_active = 0  # an integer: a floating-point sum would not vectorise (its order matters)
+    Returns whether a lane is still iterating."""
     inf = np.inf
     for j in range(LANES):
         act = Z[blk, i, _ACT + j] > 0.5
@@ -956,8 +955,12 @@ def iekf_iterate_stage(Z, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
         Z[blk, i, _Q12 + j] = q12 if act else Z[blk, i, _Q12 + j]
         Z[blk, i, _Q22 + j] = q22 if act else Z[blk, i, _Q22 + j]
         Z[blk, i, _ACT + j] = 1.0 if act else 0.0
-        n_active += 1 if act else 0
-    return n_active
+    # counted in a loop of its own: a count (a reduction) inside the loop above keeps the
+    # compiler from vectorising it
+    for j in range(LANES):
+        if Z[blk, i, _ACT + j] > 0.5:
+            return True
+    return False
 
 
 @nb.njit(**_OWN_STAGE)
@@ -1305,8 +1308,8 @@ def soa_chunk(
                                      gate2, vl_prev, wl_prev, di)
                     if k > 0:
                         for _it in range(int(epar[0]) - 1):
-                            if iekf_iterate_stage(Z, blk, i, dt, R00, R01, R11, vl_prev, wl_prev,
-                                                  di, epar[1], Q00, Q01, Q02, Q11, Q12, Q22) == 0:
+                            if not iekf_iterate_stage(Z, blk, i, dt, R00, R01, R11, vl_prev, wl_prev,
+                                                      di, epar[1], Q00, Q01, Q02, Q11, Q12, Q22):
                                 break
                     iekf_finish_stage(Z, ring, blk, i, slot, dt, lost_timeout, rho_floor,
                                       eig_floor)
