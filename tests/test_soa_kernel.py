@@ -149,7 +149,7 @@ def test_many_followers_equal_simulate():
 # ---------------------------------------------------------------- estimator blocks
 
 #: Estimators with blocks in the vectorised kernel besides the EKF.
-ESTIMATOR_BLOCKS = ("iekf", "ukf")
+ESTIMATOR_BLOCKS = ("iekf", "ukf", "mp-ekf")
 _GATE_FAULTS = ("estimator.nis_gate=0.99", "faults.outlier_probability=0.03",
                 "faults.spurious_probability=0.02", "faults.drop_probability=0.05",
                 "faults.blob_loss=[[2, 2, 1.5]]", "truth.process_noise=true")
@@ -286,8 +286,8 @@ def test_kernel_choice_follows_declared_blocks():
     assert select_kernel(gated)[0] == "soa"
     for kind in ESTIMATOR_BLOCKS:
         assert select_kernel(_sc(f"estimator.kind={kind}"), "auto", "counter") == ("soa", "counter", [])
-    kernel, rng, notes = select_kernel(_sc("estimator.kind=mp-ekf"), "auto", "counter")
-    assert (kernel, rng) == ("scalar", "exact") and "estimator block 'mp-ekf'" in notes[0]
+    with pytest.raises(ValueError, match="no estimator block 'pf'"):  # nor a compiled path
+        select_kernel(_sc("estimator.kind=pf"), "auto", "counter")
 
 
 # ---------------------------------------------------------------- leader table, medians

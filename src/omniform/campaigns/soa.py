@@ -32,9 +32,10 @@ sensor, estimator or controller is a new block, not a new kernel:
   - ``mp-ekf`` -- the EKF update on ``m = (1/rho, psi, beta)``, the inverse range clamped,
     health and repair on ``P_m``, and the change of coordinates to polar and back around the
     EKF prediction (:func:`mp_polar_stage`);
-* :func:`health_block` -- range floor, lost-follower timeout, running-NIS alarm, covariance
-  check (:func:`omniform.simulation.closed_loop_update`); the rare repair (an eigenvalue lift)
-  runs after the loop on the lanes that need it;
+* :func:`_update_health` -- lost-follower timeout, running NIS, covariance check
+  (:func:`omniform.simulation.closed_loop_update`; the range floor is each estimator's); the
+  running-NIS alarm and the rare repair (an eigenvalue lift) run in a loop of their own
+  (:func:`alarm_repair_stage`) on the lanes that need it;
 * :func:`feedback_linearization_block` -- eqs. (19)-(20) with saturation;
 * :func:`ekf_predict_block` -- Sec. III-E;
 * :func:`unicycle_block`, :func:`truth_noise_block` -- the exact arc (eq. 1) and the truth's
