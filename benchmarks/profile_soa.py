@@ -75,7 +75,7 @@ def _repair(reps, z, nis_alarm):
 def _control(reps, z, d):
     for r in range(reps):
         soa.control_predict_stage(z, 0, 0, False, False, 0.01, d, 0.3, 0.05, 0.995, 0.0998, 1.0, 2.0, 1.0, 1.0,
-                                  0.05, 1.0, 1.0, False, False, False, 1e-6, 0.0, 0.0, 1e-6, 0.0, 1e-6)
+                                  0.05, 1.0, 1.0, False, False, False, 1e-6, 0.0, 0.0, 1e-6, 0.0, 1e-6, None)
 
 
 @nb.njit(error_model="numpy")

@@ -1032,125 +1032,131 @@ def alarm_repair_stage(Z, blk, i, nis_alarm, eig_floor):
 
 
 @nb.njit(**_JIT)
-def _control_lane(Z, blk, i, j, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
-                  w_max, sat_v, sat_w, stop_lost):
-    """NEES, control (:func:`feedback_linearization_block`), ``det J_bar`` and the loop
-    metrics of lane ``j``. Returns the posterior ``(s, P)`` (nine values), the command and the
-    ``cos, sin`` of ``gamma`` and ``psi`` of the estimate and of the follower's heading."""
-    rho_t = Z[blk, i, _RHO + j]
-    s0 = Z[blk, i, _S0 + j]
-    s1 = Z[blk, i, _S1 + j]
-    s2 = Z[blk, i, _S2 + j]
-    p00 = Z[blk, i, _P00 + j]
-    p01 = Z[blk, i, _P01 + j]
-    p02 = Z[blk, i, _P02 + j]
-    p11 = Z[blk, i, _P11 + j]
-    p12 = Z[blk, i, _P12 + j]
-    p22 = Z[blk, i, _P22 + j]
-    # NEES of the block (consistency.nees) by cofactors
-    e0 = rho_t - s0
-    e1 = vwrap(Z[blk, i, _PSI + j] - s1)
-    e2 = vwrap(Z[blk, i, _BETA + j] - s2)
+def nees_block(e0, e1, e2, p00, p01, p02, p11, p12, p22):
+    """``e^T P^-1 e`` of one follower's error (:func:`omniform.estimation.consistency.nees`),
+    by cofactors."""
     c00 = p11 * p22 - p12 * p12
     c01 = p12 * p02 - p01 * p22
     c02 = p01 * p12 - p11 * p02
     c11 = p00 * p22 - p02 * p02
     c12 = p01 * p02 - p00 * p12
     c22 = p00 * p11 - p01 * p01
-    detP = p00 * c00 + p01 * c01 + p02 * c02
+    det = p00 * c00 + p01 * c01 + p02 * c02
     quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
             + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
-    Z[blk, i, _NEES + j] = quad / detP
-    vf, wf, cg, sg, cp, sp = feedback_linearization_block(
-        s0, s1, s2, rd, pd, g1, g2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w)
-    stop = stop_lost & (Z[blk, i, _LOST + j] > 0.5)
-    vf = 0.0 if stop else vf
-    wf = 0.0 if stop else wf
-    # det J_bar on the true state (models.det_jbar)
-    cpt = Z[blk, i, _CPT + j]
-    spt = Z[blk, i, _SPT + j]
-    cf = Z[blk, i, _CF + j]
-    sf = Z[blk, i, _SF + j]
+    return quad / det
+
+
+@nb.njit(**_JIT)
+def det_jbar_block(rho, cpt, spt, cf, sf, cl, sl, vf, wf, vl, d):
+    """``det J_bar`` of eq. (13) on the true state (:func:`omniform.models.det_jbar`):
+    ``(-v_F sin g + d omega_F cos g + v_L sin psi) / rho**2``, ``g = beta + psi``, from the
+    ``cos, sin`` of ``psi``, of the follower's and of the leader's heading."""
     cbt = cl * cf + sl * sf
     sbt = sl * cf - cl * sf
     sgt = sbt * cpt + cbt * spt
     cgt = cbt * cpt - sbt * spt
-    Z[blk, i, _DJ + j] = (-vf * sgt + d * wf * cgt + vl * spt) / (rho_t * rho_t)
-    Z[blk, i, _VF + j] = vf
-    Z[blk, i, _WF + j] = wf
-    ef = rho_t - rd
-    ep = vwrap(Z[blk, i, _PSI + j] - pd)
-    dv = (vf - Z[blk, i, _UPV + j]) / dt
-    dw = (wf - Z[blk, i, _UPW + j]) / dt
-    Z[blk, i, _AL0 + j] += ep * ep
-    Z[blk, i, _AL1 + j] += vf * vf
-    Z[blk, i, _AL2 + j] += wf * wf
-    Z[blk, i, _AL3 + j] += 0.0 if first else dv * dv
-    Z[blk, i, _AL4 + j] += 0.0 if first else dw * dw
-    Z[blk, i, _UPV + j] = vf
-    Z[blk, i, _UPW + j] = wf
-    Z[blk, i, _ARHO + j] += e0 * e0
-    Z[blk, i, _AFORM + j] += ef * ef
-    Z[blk, i, _FS0 + j] = e0 * e0 if last else Z[blk, i, _FS0 + j]
-    Z[blk, i, _FS1 + j] = ef * ef if last else Z[blk, i, _FS1 + j]
-    return s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, cg, sg, cp, sp, cf, sf
-
-
-@nb.njit(**_JIT)
-def _prior_and_world(Z, blk, i, j, n0, n1, n2, o00, o01, o02, o11, o12, o22, cf, sf, vf, wf, dt):
-    """The prediction replaces the posterior of lane ``j``; the follower moves
-    (:func:`unicycle_block`)."""
-    Z[blk, i, _S0 + j] = n0
-    Z[blk, i, _S1 + j] = n1
-    Z[blk, i, _S2 + j] = n2
-    Z[blk, i, _P00 + j] = o00
-    Z[blk, i, _P01 + j] = o01
-    Z[blk, i, _P02 + j] = o02
-    Z[blk, i, _P11 + j] = o11
-    Z[blk, i, _P12 + j] = o12
-    Z[blk, i, _P22 + j] = o22
-    nx, ny, nth = unicycle_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j],
-                                 cf, sf, vf, wf, dt)
-    Z[blk, i, _F0 + j] = nx
-    Z[blk, i, _F1 + j] = ny
-    Z[blk, i, _F2 + j] = nth
+    return (-vf * sgt + d * wf * cgt + vl * spt) / (rho * rho)
 
 
 @nb.njit(**_JIT)
 def control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
-                          w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22):
-    """NEES, control, ``det J_bar`` and the loop metrics (:func:`_control_lane`), the EKF
-    prediction (:func:`ekf_predict_block`) and the world step (:func:`unicycle_block`) of
-    follower ``i``; the prediction replaces the posterior in ``Z``."""
+                          w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22, epar):
+    """NEES (:func:`nees_block`), control (:func:`feedback_linearization_block`),
+    ``det J_bar`` (:func:`det_jbar_block`) and the loop metrics of follower ``i``, then the
+    prediction and the world step (:func:`unicycle_block`); the prediction replaces the
+    posterior in ``Z``.
+
+    ``epar`` ``None``: the EKF prediction (:func:`ekf_predict_block`); an array
+    ``(lam, Wm0, Wc0, Wi)`` (``UKF.kernel_params``): the unscented one
+    (:func:`ukf_predict_block`). The choice is made when the stage compiles.
+
+    The loop's body reads and writes ``Z`` itself and calls blocks of scalars only: an array
+    handed to a function inlined inside the loop keeps LLVM from vectorising it (its reference
+    count is updated in the loop body until after the vectoriser has run).
+    """
+    lam = 0.0
+    wm0 = 0.0
+    wc0 = 0.0
+    wi = 0.0
+    if epar is not None:
+        lam = epar[0]
+        wm0 = epar[1]
+        wc0 = epar[2]
+        wi = epar[3]
     for j in range(LANES):
-        s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, cg, sg, cp, sp, cf, sf = _control_lane(
-            Z, blk, i, j, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
-            w_max, sat_v, sat_w, stop_lost)
-        n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
-            s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
-            cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22)
-        _prior_and_world(Z, blk, i, j, n0, n1, n2, o00, o01, o02, o11, o12, o22, cf, sf, vf, wf, dt)
+        rho_t = Z[blk, i, _RHO + j]
+        psi_t = Z[blk, i, _PSI + j]
+        s0 = Z[blk, i, _S0 + j]
+        s1 = Z[blk, i, _S1 + j]
+        s2 = Z[blk, i, _S2 + j]
+        p00 = Z[blk, i, _P00 + j]
+        p01 = Z[blk, i, _P01 + j]
+        p02 = Z[blk, i, _P02 + j]
+        p11 = Z[blk, i, _P11 + j]
+        p12 = Z[blk, i, _P12 + j]
+        p22 = Z[blk, i, _P22 + j]
+        e0 = rho_t - s0
+        Z[blk, i, _NEES + j] = nees_block(e0, vwrap(psi_t - s1), vwrap(Z[blk, i, _BETA + j] - s2),
+                                          p00, p01, p02, p11, p12, p22)
+        vf, wf, cg, sg, cp, sp = feedback_linearization_block(
+            s0, s1, s2, rd, pd, g1, g2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w)
+        stop = stop_lost & (Z[blk, i, _LOST + j] > 0.5)
+        vf = 0.0 if stop else vf
+        wf = 0.0 if stop else wf
+        cf = Z[blk, i, _CF + j]
+        sf = Z[blk, i, _SF + j]
+        Z[blk, i, _DJ + j] = det_jbar_block(rho_t, Z[blk, i, _CPT + j], Z[blk, i, _SPT + j], cf, sf,
+                                            cl, sl, vf, wf, vl, d)
+        Z[blk, i, _VF + j] = vf
+        Z[blk, i, _WF + j] = wf
+        # loop metrics of the tract (the previous input's rates from the second step on)
+        ef = rho_t - rd
+        ep = vwrap(psi_t - pd)
+        dv = (vf - Z[blk, i, _UPV + j]) / dt
+        dw = (wf - Z[blk, i, _UPW + j]) / dt
+        Z[blk, i, _AL0 + j] += ep * ep
+        Z[blk, i, _AL1 + j] += vf * vf
+        Z[blk, i, _AL2 + j] += wf * wf
+        Z[blk, i, _AL3 + j] += 0.0 if first else dv * dv
+        Z[blk, i, _AL4 + j] += 0.0 if first else dw * dw
+        Z[blk, i, _UPV + j] = vf
+        Z[blk, i, _UPW + j] = wf
+        Z[blk, i, _ARHO + j] += e0 * e0
+        Z[blk, i, _AFORM + j] += ef * ef
+        Z[blk, i, _FS0 + j] = e0 * e0 if last else Z[blk, i, _FS0 + j]
+        Z[blk, i, _FS1 + j] = ef * ef if last else Z[blk, i, _FS1 + j]
+        if epar is None:
+            n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
+                s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
+                cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22)
+        else:
+            n0, n1, n2, o00, o01, o02, o11, o12, o22 = ukf_predict_block(
+                s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
+                Q00, Q01, Q02, Q11, Q12, Q22, lam, wm0, wc0, wi)
+        Z[blk, i, _S0 + j] = n0
+        Z[blk, i, _S1 + j] = n1
+        Z[blk, i, _S2 + j] = n2
+        Z[blk, i, _P00 + j] = o00
+        Z[blk, i, _P01 + j] = o01
+        Z[blk, i, _P02 + j] = o02
+        Z[blk, i, _P11 + j] = o11
+        Z[blk, i, _P12 + j] = o12
+        Z[blk, i, _P22 + j] = o22
+        nx, ny, nth = unicycle_block(Z[blk, i, _F0 + j], Z[blk, i, _F1 + j], Z[blk, i, _F2 + j],
+                                     cf, sf, vf, wf, dt)
+        Z[blk, i, _F0 + j] = nx
+        Z[blk, i, _F1 + j] = ny
+        Z[blk, i, _F2 + j] = nth
 
 
 @nb.njit(**_OWN_STAGE)
 def control_ukf_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min,
                               v_max, w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22,
                               epar):
-    """:func:`control_predict_stage` with the unscented prediction (:func:`ukf_predict_block`);
-    ``epar`` = ``(lam, Wm0, Wc0, Wi)`` (``UKF.kernel_params``). Under 30 arguments: a call
-    with more is compiled as ``f(*args)``, which numba does not inline."""
-    lam = epar[0]
-    wm0 = epar[1]
-    wc0 = epar[2]
-    wi = epar[3]
-    for j in range(LANES):
-        s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, _cg, _sg, _cp, _sp, cf, sf = _control_lane(
-            Z, blk, i, j, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
-            w_max, sat_v, sat_w, stop_lost)
-        n0, n1, n2, o00, o01, o02, o11, o12, o22 = ukf_predict_block(
-            s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
-            Q00, Q01, Q02, Q11, Q12, Q22, lam, wm0, wc0, wi)
-        _prior_and_world(Z, blk, i, j, n0, n1, n2, o00, o01, o02, o11, o12, o22, cf, sf, vf, wf, dt)
+    """:func:`control_predict_stage` with the unscented prediction, compiled on its own."""
+    control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min,
+                          v_max, w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22, epar)
 
 
 @nb.njit(**_JIT)
@@ -1337,7 +1343,7 @@ def soa_chunk(
                     control_predict_stage(
                         Z, blk, i, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
                         gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
-                        Q00, Q01, Q02, Q11, Q12, Q22)
+                        Q00, Q01, Q02, Q11, Q12, Q22, None)
                 if est_kind == EST_MP_EKF:
                     mp_polar_stage(Z, blk, i)
                 if has_proc:
