@@ -113,7 +113,7 @@ def main(argv=None):
     print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}; LANES = {LANES}")
     n = args.reps
     tr = np.arange(LANES, dtype=np.int64).reshape(1, LANES)
-    ring = np.zeros((1, 1, 10 * 2 * LANES))
+    ring = np.zeros((1, 1, 10, 2 * LANES))
     alarm = np.full(21, np.inf)
     meas = np.random.default_rng(1).standard_normal((1, 1, 3, 1, LANES))
     fu = np.random.default_rng(2).random((1, 4, 1, 3, 1, LANES))

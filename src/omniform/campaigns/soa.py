@@ -717,10 +717,10 @@ def _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
     un = 0.0 if used > 0.5 else un + 1.0
     lost = un * dt > lost_timeout
     new_nis = nis if used > 0.5 else 0.0
-    nr = Z[blk, i, _NR + j] + (new_nis - ring[blk, i, slot * _L2 + j])
-    dr = Z[blk, i, _DR + j] + (used - ring[blk, i, slot * _L2 + LANES + j])
-    ring[blk, i, slot * _L2 + j] = new_nis
-    ring[blk, i, slot * _L2 + LANES + j] = used
+    nr = Z[blk, i, _NR + j] + (new_nis - ring[blk, i, slot, j])
+    dr = Z[blk, i, _DR + j] + (used - ring[blk, i, slot, LANES + j])
+    ring[blk, i, slot, j] = new_nis
+    ring[blk, i, slot, LANES + j] = used
     bad = not covariance_ok(q00, q01, q02, q11, q12, q22, eig_floor)
     Z[blk, i, _UN + j] = un
     Z[blk, i, _NR + j] = nr
@@ -1224,8 +1224,9 @@ def soa_chunk(
     at once (the function releases the GIL).
 
     State, updated in place: ``Z`` (blocks, q, NZ * LANES) every lane variable of every
-    follower (see the lane layout), ``ring`` (blocks, q, 2 W LANES) the NIS and degrees of
-    freedom of the last ``W`` steps, ``dmin_run`` (blocks, LANES) the smallest robot distance of
+    follower (see the lane layout), ``ring`` (blocks, q, W, 2 LANES) the NIS and degrees of
+    freedom of the last ``W`` steps (the slot an index of its own: inside the loop over the
+    lanes only the lane index varies, so the compiler sees that the accesses do not overlap), ``dmin_run`` (blocks, LANES) the smallest robot distance of
     the current tract. ``trials`` (blocks, LANES) are the lanes' trial numbers; ``LT`` (K, 5)
     is the leader's ``x, y, theta, cos theta, sin theta`` at every step.
 
@@ -1250,7 +1251,7 @@ def soa_chunk(
     ``(NZ + NE) * LANES`` long (its own lane variables after the others).
     """
     q = Z.shape[1]
-    W = ring.shape[2] // _L2
+    W = ring.shape[2]
     dt = fpar[0]
     rho_min = fpar[1]
     v_max = fpar[2]
@@ -1574,7 +1575,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     P6 = Px.reshape(B, q, 9)[:, :, [0, 1, 2, 4, 5, 8]]
     Zv[:, :, _VP00:_VP00 + 6] = np.moveaxis(_lanes(np.moveaxis(P6, 0, -1), nblk), 2, 0)
     Z = Zv.reshape(nblk, q, nz * LANES)
-    ring = np.zeros((nblk, q, W * _L2))
+    ring = np.zeros((nblk, q, W, _L2))
     dmin_run = np.full((nblk, LANES), np.inf)
     acc_rho, acc_form = np.zeros((S, nblk, LANES)), np.zeros((S, nblk, LANES))
     acc_loop, min_dist = np.zeros((S, 5, nblk, LANES)), np.full((S, nblk, LANES), np.inf)
