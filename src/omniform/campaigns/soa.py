@@ -280,6 +280,14 @@ def covariance_ok(p00, p01, p02, p11, p12, p22, floor):
 
 
 @nb.njit(**_JIT)
+def clamp(x, lo, hi):
+    """``x`` limited to ``[lo, hi]`` by two selects (:func:`numpy.clip`; NaN stays NaN). The
+    built-in ``min`` and ``max`` are calls that keep a loop over lanes from vectorising."""
+    x = lo if x < lo else x
+    return hi if x > hi else x
+
+
+@nb.njit(**_JIT)
 def feedback_linearization_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl,
                                  rho_min, v_max, w_max, sat_v, sat_w):
     """Feedback-linearizing control (eqs. 19-20) on the estimate, with saturation.
@@ -742,12 +750,11 @@ def _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
 
 
 @nb.njit(**_JIT)
-def _measurement(Z, blk, i, j, dt, lost_timeout):
-    """Lane ``j``'s measurement ``(psi, beta)`` (``beta = -xi + eta + pi``), its masks and
-    whether the follower was lost before the update (the gate is then bypassed)."""
-    y1 = vwrap(-Z[blk, i, _XI + j] + Z[blk, i, _ETA + j] + _PI)
-    was_lost = Z[blk, i, _UN + j] * dt > lost_timeout
-    return Z[blk, i, _PSIM + j], y1, Z[blk, i, _M0 + j], Z[blk, i, _M1 + j], was_lost
+def measurement_block(psim, xi, eta, m0, m1, unseen, dt, lost_timeout):
+    """A lane's measurement ``(psi, beta)`` (``beta = -xi + eta + pi``) from its view angles,
+    its masks, and whether the follower was lost before the update (``unseen`` steps without
+    a used measurement; the gate is then bypassed)."""
+    return psim, vwrap(-xi + eta + _PI), m0, m1, unseen * dt > lost_timeout
 
 
 @nb.njit(**_JIT)
@@ -756,7 +763,9 @@ def update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, 
     """EKF update (:func:`ekf_update_block`) and health (:func:`_update_health`) of follower
     ``i``. The posterior replaces the prior in ``Z``."""
     for j in range(LANES):
-        y0, y1, m0, m1, was_lost = _measurement(Z, blk, i, j, dt, lost_timeout)
+        y0, y1, m0, m1, was_lost = measurement_block(
+            Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
+            Z[blk, i, _M1 + j], Z[blk, i, _UN + j], dt, lost_timeout)
         s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
             Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
             Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
@@ -777,7 +786,9 @@ def ukf_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gat
     wc0 = epar[2]
     wi = epar[3]
     for j in range(LANES):
-        y0, y1, m0, m1, was_lost = _measurement(Z, blk, i, j, dt, lost_timeout)
+        y0, y1, m0, m1, was_lost = measurement_block(
+            Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
+            Z[blk, i, _M1 + j], Z[blk, i, _UN + j], dt, lost_timeout)
         s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ukf_update_block(
             Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
             Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
@@ -798,14 +809,16 @@ def mp_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate
     r_lo = 1.0 / max_range
     r_hi = 1.0 / rho_floor
     for j in range(LANES):
-        y0, y1, m0, m1, was_lost = _measurement(Z, blk, i, j, dt, lost_timeout)
+        y0, y1, m0, m1, was_lost = measurement_block(
+            Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
+            Z[blk, i, _M1 + j], Z[blk, i, _UN + j], dt, lost_timeout)
         r, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
             Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
             Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
             Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
             y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
         _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
-                       min(max(r, r_lo), r_hi), s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej)
+                       clamp(r, r_lo, r_hi), s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej)
 
 
 @nb.njit(**_OWN_STAGE)
@@ -846,7 +859,9 @@ def iekf_first_stage(Z, blk, i, has_prev, dt, lost_timeout, R00, R01, R11, gate1
     go on iterating, linearised about ``x0`` with the inputs of the last prediction
     (``v_F, omega_F`` of ``Z``, ``vl, wl``, ``d``)."""
     for j in range(LANES):
-        y0, y1, m0, m1, was_lost = _measurement(Z, blk, i, j, dt, lost_timeout)
+        y0, y1, m0, m1, was_lost = measurement_block(
+            Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
+            Z[blk, i, _M1 + j], Z[blk, i, _UN + j], dt, lost_timeout)
         o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
             Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
             Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
@@ -920,7 +935,11 @@ def iekf_iterate_stage(Z, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
             c00, c01, c02, c11, c12, c22, x0, x1, x2, b00, b01, b02, b11, b12, b22,
             Z[blk, i, _A01 + j], Z[blk, i, _A02 + j], Z[blk, i, _A10 + j],
             Z[blk, i, _A11 + j], Z[blk, i, _A12 + j])
-        change = max(abs(n0 - xi0), abs(vwrap(n1 - xi1)), abs(vwrap(n2 - xi2)))
+        c0 = abs(n0 - xi0)
+        c1 = abs(vwrap(n1 - xi1))
+        c2 = abs(vwrap(n2 - xi2))
+        change = c0 if c0 > c1 else c1
+        change = change if change > c2 else c2
         act = act & (change >= tol)
         u0, u1, u2, e00, e01, e02, e11, e12, e22, a01, a02, a10, a11, a12 = iekf_linearize_block(
             n0, n1, n2, x0, x1, x2, b00, b01, b02, b11, b12, b22,
