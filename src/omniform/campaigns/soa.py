@@ -281,8 +281,11 @@ def covariance_ok(p00, p01, p02, p11, p12, p22, floor):
 
 @nb.njit(**_JIT)
 def clamp(x, lo, hi):
-    """``x`` limited to ``[lo, hi]`` by two selects (:func:`numpy.clip`; NaN stays NaN). The
-    built-in ``min`` and ``max`` are calls that keep a loop over lanes from vectorising."""
+    """``x`` limited to ``[lo, hi]`` by two selects (:func:`numpy.clip`; NaN stays NaN).
+
+    Used in the stages compiled on their own, where LLVM reported the built-in ``min`` and
+    ``max`` as calls it could not vectorise; inlined into the EKF's stages they become one
+    vector instruction each, and the feedback linearisation keeps them."""
     x = lo if x < lo else x
     return hi if x > hi else x
 
