@@ -61,8 +61,9 @@ def _faults(reps, z, fu, fn, seed, tr):
 
 @nb.njit(error_model="numpy")
 def _update(reps, z, ring):
+    w = ring.shape[2]  # the ring's length at run time, as in the kernel (slot = k % W)
     for r in range(reps):
-        soa.update_stage(z, ring, 0, 0, r % 10, 0.01, 1.0, 1e-4, 0.0, 1e-4, np.inf, np.inf, 0.01, 1e-12)
+        soa.update_stage(z, ring, 0, 0, r % w, 0.01, 1.0, 1e-4, 0.0, 1e-4, np.inf, np.inf, 0.01, 1e-12)
 
 
 @nb.njit(error_model="numpy")

@@ -36,10 +36,20 @@ sensor, estimator or controller is a new block, not a new kernel:
   (:func:`omniform.simulation.closed_loop_update`; the range floor is each estimator's); the
   running-NIS alarm and the rare repair (an eigenvalue lift) run in a loop of their own
   (:func:`alarm_repair_stage`) on the lanes that need it;
+* :func:`nees_block`, :func:`det_jbar_block` -- the NEES and ``det J_bar`` (eq. 13) of the
+  loop's metrics;
 * :func:`feedback_linearization_block` -- eqs. (19)-(20) with saturation;
 * :func:`ekf_predict_block` -- Sec. III-E;
 * :func:`unicycle_block`, :func:`truth_noise_block` -- the exact arc (eq. 1) and the truth's
   optional process noise.
+
+Blocks are functions of one lane's scalars; the stages hold the loads and stores of ``Z``.
+Two patterns were found to keep LLVM from vectorising a stage, each costing the kernel about
+2x: a per-lane helper of the control stage that took the state array (LLVM reported a call in
+the loop: the array's reference-count updates), and an index whose sign LLVM cannot know
+(``slot * n + j`` with ``slot = k % W``: a wrap-around select per access). See the "Scale"
+section of ``benchmarks/README.md``, and ``benchmarks/profile_soa.py``, which counts each
+stage's packed instructions.
 
 :data:`BLOCKS` declares what the kernel implements; :func:`soa_refusal` says why a scenario
 needs another kernel. The estimator is chosen per follower and stage outside the loops over
@@ -1093,9 +1103,9 @@ def control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd,
     ``(lam, Wm0, Wc0, Wi)`` (``UKF.kernel_params``): the unscented one
     (:func:`ukf_predict_block`). The choice is made when the stage compiles.
 
-    The loop's body reads and writes ``Z`` itself and calls blocks of scalars only: an array
-    handed to a function inlined inside the loop keeps LLVM from vectorising it (its reference
-    count is updated in the loop body until after the vectoriser has run).
+    The loop's body reads and writes ``Z`` itself and calls blocks of scalars only: with a
+    per-lane helper that took ``Z``, LLVM reported a call in the loop (the array's
+    reference-count updates) and left the stage scalar (58 against 6.4 ns a lane).
     """
     lam = 0.0
     wm0 = 0.0
