@@ -1258,8 +1258,8 @@ def soa_chunk(
     State, updated in place: ``Z`` (blocks, q, NZ * LANES) every lane variable of every
     follower (see the lane layout), ``ring`` (blocks, q, W, 2 LANES) the NIS and degrees of
     freedom of the last ``W`` steps (the slot an index of its own: inside the loop over the
-    lanes only the lane index varies, so the compiler sees that the accesses do not overlap), ``dmin_run`` (blocks, LANES) the smallest robot distance of
-    the current tract. ``trials`` (blocks, LANES) are the lanes' trial numbers; ``LT`` (K, 5)
+    lanes only the lane index varies, so the compiler sees that the accesses do not overlap),
+    ``dmin_run`` (blocks, LANES) the smallest robot distance of the current tract. ``trials`` (blocks, LANES) are the lanes' trial numbers; ``LT`` (K, 5)
     is the leader's ``x, y, theta, cos theta, sin theta`` at every step.
 
     Noise, lanes split as ``(..., blocks, LANES)``: ``meas_noise`` (C, q, 3, ...) standard
