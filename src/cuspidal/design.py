@@ -17,6 +17,7 @@ are refused with the field named, as for omniform's scenarios.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -24,16 +25,48 @@ from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
 import sympy as sp
-from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, StrictStr, ValidationError, field_validator, model_validator
+from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, StrictFloat, StrictInt, StrictStr,
+                      ValidationError, field_validator, model_validator)
 
-from omniform.files import FileError, load_yaml
-from omniform.scenarios.expr import evaluate_exact
+from omniform.files import FileError, check_file, parse_yaml, read_text
+from omniform.scenarios.expr import MAX_MAGNITUDE, evaluate_exact
 
-__all__ = ["Design", "DesignError", "builtin_designs", "load_design", "design_from_dict"]
+__all__ = ["Design", "DesignError", "builtin_designs", "load_design", "design_from_dict", "MAX_DESIGN_BYTES",
+           "MAX_PARAM_DEGREE", "MAX_DIMENSION_BITS", "shown"]
+
+#: Largest design file read, bytes (a design is a few hundred bytes).
+MAX_DESIGN_BYTES = 1 << 20
+#: Largest degree in the family parameter of the numerator and the denominator of a dimension
+#: (a rational function of the parameter): bounds the symbolic derivations of a family.
+MAX_PARAM_DEGREE = 4
+#: Largest numerator or denominator, in bits, of a dimension as an exact rational: the exact
+#: elimination's cost grows with it (``1e-300`` is the rational ``10^-300``, 997 bits).
+MAX_DIMENSION_BITS = 128
+
+
+def _finite_bounded(v):
+    try:
+        f = float(v)
+    except OverflowError:
+        f = float("inf")
+    if not np.isfinite(f) or abs(f) > MAX_MAGNITUDE:
+        raise ValueError(f"must be a finite number of magnitude at most {MAX_MAGNITUDE:g}")
+    return v
+
 
 #: A dimension as written in a design file: a number, or an expression of the restricted grammar
 #: of :func:`omniform.scenarios.expr.evaluate_exact` (never evaluated as code).
 Number = Union[StrictInt, StrictFloat, StrictStr]
+#: A plain number of a design file (no expression, no boolean), finite and bounded.
+Real = Annotated[Union[StrictInt, StrictFloat], AfterValidator(_finite_bounded)]
+#: A line of text of a design file (a name): no control characters.
+Name = Annotated[StrictStr, Field(min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]*$")]
+
+
+def shown(text, limit: int = 80) -> str:
+    """``repr`` of a name or path from the user, shortened to ``limit`` characters."""
+    r = repr(str(text) if isinstance(text, Path) else text)
+    return r if len(r) <= limit else r[: limit - 4] + "..." + r[-1]
 
 
 class DesignError(ValueError):
@@ -60,9 +93,9 @@ Leg = Annotated[Union[RPRLeg, PRRLeg], Field(discriminator="type")]
 
 
 class Parameter(_Model):
-    name: str = Field(pattern=r"^[A-Za-z][A-Za-z_0-9]{0,31}$")
-    value: float
-    range: tuple[float, float]
+    name: StrictStr = Field(pattern=r"^[A-Za-z][A-Za-z_0-9]{0,31}$")
+    value: Real
+    range: tuple[Real, Real]
 
     @field_validator("name")
     @classmethod
@@ -84,19 +117,20 @@ class Parameter(_Model):
 
 
 class Examples(_Model):
-    rho: Optional[tuple[float, float, float]] = None
-    rho1: Optional[float] = None
+    rho: Optional[tuple[Real, Real, Real]] = None
+    rho1: Optional[Real] = None
 
 
 class DesignFile(_Model):
-    name: str
-    description: str = ""
-    provenance: str = Field(description="where the numbers come from (recalled, reconstruction, ...)")
+    name: Name
+    description: StrictStr = Field("", max_length=20000)
+    provenance: StrictStr = Field(max_length=2000,
+                                  description="where the numbers come from (recalled, reconstruction, ...)")
     parameter: Optional[Parameter] = None
     legs: tuple[Leg, Leg, Leg]
     platform: tuple[tuple[Number, Number], tuple[Number, Number], tuple[Number, Number]]
     examples: Examples = Examples()
-    rho1_range: tuple[float, float] = Field(
+    rho1_range: tuple[Real, Real] = Field(
         (0.1, 10.0), description="default rho1 interval of `cuspidal range` (input units)"
     )
 
@@ -154,6 +188,13 @@ class Design:
     def is_prr(self) -> np.ndarray:
         return np.array([k == "PRR" for k in self.kinds])
 
+    @property
+    def size(self) -> float:
+        """The design's length scale: the largest coordinate or link length (input units).
+        Tolerances and bounds on inputs are relative to it."""
+        return float(max(np.max(np.abs(self.base)), np.max(np.abs(self.b)), np.max(np.abs(self.link)),
+                         np.max(np.ptp(self.b, axis=0))))
+
     def with_parameter(self, value: float) -> "Design":
         """The member of the family at ``parameter = value``."""
         if self.param_name is None:
@@ -182,26 +223,77 @@ class Design:
         return out
 
 
-def _sympify(value, where: str, param: Optional[str]):
-    """The exact value of a design field (see :data:`Number`); nothing in a file runs as code."""
+def _sympify(value, where: str, param: Optional[str], prange=None):
+    """The exact value of a design field (see :data:`Number`); nothing in a file runs as code.
+
+    A constant must be an exact rational of at most :data:`MAX_DIMENSION_BITS` bits (numerator
+    and denominator) or an algebraic expression (``sqrt(2)``); an expression of the family
+    parameter must be a rational function of it of degrees at most :data:`MAX_PARAM_DEGREE`,
+    without a pole in the family's range (``prange``) and bounded there.
+    """
     allowed = {param: sp.Symbol(param, real=True)} if param else {}
     try:
-        return evaluate_exact(value, allowed, where)
+        e = evaluate_exact(value, allowed, where)
     except ValueError as exc:
         msg = str(exc)
         if "unknown name" in msg and not param:
             msg += " (the design has no parameter)"
         raise DesignError(msg) from None
+    if e.is_Rational:
+        if max(int(e.p).bit_length(), int(e.q).bit_length()) > MAX_DIMENSION_BITS:
+            raise DesignError(f"{where}: {shown(value)} as an exact rational has more than {MAX_DIMENSION_BITS} "
+                              "bits (too many significant digits, or too small a number)")
+        return e
+    if not e.free_symbols:
+        return e
+    p = allowed[param]
+    num, den = sp.fraction(sp.together(e))
+    try:
+        pn, pd = sp.Poly(num, p), sp.Poly(den, p)
+    except sp.PolynomialError:
+        raise DesignError(f"{where}: {shown(value)} must be a rational function of the parameter {param!r}") from None
+    if not (pn.domain.is_QQ or pn.domain.is_ZZ) or not (pd.domain.is_QQ or pd.domain.is_ZZ):
+        raise DesignError(f"{where}: {shown(value)} must be a rational function of {param!r} with rational "
+                          "coefficients")
+    if max(pn.degree(), pd.degree()) > MAX_PARAM_DEGREE:
+        raise DesignError(f"{where}: {shown(value)} has degree {max(pn.degree(), pd.degree())} in {param!r} "
+                          f"(at most {MAX_PARAM_DEGREE})")
+    if prange is not None:
+        lo, hi = prange
+        if pd.degree() > 0:
+            poles = [float(r) for r in sp.real_roots(pd) if lo <= float(r) <= hi]
+            if poles:
+                raise DesignError(f"{where}: {shown(value)} has a pole at {param} = {poles[0]:.6g}, inside the "
+                                  f"family range [{lo:g}, {hi:g}]")
+        f = sp.lambdify(p, e, "math")
+        for t in np.linspace(lo, hi, 9):
+            v = f(float(t))
+            if not np.isfinite(v) or abs(v) > MAX_MAGNITUDE:
+                raise DesignError(f"{where}: {shown(value)} is {v:.3g} at {param} = {t:g} (at most "
+                                  f"{MAX_MAGNITUDE:g} in magnitude over the family range)")
+    return e
 
 
 def _numeric(d: Design) -> Design:
     p = d.param_symbol
-    sub = {p: d.param_value}
-    ev = lambda e: float(sp.N(e.subs(sub)))  # noqa: E731
-    base = np.array([[ev(e) for e in row] for row in d.sym["base"]])
-    u = np.array([[ev(e) for e in row] for row in d.sym["u"]])
-    link = np.array([ev(e) for e in d.sym["link"]])
-    b = np.array([[ev(e) for e in row] for row in d.sym["b"]])
+    sub = {p: sp.Rational(repr(float(d.param_value)))}
+
+    def ev(e, where):
+        try:
+            v = complex(sp.N(e.xreplace(sub) if e.free_symbols else e, 20))
+        except (TypeError, ValueError, ZeroDivisionError, OverflowError):
+            v = complex(np.nan)
+        if v.imag != 0 or not np.isfinite(v.real) or abs(v.real) > MAX_MAGNITUDE:
+            at = f" at {d.param_name} = {d.param_value:g}" if d.param_name else ""
+            raise DesignError(f"{where}: not a finite real number of magnitude at most {MAX_MAGNITUDE:g}{at}")
+        return v.real
+
+    names = {"base": lambda i, k: f"legs.{i}.{'pivot' if k == 'RPR' else 'origin'}",
+             "u": lambda i, k: f"legs.{i}.direction", "b": lambda i, k: f"platform.{i}"}
+    base = np.array([[ev(e, names["base"](i, d.kinds[i])) for e in row] for i, row in enumerate(d.sym["base"])])
+    u = np.array([[ev(e, names["u"](i, d.kinds[i])) for e in row] for i, row in enumerate(d.sym["u"])])
+    link = np.array([ev(e, f"legs.{i}.link") for i, e in enumerate(d.sym["link"])])
+    b = np.array([[ev(e, names["b"](i, "")) for e in row] for i, row in enumerate(d.sym["b"])])
     for i, k in enumerate(d.kinds):
         if k == "PRR":
             if link[i] <= 0:
@@ -221,8 +313,8 @@ def _format_errors(err: ValidationError, source: str) -> str:
             parts = parts[:-1]
         loc = ".".join(parts)
         msg = ("must be a finite number or an arithmetic expression" if union
-               else "unknown key" if e["type"] == "extra_forbidden" else e["msg"])
-        got = "" if e["type"] == "extra_forbidden" or isinstance(e.get("input"), dict) else f" (got {e.get('input')!r})"
+               else "unknown key" if e["type"] == "extra_forbidden" else e["msg"].removeprefix("Value error, "))
+        got = "" if e["type"] == "extra_forbidden" or isinstance(e.get("input"), dict) else f" (got {shown(e.get('input'))})"
         lines.append(f"  {loc or '(top level)'}: {msg}{got}")
     return "\n".join(dict.fromkeys(lines))
 
@@ -241,21 +333,22 @@ def design_from_dict(data: dict, source: str = "<dict>") -> Design:
     except ValidationError as exc:
         raise DesignError(_format_errors(exc, source)) from None
     param = f.parameter.name if f.parameter else None
+    pr = tuple(f.parameter.range) if f.parameter else None
     base, u, link = [], [], []
     for i, leg in enumerate(f.legs):
         if leg.type == "RPR":
-            base.append([_sympify(v, f"legs.{i}.pivot", param) for v in leg.pivot])
+            base.append([_sympify(v, f"legs.{i}.pivot", param, pr) for v in leg.pivot])
             u.append([sp.Integer(0), sp.Integer(0)])
             link.append(sp.Integer(0))
         else:
-            base.append([_sympify(v, f"legs.{i}.origin", param) for v in leg.origin])
-            ux, uy = (_sympify(v, f"legs.{i}.direction", param) for v in leg.direction)
+            base.append([_sympify(v, f"legs.{i}.origin", param, pr) for v in leg.origin])
+            ux, uy = (_sympify(v, f"legs.{i}.direction", param, pr) for v in leg.direction)
             n = sp.sqrt(ux**2 + uy**2)
             if n.is_zero or (n.is_number and float(n) < 1e-12):
                 raise DesignError(f"legs.{i}.direction: must be a non-zero vector")
             u.append([sp.nsimplify(ux / n), sp.nsimplify(uy / n)])
-            link.append(_sympify(leg.link, f"legs.{i}.link", param))
-    b = [[_sympify(v, f"platform.{i}", param) for v in pt] for i, pt in enumerate(f.platform)]
+            link.append(_sympify(leg.link, f"legs.{i}.link", param, pr))
+    b = [[_sympify(v, f"platform.{i}", param, pr) for v in pt] for i, pt in enumerate(f.platform)]
     d = Design(
         name=f.name, description=f.description.strip(), provenance=f.provenance,
         kinds=tuple(leg.type for leg in f.legs), base=None, u=None, link=None, b=None,
@@ -280,27 +373,51 @@ def builtin_designs() -> dict[str, Path]:
 def load_design(name_or_path: str) -> Design:
     """Load a design by built-in name or path; ``NAME@VALUE`` picks a member of a family.
 
+    A path is read through :mod:`omniform.files` (regular files only, at most
+    :data:`MAX_DESIGN_BYTES`, UTF-8; YAML without anchors, aliases or duplicate keys, of bounded
+    depth).
+
     Raises
     ------
     DesignError
         Unknown name, unreadable file, invalid YAML or invalid fields (one line per field).
     """
+    if isinstance(name_or_path, Path):
+        name_or_path = str(name_or_path)
+    if not isinstance(name_or_path, str):
+        raise DesignError(f"a design is a built-in name or a path, got {type(name_or_path).__name__}")
+    if "\x00" in name_or_path:
+        raise DesignError(f"design {shown(name_or_path)}: a name or path cannot contain NUL characters")
     spec, value = name_or_path, None
     if "@" in name_or_path:
         spec, raw = name_or_path.rsplit("@", 1)
         try:
             value = float(raw)
         except ValueError:
-            raise DesignError(f"{name_or_path!r}: the family value after '@' must be a number, got {raw!r}") from None
+            raise DesignError(f"{shown(name_or_path)}: the family value after '@' must be a number, "
+                              f"got {shown(raw)}") from None
+        if not np.isfinite(value):
+            raise DesignError(f"{shown(name_or_path)}: the family value after '@' must be finite, got {raw!r}")
     builtin = builtin_designs()
     if spec in builtin:
         path = builtin[spec]
-    elif Path(spec).is_file():
-        path = Path(spec)
     else:
-        raise DesignError(f"no design {spec!r}: not a built-in name ({', '.join(builtin)}) nor a file")
+        if len(spec.encode(errors="replace")) > 4096 or any(len(part.encode(errors="replace")) > 255
+                                                           for part in Path(spec).parts):
+            raise DesignError(f"design {shown(spec)}: the name is too long for a path "
+                              f"(and not a built-in name: {', '.join(builtin)})")
+        try:
+            exists = os.path.lexists(spec)
+        except (OSError, ValueError):
+            exists = False
+        if not exists:
+            raise DesignError(f"no design {shown(spec)}: not a built-in name ({', '.join(builtin)}) nor a file")
+        try:
+            path = check_file(spec, "design", MAX_DESIGN_BYTES)
+        except FileError as exc:
+            raise DesignError(str(exc)) from None
     try:
-        data = load_yaml(path, "design")
+        data = parse_yaml(read_text(path, "design", MAX_DESIGN_BYTES), f"design {path}")
     except FileError as exc:
         raise DesignError(str(exc)) from None
     d = design_from_dict(data, str(path))

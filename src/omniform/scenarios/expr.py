@@ -12,7 +12,7 @@ import ast
 import math
 import operator
 
-__all__ = ["evaluate", "evaluate_exact", "MAX_LENGTH", "MAX_NODES", "MAX_MAGNITUDE", "MAX_EXPONENT"]
+__all__ = ["evaluate", "evaluate_exact", "MAX_LENGTH", "MAX_NODES", "MAX_MAGNITUDE", "MAX_EXPONENT", "MAX_BITS"]
 
 #: Longest expression accepted, characters.
 MAX_LENGTH = 200
@@ -92,6 +92,10 @@ def evaluate(text: str) -> float:
 MAX_MAGNITUDE = 1e12
 #: Largest integer exponent in an exact expression (``x**n``).
 MAX_EXPONENT = 8
+#: Largest numerator or denominator, in bits, of a power of a rational inside an exact
+#: expression (the final value is bounded by :data:`MAX_MAGNITUDE`; this bounds the work on the
+#: way there).
+MAX_BITS = 1024
 
 
 def evaluate_exact(text, names=None, where: str = "value"):
@@ -181,6 +185,9 @@ def evaluate_exact(text, names=None, where: str = "value"):
                                  f"{MAX_EXPONENT} in {shown!r}")
             if a.is_zero and b.is_negative:
                 raise ValueError(f"{where}: division by zero in {shown!r}")
+            if a.is_Rational and max(int(a.p).bit_length(), int(a.q).bit_length()) * abs(b) > MAX_BITS:
+                # nested powers ((2**8)**8)**8... stay within the node bound but grow as 8^depth
+                raise ValueError(f"{where}: an intermediate value of {shown!r} has more than {MAX_BITS} bits")
             return a ** b
         if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "sqrt"
                 and len(node.args) == 1 and not node.keywords):
