@@ -3,6 +3,7 @@ configuration-space surface of the section. MP4 (H.264, ffmpeg from ``imageio-ff
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import matplotlib
@@ -12,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .design import Design  # noqa: E402
-from .plots import draw_manipulator, plot_surface, singular_curves  # noqa: E402
+from .plots import draw_manipulator, plain, plot_surface, singular_curves  # noqa: E402
 from .section import branches  # noqa: E402
 
 __all__ = ["animate_transition", "mp4_available"]
@@ -40,6 +41,9 @@ def animate_transition(design: Design, transition, path: Path, frames: int = 90,
         raise ValueError(f"format must be auto, mp4 or gif, got {fmt!r}")
     path = Path(path).with_suffix("." + fmt)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # written under a hidden temporary name (suffix kept: the writers pick the format from it)
+    # and renamed when whole: an interrupted animation leaves no half file under ``path``
+    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
     rho1 = transition.cusp.rho1
     p = transition.path
     curves = singular_curves(design, rho1, grid=241)
@@ -75,7 +79,7 @@ def animate_transition(design: Design, transition, path: Path, frames: int = 90,
             a0.set_ylim(lo[1] - pad, hi[1] + pad)
             a0.set_aspect("equal")
             d = p.det_j_dkp[k]
-            a0.set_title(f"{design.name}: s = {p.s[k]:.2f}, rho = ({p.rho[k, 1]:.3f}, {p.rho[k, 2]:.3f}), "
+            a0.set_title(f"{plain(design.name)}: s = {p.s[k]:.2f}, rho = ({p.rho[k, 1]:.3f}, {p.rho[k, 2]:.3f}), "
                          f"theta = {np.degrees(p.X[k, 2]):.1f} deg, det J_DKP = {d:.3g}", fontsize=8)
             marker.set_data_3d([track[k, 0]], [track[k, 1]], [np.degrees(track[k, 2])])
             fig.canvas.draw()
@@ -85,7 +89,7 @@ def animate_transition(design: Design, transition, path: Path, frames: int = 90,
                     import imageio_ffmpeg
 
                     h, w = img.shape[:2]
-                    writer = imageio_ffmpeg.write_frames(str(path), (w, h), fps=fps, codec="libx264",
+                    writer = imageio_ffmpeg.write_frames(str(tmp), (w, h), fps=fps, codec="libx264",
                                                          pix_fmt_out="yuv420p", macro_block_size=1,
                                                          quality=7, ffmpeg_log_level="error")
                     writer.send(None)
@@ -95,9 +99,22 @@ def animate_transition(design: Design, transition, path: Path, frames: int = 90,
 
                 images.append(Image.fromarray(img).quantize(colors=128))
         if fmt == "gif" and images:
-            images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
-    finally:
+            images[0].save(tmp, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
         if writer is not None:
             writer.close()
+            writer = None
+        os.replace(tmp, path)
+    except BaseException:
+        if writer is not None:
+            try:
+                writer.close()
+            except Exception:  # noqa: BLE001 - ffmpeg already gone (interrupted with us)
+                pass
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+    finally:
         plt.close(fig)
     return path

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import json
+import contextlib
+import functools
 import sys
 from pathlib import Path
 from typing import Optional
@@ -11,20 +12,28 @@ import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
-from .design import DesignError, builtin_designs, load_design
+from omniform.files import FileError, describe_os_error, dumps_json
+
+from .design import DesignError, builtin_designs, load_design, shown
+from .outputs import RunDir, default_out
 
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     help="Cusp points and nonsingular assembly-mode changes of 3-DOF planar parallel manipulators "
-    "(after Hernandez, Altuzarra, Petuya, Macho, IEEE T-RO 2009; kinematics reconstructed).",
+    "(after Hernandez, Altuzarra, Petuya, Macho, IEEE T-RO 2009; kinematics reconstructed). "
+    "Exit codes: 0 ok, 1 failure, 2 usage, 3 bad input, 130 interrupted.",
 )
 design_app = typer.Typer(no_args_is_help=True, help="Inspect one design.")
 app.add_typer(design_app, name="design")
 
 #: Exit codes, as in omniform.
-EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_BAD_INPUT = 0, 1, 2, 3
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+#: Largest input accepted, relative to the design's size (:attr:`cuspidal.design.Design.size`):
+#: beyond a million times the manipulator the platform is a point and the numbers say nothing.
+MAX_INPUT_RATIO = 1e6
 
 console = Console(stderr=True)
 out_console = Console()
@@ -32,9 +41,80 @@ if not out_console.is_terminal:
     out_console.width = 120
 
 
+def _plain(text) -> Text:
+    """Text printed as it is: names from data are never read as Rich markup."""
+    return Text(str(text))
+
+
 def _fail(message: str, code: int = EXIT_BAD_INPUT):
-    console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True, markup=True)
+    console.print(Text("error: ", style="bold red") + Text(str(message)), highlight=False, soft_wrap=True)
     raise typer.Exit(code)
+
+
+def _say(message: str) -> None:
+    out_console.print(_plain(message), highlight=False, soft_wrap=True)
+
+
+def _table(title: str, columns, rows, justify: str = "right") -> None:
+    t = Table(title=_plain(title))
+    for col in columns:
+        t.add_column(_plain(col), justify=justify)
+    for r in rows:
+        t.add_row(*[_plain(c) for c in r])
+    out_console.print(t)
+
+
+_INTERRUPTS: list = []
+
+
+def _on_sigint(signum, frame):
+    """Ctrl-C: recorded, then raised as usual. The record makes an interrupt count even where a
+    library swallows the ``KeyboardInterrupt`` (printed from inside a C callback, say)."""
+    _INTERRUPTS.append(signum)
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _sigint_recorded():
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _INTERRUPTS.clear()
+    previous = signal.signal(signal.SIGINT, _on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _command(fn):
+    """Every command: bad input (a design, a section the elimination refuses) exits 3 with its
+    message, a missing extra exits 1 naming it, Ctrl-C exits 130; never a traceback for these."""
+
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        from .optional import EliminationError, MissingExtra
+
+        try:
+            with _sigint_recorded():
+                out = fn(*args, **kwargs)
+                if _INTERRUPTS:  # swallowed on the way: still an interrupted run
+                    raise KeyboardInterrupt
+                return out
+        except DesignError as exc:
+            _fail(str(exc))
+        except EliminationError as exc:
+            _fail(str(exc))
+        except MissingExtra as exc:
+            _fail(str(exc), EXIT_FAILURE)
+        except KeyboardInterrupt:
+            console.print(_plain("interrupted; nothing was written"), highlight=False)
+            raise typer.Exit(EXIT_INTERRUPTED) from None
+
+    return run
 
 
 def _design(name: str):
@@ -45,33 +125,96 @@ def _design(name: str):
 
 
 def _json(obj) -> None:
-    out_console.print_json(json.dumps(obj))
+    """Strictly valid JSON on stdout (non-finite numbers as ``null``)."""
+    sys.stdout.write(dumps_json(obj, indent=1) + "\n")
+    sys.stdout.flush()
 
 
-def _parse_rho(text: str) -> np.ndarray:
+def _bound(design) -> float:
+    return MAX_INPUT_RATIO * design.size
+
+
+def _check_inputs(design, rho, names=("rho1", "rho2", "rho3"), option="--rho") -> None:
+    """Finite inputs, positive RPR lengths, magnitudes within :data:`MAX_INPUT_RATIO` x size."""
+    for i, (v, n) in enumerate(zip(rho, names)):
+        if not np.isfinite(v):
+            _fail(f"{option}: {n} must be a finite number, got {v}")
+        if design.kinds[i] == "RPR" and v <= 0:
+            _fail(f"{option}: leg {i + 1} is an RPR leg, its length {n} must be positive, got {v:g}")
+        if abs(v) > _bound(design):
+            _fail(f"{option}: |{n}| = {abs(v):g} is beyond {MAX_INPUT_RATIO:g} times the design's size "
+                  f"({design.size:g}); give inputs in the design's units")
+
+
+def _parse_rho(text: str, design) -> np.ndarray:
     try:
         vals = [float(v) for v in text.replace(" ", "").split(",")]
     except ValueError:
-        _fail(f"--rho: expected three comma-separated numbers R1,R2,R3, got {text!r}")
-    if len(vals) != 3 or not all(np.isfinite(vals)):
-        _fail(f"--rho: expected three finite numbers R1,R2,R3, got {text!r}")
+        _fail(f"--rho: expected three comma-separated numbers R1,R2,R3, got {shown(text)}")
+    if len(vals) != 3:
+        _fail(f"--rho: expected three numbers R1,R2,R3, got {len(vals)} in {shown(text)}")
+    _check_inputs(design, vals)
     return np.array(vals)
 
 
 def _check_rho1(design, rho1: float) -> None:
-    if not np.isfinite(rho1):
-        _fail(f"--rho1: must be a finite number, got {rho1}")
-    if design.kinds[0] == "RPR" and rho1 <= 0:
-        _fail(f"--rho1: leg 1 is an RPR leg, its length must be positive, got {rho1}")
+    _check_inputs(design, [rho1], ("rho1",), "--rho1")
 
 
-def _out_dir(out: Optional[Path], design, what: str) -> Path:
-    d = out or Path("runs") / "cuspidal" / design.name / what
-    d.mkdir(parents=True, exist_ok=True)
-    return d
+def _out_place(out: Optional[str], design, what: str, overwrite: bool, command: str, names=()) -> RunDir:
+    """The run's output directory, checked before any work is done and without creating it:
+    an unusable place (a file, read-only, a NUL or over-long name, ``''``, a non-empty
+    directory without ``--overwrite``, one of ``names`` there and not an earlier run's) exits 3
+    naming it."""
+    try:
+        run = RunDir(out, default_out(design.name, what), overwrite=overwrite, command=f"cuspidal {command}")
+        run.check(names)
+    except FileError as exc:
+        _fail(str(exc))
+    return run
+
+
+@contextlib.contextmanager
+def _writing(run: RunDir, names=()):
+    """Write into ``run`` (:class:`cuspidal.outputs.RunDir`) with every failure reported: a place
+    that cannot be used or filled (full, read-only, a foreign file in the way) exits 3 naming
+    it; Ctrl-C exits 130 saying what was saved (the manifest marks the run incomplete).
+    ``names``: the files the run will write, claimed on entry."""
+    try:
+        with run:
+            run.claim(names)
+            yield run
+            if _INTERRUPTS:  # an interrupt some library swallowed: the run is not complete
+                raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        saved = run.saved()
+        console.print(_plain(
+            "interrupted: " + (f"saved in {run.path}: {', '.join(saved)}" if saved else f"nothing was saved in {run.path}")
+            + "; the run is marked incomplete in its manifest (rerun with --overwrite to replace it)"), highlight=False,
+            soft_wrap=True)
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    except FileError as exc:
+        _fail(str(exc))
+    except OSError as exc:
+        _fail(f"cannot write into {run.path} ({describe_os_error(exc)}"
+              f"{': ' + str(exc.filename) if getattr(exc, 'filename', None) else ''}); "
+              "the run is marked incomplete in its manifest")
+
+
+_OUT_HELP = "output directory (default: a new runs/cuspidal/<design>/<command>-<time>)"
+_OVERWRITE_HELP = "replace an earlier run in --out (only the files it wrote; anything else is kept)"
+
+
+def _progress(what: str):
+    """A progress line on stderr for long work (sections counted), when stderr is a terminal."""
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    return Progress(SpinnerColumn(), TextColumn("{task.description}"), TextColumn("{task.completed} sections"),
+                    TimeElapsedColumn(), console=console, transient=True, disable=not console.is_terminal)
 
 
 @app.command("designs")
+@_command
 def designs_cmd(as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """List the shipped designs."""
     rows = []
@@ -82,15 +225,12 @@ def designs_cmd(as_json: bool = typer.Option(False, "--json", help="print as JSO
     if as_json:
         _json({"designs": rows})
         return
-    t = Table(title="designs")
-    for col in ("name", "legs", "family parameter", "provenance"):
-        t.add_column(col)
-    for r in rows:
-        t.add_row(r["name"], r["legs"], r["family_parameter"] or "", r["provenance"])
-    out_console.print(t)
+    _table("designs", ("name", "legs", "family parameter", "provenance"),
+           [(r["name"], r["legs"], r["family_parameter"] or "", r["provenance"]) for r in rows], justify="left")
 
 
 @design_app.command("show")
+@_command
 def design_show(name: str = typer.Argument(..., help="built-in name, a YAML path, or NAME@VALUE for a family member"),
                 as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """Print one design."""
@@ -99,40 +239,39 @@ def design_show(name: str = typer.Argument(..., help="built-in name, a YAML path
     if as_json:
         _json(s)
         return
-    out_console.print(f"[bold]{d.name}[/] — {d.provenance}\n{d.description}")
+    out_console.print(Text(d.name, style="bold") + Text(f" — {d.provenance}\n{d.description}"), highlight=False)
     for i, leg in enumerate(s["legs"]):
-        out_console.print(f"  leg {i + 1}: {leg}  platform point b{i + 1} = {s['platform'][i]}")
+        _say(f"  leg {i + 1}: {leg}  platform point b{i + 1} = {s['platform'][i]}")
     if d.param_name:
-        out_console.print(f"  family parameter {d.param_name} = {d.param_value} in {list(d.param_range)}")
-    out_console.print(f"  rho1 range for `cuspidal range`: {list(d.rho1_range)}")
+        _say(f"  family parameter {d.param_name} = {d.param_value} in {list(d.param_range)}")
+    _say(f"  rho1 range for `cuspidal range`: {list(d.rho1_range)}")
 
 
 @app.command("dkp")
+@_command
 def dkp_cmd(design: str = typer.Argument(..., help="design name or file"),
-            rho: str = typer.Option(..., "--rho", help="inputs R1,R2,R3"),
+            rho: str = typer.Option(..., "--rho", help="inputs R1,R2,R3 (RPR lengths positive)"),
             as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """Direct kinematics: all real assembly modes at one input."""
     from .dkp import solve_dkp
 
     d = _design(design)
-    r = _parse_rho(rho)
+    r = _parse_rho(rho, d)
     sol = solve_dkp(d, r)
     if len(sol) == 0:
-        _fail(f"no real assembly mode at rho = {r.tolist()} for design {d.name!r}")
+        _fail(f"no real assembly mode at rho = {r.tolist()} for design {shown(d.name)}")
     out = {"design": d.name, "rho": r.tolist(), "solutions": sol.as_dicts()}
     if as_json:
         _json(out)
         return
-    t = Table(title=f"{d.name}: {len(sol)} real assembly modes at rho = {r.tolist()}")
-    for col in ("mode", "x", "y", "theta [deg]", "det J_DKP", "det J_IKP"):
-        t.add_column(col, justify="right")
-    for s in out["solutions"]:
-        t.add_row(s["mode"], f"{s['x']:.6f}", f"{s['y']:.6f}", f"{s['theta_deg']:.6f}",
-                  f"{s['det_j_dkp']:.6g}", f"{s['det_j_ikp']:.6g}")
-    out_console.print(t)
+    _table(f"{d.name}: {len(sol)} real assembly modes at rho = {r.tolist()}",
+           ("mode", "x", "y", "theta [deg]", "det J_DKP", "det J_IKP"),
+           [(x["mode"], f"{x['x']:.6f}", f"{x['y']:.6f}", f"{x['theta_deg']:.6f}", f"{x['det_j_dkp']:.6g}",
+             f"{x['det_j_ikp']:.6g}") for x in out["solutions"]])
 
 
 @app.command("cusps")
+@_command
 def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
               rho1: float = typer.Option(..., "--rho1", help="the constant input of the section"),
               method: str = typer.Option("elimination", "--method",
@@ -145,7 +284,7 @@ def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
     from .section import METHODS, search_cusps
 
     if method not in METHODS:
-        _fail(f"--method: must be one of {', '.join(METHODS)}, got {method!r}")
+        _fail(f"--method: must be one of {', '.join(METHODS)}, got {shown(method)}")
     d = _design(design)
     _check_rho1(d, rho1)
     try:
@@ -160,21 +299,19 @@ def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
             out["eliminant"] = found.eliminant.as_dict()
         _json(out)
         return
-    t = Table(title=f"{d.name}: {len(cusps)} cusp points in the section rho1 = {rho1:g}")
-    for col in ("#", "rho2", "rho3", "x", "y", "theta [deg]", "branch"):
-        t.add_column(col, justify="right")
-    for i, c in enumerate(rows):
-        t.add_row(str(i), f"{c['rho2']:.6f}", f"{c['rho3']:.6f}", f"{c['x']:.6f}", f"{c['y']:.6f}",
-                  f"{c['theta_deg']:.4f}", c["branch"])
-    out_console.print(t)
+    _table(f"{d.name}: {len(cusps)} cusp points in the section rho1 = {rho1:g}",
+           ("#", "rho2", "rho3", "x", "y", "theta [deg]", "branch"),
+           [(str(i), f"{c['rho2']:.6f}", f"{c['rho3']:.6f}", f"{c['x']:.6f}", f"{c['y']:.6f}",
+             f"{c['theta_deg']:.4f}", c["branch"]) for i, c in enumerate(rows)])
     if found.eliminant is not None:
         e = found.eliminant
-        out_console.print(f"eliminant E(x), x = tan(phi/2): degree {e.degree}, {len(e.x_roots)} real roots "
-                          f"(isolated exactly); {found.candidates} candidates, dropped: "
-                          + (", ".join(f"{k} {v}" for k, v in sorted(found.rejected.items())) or "none"))
+        _say(f"eliminant E(x), x = tan(phi/2): degree {e.degree}, {len(e.x_roots)} real roots "
+             f"(isolated exactly); {found.candidates} candidates, dropped: "
+             + (", ".join(f"{k} {v}" for k, v in sorted(found.rejected.items())) or "none"))
 
 
 @app.command("range")
+@_command
 def range_cmd(design: str = typer.Argument(..., help="design name or file"),
               rho1_min: Optional[float] = typer.Option(None, "--rho1-min", help="default: the design's rho1_range"),
               rho1_max: Optional[float] = typer.Option(None, "--rho1-max"),
@@ -182,58 +319,83 @@ def range_cmd(design: str = typer.Argument(..., help="design name or file"),
               method: str = typer.Option("auto", "--method",
                                          help="auto (elimination when python-flint is installed, else grid), elimination, grid: sampled sections counted so; "
                                               "exact: boundaries from the eliminant's critical values (no PRR inputs)"),
-              out: Optional[Path] = typer.Option(None, "--out", help="also write range.json and the cusp-curve figure here"),
-              jobs: int = typer.Option(1, "--jobs", min=1, help="worker processes counting the sections (same result; CPU time about the same, wall time divided)"),
+              out: Optional[str] = typer.Option(None, "--out", help="also write range.json, cusp_curves.csv and the cusp-curve figure here"),
+              overwrite: bool = typer.Option(False, "--overwrite", help=_OVERWRITE_HELP),
+              jobs: int = typer.Option(1, "--jobs", min=1, max=256, help="worker processes counting the sections (same result; CPU time about the same, wall time divided)"),
               as_json: bool = typer.Option(False, "--json", help="print as JSON")):
     """Range of existence: rho1 intervals with their cusp counts (and the cusp curves)."""
+    from omniform.files import interrupts_deferred
+
     from .joint_space import sweep_range
 
     d = _design(design)
     lo = d.rho1_range[0] if rho1_min is None else rho1_min
     hi = d.rho1_range[1] if rho1_max is None else rho1_max
+    for name, v in (("--rho1-min", lo), ("--rho1-max", hi)):
+        _check_inputs(d, [v], ("rho1",), name)
     if not lo < hi:
         _fail(f"--rho1-min/--rho1-max: the interval must be increasing, got [{lo}, {hi}]")
-    if d.kinds[0] == "RPR" and lo <= 0:
-        _fail(f"--rho1-min: leg 1 is an RPR leg, its length must be positive, got {lo}")
     if method not in ("auto", "elimination", "grid", "exact"):
-        _fail(f"--method: must be one of auto, elimination, grid, exact, got {method!r}")
+        _fail(f"--method: must be one of auto, elimination, grid, exact, got {shown(method)}")
     if method == "exact" and "PRR" in d.kinds[1:]:
-        _fail(f"--method exact: needs a design without PRR legs among legs 2 and 3 ({d.name!r} has them; with "
+        _fail(f"--method exact: needs a design without PRR legs among legs 2 and 3 ({shown(d.name)} has them; with "
               "rho1 symbolic its eliminant has degree up to 576 in rho1, see docs/cuspidal.md); "
               "--method elimination counts every section exactly")
     if method == "exact" and jobs > 1:
         _fail("--jobs: the exact range runs in one process (its critical values come from one "
               "eliminant); --jobs applies to --method auto, elimination and grid")
-    if method == "exact":
-        from .joint_space import exact_range
+    counted: list = []
 
-        sw = exact_range(d, lo, hi, samples=samples)
-    else:
-        sw = sweep_range(d, lo, hi, samples=samples, method=method, jobs=jobs)
-    res = sw.as_dict()
-    if out is not None:
-        from .plots import plot_cusp_curves
+    def sweep(progress):
+        def on_sections(rs, cs):
+            counted.extend((float(r), len(c)) for r, c in zip(rs, cs))
+            progress(len(counted))
 
-        o = _out_dir(out, d, "range")
-        (o / "range.json").write_text(json.dumps(res, indent=1))
-        np.savetxt(o / "cusp_curves.csv", sw.curve_points(), delimiter=",", header="rho1,rho2,rho3", comments="")
-        plot_cusp_curves(sw, o / "cusp_curves.png")
-        res["out"] = str(o)
+        if method == "exact":
+            from .joint_space import exact_range
+
+            return exact_range(d, lo, hi, samples=samples, progress=progress)
+        return sweep_range(d, lo, hi, samples=samples, method=method, jobs=jobs, on_sections=on_sections)
+
+    files = ("range.json", "cusp_curves.csv", "cusp_curves.png")
+    place = _out_place(out, d, "range", overwrite, "range", files) if out is not None else None
+    with (_writing(place, files) if place is not None else contextlib.nullcontext()) as run:
+        with _progress("counting cusps") as bar:
+            task = bar.add_task(f"{d.name}: range of rho1", total=None)
+            try:
+                sw = sweep(lambda n: bar.update(task, completed=n))
+            except KeyboardInterrupt:
+                if run is not None:
+                    with interrupts_deferred():
+                        run.write_json("range.json", {"design": d.name, "complete": False,
+                                                      "rho1_min": lo, "rho1_max": hi, "method": method,
+                                                      "sections_counted": [{"rho1": r, "cusps": n} for r, n in counted]})
+                raise
+        res = sw.as_dict()
+        if run is not None:
+            from .plots import plot_cusp_curves
+
+            res["out"] = str(run.path)
+            run.write_json("range.json", {**res, "complete": True})
+            pts = sw.curve_points()
+            run.write_text("cusp_curves.csv", "rho1,rho2,rho3\n" + "".join(f"{a!r},{b!r},{c!r}\n" for a, b, c in pts))
+            plot_cusp_curves(sw, run.file("cusp_curves.png"))
     if as_json:
         _json(res)
         return
-    t = Table(title=f"{d.name}: cusp counts over rho1 in [{lo:g}, {hi:g}] ({samples} sections by {sw.method}, edges bisected)")
-    for col in ("rho1 from", "rho1 to", "cusps"):
-        t.add_column(col, justify="right")
-    for iv in res["intervals"]:
-        t.add_row(f"{iv['rho1_min']:.10g}" if sw.method == "exact" else f"{iv['rho1_min']:.5g}",
-                  f"{iv['rho1_max']:.10g}" if sw.method == "exact" else f"{iv['rho1_max']:.5g}",
-                  str(iv["cusps"]) + (" (narrow)" if iv.get("narrow") else ""))
-    out_console.print(t)
-    out_console.print(f"cusp points exist for rho1 in {res['existence'] or 'no interval'}")
+    exact = sw.method == "exact"
+    _table(f"{d.name}: cusp counts over rho1 in [{lo:g}, {hi:g}] ({samples} sections by {sw.method}, edges bisected)",
+           ("rho1 from", "rho1 to", "cusps"),
+           [(f"{iv['rho1_min']:.10g}" if exact else f"{iv['rho1_min']:.5g}",
+             f"{iv['rho1_max']:.10g}" if exact else f"{iv['rho1_max']:.5g}",
+             str(iv["cusps"]) + (" (narrow)" if iv.get("narrow") else "")) for iv in res["intervals"]])
+    _say(f"cusp points exist for rho1 in {res['existence'] or 'no interval'}")
+    if out is not None:
+        _say(f"wrote {', '.join(run.saved())} in {run.path}")
 
 
 @app.command("family")
+@_command
 def family_cmd(design: str = typer.Argument(..., help="a family design (with a parameter)"),
                rho1: float = typer.Option(..., "--rho1", help="the section"),
                samples: int = typer.Option(25, "--samples", min=2, max=1000, help="parameter values across its range"),
@@ -243,7 +405,7 @@ def family_cmd(design: str = typer.Argument(..., help="a family design (with a p
 
     d = _design(design)
     if d.param_name is None:
-        _fail(f"design {d.name!r} is not a family (it declares no parameter)")
+        _fail(f"design {shown(d.name)} is not a family (it declares no parameter)")
     _check_rho1(d, rho1)
     vals = np.linspace(*d.param_range, samples)
     counts = family_counts(d, rho1, vals)
@@ -252,15 +414,12 @@ def family_cmd(design: str = typer.Argument(..., help="a family design (with a p
     if as_json:
         _json(res)
         return
-    t = Table(title=f"{d.name}: cusp points of the section rho1 = {rho1:g} against {d.param_name}")
-    t.add_column(d.param_name, justify="right")
-    t.add_column("cusps", justify="right")
-    for v, c in zip(vals, counts):
-        t.add_row(f"{v:.4g}", str(c))
-    out_console.print(t)
+    _table(f"{d.name}: cusp points of the section rho1 = {rho1:g} against {d.param_name}",
+           (d.param_name, "cusps"), [(f"{v:.4g}", str(c)) for v, c in zip(vals, counts)])
 
 
 @app.command("conditions")
+@_command
 def conditions_cmd(design: str = typer.Argument(..., help="design name or file"),
                    latex: bool = typer.Option(False, "--latex", help="print LaTeX"),
                    as_json: bool = typer.Option(False, "--json", help="print as JSON")):
@@ -275,79 +434,135 @@ def conditions_cmd(design: str = typer.Argument(..., help="design name or file")
         return
     res = conditions_dict(d)
     if as_json:
-        sys.stdout.write(json.dumps(res, indent=1) + "\n")
+        _json(res)
         return
-    out_console.print(f"[bold]{d.name}[/]: DKP polynomial of degree {res['dkp_polynomial']['degree']} in t = tan(theta/2)")
+    out_console.print(Text(d.name, style="bold") + Text(f": DKP polynomial of degree {res['dkp_polynomial']['degree']} "
+                                                        "in t = tan(theta/2)"), highlight=False)
     for k, c in enumerate(res["dkp_polynomial"]["coefficients_highest_first"]):
-        out_console.print(f"  p{res['dkp_polynomial']['degree'] - k} = {c}", soft_wrap=True)
-    out_console.print(f"cusps: {res['triple_root']['meaning']}")
-    out_console.print(f"section: {res['section']['meaning']}")
+        _say(f"  p{res['dkp_polynomial']['degree'] - k} = {c}")
+    _say(f"cusps: {res['triple_root']['meaning']}")
+    _say(f"section: {res['section']['meaning']}")
     for key in ("F2", "F3", "S"):
-        out_console.print(f"  {key} = {res['section'][key]}", soft_wrap=True)
-    out_console.print(f"  C: {len(res['section']['C'])} characters (use --json or --latex)")
+        _say(f"  {key} = {res['section'][key]}")
+    _say(f"  C: {len(res['section']['C'])} characters (use --json or --latex)")
+
+
+#: Smallest and largest loop radius of ``transition --radius``, relative to the section's scale
+#: (the design's size plus the cusp's inputs): below, the three modes of the wedge lie closer
+#: together than double precision separates them; above, the loop leaves the manipulator's scale.
+RADIUS_RANGE = (1e-6, 10.0)
+
+
+def _section_cusps(d, rho1):
+    from .section import find_cusps
+
+    return find_cusps(d, rho1)
+
+
+def _pick_cusp(d, rho1, cusp, cusps):
+    if not 0 <= cusp < len(cusps):
+        _fail(f"--cusp {cusp}: out of range, the section rho1 = {rho1:g} of {shown(d.name)} has {len(cusps)} cusp point(s)"
+              + (f" (0..{len(cusps) - 1})" if cusps else ""))
+
+
+def _check_radius(d, radius, c) -> None:
+    if radius is not None:
+        scale = d.size + abs(c.rho2) + abs(c.rho3)
+        lo, hi = RADIUS_RANGE[0] * scale, RADIUS_RANGE[1] * scale
+        if not lo <= radius <= hi:
+            _fail(f"--radius: {radius:g} is outside [{lo:.3g}, {hi:.3g}] ({RADIUS_RANGE[0]:g} to {RADIUS_RANGE[1]:g} "
+                  "times the section's scale: the design's size plus the cusp's inputs)")
+
+
+def _plan(d, rho1, cusp, radius, cusps):
+    from .transition import plan_transition
+
+    try:
+        return plan_transition(d, rho1, cusp, radius=radius, cusps=cusps)
+    except RuntimeError as exc:
+        _fail(str(exc), EXIT_FAILURE)
+
+
+def _transition_ok(tr) -> bool:
+    return bool(tr.path.completed and tr.assembly_mode_changed and tr.path.det_j_dkp_sign_constant)
+
+
+def _transition_failure(tr) -> str:
+    why = ("the continuation did not complete the loop" if not tr.path.completed
+           else "det J_DKP changed sign along the loop" if not tr.path.det_j_dkp_sign_constant
+           else "the loop returned to its start mode")
+    return (f"no nonsingular assembly-mode change around this cusp at loop radius {tr.radius:.4g}: {why}"
+            " (try another --radius, or none for the automatic choice)")
 
 
 @app.command("transition")
+@_command
 def transition_cmd(design: str = typer.Argument(..., help="design name or file"),
                    rho1: float = typer.Option(..., "--rho1", help="the section"),
                    cusp: int = typer.Option(..., "--cusp", help="index of the cusp in `cuspidal cusps`"),
                    radius: Optional[float] = typer.Option(None, "--radius", help="loop radius (default: from the neighbouring cusps)"),
-                   out: Optional[Path] = typer.Option(None, "--out", help="output directory"),
+                   out: Optional[str] = typer.Option(None, "--out", help=_OUT_HELP),
+                   overwrite: bool = typer.Option(False, "--overwrite", help=_OVERWRITE_HELP),
                    animate: bool = typer.Option(False, "--animate", help="also write the animation"),
                    fmt: str = typer.Option("auto", "--format", help="animation format: auto, mp4 or gif"),
                    as_json: bool = typer.Option(False, "--json", help="print transition.json to stdout")):
-    """A nonsingular assembly-mode change: a closed loop around one cusp, tracked by continuation."""
+    """A nonsingular assembly-mode change: a closed loop around one cusp, tracked by continuation.
+
+    Exit code 1 (with the files written) when the loop found does not change assembly mode
+    without crossing a singularity."""
     from .plots import plot_transition
-    from .section import find_cusps
-    from .transition import plan_transition
 
     d = _design(design)
     _check_rho1(d, rho1)
-    if radius is not None and not (np.isfinite(radius) and radius > 0):
-        _fail(f"--radius: must be a positive number, got {radius}")
+    if radius is not None and not np.isfinite(radius):
+        _fail(f"--radius: must be a finite positive number, got {radius}")
     if fmt not in ("auto", "mp4", "gif"):
-        _fail(f"--format: must be auto, mp4 or gif, got {fmt!r}")
-    cusps = find_cusps(d, rho1)
-    if not 0 <= cusp < len(cusps):
-        _fail(f"--cusp {cusp}: out of range, the section rho1 = {rho1:g} of {d.name!r} has {len(cusps)} cusp point(s)"
-              + (f" (0..{len(cusps) - 1})" if cusps else ""))
-    try:
-        tr = plan_transition(d, rho1, cusp, radius=radius, cusps=cusps)
-    except RuntimeError as exc:
-        _fail(str(exc), EXIT_FAILURE)
-    o = _out_dir(out, d, f"transition_rho1_{rho1:g}_cusp_{cusp}")
-    res = tr.as_dict()
-    (o / "transition.json").write_text(json.dumps(res, indent=1))
-    fig = plot_transition(d, tr, cusps, o / "transition.png")
-    files = {"json": str(o / "transition.json"), "figure": str(fig)}
-    if animate:
-        from .animate import animate_transition
+        _fail(f"--format: must be auto, mp4 or gif, got {shown(fmt)}")
+    if animate and fmt == "auto":
+        from .animate import mp4_available
 
-        files["animation"] = str(animate_transition(d, tr, o / "transition", fmt=fmt))
+        fmt = "mp4" if mp4_available() else "gif"
+    names = ["transition.json", "transition.png"] + ([f"transition.{fmt}"] if animate else [])
+    place = _out_place(out, d, f"transition-rho1-{rho1:g}-cusp-{cusp}", overwrite, "transition", names)
+    cusps = _section_cusps(d, rho1)
+    _pick_cusp(d, rho1, cusp, cusps)
+    _check_radius(d, radius, cusps[cusp])
+    with _writing(place, names) as run:
+        tr = _plan(d, rho1, cusp, radius, cusps)
+        res = tr.as_dict()
+        run.write_json("transition.json", res)
+        plot_transition(d, tr, cusps, run.file("transition.png"))
+        if animate:
+            from .animate import animate_transition
+
+            animate_transition(d, tr, run.file(f"transition.{fmt}"), fmt=fmt)
+        files = {k: str(run.path / n) for k, n in zip(("json", "figure", "animation"), names)}
     if as_json:
         _json({**res, "files": files})
-        return
-    st, en = res["start_solution"], res["end_solution"]
-    out_console.print(
-        f"{d.name}, section rho1 = {rho1:g}, cusp {cusp} at (rho2, rho3) = ({tr.cusp.rho2:.6f}, {tr.cusp.rho3:.6f}); "
-        f"loop radius {tr.radius:.4g}, start rho = {np.round(tr.start_rho, 6).tolist()}\n"
-        f"  start {st['mode']} theta = {st['theta_deg']:.4f} deg  →  end {en['mode']} theta = {en['theta_deg']:.4f} deg\n"
-        f"  assembly mode changed: {res['assembly_mode_changed']}; det J_DKP sign constant: {res['det_j_dkp_sign_constant']}"
-        f" (min |det J_DKP| = {res['min_abs_det_j_dkp']:.4g}); det J_IKP sign constant: {res['det_j_ikp_sign_constant']}\n"
-        f"  wrote {', '.join(files.values())}")
+    else:
+        st, en = res["start_solution"], res["end_solution"]
+        _say(f"{d.name}, section rho1 = {rho1:g}, cusp {cusp} at (rho2, rho3) = ({tr.cusp.rho2:.6f}, {tr.cusp.rho3:.6f}); "
+             f"loop radius {tr.radius:.4g}, start rho = {np.round(tr.start_rho, 6).tolist()}\n"
+             f"  start {st['mode']} theta = {st['theta_deg']:.4f} deg  ->  end {en['mode']} theta = {en['theta_deg']:.4f} deg\n"
+             f"  assembly mode changed: {res['assembly_mode_changed']}; det J_DKP sign constant: {res['det_j_dkp_sign_constant']}"
+             f" (min |det J_DKP| = {res['min_abs_det_j_dkp']:.4g}); det J_IKP sign constant: {res['det_j_ikp_sign_constant']}\n"
+             f"  wrote {', '.join(files.values())}")
+    if not _transition_ok(tr):
+        _fail(_transition_failure(tr), EXIT_FAILURE)
 
 
 @app.command("plot")
+@_command
 def plot_cmd(design: str = typer.Argument(..., help="design name or file"),
              rho1: Optional[float] = typer.Option(None, "--rho1", help="the section (default: the design's example)"),
              what: str = typer.Option("section,surface,curves", "--what", help="comma list of section, surface, curves"),
              samples: int = typer.Option(41, "--samples", min=2, max=2000, help="sections for the cusp curves"),
-             out: Optional[Path] = typer.Option(None, "--out", help="output directory"),
+             out: Optional[str] = typer.Option(None, "--out", help=_OUT_HELP),
+             overwrite: bool = typer.Option(False, "--overwrite", help=_OVERWRITE_HELP),
              as_json: bool = typer.Option(False, "--json", help="print the files written as JSON")):
     """Figures: singular curves of a section with cusps and mode counts, its configuration-space
     surface, the cusp curves in 3-D joint space."""
     from .plots import plot_cusp_curves, plot_section, plot_surface, singular_curves
-    from .section import find_cusps
 
     d = _design(design)
     rho1 = d.example_rho1 if rho1 is None else rho1
@@ -357,77 +572,76 @@ def plot_cmd(design: str = typer.Argument(..., help="design name or file"),
     kinds = [w.strip() for w in what.split(",") if w.strip()]
     bad = [w for w in kinds if w not in ("section", "surface", "curves")]
     if bad or not kinds:
-        _fail(f"--what: unknown figure(s) {bad or what!r}; choose from section, surface, curves")
-    o = _out_dir(out, d, "figures")
+        _fail(f"--what: unknown figure(s) {shown(','.join(bad) or what)}; choose from section, surface, curves")
+    names = {"section": f"section_rho1_{rho1:g}.png", "surface": f"surface_rho1_{rho1:g}.png",
+             "curves": "cusp_curves.png"}
     files = {}
-    cusps = find_cusps(d, rho1) if {"section", "surface"} & set(kinds) else []
-    curves = singular_curves(d, rho1) if {"section", "surface"} & set(kinds) else None
-    if "section" in kinds:
-        files["section"] = str(plot_section(d, rho1, cusps, o / f"section_rho1_{rho1:g}.png", curves=curves))
-    if "surface" in kinds:
-        files["surface"] = str(plot_surface(d, rho1, cusps, o / f"surface_rho1_{rho1:g}.png", curves=curves))
-    if "curves" in kinds:
-        from .joint_space import sweep_range
+    place = _out_place(out, d, "figures", overwrite, "plot", [names[k] for k in kinds])
+    with _writing(place, [names[k] for k in kinds]) as run:
+        cusps = _section_cusps(d, rho1) if {"section", "surface"} & set(kinds) else []
+        curves = singular_curves(d, rho1) if {"section", "surface"} & set(kinds) else None
+        if "section" in kinds:
+            files["section"] = str(plot_section(d, rho1, cusps, run.file(names["section"]), curves=curves))
+        if "surface" in kinds:
+            files["surface"] = str(plot_surface(d, rho1, cusps, run.file(names["surface"]), curves=curves))
+        if "curves" in kinds:
+            from .joint_space import sweep_range
 
-        sw = sweep_range(d, samples=samples)
-        files["curves"] = str(plot_cusp_curves(sw, o / "cusp_curves.png", rho1_mark=rho1))
+            sw = sweep_range(d, samples=samples)
+            files["curves"] = str(plot_cusp_curves(sw, run.file(names["curves"]), rho1_mark=rho1))
     if as_json:
         _json({"design": d.name, "rho1": rho1, "files": files})
         return
     for k, v in files.items():
-        out_console.print(f"{k}: {v}")
+        _say(f"{k}: {v}")
 
 
 @app.command("animate")
+@_command
 def animate_cmd(design: str = typer.Argument(..., help="design name or file"),
                 rho1: float = typer.Option(..., "--rho1", help="the section"),
                 cusp: int = typer.Option(0, "--cusp", help="index of the cusp in `cuspidal cusps`"),
-                out: Optional[Path] = typer.Option(None, "--out", help="output directory"),
+                radius: Optional[float] = typer.Option(None, "--radius", help="loop radius (default: from the neighbouring cusps)"),
+                out: Optional[str] = typer.Option(None, "--out", help=_OUT_HELP),
+                overwrite: bool = typer.Option(False, "--overwrite", help=_OVERWRITE_HELP),
                 fmt: str = typer.Option("auto", "--format", help="auto, mp4 or gif"),
                 frames: int = typer.Option(90, "--frames", min=2, max=2000),
                 as_json: bool = typer.Option(False, "--json", help="print the file written as JSON")):
     """The video: left the manipulator moving around a cusp, right its path on the configuration-space surface."""
-    from .animate import animate_transition
-    from .section import find_cusps
-    from .transition import plan_transition
+    from .animate import animate_transition, mp4_available
 
     d = _design(design)
     _check_rho1(d, rho1)
+    if radius is not None and not np.isfinite(radius):
+        _fail(f"--radius: must be a finite positive number, got {radius}")
     if fmt not in ("auto", "mp4", "gif"):
-        _fail(f"--format: must be auto, mp4 or gif, got {fmt!r}")
-    cusps = find_cusps(d, rho1)
-    if not 0 <= cusp < len(cusps):
-        _fail(f"--cusp {cusp}: out of range, the section rho1 = {rho1:g} of {d.name!r} has {len(cusps)} cusp point(s)")
-    try:
-        tr = plan_transition(d, rho1, cusp, cusps=cusps)
-    except RuntimeError as exc:
-        _fail(str(exc), EXIT_FAILURE)
-    o = _out_dir(out, d, f"transition_rho1_{rho1:g}_cusp_{cusp}")
-    f = animate_transition(d, tr, o / "transition", frames=frames, fmt=fmt)
+        _fail(f"--format: must be auto, mp4 or gif, got {shown(fmt)}")
+    if fmt == "auto":
+        fmt = "mp4" if mp4_available() else "gif"
+    name = f"transition.{fmt}"
+    place = _out_place(out, d, f"transition-rho1-{rho1:g}-cusp-{cusp}", overwrite, "animate", [name])
+    cusps = _section_cusps(d, rho1)
+    _pick_cusp(d, rho1, cusp, cusps)
+    _check_radius(d, radius, cusps[cusp])
+    tr = _plan(d, rho1, cusp, radius, cusps)
+    if not _transition_ok(tr):
+        _fail(_transition_failure(tr), EXIT_FAILURE)
+    with _writing(place, [name]) as run:
+        f = animate_transition(d, tr, run.file(name), frames=frames, fmt=fmt)
     if as_json:
         _json({"design": d.name, "rho1": rho1, "cusp": cusp, "file": str(f)})
         return
-    out_console.print(f"wrote {f}")
+    _say(f"wrote {f}")
 
 
 def main() -> None:
-    """Entry point of the ``cuspidal`` console script.
-
-    A command that needs an extra that is not installed (the exact elimination: python-flint)
-    says which, exit code 1. A section the elimination refuses (see
-    :class:`cuspidal.optional.EliminationError`: a degenerate section, a rational too tall) is bad
-    input, whatever command asked for it: its message, exit code 3.
-    """
-    from .optional import EliminationError, MissingExtra
-
+    """Entry point of the ``cuspidal`` console script (exit codes: 0 ok, 1 failure, 2 usage,
+    3 bad input, 130 interrupted; see :func:`_command`)."""
     try:
         app(standalone_mode=True)
-    except MissingExtra as exc:
-        console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
-        raise SystemExit(1) from None
-    except EliminationError as exc:
-        console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
-        raise SystemExit(EXIT_BAD_INPUT) from None
+    except KeyboardInterrupt:  # between commands' own handlers (start-up, argument parsing)
+        console.print(_plain("interrupted"), highlight=False)
+        raise SystemExit(EXIT_INTERRUPTED) from None
 
 
 if __name__ == "__main__":

@@ -117,16 +117,24 @@ def _section_cusps(design: Design, rho1: float, grid: int, method: str) -> list[
     return find_cusps(design, rho1, grid=grid, method=method)
 
 
+def _ignore_sigint():
+    """Worker initialiser: Ctrl-C is the parent's to handle (it cancels the pool and reports)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class _Sections:
     """Counts sections in this process (``jobs=1``) or on a pool of ``jobs`` worker processes."""
 
-    def __init__(self, design: Design, grid: int, method: str, jobs: int, progress):
+    def __init__(self, design: Design, grid: int, method: str, jobs: int, progress, on_sections=None):
         self.design, self.grid, self.method, self.progress, self.done = design, grid, method, progress, 0
+        self.on_sections = on_sections
         self.pool = None
         if jobs > 1:
             from concurrent.futures import ProcessPoolExecutor
 
-            self.pool = ProcessPoolExecutor(jobs)
+            self.pool = ProcessPoolExecutor(jobs, initializer=_ignore_sigint)
             # a fresh copy: the derived closed forms cached on the design do not pickle
             self.shipped = replace(design)
 
@@ -136,26 +144,31 @@ class _Sections:
             out = []
             for r in rho1s:
                 out.append(_section_cusps(self.design, r, self.grid, self.method))
-                self._tick(1)
+                self._tick([r], out[-1:])
             return out
         n = len(rho1s)
-        out = list(self.pool.map(_section_cusps, [self.shipped] * n, rho1s, [self.grid] * n, [self.method] * n))
-        self._tick(n)
+        out = []
+        for r, c in zip(rho1s, self.pool.map(_section_cusps, [self.shipped] * n, rho1s, [self.grid] * n,
+                                             [self.method] * n)):
+            out.append(c)  # as each arrives (in order): what an interrupted stage has done
+            self._tick([r], [c])
         return out
 
-    def _tick(self, n):
-        self.done += n
+    def _tick(self, rho1s, cusps):
+        self.done += len(rho1s)
+        if self.on_sections:
+            self.on_sections(rho1s, cusps)
         if self.progress:
             self.progress(self.done)
 
-    def close(self):
+    def close(self, cancel: bool = False):
         if self.pool is not None:
-            self.pool.shutdown()
+            self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
 
 
 def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float | None = None,
                 samples: int = 61, refine: int = 4, grid: int = 201, progress=None,
-                method: str = "auto", jobs: int = 1) -> RangeSweep:
+                method: str = "auto", jobs: int = 1, on_sections=None) -> RangeSweep:
     """Count cusps on ``samples`` sections and bisect every change of count ``refine`` times.
 
     Counts can change by one: for an RPR leg the inputs enter squared, and a cusp leaves the
@@ -167,6 +180,9 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
         Sweep interval; defaults to the design's ``rho1_range``.
     progress : callable, optional
         Called with the number of sections done (for progress bars).
+    on_sections : callable, optional
+        Called with ``(rho1s, cusps)`` for every batch of sections counted (what an interrupted
+        sweep has done).
     method : {"auto", "elimination", "grid"}
         How each section is counted (see the module docstring); ``grid`` is the torus size for
         ``"grid"``.
@@ -184,7 +200,8 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
     if jobs < 1:
         raise ValueError(f"jobs must be at least 1, got {jobs}")
     rho1 = _samples(lo, hi, samples)
-    count = _Sections(design, grid, method, jobs, progress)
+    count = _Sections(design, grid, method, jobs, progress, on_sections)
+    cancel = True
     try:
         cusps: list[list[Cusp]] = count(rho1)
         counts = np.array([len(c) for c in cusps])
@@ -200,8 +217,9 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
             nm = [len(c) for c in count(mids)]
             brackets = [h for (a, b, na, nb), m, n in zip(brackets, mids, nm)
                         for h in ((a, m, na, n), (m, b, n, nb)) if h[2] != h[3]]
+        cancel = False
     finally:
-        count.close()
+        count.close(cancel)
     breaks = [(0.5 * (a + b), na, nb) for a, b, na, nb in sorted(brackets)]
     intervals, start, current = [], float(rho1[0]), int(counts[0])
     for x, left, right in breaks:

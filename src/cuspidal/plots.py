@@ -24,6 +24,30 @@ __all__ = ["singular_curves", "mode_count_grid", "plot_section", "plot_surface",
 BRANCH_COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:purple"]
 
 
+def plain(text) -> str:
+    """A name from data as literal figure text (a ``$`` would start matplotlib's mathtext)."""
+    return str(text).replace("$", r"\$")
+
+
+def save_figure(fig, path, **kw) -> Path:
+    """``fig.savefig`` through a hidden temporary name and a rename: the file is whole or absent
+    (an interrupt or a full disk leaves no half figure under ``path``)."""
+    import os
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", **kw)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+    return path
+
+
 def singular_curves(design: Design, rho1: float, grid: int = 401):
     """The singular curve ``S = 0`` of a section, per branch.
 
@@ -104,11 +128,11 @@ def plot_section(design: Design, rho1: float, cusps, path: Path, counts_n: int =
     ax.set_ylim(lo[1], hi[1])
     ax.set_xlabel(r"$\rho_2$")
     ax.set_ylabel(r"$\rho_3$")
-    ax.set_title(title or f"{design.name}: joint-space section $\\rho_1$ = {rho1:g}, {len(cusps)} cusp points")
+    ax.set_title(title or f"{plain(design.name)}: joint-space section $\\rho_1$ = {rho1:g}, {len(cusps)} cusp points")
     if own:  # below the axes, where it hides no cusp
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize=7)
         fig.tight_layout()
-        fig.savefig(path, dpi=120, bbox_inches="tight")
+        save_figure(fig, path, dpi=120, bbox_inches="tight")
         plt.close(fig)
     return path
 
@@ -148,11 +172,11 @@ def plot_surface(design: Design, rho1: float, cusps, path: Path, curves=None, br
     ax.set_xlabel(r"$\rho_2$")
     ax.set_ylabel(r"$\rho_3$")
     ax.set_zlabel(r"$\theta$ [deg]")
-    ax.set_title(f"{design.name}: configuration space of the section $\\rho_1$ = {rho1:g}"
+    ax.set_title(f"{plain(design.name)}: configuration space of the section $\\rho_1$ = {rho1:g}"
                  + (f" (branch {lab})" if len(branches(design)) > 1 else ""), fontsize=10)
     if own:
         fig.tight_layout()
-        fig.savefig(path, dpi=120)
+        save_figure(fig, path, dpi=120)
         plt.close(fig)
     return path
 
@@ -166,17 +190,20 @@ def plot_cusp_curves(sweep, path: Path, rho1_mark: float | None = None):
         P = np.array([c.rho for cs in sweep.cusps for c in cs if c.branch == lab]).reshape(-1, 3)
         ax.scatter(P[:, 0], P[:, 1], P[:, 2], s=5, color=BRANCH_COLOURS[k % 4],
                    label=f"branch {lab}" if len(labels) > 1 else "cusp points")
-    if rho1_mark is not None:
-        for cs in sweep.cusps:
-            pass
+    if rho1_mark is not None and len(sweep.rho1):  # the cusps of the sampled section nearest to it
+        k = int(np.argmin(np.abs(np.asarray(sweep.rho1) - rho1_mark)))
+        P = np.array([c.rho for c in sweep.cusps[k]]).reshape(-1, 3)
+        if len(P):
+            ax.scatter(P[:, 0], P[:, 1], P[:, 2], s=30, color="k", marker="*",
+                       label=f"section rho1 = {sweep.rho1[k]:.4g}")
     ax.set_xlabel(r"$\rho_1$")
     ax.set_ylabel(r"$\rho_2$")
     ax.set_zlabel(r"$\rho_3$")
     ex = ", ".join(f"[{a:.3g}, {b:.3g}]" for a, b in sweep.existence) or "none"
-    ax.set_title(f"{sweep.design}: cusp curves in joint space (cusps exist for $\\rho_1$ in {ex})", fontsize=9)
+    ax.set_title(f"{plain(sweep.design)}: cusp curves in joint space (cusps exist for $\\rho_1$ in {ex})", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path
 
@@ -207,7 +234,7 @@ def plot_transition(design: Design, transition, cusps, path: Path, curves=None):
     a1.set_title(f"start {st['mode']} (θ = {st['theta_deg']:.2f}°) → end {en['mode']} (θ = {en['theta_deg']:.2f}°); "
                  f"min |det J| = {transition.path.min_abs_det_j_dkp:.3g}", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path
 
