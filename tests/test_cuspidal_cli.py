@@ -40,10 +40,12 @@ def test_dkp_json():
 def test_cusps_json():
     out = _json("cusps", "ipc-3rpr", "--rho1", "17")
     assert out["rho1"] == 17 and len(out["cusps"]) == 6
-    assert set(out["cusps"][0]) == {"rho2", "rho3", "x", "y", "theta_deg", "branch"}
+    assert set(out["cusps"][0]) == {"rho2", "rho3", "x", "y", "theta_deg", "branch", "certified"}
     assert out["method"] == "elimination" and out["eliminant"]["real_roots"] >= len(out["cusps"])
+    assert out["certified"] is True and all(c["certified"] for c in out["cusps"]) and out["reason"]
     grid = _json("cusps", "ipc-3rpr", "--rho1", "17", "--method", "grid")
     assert [c["rho2"] for c in grid["cusps"]] == pytest.approx([c["rho2"] for c in out["cusps"]], abs=1e-9)
+    assert grid["certified"] is False and "grid" in grid["reason"]
 
 
 def test_conditions_export():

@@ -294,9 +294,12 @@ def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
     cusps = found.cusps
     rows = [{**c.as_dict(), **({"certificate": c.certificate()} if certificate else {})} for c in cusps]
     if as_json:
-        out = {"design": d.name, "rho1": rho1, "cusps": rows, "method": method}
+        out = {"design": d.name, "rho1": rho1, "cusps": rows, "method": method, "certified": found.certified,
+               "reason": found.reason}
         if found.eliminant is not None:
             out["eliminant"] = found.eliminant.as_dict()
+        if found.certificate is not None:
+            out["certificate"] = found.certificate
         _json(out)
         return
     _table(f"{d.name}: {len(cusps)} cusp points in the section rho1 = {rho1:g}",
@@ -306,8 +309,9 @@ def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
     if found.eliminant is not None:
         e = found.eliminant
         _say(f"eliminant E(x), x = tan(phi/2): degree {e.degree}, {len(e.x_roots)} real roots "
-             f"(isolated exactly); {found.candidates} candidates, dropped: "
+             f"(isolated exactly); {found.candidates} candidates, not cusps: "
              + (", ".join(f"{k} {v}" for k, v in sorted(found.rejected.items())) or "none"))
+    _say(("certified: " if found.certified else "NOT certified: ") + found.reason)
 
 
 @app.command("range")

@@ -128,6 +128,7 @@ class TrigSystem:
     C: object
     F: dict
     scale: tuple  # rho_i = scale_i * r_i (1 for RPR legs)
+    N: tuple = ()  # (N11, N12, N21, N22): rows of N, legs 2 and 3
 
 
 def _to_flint(expr: sp.Expr, where: str):
@@ -170,7 +171,8 @@ def _build(design: Design) -> TrigSystem:
             if not lc.is_constant():
                 raise EliminationError(f"F{i + 1}: leading coefficient in rho{i + 1} is not constant")
             F[j + 1] = Fi * (1 / lc.leading_coefficient())
-    return TrigSystem(S, C, F, tuple(scale))
+    N = tuple(_to_flint(sub(cond.N[i, j]), f"N{i + 1}{j + 1}") for i in range(2) for j in range(2))
+    return TrigSystem(S, C, F, tuple(scale), N)
 
 
 def trig_system(design: Design) -> TrigSystem:
@@ -491,6 +493,18 @@ class Eliminant:
     G1: object = field(repr=False)
     G2: object = field(repr=False)
     E: object = field(default=None, repr=False)  # the eliminant, an fmpz_poly
+    #: the exact intermediate polynomials, for the certificate (:mod:`cuspidal.certify`):
+    #: ``K`` the final pair before the half-angle substitution (trigonometric), ``stages`` one dict
+    #: per eliminated input (``var``: its generator, ``A0``, ``A1``: ``S`` (or ``K_1``) reduced
+    #: to ``A0 + A1 r`` modulo its quadratic), ``vals`` the values substituted (``r1``, ``p``),
+    #: ``lines`` the exact univariate polynomials whose real roots are the candidates on
+    #: ``phi = pi`` / ``theta = pi`` and ``corner`` whether ``phi = theta = pi`` solves both.
+    K: tuple = field(default=(), repr=False)
+    stages: tuple = field(default=(), repr=False)
+    vals: dict = field(default_factory=dict, repr=False)
+    lines: tuple = field(default=(), repr=False)
+    corner: bool = False
+    factor_polys: tuple = field(default=(), repr=False)  # (fmpz_poly, multiplicity) of E over Q
 
     def as_dict(self) -> dict:
         return {"rho1": str(self.rho1), "eliminant_degree": self.degree,
@@ -587,9 +601,13 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
     vals = {"r1": _q(q), "p": _q(exact(design.param_value))}
     S, C = sysm.S.subs(vals), sysm.C.subs(vals)
     K1, K2 = S, C
+    stages = []
     for j, var in ((1, 5), (2, 6)):
         if j in sysm.F:
-            K1, K2 = _eliminate_input(K1, K2, sysm.F[j].subs(vals), var)
+            Fj = sysm.F[j].subs(vals)
+            A0, A1 = _reduce_linear(K1, Fj, var)
+            stages.append({"leg": j + 1, "var": var, "A0": A0, "A1": A1})
+            K1, K2 = _eliminate_input(K1, K2, Fj, var)
     for j, var in ((1, 5), (2, 6)):
         if j in sysm.F:  # the second removal re-introduces no input, check the first did not leak
             assert K1.degrees()[var] == 0 and K2.degrees()[var] == 0
@@ -613,18 +631,22 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
         rr = _real_roots(f)
         factors.append((int(f.degree()), int(mult), len(rr)))
         roots += rr
-    line = []
+    line, lines = [], []
     for fixed in ("phi", "theta"):
         l1, l2 = _on_line(K1, fixed), _on_line(K2, fixed)
         if l1.is_zero() and l2.is_zero():
             raise EliminationError(f"section rho1 = {rho1}: both conditions vanish on {fixed} = pi")
         gl = l2 if l1.is_zero() else l1 if l2.is_zero() else l1.gcd(l2)
+        lines.append((fixed, gl))
         for t in _real_roots(gl):
             line.append((np.pi, 2 * np.arctan(t)) if fixed == "phi" else (2 * np.arctan(t), np.pi))
-    if _corner(K1) and _corner(K2):
+    corner = bool(_corner(K1) and _corner(K2))
+    if corner:
         line.append((np.pi, np.pi))
     dg = tuple(int(v) for v in (*G1.degrees(), *G2.degrees()))
-    return Eliminant(exact(rho1), int(Ex.degree()), factors, np.array(sorted(roots)), line, dg, G1, G2, Ex)
+    return Eliminant(exact(rho1), int(Ex.degree()), factors, np.array(sorted(roots)), line, dg, G1, G2, Ex,
+                     K=(K1, K2), stages=tuple(stages), vals=vals, lines=tuple(lines), corner=corner,
+                     factor_polys=tuple((f, int(m)) for f, m in facs))
 
 
 # --- the rho1 values where the cusp count of a section can change --------------------------------

@@ -207,6 +207,11 @@ class Cusp:
     residual: float
     jacobian_cond: float
     triple: tuple
+    #: ``True`` when the cusp is the unique zero of the defining conditions in an interval box
+    #: (:mod:`cuspidal.certify`); the grid cross-check's cusps are Newton-converged, not boxed.
+    certified: bool = False
+    #: half-widths of its box in ``(phi, theta)`` (radians) when certified
+    box_radius: float = 0.0
 
     @property
     def rho(self) -> np.ndarray:
@@ -218,15 +223,16 @@ class Cusp:
 
     def as_dict(self) -> dict:
         return {"rho2": self.rho2, "rho3": self.rho3, "x": self.x, "y": self.y,
-                "theta_deg": float(np.degrees(self.theta)), "branch": self.branch}
+                "theta_deg": float(np.degrees(self.theta)), "branch": self.branch, "certified": self.certified}
 
     def certificate(self) -> dict:
         d = asdict(self)
         return {"residual": d["residual"], "jacobian_cond": d["jacobian_cond"],
-                "taylor_P_P1_P2_P3": list(d["triple"])}
+                "taylor_P_P1_P2_P3": list(d["triple"]), "certified": self.certified,
+                "box_radius_rad": self.box_radius}
 
 
-def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_angle=0.05):
+def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_angle=0.05, length: float = 1.0):
     """Damped Newton on the four defining equations, batched over seeds ``v`` ``(m, 4)``.
 
     Steps are capped (``max_angle`` rad in ``phi, theta``, the same relative change in the
@@ -234,6 +240,7 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
     rather than to a distant solution of the system. Returns the points and their residuals.
     """
     v = np.array(v, float)
+    units = np.array([1.0, 1.0, length, length])  # angles, then inputs in units of the section's scale
     E = cond.system(v, rho1, p) / weights
     r = np.max(np.abs(E), -1)
     active = np.isfinite(r)
@@ -247,7 +254,7 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
                 step = np.linalg.solve(J, E[active][..., None])[..., 0]
             except np.linalg.LinAlgError:
                 step = np.einsum("...ij,...j->...i", np.linalg.pinv(J), E[active])
-        scale_v = 1 + np.max(np.abs(v[active, 2:]), -1)
+        scale_v = length + np.max(np.abs(v[active, 2:]), -1)
         cap = np.maximum.reduce([np.max(np.abs(step[:, :2]), -1) / max_angle,
                                  np.max(np.abs(step[:, 2:]), -1) / (max_angle * scale_v),
                                  np.ones(len(step))])
@@ -262,7 +269,7 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
             good = np.isfinite(rw) & (rw <= (1 - 1e-4 * lam[pending]) * r[idx[pending]])
             sel = idx[pending][good]
             v[sel], E[sel], r[sel] = w[good], Ew[good], rw[good]
-            done_small = np.max(np.abs(lam[pending][good, None] * step[pending][good]), -1) < 1e-13 * (1 + np.max(np.abs(w[good]), -1))
+            done_small = np.max(np.abs(lam[pending][good, None] * step[pending][good]) / units, -1) < 1e-13
             active[sel[done_small]] = False
             pend_idx = np.flatnonzero(pending)
             pending[pend_idx[good]] = False
@@ -301,7 +308,9 @@ def taylor_at(design: Design, rho, theta) -> np.ndarray:
 
 
 def _scale(design: Design, rho1: float) -> float:
-    return 1.0 + np.max(np.abs(design.base)) + np.max(np.abs(design.b)) + abs(rho1) + np.max(design.link)
+    """The section's length scale (the design's size plus the constant input): every tolerance on
+    lengths below is relative to it, so the results do not depend on the units."""
+    return float(design.size + abs(rho1))
 
 
 @dataclass(frozen=True)
@@ -330,10 +339,17 @@ class CuspSearch:
     candidates: int
     rejected: dict
     eliminant: object = None
+    #: whether the count is certified (every candidate accounted for), and why or why not
+    certified: bool = False
+    reason: str = ""
+    certificate: dict | None = None
 
     def as_dict(self) -> dict:
         out = {"design": self.design, "rho1": self.rho1, "method": self.method, "cusps": len(self.cusps),
-               "candidates": self.candidates, "rejected": dict(self.rejected)}
+               "candidates": self.candidates, "rejected": dict(self.rejected), "certified": self.certified,
+               "reason": self.reason}
+        if self.certificate is not None:
+            out["certificate"] = self.certificate
         if self.eliminant is not None:
             out["eliminant"] = self.eliminant.as_dict()
         return out
@@ -419,7 +435,56 @@ def _grid_seeds(design, cond, rho1, grid):
     return out
 
 
+GRID_REASON = ("torus-grid seeds: complete only if the grid separates the cusps (a cross-check, not a "
+               "certificate); each cusp Newton-converged, not boxed")
+
+
+def _search_certified(design, rho1) -> CuspSearch:
+    """The elimination with the interval certificate (:func:`cuspidal.certify.certify_section`)."""
+    from .certify import certify_section
+    from .elimination import eliminate, trig_system
+
+    elim = eliminate(design, rho1)
+    cert = certify_section(design, elim, trig_system(design))
+    cond = section_conditions(design)
+    p = design.param_value
+    scale = _scale(design, rho1)
+    weights = scale ** np.array([2.0, 2.0, 4.0, 6.0])
+    found = []
+    for rec in cert.cusps:
+        phi = float(np.angle(np.exp(1j * rec["phi"])))
+        theta = float(np.angle(np.exp(1j * rec["theta"])))
+        X = section_pose(design, rho1, phi, theta)
+        rho = [rho1, 0.0, 0.0]
+        for i in (1, 2):
+            if design.kinds[i] == "PRR":
+                rho[i] = float(rec["r"][f"r{i + 1}"]) * trig_system(design).scale[i]
+            else:
+                a, _ = kin.circles(design, np.array(rho))
+                rho[i] = float(np.linalg.norm(kin.platform_points(design, X)[i] - design.base[i]))
+        rho = np.array(rho)
+        jik = kin.j_ikp(design, X, rho)
+        br = [1] + [int(np.sign(jik[i])) if design.kinds[i] == "PRR" else 1 for i in (1, 2)]
+        v = np.array([phi, theta, rho[1], rho[2]])
+        res = float(np.max(np.abs(cond.system(v, rho1, p) / weights)))
+        J = cond.jacobian(v, rho1, p) * np.array([1.0, 1.0, scale, scale])[None, :] / weights[:, None]
+        jc = float(np.linalg.cond(J))
+        tay = taylor_at(design, rho, theta)
+        found.append(Cusp(float(rho1), float(rho[1]), float(rho[2]), float(X[0]), float(X[1]), theta, phi,
+                          branch_label(design, br), res, jc, tuple(float(t) for t in tay), True,
+                          float(rec["box"].radius[0])))
+    found.sort(key=lambda c: (c.branch, c.rho2, c.rho3))
+    rejected: dict = {}
+    for a in cert.accounted:
+        if a.outcome != "cusp":
+            rejected[a.outcome] = rejected.get(a.outcome, 0) + 1
+    return CuspSearch(design.name, float(rho1), "elimination", found, len(cert.accounted), rejected, elim,
+                      cert.certified, cert.reason, cert.as_dict())
+
+
 def _search(design, rho1, grid, tol, method) -> CuspSearch:
+    if method == "elimination":
+        return _search_certified(design, rho1)
     cond = section_conditions(design)
     p = design.param_value
     scale = _scale(design, rho1)
@@ -443,20 +508,20 @@ def _search(design, rho1, grid, tol, method) -> CuspSearch:
     v0 = np.concatenate(starts, 0) if starts else np.zeros((0, 4))
     n_cand = len(v0)
     if n_cand:
-        V, res = _newton(cond, v0, rho1, p, weights)
+        V, res = _newton(cond, v0, rho1, p, weights, length=scale)
         for v, r in zip(V, res):
             if not np.isfinite(r) or r > tol:
                 rejected["not converged"] = rejected.get("not converged", 0) + 1
                 continue
-            if any(_near_found(c, v) for c in found):
+            if any(_near_found(c, v, scale) for c in found):
                 continue
             cusp, why = _certify(design, cond, rho1, v, float(r), scale)
             if cusp is None:
                 rejected[why] = rejected.get(why, 0) + 1
-            elif not any(_same(cusp, c) for c in found):
+            elif not any(_same(cusp, c, scale) for c in found):
                 found.append(cusp)
     found.sort(key=lambda c: (c.branch, c.rho2, c.rho3))
-    return CuspSearch(design.name, float(rho1), method, found, n_cand, rejected, elim)
+    return CuspSearch(design.name, float(rho1), method, found, n_cand, rejected, elim, False, GRID_REASON)
 
 
 def _sign_change_cells(Z: np.ndarray) -> np.ndarray:
@@ -473,14 +538,14 @@ def _torus_dist(p1, t1, p2, t2) -> float:
     return max(abs(np.angle(np.exp(1j * (p1 - p2)))), abs(np.angle(np.exp(1j * (t1 - t2)))))
 
 
-def _same(a: Cusp, b: Cusp) -> bool:
-    return (a.branch == b.branch and abs(a.rho2 - b.rho2) < 1e-6 and abs(a.rho3 - b.rho3) < 1e-6
+def _same(a: Cusp, b: Cusp, scale: float) -> bool:
+    return (a.branch == b.branch and abs(a.rho2 - b.rho2) < 1e-6 * scale and abs(a.rho3 - b.rho3) < 1e-6 * scale
             and abs(np.angle(np.exp(1j * (a.theta - b.theta)))) < 1e-6)
 
 
-def _near_found(c: Cusp, v) -> bool:
+def _near_found(c: Cusp, v, scale: float) -> bool:
     return (_torus_dist(c.phi, c.theta, v[0], v[1]) < 1e-7
-            and abs(c.rho2 - v[2]) + abs(c.rho3 - v[3]) < 1e-7 * (1 + abs(c.rho2) + abs(c.rho3)))
+            and abs(c.rho2 - v[2]) + abs(c.rho3 - v[3]) < 1e-7 * scale)
 
 
 def _certify(design, cond, rho1, v, res, scale):
@@ -500,7 +565,8 @@ def _certify(design, cond, rho1, v, res, scale):
     rows = cond.N_rows(v, rho1, design.param_value)
     if np.min(np.linalg.norm(rows, axis=-1)) < 1e-8 * scale**2:
         return None, "vanishing row of N"
-    J = cond.jacobian(v, rho1, design.param_value)
+    J = cond.jacobian(v, rho1, design.param_value) * np.array([1.0, 1.0, scale, scale])[None, :] \
+        / (scale ** np.array([2.0, 2.0, 4.0, 6.0]))[:, None]  # unknowns and equations in the section's units
     jc = float(np.linalg.cond(J))
     if not np.isfinite(jc) or jc > 1e10:
         return None, "not isolated (singular Jacobian)"
