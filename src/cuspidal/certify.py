@@ -97,13 +97,9 @@ class TrigPoly:
             a = np.abs(self._c) * np.prod(w ** self._E, axis=1)
         return float(np.sum(t)), float(np.sum(a))
 
-    def __call__(self, vals) -> arb:
-        pw = []
-        for k in range(_NG):
-            row = [arb(1)]
-            for _ in range(self.degs[k]):
-                row.append(row[-1] * vals[k])
-            pw.append(row)
+    def __call__(self, vals, pw=None) -> arb:
+        if pw is None:
+            pw = _powers(vals, self.degs)
         out = arb(0)
         for m, c in self.terms:
             t = arb(c)
@@ -112,6 +108,17 @@ class TrigPoly:
                     t *= pw[k][m[k]]
             out += t
         return out
+
+
+def _powers(vals, degs) -> list:
+    """``vals[k] ** e`` for ``e <= degs[k]``, one row per generator."""
+    pw = []
+    for k in range(_NG):
+        row = [arb(1)]
+        for _ in range(degs[k]):
+            row.append(row[-1] * vals[k])
+        pw.append(row)
+    return pw
 
 
 #: Unknowns of a square system: the section's angles and the inputs' generators.
@@ -152,9 +159,43 @@ class Square:
                 vals[_GEN[u]] = v
         return vals
 
+    def _degs(self):
+        if getattr(self, "_alldegs", None) is None:
+            polys = list(self.f) + [j for row in self.J for j in row]
+            self._alldegs = [max(q.degs[k] for q in polys) for k in range(_NG)]
+        return self._alldegs
+
     def values(self, z):
         vals = self._vals(z)
-        return [f(vals) for f in self.f]
+        pw = _powers(vals, self._degs())
+        return [f(vals, pw) for f in self.f]
+
+    def _pack(self):
+        """All terms of ``f`` and ``J`` in one array, for one vectorised evaluation."""
+        if getattr(self, "_packed", None) is None:
+            polys = list(self.f) + [j for row in self.J for j in row]
+            E = np.concatenate([q._E for q in polys], 0)
+            c = np.concatenate([q._c for q in polys])
+            lens = np.array([len(q._c) for q in polys])
+            starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
+            self._packed = (E, c, starts, lens == 0)
+        return self._packed
+
+    def _all_floats(self, z, length: float = 1.0):
+        E, c, starts, empty = self._pack()
+        v = np.asarray(self._fvals(z), float)
+        w = np.maximum(np.abs(v), length)
+        w[:4] = 1.0
+        with np.errstate(all="ignore"):
+            t = c * np.prod(v ** E, axis=1)
+            a = np.abs(c) * np.prod(w ** E, axis=1)
+        if len(t) == 0:
+            n = len(starts)
+            return np.zeros(n), np.zeros(n)
+        vals = np.add.reduceat(t, np.minimum(starts, len(t) - 1))
+        mags = np.add.reduceat(a, np.minimum(starts, len(t) - 1))
+        vals[empty], mags[empty] = 0.0, 0.0
+        return vals, mags
 
     def _fvals(self, z):
         vals = [0.0] * _NG
@@ -171,20 +212,21 @@ class Square:
     def residual(self, z, length: float = 1.0) -> float:
         """Largest relative residual ``|f_k| / sum |terms of f_k|`` in floating point (inputs
         weighted as at least ``length``)."""
-        vals = self._fvals(z)
-        out = 0.0
-        for f in self.f:
-            v, a = f.floats(vals, length)
-            out = max(out, abs(v) / a if a > 0 else (0.0 if v == 0 else math.inf))
-        return out
+        vals, mags = self._all_floats(z, length)
+        n = len(self.f)
+        v, a = vals[:n], mags[:n]
+        with np.errstate(all="ignore"):
+            r = np.where(a > 0, np.abs(v) / np.where(a > 0, a, 1.0), np.where(v == 0, 0.0, np.inf))
+        return float(np.max(r)) if n else 0.0
 
     def newton_floats(self, z, iterations: int = 8):
         """A few Newton steps in floating point (a start for the ball arithmetic)."""
         z = np.array(z, float)
+        n = len(self.f)
         for _ in range(iterations):
-            vals = self._fvals(z)
-            F = np.array([f.floats(vals)[0] for f in self.f])
-            J = np.array([[j.floats(vals)[0] for j in row] for row in self.J])
+            vals, _m = self._all_floats(z)
+            F = vals[:n]
+            J = vals[n:].reshape(n, len(self.unknowns))
             try:
                 step = np.linalg.solve(J, F)
             except np.linalg.LinAlgError:
@@ -198,7 +240,8 @@ class Square:
 
     def jacobian(self, z) -> arb_mat:
         vals = self._vals(z)
-        return arb_mat([[j(vals) for j in row] for row in self.J])
+        pw = _powers(vals, self._degs())
+        return arb_mat([[j(vals, pw) for j in row] for row in self.J])
 
 
 def _mid(a: arb) -> arb:
@@ -243,7 +286,7 @@ def krawczyk(system: Square, z0, scales, precisions=PRECISIONS) -> Box | None:
                 if not all(s.is_finite() for s in step):
                     break
                 z = [_mid(a - s) for a, s in zip(z, step)]
-                small = all(abs(float(s.mid())) <= 2.0 ** (-prec + 8) * sc for s, sc in zip(step, scales))
+                small = all(abs(float(s.mid())) <= 2.0 ** (-prec / 2) * sc for s, sc in zip(step, scales))
                 if small:
                     ok = True
                     break
@@ -461,11 +504,17 @@ class _Section:
     """Everything the certificate of one section needs, built from the exact elimination."""
 
     def __init__(self, design, elim, sysm):
+        from .elimination import rotate_chart
+
         vals = elim.vals
         self.design, self.elim = design, elim
-        self.S, self.C = sysm.S.subs(vals), sysm.C.subs(vals)
-        self.F = {j: f.subs(vals) for j, f in sysm.F.items()}  # 1 -> leg 2, 2 -> leg 3
-        self.N = [n.subs(vals) for n in sysm.N]
+        # the chart's angles: phi = phi' + offset[0], theta = theta' + offset[1]; every polynomial
+        # here is in the chart's angles, the geometry and the inverse kinematics in the true ones
+        self.offset = (elim.chart[0] * math.pi / 2, elim.chart[1] * math.pi / 2)
+        rot = lambda poly: rotate_chart(poly.subs(vals), *elim.chart)  # noqa: E731
+        self.S, self.C = rot(sysm.S), rot(sysm.C)
+        self.F = {j: rot(f) for j, f in sysm.F.items()}  # 1 -> leg 2, 2 -> leg 3
+        self.N = [rot(n) for n in sysm.N]
         self.prr = [design.kinds[i] == "PRR" for i in (1, 2)]
         unk = ["phi", "theta"] + [f"r{i + 2}" for i, p in enumerate(self.prr) if p]
         polys = [self.S, self.C] + [self.F[j] for j in (1, 2) if j in self.F]
@@ -497,12 +546,19 @@ class _Section:
         self.C1, self.C2 = _y_coefficients(elim.G1), _y_coefficients(elim.G2)
 
     # -- starting points for the square systems: the inputs of the PRR legs from the inverse kinematics
+    def _true(self, phi, theta):
+        """Chart angles -> the section's angles (floats or balls)."""
+        if isinstance(phi, arb):
+            return phi + arb.pi() * self.elim.chart[0] / 2, theta + arb.pi() * self.elim.chart[1] / 2
+        return phi + self.offset[0], theta + self.offset[1]
+
     def _starts(self, phi: float, theta: float, unknowns):
         from .section import branches, section_map
 
         starts = []
+        tphi, ttheta = self._true(phi, theta)
         for br in branches(self.design):
-            r2, r3 = section_map(self.design, float(self.elim.rho1), phi, theta, br)
+            r2, r3 = section_map(self.design, float(self.elim.rho1), tphi, ttheta, br)
             r = {"r2": float(r2) / self.kscale[1], "r3": float(r3) / self.kscale[2]}
             z = [phi, theta] + [r[u] for u in unknowns[2:]]
             if all(np.isfinite(z)):
@@ -525,7 +581,7 @@ class _Section:
                     return False, f"a row of N (leg {i + 2}) not separated from zero", ""
             r = {k: z[idx] for idx, k in enumerate(self.cusp_unknowns) if k.startswith("r")}
             rgen = {5: r.get("r2"), 6: r.get("r3")}
-            pts = self.geometry.points(z[0], z[1], rgen)
+            pts = self.geometry.points(*self._true(z[0], z[1]), rgen)
             label = ""
             for i, (B, d) in zip((1, 2), pts):
                 if self.design.kinds[i] == "RPR":
@@ -548,7 +604,7 @@ class _Section:
         import itertools
 
         g = self.geometry
-        pts = g.points(Phi, Theta, {5: arb(0), 6: arb(0)})  # B_i do not depend on the inputs
+        pts = g.points(*self._true(Phi, Theta), {5: arb(0), 6: arb(0)})  # B_i do not depend on the inputs
         choices = []
         for i, (B, _d) in zip((1, 2), pts):
             if self.design.kinds[i] != "PRR":
@@ -563,8 +619,7 @@ class _Section:
             if disc < 0:
                 choices.append([])  # the leg cannot reach anywhere on the box: no real input
                 continue
-            lo = max(float(disc.lower()), 0.0)
-            root = arb(0.5 * (lo + float(disc.upper())), 0.5 * (float(disc.upper()) - lo)).sqrt()
+            root = disc.nonnegative_part().sqrt()  # an enclosure of the real roots' half-distance
             k = arb(self.kscale[i])  # rho = k r
             choices.append([(along + root) / k, (along - root) / k])
         for combo in itertools.product(*choices):
@@ -597,7 +652,8 @@ class _Section:
             ok, why, label = self._cusp_conditions(box)
             if ok:
                 zf = box.floats()
-                return "cusp", True, {"phi": zf[0], "theta": zf[1], "box": box, "branch": label,
+                tphi, ttheta = self._true(zf[0], zf[1])
+                return "cusp", True, {"phi": tphi, "theta": ttheta, "box": box, "branch": label,
                                       "r": {u: v for u, v in zip(self.cusp_unknowns[2:], zf[2:])}}
             # a zero of the defining conditions that is not a cusp (zero-length leg, reach boundary,
             # vanishing row): the extraneous systems below, else report why
@@ -622,15 +678,13 @@ class _Section:
 
 
 def _root_balls(elim, prec: int):
-    """Every real root of ``E`` as a ball at ``prec`` bits, with its factor and multiplicity."""
+    """Every real root of ``E`` as a ball refined to ``prec`` bits (from the elimination's isolating
+    balls), with its factor and multiplicity."""
     out = []
     with _Prec(prec):
-        for f, m in elim.factor_polys:
-            if f.degree() < 1:
-                continue
-            for r, _mult in f.complex_roots():
-                if r.imag.is_zero():
-                    out.append((r.real, f, m))
+        for X, k in elim.root_balls:
+            f, m = elim.factor_polys[k]
+            out.append((_refine(f, X, prec), f, m))
     return out
 
 
@@ -651,7 +705,8 @@ def certify_section(design, elim, sysm) -> Certificate:
         return check
 
     for idx, (X, f, mult) in enumerate(roots):
-        where = f"x = tan(phi/2) = {float(X.mid()):.12g}"
+        where = (f"x = tan(phi/2) = {float(X.mid()):.12g}" if elim.chart == (0, 0) else
+                 f"x = tan((phi - {elim.chart[0]} pi/2)/2) = {float(X.mid()):.12g}")
         entry = None
         if f.degree() == 1:  # a rational root: the fibre exactly
             entry = _rational_fibre(sec, X, f, mult, where, exclusive_for(idx), cusps, fibre_y, idx)
@@ -708,16 +763,16 @@ def certify_section(design, elim, sysm) -> Certificate:
         z = gl.numer() if isinstance(gl, flint.fmpq_poly) else gl
         with _Prec(2 * PRECISIONS[0]):
             line_roots = [r.real for r, _m in z.complex_roots() if r.imag.is_zero()]
-        for t in line_roots:
+        for own, t in enumerate(line_roots):
             other = 2 * math.atan(float(t.mid()))
             phi, theta = (math.pi, other) if fixed == "phi" else (other, math.pi)
             where = f"{fixed} = pi, {'theta' if fixed == 'phi' else 'phi'} = {other:.12g}"
-            outcome, ok, cusp = sec.classify(phi, theta, _line_check(fixed, roots, fibre_y))
+            outcome, ok, cusp = sec.classify(phi, theta, _line_check(fixed, roots, fibre_y, own, line_roots))
             accounted.append(Accounted(where, outcome, ok, cusp=cusp))
             if cusp is not None:
                 cusps.append(cusp)
     if elim.corner:
-        outcome, ok, cusp = sec.classify(math.pi, math.pi, _line_check("both", roots, fibre_y))
+        outcome, ok, cusp = sec.classify(math.pi, math.pi, _line_check("both", roots, fibre_y, 0, []))
         accounted.append(Accounted("phi = theta = pi", outcome, ok, cusp=cusp))
         if cusp is not None:
             cusps.append(cusp)
@@ -734,9 +789,6 @@ def certify_section(design, elim, sysm) -> Certificate:
                   "conditions in its box (Krawczyk), with no vanishing row of N, positive RPR lengths and fixed "
                   "PRR working modes on the box")
     return Certificate(not bad, reason, cusps, accounted, top)
-
-
-_ROOTS: dict = {}
 
 
 def _clustered_fibre(sec, f, X, where, mult, fibre_y, idx) -> Accounted | None:
@@ -759,19 +811,21 @@ def _clustered_fibre(sec, f, X, where, mult, fibre_y, idx) -> Accounted | None:
             lead = sj[0]
             mono = [c / lead for c in sj]  # highest first, mono[0] = 1
             centre = arb((-mono[1] / j).mid())
-            # the coefficients of the polynomial in (y - centre)
             n = j
             low = mono[::-1]
-            shifted = []
+            shifted = []  # the coefficients of the polynomial in (y - centre)
             for k in range(n + 1):
                 acc = arb(0)
                 for m in range(k, n + 1):
                     acc += low[m] * arb(math.comb(m, k)) * centre ** (m - k)
                 shifted.append(acc)
             R = 0.0
-            for k in range(n):
-                bound = float(abs(shifted[k]).upper())
-                R = max(R, 2 * bound ** (1.0 / (n - k)))
+            lead_low = float(abs(shifted[n]).lower())
+            if not lead_low > 0:
+                continue
+            for k in range(n):  # Fujiwara: every root within 2 max |a_k / a_n|^(1/(n-k)); 1 % margin for rounding
+                bound = float(abs(shifted[k]).upper()) / lead_low
+                R = max(R, 2.02 * bound ** (1.0 / (n - k)))
             if not math.isfinite(R) or R > 1e-12 * (1 + abs(float(centre.mid()))):
                 continue
             Y = arb(centre.mid(), R)
@@ -783,46 +837,61 @@ def _clustered_fibre(sec, f, X, where, mult, fibre_y, idx) -> Accounted | None:
 
 
 def _refine(f: fmpz_poly, X: arb, prec: int) -> arb:
-    """The root of ``f`` in the ball ``X``, at ``prec`` bits (the roots of ``f`` isolated again at
-    that precision, once per factor)."""
-    key = (str(f), prec)
-    if key not in _ROOTS:
-        if len(_ROOTS) > 256:
-            _ROOTS.clear()
-        _ROOTS[key] = [r.real for r, _m in f.complex_roots() if r.imag.is_zero()]
-    for r in _ROOTS[key]:
-        if r.overlaps(X):
-            return r
-    return X
+    """The simple real root of ``f`` in the isolating ball ``X``, refined to ``prec`` bits by the
+    interval Newton operator ``N(Y) = m - f(m)/f'(Y)``: ``N(Y)`` holds the root whenever ``Y``
+    does, and ``N(Y) & Y`` shrinks quadratically to the working precision (called at it)."""
+    df = f.derivative()
+    Y = X
+    for _ in range(100):
+        d = df(Y)
+        if _contains_zero(d):
+            break
+        m = arb(Y.mid())
+        N = m - f(m) / d
+        if not N.overlaps(Y):
+            break
+        Z = N.intersection(Y)
+        if float(Z.rad()) >= 0.9 * float(Y.rad()):
+            return Z
+        Y = Z
+    return Y
 
 
-def _line_check(fixed, roots, fibre_y):
-    """The box of a point at infinity holds no finite common point: for ``phi = pi`` no real root of
-    ``E`` is as large as ``tan(phi/2)`` on the box; for ``theta = pi`` no finite fibre point above
-    a root in the box's ``x`` range is as large as ``tan(theta/2)``."""
+def _line_check(fixed, roots, fibre_y, own, line_roots):
+    """The box of a point at infinity holds exactly this line point and no finite common point:
+    its other angle's half-angle tangent meets only this root (``own``) of the line's exact gcd
+    (``line_roots``); for ``phi = pi`` every real root of ``E`` is smaller than ``|tan(phi/2)|`` on
+    the box; for ``theta = pi`` every finite fibre point above a root in the box's ``x`` range is
+    smaller than ``|tan(theta/2)|``."""
+    def lower_tan(half: arb) -> arb:  # a lower bound of |tan| on the ball, as a ball
+        c = abs(half.cos())
+        s_ = abs(half.sin())
+        cu = arb(c.upper())
+        return arb(s_.lower()) / cu if cu > 0 else arb("inf")
+
     def check(box):
         with _Prec(box.prec):
-            ok = True
+            Phi, Theta = box.ball(0), box.ball(1)
+            if fixed in ("phi", "theta"):
+                T = (Theta / 2).tan() if fixed == "phi" else (Phi / 2).tan()
+                if not T.is_finite() or not T.overlaps(line_roots[own]):
+                    return False
+                if any(T.overlaps(r) for k, r in enumerate(line_roots) if k != own):
+                    return False
             if fixed in ("phi", "both"):
-                cot = (box.ball(0) / 2).cos() / (box.ball(0) / 2).sin() if not _contains_zero((box.ball(0) / 2).sin()) else None
-                cphi = (box.ball(0) / 2).cos()
-                M = abs(float(cphi.mid())) + float(cphi.rad())
-                # |tan(phi/2)| >= sin/|cos| >= (1 - M)/M on the box; every real root of E must be smaller
-                bound = (1 - M) / M if M > 0 else math.inf
-                ok &= all(abs(float(r.mid())) + float(r.rad()) < bound for r, _, _ in roots)
-                _ = cot
+                bound = lower_tan(Phi / 2)
+                if not all(abs(r) < bound for r, _, _ in roots):
+                    return False
             if fixed in ("theta", "both"):
-                cth = (box.ball(1) / 2).cos()
-                M = abs(float(cth.mid())) + float(cth.rad())
-                bound = (1 - M) / M if M > 0 else math.inf
-                X = (box.ball(0) / 2).tan() if fixed == "theta" else None
+                bound = lower_tan(Theta / 2)
+                X = (Phi / 2).tan() if fixed == "theta" else None
                 for k, (r, _, _) in enumerate(roots):
                     if X is not None and not X.overlaps(r):
                         continue
                     Ys = fibre_y.get(k)
-                    if Ys is None or not all(abs(float(Y.mid())) + float(Y.rad()) < bound for Y in Ys):
-                        ok = False
-            return ok
+                    if Ys is None or not all(abs(Y) < bound for Y in Ys):
+                        return False
+            return True
     return check
 
 

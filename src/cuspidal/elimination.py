@@ -292,8 +292,9 @@ def _corner(poly) -> bool:
     return val == 0
 
 
-def _real_roots(f) -> list[float]:
-    """Exactly isolated real roots of a univariate rational polynomial, as floats (ball midpoints)."""
+def _real_roots(f, balls: list | None = None) -> list[float]:
+    """Exactly isolated real roots of a univariate rational polynomial, as floats (ball midpoints);
+    the isolating balls are appended to ``balls`` if given."""
     if f.degree() < 1:
         return []
     z = f.numer() if isinstance(f, flint.fmpq_poly) else f
@@ -301,6 +302,8 @@ def _real_roots(f) -> list[float]:
     for r, _m in z.complex_roots():
         if r.imag.is_zero():
             out.append(float(r.real.mid()))
+            if balls is not None:
+                balls.append(r.real)
     return out
 
 
@@ -505,6 +508,8 @@ class Eliminant:
     lines: tuple = field(default=(), repr=False)
     corner: bool = False
     factor_polys: tuple = field(default=(), repr=False)  # (fmpz_poly, multiplicity) of E over Q
+    chart: tuple = (0, 0)  # quarter turns of the half-angle chart (see :func:`eliminate`)
+    root_balls: tuple = field(default=(), repr=False)  # (isolating arb ball, index in factor_polys)
 
     def as_dict(self) -> dict:
         return {"rho1": str(self.rho1), "eliminant_degree": self.degree,
@@ -573,7 +578,27 @@ def _too_tall(rho1, why: str) -> str:
             "with the digits of rho1 (its exponent included), give it with fewer significant digits")
 
 
-def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Eliminant:
+def rotate_chart(poly, turns_phi: int, turns_theta: int):
+    """``poly(cp, sp, ct, st, ...)`` in the chart ``phi = phi' + turns_phi pi/2``,
+    ``theta = theta' + turns_theta pi/2`` (exact: a quarter turn maps ``cos -> -sin'``,
+    ``sin -> cos'``)."""
+    if not (turns_phi % 4 or turns_theta % 4):
+        return poly
+    out = {}
+    for m, c in poly.to_dict().items():
+        e = [int(v) for v in m]
+        sign = 1
+        for (ic, is_), turns in (((0, 1), turns_phi % 4), ((2, 3), turns_theta % 4)):
+            for _ in range(turns):  # cos^a sin^b -> (-sin)^a cos^b
+                a, b = e[ic], e[is_]
+                sign *= (-1) ** a
+                e[ic], e[is_] = b, a
+        key = tuple(e)
+        out[key] = out.get(key, 0) + sign * c
+    return poly.context().from_dict({k: v for k, v in out.items() if v != 0})
+
+
+def eliminate(design: Design, rho1: float, resultant: str = "modular", chart: tuple = (0, 0)) -> Eliminant:
     """Eliminate the section ``rho1`` of ``design`` to ``E(x)`` and isolate its real roots.
 
     See the module docstring for the steps and for what is exact.
@@ -584,6 +609,11 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
         How ``Res_y(G_1, G_2)`` is computed: :func:`resultant_y` (default), or flint's bivariate
         resultant (the previous method, several times slower on designs with PRR legs; the same
         polynomial up to a constant factor).
+    chart : (int, int)
+        Quarter turns of the half-angle chart: ``x = tan((phi - chart[0] pi/2)/2)``,
+        ``y = tan((theta - chart[1] pi/2)/2)``. The certificate is best conditioned where the
+        solutions lie far from the chart's points at infinity: for sections far larger than the
+        design they crowd near ``phi, theta in {0, pi}``, and ``(1, 1)`` puts them at ``+-1``.
 
     Raises
     ------
@@ -599,12 +629,13 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
         raise EliminationError(_too_tall(rho1, f"beyond the {MAX_RHO1_BITS} bits the elimination goes to"))
     sysm = trig_system(design)
     vals = {"r1": _q(q), "p": _q(exact(design.param_value))}
-    S, C = sysm.S.subs(vals), sysm.C.subs(vals)
+    rot = lambda poly: rotate_chart(poly.subs(vals), *chart)  # noqa: E731
+    S, C = rot(sysm.S), rot(sysm.C)
     K1, K2 = S, C
     stages = []
     for j, var in ((1, 5), (2, 6)):
         if j in sysm.F:
-            Fj = sysm.F[j].subs(vals)
+            Fj = rot(sysm.F[j])
             A0, A1 = _reduce_linear(K1, Fj, var)
             stages.append({"leg": j + 1, "var": var, "A0": A0, "A1": A1})
             K1, K2 = _eliminate_input(K1, K2, Fj, var)
@@ -626,9 +657,11 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
     if Ex.is_zero():
         raise EliminationError(f"section rho1 = {rho1}: the eliminant vanishes identically")
     _, facs = Ex.factor()
-    factors, roots = [], []
-    for f, mult in facs:
-        rr = _real_roots(f)
+    factors, roots, balls = [], [], []
+    for k, (f, mult) in enumerate(facs):
+        bk: list = []
+        rr = _real_roots(f, bk)
+        balls += [(b, k) for b in bk]
         factors.append((int(f.degree()), int(mult), len(rr)))
         roots += rr
     line, lines = [], []
@@ -646,7 +679,8 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
     dg = tuple(int(v) for v in (*G1.degrees(), *G2.degrees()))
     return Eliminant(exact(rho1), int(Ex.degree()), factors, np.array(sorted(roots)), line, dg, G1, G2, Ex,
                      K=(K1, K2), stages=tuple(stages), vals=vals, lines=tuple(lines), corner=corner,
-                     factor_polys=tuple((f, int(m)) for f, m in facs))
+                     factor_polys=tuple((f, int(m)) for f, m in facs), chart=tuple(chart),
+                     root_balls=tuple(balls))
 
 
 # --- the rho1 values where the cusp count of a section can change --------------------------------

@@ -439,6 +439,11 @@ GRID_REASON = ("torus-grid seeds: complete only if the grid separates the cusps 
                "certificate); each cusp Newton-converged, not boxed")
 
 
+#: Half-angle charts the certified search tries, in quarter turns of (phi, theta): the default,
+#: then one where the crowded regions of sections far larger than the design lie at +-1.
+CHARTS = ((0, 0), (1, 1))
+
+
 def _search_certified(design, rho1) -> CuspSearch:
     """The elimination with the interval certificate (:func:`cuspidal.certify.certify_section`)."""
     from .certify import certify_section
@@ -446,6 +451,16 @@ def _search_certified(design, rho1) -> CuspSearch:
 
     elim = eliminate(design, rho1)
     cert = certify_section(design, elim, trig_system(design))
+    for chart in CHARTS[1:]:
+        if cert.certified:
+            break
+        # the solutions crowd near the chart's points at infinity (sections far larger than the
+        # design): the same elimination in a chart turned by a quarter of a turn
+        e2 = eliminate(design, rho1, chart=chart)
+        c2 = certify_section(design, e2, trig_system(design))
+        if c2.certified or sum(a.certified for a in c2.accounted) / max(1, len(c2.accounted)) > \
+                sum(a.certified for a in cert.accounted) / max(1, len(cert.accounted)):
+            elim, cert = e2, c2
     cond = section_conditions(design)
     p = design.param_value
     scale = _scale(design, rho1)
