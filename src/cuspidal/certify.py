@@ -842,7 +842,8 @@ def _refine(f: fmpz_poly, X: arb, prec: int) -> arb:
     does, and ``N(Y) & Y`` shrinks quadratically to the working precision (called at it)."""
     df = f.derivative()
     Y = X
-    for _ in range(100):
+    stalls = 0
+    for _ in range(200):
         d = df(Y)
         if _contains_zero(d):
             break
@@ -851,9 +852,10 @@ def _refine(f: fmpz_poly, X: arb, prec: int) -> arb:
         if not N.overlaps(Y):
             break
         Z = N.intersection(Y)
-        if float(Z.rad()) >= 0.9 * float(Y.rad()):
-            return Z
+        stalls = stalls + 1 if float(Z.rad()) >= 0.9 * float(Y.rad()) else 0
         Y = Z
+        if stalls >= 3 or float(Y.rad()) <= 2.0 ** (-prec + 4) * abs(float(Y.mid())):
+            break
     return Y
 
 

@@ -260,7 +260,8 @@ def dkp_cmd(design: str = typer.Argument(..., help="design name or file"),
     sol = solve_dkp(d, r)
     if len(sol) == 0:
         _fail(f"no real assembly mode at rho = {r.tolist()} for design {shown(d.name)}")
-    out = {"design": d.name, "rho": r.tolist(), "solutions": sol.as_dicts()}
+    out = {"design": d.name, "rho": r.tolist(), "solutions": sol.as_dicts(), "certified": sol.certified,
+           "reason": sol.reason}
     if as_json:
         _json(out)
         return
@@ -268,6 +269,7 @@ def dkp_cmd(design: str = typer.Argument(..., help="design name or file"),
            ("mode", "x", "y", "theta [deg]", "det J_DKP", "det J_IKP"),
            [(x["mode"], f"{x['x']:.6f}", f"{x['y']:.6f}", f"{x['theta_deg']:.6f}", f"{x['det_j_dkp']:.6g}",
              f"{x['det_j_ikp']:.6g}") for x in out["solutions"]])
+    _say(("certified: " if sol.certified else "NOT certified: ") + sol.reason)
 
 
 @app.command("cusps")

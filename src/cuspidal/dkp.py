@@ -37,8 +37,9 @@ def _circle_sym(design: Design, i: int):
     return (base[0] + RHO[i] * u[0], base[1] + RHO[i] * u[1]), design.sym["link"][i] ** 2
 
 
-def _eliminate(design: Design) -> sp.Poly:
-    """The degree-6 polynomial ``P(t; rho, p)`` of the design (sympy ``Poly`` in ``t``)."""
+def _eliminate(design: Design, with_det: bool = False):
+    """The degree-6 polynomial ``P(t; rho, p)`` of the design (sympy ``Poly`` in ``t``), and with
+    ``with_det`` also the determinant ``D(t)`` of the linear system (times ``(1 + t^2)``)."""
     c, s, w = 1 - T**2, 2 * T, 1 + T**2  # cos, sin times (1 + t^2)
     (a1x, a1y), R1 = _circle_sym(design, 0)
     b = design.sym["b"]
@@ -57,7 +58,7 @@ def _eliminate(design: Design) -> sp.Poly:
     P, rem = sp.div(Q, sp.Poly(1 + T**2, T))
     if not rem.is_zero:  # pragma: no cover - an identity of the elimination
         raise RuntimeError("elimination: (1 + t^2) does not divide the resultant form")
-    return P
+    return (P, sp.Poly(D, T)) if with_det else P
 
 
 def _vectorize(exprs, args):
@@ -81,6 +82,7 @@ class DKPPolynomial:
     param: sp.Symbol
     _coeffs: object
     _drho: object  # d coeffs / d(rho2, rho3): (..., 2, n)
+    det_exprs: tuple = ()  # coefficients of D(t), highest first (the linear system's determinant)
 
     @property
     def degree(self) -> int:
@@ -105,12 +107,13 @@ class DKPPolynomial:
 @lru_cache(maxsize=32)
 def _dkp_polynomial_cached(key) -> DKPPolynomial:
     design = _KEYED[key]
-    P = _eliminate(design)
+    P, Dp = _eliminate(design, with_det=True)
     exprs = tuple(sp.expand(c) for c in P.all_coeffs())
     p = design.param_symbol
     args = (*RHO, p)
     d_exprs = [sp.diff(e, RHO[1]) for e in exprs] + [sp.diff(e, RHO[2]) for e in exprs]
-    return DKPPolynomial(design.name, exprs, p, _vectorize(exprs, args), _vectorize(d_exprs, args))
+    return DKPPolynomial(design.name, exprs, p, _vectorize(exprs, args), _vectorize(d_exprs, args),
+                         tuple(sp.expand(c) for c in Dp.all_coeffs()))
 
 
 _KEYED: dict = {}
@@ -170,6 +173,12 @@ class DKPSolutions:
     det_j_dkp: np.ndarray
     det_j_ikp: np.ndarray
     residual: np.ndarray
+    #: whether the count is certified (the real roots of ``P`` at the exact rational inputs isolated
+    #: exactly, each giving exactly one pose), and why or why not
+    certified: bool = False
+    reason: str = "floating-point roots of the companion matrix (not certified)"
+    #: modes where several assembly modes coalesce (a multiple root of ``P``: rho on the singular locus)
+    multiple: tuple = ()
 
     def __len__(self) -> int:
         return len(self.X)
@@ -236,25 +245,47 @@ def _real_thetas(c: np.ndarray) -> np.ndarray:
     return np.append(th, np.pi) if lead_lost else th
 
 
-def solve_dkp(design: Design, rho, tol: float = 1e-8) -> DKPSolutions:
+def _check_rho(rho) -> np.ndarray:
+    try:
+        r = np.asarray(rho, float).reshape(3)
+    except (TypeError, ValueError):
+        raise ValueError(f"rho must be three numbers, got {rho!r}") from None
+    if not np.all(np.isfinite(r)):
+        raise ValueError(f"rho must be finite, got {r.tolist()}")
+    return r
+
+
+def solve_dkp(design: Design, rho, tol: float = 1e-8, exact: bool = True) -> DKPSolutions:
     """All real assembly modes at ``rho`` (one input vector).
 
-    Real roots of ``P`` give ``theta``, the linear equations give ``(x, y)``, and Newton steps on
-    the original constraints polish the pose. A root lost at ``t = infinity`` (``theta = pi``,
-    where the leading coefficient vanishes) is recovered by testing ``theta = pi``.
+    With ``exact`` (default, needs python-flint): the inputs are read as exact rationals (their
+    shortest decimals), the coefficients of ``P`` computed exactly and its real roots isolated
+    exactly, so the count of modes is certified; each root gives ``theta``, the linear equations
+    ``(x, y)`` and Newton steps on the original constraints polish the pose. A root at
+    ``t = infinity`` (``theta = pi``, where the leading coefficient vanishes) is tested exactly. A
+    root where the linear system is singular (``D = 0``: the pose is not fixed by ``theta``, as
+    for some analytic designs) is solved as a line meeting a circle and the count is then not
+    certified. Without ``exact`` (or python-flint) the roots come from the companion matrix in
+    floating point (the figures' fast path).
     """
-    rho = np.asarray(rho, float).reshape(3)
-    c = dkp_polynomial(design).coeffs(rho, design.param_value)
-    scale = np.max(np.abs(c))
-    if not np.isfinite(scale) or scale == 0:
-        return _empty(rho)
-    thetas = _real_thetas(c / scale)
-    if not len(thetas):
-        return _empty(rho)
+    rho = _check_rho(rho)
+    if exact:
+        from .optional import MissingExtra
+
+        try:
+            return _solve_exact(design, rho, tol)
+        except MissingExtra:
+            pass
+    return _solve_float(design, rho, tol)
+
+
+def _polished(design, rho, thetas, tol, extra=()):
     a, r = kin.circles(design, rho)
-    X = _pose(design, a, r, thetas)
+    X = _pose(design, a, r, np.asarray(thetas, float))
     X = X[np.all(np.isfinite(X), -1)]
-    size = 1.0 + np.max(np.abs(design.base)) + np.max(np.abs(design.b)) + np.max(np.abs(rho))
+    if len(extra):
+        X = np.concatenate([X, np.asarray(extra, float).reshape(-1, 3)], 0)
+    size = design.size + np.max(np.abs(rho))
     X = kin.polish(design, X, rho, iterations=4, circles=(a, r))  # batched over the candidates
     X[:, 2] = np.angle(np.exp(1j * X[:, 2]))
     f, J = kin.residual_and_jacobian(design, X, rho, circles=(a, r))
@@ -262,11 +293,251 @@ def solve_dkp(design: Design, rho, tol: float = 1e-8) -> DKPSolutions:
     ok = np.isfinite(res) & (res < tol)
     order = np.flatnonzero(ok)[np.argsort(X[ok, 2])]
     X, res, J = X[order], res[order], J[order]
-    close = np.max(np.abs(X[:, None] - X[None]), -1) < 1e-7 * size  # a double root polished twice
-    keep = ~np.any(np.tril(close, -1), 1)                            # is one mode
+    close = np.max(np.abs(X[:, None] - X[None]) / [size, size, 1.0], -1) < 1e-7  # a double root polished twice
+    keep = ~np.any(np.tril(close, -1), 1)                                          # is one mode
     X, res, J = X[keep], res[keep], J[keep]
     jikp = kin.j_ikp(design, X, rho, circles=(a, r))
-    return DKPSolutions(rho, X, np.linalg.det(J), np.prod(jikp, -1), res)
+    return X, np.linalg.det(J), np.prod(jikp, -1), res, int(np.sum(~ok))
+
+
+def _solve_float(design, rho, tol) -> DKPSolutions:
+    c = dkp_polynomial(design).coeffs(rho, design.param_value)
+    scale = np.max(np.abs(c))
+    if not np.isfinite(scale) or scale == 0:
+        return _empty(rho)
+    thetas = _real_thetas(c / scale)
+    if not len(thetas):
+        return _empty(rho)
+    X, dj, di, res, _ = _polished(design, rho, thetas, tol)
+    return DKPSolutions(rho, X, dj, di, res)
+
+
+def _exact_polys(design):
+    """The coefficients of ``P`` and ``D`` as exact flint polynomials in ``(rho1, rho2, rho3, p)``."""
+    cached = design.__dict__.get("_dkp_exact")
+    if cached is None:
+        from .optional import import_flint
+
+        flint = import_flint()
+        poly = dkp_polynomial(design)
+        ctx = flint.fmpq_mpoly_ctx.get(("r1", "r2", "r3", "p"), "lex")
+        gens = (*RHO, design.param_symbol)
+
+        def conv(e):
+            pe = sp.Poly(sp.expand(e), *gens)
+            if not (pe.domain.is_QQ or pe.domain.is_ZZ):
+                raise ValueError("not rational")
+            return ctx.from_dict({m: flint.fmpq(int(sp.Rational(c).p), int(sp.Rational(c).q)) for m, c in pe.terms()})
+        try:
+            cached = ([conv(e) for e in poly.exprs], [conv(e) for e in poly.det_exprs])
+        except (ValueError, sp.PolynomialError):
+            cached = False
+        object.__setattr__(design, "_dkp_exact", cached)
+    return cached
+
+
+def _solve_exact(design, rho, tol) -> DKPSolutions:
+    from fractions import Fraction
+
+    from .optional import import_flint
+
+    flint = import_flint()
+    polys = _exact_polys(design)
+    if polys is False:
+        sol = _solve_float(design, rho, tol)
+        return DKPSolutions(sol.rho, sol.X, sol.det_j_dkp, sol.det_j_ikp, sol.residual, False,
+                            "the design's dimensions are not rational: floating-point roots (not certified)")
+    pc, dc = polys
+    q = [Fraction(repr(float(v))) for v in rho] + [Fraction(repr(float(design.param_value)))]
+    args = [flint.fmpq(v.numerator, v.denominator) for v in q]
+    P = flint.fmpq_poly([c(*args) for c in pc][::-1])  # lowest first
+    D = flint.fmpq_poly([c(*args) for c in dc][::-1])
+    n = len(pc) - 1
+    if P.is_zero():
+        sol = _solve_float(design, rho, tol)
+        return DKPSolutions(sol.rho, sol.X, sol.det_j_dkp, sol.det_j_ikp, sol.residual, False,
+                            "P vanishes identically at this input (a continuum of poses)")
+    extra = []
+    old = flint.ctx.prec
+    flint.ctx.prec = 128
+    try:
+        roots = [(r.real, m) for r, m in P.numer().complex_roots() if r.imag.is_zero()]
+        g = P.gcd(D) if not D.is_zero() else P
+        bad = [r.real for r, _m in g.numer().complex_roots() if r.imag.is_zero()] if g.degree() > 0 else []
+    finally:
+        flint.ctx.prec = old
+    thetas, degenerate, multiple, counted = [], [], [], 0
+    for r, m in roots:
+        th = 2 * np.arctan(float(r.mid()))
+        if any(r.overlaps(b) for b in bad):
+            k = _line_circle_count(design, q, r, flint)
+            if k is None:
+                degenerate.append(th)
+            else:  # k distinct poses share this theta; they coalesce only if fewer than the multiplicity
+                counted += k
+                extra += _poses_line_circle(design, rho, th)[:k]
+                if 0 < k < m:
+                    multiple.append((th, int(m)))
+            continue
+        thetas.append(th)
+        if m > 1:
+            multiple.append((th, int(m)))
+    lost = n - P.degree()  # roots at t = infinity: theta = pi
+    if lost > 0:
+        extra_pose = _exact_pose_at_pi(design, q, flint)
+        if extra_pose is True:
+            degenerate.append(np.pi)
+        elif extra_pose is not None:
+            extra.append(extra_pose)
+        if lost > 1:
+            multiple.append((np.pi, lost))
+    for th in degenerate:
+        extra += _poses_line_circle(design, rho, th)
+    X, dj, di, res, failed = _polished(design, rho, thetas, tol, extra)
+    expected = len(thetas) + counted + (1 if lost > 0 and extra_pose not in (None, True) else 0)
+    if degenerate:
+        cert, why = False, (f"{len(degenerate)} root(s) of P where the linear system is singular (D = 0): their poses "
+                            "solved as a line meeting a circle in floating point")
+    elif len(X) != expected or failed:
+        cert, why = False, f"{expected} real roots of P isolated exactly but {len(X)} poses polished"
+    else:
+        cert = True
+        why = (f"real roots of P at the exact rational input isolated exactly ({expected} modes"
+               + (f"; theta = pi tested exactly" if lost > 0 else "") + ")")
+        if multiple:
+            why += f"; on the singular locus: {sum(m for _, m in multiple)} modes coalesce into {len(multiple)}"
+    return DKPSolutions(rho, X, dj, di, res, cert, why, tuple(multiple))
+
+
+def _line_circle_count(design, q, t, flint):
+    """Poses at a root ``t`` of ``P`` where the linear system is singular (``D(t) = 0``, hence also
+    its Cramer numerators): the dependent equations' line meets leg 1's circle in 2, 1 or 0 points
+    as ``R_1 - k^2/|m|^2`` is positive, zero or negative; decided with balls at 128 bits
+    (``None`` if a sign cannot be decided or both rows vanish)."""
+    import sympy as sp
+
+    arb = flint.arb
+    old = flint.ctx.prec
+    flint.ctx.prec = 128
+    try:
+        p = design.param_symbol
+        sub = {p: sp.Rational(q[3].numerator, q[3].denominator)}
+
+        def ev(e):
+            e = sp.nsimplify(e.xreplace(sub)) if getattr(e, "free_symbols", None) else sp.nsimplify(e)
+            if not e.is_Rational:
+                raise ValueError
+            return arb(flint.fmpq(int(e.p), int(e.q)))
+        try:
+            rho = [arb(flint.fmpq(v.numerator, v.denominator)) for v in q[:3]]
+            a, r2 = [], []
+            for i in range(3):
+                base = [ev(v) for v in design.sym["base"][i]]
+                if design.kinds[i] == "PRR":
+                    u = [ev(v) for v in design.sym["u"][i]]
+                    a.append([base[0] + rho[i] * u[0], base[1] + rho[i] * u[1]])
+                    r2.append(ev(design.sym["link"][i]) ** 2)
+                else:
+                    a.append(base)
+                    r2.append(rho[i] ** 2)
+            b = [[ev(v) for v in row] for row in design.sym["b"]]
+        except ValueError:
+            return None
+        c, s_ = (1 - t * t) / (1 + t * t), 2 * t / (1 + t * t)
+        best = None
+        for i in (1, 2):
+            e = [b[i][0] - b[0][0], b[i][1] - b[0][1]]
+            d = [a[i][0] - a[0][0], a[i][1] - a[0][1]]
+            re = [c * e[0] - s_ * e[1], s_ * e[0] + c * e[1]]
+            m = [2 * (re[0] - d[0]), 2 * (re[1] - d[1])]
+            k = -((e[0] ** 2 + e[1] ** 2) + (d[0] ** 2 + d[1] ** 2) - r2[i] + r2[0] - 2 * (d[0] * re[0] + d[1] * re[1]))
+            nm = m[0] * m[0] + m[1] * m[1]
+            if nm > 0:
+                best = (nm, k)
+                break
+        if best is None:
+            return None
+        h = r2[0] - best[1] * best[1] / best[0]
+        if h > 0:
+            return 2
+        if h < 0:
+            return 0
+        return None
+    finally:
+        flint.ctx.prec = old
+
+
+def _exact_pose_at_pi(design, q, flint):
+    """The pose with ``theta = pi`` if it solves the constraints exactly (``True``: the linear system
+    is singular there; ``None``: no pose)."""
+    import sympy as sp
+
+    from fractions import Fraction
+
+    p = design.param_symbol
+    sub = {p: sp.Rational(q[3].numerator, q[3].denominator)}
+    ev = lambda e: sp.nsimplify(e.xreplace(sub)) if getattr(e, "free_symbols", None) else sp.nsimplify(e)  # noqa: E731
+    rho = [sp.Rational(v.numerator, v.denominator) for v in q[:3]]
+    a, r2 = [], []
+    for i in range(3):
+        base = [ev(v) for v in design.sym["base"][i]]
+        if design.kinds[i] == "PRR":
+            u = [ev(v) for v in design.sym["u"][i]]
+            a.append([base[0] + rho[i] * u[0], base[1] + rho[i] * u[1]])
+            r2.append(ev(design.sym["link"][i]) ** 2)
+        else:
+            a.append(base)
+            r2.append(rho[i] ** 2)
+    b = [[ev(v) for v in row] for row in design.sym["b"]]
+    # theta = pi: R e = -e; rows 2 (R e_i - d_i) . Z = k_i
+    M, k = [], []
+    for i in (1, 2):
+        e = [b[i][0] - b[0][0], b[i][1] - b[0][1]]
+        d = [a[i][0] - a[0][0], a[i][1] - a[0][1]]
+        re = [-e[0], -e[1]]
+        M.append([2 * (re[0] - d[0]), 2 * (re[1] - d[1])])
+        k.append(-((e[0] ** 2 + e[1] ** 2) + (d[0] ** 2 + d[1] ** 2) - r2[i] + r2[0] - 2 * (d[0] * re[0] + d[1] * re[1])))
+    det = M[0][0] * M[1][1] - M[0][1] * M[1][0]
+    if det == 0:
+        return True
+    zx = (k[0] * M[1][1] - M[0][1] * k[1]) / det
+    zy = (M[0][0] * k[1] - k[0] * M[1][0]) / det
+    if sp.simplify(zx**2 + zy**2 - r2[0]) != 0:
+        return None
+    x = a[0][0] + zx + b[0][0]  # B1 = P + R(pi) b1 = P - b1
+    y = a[0][1] + zy + b[0][1]
+    _ = Fraction
+    return [float(x), float(y), float(np.pi)]
+
+
+def _poses_line_circle(design, rho, theta) -> list:
+    """Poses at ``theta`` where the two linear equations are dependent: their common line meets the
+    circle of leg 1 (floating point)."""
+    a, r = kin.circles(design, rho)
+    c, s_ = np.cos(theta), np.sin(theta)
+    e = design.b[1:] - design.b[0]
+    d = a[1:] - a[0]
+    rex, rey = c * e[:, 0] - s_ * e[:, 1], s_ * e[:, 0] + c * e[:, 1]
+    M = np.stack([2.0 * (rex - d[:, 0]), 2.0 * (rey - d[:, 1])], -1)
+    k = -(np.sum(e**2, -1) + np.sum(d**2, -1) - r[1:] ** 2 + r[0] ** 2 - 2.0 * (d[:, 0] * rex + d[:, 1] * rey))
+    row = int(np.argmax(np.linalg.norm(M, axis=-1)))
+    m, kk = M[row], k[row]
+    nm = np.linalg.norm(m)
+    if nm == 0:
+        return []
+    n = m / nm
+    foot = n * kk / nm
+    h2 = r[0] ** 2 - foot @ foot
+    if h2 < 0:
+        return []
+    t = np.array([-n[1], n[0]])
+    out = []
+    for sgn in ((1.0,) if h2 == 0 else (1.0, -1.0)):
+        Z = foot + sgn * np.sqrt(h2) * t
+        B1 = a[0] + Z
+        P = B1 - np.array([c * design.b[0][0] - s_ * design.b[0][1], s_ * design.b[0][0] + c * design.b[0][1]])
+        out.append([P[0], P[1], theta])
+    return out
 
 
 def _empty(rho):

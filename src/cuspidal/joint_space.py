@@ -49,6 +49,12 @@ class RangeSweep:
     intervals: list
     method: str = "grid"
     critical: list | None = None
+    #: the sweep as a whole is certified only by the exact method (its ends exact, every
+    #: interval's count certified); a sampled sweep's counts may be certified per section while
+    #: intervals narrower than the sampling can be missed
+    certified: bool = False
+    reason: str = ""
+    section_certified: tuple = ()
 
     @property
     def existence(self) -> list[tuple[float, float]]:
@@ -69,7 +75,9 @@ class RangeSweep:
 
     def as_dict(self) -> dict:
         return {"design": self.design, "rho1_min": float(self.rho1[0]), "rho1_max": float(self.rho1[-1]),
-                "samples": len(self.rho1), "method": self.method, "intervals": self.intervals,
+                "samples": len(self.rho1), "method": self.method, "certified": self.certified,
+                "reason": self.reason, "sections_certified": int(sum(self.section_certified)),
+                "sections": len(self.section_certified), "intervals": self.intervals,
                 **({"critical_rho1": self.critical} if self.critical is not None else {}),
                 "existence": [list(e) for e in self.existence]}
 
@@ -112,9 +120,21 @@ def auto_method(design: Design) -> str:
     return "elimination"
 
 
-def _section_cusps(design: Design, rho1: float, grid: int, method: str) -> list[Cusp]:
+class Counted(list):
+    """The cusps of one section, with whether their count is certified."""
+
+    certified: bool = False
+    reason: str = ""
+
+
+def _section_cusps(design: Design, rho1: float, grid: int, method: str) -> Counted:
     """One section (module level, so a worker process can run it)."""
-    return find_cusps(design, rho1, grid=grid, method=method)
+    from .section import search_cusps
+
+    found = search_cusps(design, rho1, grid=grid, method=method)
+    out = Counted(found.cusps)
+    out.certified, out.reason = bool(found.certified), found.reason
+    return out
 
 
 def _ignore_sigint():
@@ -205,6 +225,7 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
     try:
         cusps: list[list[Cusp]] = count(rho1)
         counts = np.array([len(c) for c in cusps])
+        certs = [bool(getattr(c, "certified", False)) for c in cusps]
         # bisection, level by level over all brackets (the sections of a level counted together):
         # a bracket whose ends differ is split at a short decimal into both halves, down to
         # ``refine`` levels; a breakpoint is then placed in the middle of the last bracket
@@ -214,7 +235,9 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
             if not brackets:
                 break
             mids = [short_decimal(a, b) for a, b, _, _ in brackets]
-            nm = [len(c) for c in count(mids)]
+            level = count(mids)
+            nm = [len(c) for c in level]
+            certs += [bool(getattr(c, "certified", False)) for c in level]
             brackets = [h for (a, b, na, nb), m, n in zip(brackets, mids, nm)
                         for h in ((a, m, na, n), (m, b, n, nb)) if h[2] != h[3]]
         cancel = False
@@ -226,7 +249,12 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
         intervals.append({"rho1_min": start, "rho1_max": x, "cusps": left})
         start, current = x, right
     intervals.append({"rho1_min": start, "rho1_max": float(rho1[-1]), "cusps": current})
-    return RangeSweep(design.name, rho1, counts, cusps, intervals, method)
+    width = max((b - a for a, b, _, _ in brackets), default=0.0)
+    reason = (f"sampled sweep ({len(certs)} sections, {sum(certs)} with a certified count): an interval narrower "
+              "than the sampling can fall between two sections of equal count, and each end is the middle of a "
+              f"bisection bracket (widest {width:.3g})"
+              + ("" if "PRR" in design.kinds[1:] else "; --method exact places the ends exactly"))
+    return RangeSweep(design.name, rho1, counts, cusps, intervals, method, None, False, reason, tuple(certs))
 
 
 def family_counts(design: Design, rho1: float, values, grid: int = 161, method: str = "auto") -> np.ndarray:
@@ -266,18 +294,33 @@ def exact_range(design: Design, rho1_min: float | None = None, rho1_max: float |
         raise ValueError(f"rho1 interval must be increasing, got [{lo}, {hi}]")
     cv = critical_rho1(design, lo, hi)
     edges = [float(lo), *[float(v) for v in cv.values], float(hi)]
-    intervals = []
+    from .section import search_cusps
+
+    intervals, certs = [], []
     for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
         m = short_decimal(a, b)
-        n = len(find_cusps(design, m, method="elimination"))
+        found = search_cusps(design, m, method="elimination")
+        n, ok = len(found.cusps), bool(found.certified)
+        certs.append(ok)
         narrow = (b - a) < narrow_width * (1 + abs(m))
-        if intervals and intervals[-1]["cusps"] == n and not narrow and not intervals[-1]["narrow"]:
+        if (intervals and intervals[-1]["cusps"] == n and not narrow and not intervals[-1]["narrow"]
+                and intervals[-1]["certified"] == ok):
             intervals[-1]["rho1_max"] = b
         else:
-            intervals.append({"rho1_min": a, "rho1_max": b, "cusps": n, "rho1_count": m, "narrow": bool(narrow)})
+            intervals.append({"rho1_min": a, "rho1_max": b, "cusps": n, "rho1_count": m, "narrow": bool(narrow),
+                              "certified": ok})
         if progress:
             progress(k + 1)
     rho1 = _samples(lo, hi, samples)
     cusps = [find_cusps(design, float(r), method="elimination") for r in rho1]
     counts = np.array([len(c) for c in cusps])
-    return RangeSweep(design.name, rho1, counts, cusps, intervals, "exact", [float(v) for v in cv.values])
+    bad = [iv for iv in intervals if not iv["certified"]]
+    if bad:
+        reason = (f"{len(bad)} of {len(intervals)} intervals have a count that is not certified (their section's "
+                  "certificate failed: see cuspidal cusps at rho1_count)")
+    else:
+        reason = (f"interval ends: the {len(cv.values)} exact critical values in the range (real roots, isolated "
+                  "exactly, of the leading coefficients, discriminants and pairwise resultants of the factors of "
+                  "E(x; rho1)); each interval's count certified at one section inside it")
+    return RangeSweep(design.name, rho1, counts, cusps, intervals, "exact", [float(v) for v in cv.values],
+                      not bad, reason, tuple(certs))

@@ -79,7 +79,7 @@ def mode_count_grid(design: Design, rho1: float, r2, r3) -> np.ndarray:
     counts = np.zeros((len(r3), len(r2)), int)
     for i, b in enumerate(r3):
         for j, a in enumerate(r2):
-            counts[i, j] = len(solve_dkp(design, [rho1, a, b]))
+            counts[i, j] = len(solve_dkp(design, [rho1, a, b], exact=False))
     return counts
 
 

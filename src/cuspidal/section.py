@@ -439,9 +439,10 @@ GRID_REASON = ("torus-grid seeds: complete only if the grid separates the cusps 
                "certificate); each cusp Newton-converged, not boxed")
 
 
-#: Half-angle charts the certified search tries, in quarter turns of (phi, theta): the default,
-#: then one where the crowded regions of sections far larger than the design lie at +-1.
-CHARTS = ((0, 0), (1, 1))
+#: Half-angle charts the certified search tries, in quarter turns of (phi, theta), until one
+#: certifies: the default, then charts where the crowded regions of sections far larger than the
+#: design (phi, theta near 0 or pi) lie away from the chart's points at infinity.
+CHARTS = ((0, 0), (0, 1), (1, 1), (1, 0))
 
 
 def _search_certified(design, rho1) -> CuspSearch:
@@ -449,9 +450,13 @@ def _search_certified(design, rho1) -> CuspSearch:
     from .certify import certify_section
     from .elimination import eliminate, trig_system
 
-    elim = eliminate(design, rho1)
+    charts = list(CHARTS)
+    if abs(rho1) > 20 * design.size:  # the solutions crowd near theta = pi: that chart first (speed only)
+        charts.remove((0, 1))
+        charts.insert(0, (0, 1))
+    elim = eliminate(design, rho1, chart=charts[0])
     cert = certify_section(design, elim, trig_system(design))
-    for chart in CHARTS[1:]:
+    for chart in charts[1:]:
         if cert.certified:
             break
         # the solutions crowd near the chart's points at infinity (sections far larger than the

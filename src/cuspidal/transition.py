@@ -150,7 +150,7 @@ def wedge_direction(design: Design, cusp: Cusp, radius: float) -> np.ndarray:
     counts = []
     for sgn in (1, -1):
         rho = np.array([cusp.rho1, cusp.rho2 + sgn * radius * v[0], cusp.rho3 + sgn * radius * v[1]])
-        counts.append(len(solve_dkp(design, rho)))
+        counts.append(len(solve_dkp(design, rho, exact=False)))
     return v if counts[0] >= counts[1] else -v
 
 
@@ -163,7 +163,7 @@ def _wedge_start(design: Design, cusp: Cusp, radius: float, v, samples: int = 24
     ang0 = np.arctan2(v[1], v[0])
     a = ang0 + np.linspace(-np.pi, np.pi, samples, endpoint=False)
     counts = np.array([len(solve_dkp(design, [cusp.rho1, cusp.rho2 + radius * np.cos(x),
-                                              cusp.rho3 + radius * np.sin(x)])) for x in a])
+                                              cusp.rho3 + radius * np.sin(x)], exact=False)) for x in a])
     k0 = samples // 2  # index of ang0
     target = counts[k0 - samples // 12:k0 + samples // 12 + 1].max()
     cand = np.flatnonzero(counts == target)
@@ -213,7 +213,7 @@ class Transition:
 
 
 def _label(design: Design, rho, X) -> dict:
-    sol = solve_dkp(design, rho)
+    sol = solve_dkp(design, rho, exact=False)
     d = sol.as_dicts()
     k = int(np.argmin(np.max(np.abs(sol.X - X), -1))) if len(sol) else None
     out = {"x": float(X[0]), "y": float(X[1]), "theta_deg": float(np.degrees(X[2])),
@@ -255,7 +255,7 @@ def plan_transition(design: Design, rho1: float, cusp_index: int, radius: float 
         v = _wedge_start(design, cusp, radius, wedge_direction(design, cusp, radius))
         centre = np.array([cusp.rho2, cusp.rho3])
         start = np.concatenate([[rho1], centre + radius * v])
-        sol = solve_dkp(design, start)
+        sol = solve_dkp(design, start, exact=False)
         near = _near(sol, cusp.X, size)
         if len(near) == 3:
             wedge = [sol.as_dicts()[i] for i in near]
