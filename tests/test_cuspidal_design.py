@@ -46,7 +46,7 @@ def test_family_member_equals_d1():
         (lambda d: d["legs"][1].update(link=-1.0), "legs.1.link"),
         (lambda d: d["legs"][2].update(direction=[0, 0]), "legs.2.direction"),
         (lambda d: d["legs"][0].update(pivot=["a", 0]), "legs.0.pivot"),
-        (lambda d: d.update(platform=[[0, 0], [1, 0], [2, 0]]), "collinear"),
+        (lambda d: d.update(platform=[[0, 0], [1, 0], [0, 0]]), "platform points coincide"),
         (lambda d: d.update(rho1_range=[3, 1]), "rho1_range"),
         (lambda d: d.pop("legs"), "legs"),
     ],

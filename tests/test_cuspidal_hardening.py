@@ -331,5 +331,27 @@ def test_sigint_during_a_range_sweep_exits_130_and_saves_what_was_counted(tmp_pa
     assert rc == 130, text
     assert "interrupted" in text and "Traceback" not in text
     saved = _strict((tmp_path / "sig" / "range.json").read_text())
-    assert saved["complete"] is False and saved["sections_counted"]
+    assert saved["complete"] is False and isinstance(saved["sections_counted"], list)
     assert json.loads((tmp_path / "sig" / MANIFEST).read_text())["complete"] is False
+
+
+def test_an_interrupted_range_saves_the_sections_counted(tmp_path, monkeypatch):
+    """Ctrl-C after two sections (raised where the third would be counted): exit 130, range.json
+    holds the two sections and says it is incomplete, the manifest too."""
+    import cuspidal.joint_space as js
+
+    real, calls = js._section_cusps, []
+
+    def interrupted(*a, **k):
+        calls.append(a[1])
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(js, "_section_cusps", interrupted)
+    out = tmp_path / "sig"
+    res = _run("range", "ipc-3rpr", "--rho1-min", "16", "--rho1-max", "18", "--samples", "5", "--out", out)
+    assert res.exit_code == 130 and "interrupted" in res.output and "range.json" in res.output
+    saved = _strict((out / "range.json").read_text())
+    assert saved["complete"] is False and [s["rho1"] for s in saved["sections_counted"]] == calls[:2]
+    assert json.loads((out / MANIFEST).read_text())["complete"] is False

@@ -674,6 +674,11 @@ class _Section:
             with _Prec(PRECISIONS[1]):
                 if self.excludes_cusp(Phi, Theta):
                     return "no cusp (the defining conditions exclude zero on the point's box)", True, None
+        tphi, ttheta = self._true(phi, theta)
+        for sphi, stheta, label in getattr(self, "special", ()):
+            d = max(abs(math.remainder(tphi - sphi, 2 * math.pi)), abs(math.remainder(ttheta - stheta, 2 * math.pi)))
+            if d < 1e-8:
+                return label, True, None
         return f"not certified: {degenerate_why}", False, None
 
 
@@ -688,9 +693,16 @@ def _root_balls(elim, prec: int):
     return out
 
 
-def certify_section(design, elim, sysm) -> Certificate:
-    """The certificate of the section of ``elim`` (see the module docstring)."""
+def certify_section(design, elim, sysm, special=()) -> Certificate:
+    """The certificate of the section of ``elim`` (see the module docstring).
+
+    ``special``: known points of the section that solve the defining conditions without being
+    cusps, as ``(phi, theta, label)`` (the configurations where four assembly modes meet, for
+    analytic designs, :func:`cuspidal.analytic.four_mode_points`): a candidate whose fibre point is
+    within ``1e-8`` of one, and whose root no other root of ``E`` approaches, is accounted for as it.
+    """
     sec = _Section(design, elim, sysm)
+    sec.special = list(special)
     cusps, accounted, top = [], [], PRECISIONS[0]
     roots = _root_balls(elim, 2 * PRECISIONS[0])
     fibre_y = {}  # index of root -> y balls of its finite common points (for the checks of the lines)

@@ -424,6 +424,44 @@ def family_cmd(design: str = typer.Argument(..., help="a family design (with a p
            (d.param_name, "cusps"), [(f"{v:.4g}", str(c)) for v, c in zip(vals, counts)])
 
 
+@app.command("analytic")
+@_command
+def analytic_cmd(design: str = typer.Argument(..., help="design name or file"),
+                 rho1: Optional[float] = typer.Option(None, "--rho1", help="also find the section's four-mode points"),
+                 as_json: bool = typer.Option(False, "--json", help="print as JSON")):
+    """Does the DKP polynomial factor (an analytic design)? Its degree, factors and geometric class,
+    and the points of a section where four assembly modes meet."""
+    from .analytic import dkp_structure, four_mode_points
+
+    d = _design(design)
+    st = dkp_structure(d)
+    res = {"design": d.name, **st.as_dict(), "certified": True,
+           "reason": "exact factorisation over Q of P(t; rho) with the inputs symbolic"}
+    pts = []
+    if rho1 is not None:
+        _check_rho1(d, rho1)
+        pts = four_mode_points(d, rho1)
+        res["rho1"] = rho1
+        res["four_mode_points"] = [p_.as_dict() for p_ in pts]
+        if st.geometry not in ("similar base and platform", "congruent base and platform"):
+            res["four_mode_note"] = "four-mode points are computed for the similar and congruent classes only"
+    if as_json:
+        _json(res)
+        return
+    _say(f"{d.name}: " + (f"analytic ({st.geometry or 'factoring DKP polynomial'})" if st.analytic else "not analytic")
+         + f"; assembly modes from a polynomial of degree {st.degree} in t = tan(theta/2)")
+    for f in st.factors:
+        _say(f"  factor of degree {f['degree']}" + (f"^{f['multiplicity']}" if f["multiplicity"] > 1 else "")
+             + ("" if f["depends_on_inputs"] else f": {f['factor']} (constant in the inputs: carries no mode)"))
+    if st.structure:
+        _say("  " + st.structure)
+    if rho1 is not None:
+        _table(f"{d.name}: {len(pts)} points of the section rho1 = {rho1:g} where four assembly modes meet",
+               ("#", "rho2", "rho3", "theta [deg]", "x", "y", "exact"),
+               [(str(i), f"{p_.rho2:.6f}", f"{p_.rho3:.6f}", f"{np.degrees(p_.theta):.4f}", f"{p_.X[0]:.6f}",
+                 f"{p_.X[1]:.6f}", "yes" if p_.exact else "no") for i, p_ in enumerate(pts)])
+
+
 @app.command("conditions")
 @_command
 def conditions_cmd(design: str = typer.Argument(..., help="design name or file"),
@@ -489,6 +527,25 @@ def _plan(d, rho1, cusp, radius, cusps):
         _fail(str(exc), EXIT_FAILURE)
 
 
+def _pick_four_mode(d, rho1, index):
+    from .analytic import four_mode_points
+
+    pts = four_mode_points(d, rho1)
+    if not 0 <= index < len(pts):
+        _fail(f"--four-mode {index}: out of range, the section rho1 = {rho1:g} of {shown(d.name)} has {len(pts)} "
+              "four-mode point(s) (see cuspidal analytic DESIGN --rho1)")
+    return pts[index]
+
+
+def _plan_four(d, rho1, point, radius):
+    from .transition import NoTransition, plan_loop
+
+    try:
+        return plan_loop(d, rho1, (point.rho2, point.rho3), point.X, radius=radius)
+    except NoTransition as exc:
+        _fail(str(exc), EXIT_FAILURE)
+
+
 def _transition_ok(tr) -> bool:
     return bool(tr.path.completed and tr.assembly_mode_changed and tr.path.det_j_dkp_sign_constant)
 
@@ -505,7 +562,8 @@ def _transition_failure(tr) -> str:
 @_command
 def transition_cmd(design: str = typer.Argument(..., help="design name or file"),
                    rho1: float = typer.Option(..., "--rho1", help="the section"),
-                   cusp: int = typer.Option(..., "--cusp", help="index of the cusp in `cuspidal cusps`"),
+                   cusp: Optional[int] = typer.Option(None, "--cusp", help="index of the cusp in `cuspidal cusps`"),
+                   four_mode: Optional[int] = typer.Option(None, "--four-mode", help="index of a four-mode point in `cuspidal analytic --rho1` (instead of a cusp)"),
                    radius: Optional[float] = typer.Option(None, "--radius", help="loop radius (default: from the neighbouring cusps)"),
                    out: Optional[str] = typer.Option(None, "--out", help=_OUT_HELP),
                    overwrite: bool = typer.Option(False, "--overwrite", help=_OVERWRITE_HELP),
@@ -528,14 +586,20 @@ def transition_cmd(design: str = typer.Argument(..., help="design name or file")
         from .animate import mp4_available
 
         fmt = "mp4" if mp4_available() else "gif"
+    if (cusp is None) == (four_mode is None):
+        _fail("give one of --cusp and --four-mode")
     names = ["transition.json", "transition.png"] + ([f"transition.{fmt}"] if animate else [])
-    place = _out_place(out, d, f"transition-rho1-{rho1:g}-cusp-{cusp}", overwrite, "transition", names)
+    what = f"cusp-{cusp}" if cusp is not None else f"four-mode-{four_mode}"
+    place = _out_place(out, d, f"transition-rho1-{rho1:g}-{what}", overwrite, "transition", names)
     cusps = _section_cusps(d, rho1)
-    _pick_cusp(d, rho1, cusp, cusps)
-    _check_radius(d, radius, cusps[cusp])
+    if cusp is not None:
+        _pick_cusp(d, rho1, cusp, cusps)
+        _check_radius(d, radius, cusps[cusp])
+    else:
+        point = _pick_four_mode(d, rho1, four_mode)
+    tr = _plan(d, rho1, cusp, radius, cusps) if cusp is not None else _plan_four(d, rho1, point, radius)
+    res = tr.as_dict()
     with _writing(place, names) as run:
-        tr = _plan(d, rho1, cusp, radius, cusps)
-        res = tr.as_dict()
         run.write_json("transition.json", res)
         plot_transition(d, tr, cusps, run.file("transition.png"))
         if animate:
@@ -547,7 +611,7 @@ def transition_cmd(design: str = typer.Argument(..., help="design name or file")
         _json({**res, "files": files})
     else:
         st, en = res["start_solution"], res["end_solution"]
-        _say(f"{d.name}, section rho1 = {rho1:g}, cusp {cusp} at (rho2, rho3) = ({tr.cusp.rho2:.6f}, {tr.cusp.rho3:.6f}); "
+        _say(f"{d.name}, section rho1 = {rho1:g}, {tr.centre_kind} {cusp if cusp is not None else four_mode} at (rho2, rho3) = ({tr.cusp.rho2:.6f}, {tr.cusp.rho3:.6f}); "
              f"loop radius {tr.radius:.4g}, start rho = {np.round(tr.start_rho, 6).tolist()}\n"
              f"  start {st['mode']} theta = {st['theta_deg']:.4f} deg  ->  end {en['mode']} theta = {en['theta_deg']:.4f} deg\n"
              f"  assembly mode changed: {res['assembly_mode_changed']}; det J_DKP sign constant: {res['det_j_dkp_sign_constant']}"

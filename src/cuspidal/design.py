@@ -298,10 +298,36 @@ def _numeric(d: Design) -> Design:
         if k == "PRR":
             if link[i] <= 0:
                 raise DesignError(f"legs.{i}.link: must be positive, got {link[i]}")
-    e1, e2 = b[1] - b[0], b[2] - b[0]
-    if abs(e1[0] * e2[1] - e1[1] * e2[0]) < 1e-12:
-        raise DesignError("platform: the three platform points are collinear")
+    _check_defined(d, sub)
     return replace(d, base=base, u=u, link=link, b=b)
+
+
+def _same_point(p, q) -> bool:
+    """Exact equality of two points given as sympy expressions."""
+    return all(sp.simplify(sp.expand(a - b)) == 0 for a, b in zip(p, q))
+
+
+def _check_defined(d: Design, sub) -> None:
+    """Refuse, with the reason, the geometries for which the problem is not defined; everything
+    else the equations allow (collinear platforms or bases, pivots on a guide, ...) is analysed.
+
+    * two platform points that coincide: two legs then act on one point and the platform's
+      orientation is fixed by one leg alone (the direct kinematics is not the problem studied:
+      a 2-RPR dyad and a third leg, whose cusp conditions degenerate along a whole curve);
+    * two RPR legs with coincident base pivots: likewise, the two legs' constraints do not depend
+      on the section's angle independently and the defining conditions share a curve component.
+    """
+    at = lambda e: e.xreplace(sub) if getattr(e, "free_symbols", None) else e  # noqa: E731
+    b = [[at(e) for e in row] for row in d.sym["b"]]
+    base = [[at(e) for e in row] for row in d.sym["base"]]
+    for i in range(3):
+        for j in range(i + 1, 3):
+            if _same_point(b[i], b[j]):
+                raise DesignError(f"platform.{i}, platform.{j}: the platform points coincide; the problem is not "
+                                  "defined for a platform whose two legs act on one point (give distinct points)")
+            if d.kinds[i] == d.kinds[j] == "RPR" and _same_point(base[i], base[j]):
+                raise DesignError(f"legs.{i}.pivot, legs.{j}.pivot: two RPR legs share their base pivot; the problem "
+                                  "is not defined for coincident pivots of one body (give distinct pivots)")
 
 
 def _format_errors(err: ValidationError, source: str) -> str:

@@ -343,6 +343,7 @@ class CuspSearch:
     certified: bool = False
     reason: str = ""
     certificate: dict | None = None
+    four_mode: tuple = ()  # the section's four-mode points (analytic designs)
 
     def as_dict(self) -> dict:
         out = {"design": self.design, "rho1": self.rho1, "method": self.method, "cusps": len(self.cusps),
@@ -454,15 +455,25 @@ def _search_certified(design, rho1) -> CuspSearch:
     if abs(rho1) > 20 * design.size:  # the solutions crowd near theta = pi: that chart first (speed only)
         charts.remove((0, 1))
         charts.insert(0, (0, 1))
+    special, structure, four = [], None, []
+    from .analytic import dkp_structure, four_mode_points
+
+    try:
+        structure = dkp_structure(design)
+    except Exception:  # noqa: BLE001 - irrational dimensions and the like: no structure to report
+        structure = None
+    if structure is not None and structure.analytic:
+        four = four_mode_points(design, rho1)
+        special = [(p_.phi, p_.theta, "four-mode point (four assembly modes meet; not a cusp)") for p_ in four]
     elim = eliminate(design, rho1, chart=charts[0])
-    cert = certify_section(design, elim, trig_system(design))
+    cert = certify_section(design, elim, trig_system(design), special)
     for chart in charts[1:]:
         if cert.certified:
             break
         # the solutions crowd near the chart's points at infinity (sections far larger than the
         # design): the same elimination in a chart turned by a quarter of a turn
         e2 = eliminate(design, rho1, chart=chart)
-        c2 = certify_section(design, e2, trig_system(design))
+        c2 = certify_section(design, e2, trig_system(design), special)
         if c2.certified or sum(a.certified for a in c2.accounted) / max(1, len(c2.accounted)) > \
                 sum(a.certified for a in cert.accounted) / max(1, len(cert.accounted)):
             elim, cert = e2, c2
@@ -498,8 +509,12 @@ def _search_certified(design, rho1) -> CuspSearch:
     for a in cert.accounted:
         if a.outcome != "cusp":
             rejected[a.outcome] = rejected.get(a.outcome, 0) + 1
+    certificate = cert.as_dict()
+    if structure is not None and structure.analytic:
+        certificate["analytic"] = structure.as_dict()
+        certificate["four_mode_points"] = [p_.as_dict() for p_ in four]
     return CuspSearch(design.name, float(rho1), "elimination", found, len(cert.accounted), rejected, elim,
-                      cert.certified, cert.reason, cert.as_dict())
+                      cert.certified, cert.reason, certificate, tuple(four))
 
 
 def _search(design, rho1, grid, tol, method) -> CuspSearch:

@@ -24,7 +24,8 @@ from .design import Design
 from .dkp import solve_dkp
 from .section import Cusp, find_cusps, section_map
 
-__all__ = ["Path", "track", "circle_loop", "Transition", "plan_transition", "wedge_direction"]
+__all__ = ["Path", "track", "circle_loop", "Transition", "plan_transition", "wedge_direction", "plan_loop",
+           "NoTransition"]
 
 
 @dataclass(frozen=True)
@@ -191,10 +192,16 @@ class Transition:
     end_solution: dict
     assembly_mode_changed: bool
     wedge_solutions: list = field(default_factory=list)
+    #: what the loop goes around: "cusp" or "four-mode point"
+    centre_kind: str = "cusp"
 
     def as_dict(self) -> dict:
         return {
             "design": self.design,
+            "centre": self.centre_kind,
+            "certified": False,
+            "reason": ("the loop is followed by predictor-corrector continuation in floating point; det J_DKP's "
+                       "sign is checked at the accepted steps, not between them"),
             "cusp": self.cusp.as_dict(),
             "rho1": self.cusp.rho1,
             "radius": self.radius,
@@ -274,6 +281,83 @@ def plan_transition(design: Design, rho1: float, cusp_index: int, radius: float 
                         best = t
         radius *= 0.5
     return best if best is not None else _failed(design, cusp, radius, rho1)
+
+
+class NoTransition(RuntimeError):
+    """No nonsingular loop exists around the point at the radii tried (the message says why)."""
+
+
+def plan_loop(design: Design, rho1: float, centre, X_centre, radius: float | None = None, samples: int = 2000,
+              kind: str = "four-mode point") -> Transition:
+    """A closed loop in ``(rho2, rho3)`` around ``centre`` (a point where several assembly modes
+    meet, ``X_centre`` their configuration), tracked by continuation from every mode near
+    ``X_centre`` at the start, in both senses; the first loop that ends on another mode with
+    ``det J_DKP`` of one sign is returned.
+
+    The circle is sampled (``samples`` DKP solves): a start is taken in the arc with the most
+    modes. If some arc of the circle has no real assembly mode at every radius tried, no loop
+    around the point can be nonsingular (the mode would have to cease to exist); this is raised
+    as :class:`NoTransition` with the counts met along the circle.
+    """
+    from .section import Cusp
+
+    c = np.asarray(centre, float)
+    size = design.size + abs(rho1)
+    if radius is None:
+        radius, shrink = 0.05 * (abs(c[0]) + abs(c[1])) + 1e-3 * size, 5
+    else:
+        shrink = 1
+    Xc = np.asarray(X_centre, float)
+    pseudo = Cusp(float(rho1), float(c[0]), float(c[1]), float(Xc[0]), float(Xc[1]), float(Xc[2]), 0.0, "+",
+                  0.0, 0.0, (), False)
+    seen = []
+    for _ in range(shrink):
+        ang = np.linspace(-np.pi, np.pi, samples, endpoint=False)
+        counts = np.array([len(solve_dkp(design, [rho1, c[0] + radius * np.cos(a), c[1] + radius * np.sin(a)],
+                                         exact=False)) for a in ang])
+        runs = _runs(counts)
+        seen.append((radius, runs))
+        if counts.min() == 0:
+            radius *= 0.5
+            continue
+        k = int(np.argmax(counts))
+        v = np.array([np.cos(ang[k]), np.sin(ang[k])])
+        start = np.concatenate([[rho1], c + radius * v])
+        sol = solve_dkp(design, start, exact=False)
+        order = np.argsort(np.max(np.abs(sol.X - Xc) / [size, size, 1.0], -1))
+        for i in order:
+            for sense in (1, -1):
+                rho_s, drho_s = circle_loop(rho1, c, radius, v, sense)
+                path = track(design, rho_s, drho_s, sol.X[i])
+                end = path.X[-1]
+                changed = bool(np.max(np.abs(end - path.X[0]) / [size, size, 1.0]) > 1e-6)
+                if path.completed and changed and path.det_j_dkp_sign_constant:
+                    return Transition(design.name, pseudo, float(radius), sense, start, path,
+                                      _label(design, start, path.X[0]), _label(design, start, end), True,
+                                      sol.as_dicts(), kind)
+        radius *= 0.5
+    text = "; ".join(f"radius {r:.3g}: modes along the circle " + " -> ".join(f"{n} ({m})" for n, m in runs)
+                     for r, runs in seen)
+    if all(min(n for n, _ in runs) == 0 for _, runs in seen):
+        raise NoTransition(f"no nonsingular loop around this {kind}: at every radius tried an arc of the circle has "
+                           f"no real assembly mode, so every mode followed around it must reach a singularity ({text})")
+    raise NoTransition(f"no loop around this {kind} changed assembly mode without a singularity ({text})")
+
+
+def _runs(counts) -> list:
+    """Run-length encoding of a cyclic sequence: ``[(value, length), ...]`` starting at a change."""
+    counts = list(counts)
+    if len(set(counts)) == 1:
+        return [(int(counts[0]), len(counts))]
+    k = next(i for i in range(len(counts)) if counts[i] != counts[i - 1])
+    seq = counts[k:] + counts[:k]
+    out = []
+    for v in seq:
+        if out and out[-1][0] == v:
+            out[-1][1] += 1
+        else:
+            out.append([int(v), 1])
+    return [tuple(r) for r in out]
 
 
 def _failed(design, cusp, radius, rho1):
