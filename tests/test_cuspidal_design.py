@@ -42,7 +42,7 @@ def test_family_member_equals_d1():
     [
         (lambda d: d.update(colour="red"), "colour: unknown key"),
         (lambda d: d["legs"][1].update(lenght=2.0), "legs.1.lenght: unknown key"),
-        (lambda d: d["legs"][1].update(type="RRR"), "legs.1.type"),
+        (lambda d: d["legs"][1].update(type="RPP"), "legs.1.type"),
         (lambda d: d["legs"][1].update(link=-1.0), "legs.1.link"),
         (lambda d: d["legs"][2].update(direction=[0, 0]), "legs.2.direction"),
         (lambda d: d["legs"][0].update(pivot=["a", 0]), "legs.0.pivot"),

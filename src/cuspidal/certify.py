@@ -459,18 +459,16 @@ class _Geometry:
         for i in range(3):
             if design.kinds[i] == "PRR":
                 ux, uy = design.sym["u"][i]
-                if i == 0:
-                    self.ku.append((ev(ux), ev(uy)))
-                    self.ksign.append(1)
-                else:
-                    k = sp.nsimplify(1 / ux) if ux != 0 else sp.nsimplify(1 / uy)
-                    self.ku.append((_q(sp.nsimplify(ux * k)), _q(sp.nsimplify(uy * k))))
-                    self.ksign.append(1 if k > 0 else -1)
+                k = sp.nsimplify(1 / ux) if ux != 0 else sp.nsimplify(1 / uy)
+                self.ku.append((_q(sp.nsimplify(ux * k)), _q(sp.nsimplify(uy * k))))
+                self.ksign.append(1 if k > 0 else -1)
             else:
                 self.ku.append((fmpq(0), fmpq(0)))
                 self.ksign.append(1)
         self.rho1 = fmpq(rho1_exact.numerator, rho1_exact.denominator)
         self.scale = scale
+        self.crank = [ev(e) for e in design.sym["crank"]]
+        self.r1 = None  # RRR leg 1: tan(rho1/2), exact
 
     def points(self, phi: arb, theta: arb, r: dict):
         """``B_i`` and ``d_i = B_i - a_i`` (balls) for inputs ``r`` (generator index -> ball)."""
@@ -479,9 +477,14 @@ class _Geometry:
         if self.kinds[0] == "RPR":
             a1 = (arb(self.base[0][0]), arb(self.base[0][1]))
             rad = arb(self.rho1)
+        elif self.kinds[0] == "RRR":
+            u = arb(self.r1)
+            c1, s1 = (1 - u * u) / (1 + u * u), 2 * u / (1 + u * u)
+            a1 = (arb(self.base[0][0]) + arb(self.crank[0]) * c1, arb(self.base[0][1]) + arb(self.crank[0]) * s1)
+            rad = arb(self.link[0])
         else:
-            a1 = (arb(self.base[0][0]) + arb(self.rho1) * arb(self.ku[0][0]),
-                  arb(self.base[0][1]) + arb(self.rho1) * arb(self.ku[0][1]))
+            a1 = (arb(self.base[0][0]) + arb(self.r1) * arb(self.ku[0][0]),  # r1 = rho1 / k
+                  arb(self.base[0][1]) + arb(self.r1) * arb(self.ku[0][1]))
             rad = arb(self.link[0])
         B1 = (a1[0] + rad * c, a1[1] + rad * s)
         out = []
@@ -492,8 +495,28 @@ class _Geometry:
             if self.kinds[i] == "PRR":
                 ri = r[4 + i]
                 a = [a[0] + ri * arb(self.ku[i][0]), a[1] + ri * arb(self.ku[i][1])]
+            elif self.kinds[i] == "RRR":
+                q = self.crank_direction(i, B, r[4 + i])
+                a = [a[0] + arb(self.crank[i]) * q[0], a[1] + arb(self.crank[i]) * q[1]]
             out.append((B, (B[0] - a[0], B[1] - a[1])))
         return out
+
+    def z1sq(self) -> arb:
+        """``(1 + r1^2)^2`` for an RRR leg 1 (the across generators are ``Z^2 w_perp . q``), else 1."""
+        if self.kinds[0] != "RRR":
+            return arb(1)
+        u = arb(self.r1)
+        return (1 + u * u) ** 2
+
+    def crank_direction(self, i, B, r):
+        """``q = (cos rho, sin rho) = (kappa w + r w_perp)/|w|^2`` of RRR leg ``i`` (balls), ``r``
+        the generator (``Z^2`` times the across coordinate)."""
+        r = r / self.z1sq()
+        w = (B[0] - arb(self.base[i][0]), B[1] - arb(self.base[i][1]))
+        nw = w[0] * w[0] + w[1] * w[1]
+        l1, L = arb(self.crank[i]), arb(self.link[i])
+        kappa = (nw + l1 * l1 - L * L) / (2 * l1)
+        return ((kappa * w[0] - r * w[1]) / nw, (kappa * w[1] + r * w[0]) / nw)
 
 
 def _contains_zero(a: arb) -> bool:
@@ -543,6 +566,8 @@ class _Section:
             leg = stage["leg"]
             self.degenerate.append((f"input of leg {leg} undetermined (A0 = A1 = 0)", Square(polys, unknowns)))
         self.geometry = _Geometry(design, elim.rho1, sysm.scale)
+        self.geometry.r1 = elim.vals["r1"]
+        self.input_kind = sysm.input_kind
         self.C1, self.C2 = _y_coefficients(elim.G1), _y_coefficients(elim.G2)
 
     # -- starting points for the square systems: the inputs of the PRR legs from the inverse kinematics
@@ -559,7 +584,7 @@ class _Section:
         tphi, ttheta = self._true(phi, theta)
         for br in branches(self.design):
             r2, r3 = section_map(self.design, float(self.elim.rho1), tphi, ttheta, br)
-            r = {"r2": float(r2) / self.kscale[1], "r3": float(r3) / self.kscale[2]}
+            r = {"r2": self._r_of_rho(1, float(r2), tphi, ttheta), "r3": self._r_of_rho(2, float(r3), tphi, ttheta)}
             z = [phi, theta] + [r[u] for u in unknowns[2:]]
             if all(np.isfinite(z)):
                 starts.append((br, z))
@@ -568,6 +593,17 @@ class _Section:
             if not any(np.allclose(z, w) for _, w in uniq):
                 uniq.append((br, z))
         return uniq or [(None, [phi, theta] + [0.0] * (len(unknowns) - 2))]
+
+    def _r_of_rho(self, i: int, rho: float, phi: float, theta: float) -> float:
+        """The generator ``r_i`` of leg ``i``'s input ``rho`` at the section's angles (floats)."""
+        if self.input_kind[i] != "across":
+            return rho / self.kscale[i]
+        from .section import section_pose
+        from . import kinematics as kin
+
+        X = section_pose(self.design, float(self.elim.rho1), phi, theta)
+        w = kin.platform_points(self.design, X)[i] - self.design.base[i]
+        return float(-w[1] * math.cos(rho) + w[0] * math.sin(rho)) * float(self.geometry.z1sq().mid())
 
     def _cusp_conditions(self, box) -> tuple[bool, str, str]:
         """On the whole box: no vanishing row of N, RPR lengths positive, PRR working modes fixed.
@@ -587,6 +623,12 @@ class _Section:
                 if self.design.kinds[i] == "RPR":
                     if _contains_zero(d[0] * d[0] + d[1] * d[1]):
                         return False, f"leg {i + 1}'s length not separated from zero", ""
+                elif self.design.kinds[i] == "RRR":
+                    q = self.geometry.crank_direction(i, B, rgen[4 + i])
+                    j = -d[0] * q[1] + d[1] * q[0]  # d . q_perp; J_IKP = -2 l d . q_perp
+                    if _contains_zero(j):
+                        return False, f"leg {i + 1} at its reach boundary (J_IKP not separated from zero)", ""
+                    label += "+" if -(1 if j > 0 else -1) > 0 else "-"
                 else:
                     ku = self.geometry.ku[i]
                     j = d[0] * arb(ku[0]) + d[1] * arb(ku[1])
@@ -607,6 +649,18 @@ class _Section:
         pts = g.points(*self._true(Phi, Theta), {5: arb(0), 6: arb(0)})  # B_i do not depend on the inputs
         choices = []
         for i, (B, _d) in zip((1, 2), pts):
+            if self.design.kinds[i] == "RRR":
+                w = (B[0] - arb(g.base[i][0]), B[1] - arb(g.base[i][1]))
+                nw = w[0] * w[0] + w[1] * w[1]
+                l1, L = arb(g.crank[i]), arb(g.link[i])
+                kappa = (nw + l1 * l1 - L * L) / (2 * l1)
+                disc = nw - kappa * kappa
+                if disc < 0:
+                    choices.append([])
+                    continue
+                root = disc.nonnegative_part().sqrt() * g.z1sq()
+                choices.append([root, -root])
+                continue
             if self.design.kinds[i] != "PRR":
                 choices.append([None])
                 continue

@@ -89,7 +89,14 @@ class PRRLeg(_Model):
     link: Number = Field(description="length L_i of the link between slider and platform point")
 
 
-Leg = Annotated[Union[RPRLeg, PRRLeg], Field(discriminator="type")]
+class RRRLeg(_Model):
+    type: Literal["RRR"]
+    pivot: tuple[Number, Number] = Field(description="fixed pivot A_i of the actuated revolute joint")
+    crank: Number = Field(description="length l_i of the actuated crank (A_i to the passive revolute)")
+    link: Number = Field(description="length L_i of the link from the crank's end to the platform point")
+
+
+Leg = Annotated[Union[RPRLeg, PRRLeg, RRRLeg], Field(discriminator="type")]
 
 
 class Parameter(_Model):
@@ -149,13 +156,15 @@ class Design:
     Attributes
     ----------
     kinds : tuple of str
-        ``"RPR"`` or ``"PRR"`` per leg.
+        ``"RPR"``, ``"PRR"`` or ``"RRR"`` per leg.
     base : ndarray, shape (3, 2)
-        RPR pivot ``A_i`` or PRR guide origin ``C_i``.
+        RPR or RRR pivot ``A_i``, or PRR guide origin ``C_i``.
     u : ndarray, shape (3, 2)
-        PRR guide direction (unit); zero for RPR legs.
+        PRR guide direction (unit); zero for the other legs.
     link : ndarray, shape (3,)
-        PRR link length ``L_i``; zero for RPR legs.
+        PRR or RRR link length ``L_i``; zero for RPR legs.
+    crank : ndarray, shape (3,)
+        RRR crank length ``l_i`` (the input is the crank's angle, radians); zero for the other legs.
     b : ndarray, shape (3, 2)
         Platform points in the platform frame.
     sym : dict
@@ -172,6 +181,7 @@ class Design:
     link: np.ndarray
     b: np.ndarray
     sym: dict = field(repr=False)
+    crank: np.ndarray = None
     param_name: Optional[str] = None
     param_value: float = 0.0
     param_range: Optional[tuple[float, float]] = None
@@ -189,10 +199,20 @@ class Design:
         return np.array([k == "PRR" for k in self.kinds])
 
     @property
+    def is_rrr(self) -> np.ndarray:
+        return np.array([k == "RRR" for k in self.kinds])
+
+    @property
+    def angle_inputs(self) -> np.ndarray:
+        """Which inputs are angles (RRR cranks, radians) rather than lengths."""
+        return self.is_rrr
+
+    @property
     def size(self) -> float:
         """The design's length scale: the largest coordinate or link length (input units).
         Tolerances and bounds on inputs are relative to it."""
-        return float(max(np.max(np.abs(self.base)), np.max(np.abs(self.b)), np.max(np.abs(self.link)),
+        crank = np.max(np.abs(self.crank)) if self.crank is not None else 0.0
+        return float(max(np.max(np.abs(self.base)), np.max(np.abs(self.b)), np.max(np.abs(self.link)), crank,
                          np.max(np.ptp(self.b, axis=0))))
 
     def with_parameter(self, value: float) -> "Design":
@@ -209,6 +229,9 @@ class Design:
         for i, k in enumerate(self.kinds):
             if k == "RPR":
                 legs.append({"type": k, "pivot": self.base[i].tolist()})
+            elif k == "RRR":
+                legs.append({"type": k, "pivot": self.base[i].tolist(), "crank": float(self.crank[i]),
+                             "link": float(self.link[i])})
             else:
                 legs.append({"type": k, "origin": self.base[i].tolist(), "direction": self.u[i].tolist(),
                              "link": float(self.link[i])})
@@ -293,13 +316,18 @@ def _numeric(d: Design) -> Design:
     base = np.array([[ev(e, names["base"](i, d.kinds[i])) for e in row] for i, row in enumerate(d.sym["base"])])
     u = np.array([[ev(e, names["u"](i, d.kinds[i])) for e in row] for i, row in enumerate(d.sym["u"])])
     link = np.array([ev(e, f"legs.{i}.link") for i, e in enumerate(d.sym["link"])])
+    crank = np.array([ev(e, f"legs.{i}.crank") for i, e in enumerate(d.sym["crank"])])
     b = np.array([[ev(e, names["b"](i, "")) for e in row] for i, row in enumerate(d.sym["b"])])
     for i, k in enumerate(d.kinds):
-        if k == "PRR":
+        if k in ("PRR", "RRR"):
             if link[i] <= 0:
-                raise DesignError(f"legs.{i}.link: must be positive, got {link[i]}")
+                raise DesignError(f"legs.{i}.link: must be positive (a zero-length link makes the leg's map "
+                                  f"degenerate), got {link[i]}")
+        if k == "RRR" and crank[i] <= 0:
+            raise DesignError(f"legs.{i}.crank: must be positive (a zero-length crank leaves the leg unactuated), "
+                              f"got {crank[i]}")
     _check_defined(d, sub)
-    return replace(d, base=base, u=u, link=link, b=b)
+    return replace(d, base=base, u=u, link=link, b=b, crank=crank)
 
 
 def _same_point(p, q) -> bool:
@@ -330,10 +358,11 @@ def _check_defined(d: Design, sub) -> None:
                                   "is not defined for coincident pivots of one body (give distinct pivots)")
 
 
+
 def _format_errors(err: ValidationError, source: str) -> str:
     lines = [f"invalid design {source}:"]
     for e in err.errors():
-        parts = [str(p) for p in e["loc"] if str(p) not in ("RPR", "PRR")]
+        parts = [str(p) for p in e["loc"] if str(p) not in ("RPR", "PRR", "RRR")]
         union = bool(parts) and parts[-1] in ("int", "float", "str")  # a Number: one line, not three
         if union:
             parts = parts[:-1]
@@ -352,21 +381,29 @@ def design_from_dict(data: dict, source: str = "<dict>") -> Design:
     legs = data.get("legs")
     if isinstance(legs, list):  # name the leg type in errors instead of pydantic's union noise
         for i, leg in enumerate(legs):
-            if isinstance(leg, dict) and leg.get("type") not in ("RPR", "PRR"):
-                raise DesignError(f"invalid design {source}:\n  legs.{i}.type: must be 'RPR' or 'PRR' (got {leg.get('type')!r})")
+            if isinstance(leg, dict) and leg.get("type") not in ("RPR", "PRR", "RRR"):
+                raise DesignError(f"invalid design {source}:\n  legs.{i}.type: must be 'RPR', 'PRR' or 'RRR' "
+                                  f"(got {shown(leg.get('type'))})")
     try:
         f = DesignFile.model_validate(data)
     except ValidationError as exc:
         raise DesignError(_format_errors(exc, source)) from None
     param = f.parameter.name if f.parameter else None
     pr = tuple(f.parameter.range) if f.parameter else None
-    base, u, link = [], [], []
+    base, u, link, crank = [], [], [], []
     for i, leg in enumerate(f.legs):
         if leg.type == "RPR":
             base.append([_sympify(v, f"legs.{i}.pivot", param, pr) for v in leg.pivot])
             u.append([sp.Integer(0), sp.Integer(0)])
             link.append(sp.Integer(0))
+            crank.append(sp.Integer(0))
+        elif leg.type == "RRR":
+            base.append([_sympify(v, f"legs.{i}.pivot", param, pr) for v in leg.pivot])
+            u.append([sp.Integer(0), sp.Integer(0)])
+            link.append(_sympify(leg.link, f"legs.{i}.link", param, pr))
+            crank.append(_sympify(leg.crank, f"legs.{i}.crank", param, pr))
         else:
+            crank.append(sp.Integer(0))
             base.append([_sympify(v, f"legs.{i}.origin", param, pr) for v in leg.origin])
             ux, uy = (_sympify(v, f"legs.{i}.direction", param, pr) for v in leg.direction)
             n = sp.sqrt(ux**2 + uy**2)
@@ -378,7 +415,7 @@ def design_from_dict(data: dict, source: str = "<dict>") -> Design:
     d = Design(
         name=f.name, description=f.description.strip(), provenance=f.provenance,
         kinds=tuple(leg.type for leg in f.legs), base=None, u=None, link=None, b=None,
-        sym={"base": base, "u": u, "link": link, "b": b}, param_name=param,
+        sym={"base": base, "u": u, "link": link, "b": b, "crank": crank}, param_name=param,
         param_value=f.parameter.value if f.parameter else 0.0,
         param_range=tuple(f.parameter.range) if f.parameter else None,
         example_rho=f.examples.rho, example_rho1=f.examples.rho1, rho1_range=tuple(f.rho1_range),

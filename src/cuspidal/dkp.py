@@ -15,7 +15,7 @@ derived once per design with sympy and compiled with ``lambdify``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -24,41 +24,107 @@ import sympy as sp
 from . import kinematics as kin
 from .design import Design
 
-__all__ = ["DKPPolynomial", "DKPSolutions", "dkp_polynomial", "solve_dkp", "shift_polynomial"]
+__all__ = ["DKPPolynomial", "DKPSolutions", "dkp_polynomial", "solve_dkp", "shift_polynomial", "input_variables"]
 
 T = sp.Symbol("t", real=True)
 RHO = sp.symbols("rho1 rho2 rho3", real=True)
 
 
 def _circle_sym(design: Design, i: int):
+    """Centre and squared radius of leg ``i``'s circle, symbolic in its input ``RHO[i]``."""
     base, u = design.sym["base"][i], design.sym["u"][i]
     if design.kinds[i] == "RPR":
         return (base[0], base[1]), RHO[i] ** 2
+    if design.kinds[i] == "RRR":
+        l1 = design.sym["crank"][i]
+        return (base[0] + l1 * sp.cos(RHO[i]), base[1] + l1 * sp.sin(RHO[i])), design.sym["link"][i] ** 2
     return (base[0] + RHO[i] * u[0], base[1] + RHO[i] * u[1]), design.sym["link"][i] ** 2
+
+
+#: Cosine and sine of an RRR crank's angle: the polynomial variables of such an input.
+TRIG = sp.symbols("c1 s1 c2 s2 c3 s3", real=True)
+
+
+def input_variables(design: Design) -> tuple:
+    """The polynomial variables of the inputs: ``rho_i`` for RPR and PRR legs, ``(cos, sin)`` of
+    the crank angle (:data:`TRIG`) for RRR legs."""
+    out = []
+    for i in range(3):
+        out += [TRIG[2 * i], TRIG[2 * i + 1]] if design.kinds[i] == "RRR" else [RHO[i]]
+    return tuple(out)
+
+
+def _trig_to_rho(design: Design) -> dict:
+    return {TRIG[2 * i]: sp.cos(RHO[i]) for i in range(3) if design.kinds[i] == "RRR"} | \
+        {TRIG[2 * i + 1]: sp.sin(RHO[i]) for i in range(3) if design.kinds[i] == "RRR"}
 
 
 def _eliminate(design: Design, with_det: bool = False):
     """The degree-6 polynomial ``P(t; rho, p)`` of the design (sympy ``Poly`` in ``t``), and with
-    ``with_det`` also the determinant ``D(t)`` of the linear system (times ``(1 + t^2)``)."""
-    c, s, w = 1 - T**2, 2 * T, 1 + T**2  # cos, sin times (1 + t^2)
-    (a1x, a1y), R1 = _circle_sym(design, 0)
-    b = design.sym["b"]
+    ``with_det`` also the determinant ``D(t)`` of the linear system (times ``(1 + t^2)``).
+
+    Computed in a polynomial ring over Q (sympy's sparse polynomials: much faster than expanding
+    expressions) in ``t``, the inputs' variables (:func:`input_variables`) and the family
+    parameter (whose rational functions are cleared of their denominators by the ring's fraction
+    field); RRR inputs enter as ``(cos, sin)`` polynomially, written back as ``cos(rho_i)`` for the
+    expressions."""
+    from sympy.polys.rings import ring
+
+    gens = [T, *input_variables(design)]
+    p = design.param_symbol
+    dims = [e for key in ("base", "u", "b") for row in design.sym[key] for e in row] + list(design.sym["link"]) \
+        + list(design.sym["crank"])
+    if any(p in getattr(e, "free_symbols", ()) for e in dims):
+        gens.append(p)
+    domain = sp.QQ
+    if any(getattr(e, "free_symbols", None) and sp.fraction(sp.together(e))[1].free_symbols for e in dims):
+        domain = sp.QQ.frac_field(p)
+        gens = gens[:-1]
+    R, *G = ring(gens, domain)
+    names = {g: G[k] for k, g in enumerate(gens)}
+
+    def conv(e):
+        e = sp.sympify(e)
+        if not e.free_symbols:
+            return R(domain.from_sympy(e))
+        if domain != sp.QQ:  # an expression of the parameter alone: an element of the fraction field
+            return R(domain.from_sympy(e))
+        return R.from_expr(e)
+    tt = names[T]
+    c, s, w = 1 - tt**2, 2 * tt, 1 + tt**2  # cos, sin times (1 + t^2)
+
+    def circle(i):
+        base = [conv(v) for v in design.sym["base"][i]]
+        if design.kinds[i] == "RPR":
+            return base, names[RHO[i]] ** 2
+        if design.kinds[i] == "RRR":
+            l1 = conv(design.sym["crank"][i])
+            return [base[0] + l1 * names[TRIG[2 * i]], base[1] + l1 * names[TRIG[2 * i + 1]]], \
+                conv(design.sym["link"][i]) ** 2
+        u = [conv(v) for v in design.sym["u"][i]]
+        return [base[0] + names[RHO[i]] * u[0], base[1] + names[RHO[i]] * u[1]], conv(design.sym["link"][i]) ** 2
+    (a1x, a1y), R1 = circle(0)
+    b = [[conv(v) for v in row] for row in design.sym["b"]]
     rows, ks = [], []
     for i in (1, 2):
-        (ax, ay), Ri = _circle_sym(design, i)
+        (ax, ay), Ri = circle(i)
         dx, dy = ax - a1x, ay - a1y
         ex, ey = b[i][0] - b[0][0], b[i][1] - b[0][1]
         rx, ry = c * ex - s * ey, s * ex + c * ey
         rows.append((2 * (rx - dx * w), 2 * (ry - dy * w)))
         ks.append(-((ex**2 + ey**2 + dx**2 + dy**2 - Ri + R1) * w - 2 * (dx * rx + dy * ry)))
-    D = sp.expand(rows[0][0] * rows[1][1] - rows[0][1] * rows[1][0])
-    Dx = sp.expand(ks[0] * rows[1][1] - ks[1] * rows[0][1])
-    Dy = sp.expand(rows[0][0] * ks[1] - rows[1][0] * ks[0])
-    Q = sp.Poly(sp.expand(Dx**2 + Dy**2 - R1 * D**2), T)
-    P, rem = sp.div(Q, sp.Poly(1 + T**2, T))
-    if not rem.is_zero:  # pragma: no cover - an identity of the elimination
+    D = rows[0][0] * rows[1][1] - rows[0][1] * rows[1][0]
+    Dx = ks[0] * rows[1][1] - ks[1] * rows[0][1]
+    Dy = rows[0][0] * ks[1] - rows[1][0] * ks[0]
+    Q = Dx**2 + Dy**2 - R1 * D**2
+    P, rem = Q.div(1 + tt**2)
+    if rem != 0:  # pragma: no cover - an identity of the elimination
         raise RuntimeError("elimination: (1 + t^2) does not divide the resultant form")
-    return (P, sp.Poly(D, T)) if with_det else P
+    back = _trig_to_rho(design)
+
+    def to_poly(f):
+        return sp.Poly(f.as_expr().xreplace(back), T)
+    return (to_poly(P), to_poly(D)) if with_det else to_poly(P)
 
 
 def _vectorize(exprs, args):
@@ -73,63 +139,138 @@ def _vectorize(exprs, args):
     return f
 
 
+def _pmul(a, b):
+    """Product of polynomials with coefficients on the last axis (lowest first), batched."""
+    n = a.shape[-1] + b.shape[-1] - 1
+    out = np.zeros(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]) + (n,), np.result_type(a, b))
+    for i in range(a.shape[-1]):
+        out[..., i:i + b.shape[-1]] += a[..., i:i + 1] * b
+    return out
+
+
+def coefficients_from_circles(b, a, R):
+    """``P(t)`` and ``D(t)`` (lowest first, batched) for the platform ``b`` (3, 2) and the legs'
+    circles: centres ``a`` (..., 3, 2), squared radii ``R`` (..., 3). The elimination of the
+    module docstring done numerically: ``D``, ``D_x``, ``D_y`` of degree 4, ``P = (D_x^2 + D_y^2 -
+    R_1 D^2)/(1 + t^2)`` of degree 6. Works for every leg type (the legs only supply circles) and
+    for exact rationals too (``fmpq`` entries, :func:`exact_coefficients`)."""
+    a = np.asarray(a)
+    R = np.asarray(R)
+    one = np.ones(a.shape[:-2] + (1,), dtype=a.dtype)
+    c = np.array([1, 0, -1]) * one  # cos (1 + t^2)
+    s_ = np.array([0, 2, 0]) * one  # sin (1 + t^2)
+    w = np.array([1, 0, 1]) * one   # 1 + t^2
+    rows, ks = [], []
+    for i in (1, 2):
+        dx, dy = (a[..., i, 0] - a[..., 0, 0])[..., None], (a[..., i, 1] - a[..., 0, 1])[..., None]
+        ex, ey = b[i][0] - b[0][0], b[i][1] - b[0][1]
+        rx, ry = c * ex - s_ * ey, s_ * ex + c * ey
+        rows.append((2 * (rx - dx * w), 2 * (ry - dy * w)))
+        kk = (ex * ex + ey * ey + dx * dx + dy * dy - R[..., i][..., None] + R[..., 0][..., None])
+        ks.append(-(kk * w - 2 * (dx * rx + dy * ry)))
+    D = _pmul(rows[0][0], rows[1][1]) - _pmul(rows[0][1], rows[1][0])
+    Dx = _pmul(ks[0], rows[1][1]) - _pmul(ks[1], rows[0][1])
+    Dy = _pmul(rows[0][0], ks[1]) - _pmul(rows[1][0], ks[0])
+    Q = _pmul(Dx, Dx) + _pmul(Dy, Dy) - R[..., 0][..., None] * _pmul(D, D)  # degree 8, divisible by 1 + t^2
+    P = np.zeros(Q.shape[:-1] + (7,), Q.dtype)
+    rem = Q.copy()
+    for k in range(8, 1, -1):  # synthetic division by t^2 + 1, highest first
+        q = rem[..., k]
+        P[..., k - 2] = q
+        rem[..., k - 2] = rem[..., k - 2] - q
+        rem[..., k] = rem[..., k] - q
+    return P, D
+
+
 @dataclass(frozen=True)
 class DKPPolynomial:
-    """``P(t; rho, p)``: coefficient expressions (highest degree first) and compiled evaluators."""
+    """``P(t; rho, p)`` of one design, degree 6 in ``t``.
 
-    design_name: str
-    exprs: tuple  # sympy coefficients, highest degree first, of length degree + 1
-    param: sp.Symbol
-    _coeffs: object
-    _drho: object  # d coeffs / d(rho2, rho3): (..., 2, n)
-    det_exprs: tuple = ()  # coefficients of D(t), highest first (the linear system's determinant)
+    The coefficients at an input come from the legs' circles (:func:`coefficients_from_circles`:
+    no symbolic work, every leg type alike); ``exprs`` (the coefficients as expressions of the
+    inputs, for the exported conditions and the factorisation of analytic designs) are derived
+    on first use."""
+
+    design: Design = field(repr=False)
+
+    @property
+    def design_name(self) -> str:
+        return self.design.name
+
+    @property
+    def param(self) -> sp.Symbol:
+        return self.design.param_symbol
 
     @property
     def degree(self) -> int:
-        return len(self.exprs) - 1
+        return 6
 
-    def coeffs(self, rho, p: float = 0.0) -> np.ndarray:
-        """Numeric coefficients ``(..., degree + 1)``, highest first."""
+    def coeffs(self, rho, p: float | None = None) -> np.ndarray:
+        """Numeric coefficients ``(..., 7)``, highest first."""
         rho = np.asarray(rho, float)
-        return self._coeffs(rho[..., 0], rho[..., 1], rho[..., 2], p)
+        a, r = kin.circles(self.design, rho)
+        P, _ = coefficients_from_circles(self.design.b, a, r**2)
+        return P[..., ::-1]
 
-    def coeffs_drho23(self, rho, p: float = 0.0) -> np.ndarray:
-        """Derivatives of the coefficients with respect to ``rho2`` and ``rho3``, ``(..., 2, n)``."""
+    def det_coeffs(self, rho) -> np.ndarray:
+        """Coefficients of ``D(t)`` (the linear system's determinant), highest first."""
+        a, r = kin.circles(self.design, np.asarray(rho, float))
+        return coefficients_from_circles(self.design.b, a, r**2)[1][..., ::-1]
+
+    def coeffs_drho23(self, rho, p: float | None = None) -> np.ndarray:
+        """Derivatives of the coefficients with respect to ``rho2`` and ``rho3``, ``(..., 2, 7)``
+        (central differences of step ``1e-7`` relative: the triple-root check's Jacobian)."""
         rho = np.asarray(rho, float)
-        out = self._drho(rho[..., 0], rho[..., 1], rho[..., 2], p)
-        n = self.degree + 1
-        return np.stack([out[..., :n], out[..., n:]], -2)
+        out = []
+        for i in (1, 2):
+            h = 1e-7 * (1.0 + np.abs(rho[..., i]))
+            e = np.zeros(3)
+            e[i] = 1.0
+            hp = h[..., None] * e
+            out.append((self.coeffs(rho + hp) - self.coeffs(rho - hp)) / (2 * h[..., None]))
+        return np.stack(out, -2)
+
+    @property
+    def exprs(self) -> tuple:
+        """The coefficients as sympy expressions of the inputs (highest first), derived once."""
+        return _symbolic(self.design)[0]
+
+    @property
+    def det_exprs(self) -> tuple:
+        return _symbolic(self.design)[1]
 
     def as_expr(self) -> sp.Expr:
         return sum(c * T ** (self.degree - k) for k, c in enumerate(self.exprs))
 
 
-@lru_cache(maxsize=32)
-def _dkp_polynomial_cached(key) -> DKPPolynomial:
-    design = _KEYED[key]
-    P, Dp = _eliminate(design, with_det=True)
-    exprs = tuple(sp.expand(c) for c in P.all_coeffs())
-    p = design.param_symbol
-    args = (*RHO, p)
-    d_exprs = [sp.diff(e, RHO[1]) for e in exprs] + [sp.diff(e, RHO[2]) for e in exprs]
-    return DKPPolynomial(design.name, exprs, p, _vectorize(exprs, args), _vectorize(d_exprs, args),
-                         tuple(sp.expand(c) for c in Dp.all_coeffs()))
+def _symbolic(design: Design):
+    cached = design.__dict__.get("_dkp_symbolic")
+    if cached is None:
+        cached = _symbolic_cached(_key(design), design)
+        object.__setattr__(design, "_dkp_symbolic", cached)
+    return cached
 
 
-_KEYED: dict = {}
+_SYMBOLIC: dict = {}
+
+
+def _symbolic_cached(key, design):
+    if key not in _SYMBOLIC:
+        P, Dp = _eliminate(design, with_det=True)
+        _SYMBOLIC[key] = (tuple(sp.expand(c) for c in P.all_coeffs()), tuple(sp.expand(c) for c in Dp.all_coeffs()))
+    return _SYMBOLIC[key]
 
 
 def _key(design: Design):
-    return (design.name, design.source, design.kinds, str(design.sym))
+    return (design.kinds, str(design.sym), design.param_name)
 
 
 def dkp_polynomial(design: Design) -> DKPPolynomial:
-    """The design's DKP polynomial (derived on first use, then cached per design/family)."""
+    """The design's DKP polynomial (a light object bound to the design; its symbolic coefficients
+    are derived on first use and shared by designs of one content, members of a family too)."""
     cached = design.__dict__.get("_dkp")
     if cached is None:
-        key = _key(design)
-        _KEYED[key] = design
-        cached = _dkp_polynomial_cached(key)
+        cached = DKPPolynomial(design)
         object.__setattr__(design, "_dkp", cached)
     return cached
 
@@ -301,7 +442,7 @@ def _polished(design, rho, thetas, tol, extra=()):
 
 
 def _solve_float(design, rho, tol) -> DKPSolutions:
-    c = dkp_polynomial(design).coeffs(rho, design.param_value)
+    c = dkp_polynomial(design).coeffs(rho)
     scale = np.max(np.abs(c))
     if not np.isfinite(scale) or scale == 0:
         return _empty(rho)
@@ -312,28 +453,46 @@ def _solve_float(design, rho, tol) -> DKPSolutions:
     return DKPSolutions(rho, X, dj, di, res)
 
 
-def _exact_polys(design):
-    """The coefficients of ``P`` and ``D`` as exact flint polynomials in ``(rho1, rho2, rho3, p)``."""
-    cached = design.__dict__.get("_dkp_exact")
-    if cached is None:
-        from .optional import import_flint
+_EXACT_GENS = ("r1", "r2", "r3", "c1", "s1", "c2", "s2", "c3", "s3", "p")
 
-        flint = import_flint()
-        poly = dkp_polynomial(design)
-        ctx = flint.fmpq_mpoly_ctx.get(("r1", "r2", "r3", "p"), "lex")
-        gens = (*RHO, design.param_symbol)
 
-        def conv(e):
-            pe = sp.Poly(sp.expand(e), *gens)
-            if not (pe.domain.is_QQ or pe.domain.is_ZZ):
-                raise ValueError("not rational")
-            return ctx.from_dict({m: flint.fmpq(int(sp.Rational(c).p), int(sp.Rational(c).q)) for m, c in pe.terms()})
-        try:
-            cached = ([conv(e) for e in poly.exprs], [conv(e) for e in poly.det_exprs])
-        except (ValueError, sp.PolynomialError):
-            cached = False
-        object.__setattr__(design, "_dkp_exact", cached)
-    return cached
+def _exact_inputs(design, rho):
+    """The inputs as exact rationals: lengths as their shortest decimals, RRR crank angles through
+    ``u = tan(rho/2)`` as the shortest decimal of its float (the input taken is ``2 atan u``, within
+    a unit in the last place of ``rho``), with their exact cosines and sines."""
+    from fractions import Fraction
+
+    from .derive import prr_scale
+
+    q, cs = [], {}
+    for i, v in enumerate(rho):
+        if design.kinds[i] == "RRR":
+            u = Fraction(repr(float(np.tan(float(v) / 2))))
+            cs[i] = ((1 - u * u) / (1 + u * u), 2 * u / (1 + u * u))
+            q.append(Fraction(repr(float(v))))
+        elif design.kinds[i] == "PRR":  # rho u = r (k u): r = rho / k as a decimal (the input taken is k r)
+            k = float(prr_scale(design, i)[0])
+            q.append(Fraction(repr(float(v))) if k == 1.0 else Fraction(repr(float(v) / k)))
+        else:
+            q.append(Fraction(repr(float(v))))
+    q.append(Fraction(repr(float(design.param_value))))
+    return q, cs
+
+
+def exact_coefficients(design, q, cs, flint):
+    """``P`` and ``D`` as exact ``fmpq_poly`` at the exact inputs (:func:`_exact_inputs`), from
+    the exact circles (:func:`coefficients_from_circles` on rationals); ``None`` if a dimension is
+    irrational."""
+    try:
+        a, r2, b = _exact_legs(design, q, cs)
+    except ValueError:
+        return None
+    fq = lambda v: flint.fmpq(int(v.p), int(v.q))  # noqa: E731
+    A = np.array([[[fq(v) for v in row] for row in a]], dtype=object)
+    R = np.array([[fq(v) for v in r2]], dtype=object)
+    B = [[fq(v) for v in row] for row in b]
+    P, D = coefficients_from_circles(B, A, R)
+    return flint.fmpq_poly(list(P[0])), flint.fmpq_poly(list(D[0]))
 
 
 def _solve_exact(design, rho, tol) -> DKPSolutions:
@@ -342,17 +501,14 @@ def _solve_exact(design, rho, tol) -> DKPSolutions:
     from .optional import import_flint
 
     flint = import_flint()
-    polys = _exact_polys(design)
-    if polys is False:
+    q, cs = _exact_inputs(design, rho)
+    exact = exact_coefficients(design, q, cs, flint)
+    if exact is None:
         sol = _solve_float(design, rho, tol)
         return DKPSolutions(sol.rho, sol.X, sol.det_j_dkp, sol.det_j_ikp, sol.residual, False,
                             "the design's dimensions are not rational: floating-point roots (not certified)")
-    pc, dc = polys
-    q = [Fraction(repr(float(v))) for v in rho] + [Fraction(repr(float(design.param_value)))]
-    args = [flint.fmpq(v.numerator, v.denominator) for v in q]
-    P = flint.fmpq_poly([c(*args) for c in pc][::-1])  # lowest first
-    D = flint.fmpq_poly([c(*args) for c in dc][::-1])
-    n = len(pc) - 1
+    P, D = exact
+    n = 6
     if P.is_zero():
         sol = _solve_float(design, rho, tol)
         return DKPSolutions(sol.rho, sol.X, sol.det_j_dkp, sol.det_j_ikp, sol.residual, False,
@@ -370,7 +526,7 @@ def _solve_exact(design, rho, tol) -> DKPSolutions:
     for r, m in roots:
         th = 2 * np.arctan(float(r.mid()))
         if any(r.overlaps(b) for b in bad):
-            k = _line_circle_count(design, q, r, flint)
+            k = _line_circle_count(design, q, r, flint, cs)
             if k is None:
                 degenerate.append(th)
             else:  # k distinct poses share this theta; they coalesce only if fewer than the multiplicity
@@ -384,7 +540,7 @@ def _solve_exact(design, rho, tol) -> DKPSolutions:
             multiple.append((th, int(m)))
     lost = n - P.degree()  # roots at t = infinity: theta = pi
     if lost > 0:
-        extra_pose = _exact_pose_at_pi(design, q, flint)
+        extra_pose = _exact_pose_at_pi(design, q, flint, cs)
         if extra_pose is True:
             degenerate.append(np.pi)
         elif extra_pose is not None:
@@ -403,13 +559,64 @@ def _solve_exact(design, rho, tol) -> DKPSolutions:
     else:
         cert = True
         why = (f"real roots of P at the exact rational input isolated exactly ({expected} modes"
+               + ("; crank angles taken at 2 atan of the decimal of tan(rho/2)" if cs else "")
                + (f"; theta = pi tested exactly" if lost > 0 else "") + ")")
         if multiple:
             why += f"; on the singular locus: {sum(m for _, m in multiple)} modes coalesce into {len(multiple)}"
     return DKPSolutions(rho, X, dj, di, res, cert, why, tuple(multiple))
 
 
-def _line_circle_count(design, q, t, flint):
+def _exact_dims(design):
+    """The design's dimensions as sympy rationals at its parameter value (cached); ``None`` if
+    one is irrational."""
+    cached = design.__dict__.get("_dkp_dims")
+    if cached is None:
+        p = design.param_symbol
+        sub = {p: sp.Rational(repr(float(design.param_value)))}
+
+        def ev(e):
+            e = sp.nsimplify(e.xreplace(sub)) if getattr(e, "free_symbols", None) else sp.nsimplify(e)
+            if not e.is_Rational:
+                raise ValueError("irrational dimension")
+            return e
+        from .derive import prr_scale
+
+        try:
+            cached = {k: [[ev(v) for v in row] if isinstance(row, (list, tuple)) else ev(row) for row in design.sym[k]]
+                      for k in ("base", "link", "crank", "b")}
+            cached["u"] = [[ev(v) for v in prr_scale(design, i)[1]] if design.kinds[i] == "PRR" else [0, 0]
+                           for i in range(3)]  # k u: the inputs are r = rho / k
+        except ValueError:
+            cached = False
+        object.__setattr__(design, "_dkp_dims", cached)
+    return cached
+
+
+def _exact_legs(design, q, cs):
+    """Centres and squared radii of the legs' circles at the exact inputs (sympy rationals)."""
+    dims = _exact_dims(design)
+    if dims is False:
+        raise ValueError("irrational dimension")
+    R = lambda f: sp.Rational(f.numerator, f.denominator)  # noqa: E731
+    a, r2 = [], []
+    for i in range(3):
+        base = dims["base"][i]
+        if design.kinds[i] == "PRR":
+            u = dims["u"][i]
+            a.append([base[0] + R(q[i]) * u[0], base[1] + R(q[i]) * u[1]])
+            r2.append(dims["link"][i] ** 2)
+        elif design.kinds[i] == "RRR":
+            l1 = dims["crank"][i]
+            c, s_ = cs[i]
+            a.append([base[0] + l1 * R(c), base[1] + l1 * R(s_)])
+            r2.append(dims["link"][i] ** 2)
+        else:
+            a.append(list(base))
+            r2.append(R(q[i]) ** 2)
+    return a, r2, dims["b"]
+
+
+def _line_circle_count(design, q, t, flint, cs=None):
     """Poses at a root ``t`` of ``P`` where the linear system is singular (``D(t) = 0``, hence also
     its Cramer numerators): the dependent equations' line meets leg 1's circle in 2, 1 or 0 points
     as ``R_1 - k^2/|m|^2`` is positive, zero or negative; decided with balls at 128 bits
@@ -420,29 +627,14 @@ def _line_circle_count(design, q, t, flint):
     old = flint.ctx.prec
     flint.ctx.prec = 128
     try:
-        p = design.param_symbol
-        sub = {p: sp.Rational(q[3].numerator, q[3].denominator)}
-
-        def ev(e):
-            e = sp.nsimplify(e.xreplace(sub)) if getattr(e, "free_symbols", None) else sp.nsimplify(e)
-            if not e.is_Rational:
-                raise ValueError
-            return arb(flint.fmpq(int(e.p), int(e.q)))
         try:
-            rho = [arb(flint.fmpq(v.numerator, v.denominator)) for v in q[:3]]
-            a, r2 = [], []
-            for i in range(3):
-                base = [ev(v) for v in design.sym["base"][i]]
-                if design.kinds[i] == "PRR":
-                    u = [ev(v) for v in design.sym["u"][i]]
-                    a.append([base[0] + rho[i] * u[0], base[1] + rho[i] * u[1]])
-                    r2.append(ev(design.sym["link"][i]) ** 2)
-                else:
-                    a.append(base)
-                    r2.append(rho[i] ** 2)
-            b = [[ev(v) for v in row] for row in design.sym["b"]]
+            a_, r2_, b_ = _exact_legs(design, q, cs or {})
         except ValueError:
             return None
+        A = lambda e: arb(flint.fmpq(int(e.p), int(e.q)))  # noqa: E731
+        a = [[A(v) for v in row] for row in a_]
+        r2 = [A(v) for v in r2_]
+        b = [[A(v) for v in row] for row in b_]
         c, s_ = (1 - t * t) / (1 + t * t), 2 * t / (1 + t * t)
         best = None
         for i in (1, 2):
@@ -467,28 +659,17 @@ def _line_circle_count(design, q, t, flint):
         flint.ctx.prec = old
 
 
-def _exact_pose_at_pi(design, q, flint):
+def _exact_pose_at_pi(design, q, flint, cs=None):
     """The pose with ``theta = pi`` if it solves the constraints exactly (``True``: the linear system
     is singular there; ``None``: no pose)."""
     import sympy as sp
 
     from fractions import Fraction
 
-    p = design.param_symbol
-    sub = {p: sp.Rational(q[3].numerator, q[3].denominator)}
-    ev = lambda e: sp.nsimplify(e.xreplace(sub)) if getattr(e, "free_symbols", None) else sp.nsimplify(e)  # noqa: E731
-    rho = [sp.Rational(v.numerator, v.denominator) for v in q[:3]]
-    a, r2 = [], []
-    for i in range(3):
-        base = [ev(v) for v in design.sym["base"][i]]
-        if design.kinds[i] == "PRR":
-            u = [ev(v) for v in design.sym["u"][i]]
-            a.append([base[0] + rho[i] * u[0], base[1] + rho[i] * u[1]])
-            r2.append(ev(design.sym["link"][i]) ** 2)
-        else:
-            a.append(base)
-            r2.append(rho[i] ** 2)
-    b = [[ev(v) for v in row] for row in design.sym["b"]]
+    try:
+        a, r2, b = _exact_legs(design, q, cs or {})
+    except ValueError:
+        return None
     # theta = pi: R e = -e; rows 2 (R e_i - d_i) . Z = k_i
     M, k = [], []
     for i in (1, 2):

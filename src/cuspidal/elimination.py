@@ -129,6 +129,10 @@ class TrigSystem:
     F: dict
     scale: tuple  # rho_i = scale_i * r_i (1 for RPR legs)
     N: tuple = ()  # (N11, N12, N21, N22): rows of N, legs 2 and 3
+    #: what the generator ``r_i`` of each leg holds: "length" (RPR, and PRR through ``scale``),
+    #: "across" (RRR legs 2, 3: ``r = w_perp . (cos rho, sin rho)``, ``w = B_i - A_i``) or
+    #: "half-angle" (an RRR leg 1: ``r1 = tan(rho1/2)``)
+    input_kind: tuple = ("length", "length", "length")
 
 
 def _to_flint(expr: sp.Expr, where: str):
@@ -141,38 +145,126 @@ def _to_flint(expr: sp.Expr, where: str):
 
 
 def _build(design: Design) -> TrigSystem:
-    cond = section_conditions(design)
+    """The defining conditions as exact flint polynomials in ``(cp, sp, ct, st, r1, r2, r3, p)``,
+    from the section's polynomial ring (:mod:`cuspidal.derive`), every input written with its
+    generator ``r_i``:
+
+    * RPR: ``rho_i = r_i``; PRR: ``rho_i = k r_i`` with ``k = 1/u_x`` (or ``1/u_y``), so that
+      ``rho u = r (k u)`` stays rational for any rational guide direction (``rho_1 = r_1``);
+    * RRR leg 1 (given): ``(cos rho1, sin rho1) = ((1 - r1^2), 2 r1)/(1 + r1^2)``, ``r1 = tan(rho1/2)``;
+    * RRR legs 2 and 3: the leg's constraint ``|w - l q|^2 = L^2`` (``w = B_i - A_i``,
+      ``q = (cos rho, sin rho)``) is linear in ``q``: ``w . q = kappa``,
+      ``kappa = (|w|^2 + l^2 - L^2)/(2 l)``, so on the unit circle
+      ``q = (kappa w + r w_perp)/|w|^2`` with the monic quadratic ``r^2 = |w|^2 - kappa^2`` (two
+      working modes; ``r = w_perp . q``, the across coordinate) — the quadratic the PRR machinery
+      eliminates. With an RRR leg 1, ``w`` has the denominator ``Z = 1 + r1^2``: the conditions are
+      written with ``W = Z w`` and ``r' = Z^2 r``.
+
+    Every condition is a polynomial in ``q``; the denominators (powers of ``1 + r1^2`` or ``|W|^2``,
+    nonzero away from the extraneous points ``B_i = A_i``) are cleared by homogenising."""
+    from sympy.polys.rings import ring
+
+    from .derive import CP, SP, CT, ST, TRIG as DT, prr_scale, section_polynomials
+
+    src = section_polynomials(design)
+    if src.domain != sp.QQ:
+        raise EliminationError("the elimination needs dimensions polynomial in the family parameter "
+                               "(a rational function of it is not supported here)")
     cp, s_p, ct, st, r1, r2, r3, p = _SYMS
-    rep = {sp.cos(PHI): cp, sp.sin(PHI): s_p, sp.cos(THETA): ct, sp.sin(THETA): st,
-           design.param_symbol: p}
-    scale = []
-    rvars = (r1, r2, r3)
+    Rt, *Gt = ring(list(_SYMS), sp.QQ)
+    tg = dict(zip(_SYMS, Gt))
+    rv = (tg[r1], tg[r2], tg[r3])
+    conv = lambda e: Rt(sp.QQ.from_sympy(sp.nsimplify(e))) if not getattr(e, "free_symbols", None) \
+        else Rt.from_expr(sp.expand(e).xreplace({design.param_symbol: p}))  # noqa: E731
+    # the images of the source generators: cosines and sines and the inputs
+    image, scale, kinds, pairs = {CP: tg[cp], SP: tg[s_p], CT: tg[ct], ST: tg[st]}, [], [], {}
+    if design.param_symbol in src.gens:
+        image[design.param_symbol] = tg[p]
+    Z1 = Rt(1)
+    if design.kinds[0] == "RRR":
+        Z1 = 1 + rv[0] ** 2
+        pairs[0] = (1 - rv[0] ** 2, 2 * rv[0], Z1)
     for i in range(3):
-        if design.kinds[i] == "PRR" and i > 0:  # rho1 is given: it stays as it is
-            # rho u = r (k u) with k = 1/u_x (or 1/u_y): k u = (1, u_y/u_x) is rational for any
-            # rational guide direction, so the equations stay rational in r = rho/k
-            ux, uy = design.sym["u"][i]
-            k = sp.nsimplify(1 / ux) if ux != 0 else sp.nsimplify(1 / uy)
-            if not all(sp.nsimplify(c * k).is_rational for c in (ux, uy)):
-                raise EliminationError(f"legs.{i}.direction: the elimination needs a rational guide direction")
-            rep[RHO[i]] = rvars[i] * k
-            scale.append(float(k))
-        else:
-            rep[RHO[i]] = rvars[i]
+        if design.kinds[i] == "RRR":
+            kinds.append("half-angle" if i == 0 else "across")
             scale.append(1.0)
-    sub = lambda e: sp.expand(e.xreplace(rep))  # noqa: E731
-    S = _to_flint(sub(cond.S), "S")
-    C = _to_flint(sub(cond.C), "C")
+            continue
+        kinds.append("length")
+        image[RHO[i]] = rv[i]  # the ring's variable already is r_i = rho_i / k for a PRR leg
+        scale.append(float(prr_scale(design, i)[0]) if design.kinds[i] == "PRR" else 1.0)
+    Frrr = {}
+    if any(k == "RRR" for k in design.kinds[1:]):
+        # W = Z1 (B_i - A_i) in the target ring
+        a1 = [conv(v) for v in design.sym["base"][0]]
+        if design.kinds[0] == "RRR":
+            l1 = conv(design.sym["crank"][0])
+            B1Z = [Z1 * a1[0] + l1 * pairs[0][0] + Z1 * conv(design.sym["link"][0]) * tg[cp],
+                   Z1 * a1[1] + l1 * pairs[0][1] + Z1 * conv(design.sym["link"][0]) * tg[s_p]]
+        else:
+            rad = image.get(RHO[0], rv[0]) if design.kinds[0] == "RPR" else conv(design.sym["link"][0])
+            if design.kinds[0] == "PRR":
+                u0 = [conv(v) for v in prr_scale(design, 0)[1]]
+                a1 = [a1[0] + rv[0] * u0[0], a1[1] + rv[0] * u0[1]]
+            B1Z = [a1[0] + rad * tg[cp], a1[1] + rad * tg[s_p]]
+        b = design.sym["b"]
+        for i in (1, 2):
+            if design.kinds[i] != "RRR":
+                continue
+            ex, ey = conv(b[i][0] - b[0][0]), conv(b[i][1] - b[0][1])
+            A = [conv(v) for v in design.sym["base"][i]]
+            W = [B1Z[0] + Z1 * (tg[ct] * ex - tg[st] * ey) - Z1 * A[0], B1Z[1] + Z1 * (tg[st] * ex + tg[ct] * ey) - Z1 * A[1]]
+            nW = W[0] ** 2 + W[1] ** 2
+            l1, L = conv(design.sym["crank"][i]), conv(design.sym["link"][i])
+            K = (nW + Z1**2 * (l1**2 - L**2)) * Rt(sp.QQ(1) / (2 * sp.QQ.from_sympy(sp.nsimplify(design.sym["crank"][i]))))
+            r = rv[i]
+            pairs[i] = (K * W[0] - r * W[1], K * W[1] + r * W[0], Z1 * nW)
+            Frrr[i] = r**2 - (Z1**2 * nW - K**2)
+
+    def transform(f):
+        """``f`` from the source ring to the target ring (inputs replaced, RRR pairs homogenised)."""
+        gens = src.gens
+        idx = {g: k for k, g in enumerate(gens)}
+        trig_idx = {i: (idx[DT[2 * i]], idx[DT[2 * i + 1]]) for i in pairs}
+        degs = {i: max((m[c] + m[s_] for m, _ in f.terms()), default=0) for i, (c, s_) in trig_idx.items()}
+        cache: dict = {}
+
+        def power(x, n, key):
+            if (key, n) not in cache:
+                cache[(key, n)] = x**n
+            return cache[(key, n)]
+        out = Rt(0)
+        for m, c in f.terms():
+            t = Rt(c)
+            for k, g in enumerate(gens):
+                e = m[k]
+                if e == 0 or g in DT:
+                    continue
+                t *= power(image[g], e, g)
+            for i, (ci, si) in trig_idx.items():
+                X, Y, Z = pairs[i]
+                a, b_ = m[ci], m[si]
+                if a:
+                    t *= power(X, a, ("X", i))
+                if b_:
+                    t *= power(Y, b_, ("Y", i))
+                if degs[i] - a - b_:
+                    t *= power(Z, degs[i] - a - b_, ("Z", i))
+            out += t
+        return out
+
+    to_flint = lambda f: _CTX.from_dict({tuple(int(e) for e in m): flint.fmpq(int(c.numerator), int(c.denominator))  # noqa: E731
+                                         for m, c in f.terms()})
+    S, C = to_flint(transform(src.S)), to_flint(transform(src.C))
     F = {}
     for j, i in enumerate((1, 2)):
-        if design.kinds[i] == "PRR":
-            Fi = _to_flint(sub(cond.F[j]), f"F{i + 1}")
+        if design.kinds[i] in ("PRR", "RRR"):
+            Fi = to_flint(Frrr[i] if design.kinds[i] == "RRR" else transform(src.F[j]))
             lc = _coeffs(Fi, 5 + j)[2]
             if not lc.is_constant():
                 raise EliminationError(f"F{i + 1}: leading coefficient in rho{i + 1} is not constant")
             F[j + 1] = Fi * (1 / lc.leading_coefficient())
-    N = tuple(_to_flint(sub(cond.N[i, j]), f"N{i + 1}{j + 1}") for i in range(2) for j in range(2))
-    return TrigSystem(S, C, F, tuple(scale), N)
+    N = tuple(to_flint(transform(n)) for n in src.N)
+    return TrigSystem(S, C, F, tuple(scale), N, tuple(kinds))
 
 
 def trig_system(design: Design) -> TrigSystem:
@@ -628,7 +720,13 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular", chart: tu
     if height > MAX_RHO1_BITS:
         raise EliminationError(_too_tall(rho1, f"beyond the {MAX_RHO1_BITS} bits the elimination goes to"))
     sysm = trig_system(design)
-    vals = {"r1": _q(q), "p": _q(exact(design.param_value))}
+    if sysm.input_kind[0] != "length":
+        r1 = exact(float(np.tan(float(rho1) / 2)))  # RRR leg 1: tan(rho1/2)
+    elif sysm.scale[0] != 1.0:
+        r1 = exact(float(rho1) / sysm.scale[0])  # PRR leg 1: r1 = rho1 / k, the section taken at k r1
+    else:
+        r1 = q
+    vals = {"r1": _q(r1), "p": _q(exact(design.param_value))}
     rot = lambda poly: rotate_chart(poly.subs(vals), *chart)  # noqa: E731
     S, C = rot(sysm.S), rot(sysm.C)
     K1, K2 = S, C

@@ -6,12 +6,13 @@ paper's kinematics, the standard one of the cusp literature)
 
     f_i(X, rho) = |B_i - a_i(rho_i)|^2 - r_i(rho_i)^2 = 0,
 
-RPR: ``a_i = A_i``, ``r_i = rho_i``; PRR: ``a_i = C_i + rho_i u_i``, ``r_i = L_i``.
-Velocity relation ``J_DKP dX + J_IKP drho = 0`` with, for ``d_i = B_i - a_i`` and
-``(r_x, r_y) = R(theta) b_i``::
+RPR: ``a_i = A_i``, ``r_i = rho_i``; PRR: ``a_i = C_i + rho_i u_i``, ``r_i = L_i``; RRR (an
+actuated crank of length ``l_i`` at ``A_i``, the input its angle): ``a_i = A_i + l_i (cos rho_i,
+sin rho_i)``, ``r_i = L_i``. Velocity relation ``J_DKP dX + J_IKP drho = 0`` with, for
+``d_i = B_i - a_i`` and ``(r_x, r_y) = R(theta) b_i``::
 
     row i of J_DKP = 2 [d_ix, d_iy, -d_ix r_y + d_iy r_x]
-    J_IKP = diag(-2 rho_i  (RPR),  -2 d_i . u_i  (PRR))
+    J_IKP = diag(-2 rho_i  (RPR),  -2 d_i . u_i  (PRR),  -2 l_i d_i . (-sin rho_i, cos rho_i)  (RRR))
 
 All functions take leading batch axes.
 """
@@ -44,9 +45,12 @@ def platform_points(design: Design, X) -> np.ndarray:
 def circles(design: Design, rho):
     """Centres ``a_i(rho_i)`` ``(..., 3, 2)`` and radii ``r_i(rho_i)`` ``(..., 3)`` of the legs."""
     rho = np.asarray(rho, float)
-    prr = design.is_prr
+    prr, rrr = design.is_prr, design.is_rrr
     a = design.base + np.where(prr[:, None], rho[..., :, None] * design.u, 0.0)
-    r = np.where(prr, design.link, rho)
+    if np.any(rrr):
+        crank = np.stack([np.cos(rho), np.sin(rho)], -1) * design.crank[:, None]
+        a = a + np.where(rrr[:, None], crank, 0.0)
+    r = np.where(prr | rrr, design.link, rho)
     return a, r
 
 
@@ -88,7 +92,8 @@ def ikp(design: Design, X, branch=(1, 1, 1), clip: bool = False):
     X : array_like, shape (..., 3)
     branch : sequence of +-1, length 3
         Working mode of each PRR leg: ``rho_i = u.w + branch_i sqrt(L^2 - (u_perp.w)^2)`` with
-        ``w = B_i - C_i``; ignored for RPR legs (``rho_i = |B_i - A_i| >= 0``).
+        ``w = B_i - C_i``; of each RRR leg: the elbow, ``branch_i`` the side of ``w = B_i - A_i``
+        the crank's end lies on; ignored for RPR legs (``rho_i = |B_i - A_i| >= 0``).
 
     Returns
     -------
@@ -99,6 +104,19 @@ def ikp(design: Design, X, branch=(1, 1, 1), clip: bool = False):
     w = B - design.base
     out = np.sqrt(np.einsum("...ij,...ij->...i", w, w))
     for i, k in enumerate(design.kinds):
+        if k == "RRR":
+            # the crank's end on the line w . q = kappa of the unit circle: q = (kappa w + s w_perp)/|w|^2
+            # with s = branch sqrt(|w|^2 - kappa^2) (the elbow); rho = the angle of q
+            l1, L = design.crank[i], design.link[i]
+            wx, wy = w[..., i, 0], w[..., i, 1]
+            n2 = wx * wx + wy * wy
+            with np.errstate(invalid="ignore", divide="ignore"):
+                kappa = (n2 + l1 * l1 - L * L) / (2 * l1)
+                disc = n2 - kappa * kappa
+                sq = np.sqrt(np.where(disc >= 0, disc, 0.0 if clip else np.nan))
+                qx = (kappa * wx - branch[i] * sq * wy) / n2
+                qy = (kappa * wy + branch[i] * sq * wx) / n2
+            out[..., i] = np.arctan2(qy, qx)
         if k == "PRR":
             u = design.u[i]
             along = w[..., i, :] @ u
@@ -119,7 +137,11 @@ def j_ikp(design: Design, X, rho, circles=None) -> np.ndarray:
     (PRR) (``circles`` as in :func:`constraints`)."""
     rho = np.asarray(rho, float)
     dx, dy, _, _ = _legs(design, X, _given(design, rho, circles)[0])
-    return np.where(design.is_prr, -2.0 * (dx * design.u[:, 0] + dy * design.u[:, 1]), -2.0 * rho)
+    out = np.where(design.is_prr, -2.0 * (dx * design.u[:, 0] + dy * design.u[:, 1]), -2.0 * rho)
+    if np.any(design.is_rrr):  # d a_i / d rho_i = l_i (-sin rho_i, cos rho_i)
+        rrr = -2.0 * design.crank * (-dx * np.sin(rho) + dy * np.cos(rho))
+        out = np.where(design.is_rrr, rrr, out)
+    return out
 
 
 def det_j_dkp(design: Design, X, rho) -> np.ndarray:

@@ -102,40 +102,37 @@ def _scalar(expr, args):
     return f
 
 
+def _leg_circle(design: Design, i: int):
+    """Centre (sympy 2-vector) and radius of leg ``i``'s circle, symbolic in its input."""
+    base, u = design.sym["base"][i], design.sym["u"][i]
+    if design.kinds[i] == "RPR":
+        return sp.Matrix(base), RHO[i]
+    if design.kinds[i] == "RRR":
+        l1 = design.sym["crank"][i]
+        return sp.Matrix([base[0] + l1 * sp.cos(RHO[i]), base[1] + l1 * sp.sin(RHO[i])]), design.sym["link"][i]
+    return sp.Matrix([base[0] + RHO[i] * u[0], base[1] + RHO[i] * u[1]]), design.sym["link"][i]
+
+
 def _leg1_point(design: Design):
-    base, u = design.sym["base"][0], design.sym["u"][0]
-    if design.kinds[0] == "RPR":
-        a, r = (base[0], base[1]), RHO[0]
-    else:
-        a, r = (base[0] + RHO[0] * u[0], base[1] + RHO[0] * u[1]), design.sym["link"][0]
+    a, r = _leg_circle(design, 0)
     return sp.Matrix([a[0] + r * sp.cos(PHI), a[1] + r * sp.sin(PHI)])
 
 
 def _build(design: Design) -> SectionConditions:
-    Rm = sp.Matrix([[sp.cos(THETA), -sp.sin(THETA)], [sp.sin(THETA), sp.cos(THETA)]])
-    b = [sp.Matrix(row) for row in design.sym["b"]]
-    B1 = _leg1_point(design)
-    q = (PHI, THETA)
-    F, rows = [], []
-    for i in (1, 2):
-        Bi = B1 + Rm * (b[i] - b[0])
-        base, u = sp.Matrix(design.sym["base"][i]), sp.Matrix(design.sym["u"][i])
-        if design.kinds[i] == "RPR":
-            a, r2 = base, RHO[i] ** 2
-        else:
-            a, r2 = base + RHO[i] * u, design.sym["link"][i] ** 2
-        d = Bi - a
-        F.append(sp.expand((d.T * d)[0] - r2))
-        rows.append([sp.expand((d.T * Bi.diff(qj))[0]) for qj in q])
-    N = sp.Matrix(rows)
-    S = sp.expand(N.det())
-    k = (-N[0, 1], N[0, 0])
-    C = sp.expand(S.diff(PHI) * k[0] + S.diff(THETA) * k[1])
+    """The conditions derived as polynomials (:mod:`cuspidal.derive`), written with the section's
+    symbols and compiled."""
+    from .derive import section_polynomials, to_expr
+
+    sp_ = section_polynomials(design)
+    ex = lambda f: to_expr(f, design, PHI, THETA)  # noqa: E731
+    F = tuple(ex(f) for f in sp_.F)
+    N = sp.Matrix(2, 2, [ex(f) for f in sp_.N])
+    S, C = ex(sp_.S), ex(sp_.C)
     system = [F[0], F[1], S, C]
-    unknowns = (PHI, THETA, RHO[1], RHO[2])
-    jac = [e.diff(v) for e in system for v in unknowns]
+    jac = [to_expr(f, design, PHI, THETA, d_input=(k % 4) - 1 if k % 4 >= 2 else None)
+           for k, f in enumerate(sp_.jacobian)]
     args = (PHI, THETA, *RHO, design.param_symbol)
-    return SectionConditions(tuple(F), S, C, N, _vec(system, args), _vec(jac, args),
+    return SectionConditions(F, S, C, N, _vec(system, args), _vec(jac, args),
                              _scalar(S, args), _scalar(C, args), _vec(list(N), args))
 
 
@@ -162,7 +159,7 @@ def section_conditions(design: Design) -> SectionConditions:
 
 def branches(design: Design) -> list[tuple[int, int, int]]:
     """Working-mode sign vectors of the section map: two per PRR leg among legs 2 and 3."""
-    choices = [(1,) if design.kinds[i] == "RPR" else (1, -1) for i in (1, 2)]
+    choices = [(1,) if design.kinds[i] == "RPR" else (1, -1) for i in (1, 2)]  # PRR and RRR: two working modes
     return [(1, s2, s3) for s2, s3 in itertools.product(*choices)]
 
 
@@ -232,7 +229,7 @@ class Cusp:
                 "box_radius_rad": self.box_radius}
 
 
-def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_angle=0.05, length: float = 1.0):
+def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_angle=0.05, units=None):
     """Damped Newton on the four defining equations, batched over seeds ``v`` ``(m, 4)``.
 
     Steps are capped (``max_angle`` rad in ``phi, theta``, the same relative change in the
@@ -240,7 +237,7 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
     rather than to a distant solution of the system. Returns the points and their residuals.
     """
     v = np.array(v, float)
-    units = np.array([1.0, 1.0, length, length])  # angles, then inputs in units of the section's scale
+    units = np.ones(4) if units is None else np.asarray(units, float)  # see unknown_units
     E = cond.system(v, rho1, p) / weights
     r = np.max(np.abs(E), -1)
     active = np.isfinite(r)
@@ -254,9 +251,8 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
                 step = np.linalg.solve(J, E[active][..., None])[..., 0]
             except np.linalg.LinAlgError:
                 step = np.einsum("...ij,...j->...i", np.linalg.pinv(J), E[active])
-        scale_v = length + np.max(np.abs(v[active, 2:]), -1)
         cap = np.maximum.reduce([np.max(np.abs(step[:, :2]), -1) / max_angle,
-                                 np.max(np.abs(step[:, 2:]), -1) / (max_angle * scale_v),
+                                 np.max(np.abs(step[:, 2:]) / (units[2:] + np.abs(v[active, 2:])), -1) / max_angle,
                                  np.ones(len(step))])
         step = step / cap[:, None]
         idx = np.flatnonzero(active)
@@ -308,9 +304,15 @@ def taylor_at(design: Design, rho, theta) -> np.ndarray:
 
 
 def _scale(design: Design, rho1: float) -> float:
-    """The section's length scale (the design's size plus the constant input): every tolerance on
-    lengths below is relative to it, so the results do not depend on the units."""
-    return float(design.size + abs(rho1))
+    """The section's length scale (the design's size plus the constant input when it is a length):
+    every tolerance on lengths below is relative to it, so the results do not depend on the units."""
+    return float(design.size + (0.0 if design.kinds[0] == "RRR" else abs(rho1)))
+
+
+def unknown_units(design: Design, scale: float) -> np.ndarray:
+    """Units of the section's unknowns ``(phi, theta, rho2, rho3)``: angles 1, inputs ``scale``
+    when they are lengths, 1 when they are RRR crank angles."""
+    return np.array([1.0, 1.0] + [1.0 if design.kinds[i] == "RRR" else scale for i in (1, 2)])
 
 
 @dataclass(frozen=True)
@@ -490,6 +492,15 @@ def _search_certified(design, rho1) -> CuspSearch:
         for i in (1, 2):
             if design.kinds[i] == "PRR":
                 rho[i] = float(rec["r"][f"r{i + 1}"]) * trig_system(design).scale[i]
+            elif design.kinds[i] == "RRR":  # q = (kappa w + r w_perp)/|w|^2, rho its angle
+                w = kin.platform_points(design, X)[i] - design.base[i]
+                l1, L = design.crank[i], design.link[i]
+                nw = float(w @ w)
+                kappa = (nw + l1 * l1 - L * L) / (2 * l1)
+                r = float(rec["r"][f"r{i + 1}"])
+                if design.kinds[0] == "RRR":  # the generator is (1 + tan^2(rho1/2))^2 w_perp . q
+                    r /= (1.0 + np.tan(rho1 / 2) ** 2) ** 2
+                rho[i] = float(np.arctan2(kappa * w[1] + r * w[0], kappa * w[0] - r * w[1]))
             else:
                 a, _ = kin.circles(design, np.array(rho))
                 rho[i] = float(np.linalg.norm(kin.platform_points(design, X)[i] - design.base[i]))
@@ -498,7 +509,7 @@ def _search_certified(design, rho1) -> CuspSearch:
         br = [1] + [int(np.sign(jik[i])) if design.kinds[i] == "PRR" else 1 for i in (1, 2)]
         v = np.array([phi, theta, rho[1], rho[2]])
         res = float(np.max(np.abs(cond.system(v, rho1, p) / weights)))
-        J = cond.jacobian(v, rho1, p) * np.array([1.0, 1.0, scale, scale])[None, :] / weights[:, None]
+        J = cond.jacobian(v, rho1, p) * unknown_units(design, scale)[None, :] / weights[:, None]
         jc = float(np.linalg.cond(J))
         tay = taylor_at(design, rho, theta)
         found.append(Cusp(float(rho1), float(rho[1]), float(rho[2]), float(X[0]), float(X[1]), theta, phi,
@@ -517,7 +528,17 @@ def _search_certified(design, rho1) -> CuspSearch:
                       cert.certified, cert.reason, certificate, tuple(four))
 
 
+#: Why designs with RRR legs are searched on the grid: the exact elimination is not done for them.
+RRR_REASON = ("a design with RRR legs: the exact elimination is not done for them (with the crank's cosine and "
+              "sine written on the unit circle the conditions of a 3-RRR grow to tens of thousands of terms, "
+              "beyond the budget of a section), so its cusps come from the torus grid: " + "{grid}")
+
+
 def _search(design, rho1, grid, tol, method) -> CuspSearch:
+    if method == "elimination" and "RRR" in design.kinds:
+        found = _search(design, rho1, grid, tol, "grid")
+        return CuspSearch(found.design, found.rho1, "grid", found.cusps, found.candidates, found.rejected, None,
+                          False, RRR_REASON.format(grid=GRID_REASON))
     if method == "elimination":
         return _search_certified(design, rho1)
     cond = section_conditions(design)
@@ -543,7 +564,7 @@ def _search(design, rho1, grid, tol, method) -> CuspSearch:
     v0 = np.concatenate(starts, 0) if starts else np.zeros((0, 4))
     n_cand = len(v0)
     if n_cand:
-        V, res = _newton(cond, v0, rho1, p, weights, length=scale)
+        V, res = _newton(cond, v0, rho1, p, weights, units=unknown_units(design, scale))
         for v, r in zip(V, res):
             if not np.isfinite(r) or r > tol:
                 rejected["not converged"] = rejected.get("not converged", 0) + 1
@@ -591,16 +612,16 @@ def _certify(design, cond, rho1, v, res, scale):
     jik = kin.j_ikp(design, X, rho)
     br = [1, 1, 1]
     for i in (1, 2):
-        if design.kinds[i] == "PRR":
-            if abs(jik[i]) < 1e-9 * scale:
-                return None, "serial singularity (PRR reach boundary)"
+        if design.kinds[i] in ("PRR", "RRR"):
+            if abs(jik[i]) < 1e-9 * scale ** (1 if design.kinds[i] == "PRR" else 2):
+                return None, f"serial singularity ({design.kinds[i]} reach boundary)"
             br[i] = int(np.sign(jik[i]))
         elif rho[i] <= 1e-9 * scale:
             return None, "zero or negative leg length"
     rows = cond.N_rows(v, rho1, design.param_value)
     if np.min(np.linalg.norm(rows, axis=-1)) < 1e-8 * scale**2:
         return None, "vanishing row of N"
-    J = cond.jacobian(v, rho1, design.param_value) * np.array([1.0, 1.0, scale, scale])[None, :] \
+    J = cond.jacobian(v, rho1, design.param_value) * unknown_units(design, scale)[None, :] \
         / (scale ** np.array([2.0, 2.0, 4.0, 6.0]))[:, None]  # unknowns and equations in the section's units
     jc = float(np.linalg.cond(J))
     if not np.isfinite(jc) or jc > 1e10:
