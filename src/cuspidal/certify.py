@@ -707,7 +707,13 @@ class _Section:
             if ok:
                 zf = box.floats()
                 tphi, ttheta = self._true(zf[0], zf[1])
+                vals, _m = self.cusp_system._all_floats(zf, self.len_scale)
+                n = len(self.cusp_unknowns)
+                J = vals[n:].reshape(n, n) * np.asarray(self.scales)[None, :]
+                J = J / np.maximum(np.max(np.abs(J), 1, keepdims=True), 1e-300)
                 return "cusp", True, {"phi": tphi, "theta": ttheta, "box": box, "branch": label,
+                                      "residual": self.cusp_system.residual(zf, self.len_scale),
+                                      "cond": float(np.linalg.cond(J)),
                                       "r": {u: v for u, v in zip(self.cusp_unknowns[2:], zf[2:])}}
             # a zero of the defining conditions that is not a cusp (zero-length leg, reach boundary,
             # vanishing row): the extraneous systems below, else report why

@@ -462,6 +462,76 @@ def analytic_cmd(design: str = typer.Argument(..., help="design name or file"),
                  f"{p_.X[1]:.6f}", "yes" if p_.exact else "no") for i, p_ in enumerate(pts)])
 
 
+#: Largest number of sections a classification may count (samples plus bisections, estimated up front).
+MAX_CLASSIFY_SECTIONS = 20000
+
+
+@app.command("classify")
+@_command
+def classify_cmd(design: str = typer.Argument(..., help="design name or file"),
+                 param: list[str] = typer.Option(..., "--param", help="FIELD=LO:HI[:N] (a design dimension such as "
+                                                 "platform.1.0 or legs.1.pivot.0, or the family's parameter); once or twice"),
+                 rho1: float = typer.Option(..., "--rho1", help="the section"),
+                 refine: int = typer.Option(4, "--refine", min=0, max=20, help="bisections of each boundary"),
+                 modes_grid: int = typer.Option(40, "--modes-grid", min=5, max=400,
+                                                help="grid of the section on which the maximum number of modes is sampled"),
+                 out: Optional[str] = typer.Option(None, "--out", help=_OUT_HELP),
+                 overwrite: bool = typer.Option(False, "--overwrite", help=_OVERWRITE_HELP),
+                 as_json: bool = typer.Option(False, "--json", help="print classify.json to stdout")):
+    """Map over one or two design parameters: the number of cusp points on the section and the
+    maximum number of assembly modes, with the boundaries between regions (bisection)."""
+    from .classify import classify, parse_parameter, plot_classification
+
+    d = _design(design)
+    _check_rho1(d, rho1)
+    if not 1 <= len(param) <= 2:
+        _fail("--param: give one or two parameters")
+    try:
+        params = [parse_parameter(t) for t in param]
+    except ValueError as exc:
+        _fail(str(exc))
+    if len({p_[0] for p_ in params}) != len(params):
+        _fail("--param: the two parameters must be different fields")
+    n = int(np.prod([p_[3] for p_ in params]))
+    estimate = n + 2 * refine * (params[0][3] - 1) * (params[1][3] if len(params) == 2 else 1)
+    if estimate > MAX_CLASSIFY_SECTIONS:
+        _fail(f"--param: this map counts up to {estimate} sections (samples and bisections), beyond "
+              f"{MAX_CLASSIFY_SECTIONS}; lower N or --refine")
+    from .classify import member, _data
+
+    for f, lo, hi, _n in params:  # every corner must be a valid design: refused up front, the field named
+        for v in (lo, hi):
+            vals = {f: v}
+            fv = vals.pop(d.param_name, None) if d.param_name else None
+            member(_data(d), vals, fv if fv is not None else (d.param_value if d.param_name else None))
+    names = ["classify.json", "classify.png"]
+    place = _out_place(out, d, "classify", overwrite, "classify", names)
+    with _progress("classifying") as bar:
+        task = bar.add_task(f"{d.name}: map over {', '.join(p_[0] for p_ in params)}", total=None)
+        cl = classify(d, params, rho1, refine=refine, modes_grid=modes_grid,
+                      progress=lambda k: bar.update(task, completed=k))
+    res = cl.as_dict()
+    with _writing(place, names) as run:
+        run.write_json("classify.json", res)
+        plot_classification(cl, run.file("classify.png"))
+    res["files"] = {"json": str(run.path / "classify.json"), "figure": str(run.path / "classify.png")}
+    if as_json:
+        _json(res)
+        return
+    _say(f"{d.name}: section rho1 = {rho1:g}, {n} samples + bisections in {cl.seconds:.1f} s CPU")
+    if len(params) == 1:
+        f, v = cl.params[0]
+        _table("cusp points and maximum assembly modes", (f, "cusps", "certified", "max modes (sampled)"),
+               [(f"{x:.6g}", str(c), "yes" if ok else "no", str(m)) for x, c, ok, m in
+                zip(v, cl.cusps, cl.certified, cl.modes)])
+    for bnd in cl.boundaries:
+        at = ", ".join(f"{k} = {v:g}" for k, v in bnd["at"].items())
+        _say(f"  {bnd['quantity']}: {bnd['from']} -> {bnd['to']} for {bnd['parameter']} in "
+             f"[{bnd['bracket'][0]:.6g}, {bnd['bracket'][1]:.6g}]{' at ' + at if at else ''} ({bnd['method']})")
+    _say(("certified: " if res["certified"] else "NOT certified: ") + res["reason"])
+    _say(f"wrote {res['files']['json']}, {res['files']['figure']}")
+
+
 @app.command("conditions")
 @_command
 def conditions_cmd(design: str = typer.Argument(..., help="design name or file"),

@@ -458,12 +458,13 @@ def _search_certified(design, rho1) -> CuspSearch:
         charts.remove((0, 1))
         charts.insert(0, (0, 1))
     special, structure, four = [], None, []
-    from .analytic import dkp_structure, four_mode_points
+    from .analytic import dkp_structure, four_mode_points, geometric_class
 
-    try:
-        structure = dkp_structure(design)
-    except Exception:  # noqa: BLE001 - irrational dimensions and the like: no structure to report
-        structure = None
+    if geometric_class(design) is not None:  # an analytic class (exact geometry test, cheap)
+        try:
+            structure = dkp_structure(design)
+        except Exception:  # noqa: BLE001 - irrational dimensions and the like: no structure to report
+            structure = None
     if structure is not None and structure.analytic:
         four = four_mode_points(design, rho1)
         special = [(p_.phi, p_.theta, "four-mode point (four assembly modes meet; not a cusp)") for p_ in four]
@@ -479,10 +480,6 @@ def _search_certified(design, rho1) -> CuspSearch:
         if c2.certified or sum(a.certified for a in c2.accounted) / max(1, len(c2.accounted)) > \
                 sum(a.certified for a in cert.accounted) / max(1, len(cert.accounted)):
             elim, cert = e2, c2
-    cond = section_conditions(design)
-    p = design.param_value
-    scale = _scale(design, rho1)
-    weights = scale ** np.array([2.0, 2.0, 4.0, 6.0])
     found = []
     for rec in cert.cusps:
         phi = float(np.angle(np.exp(1j * rec["phi"])))
@@ -506,11 +503,8 @@ def _search_certified(design, rho1) -> CuspSearch:
                 rho[i] = float(np.linalg.norm(kin.platform_points(design, X)[i] - design.base[i]))
         rho = np.array(rho)
         jik = kin.j_ikp(design, X, rho)
-        br = [1] + [int(np.sign(jik[i])) if design.kinds[i] == "PRR" else 1 for i in (1, 2)]
-        v = np.array([phi, theta, rho[1], rho[2]])
-        res = float(np.max(np.abs(cond.system(v, rho1, p) / weights)))
-        J = cond.jacobian(v, rho1, p) * unknown_units(design, scale)[None, :] / weights[:, None]
-        jc = float(np.linalg.cond(J))
+        br = [1] + [int(np.sign(jik[i])) if design.kinds[i] in ("PRR", "RRR") else 1 for i in (1, 2)]
+        res, jc = float(rec["residual"]), float(rec["cond"])  # of the certified system, in its units
         tay = taylor_at(design, rho, theta)
         found.append(Cusp(float(rho1), float(rho[1]), float(rho[2]), float(X[0]), float(X[1]), theta, phi,
                           branch_label(design, br), res, jc, tuple(float(t) for t in tay), True,
