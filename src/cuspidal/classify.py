@@ -120,44 +120,106 @@ def _section_box(design: Design, rho1: float, n: int = 60):
     return lo, hi
 
 
-def max_modes(design: Design, rho1: float, grid: int = 40) -> int:
-    """Maximum number of real assembly modes over the section ``rho1`` (sampled, see the module
-    docstring): real roots of ``P`` with a defined pose, counted on a grid in one vectorised pass."""
+def _mode_counts(design: Design, rho1: float, r2, r3) -> np.ndarray:
+    """Number of real assembly modes at each ``(rho1, r2[k], r3[k])``, in one vectorised pass:
+    real roots of ``P`` (companion matrices batched by actual degree) plus ``theta = pi`` when
+    the degree drops. Floating point (see :func:`max_modes`)."""
     from . import kinematics as kin
-    from .dkp import coefficients_from_circles, _pose
+    from .dkp import coefficients_from_circles
 
-    box = _section_box(design, rho1)
-    if box is None:
-        return 0
-    lo, hi = box
-    r2, r3 = np.meshgrid(np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid))
-    rho = np.stack([np.full(r2.size, float(rho1)), r2.ravel(), r3.ravel()], -1)
-    for k, i in enumerate((1, 2)):  # an RPR input is a length: no configuration below zero
+    r2, r3 = np.ravel(r2), np.ravel(r3)
+    rho = np.stack([np.full(r2.size, float(rho1)), r2, r3], -1)
+    ok = np.all(np.isfinite(rho), -1)
+    for i in (1, 2):  # an RPR input is a length: no configuration below zero
         if design.kinds[i] == "RPR":
-            rho = rho[rho[:, i] > 0]
-    if len(rho) == 0:
-        return 0
-    a, r = kin.circles(design, rho)
+            ok &= rho[:, i] > 0
+    counts = np.zeros(len(rho), int)
+    idx = np.flatnonzero(ok)
+    if len(idx) == 0:
+        return counts
+    a, r = kin.circles(design, rho[idx])
     P, _ = coefficients_from_circles(design.b, a, r**2)
     c = P[:, ::-1]
     scale = np.max(np.abs(c), -1, keepdims=True)
     c = c / np.where(scale > 0, scale, 1.0)
     lead = np.argmax(np.abs(c) > 1e-12, -1)
-    best = 0
-    for L in np.unique(lead):  # companion matrices of the actual degree, batched by degree
+    for L in np.unique(lead):
         sel = np.flatnonzero(lead == L)
         cc = c[sel, L:]
         n = cc.shape[1] - 1
         if n < 1:
+            counts[idx[sel]] = 1 if L > 0 else 0
             continue
         A = np.zeros((len(sel), n, n))
         A[:, 0, :] = -cc[:, 1:] / cc[:, :1]
         A[:, np.arange(1, n), np.arange(n - 1)] = 1.0
         roots = np.linalg.eigvals(A)
         real = np.abs(roots.imag) <= 1e-7 * (1 + np.abs(roots))
-        counts = np.sum(real, -1) + (1 if L > 0 else 0)
-        best = max(best, int(counts.max()))
-    return best
+        counts[idx[sel]] = np.sum(real, -1) + (1 if L > 0 else 0)
+    return counts
+
+
+OFFSETS = np.array([1e-6, 1e-5, 1e-4, 1e-3, 1e-2])
+
+
+def _fold_samples(design: Design, rho1: float, n: int, span: float):
+    """Points just off both sides of the section's singular curves in the joint space: the
+    curves where the section map folds (``det J_DKP = 0``) or a leg's IKP is singular (a PRR
+    or RRR leg at its reach, an RPR length at 0), mapped to ``(rho2, rho3)``, each point moved
+    along the image's normal by ``OFFSETS`` times ``span`` (thin regions near cusps are narrower than 1e-3 of
+    the section). Every region of constant
+    mode count other than one filling the whole box is bounded by these curves, so these
+    samples reach thin regions (near cusps) a uniform grid steps over."""
+    import contourpy
+
+    from . import kinematics as kin
+    from .section import branches, section_pose
+
+    ax = np.linspace(-np.pi, np.pi, n)
+    PH, TH = np.meshgrid(ax, ax)
+    X = section_pose(design, rho1, PH, TH)
+    out2, out3 = [], []
+    for br in branches(design):
+        rho = kin.ikp(design, X, br)
+        with np.errstate(all="ignore"):
+            S = np.linalg.det(kin.j_dkp(design, X, rho)) * np.prod(kin.j_ikp(design, X, rho)[..., 1:], -1)
+        S = np.where(np.isfinite(S), S, np.nan)
+        if not np.any(np.isfinite(S)):
+            continue
+        S = S / max(float(np.nanmax(np.abs(S))), 1e-300)
+        for line in contourpy.contour_generator(ax, ax, np.ma.masked_invalid(S)).lines(0.0):
+            if len(line) < 3:
+                continue
+            Xl = section_pose(design, rho1, line[:, 0], line[:, 1])
+            rl = kin.ikp(design, Xl, br, clip=True)
+            q = rl[:, 1:]
+            t = np.gradient(q, axis=0)
+            norm = np.linalg.norm(t, axis=-1, keepdims=True)
+            good = np.all(np.isfinite(q), -1) & (norm[:, 0] > 0)
+            nrm = np.stack([-t[:, 1], t[:, 0]], -1) / np.where(norm > 0, norm, 1.0)
+            for delta in OFFSETS * span:
+                for s in (1.0, -1.0):
+                    pts = q[good] + s * delta * nrm[good]
+                    out2.append(pts[:, 0])
+                    out3.append(pts[:, 1])
+    if not out2:
+        return np.zeros(0), np.zeros(0)
+    return np.concatenate(out2), np.concatenate(out3)
+
+
+def max_modes(design: Design, rho1: float, grid: int = 40) -> int:
+    """Maximum number of real assembly modes over the section ``rho1``, sampled (see the module
+    docstring): the DKP's real roots counted on a ``grid x grid`` grid of the section's reachable
+    box and just off both sides of its singular curves (:func:`_fold_samples`)."""
+    box = _section_box(design, rho1)
+    if box is None:
+        return 0
+    lo, hi = box
+    span = float(np.max(hi - lo)) or 1.0
+    r2, r3 = np.meshgrid(np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid))
+    f2, f3 = _fold_samples(design, rho1, 4 * grid + 1, span)
+    counts = _mode_counts(design, rho1, np.concatenate([r2.ravel(), f2]), np.concatenate([r3.ravel(), f3]))
+    return int(counts.max()) if counts.size else 0
 
 
 @dataclass
