@@ -128,6 +128,11 @@ class TrigSystem:
     C: object
     F: dict
     scale: tuple  # rho_i = scale_i * r_i (1 for RPR legs)
+    N: tuple = ()  # (N11, N12, N21, N22): rows of N, legs 2 and 3
+    #: what the generator ``r_i`` of each leg holds: "length" (RPR, and PRR through ``scale``),
+    #: "across" (RRR legs 2, 3: ``r = w_perp . (cos rho, sin rho)``, ``w = B_i - A_i``) or
+    #: "half-angle" (an RRR leg 1: ``r1 = tan(rho1/2)``)
+    input_kind: tuple = ("length", "length", "length")
 
 
 def _to_flint(expr: sp.Expr, where: str):
@@ -140,37 +145,126 @@ def _to_flint(expr: sp.Expr, where: str):
 
 
 def _build(design: Design) -> TrigSystem:
-    cond = section_conditions(design)
+    """The defining conditions as exact flint polynomials in ``(cp, sp, ct, st, r1, r2, r3, p)``,
+    from the section's polynomial ring (:mod:`cuspidal.derive`), every input written with its
+    generator ``r_i``:
+
+    * RPR: ``rho_i = r_i``; PRR: ``rho_i = k r_i`` with ``k = 1/u_x`` (or ``1/u_y``), so that
+      ``rho u = r (k u)`` stays rational for any rational guide direction (``rho_1 = r_1``);
+    * RRR leg 1 (given): ``(cos rho1, sin rho1) = ((1 - r1^2), 2 r1)/(1 + r1^2)``, ``r1 = tan(rho1/2)``;
+    * RRR legs 2 and 3: the leg's constraint ``|w - l q|^2 = L^2`` (``w = B_i - A_i``,
+      ``q = (cos rho, sin rho)``) is linear in ``q``: ``w . q = kappa``,
+      ``kappa = (|w|^2 + l^2 - L^2)/(2 l)``, so on the unit circle
+      ``q = (kappa w + r w_perp)/|w|^2`` with the monic quadratic ``r^2 = |w|^2 - kappa^2`` (two
+      working modes; ``r = w_perp . q``, the across coordinate) — the quadratic the PRR machinery
+      eliminates. With an RRR leg 1, ``w`` has the denominator ``Z = 1 + r1^2``: the conditions are
+      written with ``W = Z w`` and ``r' = Z^2 r``.
+
+    Every condition is a polynomial in ``q``; the denominators (powers of ``1 + r1^2`` or ``|W|^2``,
+    nonzero away from the extraneous points ``B_i = A_i``) are cleared by homogenising."""
+    from sympy.polys.rings import ring
+
+    from .derive import CP, SP, CT, ST, TRIG as DT, prr_scale, section_polynomials
+
+    src = section_polynomials(design)
+    if src.domain != sp.QQ:
+        raise EliminationError("the elimination needs dimensions polynomial in the family parameter "
+                               "(a rational function of it is not supported here)")
     cp, s_p, ct, st, r1, r2, r3, p = _SYMS
-    rep = {sp.cos(PHI): cp, sp.sin(PHI): s_p, sp.cos(THETA): ct, sp.sin(THETA): st,
-           design.param_symbol: p}
-    scale = []
-    rvars = (r1, r2, r3)
+    Rt, *Gt = ring(list(_SYMS), sp.QQ)
+    tg = dict(zip(_SYMS, Gt))
+    rv = (tg[r1], tg[r2], tg[r3])
+    conv = lambda e: Rt(sp.QQ.from_sympy(sp.nsimplify(e))) if not getattr(e, "free_symbols", None) \
+        else Rt.from_expr(sp.expand(e).xreplace({design.param_symbol: p}))  # noqa: E731
+    # the images of the source generators: cosines and sines and the inputs
+    image, scale, kinds, pairs = {CP: tg[cp], SP: tg[s_p], CT: tg[ct], ST: tg[st]}, [], [], {}
+    if design.param_symbol in src.gens:
+        image[design.param_symbol] = tg[p]
+    Z1 = Rt(1)
+    if design.kinds[0] == "RRR":
+        Z1 = 1 + rv[0] ** 2
+        pairs[0] = (1 - rv[0] ** 2, 2 * rv[0], Z1)
     for i in range(3):
-        if design.kinds[i] == "PRR" and i > 0:  # rho1 is given: it stays as it is
-            # rho u = r (k u) with k = 1/u_x (or 1/u_y): k u = (1, u_y/u_x) is rational for any
-            # rational guide direction, so the equations stay rational in r = rho/k
-            ux, uy = design.sym["u"][i]
-            k = sp.nsimplify(1 / ux) if ux != 0 else sp.nsimplify(1 / uy)
-            if not all(sp.nsimplify(c * k).is_rational for c in (ux, uy)):
-                raise EliminationError(f"legs.{i}.direction: the elimination needs a rational guide direction")
-            rep[RHO[i]] = rvars[i] * k
-            scale.append(float(k))
-        else:
-            rep[RHO[i]] = rvars[i]
+        if design.kinds[i] == "RRR":
+            kinds.append("half-angle" if i == 0 else "across")
             scale.append(1.0)
-    sub = lambda e: sp.expand(e.xreplace(rep))  # noqa: E731
-    S = _to_flint(sub(cond.S), "S")
-    C = _to_flint(sub(cond.C), "C")
+            continue
+        kinds.append("length")
+        image[RHO[i]] = rv[i]  # the ring's variable already is r_i = rho_i / k for a PRR leg
+        scale.append(float(prr_scale(design, i)[0]) if design.kinds[i] == "PRR" else 1.0)
+    Frrr = {}
+    if any(k == "RRR" for k in design.kinds[1:]):
+        # W = Z1 (B_i - A_i) in the target ring
+        a1 = [conv(v) for v in design.sym["base"][0]]
+        if design.kinds[0] == "RRR":
+            l1 = conv(design.sym["crank"][0])
+            B1Z = [Z1 * a1[0] + l1 * pairs[0][0] + Z1 * conv(design.sym["link"][0]) * tg[cp],
+                   Z1 * a1[1] + l1 * pairs[0][1] + Z1 * conv(design.sym["link"][0]) * tg[s_p]]
+        else:
+            rad = image.get(RHO[0], rv[0]) if design.kinds[0] == "RPR" else conv(design.sym["link"][0])
+            if design.kinds[0] == "PRR":
+                u0 = [conv(v) for v in prr_scale(design, 0)[1]]
+                a1 = [a1[0] + rv[0] * u0[0], a1[1] + rv[0] * u0[1]]
+            B1Z = [a1[0] + rad * tg[cp], a1[1] + rad * tg[s_p]]
+        b = design.sym["b"]
+        for i in (1, 2):
+            if design.kinds[i] != "RRR":
+                continue
+            ex, ey = conv(b[i][0] - b[0][0]), conv(b[i][1] - b[0][1])
+            A = [conv(v) for v in design.sym["base"][i]]
+            W = [B1Z[0] + Z1 * (tg[ct] * ex - tg[st] * ey) - Z1 * A[0], B1Z[1] + Z1 * (tg[st] * ex + tg[ct] * ey) - Z1 * A[1]]
+            nW = W[0] ** 2 + W[1] ** 2
+            l1, L = conv(design.sym["crank"][i]), conv(design.sym["link"][i])
+            K = (nW + Z1**2 * (l1**2 - L**2)) * Rt(sp.QQ(1) / (2 * sp.QQ.from_sympy(sp.nsimplify(design.sym["crank"][i]))))
+            r = rv[i]
+            pairs[i] = (K * W[0] - r * W[1], K * W[1] + r * W[0], Z1 * nW)
+            Frrr[i] = r**2 - (Z1**2 * nW - K**2)
+
+    def transform(f):
+        """``f`` from the source ring to the target ring (inputs replaced, RRR pairs homogenised)."""
+        gens = src.gens
+        idx = {g: k for k, g in enumerate(gens)}
+        trig_idx = {i: (idx[DT[2 * i]], idx[DT[2 * i + 1]]) for i in pairs}
+        degs = {i: max((m[c] + m[s_] for m, _ in f.terms()), default=0) for i, (c, s_) in trig_idx.items()}
+        cache: dict = {}
+
+        def power(x, n, key):
+            if (key, n) not in cache:
+                cache[(key, n)] = x**n
+            return cache[(key, n)]
+        out = Rt(0)
+        for m, c in f.terms():
+            t = Rt(c)
+            for k, g in enumerate(gens):
+                e = m[k]
+                if e == 0 or g in DT:
+                    continue
+                t *= power(image[g], e, g)
+            for i, (ci, si) in trig_idx.items():
+                X, Y, Z = pairs[i]
+                a, b_ = m[ci], m[si]
+                if a:
+                    t *= power(X, a, ("X", i))
+                if b_:
+                    t *= power(Y, b_, ("Y", i))
+                if degs[i] - a - b_:
+                    t *= power(Z, degs[i] - a - b_, ("Z", i))
+            out += t
+        return out
+
+    to_flint = lambda f: _CTX.from_dict({tuple(int(e) for e in m): flint.fmpq(int(c.numerator), int(c.denominator))  # noqa: E731
+                                         for m, c in f.terms()})
+    S, C = to_flint(transform(src.S)), to_flint(transform(src.C))
     F = {}
     for j, i in enumerate((1, 2)):
-        if design.kinds[i] == "PRR":
-            Fi = _to_flint(sub(cond.F[j]), f"F{i + 1}")
+        if design.kinds[i] in ("PRR", "RRR"):
+            Fi = to_flint(Frrr[i] if design.kinds[i] == "RRR" else transform(src.F[j]))
             lc = _coeffs(Fi, 5 + j)[2]
             if not lc.is_constant():
                 raise EliminationError(f"F{i + 1}: leading coefficient in rho{i + 1} is not constant")
             F[j + 1] = Fi * (1 / lc.leading_coefficient())
-    return TrigSystem(S, C, F, tuple(scale))
+    N = tuple(to_flint(transform(n)) for n in src.N)
+    return TrigSystem(S, C, F, tuple(scale), N, tuple(kinds))
 
 
 def trig_system(design: Design) -> TrigSystem:
@@ -290,8 +384,9 @@ def _corner(poly) -> bool:
     return val == 0
 
 
-def _real_roots(f) -> list[float]:
-    """Exactly isolated real roots of a univariate rational polynomial, as floats (ball midpoints)."""
+def _real_roots(f, balls: list | None = None) -> list[float]:
+    """Exactly isolated real roots of a univariate rational polynomial, as floats (ball midpoints);
+    the isolating balls are appended to ``balls`` if given."""
     if f.degree() < 1:
         return []
     z = f.numer() if isinstance(f, flint.fmpq_poly) else f
@@ -299,6 +394,8 @@ def _real_roots(f) -> list[float]:
     for r, _m in z.complex_roots():
         if r.imag.is_zero():
             out.append(float(r.real.mid()))
+            if balls is not None:
+                balls.append(r.real)
     return out
 
 
@@ -491,6 +588,20 @@ class Eliminant:
     G1: object = field(repr=False)
     G2: object = field(repr=False)
     E: object = field(default=None, repr=False)  # the eliminant, an fmpz_poly
+    #: the exact intermediate polynomials, for the certificate (:mod:`cuspidal.certify`):
+    #: ``K`` the final pair before the half-angle substitution (trigonometric), ``stages`` one dict
+    #: per eliminated input (``var``: its generator, ``A0``, ``A1``: ``S`` (or ``K_1``) reduced
+    #: to ``A0 + A1 r`` modulo its quadratic), ``vals`` the values substituted (``r1``, ``p``),
+    #: ``lines`` the exact univariate polynomials whose real roots are the candidates on
+    #: ``phi = pi`` / ``theta = pi`` and ``corner`` whether ``phi = theta = pi`` solves both.
+    K: tuple = field(default=(), repr=False)
+    stages: tuple = field(default=(), repr=False)
+    vals: dict = field(default_factory=dict, repr=False)
+    lines: tuple = field(default=(), repr=False)
+    corner: bool = False
+    factor_polys: tuple = field(default=(), repr=False)  # (fmpz_poly, multiplicity) of E over Q
+    chart: tuple = (0, 0)  # quarter turns of the half-angle chart (see :func:`eliminate`)
+    root_balls: tuple = field(default=(), repr=False)  # (isolating arb ball, index in factor_polys)
 
     def as_dict(self) -> dict:
         return {"rho1": str(self.rho1), "eliminant_degree": self.degree,
@@ -559,7 +670,27 @@ def _too_tall(rho1, why: str) -> str:
             "with the digits of rho1 (its exponent included), give it with fewer significant digits")
 
 
-def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Eliminant:
+def rotate_chart(poly, turns_phi: int, turns_theta: int):
+    """``poly(cp, sp, ct, st, ...)`` in the chart ``phi = phi' + turns_phi pi/2``,
+    ``theta = theta' + turns_theta pi/2`` (exact: a quarter turn maps ``cos -> -sin'``,
+    ``sin -> cos'``)."""
+    if not (turns_phi % 4 or turns_theta % 4):
+        return poly
+    out = {}
+    for m, c in poly.to_dict().items():
+        e = [int(v) for v in m]
+        sign = 1
+        for (ic, is_), turns in (((0, 1), turns_phi % 4), ((2, 3), turns_theta % 4)):
+            for _ in range(turns):  # cos^a sin^b -> (-sin)^a cos^b
+                a, b = e[ic], e[is_]
+                sign *= (-1) ** a
+                e[ic], e[is_] = b, a
+        key = tuple(e)
+        out[key] = out.get(key, 0) + sign * c
+    return poly.context().from_dict({k: v for k, v in out.items() if v != 0})
+
+
+def eliminate(design: Design, rho1: float, resultant: str = "modular", chart: tuple = (0, 0)) -> Eliminant:
     """Eliminate the section ``rho1`` of ``design`` to ``E(x)`` and isolate its real roots.
 
     See the module docstring for the steps and for what is exact.
@@ -570,6 +701,11 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
         How ``Res_y(G_1, G_2)`` is computed: :func:`resultant_y` (default), or flint's bivariate
         resultant (the previous method, several times slower on designs with PRR legs; the same
         polynomial up to a constant factor).
+    chart : (int, int)
+        Quarter turns of the half-angle chart: ``x = tan((phi - chart[0] pi/2)/2)``,
+        ``y = tan((theta - chart[1] pi/2)/2)``. The certificate is best conditioned where the
+        solutions lie far from the chart's points at infinity: for sections far larger than the
+        design they crowd near ``phi, theta in {0, pi}``, and ``(1, 1)`` puts them at ``+-1``.
 
     Raises
     ------
@@ -584,12 +720,23 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
     if height > MAX_RHO1_BITS:
         raise EliminationError(_too_tall(rho1, f"beyond the {MAX_RHO1_BITS} bits the elimination goes to"))
     sysm = trig_system(design)
-    vals = {"r1": _q(q), "p": _q(exact(design.param_value))}
-    S, C = sysm.S.subs(vals), sysm.C.subs(vals)
+    if sysm.input_kind[0] != "length":
+        r1 = exact(float(np.tan(float(rho1) / 2)))  # RRR leg 1: tan(rho1/2)
+    elif sysm.scale[0] != 1.0:
+        r1 = exact(float(rho1) / sysm.scale[0])  # PRR leg 1: r1 = rho1 / k, the section taken at k r1
+    else:
+        r1 = q
+    vals = {"r1": _q(r1), "p": _q(exact(design.param_value))}
+    rot = lambda poly: rotate_chart(poly.subs(vals), *chart)  # noqa: E731
+    S, C = rot(sysm.S), rot(sysm.C)
     K1, K2 = S, C
+    stages = []
     for j, var in ((1, 5), (2, 6)):
         if j in sysm.F:
-            K1, K2 = _eliminate_input(K1, K2, sysm.F[j].subs(vals), var)
+            Fj = rot(sysm.F[j])
+            A0, A1 = _reduce_linear(K1, Fj, var)
+            stages.append({"leg": j + 1, "var": var, "A0": A0, "A1": A1})
+            K1, K2 = _eliminate_input(K1, K2, Fj, var)
     for j, var in ((1, 5), (2, 6)):
         if j in sysm.F:  # the second removal re-introduces no input, check the first did not leak
             assert K1.degrees()[var] == 0 and K2.degrees()[var] == 0
@@ -608,23 +755,30 @@ def eliminate(design: Design, rho1: float, resultant: str = "modular") -> Elimin
     if Ex.is_zero():
         raise EliminationError(f"section rho1 = {rho1}: the eliminant vanishes identically")
     _, facs = Ex.factor()
-    factors, roots = [], []
-    for f, mult in facs:
-        rr = _real_roots(f)
+    factors, roots, balls = [], [], []
+    for k, (f, mult) in enumerate(facs):
+        bk: list = []
+        rr = _real_roots(f, bk)
+        balls += [(b, k) for b in bk]
         factors.append((int(f.degree()), int(mult), len(rr)))
         roots += rr
-    line = []
+    line, lines = [], []
     for fixed in ("phi", "theta"):
         l1, l2 = _on_line(K1, fixed), _on_line(K2, fixed)
         if l1.is_zero() and l2.is_zero():
             raise EliminationError(f"section rho1 = {rho1}: both conditions vanish on {fixed} = pi")
         gl = l2 if l1.is_zero() else l1 if l2.is_zero() else l1.gcd(l2)
+        lines.append((fixed, gl))
         for t in _real_roots(gl):
             line.append((np.pi, 2 * np.arctan(t)) if fixed == "phi" else (2 * np.arctan(t), np.pi))
-    if _corner(K1) and _corner(K2):
+    corner = bool(_corner(K1) and _corner(K2))
+    if corner:
         line.append((np.pi, np.pi))
     dg = tuple(int(v) for v in (*G1.degrees(), *G2.degrees()))
-    return Eliminant(exact(rho1), int(Ex.degree()), factors, np.array(sorted(roots)), line, dg, G1, G2, Ex)
+    return Eliminant(exact(rho1), int(Ex.degree()), factors, np.array(sorted(roots)), line, dg, G1, G2, Ex,
+                     K=(K1, K2), stages=tuple(stages), vals=vals, lines=tuple(lines), corner=corner,
+                     factor_polys=tuple((f, int(m)) for f, m in facs), chart=tuple(chart),
+                     root_balls=tuple(balls))
 
 
 # --- the rho1 values where the cusp count of a section can change --------------------------------

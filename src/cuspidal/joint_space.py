@@ -49,6 +49,12 @@ class RangeSweep:
     intervals: list
     method: str = "grid"
     critical: list | None = None
+    #: the sweep as a whole is certified only by the exact method (its ends exact, every
+    #: interval's count certified); a sampled sweep's counts may be certified per section while
+    #: intervals narrower than the sampling can be missed
+    certified: bool = False
+    reason: str = ""
+    section_certified: tuple = ()
 
     @property
     def existence(self) -> list[tuple[float, float]]:
@@ -69,7 +75,9 @@ class RangeSweep:
 
     def as_dict(self) -> dict:
         return {"design": self.design, "rho1_min": float(self.rho1[0]), "rho1_max": float(self.rho1[-1]),
-                "samples": len(self.rho1), "method": self.method, "intervals": self.intervals,
+                "samples": len(self.rho1), "method": self.method, "certified": self.certified,
+                "reason": self.reason, "sections_certified": int(sum(self.section_certified)),
+                "sections": len(self.section_certified), "intervals": self.intervals,
                 **({"critical_rho1": self.critical} if self.critical is not None else {}),
                 "existence": [list(e) for e in self.existence]}
 
@@ -112,21 +120,41 @@ def auto_method(design: Design) -> str:
     return "elimination"
 
 
-def _section_cusps(design: Design, rho1: float, grid: int, method: str) -> list[Cusp]:
+class Counted(list):
+    """The cusps of one section, with whether their count is certified."""
+
+    certified: bool = False
+    reason: str = ""
+
+
+def _section_cusps(design: Design, rho1: float, grid: int, method: str) -> Counted:
     """One section (module level, so a worker process can run it)."""
-    return find_cusps(design, rho1, grid=grid, method=method)
+    from .section import search_cusps
+
+    found = search_cusps(design, rho1, grid=grid, method=method)
+    out = Counted(found.cusps)
+    out.certified, out.reason = bool(found.certified), found.reason
+    return out
+
+
+def _ignore_sigint():
+    """Worker initialiser: Ctrl-C is the parent's to handle (it cancels the pool and reports)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 class _Sections:
     """Counts sections in this process (``jobs=1``) or on a pool of ``jobs`` worker processes."""
 
-    def __init__(self, design: Design, grid: int, method: str, jobs: int, progress):
+    def __init__(self, design: Design, grid: int, method: str, jobs: int, progress, on_sections=None):
         self.design, self.grid, self.method, self.progress, self.done = design, grid, method, progress, 0
+        self.on_sections = on_sections
         self.pool = None
         if jobs > 1:
             from concurrent.futures import ProcessPoolExecutor
 
-            self.pool = ProcessPoolExecutor(jobs)
+            self.pool = ProcessPoolExecutor(jobs, initializer=_ignore_sigint)
             # a fresh copy: the derived closed forms cached on the design do not pickle
             self.shipped = replace(design)
 
@@ -136,26 +164,31 @@ class _Sections:
             out = []
             for r in rho1s:
                 out.append(_section_cusps(self.design, r, self.grid, self.method))
-                self._tick(1)
+                self._tick([r], out[-1:])
             return out
         n = len(rho1s)
-        out = list(self.pool.map(_section_cusps, [self.shipped] * n, rho1s, [self.grid] * n, [self.method] * n))
-        self._tick(n)
+        out = []
+        for r, c in zip(rho1s, self.pool.map(_section_cusps, [self.shipped] * n, rho1s, [self.grid] * n,
+                                             [self.method] * n)):
+            out.append(c)  # as each arrives (in order): what an interrupted stage has done
+            self._tick([r], [c])
         return out
 
-    def _tick(self, n):
-        self.done += n
+    def _tick(self, rho1s, cusps):
+        self.done += len(rho1s)
+        if self.on_sections:
+            self.on_sections(rho1s, cusps)
         if self.progress:
             self.progress(self.done)
 
-    def close(self):
+    def close(self, cancel: bool = False):
         if self.pool is not None:
-            self.pool.shutdown()
+            self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
 
 
 def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float | None = None,
                 samples: int = 61, refine: int = 4, grid: int = 201, progress=None,
-                method: str = "auto", jobs: int = 1) -> RangeSweep:
+                method: str = "auto", jobs: int = 1, on_sections=None) -> RangeSweep:
     """Count cusps on ``samples`` sections and bisect every change of count ``refine`` times.
 
     Counts can change by one: for an RPR leg the inputs enter squared, and a cusp leaves the
@@ -167,6 +200,9 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
         Sweep interval; defaults to the design's ``rho1_range``.
     progress : callable, optional
         Called with the number of sections done (for progress bars).
+    on_sections : callable, optional
+        Called with ``(rho1s, cusps)`` for every batch of sections counted (what an interrupted
+        sweep has done).
     method : {"auto", "elimination", "grid"}
         How each section is counted (see the module docstring); ``grid`` is the torus size for
         ``"grid"``.
@@ -184,10 +220,12 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
     if jobs < 1:
         raise ValueError(f"jobs must be at least 1, got {jobs}")
     rho1 = _samples(lo, hi, samples)
-    count = _Sections(design, grid, method, jobs, progress)
+    count = _Sections(design, grid, method, jobs, progress, on_sections)
+    cancel = True
     try:
         cusps: list[list[Cusp]] = count(rho1)
         counts = np.array([len(c) for c in cusps])
+        certs = [bool(getattr(c, "certified", False)) for c in cusps]
         # bisection, level by level over all brackets (the sections of a level counted together):
         # a bracket whose ends differ is split at a short decimal into both halves, down to
         # ``refine`` levels; a breakpoint is then placed in the middle of the last bracket
@@ -197,18 +235,26 @@ def sweep_range(design: Design, rho1_min: float | None = None, rho1_max: float |
             if not brackets:
                 break
             mids = [short_decimal(a, b) for a, b, _, _ in brackets]
-            nm = [len(c) for c in count(mids)]
+            level = count(mids)
+            nm = [len(c) for c in level]
+            certs += [bool(getattr(c, "certified", False)) for c in level]
             brackets = [h for (a, b, na, nb), m, n in zip(brackets, mids, nm)
                         for h in ((a, m, na, n), (m, b, n, nb)) if h[2] != h[3]]
+        cancel = False
     finally:
-        count.close()
+        count.close(cancel)
     breaks = [(0.5 * (a + b), na, nb) for a, b, na, nb in sorted(brackets)]
     intervals, start, current = [], float(rho1[0]), int(counts[0])
     for x, left, right in breaks:
         intervals.append({"rho1_min": start, "rho1_max": x, "cusps": left})
         start, current = x, right
     intervals.append({"rho1_min": start, "rho1_max": float(rho1[-1]), "cusps": current})
-    return RangeSweep(design.name, rho1, counts, cusps, intervals, method)
+    width = max((b - a for a, b, _, _ in brackets), default=0.0)
+    reason = (f"sampled sweep ({len(certs)} sections, {sum(certs)} with a certified count): an interval narrower "
+              "than the sampling can fall between two sections of equal count, and each end is the middle of a "
+              f"bisection bracket (widest {width:.3g})"
+              + ("" if "PRR" in design.kinds[1:] else "; --method exact places the ends exactly"))
+    return RangeSweep(design.name, rho1, counts, cusps, intervals, method, None, False, reason, tuple(certs))
 
 
 def family_counts(design: Design, rho1: float, values, grid: int = 161, method: str = "auto") -> np.ndarray:
@@ -248,18 +294,33 @@ def exact_range(design: Design, rho1_min: float | None = None, rho1_max: float |
         raise ValueError(f"rho1 interval must be increasing, got [{lo}, {hi}]")
     cv = critical_rho1(design, lo, hi)
     edges = [float(lo), *[float(v) for v in cv.values], float(hi)]
-    intervals = []
+    from .section import search_cusps
+
+    intervals, certs = [], []
     for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
         m = short_decimal(a, b)
-        n = len(find_cusps(design, m, method="elimination"))
+        found = search_cusps(design, m, method="elimination")
+        n, ok = len(found.cusps), bool(found.certified)
+        certs.append(ok)
         narrow = (b - a) < narrow_width * (1 + abs(m))
-        if intervals and intervals[-1]["cusps"] == n and not narrow and not intervals[-1]["narrow"]:
+        if (intervals and intervals[-1]["cusps"] == n and not narrow and not intervals[-1]["narrow"]
+                and intervals[-1]["certified"] == ok):
             intervals[-1]["rho1_max"] = b
         else:
-            intervals.append({"rho1_min": a, "rho1_max": b, "cusps": n, "rho1_count": m, "narrow": bool(narrow)})
+            intervals.append({"rho1_min": a, "rho1_max": b, "cusps": n, "rho1_count": m, "narrow": bool(narrow),
+                              "certified": ok})
         if progress:
             progress(k + 1)
     rho1 = _samples(lo, hi, samples)
     cusps = [find_cusps(design, float(r), method="elimination") for r in rho1]
     counts = np.array([len(c) for c in cusps])
-    return RangeSweep(design.name, rho1, counts, cusps, intervals, "exact", [float(v) for v in cv.values])
+    bad = [iv for iv in intervals if not iv["certified"]]
+    if bad:
+        reason = (f"{len(bad)} of {len(intervals)} intervals have a count that is not certified (their section's "
+                  "certificate failed: see cuspidal cusps at rho1_count)")
+    else:
+        reason = (f"interval ends: the {len(cv.values)} exact critical values in the range (real roots, isolated "
+                  "exactly, of the leading coefficients, discriminants and pairwise resultants of the factors of "
+                  "E(x; rho1)); each interval's count certified at one section inside it")
+    return RangeSweep(design.name, rho1, counts, cusps, intervals, "exact", [float(v) for v in cv.values],
+                      not bad, reason, tuple(certs))

@@ -102,40 +102,37 @@ def _scalar(expr, args):
     return f
 
 
+def _leg_circle(design: Design, i: int):
+    """Centre (sympy 2-vector) and radius of leg ``i``'s circle, symbolic in its input."""
+    base, u = design.sym["base"][i], design.sym["u"][i]
+    if design.kinds[i] == "RPR":
+        return sp.Matrix(base), RHO[i]
+    if design.kinds[i] == "RRR":
+        l1 = design.sym["crank"][i]
+        return sp.Matrix([base[0] + l1 * sp.cos(RHO[i]), base[1] + l1 * sp.sin(RHO[i])]), design.sym["link"][i]
+    return sp.Matrix([base[0] + RHO[i] * u[0], base[1] + RHO[i] * u[1]]), design.sym["link"][i]
+
+
 def _leg1_point(design: Design):
-    base, u = design.sym["base"][0], design.sym["u"][0]
-    if design.kinds[0] == "RPR":
-        a, r = (base[0], base[1]), RHO[0]
-    else:
-        a, r = (base[0] + RHO[0] * u[0], base[1] + RHO[0] * u[1]), design.sym["link"][0]
+    a, r = _leg_circle(design, 0)
     return sp.Matrix([a[0] + r * sp.cos(PHI), a[1] + r * sp.sin(PHI)])
 
 
 def _build(design: Design) -> SectionConditions:
-    Rm = sp.Matrix([[sp.cos(THETA), -sp.sin(THETA)], [sp.sin(THETA), sp.cos(THETA)]])
-    b = [sp.Matrix(row) for row in design.sym["b"]]
-    B1 = _leg1_point(design)
-    q = (PHI, THETA)
-    F, rows = [], []
-    for i in (1, 2):
-        Bi = B1 + Rm * (b[i] - b[0])
-        base, u = sp.Matrix(design.sym["base"][i]), sp.Matrix(design.sym["u"][i])
-        if design.kinds[i] == "RPR":
-            a, r2 = base, RHO[i] ** 2
-        else:
-            a, r2 = base + RHO[i] * u, design.sym["link"][i] ** 2
-        d = Bi - a
-        F.append(sp.expand((d.T * d)[0] - r2))
-        rows.append([sp.expand((d.T * Bi.diff(qj))[0]) for qj in q])
-    N = sp.Matrix(rows)
-    S = sp.expand(N.det())
-    k = (-N[0, 1], N[0, 0])
-    C = sp.expand(S.diff(PHI) * k[0] + S.diff(THETA) * k[1])
+    """The conditions derived as polynomials (:mod:`cuspidal.derive`), written with the section's
+    symbols and compiled."""
+    from .derive import section_polynomials, to_expr
+
+    sp_ = section_polynomials(design)
+    ex = lambda f: to_expr(f, design, PHI, THETA)  # noqa: E731
+    F = tuple(ex(f) for f in sp_.F)
+    N = sp.Matrix(2, 2, [ex(f) for f in sp_.N])
+    S, C = ex(sp_.S), ex(sp_.C)
     system = [F[0], F[1], S, C]
-    unknowns = (PHI, THETA, RHO[1], RHO[2])
-    jac = [e.diff(v) for e in system for v in unknowns]
+    jac = [to_expr(f, design, PHI, THETA, d_input=(k % 4) - 1 if k % 4 >= 2 else None)
+           for k, f in enumerate(sp_.jacobian)]
     args = (PHI, THETA, *RHO, design.param_symbol)
-    return SectionConditions(tuple(F), S, C, N, _vec(system, args), _vec(jac, args),
+    return SectionConditions(F, S, C, N, _vec(system, args), _vec(jac, args),
                              _scalar(S, args), _scalar(C, args), _vec(list(N), args))
 
 
@@ -162,7 +159,7 @@ def section_conditions(design: Design) -> SectionConditions:
 
 def branches(design: Design) -> list[tuple[int, int, int]]:
     """Working-mode sign vectors of the section map: two per PRR leg among legs 2 and 3."""
-    choices = [(1,) if design.kinds[i] == "RPR" else (1, -1) for i in (1, 2)]
+    choices = [(1,) if design.kinds[i] == "RPR" else (1, -1) for i in (1, 2)]  # PRR and RRR: two working modes
     return [(1, s2, s3) for s2, s3 in itertools.product(*choices)]
 
 
@@ -207,6 +204,11 @@ class Cusp:
     residual: float
     jacobian_cond: float
     triple: tuple
+    #: ``True`` when the cusp is the unique zero of the defining conditions in an interval box
+    #: (:mod:`cuspidal.certify`); the grid cross-check's cusps are Newton-converged, not boxed.
+    certified: bool = False
+    #: half-widths of its box in ``(phi, theta)`` (radians) when certified
+    box_radius: float = 0.0
 
     @property
     def rho(self) -> np.ndarray:
@@ -218,15 +220,16 @@ class Cusp:
 
     def as_dict(self) -> dict:
         return {"rho2": self.rho2, "rho3": self.rho3, "x": self.x, "y": self.y,
-                "theta_deg": float(np.degrees(self.theta)), "branch": self.branch}
+                "theta_deg": float(np.degrees(self.theta)), "branch": self.branch, "certified": self.certified}
 
     def certificate(self) -> dict:
         d = asdict(self)
         return {"residual": d["residual"], "jacobian_cond": d["jacobian_cond"],
-                "taylor_P_P1_P2_P3": list(d["triple"])}
+                "taylor_P_P1_P2_P3": list(d["triple"]), "certified": self.certified,
+                "box_radius_rad": self.box_radius}
 
 
-def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_angle=0.05):
+def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_angle=0.05, units=None):
     """Damped Newton on the four defining equations, batched over seeds ``v`` ``(m, 4)``.
 
     Steps are capped (``max_angle`` rad in ``phi, theta``, the same relative change in the
@@ -234,6 +237,7 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
     rather than to a distant solution of the system. Returns the points and their residuals.
     """
     v = np.array(v, float)
+    units = np.ones(4) if units is None else np.asarray(units, float)  # see unknown_units
     E = cond.system(v, rho1, p) / weights
     r = np.max(np.abs(E), -1)
     active = np.isfinite(r)
@@ -247,9 +251,8 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
                 step = np.linalg.solve(J, E[active][..., None])[..., 0]
             except np.linalg.LinAlgError:
                 step = np.einsum("...ij,...j->...i", np.linalg.pinv(J), E[active])
-        scale_v = 1 + np.max(np.abs(v[active, 2:]), -1)
         cap = np.maximum.reduce([np.max(np.abs(step[:, :2]), -1) / max_angle,
-                                 np.max(np.abs(step[:, 2:]), -1) / (max_angle * scale_v),
+                                 np.max(np.abs(step[:, 2:]) / (units[2:] + np.abs(v[active, 2:])), -1) / max_angle,
                                  np.ones(len(step))])
         step = step / cap[:, None]
         idx = np.flatnonzero(active)
@@ -262,7 +265,7 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
             good = np.isfinite(rw) & (rw <= (1 - 1e-4 * lam[pending]) * r[idx[pending]])
             sel = idx[pending][good]
             v[sel], E[sel], r[sel] = w[good], Ew[good], rw[good]
-            done_small = np.max(np.abs(lam[pending][good, None] * step[pending][good]), -1) < 1e-13 * (1 + np.max(np.abs(w[good]), -1))
+            done_small = np.max(np.abs(lam[pending][good, None] * step[pending][good]) / units, -1) < 1e-13
             active[sel[done_small]] = False
             pend_idx = np.flatnonzero(pending)
             pending[pend_idx[good]] = False
@@ -301,7 +304,15 @@ def taylor_at(design: Design, rho, theta) -> np.ndarray:
 
 
 def _scale(design: Design, rho1: float) -> float:
-    return 1.0 + np.max(np.abs(design.base)) + np.max(np.abs(design.b)) + abs(rho1) + np.max(design.link)
+    """The section's length scale (the design's size plus the constant input when it is a length):
+    every tolerance on lengths below is relative to it, so the results do not depend on the units."""
+    return float(design.size + (0.0 if design.kinds[0] == "RRR" else abs(rho1)))
+
+
+def unknown_units(design: Design, scale: float) -> np.ndarray:
+    """Units of the section's unknowns ``(phi, theta, rho2, rho3)``: angles 1, inputs ``scale``
+    when they are lengths, 1 when they are RRR crank angles."""
+    return np.array([1.0, 1.0] + [1.0 if design.kinds[i] == "RRR" else scale for i in (1, 2)])
 
 
 @dataclass(frozen=True)
@@ -330,10 +341,18 @@ class CuspSearch:
     candidates: int
     rejected: dict
     eliminant: object = None
+    #: whether the count is certified (every candidate accounted for), and why or why not
+    certified: bool = False
+    reason: str = ""
+    certificate: dict | None = None
+    four_mode: tuple = ()  # the section's four-mode points (analytic designs)
 
     def as_dict(self) -> dict:
         out = {"design": self.design, "rho1": self.rho1, "method": self.method, "cusps": len(self.cusps),
-               "candidates": self.candidates, "rejected": dict(self.rejected)}
+               "candidates": self.candidates, "rejected": dict(self.rejected), "certified": self.certified,
+               "reason": self.reason}
+        if self.certificate is not None:
+            out["certificate"] = self.certificate
         if self.eliminant is not None:
             out["eliminant"] = self.eliminant.as_dict()
         return out
@@ -419,7 +438,103 @@ def _grid_seeds(design, cond, rho1, grid):
     return out
 
 
+GRID_REASON = ("torus-grid seeds: complete only if the grid separates the cusps (a cross-check, not a "
+               "certificate); each cusp Newton-converged, not boxed")
+
+
+#: Half-angle charts the certified search tries, in quarter turns of (phi, theta), until one
+#: certifies: the default, then charts where the crowded regions of sections far larger than the
+#: design (phi, theta near 0 or pi) lie away from the chart's points at infinity.
+CHARTS = ((0, 0), (0, 1), (1, 1), (1, 0))
+
+
+def _search_certified(design, rho1) -> CuspSearch:
+    """The elimination with the interval certificate (:func:`cuspidal.certify.certify_section`)."""
+    from .certify import certify_section
+    from .elimination import eliminate, trig_system
+
+    charts = list(CHARTS)
+    if abs(rho1) > 20 * design.size:  # the solutions crowd near theta = pi: that chart first (speed only)
+        charts.remove((0, 1))
+        charts.insert(0, (0, 1))
+    special, structure, four = [], None, []
+    from .analytic import dkp_structure, four_mode_points, geometric_class
+
+    if geometric_class(design) is not None:  # an analytic class (exact geometry test, cheap)
+        try:
+            structure = dkp_structure(design)
+        except Exception:  # noqa: BLE001 - irrational dimensions and the like: no structure to report
+            structure = None
+    if structure is not None and structure.analytic:
+        four = four_mode_points(design, rho1)
+        special = [(p_.phi, p_.theta, "four-mode point (four assembly modes meet; not a cusp)") for p_ in four]
+    elim = eliminate(design, rho1, chart=charts[0])
+    cert = certify_section(design, elim, trig_system(design), special)
+    for chart in charts[1:]:
+        if cert.certified:
+            break
+        # the solutions crowd near the chart's points at infinity (sections far larger than the
+        # design): the same elimination in a chart turned by a quarter of a turn
+        e2 = eliminate(design, rho1, chart=chart)
+        c2 = certify_section(design, e2, trig_system(design), special)
+        if c2.certified or sum(a.certified for a in c2.accounted) / max(1, len(c2.accounted)) > \
+                sum(a.certified for a in cert.accounted) / max(1, len(cert.accounted)):
+            elim, cert = e2, c2
+    found = []
+    for rec in cert.cusps:
+        phi = float(np.angle(np.exp(1j * rec["phi"])))
+        theta = float(np.angle(np.exp(1j * rec["theta"])))
+        X = section_pose(design, rho1, phi, theta)
+        rho = [rho1, 0.0, 0.0]
+        for i in (1, 2):
+            if design.kinds[i] == "PRR":
+                rho[i] = float(rec["r"][f"r{i + 1}"]) * trig_system(design).scale[i]
+            elif design.kinds[i] == "RRR":  # q = (kappa w + r w_perp)/|w|^2, rho its angle
+                w = kin.platform_points(design, X)[i] - design.base[i]
+                l1, L = design.crank[i], design.link[i]
+                nw = float(w @ w)
+                kappa = (nw + l1 * l1 - L * L) / (2 * l1)
+                r = float(rec["r"][f"r{i + 1}"])
+                if design.kinds[0] == "RRR":  # the generator is (1 + tan^2(rho1/2))^2 w_perp . q
+                    r /= (1.0 + np.tan(rho1 / 2) ** 2) ** 2
+                rho[i] = float(np.arctan2(kappa * w[1] + r * w[0], kappa * w[0] - r * w[1]))
+            else:
+                a, _ = kin.circles(design, np.array(rho))
+                rho[i] = float(np.linalg.norm(kin.platform_points(design, X)[i] - design.base[i]))
+        rho = np.array(rho)
+        jik = kin.j_ikp(design, X, rho)
+        br = [1] + [int(np.sign(jik[i])) if design.kinds[i] in ("PRR", "RRR") else 1 for i in (1, 2)]
+        res, jc = float(rec["residual"]), float(rec["cond"])  # of the certified system, in its units
+        tay = taylor_at(design, rho, theta)
+        found.append(Cusp(float(rho1), float(rho[1]), float(rho[2]), float(X[0]), float(X[1]), theta, phi,
+                          branch_label(design, br), res, jc, tuple(float(t) for t in tay), True,
+                          float(rec["box"].radius[0])))
+    found.sort(key=lambda c: (c.branch, c.rho2, c.rho3))
+    rejected: dict = {}
+    for a in cert.accounted:
+        if a.outcome != "cusp":
+            rejected[a.outcome] = rejected.get(a.outcome, 0) + 1
+    certificate = cert.as_dict()
+    if structure is not None and structure.analytic:
+        certificate["analytic"] = structure.as_dict()
+        certificate["four_mode_points"] = [p_.as_dict() for p_ in four]
+    return CuspSearch(design.name, float(rho1), "elimination", found, len(cert.accounted), rejected, elim,
+                      cert.certified, cert.reason, certificate, tuple(four))
+
+
+#: Why designs with RRR legs are searched on the grid: the exact elimination is not done for them.
+RRR_REASON = ("a design with RRR legs: the exact elimination is not done for them (with the crank's cosine and "
+              "sine written on the unit circle the conditions of a 3-RRR grow to tens of thousands of terms, "
+              "beyond the budget of a section), so its cusps come from the torus grid: " + "{grid}")
+
+
 def _search(design, rho1, grid, tol, method) -> CuspSearch:
+    if method == "elimination" and "RRR" in design.kinds:
+        found = _search(design, rho1, grid, tol, "grid")
+        return CuspSearch(found.design, found.rho1, "grid", found.cusps, found.candidates, found.rejected, None,
+                          False, RRR_REASON.format(grid=GRID_REASON))
+    if method == "elimination":
+        return _search_certified(design, rho1)
     cond = section_conditions(design)
     p = design.param_value
     scale = _scale(design, rho1)
@@ -443,20 +558,20 @@ def _search(design, rho1, grid, tol, method) -> CuspSearch:
     v0 = np.concatenate(starts, 0) if starts else np.zeros((0, 4))
     n_cand = len(v0)
     if n_cand:
-        V, res = _newton(cond, v0, rho1, p, weights)
+        V, res = _newton(cond, v0, rho1, p, weights, units=unknown_units(design, scale))
         for v, r in zip(V, res):
             if not np.isfinite(r) or r > tol:
                 rejected["not converged"] = rejected.get("not converged", 0) + 1
                 continue
-            if any(_near_found(c, v) for c in found):
+            if any(_near_found(c, v, scale) for c in found):
                 continue
             cusp, why = _certify(design, cond, rho1, v, float(r), scale)
             if cusp is None:
                 rejected[why] = rejected.get(why, 0) + 1
-            elif not any(_same(cusp, c) for c in found):
+            elif not any(_same(cusp, c, scale) for c in found):
                 found.append(cusp)
     found.sort(key=lambda c: (c.branch, c.rho2, c.rho3))
-    return CuspSearch(design.name, float(rho1), method, found, n_cand, rejected, elim)
+    return CuspSearch(design.name, float(rho1), method, found, n_cand, rejected, elim, False, GRID_REASON)
 
 
 def _sign_change_cells(Z: np.ndarray) -> np.ndarray:
@@ -473,14 +588,14 @@ def _torus_dist(p1, t1, p2, t2) -> float:
     return max(abs(np.angle(np.exp(1j * (p1 - p2)))), abs(np.angle(np.exp(1j * (t1 - t2)))))
 
 
-def _same(a: Cusp, b: Cusp) -> bool:
-    return (a.branch == b.branch and abs(a.rho2 - b.rho2) < 1e-6 and abs(a.rho3 - b.rho3) < 1e-6
+def _same(a: Cusp, b: Cusp, scale: float) -> bool:
+    return (a.branch == b.branch and abs(a.rho2 - b.rho2) < 1e-6 * scale and abs(a.rho3 - b.rho3) < 1e-6 * scale
             and abs(np.angle(np.exp(1j * (a.theta - b.theta)))) < 1e-6)
 
 
-def _near_found(c: Cusp, v) -> bool:
+def _near_found(c: Cusp, v, scale: float) -> bool:
     return (_torus_dist(c.phi, c.theta, v[0], v[1]) < 1e-7
-            and abs(c.rho2 - v[2]) + abs(c.rho3 - v[3]) < 1e-7 * (1 + abs(c.rho2) + abs(c.rho3)))
+            and abs(c.rho2 - v[2]) + abs(c.rho3 - v[3]) < 1e-7 * scale)
 
 
 def _certify(design, cond, rho1, v, res, scale):
@@ -491,16 +606,17 @@ def _certify(design, cond, rho1, v, res, scale):
     jik = kin.j_ikp(design, X, rho)
     br = [1, 1, 1]
     for i in (1, 2):
-        if design.kinds[i] == "PRR":
-            if abs(jik[i]) < 1e-9 * scale:
-                return None, "serial singularity (PRR reach boundary)"
+        if design.kinds[i] in ("PRR", "RRR"):
+            if abs(jik[i]) < 1e-9 * scale ** (1 if design.kinds[i] == "PRR" else 2):
+                return None, f"serial singularity ({design.kinds[i]} reach boundary)"
             br[i] = int(np.sign(jik[i]))
         elif rho[i] <= 1e-9 * scale:
             return None, "zero or negative leg length"
     rows = cond.N_rows(v, rho1, design.param_value)
     if np.min(np.linalg.norm(rows, axis=-1)) < 1e-8 * scale**2:
         return None, "vanishing row of N"
-    J = cond.jacobian(v, rho1, design.param_value)
+    J = cond.jacobian(v, rho1, design.param_value) * unknown_units(design, scale)[None, :] \
+        / (scale ** np.array([2.0, 2.0, 4.0, 6.0]))[:, None]  # unknowns and equations in the section's units
     jc = float(np.linalg.cond(J))
     if not np.isfinite(jc) or jc > 1e10:
         return None, "not isolated (singular Jacobian)"
