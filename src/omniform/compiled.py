@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 
 import numba as nb
+from . import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
 __all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step", "KernelParams",

@@ -15,7 +15,7 @@ import yaml
 def register(app: typer.Typer) -> None:
     """Add the ``campaign`` command to the ``omniform`` app."""
     from ..cli.common import (EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, fail,
-                              print_json, print_segments, progress, say, warn)
+                              print_json, print_segments, progress, quiet_compile_notes, say, warn)
     from .sweep import DEFAULT_MAX_CORE_HOURS, ESTIMATE_NS_PER_FOLLOWER_STEP, MAX_GRID_POINTS
 
     @app.command()
@@ -57,6 +57,7 @@ def register(app: typer.Typer) -> None:
         with --record-every, OUT/timeseries.npz. Batches are saved as they finish, so an
         interrupted campaign continues with --resume and ends with identical results.
         """
+        quiet_compile_notes(quiet)
         from ..files import FileError, OutputDir, describe_os_error
         from ..scenarios import ScenarioError, load_scenario
         from ..scenarios.formation import with_followers
@@ -177,6 +178,7 @@ def register(app: typer.Typer) -> None:
         Exit codes: 0 done, 1 a worker or task failed or trials diverged (saved and counted),
         2 usage, 3 bad input, 130 interrupted (finished tasks kept).
         """
+        quiet_compile_notes(quiet)
         from ..files import FileError, OutputDir, describe_os_error
         from ..scenarios import ScenarioError
         from .sweep import (TaskError, WorkerSetupError, check_scheduler, estimate_sweep, parse_grid,

@@ -30,6 +30,7 @@ from ..simulation.params import LoopParams, leader_inputs, leader_segments, trac
 from ..simulation.result import loop_row, tract_row
 from ..compiled import initial_controller_state, pack_controller, pack_params
 from .kernel import run_chunk
+from ..jit import COMPILE_TIMES, compile_note
 from .soa import HEALTH_COUNTS, RNG_MODES, default_threads, run_soa_batch, soa_refusal, soa_static
 
 __all__ = ["CampaignResult", "run_campaign", "CampaignSetup", "prepare_campaign", "TRIAL_COLUMNS", "kernel_inputs", "check_campaign_scenario",
@@ -164,6 +165,19 @@ def select_kernel(sc: Scenario, kernel: str = "auto", rng: str = "exact") -> tup
     if rng != "exact":
         notes.append("the scalar kernel draws the exact streams (rng = exact)")
     return "scalar", "exact", notes
+
+
+def kernel_compile_note(sc: Scenario, kernel: str = "auto", rng: str = "exact", where: str = "") -> bool:
+    """The compile note (:func:`omniform.jit.compile_note`) of the kernel that runs ``sc``,
+    before any of its arguments exist (a sweep, ahead of its workers): printed if numba's
+    cache holds no machine code of that kernel at all (the kernel's noise mode is not told
+    apart). ``where`` is added to what is compiled (``" on each worker"``)."""
+    from .soa import soa_chunk
+
+    name, _, _ = select_kernel(sc, kernel, rng)
+    what = "the vectorised campaign kernel" if name == "soa" else "the scalar campaign kernel"
+    return compile_note(what + where, COMPILE_TIMES[f"campaign-{name}"],
+                        soa_chunk if name == "soa" else run_chunk)
 
 
 def check_campaign_size(sc: Scenario, trials: int, batch_size: int, record_every: int = 0,
@@ -321,7 +335,7 @@ def _run_batch(sc, params, static, seed, idx, record_every):
     for k0 in range(0, K, NOISE_CHUNK):
         steps = min(NOISE_CHUNK, K - k0)
         meas, proc = streams.chunk(steps)
-        run_chunk(
+        args = (
             k0, u_leader, seg_of_step, leader, followers, s_prior, P_prior,
             meas, chol, proc if proc is not None else empty_noise,
             static.d, static.Qd, static.R, static.s_des, static.gains, static.fpar,
@@ -330,6 +344,9 @@ def _run_batch(sc, params, static, seed, idx, record_every):
             rec["leader_pose"], rec["follower_pose"], rec["nis"], est.kernel_id, epar,
             static.ccode, static.cpar, ctrl, u_prev, acc_loop, min_dist,
         )
+        if k0 == 0:
+            compile_note("the scalar campaign kernel", COMPILE_TIMES["campaign-scalar"], run_chunk, args)
+        run_chunk(*args)
     det_med = np.stack([np.median(np.abs(det_j1[:, seg_of_step == j]), axis=1) for j in range(S)], 1)
     out = dict(
         trial=np.asarray(idx, dtype=np.int64), acc_rho=ar, acc_form=af, acc_nees=an,

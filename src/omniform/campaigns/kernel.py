@@ -10,9 +10,8 @@ exact unicycle step (eq. 1) — written
 as scalar loops so that nothing is allocated per step. ``tests/test_campaigns.py`` checks that
 it reproduces the reference path.
 
-numba caches a compiled function by the time stamp of its own source file only: the blocks of
-:mod:`omniform.compiled` are inlined here, so a change to them must come with a change to this
-file (or a cleared ``__pycache__``) for a cached kernel to be rebuilt.
+The blocks of :mod:`omniform.compiled` are inlined here; the cache of the kernel is stamped with
+every compiled source of the package (:mod:`omniform.jit`), so an edit of a block recompiles it.
 """
 
 from __future__ import annotations
@@ -20,6 +19,7 @@ from __future__ import annotations
 import math
 
 import numba as nb
+from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
 from ..compiled import controller_block, estimator_predict_block, estimator_update_block, safety_block

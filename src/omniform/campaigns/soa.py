@@ -68,6 +68,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numba as nb
+from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
 from ..compiled import EST_IEKF, EST_MP_EKF, EST_UKF
@@ -1656,6 +1657,9 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                 det_med, record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"],
                 rec["follower"], rec["nis"], est_kind, epar,
             )
+            if k0 == 0:
+                _jit.compile_note("the vectorised campaign kernel", _jit.COMPILE_TIMES["campaign-soa"],
+                                  soa_chunk, (0, nblk) + args)
             if pool is None:
                 soa_chunk(0, nblk, *args)
             else:

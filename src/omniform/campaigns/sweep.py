@@ -686,16 +686,22 @@ def _run_sweep(points, axes, trials, place, seed, rng, block, scheduler, workers
     if todo:
         from dask.distributed import as_completed
 
-        from .sweep_worker import WarmUp, run_task, warm_up_report
+        from .sweep_worker import KERNEL, WarmUp, run_task, warm_up_report
 
         own_client, cluster = client is None, None
         if own_client:
             client, cluster = _client(scheduler, workers)  # cluster: None for a scheduler's
         plugin, sent = f"{WarmUp.name}-{digest}", False
         try:
-            # every worker loads the kernel once, now and whenever one (re)joins
+            # every worker loads the kernel once, now and whenever one (re)joins; this machine's
+            # workers share its cache: the note is said here, once, and the workers keep quiet
+            local = cluster is not None
+            if local:
+                from .engine import kernel_compile_note
+
+                kernel_compile_note(points[todo[0][0]][1], KERNEL, rng, " on each worker")
             sent = True  # from here the scheduler may hold it, even if Ctrl-C cuts the call short
-            client.register_plugin(WarmUp(dicts[todo[0][0]], rng), name=plugin)
+            client.register_plugin(WarmUp(dicts[todo[0][0]], rng, quiet_compile=local), name=plugin)
             warm_up = _warm_up(client.run(warm_up_report, plugin))
             n_workers = len(client.scheduler_info().get("workers", {}))
             t_ready = time.perf_counter()

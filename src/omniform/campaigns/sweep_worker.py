@@ -96,7 +96,9 @@ class WarmUp(WorkerPlugin):
     worker pays it. ``setup`` runs a two-step, one-trial campaign of the sweep's first grid
     point in the worker, which loads exactly the kernel specialisation the tasks call. It
     runs on the workers present at registration and on any that join later (a restarted
-    worker included).
+    worker included). With ``quiet_compile`` (the workers of the sweep's own local cluster,
+    for which the sweep itself says that the kernel is being compiled) the workers print no
+    compile note of their own.
 
     ``setup`` never raises (a raising plugin is only logged on a worker that joins later):
     it records how long it took (``seconds``) and what failed (``error``, ``None`` if
@@ -107,15 +109,20 @@ class WarmUp(WorkerPlugin):
 
     name = "omniform-warm-up"
 
-    def __init__(self, scenario: dict, rng: str):
+    def __init__(self, scenario: dict, rng: str, quiet_compile: bool = False):
         self.scenario = scenario
         self.rng = rng
+        self.quiet_compile = quiet_compile
         self.seconds = None
         self.error = None
 
     def setup(self, worker=None):
+        import os
+
         from .engine import run_campaign
 
+        if self.quiet_compile:  # the sweep said it (the workers of a local cluster)
+            os.environ["OMNIFORM_QUIET_COMPILE"] = "1"
         t0 = time.perf_counter()
         try:
             sc = Scenario.model_validate(self.scenario)

@@ -31,6 +31,7 @@ from .common import (
     print_json,
     print_segments,
     progress,
+    quiet_compile_notes,
     say,
     warn,
 )
@@ -91,6 +92,7 @@ def simulate(
     Every input is checked before --out is touched. A run whose estimates become non-finite is
     saved, flagged in summary.json (health.diverged) and exits with code 1.
     """
+    quiet_compile_notes(quiet)
     from ..files import FileError, OutputDir, describe_os_error
     from ..io import LOG_FORMATS, log_format_missing
     from ..io.cli import parse_trials

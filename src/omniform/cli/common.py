@@ -12,6 +12,7 @@ value) is printed as plain text: it is never interpreted as Rich markup, so a pa
 from __future__ import annotations
 
 import datetime as _dt
+import os
 import re
 from pathlib import Path
 from typing import Iterable, NoReturn, Sequence
@@ -117,6 +118,13 @@ class PlainProgress:
         frac = f" ({100 * done / total:.0f} %)" if total else ""
         console.print(Text(f"{task['description']}: {done}/{total if total else '?'}{frac}, "
                            f"{time.monotonic() - task['start']:.0f} s"), highlight=False, soft_wrap=True)
+
+
+def quiet_compile_notes(quiet: bool) -> None:
+    """``--quiet``: no compile note either (:func:`omniform.jit.compile_note`), in this process
+    and in the worker processes it starts (``OMNIFORM_QUIET_COMPILE``)."""
+    if quiet:
+        os.environ["OMNIFORM_QUIET_COMPILE"] = "1"
 
 
 def progress(quiet: bool):

@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numba as _nb
+from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
 from ..geometry import wrap_angle

@@ -487,6 +487,7 @@ def run_network(log, leaders, followers_of, options: AsyncOptions = AsyncOptions
     q = len(F[0])
     if any(len(f) != q for f in F):
         raise ValueError("every leader's network needs the same number of followers")
+    _jit.compile_note("the formation filter", _jit.COMPILE_TIMES["formation-filter"], _network_loop)
     N = len(leaders)
     robots = tuple(sorted({*leaders, *(j for f in F for j in f)}))
     ridx = {r: k for k, r in enumerate(robots)}
@@ -625,6 +626,7 @@ def run_formation(log, leaders, followers_of, estimator, options: AsyncOptions =
 import math as _math  # noqa: E402
 
 import numba as _nb  # noqa: E402
+from .. import jit as _jit  # noqa: E402,F401 - the cache locator, before the decorators below
 
 from ..compiled import transition_block as _transition_block, wrap as _wrap  # noqa: E402
 

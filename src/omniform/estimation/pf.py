@@ -32,6 +32,7 @@ from typing import NamedTuple
 import math
 
 import numba as nb
+from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
 from ..geometry import wrap_angle
@@ -493,6 +494,9 @@ class PF(Estimator):
         x[..., 1:] = wrap_angle(x[..., 1:])
         logw = np.full(x.shape[:-1], -np.log(M))
         trig = np.empty(x.shape[:-1] + (4,))
+        # every run of the filter starts here and calls these three
+        _jit.compile_note("the particle filter", _jit.COMPILE_TIMES["particle-filter"],
+                          (_trig, _moments, _propagate))
         _trig(_rows(x, (M, 3)), trig.reshape((-1, M, 4)))
         m, Pm = weighted_moments(x, np.exp(logw), trig)
         return PFBelief(m, Pm, x, logw, rngs, None, trig)

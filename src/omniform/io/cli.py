@@ -50,7 +50,7 @@ def parse_trials(text: str | None, default=(0,)) -> list[int]:
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to ``app``."""
-    from ..cli.common import EXIT_FAILURE, HELP, fail, print_json, print_table, progress, say
+    from ..cli.common import EXIT_FAILURE, HELP, fail, print_json, print_table, progress, quiet_compile_notes, say
     from ..scenarios import ScenarioError, builtin_scenarios, load_scenario
 
     # ------------------------------------------------------------------ scenarios
@@ -263,6 +263,7 @@ def register(app: typer.Typer) -> None:
         from its asynchronous, one-sided sightings and each robot's inputs, started without
         truth; truth, where recorded, only scores the result (summary.json, figures).
         """
+        quiet_compile_notes(quiet)
         from ..files import FileError, load_yaml
         from ..scenarios import validate_scenario
         from . import LogError, TopicMap, read_log, replay

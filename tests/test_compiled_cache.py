@@ -1,0 +1,277 @@
+"""The on-disk cache of compiled code notices edits across files, and the compile note says when
+a call compiles (:mod:`omniform.jit`).
+
+The cross-file test runs a minimal package (a copy of :mod:`omniform.jit`, a helper file and a
+caller file) in fresh interpreters with their own ``NUMBA_CACHE_DIR``: numba alone keeps the
+caller's stale machine code after the helper's file changes (checked too, so that the test can
+fail), the locator recompiles it.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+import omniform
+from omniform import jit
+
+ROOT = Path(omniform.__file__).resolve().parent
+
+HELPER = """
+import numba as nb
+
+from . import jit as _jit  # noqa: F401
+
+
+@nb.njit(cache=True, inline="always")
+def shift_inlined(x):
+    return x + {shift}
+
+
+@nb.njit(cache=True)
+def shift_called(x):
+    return x + {shift}
+"""
+
+CALLER = """
+import numba as nb
+
+from . import jit as _jit  # noqa: F401
+from .helper import shift_called, shift_inlined
+
+
+@nb.njit(cache=True)
+def host_inlined(x):
+    return 2.0 * shift_inlined(x)
+
+
+@nb.njit(cache=True)
+def host_called(x):
+    return 2.0 * shift_called(x)
+"""
+
+RUN = """
+import json, sys
+sys.path.insert(0, {root!r})
+import mini.jit as j
+if {disable!r}:
+    j._impl_class()._locator_classes.remove(j.LibraryStampLocator)
+from mini.caller import host_called, host_inlined
+out = {{"inlined": host_inlined(1.0), "called": host_called(1.0),
+        "hits": host_inlined.stats.cache_hits.get(host_inlined.signatures[0], 0)
+                + host_called.stats.cache_hits.get(host_called.signatures[0], 0)}}
+print(json.dumps(out))
+"""
+
+
+def _env(cache_dir, **extra):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.pop("OMNIFORM_QUIET_COMPILE", None)
+    env["NUMBA_CACHE_DIR"] = str(cache_dir)
+    env.update(extra)
+    return env
+
+
+def _mini(tmp_path, shift=1.0) -> Path:
+    pkg = tmp_path / "pkg" / "mini"
+    pkg.mkdir(parents=True, exist_ok=True)
+    (pkg / "__init__.py").write_text("")
+    shutil.copy(ROOT / "jit.py", pkg / "jit.py")
+    (pkg / "helper.py").write_text(HELPER.format(shift=shift))
+    (pkg / "caller.py").write_text(CALLER)
+    return pkg.parent
+
+
+def _run(code, env):
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    return done
+
+
+@pytest.mark.parametrize("locator", [True, False], ids=["locator", "numba-alone"])
+def test_a_caller_notices_an_edit_of_a_helper_in_another_file(tmp_path, locator):
+    root = _mini(tmp_path)
+    env = _env(tmp_path / "cache")
+    code = RUN.format(root=str(root), disable=not locator)
+    first = json.loads(_run(code, env).stdout)
+    assert (first["inlined"], first["called"], first["hits"]) == (4.0, 4.0, 0)
+    again = json.loads(_run(code, env).stdout)
+    assert (again["inlined"], again["called"]) == (4.0, 4.0)
+    assert again["hits"] == 2  # the cache works: both hosts were loaded, not compiled
+
+    _mini(tmp_path, shift=2.0)  # only the helper's file changes
+    edited = json.loads(_run(code, env).stdout)
+    if locator:
+        assert (edited["inlined"], edited["called"], edited["hits"]) == (6.0, 6.0, 0)
+    else:  # numba alone loads the callers' old machine code: the hazard the locator closes
+        assert (edited["inlined"], edited["called"], edited["hits"]) == (4.0, 4.0, 2)
+
+
+def _numba_imports(path: Path) -> bool:
+    """Whether the module imports numba (its syntax tree, independent of jit's line scan)."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import) and any(a.name.split(".")[0] == "numba" for a in node.names):
+            return True
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").split(".")[0] == "numba":
+            return True
+    return False
+
+
+def _jit_import_line(tree) -> int | None:
+    """Line of the module-level import of :mod:`omniform.jit`, if any."""
+    for node in tree.body:
+        if isinstance(node, ast.ImportFrom):
+            if node.level > 0 and node.module in (None,) and any(a.name == "jit" for a in node.names):
+                return node.lineno
+            if node.level > 0 and node.module == "jit":
+                return node.lineno
+            if node.level == 0 and node.module == "omniform" and any(a.name == "jit" for a in node.names):
+                return node.lineno
+        if isinstance(node, ast.Import) and any(a.name == "omniform.jit" for a in node.names):
+            return node.lineno
+    return None
+
+
+def _first_decorator_line(tree) -> int | None:
+    """Line of the module's first numba decorator (``njit``, ``jit``, ``intrinsic``, ...)."""
+    words = ("jit", "intrinsic", "vectorize", "overload", "generated_jit", "cfunc", "stencil")
+    lines = [d.lineno for node in ast.walk(tree) if isinstance(node, (ast.FunctionDef, ast.ClassDef))
+             for d in node.decorator_list if any(w in ast.unparse(d) for w in words)]
+    return min(lines) if lines else None
+
+
+def test_every_module_with_compiled_code_is_stamped_and_installs_the_locator_first():
+    sources = set(jit.jitted_sources())
+    numba_modules = {p for p in ROOT.rglob("*.py") if "__pycache__" not in p.parts and _numba_imports(p)}
+    assert numba_modules, "the package has compiled code"
+    assert numba_modules <= sources  # every module with compiled code is in the digest
+    assert ROOT / "jit.py" in sources
+    for p in numba_modules - {ROOT / "jit.py"}:
+        tree = ast.parse(p.read_text())
+        line = _jit_import_line(tree)
+        assert line is not None, f"{p.relative_to(ROOT)} does not import omniform.jit"
+        first = _first_decorator_line(tree)
+        assert first is None or line < first, (
+            f"{p.relative_to(ROOT)} imports omniform.jit (line {line}) after its first decorator (line {first})")
+
+
+def test_every_cached_function_of_omniform_carries_the_library_digest():
+    from numba.core.caching import Cache
+    from numba.core.dispatcher import Dispatcher
+
+    count = 0
+    for p in jit.jitted_sources():
+        name = "omniform." + ".".join(p.relative_to(ROOT).with_suffix("").parts)
+        module = importlib.import_module(name)
+        for value in vars(module).values():
+            if isinstance(value, Dispatcher) and value.py_func.__module__ == name:
+                cache = value._cache
+                assert isinstance(cache, Cache), f"{name}.{value.__name__} is not cached"
+                locator = cache._impl.locator
+                assert isinstance(locator, jit.LibraryStampLocator), f"{name}.{value.__name__}"
+                assert locator.get_source_stamp()[1] == jit.library_digest()
+                count += 1
+    assert count > 50  # the library's functions were found
+
+
+def test_the_digest_follows_the_jitted_sources_only(tmp_path):
+    pkg = tmp_path / "mini"
+    pkg.mkdir()
+    (pkg / "a.py").write_text("import numba as nb\n")
+    (pkg / "b.py").write_text("from . import jit as _jit\n")
+    (pkg / "c.py").write_text("x = 1  # no compiled code\n")
+    (pkg / "sub").mkdir()
+    (pkg / "sub" / "d.py").write_text("from ..jit import compile_note\n")
+    (pkg / "sub" / "e.py").write_text('"""numba is named here only."""\nfrom . import jitter\n')
+    found = {p.relative_to(pkg).as_posix() for p in jit.jitted_sources.__wrapped__(str(pkg))}
+    assert found == {"a.py", "b.py", "sub/d.py"}
+    d0 = jit.library_digest.__wrapped__(str(pkg))
+    (pkg / "c.py").write_text("x = 2\n")
+    assert jit.library_digest.__wrapped__(str(pkg)) == d0  # a file without compiled code
+    (pkg / "sub" / "d.py").write_text("from ..jit import compile_note  # edited\n")
+    assert jit.library_digest.__wrapped__(str(pkg)) != d0
+
+
+NOTE = """
+import json, sys
+sys.path.insert(0, {root!r})
+from mini.jit import compile_note, needs_compiling
+from mini.caller import host_called
+out = {{"before": needs_compiling(host_called, (1.0,)), "any": needs_compiling(host_called),
+        "int": needs_compiling(host_called, (1,))}}
+out["noted"] = compile_note("the test host", "a moment", host_called, (1.0,))
+out["twice"] = compile_note("the test host", "a moment", host_called, (1.0,))
+host_called(1.0)
+out["after"] = needs_compiling(host_called, (1.0,))
+print(json.dumps(out))
+"""
+
+
+def test_compile_note_is_said_once_when_the_cache_is_cold_and_never_when_warm(tmp_path):
+    root = _mini(tmp_path)
+    code = NOTE.format(root=str(root))
+    env = _env(tmp_path / "cache")
+    cold = _run(code, env)
+    out = json.loads(cold.stdout)
+    assert out == {"before": True, "any": True, "int": True, "noted": True, "twice": False, "after": False}
+    assert cold.stderr.count("compiling the test host") == 1
+    assert "usually a moment" in cold.stderr
+    assert "compiling" not in cold.stdout
+
+    warm = _run(code, env)
+    out = json.loads(warm.stdout)
+    # machine code for float arguments is cached; for integers it is not (its own compile)
+    assert out == {"before": False, "any": False, "int": True, "noted": False, "twice": False, "after": False}
+    assert "compiling" not in warm.stderr
+
+    quiet = _run(code, _env(tmp_path / "cache-quiet", OMNIFORM_QUIET_COMPILE="1"))
+    out = json.loads(quiet.stdout)
+    assert out["before"] is True and out["noted"] is False
+    assert "compiling" not in quiet.stderr
+
+
+OWN = """
+import json
+import numpy as np
+from omniform.jit import needs_compiling
+from omniform.campaigns.soa import _heading_recursion
+args = (0.5, np.full(4, 0.1))
+before = needs_compiling(_heading_recursion, args)
+th = _heading_recursion(*args)
+print(json.dumps({"before": before, "last": float(th[-1])}))
+"""
+
+
+def test_a_function_of_omniform_is_cached_under_the_library_stamp(tmp_path):
+    env = _env(tmp_path / "cache")
+    cold = json.loads(_run(OWN, env).stdout)
+    warm = json.loads(_run(OWN, env).stdout)
+    assert cold["before"] is True and warm["before"] is False
+    assert cold["last"] == pytest.approx(0.9) and warm["last"] == cold["last"]
+    index = list((tmp_path / "cache").rglob("soa._heading_recursion-*.nbi"))
+    assert len(index) == 1
+
+
+def test_compile_note_text_goes_to_the_given_stream_and_not_twice(monkeypatch):
+    import io
+
+    monkeypatch.delenv("OMNIFORM_QUIET_COMPILE", raising=False)
+    buf = io.StringIO()
+    what = "the stream test " + textwrap.shorten(str(id(buf)), 20)
+    assert jit.compile_note(what, "about 1 s", stream=buf)
+    assert not jit.compile_note(what, "about 1 s", stream=buf)
+    assert buf.getvalue().count("compiling " + what) == 1
+    monkeypatch.setenv("OMNIFORM_QUIET_COMPILE", "1")
+    assert not jit.compile_note(what + " quiet", "about 1 s", stream=buf)
+    with pytest.raises(ValueError):
+        jit.compile_note(what + " two", "about 1 s", (jit.compile_note, jit.compile_note), args=(1,))
