@@ -275,3 +275,49 @@ def test_compile_note_text_goes_to_the_given_stream_and_not_twice(monkeypatch):
     assert not jit.compile_note(what + " quiet", "about 1 s", stream=buf)
     with pytest.raises(ValueError):
         jit.compile_note(what + " two", "about 1 s", (jit.compile_note, jit.compile_note), args=(1,))
+
+
+def _omniform(args, env):
+    code = "import sys; from omniform.cli import main; sys.argv = ['omniform'] + sys.argv[1:]; main()"
+    return subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True,
+                          timeout=600)
+
+
+@pytest.mark.slow
+def test_a_command_says_it_compiles_on_stderr_only_on_a_cold_cache(tmp_path):
+    """``omniform simulate --json`` with the particle filter (a compiled path with a short
+    compile): the note on the cold run's stderr, the JSON on stdout alone, nothing when warm,
+    nothing with ``-q``."""
+    env = _env(tmp_path / "cache")
+    args = ["simulate", "--trials", "1", "--set", "duration=0.5", "--set", "estimator.kind=pf",
+            "--set", "estimator.pf.particles=64", "--no-figures", "--no-log", "--keep", "summaries",
+            "--json", "--overwrite"]
+    cold = _omniform(args + ["--out", str(tmp_path / "a")], env)
+    assert cold.returncode == 0, cold.stderr
+    assert cold.stderr.count("compiling the particle filter") == 1
+    json.loads(cold.stdout)  # stdout is the summary alone
+    warm = _omniform(args + ["--out", str(tmp_path / "b")], env)
+    assert warm.returncode == 0, warm.stderr
+    assert "compiling" not in warm.stderr
+    json.loads(warm.stdout)
+    quiet = _omniform(args + ["--out", str(tmp_path / "c"), "-q"], _env(tmp_path / "cache-q"))
+    assert quiet.returncode == 0, quiet.stderr
+    assert "compiling" not in quiet.stderr
+
+
+SWEEP_NOTE = """
+from omniform.campaigns.engine import kernel_compile_note
+from omniform.scenarios import load_scenario
+sc = load_scenario("paper-sim")
+print(kernel_compile_note(sc, "auto", "counter", " on each worker"),
+      kernel_compile_note(sc, "scalar", "exact"))
+"""
+
+
+def test_the_sweep_note_names_the_kernel_of_its_scenario(tmp_path):
+    """Before its workers start, a sweep says which kernel compiles (cold cache: both the
+    vectorised and the scalar kernel have no machine code)."""
+    done = _run(SWEEP_NOTE, _env(tmp_path / "cache"))
+    assert done.stdout.split() == ["True", "True"]
+    assert "compiling the vectorised campaign kernel on each worker" in done.stderr
+    assert "compiling the scalar campaign kernel (" in done.stderr

@@ -60,6 +60,7 @@ COMPILE_TIMES = {
     "campaign-scalar": "about 2 min",
     "particle-filter": "about 10 s",
     "formation-filter": "about 40 s",
+    "on-robot-step": "about 30 s",
 }
 
 def _imports_jit(text: bytes) -> bool:

@@ -18,6 +18,7 @@ from .scenarios import Scenario
 from .sensing import beta_from_view_angles
 from .simulation.params import LoopParams
 from .compiled import initial_controller_state, node_predict, node_step, pack_controller, pack_params
+from .jit import COMPILE_TIMES, compile_note
 from .simulation.step import LoopState, closed_loop_predict, closed_loop_update
 
 
@@ -291,6 +292,8 @@ class FormationNode:
                                                      np.empty(q, dtype=np.bool_), np.empty(q, dtype=np.bool_),
                                                      np.empty(q, dtype=np.bool_))
         dt_pred, q_scale = (p.dt, 1.0) if dt is None else (0.0, 0.0)
+        if self._step == 0:
+            compile_note("the on-robot step", COMPILE_TIMES["on-robot-step"], node_step)
         node_step(
             self._x, self._Px, y, vl, wl, *self._fixed,
             self._unseen, self._nis_ring, self._dof_ring, self._step, *self._fixed2,

@@ -13,7 +13,7 @@ from ..arguments import MAX_SEED, MAX_TRIAL
 
 def register(app: typer.Typer) -> None:
     """Add the ``compare`` command to the ``omniform`` app."""
-    from ..cli.common import default_out, fail, print_json, print_table, progress, say
+    from ..cli.common import default_out, fail, print_json, print_table, progress, quiet_compile_notes, say
 
     @app.command()
     def compare(
@@ -36,6 +36,7 @@ def register(app: typer.Typer) -> None:
         posterior Cramér–Rao bound, µs per follower-step) and the figures
         OUT/compare_nees.png and OUT/compare_rms_pcrb.png.
         """
+        quiet_compile_notes(quiet)
         from ..estimation.base import registry
         from ..scenarios import ScenarioError, load_scenario
         from ..simulation.params import leader_segments
