@@ -179,6 +179,7 @@ def test_every_cached_function_of_omniform_carries_the_library_digest():
                 assert isinstance(cache, Cache), f"{name}.{value.__name__} is not cached"
                 locator = cache._impl.locator
                 assert isinstance(locator, jit.LibraryStampLocator), f"{name}.{value.__name__}"
+                # the stamp taken at import is that of the sources as they are
                 assert locator.get_source_stamp()[1] == jit.library_digest()
                 count += 1
     assert count > 50  # the library's functions were found
@@ -193,13 +194,13 @@ def test_the_digest_follows_the_jitted_sources_only(tmp_path):
     (pkg / "sub").mkdir()
     (pkg / "sub" / "d.py").write_text("from ..jit import compile_note\n")
     (pkg / "sub" / "e.py").write_text('"""numba is named here only."""\nfrom . import jitter\n')
-    found = {p.relative_to(pkg).as_posix() for p in jit.jitted_sources.__wrapped__(str(pkg))}
+    found = {p.relative_to(pkg).as_posix() for p in jit.jitted_sources(str(pkg))}
     assert found == {"a.py", "b.py", "sub/d.py"}
-    d0 = jit.library_digest.__wrapped__(str(pkg))
+    d0 = jit.library_digest(str(pkg))
     (pkg / "c.py").write_text("x = 2\n")
-    assert jit.library_digest.__wrapped__(str(pkg)) == d0  # a file without compiled code
+    assert jit.library_digest(str(pkg)) == d0  # a file without compiled code
     (pkg / "sub" / "d.py").write_text("from ..jit import compile_note  # edited\n")
-    assert jit.library_digest.__wrapped__(str(pkg)) != d0
+    assert jit.library_digest(str(pkg)) != d0
 
 
 NOTE = """

@@ -46,7 +46,7 @@ from pathlib import Path
 
 from numba.core import caching
 
-__all__ = ["ROOT", "jitted_sources", "library_digest", "LibraryStampLocator",
+__all__ = ["ROOT", "jitted_sources", "library_digest", "library_stamp", "LibraryStampLocator",
            "install_cache_locator", "needs_compiling", "compile_note", "COMPILE_TIMES"]
 
 #: The package whose compiled functions the locator stamps (the directory of this module).
@@ -90,7 +90,6 @@ def _imports_jit(text: bytes) -> bool:
     return False
 
 
-@lru_cache(maxsize=None)
 def jitted_sources(root: str | None = None) -> tuple[Path, ...]:
     """The ``.py`` files of the package under ``root`` (default: this package) that hold
     compiled code: those that import numba or this module, sorted."""
@@ -105,10 +104,10 @@ def jitted_sources(root: str | None = None) -> tuple[Path, ...]:
     return tuple(found)
 
 
-@lru_cache(maxsize=None)
 def library_digest(root: str | None = None) -> str:
-    """SHA-256 over the package-relative paths and contents of :func:`jitted_sources`
-    (computed once per process: numba reads a function's stamp when it is decorated)."""
+    """SHA-256 over the package-relative paths and contents of :func:`jitted_sources`, as
+    the files are now (the locator keeps the value of its first call in a process:
+    :func:`library_stamp`)."""
     base = Path(root) if root is not None else ROOT
     h = hashlib.sha256()
     for p in jitted_sources(str(base)):
@@ -117,6 +116,13 @@ def library_digest(root: str | None = None) -> str:
         h.update(p.read_bytes())
         h.update(b"\0")
     return h.hexdigest()
+
+
+@lru_cache(maxsize=None)
+def library_stamp(root: str) -> str:
+    """:func:`library_digest` of ``root``, computed once per process (numba reads a function's
+    stamp when the function is decorated, as its module is imported)."""
+    return library_digest(root)
 
 
 def _impl_class():
@@ -131,6 +137,8 @@ class LibraryStampLocator(caching._CacheLocator):
 
     #: The package this locator stamps (copies of this module for other packages have theirs).
     root = ROOT
+    #: Marks a stamping locator, which never serves as another's inner locator.
+    stamps_library = True
 
     def __init__(self, inner):
         self._inner = inner
@@ -147,7 +155,7 @@ class LibraryStampLocator(caching._CacheLocator):
         return self._inner.get_cache_path()
 
     def get_source_stamp(self):
-        return (self._inner.get_source_stamp(), library_digest(str(self.root)))
+        return (self._inner.get_source_stamp(), library_stamp(str(self.root)))
 
     def get_disambiguator(self):
         return self._inner.get_disambiguator()
@@ -159,8 +167,7 @@ class LibraryStampLocator(caching._CacheLocator):
         except (ValueError, OSError):
             return None
         for other in _impl_class()._locator_classes:
-            if issubclass(other, caching._CacheLocator) and hasattr(other, "root") \
-                    and hasattr(other, "inner"):
+            if getattr(other, "stamps_library", False):
                 continue  # a stamping locator (this one or another package's copy)
             inner = other.from_function(py_func, py_file)
             if inner is not None:
@@ -247,8 +254,10 @@ def compile_note(what: str, seconds: str, dispatchers=(), args=None, stream=None
         return False
     if dispatchers and not any(needs_compiling(d, args) for d in dispatchers):
         return False
-    _ANNOUNCED.add(what)
     out = stream if stream is not None else sys.stderr
+    if out is None:  # no stderr (a windowed interpreter): nowhere to say it
+        return False
+    _ANNOUNCED.add(what)
     print(f"compiling {what} (first use with these components; usually {seconds}, then "
           "cached for later runs)", file=out, flush=True)
     return True
