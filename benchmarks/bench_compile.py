@@ -4,7 +4,8 @@ Each case runs one ``omniform`` command as a new process twice (or more) on its 
 numba cache directory (``NUMBA_CACHE_DIR``): *cold*, the first run, compiles every compiled
 function it calls and writes the cache; *warm*, the runs after it, load the machine code from
 that cache. The table gives wall and CPU seconds of both, the ratio cold / warm (the baseline
-is the warm run of the same command) and whether each printed the compile note
+is the warm run of the same command), the compilation's share (cold less warm: wall, and CPU,
+which a loaded machine does not inflate) and whether each printed the compile note
 (:func:`omniform.jit.compile_note`: it must on the cold run of a command that compiles, never
 on a warm one).
 
@@ -125,7 +126,7 @@ def bench(case: str, work: Path, warm_runs: int) -> dict:
         "command": "python -c ..." if case == "on-robot-step" else " ".join(["omniform"] + cmd[len(_omniform()):]),
         "cold_wall_s": cold["wall_s"], "warm_wall_s": w_wall, "cold_cpu_s": cold["cpu_s"],
         "warm_cpu_s": w_cpu, "ratio_wall": cold["wall_s"] / w_wall,
-        "compile_wall_s": cold["wall_s"] - w_wall,
+        "compile_wall_s": cold["wall_s"] - w_wall, "compile_cpu_s": cold["cpu_s"] - w_cpu,
         "note_cold": cold["note"], "note_warm": sorted({n for r in warm for n in r["note"]}),
         "load_before": os.getloadavg()[0],
     }
@@ -160,13 +161,14 @@ def main(argv=None) -> int:
     print(f"cores {os.cpu_count()}, load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
           "(cold: empty NUMBA_CACHE_DIR; warm: the same cache, next run; baseline of the ratio: warm)")
     head = (f"{'case':<16} {'cold wall s':>11} {'warm wall s':>11} {'cold/warm':>9} {'compile s':>9} "
-            f"{'cold cpu s':>10} {'warm cpu s':>10}  note cold / warm")
+            f"{'cold cpu s':>10} {'warm cpu s':>10} {'compile cpu s':>13}  note cold / warm")
     print(head)
     print("-" * len(head))
     for r in rows:
         note = f"{'yes' if r['note_cold'] else 'no'} / {'yes' if r['note_warm'] else 'no'}"
         print(f"{r['case']:<16} {r['cold_wall_s']:>11.1f} {r['warm_wall_s']:>11.1f} {r['ratio_wall']:>9.1f} "
-              f"{r['compile_wall_s']:>9.1f} {r['cold_cpu_s']:>10.1f} {r['warm_cpu_s']:>10.1f}  {note}")
+              f"{r['compile_wall_s']:>9.1f} {r['cold_cpu_s']:>10.1f} {r['warm_cpu_s']:>10.1f} "
+              f"{r['compile_cpu_s']:>13.1f}  {note}")
     for r in rows:
         for n in r["note_cold"]:
             print(f"  {r['case']} cold: {n}")

@@ -52,16 +52,18 @@ __all__ = ["ROOT", "jitted_sources", "library_digest", "library_stamp", "Library
 #: The package whose compiled functions the locator stamps (the directory of this module).
 ROOT = Path(__file__).resolve().parent
 
-#: How long the first call of each compiled host usually takes with an empty cache, measured
-#: on a shared 2-core machine by ``benchmarks/bench_compile.py`` (the wall time of the cold
-#: command less that of the warm one).
+#: How long the first call of each compiled host usually takes with an empty cache: the CPU
+#: time of its compilation (the cold command's less the warm one's; compiling is single-threaded,
+#: so this is the wall time on an idle machine), measured on a 2-core machine by
+#: ``benchmarks/bench_compile.py``. A busy machine takes longer.
 COMPILE_TIMES = {
-    "campaign-soa": "about 3 min",
-    "campaign-scalar": "about 2 min",
-    "particle-filter": "about 10 s",
-    "formation-filter": "about 40 s",
-    "on-robot-step": "about 30 s",
+    "campaign-soa": "about 4 min",
+    "campaign-scalar": "about 1 min",
+    "particle-filter": "a few seconds",
+    "formation-filter": "about 20 s",
+    "on-robot-step": "about 40 s",
 }
+
 
 def _imports_jit(text: bytes) -> bool:
     """Whether ``text`` imports numba or this module (``from .jit import``, ``from .. import
