@@ -185,6 +185,52 @@ def test_every_cached_function_of_omniform_carries_the_library_digest():
     assert count > 50  # the library's functions were found
 
 
+def _import_source(path: Path, node: ast.ImportFrom, name: str) -> Path | None:
+    """The file of omniform that ``from ... import name`` in ``path`` takes ``name`` from."""
+    if node.level:
+        base = path.parent
+        for _ in range(node.level - 1):
+            base = base.parent
+    elif (node.module or "").split(".")[0] == "omniform":
+        base = ROOT.parent
+    else:
+        return None
+    mod = base.joinpath(*(node.module or "").split(".")) if node.module else base
+    sub = mod / f"{name}.py"
+    if sub.is_file():  # ``from . import rng``: the submodule itself
+        return sub.resolve()
+    for cand in (mod.with_suffix(".py"), mod / "__init__.py"):
+        if cand.is_file():
+            return cand.resolve()
+    return None
+
+
+def test_compiled_functions_read_names_from_stamped_modules_only():
+    """numba freezes a global's value into the machine code: every name a compiled function
+    of omniform imports from elsewhere in the package must come from a module the stamp
+    covers, or an edit of it would not recompile the function."""
+    stamped = {p.resolve() for p in jit.jitted_sources()}
+    words = ("jit", "intrinsic")
+    bad = []
+    for path in sorted(stamped):
+        tree = ast.parse(path.read_text())
+        imported = {}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                for a in node.names:
+                    src = _import_source(path, node, a.name)
+                    if src is not None:
+                        imported[a.asname or a.name] = src
+        for fn in ast.walk(tree):
+            if isinstance(fn, ast.FunctionDef) and any(w in ast.unparse(d) for d in fn.decorator_list
+                                                        for w in words):
+                for n in {n.id for n in ast.walk(fn) if isinstance(n, ast.Name)}:
+                    if n in imported and imported[n] not in stamped:
+                        bad.append(f"{path.relative_to(ROOT)}: {fn.name} reads {n} from "
+                                   f"{imported[n].relative_to(ROOT)}")
+    assert not bad, bad
+
+
 def test_the_digest_follows_the_jitted_sources_only(tmp_path):
     pkg = tmp_path / "mini"
     pkg.mkdir()
