@@ -174,7 +174,10 @@ def kernel_compile_note(sc: Scenario, kernel: str = "auto", rng: str = "exact", 
     apart). ``where`` is added to what is compiled (``" on each worker"``)."""
     from .soa import soa_chunk
 
-    name, _, _ = select_kernel(sc, kernel, rng)
+    try:
+        name, _, _ = select_kernel(sc, kernel, rng)
+    except ValueError:  # refused: the run says why, not the note
+        return False
     what = "the vectorised campaign kernel" if name == "soa" else "the scalar campaign kernel"
     return compile_note(what + where, COMPILE_TIMES[f"campaign-{name}"],
                         soa_chunk if name == "soa" else run_chunk)
