@@ -77,6 +77,7 @@ def _env(cache_dir, **extra):
     env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
     env.pop("OMNIFORM_QUIET_COMPILE", None)
     env["NUMBA_CACHE_DIR"] = str(cache_dir)
+    env["PYTHONDONTWRITEBYTECODE"] = "1"  # an edit within a second must not meet a stale .pyc
     env.update(extra)
     return env
 
@@ -109,10 +110,10 @@ def test_a_caller_notices_an_edit_of_a_helper_in_another_file(tmp_path, locator)
     assert (again["inlined"], again["called"]) == (4.0, 4.0)
     assert again["hits"] == 2  # the cache works: both hosts were loaded, not compiled
 
-    _mini(tmp_path, shift=2.0)  # only the helper's file changes
+    _mini(tmp_path, shift=2.25)  # only the helper's file changes
     edited = json.loads(_run(code, env).stdout)
     if locator:
-        assert (edited["inlined"], edited["called"], edited["hits"]) == (6.0, 6.0, 0)
+        assert (edited["inlined"], edited["called"], edited["hits"]) == (6.5, 6.5, 0)
     else:  # numba alone loads the callers' old machine code: the hazard the locator closes
         assert (edited["inlined"], edited["called"], edited["hits"]) == (4.0, 4.0, 2)
 
