@@ -563,12 +563,12 @@ def _search(design, rho1, grid, tol, method) -> CuspSearch:
             if not np.isfinite(r) or r > tol:
                 rejected["not converged"] = rejected.get("not converged", 0) + 1
                 continue
-            if any(_near_found(c, v, scale) for c in found):
+            if any(_near_found(design, c, v, scale) for c in found):
                 continue
             cusp, why = _certify(design, cond, rho1, v, float(r), scale)
             if cusp is None:
                 rejected[why] = rejected.get(why, 0) + 1
-            elif not any(_same(cusp, c, scale) for c in found):
+            elif not any(_same(design, cusp, c, scale) for c in found):
                 found.append(cusp)
     found.sort(key=lambda c: (c.branch, c.rho2, c.rho3))
     return CuspSearch(design.name, float(rho1), method, found, n_cand, rejected, elim, False, GRID_REASON)
@@ -588,18 +588,40 @@ def _torus_dist(p1, t1, p2, t2) -> float:
     return max(abs(np.angle(np.exp(1j * (p1 - p2)))), abs(np.angle(np.exp(1j * (t1 - t2)))))
 
 
-def _same(a: Cusp, b: Cusp, scale: float) -> bool:
-    return (a.branch == b.branch and abs(a.rho2 - b.rho2) < 1e-6 * scale and abs(a.rho3 - b.rho3) < 1e-6 * scale
+def _input_gap(design: Design, i: int, a: float, b: float) -> float:
+    """``|a - b|`` for input ``i`` in its units: an RRR crank angle modulo a full turn (rho and
+    rho + 2 pi are one configuration of the crank), divided by the section's scale otherwise."""
+    if design.kinds[i] == "RRR":
+        return abs(float(np.angle(np.exp(1j * (a - b)))))
+    return abs(a - b)
+
+
+def _same(design: Design, a: Cusp, b: Cusp, scale: float) -> bool:
+    tol = [1e-6 if design.kinds[i] == "RRR" else 1e-6 * scale for i in (1, 2)]
+    return (a.branch == b.branch and _input_gap(design, 1, a.rho2, b.rho2) < tol[0]
+            and _input_gap(design, 2, a.rho3, b.rho3) < tol[1]
             and abs(np.angle(np.exp(1j * (a.theta - b.theta)))) < 1e-6)
 
 
-def _near_found(c: Cusp, v, scale: float) -> bool:
+def _near_found(design: Design, c: Cusp, v, scale: float) -> bool:
+    units = unknown_units(design, scale)
     return (_torus_dist(c.phi, c.theta, v[0], v[1]) < 1e-7
-            and abs(c.rho2 - v[2]) + abs(c.rho3 - v[3]) < 1e-7 * scale)
+            and _input_gap(design, 1, c.rho2, v[2]) / units[2] + _input_gap(design, 2, c.rho3, v[3]) / units[3]
+            < 1e-7)
+
+
+def wrap_inputs(design: Design, rho) -> np.ndarray:
+    """``rho`` with every RRR crank angle taken in ``(-pi, pi]`` (lengths unchanged)."""
+    rho = np.array(rho, float)
+    ang = design.angle_inputs
+    rho[..., ang] = np.angle(np.exp(1j * rho[..., ang]))
+    return rho
 
 
 def _certify(design, cond, rho1, v, res, scale):
     phi, theta = float(np.angle(np.exp(1j * v[0]))), float(np.angle(np.exp(1j * v[1])))
+    v = np.array(v, float)
+    v[2:] = wrap_inputs(design, [rho1, v[2], v[3]])[1:]
     X = section_pose(design, rho1, phi, theta)
     rho = np.array([rho1, v[2], v[3]])
     # the branch of the converged configuration (PRR working mode = sign of its J_IKP entry)
