@@ -181,6 +181,7 @@ def _fold_samples(design: Design, rho1: float, n: int, span: float):
     out2, out3 = [], []
     for br in branches(design):
         rho = kin.ikp(design, X, br)
+        rho[..., 0] = rho1  # leg 1 is the section's: its IKP may pick the other slider or elbow position
         with np.errstate(all="ignore"):
             S = np.linalg.det(kin.j_dkp(design, X, rho)) * np.prod(kin.j_ikp(design, X, rho)[..., 1:], -1)
         S = np.where(np.isfinite(S), S, np.nan)
@@ -193,6 +194,9 @@ def _fold_samples(design: Design, rho1: float, n: int, span: float):
             Xl = section_pose(design, rho1, line[:, 0], line[:, 1])
             rl = kin.ikp(design, Xl, br, clip=True)
             q = rl[:, 1:]
+            for k in (0, 1):  # an RRR crank angle along the curve, without its jumps of 2 pi
+                if design.kinds[k + 1] == "RRR":
+                    q[:, k] = np.unwrap(q[:, k])
             t = np.gradient(q, axis=0)
             norm = np.linalg.norm(t, axis=-1, keepdims=True)
             good = np.all(np.isfinite(q), -1) & (norm[:, 0] > 0)

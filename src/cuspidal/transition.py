@@ -126,7 +126,10 @@ def _dg(design: Design, cusp: Cusp, branch, h: float = 1e-6) -> np.ndarray:
     for dq in ((h, 0.0), (0.0, h)):
         p = section_map(design, cusp.rho1, cusp.phi + dq[0], cusp.theta + dq[1], branch)
         m = section_map(design, cusp.rho1, cusp.phi - dq[0], cusp.theta - dq[1], branch)
-        cols.append((np.array(p) - np.array(m)) / (2 * h))
+        diff = np.array(p) - np.array(m)
+        ang = design.angle_inputs[1:]
+        diff[ang] = np.angle(np.exp(1j * diff[ang]))  # an RRR crank angle across its seam at +-pi
+        cols.append(diff / (2 * h))
     return np.stack(cols, -1)
 
 
