@@ -14,8 +14,11 @@ family parameter of a family design. For each parameter value the design is rebu
 
 **Boundaries.** Along a parameter axis, wherever two neighbouring samples differ the boundary is
 bisected ``refine`` times: every section counted in the bisection is certified, so the boundary
-lies in the final bracket — *certified bisection* for the cusp count (when every count in it is
-certified), *sampled bisection* for the maximum number of modes. The exact route (the
+lies in the final bracket — *certified bisection* for the cusp count (when the counts at both
+ends of the bracket are certified), *sampled bisection* for the maximum number of modes. A
+midpoint carrying a third value splits the interval into two changes, both followed, so each
+change met gets its own bracket. A bracket encloses at least one change; changes closer together
+than the final bracket (or two changes that cancel between samples) are not resolved. The exact route (the
 discriminants and resultants of the eliminant with the parameter kept symbolic, as
 ``cuspidal range --method exact`` does for ``rho1``) is not taken here: with a dimension of the
 design symbolic the eliminant's degree in it, hence the discriminant's, is several times that in
@@ -270,6 +273,25 @@ def _count(design: Design, rho1: float, modes_grid: int):
     return len(found.cusps), bool(found.certified), max_modes(design, rho1, modes_grid)
 
 
+def _bisect(ends, depth: int, qname: str, evaluate) -> list:
+    """The brackets of the changes of ``qname`` between two samples ``ends = ((a, n_a, certified_a),
+    (b, n_b, certified_b))`` with ``n_a != n_b``, each bisected ``depth`` times. Where the midpoint
+    carries a third value, both halves hold a change and both are followed, so every change met
+    is bracketed (a bracket's ends always carry different values)."""
+    (a, na, ca), (b, nb, cb) = ends
+    if depth == 0:
+        return [ends]
+    m = 0.5 * (a + b)
+    c, cc, md = evaluate(m)
+    mid = (m, int(c if qname == "cusps" else md), bool(cc))
+    out = []
+    if mid[1] != na:
+        out += _bisect((ends[0], mid), depth - 1, qname, evaluate)
+    if mid[1] != nb:
+        out += _bisect((mid, ends[1]), depth - 1, qname, evaluate)
+    return out
+
+
 def classify(design: Design, params: list, rho1: float, refine: int = 4, modes_grid: int = 40,
              progress=None) -> Classification:
     """Classify ``design`` over ``params`` (``[(field, lo, hi, n)]``, one or two) on the section
@@ -313,25 +335,14 @@ def classify(design: Design, params: list, rho1: float, refine: int = 4, modes_g
             for qname, arr in (("cusps", cusps), ("max_modes", modes)):
                 if arr[i0] == arr[i1]:
                     continue
-                a, b = float(v0[k]), float(v0[k + 1])
-                na, nb = int(arr[i0]), int(arr[i1])
-                ok = bool(cert[i0] and cert[i1])
-                for _ in range(refine):
-                    m = 0.5 * (a + b)
-                    c, cc, md = evaluate({f0: m, **fixed})
-                    nm = c if qname == "cusps" else md
-                    ok &= cc or qname != "cusps"
-                    if nm == na:
-                        a = m
-                    elif nm == nb:
-                        b = m
-                    else:  # a third value between: keep the half next to the left end
-                        b, nb = m, nm
-                boundaries.append({"quantity": qname, "at": fixed, "parameter": f0, "bracket": [a, b],
-                                   "from": na, "to": nb,
-                                   "method": "certified bisection" if qname == "cusps" and ok else
-                                   ("bisection" if qname == "cusps" else "sampled bisection"),
-                                   "certified": bool(ok and qname == "cusps")})
+                ends = ((float(v0[k]), int(arr[i0]), bool(cert[i0])), (float(v0[k + 1]), int(arr[i1]), bool(cert[i1])))
+                for (a, na, ca), (b, nb, cb) in _bisect(ends, refine, qname, lambda m: evaluate({f0: m, **fixed})):
+                    ok = ca and cb
+                    boundaries.append({"quantity": qname, "at": fixed, "parameter": f0, "bracket": [a, b],
+                                       "from": na, "to": nb,
+                                       "method": "certified bisection" if qname == "cusps" and ok else
+                                       ("bisection" if qname == "cusps" else "sampled bisection"),
+                                       "certified": bool(ok and qname == "cusps")})
     return Classification(design.name, float(rho1), axes, cusps, cert, modes, boundaries,
                           time.process_time() - t0)
 
