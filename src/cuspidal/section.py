@@ -48,20 +48,45 @@ PHI, THETA = sp.symbols("phi theta", real=True)
 
 @dataclass(frozen=True)
 class SectionConditions:
-    """The defining conditions of one design, as sympy expressions and compiled functions.
-
-    ``F2, F3, S, C`` are expressions of ``(phi, theta, rho1, rho2, rho3, p)``.
+    """The defining conditions of one design: compiled functions, and (on first access) the same
+    conditions as sympy expressions ``F2, F3, S, C, N`` of ``(phi, theta, rho1, rho2, rho3, p)``
+    (only ``cuspidal conditions`` prints them; writing them costs about a second for RRR legs).
     """
 
-    F: tuple
-    S: sp.Expr
-    C: sp.Expr
-    N: sp.Matrix
     _system: object  # (phi, theta, rho1, rho2, rho3, p) -> (..., 4)
     _jac: object     # -> (..., 16) d system / d(phi, theta, rho2, rho3)
     _S: object       # -> S
     _C: object       # -> C
     _rows: object    # -> (..., 4) N row-major
+    _design: object = None
+
+    def _exprs(self) -> dict:
+        cached = self.__dict__.get("_expr_cache")
+        if cached is None:
+            from .derive import section_polynomials, to_expr
+
+            sp_ = section_polynomials(self._design)
+            ex = lambda f: to_expr(f, self._design, PHI, THETA)  # noqa: E731
+            cached = {"F": tuple(ex(f) for f in sp_.F), "S": ex(sp_.S), "C": ex(sp_.C),
+                      "N": sp.Matrix(2, 2, [ex(f) for f in sp_.N])}
+            object.__setattr__(self, "_expr_cache", cached)
+        return cached
+
+    @property
+    def F(self) -> tuple:
+        return self._exprs()["F"]
+
+    @property
+    def S(self) -> sp.Expr:
+        return self._exprs()["S"]
+
+    @property
+    def C(self) -> sp.Expr:
+        return self._exprs()["C"]
+
+    @property
+    def N(self) -> sp.Matrix:
+        return self._exprs()["N"]
 
     def system(self, v, rho1, p):
         v = np.asarray(v, float)
@@ -82,9 +107,7 @@ class SectionConditions:
         return self._rows(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p).reshape(v.shape[:-1] + (2, 2))
 
 
-def _vec(exprs, args):
-    fn = sp.lambdify(args, list(exprs), "numpy", cse=True)
-
+def _vec_wrap(fn):
     def f(*vals):
         out = fn(*vals)
         return np.stack(np.broadcast_arrays(*[np.asarray(o, float) for o in out]), -1)
@@ -92,14 +115,110 @@ def _vec(exprs, args):
     return f
 
 
-def _scalar(expr, args):
-    fn = sp.lambdify(args, expr, "numpy", cse=True)
-
+def _scalar_wrap(fn):
     def f(*vals):
         out = np.asarray(fn(*vals), float)
         return np.broadcast_to(out, np.broadcast_shapes(*[np.shape(v) for v in vals])) if out.ndim == 0 else out
 
     return f
+
+
+def _source(fn) -> str:
+    """The Python source sympy's ``lambdify`` generated for ``fn``."""
+    import inspect
+
+    return inspect.getsource(fn)
+
+
+_NAMESPACE: dict = {}
+
+
+def _compile(source: str, name: str):
+    """A function from source written by ``lambdify`` (from this package's cache), in the
+    namespace ``lambdify`` gives its numpy functions."""
+    if not _NAMESPACE:
+        x = sp.Symbol("x")
+        _NAMESPACE.update(sp.lambdify(x, sp.cos(x), "numpy").__globals__)
+    ns = dict(_NAMESPACE)
+    exec(compile(source, f"<cuspidal cache: {name}>", "exec"), ns)  # noqa: S102 - our own generated code
+    return ns["_lambdifygenerated"]
+
+
+#: Version of the cache's layout; part of the key with the digest of the deriving source.
+CACHE_VERSION = 1
+#: The modules whose source derives the compiled conditions: a change in any of them invalidates
+#: every cached entry.
+DERIVING_SOURCES = ("derive.py", "section.py", "design.py")
+
+
+def cache_dir():
+    """Where the compiled conditions are cached: ``$CUSPIDAL_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/cuspidal``, else ``~/.cache/cuspidal``; ``None`` (no disk cache) when
+    ``CUSPIDAL_CACHE_DIR`` is ``off`` or empty."""
+    import os
+    from pathlib import Path
+
+    env = os.environ.get("CUSPIDAL_CACHE_DIR")
+    if env is not None:
+        return None if env.strip() in ("", "off", "0") else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "cuspidal"
+
+
+_SOURCE_DIGEST: list = []
+
+
+def source_digest() -> str:
+    """sha256 of the deriving source (:data:`DERIVING_SOURCES`), sympy's version and the layout."""
+    import hashlib
+    from pathlib import Path
+
+    if not _SOURCE_DIGEST:
+        h = hashlib.sha256(f"{CACHE_VERSION} sympy {sp.__version__}\n".encode())
+        here = Path(__file__).resolve().parent
+        for name in DERIVING_SOURCES:
+            h.update(name.encode() + b"\0" + (here / name).read_bytes())
+        _SOURCE_DIGEST.append(h.hexdigest())
+    return _SOURCE_DIGEST[0]
+
+
+def cache_key(design: Design) -> str:
+    """The cache key of a design's compiled conditions: the deriving source's digest and the
+    design's content (leg types, exact dimensions, family parameter)."""
+    import hashlib
+
+    text = f"{source_digest()}|{design.kinds}|{design.sym}|{design.param_name}"
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+_FUNCTIONS = ("system", "jac", "S", "C", "rows")
+
+
+def _load_cached(path):
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if data.get("key") != path.stem or set(data.get("functions", {})) != set(_FUNCTIONS):
+            return None
+        return {k: _compile(v, k) for k, v in data["functions"].items()}
+    except (OSError, ValueError, SyntaxError, KeyError, TypeError):
+        return None  # unreadable or stale: derived again and rewritten
+
+
+def _store(path, key: str, sources: dict) -> None:
+    import json
+    import os
+    import tempfile
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump({"key": key, "functions": sources}, f)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a cache that cannot be written only costs the derivation next time
 
 
 def _leg_circle(design: Design, i: int):
@@ -120,20 +239,28 @@ def _leg1_point(design: Design):
 
 def _build(design: Design) -> SectionConditions:
     """The conditions derived as polynomials (:mod:`cuspidal.derive`), written with the section's
-    symbols and compiled."""
-    from .derive import section_polynomials, to_expr
+    symbols and compiled by ``lambdify``; the compiled source is cached on disk
+    (:func:`cache_dir`) under :func:`cache_key`, so later processes skip the derivation."""
+    root = cache_dir()
+    key = cache_key(design)
+    fns = _load_cached(root / f"{key}.json") if root is not None else None
+    if fns is None:
+        from .derive import section_polynomials, to_expr
 
-    sp_ = section_polynomials(design)
-    ex = lambda f: to_expr(f, design, PHI, THETA)  # noqa: E731
-    F = tuple(ex(f) for f in sp_.F)
-    N = sp.Matrix(2, 2, [ex(f) for f in sp_.N])
-    S, C = ex(sp_.S), ex(sp_.C)
-    system = [F[0], F[1], S, C]
-    jac = [to_expr(f, design, PHI, THETA, d_input=(k % 4) - 1 if k % 4 >= 2 else None)
-           for k, f in enumerate(sp_.jacobian)]
-    args = (PHI, THETA, *RHO, design.param_symbol)
-    return SectionConditions(F, S, C, N, _vec(system, args), _vec(jac, args),
-                             _scalar(S, args), _scalar(C, args), _vec(list(N), args))
+        sp_ = section_polynomials(design)
+        ex = lambda f: to_expr(f, design, PHI, THETA)  # noqa: E731
+        F = tuple(ex(f) for f in sp_.F)
+        N = [ex(f) for f in sp_.N]
+        S, C = ex(sp_.S), ex(sp_.C)
+        jac = [to_expr(f, design, PHI, THETA, d_input=(k % 4) - 1 if k % 4 >= 2 else None)
+               for k, f in enumerate(sp_.jacobian)]
+        args = (PHI, THETA, *RHO, design.param_symbol)
+        lam = lambda e: sp.lambdify(args, e, "numpy", cse=True)  # noqa: E731
+        fns = {"system": lam([F[0], F[1], S, C]), "jac": lam(jac), "S": lam(S), "C": lam(C), "rows": lam(N)}
+        if root is not None:
+            _store(root / f"{key}.json", key, {k: _source(f) for k, f in fns.items()})
+    return SectionConditions(_vec_wrap(fns["system"]), _vec_wrap(fns["jac"]), _scalar_wrap(fns["S"]),
+                             _scalar_wrap(fns["C"]), _vec_wrap(fns["rows"]), design)
 
 
 _BY_CONTENT: dict = {}

@@ -1,0 +1,89 @@
+"""The on-disk cache of the compiled section conditions: written once, read by later processes,
+the same numbers as a fresh derivation, invalidated when the deriving source changes, and a
+damaged entry derived again."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cuspidal import section
+from cuspidal.design import load_design
+
+
+def _fresh(name):
+    section._BY_CONTENT.clear()
+    return section.section_conditions(load_design(name))
+
+
+def _values(cond, rng):
+    v = np.column_stack([rng.uniform(-np.pi, np.pi, (50, 2)), rng.uniform(0.5, 20, (50, 2))])
+    return np.concatenate([cond.system(v, 17.0, 0.0).ravel(), cond.jacobian(v, 17.0, 0.0).ravel(),
+                           cond.N_rows(v, 17.0, 0.0).ravel(),
+                           cond.S_value(v[:, 0], v[:, 1], 17.0, v[:, 2], v[:, 3], 0.0),
+                           cond.C_value(v[:, 0], v[:, 1], 17.0, v[:, 2], v[:, 3], 0.0)])
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("CUSPIDAL_CACHE_DIR", str(tmp_path / "cache"))
+    yield tmp_path / "cache"
+    section._BY_CONTENT.clear()
+
+
+def test_cached_conditions_equal_a_fresh_derivation(cache, monkeypatch):
+    d = load_design("ipc-3rpr")
+    first = _fresh("ipc-3rpr")
+    (entry,) = cache.glob("*.json")
+    assert entry.stem == section.cache_key(d)
+    assert set(json.loads(entry.read_text())["functions"]) == {"system", "jac", "S", "C", "rows"}
+    stamp = entry.stat().st_mtime_ns
+    again = _fresh("ipc-3rpr")  # read from the cache
+    assert entry.stat().st_mtime_ns == stamp
+    monkeypatch.setenv("CUSPIDAL_CACHE_DIR", "off")
+    plain = _fresh("ipc-3rpr")  # derived, no disk
+    a, b, c = (_values(x, np.random.default_rng(5)) for x in (first, again, plain))
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, c)
+    assert str(again.S) == str(plain.S)  # the expressions, written on demand
+
+
+def test_a_change_of_the_deriving_source_invalidates_the_entry(cache, monkeypatch):
+    d = load_design("ipc-3rpr")
+    _fresh("ipc-3rpr")
+    old = section.cache_key(d)
+    monkeypatch.setattr(section, "_SOURCE_DIGEST", ["another derivation"])
+    new = section.cache_key(d)
+    assert new != old
+    _fresh("ipc-3rpr")
+    assert {p.stem for p in cache.glob("*.json")} == {old, new}
+    # the digest really covers the deriving modules' text
+    monkeypatch.setattr(section, "_SOURCE_DIGEST", [])
+    assert section.source_digest() != "another derivation" and section.cache_key(d) == old
+
+
+def test_a_damaged_entry_is_derived_again(cache):
+    d = load_design("ipc-3rpr")
+    _fresh("ipc-3rpr")
+    entry = cache / f"{section.cache_key(d)}.json"
+    for bad in ("{not json", json.dumps({"key": "other", "functions": {}}),
+                json.dumps({"key": entry.stem, "functions": {k: "def (" for k in ("system", "jac", "S", "C", "rows")}})):
+        entry.write_text(bad)
+        cond = _fresh("ipc-3rpr")
+        assert np.all(np.isfinite(_values(cond, np.random.default_rng(1))))
+        assert json.loads(entry.read_text())["key"] == entry.stem  # rewritten
+
+
+def test_a_second_process_skips_the_derivation(cache):
+    code = ("import time; from cuspidal.design import load_design; from cuspidal import section, derive; "
+            "calls = []; f = derive.section_polynomials; "
+            "derive.section_polynomials = lambda d: calls.append(1) or f(d); "
+            "section.section_conditions(load_design('ipc-3rpr')); print(len(calls))")
+    env = {"CUSPIDAL_CACHE_DIR": str(cache), "PATH": "/usr/bin:/bin"}
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+            for _ in range(2)]
+    assert [r.stdout.strip() for r in runs] == ["1", "0"], [r.stderr for r in runs]
