@@ -2,6 +2,7 @@
 
     taskset -c 0 .venv/bin/python benchmarks/bench_cuspidal.py            # ~4 min on a quiet machine
     taskset -c 0 .venv/bin/python benchmarks/bench_cuspidal.py --quick    # smoke run
+    taskset -c 0 .venv/bin/python benchmarks/bench_cuspidal.py --interactive   # derivation, commands, classify (~3 min)
 
 Costs are CPU time of this process and wall time (pinned to one core with ``taskset -c 0``; the
 machine is shared, so wall time is the CPU time plus the waiting), after a first call that derives
@@ -21,6 +22,14 @@ Baselines
   section of height 0 (rho1 = 1) and one of a four-digit decimal (rho1 = 2.0375 = 163/80).
 * range sweep: the same sweep counting each section with the grid method (201 x 201) against the
   elimination (every sampled section counted completely), and for ``ipc-3rpr`` the exact range.
+* interactive use (``--interactive`` runs only these): the compiled section conditions derived
+  (disk cache off, the named baseline) against read from the disk cache, per design; the command
+  ``cuspidal cusps ipc-3rpr --rho1 17`` as a new process with an empty disk cache (baseline)
+  against a warm one (CPU and wall time of the child process: imports, numba's cached kernels,
+  the section); a one-parameter classification of ``ipc-3rpr`` over its platform side (20
+  samples, ``--refine 4``, rho1 = 3) as one ``cuspidal classify`` command against the named
+  baseline of one ``cuspidal cusps`` command per sample (what a user does without it; the
+  classification also samples the maximum number of modes and bisects the boundaries).
 """
 
 from __future__ import annotations
@@ -65,11 +74,97 @@ def fsolve_dkp(design, rho, starts=24):
     return found
 
 
+def _child(args, env=None):
+    """CPU (user + system of the child) and wall time of one ``cuspidal`` command in a new process."""
+    import resource
+    import subprocess
+    import sys
+
+    r0, w0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", "from cuspidal.cli import main; main()", *args],
+                         capture_output=True, text=True, env={**os.environ, **(env or {})}, check=True)
+    r1, w1 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+    return (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), w1 - w0, out.stdout
+
+
+def interactive(rows, quick: bool) -> None:
+    """The rows of interactive use (module docstring)."""
+    import json
+    import tempfile
+
+    from cuspidal.design import load_design as load
+
+    for name in ("ipc-3rpr", "3prr-equilateral", "3rrr-symmetric"):
+        def build(env):
+            os.environ["CUSPIDAL_CACHE_DIR"] = env
+            section._BY_CONTENT.clear()
+            return section.section_conditions(load(name))
+
+        with tempfile.TemporaryDirectory() as cache:
+            build(cache)  # fills the cache
+            cb, wb, _ = _cost(lambda: build("off"), 1)
+            c, w, _ = _cost(lambda: build(cache), 3)
+        os.environ.pop("CUSPIDAL_CACHE_DIR")
+        label = f"derivation {name}"
+        rows.append((label, "baseline derived", cb, wb, "sympy lambdify of the conditions", 1.0))
+        rows.append((label, "cuspidal disk cache", c, w, "compiled source read back", cb / c))
+
+    with tempfile.TemporaryDirectory() as cache:
+        cmd = ["cusps", "ipc-3rpr", "--rho1", "17", "--json"]
+        runs = [_child(cmd, {"CUSPIDAL_CACHE_DIR": os.path.join(cache, f"empty{k}")}) for k in range(2)]
+        cb, wb = min(r[0] for r in runs), min(r[1] for r in runs)
+        _child(cmd, {"CUSPIDAL_CACHE_DIR": cache})
+        runs = [_child(cmd, {"CUSPIDAL_CACHE_DIR": cache}) for _ in range(3)]
+        c, w = min(r[0] for r in runs), min(r[1] for r in runs)
+        n = len(json.loads(runs[0][2])["cusps"])
+    label = "command: cusps ipc-3rpr --rho1 17"
+    rows.append((label, "baseline empty cache", cb, wb, f"{n} cusps (best of 2 processes)", 1.0))
+    rows.append((label, "cuspidal warm cache", c, w, f"{n} cusps (best of 3 processes)", cb / c))
+
+    samples = 5 if quick else 20
+    values = np.linspace(8.0, 26.0, samples)
+    with tempfile.TemporaryDirectory() as tmp:
+        cb = wb = 0.0
+        for k, v in enumerate(values):
+            design = os.path.join(tmp, f"d{k}.yaml")
+            import yaml
+
+            from cuspidal.design import builtin_designs
+
+            data = yaml.safe_load(builtin_designs()["ipc-3rpr"].read_text())
+            data["platform"][1][0] = float(v)
+            with open(design, "w") as f:
+                yaml.safe_dump(data, f)
+            ci, wi, _ = _child(["cusps", design, "--rho1", "3", "--json"])
+            cb, wb = cb + ci, wb + wi
+        c, w, out = _child(["classify", "ipc-3rpr", "--param", f"platform.1.0=8:26:{samples}", "--rho1", "3",
+                            "--refine", "4", "--out", os.path.join(tmp, "map"), "--json"])
+        res = json.loads(out)
+    label = f"classify ipc-3rpr platform.1.0 x{samples}"
+    nb = sum(b["quantity"] == "cusps" for b in res["boundaries"])
+    rows.append((label, f"baseline {samples} cusps cmds", cb, wb, "cusp counts only", 1.0))
+    rows.append((label, "cuspidal classify", c, w,
+                 f"counts {sorted(set(res['cusps']))}, {nb} cusp boundaries bisected x4, max modes sampled", cb / c))
+
+
+def _print(rows) -> None:
+    print(f"{'case':44s} {'contender':22s} {'CPU':>10s} {'wall':>10s} {'vs baseline':>12s}  result")
+    for case, who, c, w, res, ratio in rows:
+        rs = "" if ratio is None else f"{ratio:.1f}x"
+        unit = (lambda x: f"{x * 1e3:8.3f}ms") if c < 0.1 else (lambda x: f"{x:9.3f}s")
+        print(f"{case:44s} {who:22s} {unit(c):>10s} {unit(w):>10s} {rs:>12s}  {res}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--interactive", action="store_true", help="only the rows of interactive use")
     args = ap.parse_args(argv)
     rows = []
+    if args.interactive:
+        interactive(rows, args.quick)
+        _print(rows)
+        return
     ipc, d1 = load_design("ipc-3rpr"), load_design("rpr2prr-d1")
     rho = np.array([14.98, 15.38, 12.0])
     solve_dkp(ipc, rho), find_cusps(ipc, 17.0), find_cusps(d1, 1.0)  # derive and compile
@@ -120,11 +215,8 @@ def main(argv=None):
                 rows.append((label, "cuspidal exact range", c, w,
                              f"{len(sx.intervals)} intervals ({narrow} narrow), {len(sx.critical)} critical values", cb / c))
 
-    print(f"{'case':44s} {'contender':22s} {'CPU':>10s} {'wall':>10s} {'vs baseline':>12s}  result")
-    for case, who, c, w, res, ratio in rows:
-        rs = "" if ratio is None else f"{ratio:.1f}x"
-        unit = (lambda x: f"{x * 1e3:8.3f}ms") if c < 0.1 else (lambda x: f"{x:9.3f}s")
-        print(f"{case:44s} {who:22s} {unit(c):>10s} {unit(w):>10s} {rs:>12s}  {res}")
+    interactive(rows, args.quick)
+    _print(rows)
 
 
 if __name__ == "__main__":
