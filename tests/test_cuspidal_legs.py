@@ -179,3 +179,23 @@ def test_mixed_design_through_the_cli(mixed):
     assert cu["certified"] is False and "RRR" in cu["reason"]
     d = load_design(mixed)
     _check_cusps_independently(d, 1.5, find_cusps(d, 1.5))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, rho1, length_input", [("3prr-equilateral", 3.0, True),
+                                                      ("3rrr-symmetric", -2.5, False)])
+def test_other_legs_do_not_depend_on_units(name, rho1, length_input):
+    """Lengths x1e-3 and x1e3: the same cusps, their length inputs scaled, their crank angles not."""
+    from test_cuspidal_scale import scaled
+
+    ref = search_cusps(scaled(name, 1.0), rho1)
+    scales = (1e-3, 1e3) if length_input else (1e3,)
+    for k in scales:
+        d = scaled(name, k)
+        f = search_cusps(d, rho1 * k if length_input else rho1)
+        assert (len(f.cusps), f.certified) == (len(ref.cusps), ref.certified), (k, f.reason)
+        u = k if length_input else 1.0
+        got = sorted((c.branch, c.rho2 / u, c.rho3 / u) for c in f.cusps)
+        want = sorted((c.branch, c.rho2, c.rho3) for c in ref.cusps)
+        assert [g[0] for g in got] == [w[0] for w in want]
+        np.testing.assert_allclose([g[1:] for g in got], [w[1:] for w in want], rtol=1e-8, atol=1e-8)

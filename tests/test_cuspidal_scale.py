@@ -27,8 +27,9 @@ def scaled(name: str, k: float):
         for key in ("pivot", "origin"):
             if key in leg:
                 leg[key] = [sc(v) for v in leg[key]]
-        if "link" in leg:
-            leg["link"] = sc(leg["link"])
+        for key in ("link", "crank"):  # an RRR crank's angle input has no unit
+            if key in leg:
+                leg[key] = sc(leg[key])
     d["platform"] = [[sc(v) for v in p] for p in d["platform"]]
     d.pop("examples", None)
     d["rho1_range"] = [v * k for v in d["rho1_range"]]

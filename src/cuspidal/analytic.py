@@ -192,6 +192,13 @@ def four_mode_points(design: Design, rho1: float) -> list[FourModePoint]:
     positive leg lengths are kept; each is checked to be a root of multiplicity four (the
     normalised Taylor coefficients of ``P`` at its orientation).
     """
+    memo = design.__dict__.setdefault("_four_mode_points", {})
+    if float(rho1) not in memo:
+        memo[float(rho1)] = _four_mode_points(design, float(rho1))
+    return list(memo[float(rho1)])
+
+
+def _four_mode_points(design: Design, rho1: float) -> list[FourModePoint]:
     from .section import taylor_at
 
     orientations = _singular_orientations(design)

@@ -661,13 +661,14 @@ def transition_cmd(design: str = typer.Argument(..., help="design name or file")
     names = ["transition.json", "transition.png"] + ([f"transition.{fmt}"] if animate else [])
     what = f"cusp-{cusp}" if cusp is not None else f"four-mode-{four_mode}"
     place = _out_place(out, d, f"transition-rho1-{rho1:g}-{what}", overwrite, "transition", names)
-    cusps = _section_cusps(d, rho1)
     if cusp is not None:
+        cusps = _section_cusps(d, rho1)
         _pick_cusp(d, rho1, cusp, cusps)
         _check_radius(d, radius, cusps[cusp])
-    else:
-        point = _pick_four_mode(d, rho1, four_mode)
-    tr = _plan(d, rho1, cusp, radius, cusps) if cusp is not None else _plan_four(d, rho1, point, radius)
+        tr = _plan(d, rho1, cusp, radius, cusps)
+    else:  # the loop first: the section's cusps (for the figure only) are not counted for a refused loop
+        tr = _plan_four(d, rho1, _pick_four_mode(d, rho1, four_mode), radius)
+        cusps = _section_cusps(d, rho1)
     res = tr.as_dict()
     with _writing(place, names) as run:
         run.write_json("transition.json", res)
