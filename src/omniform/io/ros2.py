@@ -661,6 +661,22 @@ def _bag_file(path: Path) -> Path | None:
     return path / mcaps[0]
 
 
+def _open_bag(f):
+    """A ROS 2 decoding MCAP reader over the open file ``f``, its summary and the topics
+    present (topic -> schema name). Raises ``EOFError`` when the file has no summary
+    section (not closed properly)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
+    summary = reader.get_summary()
+    if summary is None:
+        raise EOFError("the file has no summary section: it was not closed properly")
+    present = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()
+               if c.schema_id in summary.schemas}
+    return reader, summary, present
+
+
 def read_ros2(path, topics: TopicMap | None = None) -> Recording:
     """Read a ROS 2 MCAP bag into a :class:`~omniform.io.Recording`.
 
@@ -680,9 +696,6 @@ def read_ros2(path, topics: TopicMap | None = None) -> Recording:
     LogError
         Naming the topic, message or record at fault.
     """
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
     from .mcap_log import _locate_damage
 
     topics = topics or TopicMap()
@@ -694,12 +707,7 @@ def read_ros2(path, topics: TopicMap | None = None) -> Recording:
     msgs: dict[str, list] = {}
     try:
         with open(path, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
-            summary = reader.get_summary()
-            if summary is None:
-                raise EOFError("the file has no summary section: it was not closed properly")
-            present = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()
-                       if c.schema_id in summary.schemas}
+            reader, summary, present = _open_bag(f)
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             warnings = _count_warnings(declared, summary, path) if declared else []
             q = topics.followers or _count_followers(topics.view_angles, present)

@@ -26,7 +26,7 @@ import yaml
 
 from ..recordings.events import EventLog, InputStream, RecordingError, Sightings, Trajectory
 from .recording import LogError
-from .ros2 import MSG_DEFS, TopicMap, _bag_file, _header, bag_metadata, robot_frame
+from .ros2 import MSG_DEFS, TopicMap, _bag_file, _header, _open_bag, bag_metadata, robot_frame
 
 __all__ = ["read_ros2_team", "write_ros2_team"]
 
@@ -97,9 +97,6 @@ def read_ros2_team(path, topics: TopicMap | None = None) -> EventLog:
         Naming the bag and the topic: no robot found, a topic of the wrong type, a sighting of
         an unknown robot, stamps going back in time.
     """
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
     from .mcap_log import _locate_damage
 
     topics = topics or TopicMap()
@@ -117,12 +114,7 @@ def read_ros2_team(path, topics: TopicMap | None = None) -> EventLog:
     msgs: dict[str, list] = {}
     try:
         with open(file, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
-            summary = reader.get_summary()
-            if summary is None:
-                raise EOFError("the file has no summary section: it was not closed properly")
-            present = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()
-                       if c.schema_id in summary.schemas}
+            reader, summary, present = _open_bag(f)
             pat = pattern(topics.odometry)
             found = sorted({int(m.group(1)) for tp in present if (m := pat.match(tp))})
             robots = [int(x) for x in topics.robots.split(",")] if topics.robots else found
