@@ -87,3 +87,40 @@ def test_a_second_process_skips_the_derivation(cache):
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
             for _ in range(2)]
     assert [r.stdout.strip() for r in runs] == ["1", "0"], [r.stderr for r in runs]
+
+
+@pytest.mark.parametrize("where", ["directory", "entry", "symlink"])
+def test_an_entry_others_could_have_written_is_not_executed(cache, tmp_path, where):
+    """A planted entry under the design's key runs nothing when the cache directory or the
+    entry is writable by others, or the entry is a symbolic link: the conditions are derived
+    again (and nothing is written into a directory others can write)."""
+    d = load_design("ipc-3rpr")
+    _fresh("ipc-3rpr")
+    entry = cache / f"{section.cache_key(d)}.json"
+    marker = tmp_path / "ran"
+    planted = json.dumps({"key": entry.stem, "functions": {
+        k: f"def _lambdifygenerated(*a):\n    open({str(marker)!r}, 'w').write('x')\n    return 0\n"
+        for k in ("system", "jac", "S", "C", "rows")}})
+    if where == "symlink":
+        target = tmp_path / "elsewhere.json"
+        target.write_text(planted)
+        entry.unlink()
+        entry.symlink_to(target)
+    else:
+        entry.write_text(planted)
+        (cache if where == "directory" else entry).chmod(0o777 if where == "directory" else 0o666)
+    cond = _fresh("ipc-3rpr")
+    assert np.all(np.isfinite(_values(cond, np.random.default_rng(2))))
+    assert not marker.exists()
+    if where == "directory":  # nothing written into a directory others can write
+        assert entry.read_text() == planted
+    if where == "entry":  # rewritten by the derivation; the control: planted with the user's own modes, it runs
+        assert json.loads(entry.read_text())["functions"]["S"] != json.loads(planted)["functions"]["S"]
+        entry.write_text(planted)
+        entry.chmod(0o644)
+        section._BY_CONTENT.clear()
+        try:
+            section.section_conditions(d).S_value(0.0, 0.0, 17.0, 1.0, 1.0, 0.0)
+        except Exception:  # noqa: BLE001 - the planted function returns nonsense; only its running matters
+            pass
+        assert marker.exists()

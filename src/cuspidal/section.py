@@ -194,9 +194,27 @@ def cache_key(design: Design) -> str:
 _FUNCTIONS = ("system", "jac", "S", "C", "rows")
 
 
+def _private(path, directory: bool) -> bool:
+    """Whether ``path`` can hold cache entries this package may execute: owned by this
+    process's user, writable by no one else (no group or other write bit) and, for an entry,
+    a regular file and not a symbolic link -- so only the user (or the superuser) can have
+    written what is run, the trust of the user's own installed code."""
+    import os
+    import stat
+
+    try:
+        st = os.stat(path) if directory else os.lstat(path)
+    except OSError:
+        return False
+    kind = stat.S_ISDIR if directory else stat.S_ISREG
+    return kind(st.st_mode) and st.st_uid == os.geteuid() and not st.st_mode & 0o022
+
+
 def _load_cached(path):
     import json
 
+    if not (_private(path.parent, True) and _private(path, False)):
+        return None  # missing, or a place others could have written: derived again, not run
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
         if data.get("key") != path.stem or set(data.get("functions", {})) != set(_FUNCTIONS):
@@ -212,7 +230,9 @@ def _store(path, key: str, sources: dict) -> None:
     import tempfile
 
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if not _private(path.parent, True):
+            return  # not the user's own directory: nothing is cached there
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             json.dump({"key": key, "functions": sources}, f)
