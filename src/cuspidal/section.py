@@ -48,20 +48,45 @@ PHI, THETA = sp.symbols("phi theta", real=True)
 
 @dataclass(frozen=True)
 class SectionConditions:
-    """The defining conditions of one design, as sympy expressions and compiled functions.
-
-    ``F2, F3, S, C`` are expressions of ``(phi, theta, rho1, rho2, rho3, p)``.
+    """The defining conditions of one design: compiled functions, and (on first access) the same
+    conditions as sympy expressions ``F2, F3, S, C, N`` of ``(phi, theta, rho1, rho2, rho3, p)``
+    (only ``cuspidal conditions`` prints them; writing them costs about a second for RRR legs).
     """
 
-    F: tuple
-    S: sp.Expr
-    C: sp.Expr
-    N: sp.Matrix
     _system: object  # (phi, theta, rho1, rho2, rho3, p) -> (..., 4)
     _jac: object     # -> (..., 16) d system / d(phi, theta, rho2, rho3)
     _S: object       # -> S
     _C: object       # -> C
     _rows: object    # -> (..., 4) N row-major
+    _design: object = None
+
+    def _exprs(self) -> dict:
+        cached = self.__dict__.get("_expr_cache")
+        if cached is None:
+            from .derive import section_polynomials, to_expr
+
+            sp_ = section_polynomials(self._design)
+            ex = lambda f: to_expr(f, self._design, PHI, THETA)  # noqa: E731
+            cached = {"F": tuple(ex(f) for f in sp_.F), "S": ex(sp_.S), "C": ex(sp_.C),
+                      "N": sp.Matrix(2, 2, [ex(f) for f in sp_.N])}
+            object.__setattr__(self, "_expr_cache", cached)
+        return cached
+
+    @property
+    def F(self) -> tuple:
+        return self._exprs()["F"]
+
+    @property
+    def S(self) -> sp.Expr:
+        return self._exprs()["S"]
+
+    @property
+    def C(self) -> sp.Expr:
+        return self._exprs()["C"]
+
+    @property
+    def N(self) -> sp.Matrix:
+        return self._exprs()["N"]
 
     def system(self, v, rho1, p):
         v = np.asarray(v, float)
@@ -82,9 +107,7 @@ class SectionConditions:
         return self._rows(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p).reshape(v.shape[:-1] + (2, 2))
 
 
-def _vec(exprs, args):
-    fn = sp.lambdify(args, list(exprs), "numpy", cse=True)
-
+def _vec_wrap(fn):
     def f(*vals):
         out = fn(*vals)
         return np.stack(np.broadcast_arrays(*[np.asarray(o, float) for o in out]), -1)
@@ -92,14 +115,130 @@ def _vec(exprs, args):
     return f
 
 
-def _scalar(expr, args):
-    fn = sp.lambdify(args, expr, "numpy", cse=True)
-
+def _scalar_wrap(fn):
     def f(*vals):
         out = np.asarray(fn(*vals), float)
         return np.broadcast_to(out, np.broadcast_shapes(*[np.shape(v) for v in vals])) if out.ndim == 0 else out
 
     return f
+
+
+def _source(fn) -> str:
+    """The Python source sympy's ``lambdify`` generated for ``fn``."""
+    import inspect
+
+    return inspect.getsource(fn)
+
+
+_NAMESPACE: dict = {}
+
+
+def _compile(source: str, name: str):
+    """A function from source written by ``lambdify`` (from this package's cache), in the
+    namespace ``lambdify`` gives its numpy functions."""
+    if not _NAMESPACE:
+        x = sp.Symbol("x")
+        _NAMESPACE.update(sp.lambdify(x, sp.cos(x), "numpy").__globals__)
+    ns = dict(_NAMESPACE)
+    exec(compile(source, f"<cuspidal cache: {name}>", "exec"), ns)  # noqa: S102 - our own generated code
+    return ns["_lambdifygenerated"]
+
+
+#: Version of the cache's layout; part of the key with the digest of the deriving source.
+CACHE_VERSION = 1
+#: The modules whose source derives the compiled conditions: a change in any of them invalidates
+#: every cached entry.
+DERIVING_SOURCES = ("derive.py", "section.py", "design.py")
+
+
+def cache_dir():
+    """Where the compiled conditions are cached: ``$CUSPIDAL_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/cuspidal``, else ``~/.cache/cuspidal``; ``None`` (no disk cache) when
+    ``CUSPIDAL_CACHE_DIR`` is ``off`` or empty."""
+    import os
+    from pathlib import Path
+
+    env = os.environ.get("CUSPIDAL_CACHE_DIR")
+    if env is not None:
+        return None if env.strip() in ("", "off", "0") else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "cuspidal"
+
+
+_SOURCE_DIGEST: list = []
+
+
+def source_digest() -> str:
+    """sha256 of the deriving source (:data:`DERIVING_SOURCES`), sympy's version and the layout."""
+    import hashlib
+    from pathlib import Path
+
+    if not _SOURCE_DIGEST:
+        h = hashlib.sha256(f"{CACHE_VERSION} sympy {sp.__version__}\n".encode())
+        here = Path(__file__).resolve().parent
+        for name in DERIVING_SOURCES:
+            h.update(name.encode() + b"\0" + (here / name).read_bytes())
+        _SOURCE_DIGEST.append(h.hexdigest())
+    return _SOURCE_DIGEST[0]
+
+
+def cache_key(design: Design) -> str:
+    """The cache key of a design's compiled conditions: the deriving source's digest and the
+    design's content (leg types, exact dimensions, family parameter)."""
+    import hashlib
+
+    text = f"{source_digest()}|{design.kinds}|{design.sym}|{design.param_name}"
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+_FUNCTIONS = ("system", "jac", "S", "C", "rows")
+
+
+def _private(path, directory: bool) -> bool:
+    """Whether ``path`` can hold cache entries this package may execute: owned by this
+    process's user, writable by no one else (no group or other write bit) and, for an entry,
+    a regular file and not a symbolic link -- so only the user (or the superuser) can have
+    written what is run, the trust of the user's own installed code."""
+    import os
+    import stat
+
+    try:
+        st = os.stat(path) if directory else os.lstat(path)
+    except OSError:
+        return False
+    kind = stat.S_ISDIR if directory else stat.S_ISREG
+    return kind(st.st_mode) and st.st_uid == os.geteuid() and not st.st_mode & 0o022
+
+
+def _load_cached(path):
+    import json
+
+    if not (_private(path.parent, True) and _private(path, False)):
+        return None  # missing, or a place others could have written: derived again, not run
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if data.get("key") != path.stem or set(data.get("functions", {})) != set(_FUNCTIONS):
+            return None
+        return {k: _compile(v, k) for k, v in data["functions"].items()}
+    except (OSError, ValueError, SyntaxError, KeyError, TypeError):
+        return None  # unreadable or stale: derived again and rewritten
+
+
+def _store(path, key: str, sources: dict) -> None:
+    import json
+    import os
+    import tempfile
+
+    try:
+        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if not _private(path.parent, True):
+            return  # not the user's own directory: nothing is cached there
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump({"key": key, "functions": sources}, f)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a cache that cannot be written only costs the derivation next time
 
 
 def _leg_circle(design: Design, i: int):
@@ -120,20 +259,28 @@ def _leg1_point(design: Design):
 
 def _build(design: Design) -> SectionConditions:
     """The conditions derived as polynomials (:mod:`cuspidal.derive`), written with the section's
-    symbols and compiled."""
-    from .derive import section_polynomials, to_expr
+    symbols and compiled by ``lambdify``; the compiled source is cached on disk
+    (:func:`cache_dir`) under :func:`cache_key`, so later processes skip the derivation."""
+    root = cache_dir()
+    key = cache_key(design)
+    fns = _load_cached(root / f"{key}.json") if root is not None else None
+    if fns is None:
+        from .derive import section_polynomials, to_expr
 
-    sp_ = section_polynomials(design)
-    ex = lambda f: to_expr(f, design, PHI, THETA)  # noqa: E731
-    F = tuple(ex(f) for f in sp_.F)
-    N = sp.Matrix(2, 2, [ex(f) for f in sp_.N])
-    S, C = ex(sp_.S), ex(sp_.C)
-    system = [F[0], F[1], S, C]
-    jac = [to_expr(f, design, PHI, THETA, d_input=(k % 4) - 1 if k % 4 >= 2 else None)
-           for k, f in enumerate(sp_.jacobian)]
-    args = (PHI, THETA, *RHO, design.param_symbol)
-    return SectionConditions(F, S, C, N, _vec(system, args), _vec(jac, args),
-                             _scalar(S, args), _scalar(C, args), _vec(list(N), args))
+        sp_ = section_polynomials(design)
+        ex = lambda f: to_expr(f, design, PHI, THETA)  # noqa: E731
+        F = tuple(ex(f) for f in sp_.F)
+        N = [ex(f) for f in sp_.N]
+        S, C = ex(sp_.S), ex(sp_.C)
+        jac = [to_expr(f, design, PHI, THETA, d_input=(k % 4) - 1 if k % 4 >= 2 else None)
+               for k, f in enumerate(sp_.jacobian)]
+        args = (PHI, THETA, *RHO, design.param_symbol)
+        lam = lambda e: sp.lambdify(args, e, "numpy", cse=True)  # noqa: E731
+        fns = {"system": lam([F[0], F[1], S, C]), "jac": lam(jac), "S": lam(S), "C": lam(C), "rows": lam(N)}
+        if root is not None:
+            _store(root / f"{key}.json", key, {k: _source(f) for k, f in fns.items()})
+    return SectionConditions(_vec_wrap(fns["system"]), _vec_wrap(fns["jac"]), _scalar_wrap(fns["S"]),
+                             _scalar_wrap(fns["C"]), _vec_wrap(fns["rows"]), design)
 
 
 _BY_CONTENT: dict = {}
@@ -563,12 +710,12 @@ def _search(design, rho1, grid, tol, method) -> CuspSearch:
             if not np.isfinite(r) or r > tol:
                 rejected["not converged"] = rejected.get("not converged", 0) + 1
                 continue
-            if any(_near_found(c, v, scale) for c in found):
+            if any(_near_found(design, c, v, scale) for c in found):
                 continue
             cusp, why = _certify(design, cond, rho1, v, float(r), scale)
             if cusp is None:
                 rejected[why] = rejected.get(why, 0) + 1
-            elif not any(_same(cusp, c, scale) for c in found):
+            elif not any(_same(design, cusp, c, scale) for c in found):
                 found.append(cusp)
     found.sort(key=lambda c: (c.branch, c.rho2, c.rho3))
     return CuspSearch(design.name, float(rho1), method, found, n_cand, rejected, elim, False, GRID_REASON)
@@ -588,18 +735,40 @@ def _torus_dist(p1, t1, p2, t2) -> float:
     return max(abs(np.angle(np.exp(1j * (p1 - p2)))), abs(np.angle(np.exp(1j * (t1 - t2)))))
 
 
-def _same(a: Cusp, b: Cusp, scale: float) -> bool:
-    return (a.branch == b.branch and abs(a.rho2 - b.rho2) < 1e-6 * scale and abs(a.rho3 - b.rho3) < 1e-6 * scale
+def _input_gap(design: Design, i: int, a: float, b: float) -> float:
+    """``|a - b|`` for input ``i`` in its units: an RRR crank angle modulo a full turn (rho and
+    rho + 2 pi are one configuration of the crank), divided by the section's scale otherwise."""
+    if design.kinds[i] == "RRR":
+        return abs(float(np.angle(np.exp(1j * (a - b)))))
+    return abs(a - b)
+
+
+def _same(design: Design, a: Cusp, b: Cusp, scale: float) -> bool:
+    tol = [1e-6 if design.kinds[i] == "RRR" else 1e-6 * scale for i in (1, 2)]
+    return (a.branch == b.branch and _input_gap(design, 1, a.rho2, b.rho2) < tol[0]
+            and _input_gap(design, 2, a.rho3, b.rho3) < tol[1]
             and abs(np.angle(np.exp(1j * (a.theta - b.theta)))) < 1e-6)
 
 
-def _near_found(c: Cusp, v, scale: float) -> bool:
+def _near_found(design: Design, c: Cusp, v, scale: float) -> bool:
+    units = unknown_units(design, scale)
     return (_torus_dist(c.phi, c.theta, v[0], v[1]) < 1e-7
-            and abs(c.rho2 - v[2]) + abs(c.rho3 - v[3]) < 1e-7 * scale)
+            and _input_gap(design, 1, c.rho2, v[2]) / units[2] + _input_gap(design, 2, c.rho3, v[3]) / units[3]
+            < 1e-7)
+
+
+def wrap_inputs(design: Design, rho) -> np.ndarray:
+    """``rho`` with every RRR crank angle taken in ``(-pi, pi]`` (lengths unchanged)."""
+    rho = np.array(rho, float)
+    ang = design.angle_inputs
+    rho[..., ang] = np.angle(np.exp(1j * rho[..., ang]))
+    return rho
 
 
 def _certify(design, cond, rho1, v, res, scale):
     phi, theta = float(np.angle(np.exp(1j * v[0]))), float(np.angle(np.exp(1j * v[1])))
+    v = np.array(v, float)
+    v[2:] = wrap_inputs(design, [rho1, v[2], v[3]])[1:]
     X = section_pose(design, rho1, phi, theta)
     rho = np.array([rho1, v[2], v[3]])
     # the branch of the converged configuration (PRR working mode = sign of its J_IKP entry)
