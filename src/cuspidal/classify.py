@@ -374,8 +374,11 @@ def plot_classification(cl: Classification, path) -> object:
         (f1, v1), (f2, v2) = cl.params
         fig, ax = plt.subplots(figsize=(8, 6.5))
         C = cl.cusps.T
-        levels = np.arange(C.min() - 0.5, C.max() + 1.5, 1.0)
-        m = ax.pcolormesh(v1, v2, C, shading="nearest", cmap="viridis", vmin=levels[0], vmax=levels[-1])
+        from matplotlib.colors import BoundaryNorm
+
+        levels = np.arange(C.min() - 0.5, C.max() + 1.0, 1.0)  # one colour per count
+        cmap = plt.get_cmap("viridis", max(len(levels) - 1, 1))
+        m = ax.pcolormesh(v1, v2, C, shading="nearest", cmap=cmap, norm=BoundaryNorm(levels, cmap.N))
         cb = fig.colorbar(m, ax=ax, ticks=np.arange(C.min(), C.max() + 1))
         cb.set_label("cusp points on the section")
         bad = ~cl.certified.T
