@@ -8,6 +8,15 @@ from omniform.scenarios import load_scenario
 # the suite compiles on a cold cache (a fresh clone): no compile note amid the commands' output
 # (tests/test_compiled_cache.py checks the notes in processes of its own)
 os.environ.setdefault("OMNIFORM_QUIET_COMPILE", "1")
+# cuspidal's disk cache of derived conditions goes to a directory of this run, not the user's
+# ~/.cache (tests/test_cuspidal_cache.py points it elsewhere itself)
+if "CUSPIDAL_CACHE_DIR" not in os.environ:
+    import atexit
+    import shutil
+    import tempfile
+
+    os.environ["CUSPIDAL_CACHE_DIR"] = _CUSPIDAL_CACHE = tempfile.mkdtemp(prefix="cuspidal-cache-")
+    atexit.register(shutil.rmtree, _CUSPIDAL_CACHE, True)
 
 
 @pytest.fixture
