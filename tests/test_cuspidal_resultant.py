@@ -122,3 +122,32 @@ def test_y_roots_survive_coefficients_and_abscissae_beyond_double_range():
         for r in _y_roots(G, xs):
             assert np.allclose(np.sort(r.real), [-np.sqrt(2), np.sqrt(2)], rtol=1e-9)
             assert np.allclose(r.imag, 0, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_ball_subresultants_and_the_common_root_against_sympy(seed):
+    """certify's ball subresultants (Sylvester submatrices): S_0 is sympy's resultant up to sign
+    and contains 0 for polynomials with a common root, S_1 = c1 y + c0 vanishes at that root,
+    and the common root is recovered inside its ball."""
+    from flint import arb
+
+    from cuspidal.certify import _subresultant, _unique_y
+
+    rng = np.random.default_rng(seed)
+    y = sp.Symbol("y")
+    root = sp.Rational(int(rng.integers(-9, 10)), int(rng.integers(1, 5)))
+    f = sp.expand((y - root) * sp.Poly(list(rng.integers(-5, 6, 4)) + [7], y).as_expr())
+    g = sp.expand((y - root) * sp.Poly(list(rng.integers(-5, 6, 3)) + [3], y).as_expr())
+    balls = lambda e: [arb(str(c)) for c in reversed(sp.Poly(e, y).all_coeffs())]  # noqa: E731
+    A, B = balls(f), balls(g)
+    s0 = _subresultant(A, B, 0)[0]
+    assert s0.contains(0)  # a common root: the resultant vanishes
+    h = sp.expand(f + 1)  # no common root with g
+    want = abs(float(sp.resultant(h, g, y)))
+    got = _subresultant(balls(h), B, 0)[0]
+    assert want > 0 and not got.contains(0)
+    assert abs(abs(float(got.mid())) - want) <= 1e-9 * want
+    s1 = [float(c.mid()) for c in _subresultant(A, B, 1)]  # c1 y + c0, vanishing at the root
+    assert abs(s1[0] * float(root) + s1[1]) <= 1e-9 * max(abs(s1[0]), abs(s1[1]))
+    found = _unique_y(A, B)
+    assert found is not None and found.contains(arb(str(root)))

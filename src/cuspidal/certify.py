@@ -326,22 +326,28 @@ def _y_coefficients(G) -> list:
     return [fmpz_poly(r) for r in rows]
 
 
+def _sylvester_rows(a: list, b: list, j: int, zero=None):
+    """Rows of the ``j``-th Sylvester submatrix of the polynomials ``a``, ``b`` (coefficient
+    lists, lowest first; highest power in the first column): ``n - j`` shifts of ``a`` and
+    ``m - j`` of ``b``, ``m + n - j`` columns; ``zero`` fills the rest (default the ball 0).
+    Returns ``(rows, ncol)``."""
+    m, n = len(a) - 1, len(b) - 1
+    ncol = m + n - j
+    zero = arb(0) if zero is None else zero
+    rows = []
+    for poly, shifts in ((a, n - j), (b, m - j)):
+        for k in range(shifts - 1, -1, -1):
+            r = [zero] * ncol
+            for p_, c in enumerate(poly):
+                r[ncol - 1 - (p_ + k)] = c
+            rows.append(r)
+    return rows, ncol
+
+
 def _subresultant(a: list, b: list, j: int) -> list:
     """Coefficients (highest first, ``y^j`` to ``y^0``) of the ``j``-th subresultant of the ball
     polynomials ``a``, ``b`` (lowest first), as determinants of Sylvester submatrices."""
-    m, n = len(a) - 1, len(b) - 1
-    ncol = m + n - j
-    rows = []
-    for k in range(n - j - 1, -1, -1):
-        r = [arb(0)] * ncol
-        for p_, c in enumerate(a):
-            r[ncol - 1 - (p_ + k)] = c
-        rows.append(r)
-    for k in range(m - j - 1, -1, -1):
-        r = [arb(0)] * ncol
-        for p_, c in enumerate(b):
-            r[ncol - 1 - (p_ + k)] = c
-        rows.append(r)
+    rows, ncol = _sylvester_rows(a, b, j)
     nr = len(rows)
     base = list(range(nr - 1))
     out = []
@@ -359,20 +365,7 @@ def _unique_y(a: list, b: list):
     submatrix, so its root makes ``c_1 y + c_0`` a combination of ``M``'s columns: ``y`` is the last
     unknown of ``[M | c_1] z = -c_0`` (one solve; the matrix is regular exactly when
     ``psc_1 != 0``)."""
-    m, n = len(a) - 1, len(b) - 1
-    j = 1
-    ncol = m + n - j
-    rows = []
-    for k in range(n - j - 1, -1, -1):
-        r = [arb(0)] * ncol
-        for p_, c in enumerate(a):
-            r[ncol - 1 - (p_ + k)] = c
-        rows.append(r)
-    for k in range(m - j - 1, -1, -1):
-        r = [arb(0)] * ncol
-        for p_, c in enumerate(b):
-            r[ncol - 1 - (p_ + k)] = c
-        rows.append(r)
+    rows, ncol = _sylvester_rows(a, b, 1)
     nr = len(rows)
     M = arb_mat([[rows[i][c] for c in range(nr - 1)] + [rows[i][ncol - 2]] for i in range(nr)])
     rhs = arb_mat([[-rows[i][ncol - 1]] for i in range(nr)])
@@ -1062,20 +1055,7 @@ def _nf_det(nf, M) -> flint.fmpq_poly:
 
 def _nf_subresultant(nf, a, b, j) -> list:
     """:func:`_subresultant` with exact number-field entries."""
-    m, n = len(a) - 1, len(b) - 1
-    ncol = m + n - j
-    zero = nf(fmpq(0))
-    rows = []
-    for k in range(n - j - 1, -1, -1):
-        r = [zero] * ncol
-        for p_, c in enumerate(a):
-            r[ncol - 1 - (p_ + k)] = c
-        rows.append(r)
-    for k in range(m - j - 1, -1, -1):
-        r = [zero] * ncol
-        for p_, c in enumerate(b):
-            r[ncol - 1 - (p_ + k)] = c
-        rows.append(r)
+    rows, ncol = _sylvester_rows(a, b, j, zero=nf(fmpq(0)))
     nr = len(rows)
     base = list(range(nr - 1))
     return [_nf_det(nf, [[rows[i][c] for c in base + [ncol - 1 - t]] for i in range(nr)]) for t in range(j, -1, -1)]
