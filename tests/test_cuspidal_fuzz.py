@@ -14,60 +14,30 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
+from fuzzing import FuzzSuite, leaves
 from cuspidal import kinematics as kin
 from cuspidal.cli import app
 from cuspidal.design import DesignError, builtin_designs, design_from_dict, load_design
 from cuspidal.outputs import RunDir
 from omniform.files import FileError, dumps_json
 
-N = int(os.environ.get("CUSPIDAL_FUZZ_EXAMPLES", "0"))
-TALLY: dict[str, Counter] = {}
+SUITE = FuzzSuite("CUSPIDAL_FUZZ")
+_settings, _tally, _report = SUITE.settings, SUITE.tally, SUITE.report_fixture()
 runner = CliRunner()
 BASES = {name: yaml.safe_load(builtin_designs()[name].read_text()) for name in ("ipc-3rpr", "rpr2prr-family")}
 TEXTS = {name: builtin_designs()[name].read_text() for name in BASES}
 
 
-def _settings(default: int):
-    return settings(max_examples=N or default, deadline=None, derandomize=True, database=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
-                                           HealthCheck.function_scoped_fixture])
-
-
-def _tally(test: str, outcome: str) -> None:
-    TALLY.setdefault(test, Counter())[outcome] += 1
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _report():
-    yield
-    path = os.environ.get("CUSPIDAL_FUZZ_REPORT")
-    if path:
-        Path(path).write_text(json.dumps({k: dict(v) for k, v in TALLY.items()}, indent=2))
-
-
-def _leaves(node, prefix=()):
-    if isinstance(node, dict):
-        for k, v in node.items():
-            yield from _leaves(v, prefix + (k,))
-    elif isinstance(node, list) and node:
-        yield prefix
-        for i, v in enumerate(node):
-            yield from _leaves(v, prefix + (str(i),))
-    else:
-        yield prefix
-
-
-PATHS = [(name, p) for name, base in BASES.items() for p in sorted(set(_leaves(base)))]
+PATHS = [(name, p) for name, base in BASES.items() for p in sorted(set(leaves(base)))]
 NASTY = ["1/0", "10**400", "9**9**9", "((((2**8)**8)**8)**8)**8", "sqrt(-1)", "(-8)**0.5", "1e400", "-1e400",
          "nan", ".nan", "inf", "-.inf", "pi/0", "2*pi", "1" * 400, "+".join(["1"] * 1500), "e**e**e**e", "[",
          "{a: 1}", "", " ", "\x00", "[/x]", "[bold]x", "$x$", "__import__('os')", "exec('1')", "true", "0x10",

@@ -10,57 +10,26 @@ writes the tally of outcomes (tried / clean) as JSON.
 from __future__ import annotations
 
 import json
-import os
 import tempfile
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
+from fuzzing import FuzzSuite, leaves
 from omniform.files import dumps_json
 from omniform.scenarios import ScenarioError, load_scenario, scenario_path, validate_scenario
 
-N = int(os.environ.get("OMNIFORM_FUZZ_EXAMPLES", "0"))
-TALLY: dict[str, Counter] = {}
+SUITE = FuzzSuite("OMNIFORM_FUZZ")
+_settings, _tally, _report = SUITE.settings, SUITE.tally, SUITE.report_fixture()
 PAPER_TEXT = scenario_path("paper-sim").read_text()
 BASE = load_scenario("paper-sim", ["duration=0.3"]).to_dict()
 
 
-def _settings(default: int):
-    return settings(max_examples=N or default, deadline=None, derandomize=True, database=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
-                                           HealthCheck.function_scoped_fixture])
-
-
-def _tally(test: str, outcome: str) -> None:
-    TALLY.setdefault(test, Counter())[outcome] += 1
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _report():
-    yield
-    path = os.environ.get("OMNIFORM_FUZZ_REPORT")
-    if path:
-        Path(path).write_text(json.dumps({k: dict(v) for k, v in TALLY.items()}, indent=2))
-
-
-def _leaves(node, prefix=()):
-    if isinstance(node, dict):
-        for k, v in node.items():
-            yield from _leaves(v, prefix + (k,))
-    elif isinstance(node, list) and node:
-        yield prefix
-        for i, v in enumerate(node):
-            yield from _leaves(v, prefix + (str(i),))
-    else:
-        yield prefix
-
-
-PATHS = sorted(set(_leaves(BASE)) - {("sensor", "kind"), ("sensor", "vision")})
+PATHS = sorted(set(leaves(BASE)) - {("sensor", "kind"), ("sensor", "vision")})
 NASTY = ["1/0", "10**400", "9**9**9", "sqrt(-1)", "(-8)**0.5", "1e400", "-1e400", "nan", "inf",
          "pi/0", "2*pi", "1" * 400, "+".join(["1"] * 1500), "e**e**e**e", "[", "{a: 1}", "", " ",
          "\x00", "[/x]", "__import__('os')", "true", "0x10", "1_000", "-0.0", "1e-320"]

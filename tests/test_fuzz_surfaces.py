@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import string
 import tempfile
 from pathlib import Path
@@ -22,22 +21,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
+from fuzzing import FuzzSuite
 from omniform import arguments as args
 from omniform.campaigns.sweep import (_load_task, _task_file, parse_grid, sweep_points)
 from omniform.files import FileError, OutputDir, check_name, write_text
 from omniform.io.recording import LogError
 from omniform.io.ros2 import TopicMap, _bag_file, bag_info
 
-N = int(os.environ.get("OMNIFORM_FUZZ_EXAMPLES", "0"))
-
-
-def _settings(default: int):
-    return settings(max_examples=N or default, deadline=None, derandomize=True, database=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
-                                           HealthCheck.function_scoped_fixture])
+SUITE = FuzzSuite("OMNIFORM_FUZZ")
+_settings = SUITE.settings
 
 
 NASTY = ["0.1", "0.10", "1e-1", "1", "1.0", "-1", "0", "[", "]", "[0.1,0.2]", "{a: 1}", "!!python/name:os.system",
