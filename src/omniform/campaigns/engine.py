@@ -510,33 +510,21 @@ def run_campaign(
         The run-constant inputs, from :func:`prepare_campaign` for this very ``sc``, ``kernel``
         and ``rng`` (a caller that runs many campaigns of one scenario builds them once).
     """
-    _args = (sc, trials, seed, batch_size, record_every, trial_indices, progress, out_dir, resume,
-             rng, kernel, threads, setup)
-    if out_dir is None:
-        return _run_campaign(*_args)
+    from contextlib import nullcontext
+
     from ..files import OutputDir
 
     # the batch files' directory is owned (a file omniform did not write is never replaced),
     # or, inside the campaign command, the command's
-    with OutputDir(out_dir, extend=True, command="campaign"):
-        return _run_campaign(*_args)
+    owner = nullcontext() if out_dir is None else OutputDir(out_dir, extend=True, command="campaign")
+    with owner:
+        return _run_campaign(sc, trials, seed, batch_size, record_every, trial_indices, progress,
+                             out_dir, resume, rng, kernel, threads, setup)
 
 
-def _run_campaign(
-    sc: Scenario,
-    trials: int | None = None,
-    seed: int | None = None,
-    batch_size: int = 1024,
-    record_every: int = 0,
-    trial_indices=None,
-    progress: Callable[[int, int], None] | None = None,
-    out_dir=None,
-    resume: bool = False,
-    rng: str = "exact",
-    kernel: str = "auto",
-    threads: int | None = None,
-    setup: "CampaignSetup | None" = None,
-) -> CampaignResult:
+def _run_campaign(sc, trials, seed, batch_size, record_every, trial_indices, progress, out_dir,
+                  resume, rng, kernel, threads, setup) -> CampaignResult:
+    """The body of :func:`run_campaign` (same arguments), inside the directory's ownership."""
     from .. import arguments as args
 
     sc = args.scenario(sc, "sc")

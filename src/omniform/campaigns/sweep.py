@@ -198,9 +198,8 @@ def sweep_points(scenario: str, overrides, axes, max_points: int | None = MAX_GR
     invalid point, naming it) for more than ``max_points`` points, counted before any is
     built, and for two values of an axis that give the same scenario.
     """
-    from ..files import load_yaml
-    from ..scenarios import builtin_scenarios, scenario_path, validate_scenario
-    from ..scenarios.config import _set_path, apply_overrides
+    from ..scenarios import validate_scenario
+    from ..scenarios.config import _set_path, apply_overrides, read_scenario_data
 
     n = math.prod(len(v) for _, v in axes) if axes else 1
     if max_points and n > max_points:
@@ -209,12 +208,7 @@ def sweep_points(scenario: str, overrides, axes, max_points: int | None = MAX_GR
                          "values (or raise --max-points)")
     if not isinstance(scenario, str):
         raise ArgumentError(f"scenario must be a built-in name or the path of a file, got {type(scenario).__name__}")
-    path = scenario_path(scenario)
-    try:
-        data = load_yaml(path, "scenario")
-    except FileError as exc:
-        raise ScenarioError(str(exc)) from None
-    source = scenario if scenario in builtin_scenarios() else str(path)
+    data, source = read_scenario_data(scenario)
     if not isinstance(data, dict):
         raise ScenarioError(f"scenario {source} must be a mapping of fields, got {type(data).__name__}")
     overrides = list(overrides or [])

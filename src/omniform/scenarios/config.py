@@ -842,10 +842,17 @@ def load_scenario(name_or_path: str = "paper-sim", overrides: list[str] | None =
 
             raise ArgumentTypeError("overrides must be a list of 'path.to.field=value' strings, "
                                     f"got {overrides!r}"[:160])
+    data, source = read_scenario_data(name_or_path)
+    return validate_scenario(data, source, overrides)
+
+
+def read_scenario_data(name_or_path: str):
+    """The raw fields of a built-in scenario or a scenario file, read by the safe YAML layer,
+    and the name messages give it (the built-in name, or the file's path); not validated.
+    Raises :class:`ScenarioError` for a file that cannot be read."""
     path = scenario_path(name_or_path)
     try:
         data = load_yaml(path, "scenario")
     except FileError as exc:
         raise ScenarioError(str(exc)) from None
-    source = name_or_path if name_or_path in builtin_scenarios() else str(path)
-    return validate_scenario(data, source, overrides)
+    return data, (name_or_path if name_or_path in builtin_scenarios() else str(path))
