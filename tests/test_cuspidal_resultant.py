@@ -151,3 +151,35 @@ def test_ball_subresultants_and_the_common_root_against_sympy(seed):
     assert abs(s1[0] * float(root) + s1[1]) <= 1e-9 * max(abs(s1[0]), abs(s1[1]))
     found = _unique_y(A, B)
     assert found is not None and found.contains(arb(str(root)))
+
+
+def test_number_field_subresultants_equal_the_ball_ones_and_sympy():
+    """The exact subresultants in Q[x]/(f): in Q(sqrt 2) (f = x^2 - 2) two polynomials in y
+    with coefficients a + b sqrt 2 give S_0 equal to sympy's resultant with sqrt 2 substituted
+    and S_1 equal to the ball version at x = sqrt 2; over Q (f = x - 3) S_0 is the resultant."""
+    import flint
+    from flint import arb
+
+    from cuspidal.certify import _NF, _nf_subresultant, _subresultant
+
+    y, s2 = sp.Symbol("y"), sp.sqrt(2)
+    nf = _NF(flint.fmpq_poly([-2, 0, 1]))
+    A = [(1, 2), (-3, 1), (0, 1), (2, 0)]  # lowest first, (a, b) means a + b x, x = sqrt 2
+    B = [(5, -1), (1, 1), (-1, 0)]
+    el = lambda ab: nf(flint.fmpq_poly([ab[0], ab[1]]))  # noqa: E731
+    ex = lambda c: sum((a + b * s2) * y**k for k, (a, b) in enumerate(c))  # noqa: E731
+    sq2 = arb(2).sqrt()
+    ball = lambda c: [arb(a) + arb(b) * sq2 for a, b in c]  # noqa: E731
+    s0 = _nf_subresultant(nf, [el(c) for c in A], [el(c) for c in B], 0)[0]
+    want = sp.nsimplify(sp.expand(sp.resultant(ex(A), ex(B), y)))
+    got = sum(sp.Rational(int(q.p), int(q.q)) * s2**k for k, q in enumerate(s0.coeffs()))
+    assert sp.simplify(got - want) == 0
+    s1 = _nf_subresultant(nf, [el(c) for c in A], [el(c) for c in B], 1)
+    s1_ball = _subresultant(ball(A), ball(B), 1)
+    for e, bb in zip(s1, s1_ball):
+        value = sum(float(q) * 2 ** (k / 2) for k, q in enumerate(e.coeffs()))
+        assert bb.contains(arb(value)) or abs(value - float(bb.mid())) <= 1e-9 * max(1.0, abs(value))
+    q = _NF(flint.fmpq_poly([-3, 1]))  # Q itself
+    r0 = _nf_subresultant(q, [q(flint.fmpq(a)) for a, _ in A], [q(flint.fmpq(a)) for a, _ in B], 0)[0]
+    exq = lambda c: sum(a * y**k for k, (a, _) in enumerate(c))  # noqa: E731
+    assert r0.coeffs()[0] == flint.fmpq(int(sp.resultant(exq(A), exq(B), y)))
