@@ -47,23 +47,39 @@ def instruction_mix(f) -> str:
     return " ".join(f"{k} {v}" for k, v in sorted(cnt.items()))
 
 
-@nb.njit(error_model="numpy")
-def _sensor(reps, z, meas, seed, tr, d):
-    for r in range(reps):
-        soa.sensor_stage(z, meas, seed, tr, r, 0, 0, 0, 0.0, 0.0, 0.1, 0.995, 0.0998, d, 0.01, 0.01, 0.01)
+#: The stages' scalar bundles for the profile: no gate, no saturation, a lost timeout of 1 s.
+CST = soa.Consts(dt=0.01, rho_min=0.05, v_max=1.0, w_max=1.0, sat_v=False, sat_w=False,
+                 sig_xi=0.01, sig_psi=0.01, sig_eta=0.01, rho_floor=0.01, eig_floor=1e-12,
+                 lost_timeout=1.0, stop_lost=False, gate1=np.inf, gate2=np.inf, seed=7, steps=10**9)
+FOL = soa.Follower(d=0.2, R00=1e-4, R01=0.0, R11=1e-4, Q00=1e-6, Q01=0.0, Q02=0.0, Q11=1e-6,
+                   Q12=0.0, Q22=1e-6, rho_des=1.0, psi_des=2.0, k1=1.0, k2=1.0)
+FAULTS = dict(p_out=0.01, sig_out=0.3, p_sp=0.01, p_drop=0.01, blob=np.zeros((1, 1), np.uint8))
 
 
 @nb.njit(error_model="numpy")
-def _faults(reps, z, fu, fn, seed, tr):
+def _step(r, w):
+    """Step ``r`` (the ring's slot as the kernel computes it, ``k % W`` with ``W`` read at run
+    time), the leader at the origin heading 0.1 rad."""
+    return soa.Step(r, 0, r % w, False, False, 0.3, 0.05, 0.3, 0.05, 0.0, 0.0, 0.1, 0.995, 0.0998)
+
+
+@nb.njit(error_model="numpy")
+def _sensor(reps, z, meas, tr, d):
     for r in range(reps):
-        soa.fault_stage(z, fu, fn, seed, tr, r, 0, 0, 0, False, 0.01, 0.3, 0.01, 0.01)
+        soa.sensor_stage(z, meas, tr, 0, 0, CST, _step(r, 10), d)
+
+
+@nb.njit(error_model="numpy")
+def _faults(reps, z, fu, fn, tr, faults):
+    for r in range(reps):
+        soa.fault_stage(z, fu, fn, tr, 0, 0, CST, _step(r, 10), faults)
 
 
 @nb.njit(error_model="numpy")
 def _update(reps, z, ring):
     w = ring.shape[2]  # the ring's length at run time, as in the kernel (slot = k % W)
     for r in range(reps):
-        soa.update_stage(z, ring, 0, 0, r % w, 0.01, 1.0, 1e-4, 0.0, 1e-4, np.inf, np.inf, 0.01, 1e-12)
+        soa.update_stage(z, ring, 0, 0, r % w, CST, FOL)
 
 
 @nb.njit(error_model="numpy")
@@ -75,14 +91,14 @@ def _repair(reps, z, nis_alarm):
 @nb.njit(error_model="numpy")
 def _control(reps, z, d):
     for r in range(reps):
-        soa.control_predict_stage(z, 0, 0, False, False, 0.01, d, 0.3, 0.05, 0.995, 0.0998, 1.0, 2.0, 1.0, 1.0,
-                                  0.05, 1.0, 1.0, False, False, False, 1e-6, 0.0, 0.0, 1e-6, 0.0, 1e-6, None)
+        soa.control_predict_stage(z, 0, 0, CST, _step(r, 10), FOL, None)
 
 
 @nb.njit(error_model="numpy")
-def _truth(reps, z, proc, chol, seed, tr, d):
+def _truth(reps, z, proc, chol, tr, d):
     for r in range(reps):
-        soa.truth_noise_stage(z, proc, chol, seed, tr, r, 0, 0, 0, 0.0, 0.0, 0.1, 0.995, 0.0998, d)
+        soa.truth_noise_stage(z, proc, chol, tr, 0, 0, CST, _step(r, 10),
+                              (0.0, 0.0, 0.1, 0.995, 0.0998), d)
 
 
 def block_state():
@@ -120,18 +136,19 @@ def main(argv=None):
     fu = np.random.default_rng(2).random((1, 4, 1, 3, 1, LANES))
     fn = np.random.default_rng(3).standard_normal((1, 1, 3, 1, LANES))
     chol = (np.eye(3) * 1e-3)[None]
+    faults = soa.Faults(u=None, n=None, **FAULTS)
     rows = []
     z = block_state()
     for name, f, a in (
-        ("sensor + noise, counter", _sensor, (z, None, 7, tr, 0.2)),
-        ("sensor + noise, exact", _sensor, (z, meas, 7, tr, 0.2)),
+        ("sensor + noise, counter", _sensor, (z, None, tr, 0.2)),
+        ("sensor + noise, exact", _sensor, (z, meas, tr, 0.2)),
         ("update + health", _update, (z, ring)),
         ("NIS alarm, repair check (none needed)", _repair, (z, alarm)),
         ("control, metrics, prediction, world step", _control, (z, 0.2)),
-        ("faults, counter", _faults, (z, None, None, 7, tr)),
-        ("faults, exact", _faults, (z, fu, fn, 7, tr)),
-        ("truth noise, counter", _truth, (z, None, chol, 7, tr, 0.2)),
-        ("truth noise, exact", _truth, (z, meas, chol, 7, tr, 0.2)),
+        ("faults, counter", _faults, (z, None, None, tr, faults)),
+        ("faults, exact", _faults, (z, fu, fn, tr, faults)),
+        ("truth noise, counter", _truth, (z, None, chol, tr, 0.2)),
+        ("truth noise, exact", _truth, (z, meas, chol, tr, 0.2)),
     ):
         z[:] = block_state()
         ns = timed(f, n, *a)

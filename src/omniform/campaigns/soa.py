@@ -66,19 +66,22 @@ from __future__ import annotations
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
 
 import numba as nb
+from numba.core import types as nbtypes
+from numba.extending import overload
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
-from ..compiled import EST_IEKF, EST_MP_EKF, EST_UKF
+from ..compiled import EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF
 from ..estimation.base import Capabilities
 from . import rng as crng
 from .vmath import vatan2, vsincos, vwrap
 
 __all__ = ["BLOCKS", "soa_refusal", "run_soa_batch", "RNG_MODES", "LANES", "HEALTH_COUNTS"]
 
-_JIT = dict(cache=True, error_model="numpy", inline="always")
+_JIT = dict(cache=True, error_model="numpy", forceinline=True)
 #: Floating-point licence of the kernel: fused multiply-adds only (no ``nnan``/``ninf``: the
 #: covariance check and divergence detection test for NaN and infinity).
 _FASTMATH = {"contract"}
@@ -107,8 +110,204 @@ LANES = 32
 #: Per-trial health counts (follower-steps) reported by the kernel.
 HEALTH_COUNTS = ("rejected", "lost", "diverging", "repaired")
 
+
 # indices of the health / fault parameter vector
 _H_LOST_TIMEOUT, _H_STOP_LOST, _H_EIG_FLOOR, _H_P_OUT, _H_SIG_OUT, _H_P_SP, _H_P_DROP = range(7)
+
+
+# ---------------------------------------------------------------------------- bundles
+#
+# What the compiled loop receives, as typed named tuples rather than positional lists. The
+# scalar bundles (:class:`Consts`, :class:`Step`, :class:`Follower`) are what the stages read;
+# they hold no arrays, so passing them costs nothing (no reference counts) and, the stages
+# being inlined, their fields are registers. The optional parts of a run -- the truth's
+# process noise, the faults, the recorded series -- are ``None`` when off, and the estimator
+# is a bundle of its own class: numba compiles the loop for those types, so the stages of
+# what a scenario does not use are neither typed nor compiled.
+
+
+class Consts(NamedTuple):
+    """The run's scalar constants (:class:`omniform.simulation.LoopParams`, the sensor's noise,
+    the gate's thresholds)."""
+
+    dt: float
+    rho_min: float
+    v_max: float
+    w_max: float
+    sat_v: bool
+    sat_w: bool
+    sig_xi: float
+    sig_psi: float
+    sig_eta: float
+    rho_floor: float
+    eig_floor: float
+    lost_timeout: float
+    stop_lost: bool
+    gate1: float
+    gate2: float
+    seed: int
+    steps: int
+
+
+class Step(NamedTuple):
+    """One step's scalars: index ``k`` (chunk step ``c``), the NIS ring's slot, whether it is
+    the first and the last, the leader's inputs (now and of the last prediction) and pose."""
+
+    k: int
+    c: int
+    slot: int
+    first: bool
+    last: bool
+    vl: float
+    wl: float
+    vl_prev: float
+    wl_prev: float
+    lx: float
+    ly: float
+    lth: float
+    cl: float
+    sl: float
+
+
+class Follower(NamedTuple):
+    """One follower's constants: camera offset ``d``, ``R`` and ``Qd`` (symmetric entries),
+    desired ``(rho, psi)`` and gains."""
+
+    d: float
+    R00: float
+    R01: float
+    R11: float
+    Q00: float
+    Q01: float
+    Q02: float
+    Q11: float
+    Q12: float
+    Q22: float
+    rho_des: float
+    psi_des: float
+    k1: float
+    k2: float
+
+
+#: Columns of the followers' constant table (:func:`follower_table`), one row a follower.
+FOLLOWER_FIELDS = Follower._fields
+
+
+class Tables(NamedTuple):
+    """Run-constant arrays: the leader's inputs ``u_leader`` (K, 2) and pose table ``LT``
+    (K, 5) (:func:`leader_table`), each step's tract ``seg_of_step`` (K,) and each tract's
+    first step ``seg_start`` (S,), the followers' constants ``followers`` (q,
+    len(:data:`FOLLOWER_FIELDS`)), the running-NIS alarm's thresholds by degrees of freedom."""
+
+    u_leader: np.ndarray
+    LT: np.ndarray
+    seg_of_step: np.ndarray
+    seg_start: np.ndarray
+    followers: np.ndarray
+    nis_alarm: np.ndarray
+
+
+class Lanes(NamedTuple):
+    """The lane state, updated in place: ``Z`` (blocks, q, nz LANES) every lane variable of
+    every follower (see the lane layout), ``ring`` (blocks, q, W, 2 LANES) the NIS and degrees
+    of freedom of the last ``W`` steps, ``dmin_run`` (blocks, LANES) the smallest robot distance
+    of the current tract, and the lanes' trial numbers ``trials`` (blocks, LANES)."""
+
+    Z: np.ndarray
+    ring: np.ndarray
+    dmin_run: np.ndarray
+    trials: np.ndarray
+
+
+class Accumulators(NamedTuple):
+    """The outputs summed over each tract (lanes split, ``(S, ..., blocks, LANES)``):
+    ``rho`` and ``form`` errors, the loop's five metrics ``loop``, the smallest distance
+    ``min_dist``; the run's NEES ``nees`` and each step's ``nees_lane`` (C, ...); the
+    ``|det J_bar|`` of follower 1 per step of a tract ``det_buf`` (L, ...) and its median
+    ``det_med`` (S, ...)."""
+
+    rho: np.ndarray
+    form: np.ndarray
+    loop: np.ndarray
+    min_dist: np.ndarray
+    nees: np.ndarray
+    nees_lane: np.ndarray
+    det_buf: np.ndarray
+    det_med: np.ndarray
+
+
+class Records(NamedTuple):
+    """The series recorded every ``every``-th step (lanes split)."""
+
+    every: int
+    s_true: np.ndarray
+    s_est: np.ndarray
+    P: np.ndarray
+    u: np.ndarray
+    follower: np.ndarray
+    nis: np.ndarray
+
+
+class ProcessNoise(NamedTuple):
+    """The truth's process noise: ``chol`` (q, 3, 3) of ``Qd`` and the trials' normals
+    ``normals`` (C, q, 3, blocks, LANES), or ``None`` to draw them in place (counter mode)."""
+
+    chol: np.ndarray
+    normals: object
+
+
+class Faults(NamedTuple):
+    """The injected faults (:class:`omniform.sensing.faults.FaultInjector`): probabilities and
+    size, the lost-blob table ``blob`` (K, q), and the draws ``u`` (C, 4, q, 3, ...) and ``n``
+    (C, q, 3, ...) from the trials' streams, or ``None`` to draw them in place."""
+
+    p_out: float
+    sig_out: float
+    p_sp: float
+    p_drop: float
+    blob: np.ndarray
+    u: object
+    n: object
+
+
+class EkfLanes(NamedTuple):
+    """Selects the EKF's stages (it has no parameters of its own)."""
+
+
+class UkfLanes(NamedTuple):
+    """The UKF's weights (``UKF.kernel_params``): ``lam``, ``Wm0``, ``Wc0``, ``Wi``."""
+
+    lam: float
+    wm0: float
+    wc0: float
+    wi: float
+
+
+class IekfLanes(NamedTuple):
+    """The iterated EKF's iteration count and tolerance (``IEKF.kernel_params``)."""
+
+    iterations: int
+    tol: float
+
+
+class MpEkfLanes(NamedTuple):
+    """The inverse-range EKF's largest range (``MPEKF.kernel_params``)."""
+
+    max_range: float
+
+
+#: The estimators' lane bundles by ``kernel_id``: each built from the estimator's own
+#: ``kernel_params`` (:func:`estimator_lanes`).
+ESTIMATOR_LANES = {EST_EKF: EkfLanes, EST_UKF: UkfLanes, EST_IEKF: IekfLanes, EST_MP_EKF: MpEkfLanes}
+
+
+def estimator_lanes(est):
+    """The lane bundle of the estimator ``est`` (its class selects the compiled stages)."""
+    cls = ESTIMATOR_LANES[int(est.kernel_id)]
+    p = np.asarray(est.kernel_params(), dtype=float).ravel()
+    if cls is IekfLanes:
+        return IekfLanes(int(p[0]), float(p[1]))
+    return cls(*(float(v) for v in p[: len(cls._fields)]))
 
 
 def soa_refusal(sc) -> str | None:
@@ -665,11 +864,14 @@ def three_normals(noise, seed, trial, k, stream, i, c, blk, j):
 
 
 @nb.njit(**_JIT)
-def sensor_stage(Z, meas, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, d, sig_xi, sig_psi, sig_eta):
+def sensor_stage(Z, meas, trials, blk, i, cst, st, d):
     """True polar state and the noisy view angles of follower ``i`` (:func:`angle_sensor_block`).
 
     Noise from ``meas[c, i, :, blk]`` (exact mode) or drawn in place for the trials
     ``trials[blk]`` (counter mode, ``meas`` is ``None``)."""
+    seed, k, c = cst.seed, st.k, st.c
+    lx, ly, lth, cl, sl = st.lx, st.ly, st.lth, st.cl, st.sl
+    sig_xi, sig_psi, sig_eta = cst.sig_xi, cst.sig_psi, cst.sig_eta
     for j in range(LANES):
         fx = Z[blk, i, _F0 + j]
         fy = Z[blk, i, _F1 + j]
@@ -694,8 +896,12 @@ def sensor_stage(Z, meas, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, d, si
 
 
 @nb.njit(**_JIT)
-def fault_stage(Z, fault_u, fault_n, seed, trials, k, i, c, blk, lost_blob, p_out, sig_out, p_sp, p_drop):
-    """Injected faults on the view angles and the masks of follower ``i`` (:func:`fault_block`)."""
+def fault_stage(Z, fault_u, fault_n, trials, blk, i, cst, st, faults):
+    """Injected faults on the view angles and the masks of follower ``i`` (:func:`fault_block`),
+    the draws from ``fault_u``, ``fault_n`` (exact mode) or in place (both ``None``)."""
+    seed, k, c = cst.seed, st.k, st.c
+    lost_blob = faults.blob[k, i] != 0
+    p_out, sig_out, p_sp, p_drop = faults.p_out, faults.sig_out, faults.p_sp, faults.p_drop
     for j in range(LANES):
         if fault_u is None:
             t = trials[blk, j]
@@ -730,11 +936,13 @@ def fault_stage(Z, fault_u, fault_n, seed, trials, k, i, c, blk, lost_blob, p_ou
 
 
 @nb.njit(**_JIT)
-def _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
-                   s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej):
+def _update_health(Z, ring, blk, i, j, slot, cst, post, nis, used, rej):
     """Health of lane ``j`` after its update (``closed_loop_update``) and its range floor
     (the estimator's): lost-follower timeout, running NIS over the ring (slot ``slot``),
-    covariance check; the posterior replaces the prior in ``Z``."""
+    covariance check; the posterior ``post = (s0, s1, s2, P00, P01, P02, P11, P12, P22)``
+    replaces the prior in ``Z``."""
+    s0, s1, s2, q00, q01, q02, q11, q12, q22 = post
+    dt, lost_timeout, eig_floor = cst.dt, cst.lost_timeout, cst.eig_floor
     un = Z[blk, i, _UN + j]
     un = 0.0 if used > 0.5 else un + 1.0
     lost = un * dt > lost_timeout
@@ -772,10 +980,12 @@ def measurement_block(psim, xi, eta, m0, m1, unseen, dt, lost_timeout):
 
 
 @nb.njit(**_JIT)
-def update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
-                 rho_floor, eig_floor):
+def update_stage(Z, ring, blk, i, slot, cst, fol):
     """EKF update (:func:`ekf_update_block`) and health (:func:`_update_health`) of follower
     ``i``. The posterior replaces the prior in ``Z``."""
+    dt, lost_timeout, rho_floor = cst.dt, cst.lost_timeout, cst.rho_floor
+    gate1, gate2 = cst.gate1, cst.gate2
+    R00, R01, R11 = fol.R00, fol.R01, fol.R11
     for j in range(LANES):
         y0, y1, m0, m1, was_lost = measurement_block(
             Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
@@ -786,19 +996,18 @@ def update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, 
             Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
             y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
         s0 = s0 if s0 > rho_floor else rho_floor
-        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
-                       s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej)
+        _update_health(Z, ring, blk, i, j, slot, cst, (s0, s1, s2, q00, q01, q02, q11, q12, q22),
+                       nis, used, rej)
 
 
 @nb.njit(**_OWN_STAGE)
-def ukf_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
-                     rho_floor, eig_floor, epar):
-    """:func:`update_stage` with the unscented update (:func:`ukf_update_block`); ``epar`` =
-    ``(lam, Wm0, Wc0, Wi)`` (``UKF.kernel_params``)."""
-    lam = epar[0]
-    wm0 = epar[1]
-    wc0 = epar[2]
-    wi = epar[3]
+def ukf_update_stage(Z, ring, blk, i, slot, cst, fol, est):
+    """:func:`update_stage` with the unscented update (:func:`ukf_update_block`); ``est`` the
+    :class:`UkfLanes` weights."""
+    dt, lost_timeout, rho_floor = cst.dt, cst.lost_timeout, cst.rho_floor
+    gate1, gate2 = cst.gate1, cst.gate2
+    R00, R01, R11 = fol.R00, fol.R01, fol.R11
+    lam, wm0, wc0, wi = est.lam, est.wm0, est.wc0, est.wi
     for j in range(LANES):
         y0, y1, m0, m1, was_lost = measurement_block(
             Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
@@ -809,18 +1018,21 @@ def ukf_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gat
             Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
             y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost, lam, wm0, wc0, wi)
         s0 = s0 if s0 > rho_floor else rho_floor
-        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
-                       s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej)
+        _update_health(Z, ring, blk, i, j, slot, cst, (s0, s1, s2, q00, q01, q02, q11, q12, q22),
+                       nis, used, rej)
 
 
 @nb.njit(**_OWN_STAGE)
-def mp_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1, gate2,
-                    rho_floor, eig_floor, max_range):
+def mp_update_stage(Z, ring, blk, i, slot, cst, fol, est):
     """:func:`update_stage` of the EKF in inverse-range coordinates
     (:class:`omniform.estimation.mp_ekf.MPEKF`): the EKF update on ``m = (1/rho, psi, beta)``
     (``C`` is the same), the inverse range kept in ``[1/max_range, 1/rho_floor]``; the health
-    checks and the repair then act on ``P_m``, and :func:`mp_polar_stage` converts."""
-    r_lo = 1.0 / max_range
+    checks and the repair then act on ``P_m``, and :func:`mp_polar_stage` converts.
+    ``est`` is the :class:`MpEkfLanes` bundle."""
+    dt, lost_timeout, rho_floor = cst.dt, cst.lost_timeout, cst.rho_floor
+    gate1, gate2 = cst.gate1, cst.gate2
+    R00, R01, R11 = fol.R00, fol.R01, fol.R11
+    r_lo = 1.0 / est.max_range
     r_hi = 1.0 / rho_floor
     for j in range(LANES):
         y0, y1, m0, m1, was_lost = measurement_block(
@@ -831,8 +1043,8 @@ def mp_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate
             Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
             Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
             y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
-        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
-                       clamp(r, r_lo, r_hi), s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej)
+        _update_health(Z, ring, blk, i, j, slot, cst,
+                       (clamp(r, r_lo, r_hi), s1, s2, q00, q01, q02, q11, q12, q22), nis, used, rej)
 
 
 @nb.njit(**_OWN_STAGE)
@@ -866,12 +1078,15 @@ def mp_polar_stage(Z, blk, i):
 
 
 @nb.njit(**_OWN_STAGE)
-def iekf_first_stage(Z, blk, i, has_prev, dt, lost_timeout, R00, R01, R11, gate1, gate2,
-                     vl, wl, d):
+def iekf_first_stage(Z, blk, i, cst, st, fol):
     """The iterated EKF's first iterate, the EKF update (:func:`ekf_update_block`), into
     ``E``; the lanes with a previous prediction (``has_prev``) and an accepted measurement
     go on iterating, linearised about ``x0`` with the inputs of the last prediction
-    (``v_F, omega_F`` of ``Z``, ``vl, wl``, ``d``)."""
+    (``v_F, omega_F`` of ``Z``, the leader's ``vl_prev, wl_prev``, ``d``)."""
+    dt, lost_timeout, gate1, gate2 = cst.dt, cst.lost_timeout, cst.gate1, cst.gate2
+    R00, R01, R11, d = fol.R00, fol.R01, fol.R11, fol.d
+    has_prev = st.k > 0
+    vl, wl = st.vl_prev, st.wl_prev
     for j in range(LANES):
         y0, y1, m0, m1, was_lost = measurement_block(
             Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
@@ -913,13 +1128,15 @@ def iekf_first_stage(Z, blk, i, has_prev, dt, lost_timeout, R00, R01, R11, gate1
 
 
 @nb.njit(**_OWN_STAGE)
-def iekf_iterate_stage(Z, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
-                       Q00, Q01, Q02, Q11, Q12, Q22):
+def iekf_iterate_stage(Z, blk, i, cst, st, fol, tol):
     """One Gauss-Newton iterate of the iterated EKF on the lanes still iterating
     (:func:`omniform.compiled.iekf_update_block`): smooth back (:func:`iekf_smooth_block`);
     a lane whose smoothed ``s(k-1|k)`` moved by less than ``tol`` stops, the others
     relinearise about it (:func:`iekf_linearize_block`) and update again without the gate.
     Returns whether a lane is still iterating."""
+    dt, d, vl, wl = cst.dt, fol.d, st.vl_prev, st.wl_prev
+    R00, R01, R11 = fol.R00, fol.R01, fol.R11
+    Q00, Q01, Q02, Q11, Q12, Q22 = fol.Q00, fol.Q01, fol.Q02, fol.Q11, fol.Q12, fol.Q22
     inf = np.inf
     for j in range(LANES):
         act = Z[blk, i, _ACT + j] > 0.5
@@ -998,15 +1215,16 @@ def iekf_iterate_stage(Z, blk, i, dt, R00, R01, R11, vl, wl, d, tol,
 
 
 @nb.njit(**_OWN_STAGE)
-def iekf_finish_stage(Z, ring, blk, i, slot, dt, lost_timeout, rho_floor, eig_floor):
+def iekf_finish_stage(Z, ring, blk, i, slot, cst):
     """The iterated EKF's posterior (the last iterate's, with the first iterate's NIS, use
     and refusal) through :func:`_update_health`."""
+    rho_floor = cst.rho_floor
     for j in range(LANES):
         o0 = Z[blk, i, _O0 + j]
-        _update_health(Z, ring, blk, i, j, slot, dt, lost_timeout, eig_floor,
-                       o0 if o0 > rho_floor else rho_floor, Z[blk, i, _O1 + j], Z[blk, i, _O2 + j],
-                       Z[blk, i, _Q00 + j], Z[blk, i, _Q01 + j], Z[blk, i, _Q02 + j],
-                       Z[blk, i, _Q11 + j], Z[blk, i, _Q12 + j], Z[blk, i, _Q22 + j],
+        _update_health(Z, ring, blk, i, j, slot, cst,
+                       (o0 if o0 > rho_floor else rho_floor, Z[blk, i, _O1 + j], Z[blk, i, _O2 + j],
+                        Z[blk, i, _Q00 + j], Z[blk, i, _Q01 + j], Z[blk, i, _Q02 + j],
+                        Z[blk, i, _Q11 + j], Z[blk, i, _Q12 + j], Z[blk, i, _Q22 + j]),
                        Z[blk, i, _NIS + j], Z[blk, i, _USED + j], Z[blk, i, _REJ + j] > 0.5)
 
 
@@ -1093,30 +1311,35 @@ def det_jbar_block(rho, cpt, spt, cf, sf, cl, sl, vf, wf, vl, d):
 
 
 @nb.njit(**_JIT)
-def control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min, v_max,
-                          w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22, epar):
+def control_predict_stage(Z, blk, i, cst, st, fol, ukf):
     """NEES (:func:`nees_block`), control (:func:`feedback_linearization_block`),
     ``det J_bar`` (:func:`det_jbar_block`) and the loop metrics of follower ``i``, then the
     prediction and the world step (:func:`unicycle_block`); the prediction replaces the
     posterior in ``Z``.
 
-    ``epar`` ``None``: the EKF prediction (:func:`ekf_predict_block`); an array
-    ``(lam, Wm0, Wc0, Wi)`` (``UKF.kernel_params``): the unscented one
-    (:func:`ukf_predict_block`). The choice is made when the stage compiles.
+    ``ukf`` ``None``: the EKF prediction (:func:`ekf_predict_block`); a :class:`UkfLanes`
+    bundle: the unscented one (:func:`ukf_predict_block`). The choice is made when the stage
+    compiles.
 
     The loop's body reads and writes ``Z`` itself and calls blocks of scalars only: with a
     per-lane helper that took ``Z``, LLVM reported a call in the loop (the array's
     reference-count updates) and left the stage scalar (58 against 6.4 ns a lane).
     """
+    first, last, dt, d = st.first, st.last, cst.dt, fol.d
+    vl, wl, cl, sl = st.vl, st.wl, st.cl, st.sl
+    rd, pd, g1, g2 = fol.rho_des, fol.psi_des, fol.k1, fol.k2
+    rho_min, v_max, w_max, sat_v, sat_w = cst.rho_min, cst.v_max, cst.w_max, cst.sat_v, cst.sat_w
+    stop_lost = cst.stop_lost
+    Q00, Q01, Q02, Q11, Q12, Q22 = fol.Q00, fol.Q01, fol.Q02, fol.Q11, fol.Q12, fol.Q22
     lam = 0.0
     wm0 = 0.0
     wc0 = 0.0
     wi = 0.0
-    if epar is not None:
-        lam = epar[0]
-        wm0 = epar[1]
-        wc0 = epar[2]
-        wi = epar[3]
+    if ukf is not None:
+        lam = ukf.lam
+        wm0 = ukf.wm0
+        wc0 = ukf.wc0
+        wi = ukf.wi
     for j in range(LANES):
         rho_t = Z[blk, i, _RHO + j]
         psi_t = Z[blk, i, _PSI + j]
@@ -1159,7 +1382,7 @@ def control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd,
         Z[blk, i, _AFORM + j] += ef * ef
         Z[blk, i, _FS0 + j] = e0 * e0 if last else Z[blk, i, _FS0 + j]
         Z[blk, i, _FS1 + j] = ef * ef if last else Z[blk, i, _FS1 + j]
-        if epar is None:
+        if ukf is None:
             n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
                 s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
                 cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22)
@@ -1184,17 +1407,18 @@ def control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd,
 
 
 @nb.njit(**_OWN_STAGE)
-def control_ukf_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min,
-                              v_max, w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22,
-                              epar):
+def control_ukf_predict_stage(Z, blk, i, cst, st, fol, ukf):
     """:func:`control_predict_stage` with the unscented prediction, compiled on its own."""
-    control_predict_stage(Z, blk, i, first, last, dt, d, vl, wl, cl, sl, rd, pd, g1, g2, rho_min,
-                          v_max, w_max, sat_v, sat_w, stop_lost, Q00, Q01, Q02, Q11, Q12, Q22, epar)
+    control_predict_stage(Z, blk, i, cst, st, fol, ukf)
 
 
 @nb.njit(**_JIT)
-def truth_noise_stage(Z, proc, chol, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, d):
-    """Process noise of the truth (:func:`truth_noise_block`), ``w = chol @ n``."""
+def truth_noise_stage(Z, proc, chol, trials, blk, i, cst, st, pose, d):
+    """Process noise of the truth (:func:`truth_noise_block`), ``w = chol @ n``, about the
+    leader's next pose ``pose = (x, y, theta, cos theta, sin theta)``; the normals from
+    ``proc`` (exact mode) or drawn in place (``None``)."""
+    seed, k, c = cst.seed, st.k, st.c
+    lx, ly, lth, cl, sl = pose
     for j in range(LANES):
         w0, w1, w2 = three_normals(proc, seed, trials[blk, j], k, crng.STREAM_PROCESS, i, c, blk, j)
         x0 = chol[i, 0, 0] * w0 + chol[i, 0, 1] * w1 + chol[i, 0, 2] * w2
@@ -1208,9 +1432,10 @@ def truth_noise_stage(Z, proc, chol, seed, trials, k, i, c, blk, lx, ly, lth, cl
 
 
 @nb.njit(**_JIT)
-def record_state(Z, r, rec_s_true, rec_s_est, rec_P, rec_follower, rec_nis, i, blk):
+def record_state(Z, rec, r, i, blk):
     """The true state, the posterior, the update's NIS and the pose (before the step) of
-    follower ``i``."""
+    follower ``i`` into row ``r`` of the :class:`Records` ``rec``."""
+    rec_s_true, rec_s_est, rec_P, rec_follower, rec_nis = rec.s_true, rec.s_est, rec.P, rec.follower, rec.nis
     for j in range(LANES):
         rec_nis[r, i, blk, j] = Z[blk, i, _NIS + j]
         rec_s_true[r, i, 0, blk, j] = Z[blk, i, _RHO + j]
@@ -1244,149 +1469,167 @@ def tract_medians(buf, n, blk, out, tmp):
 # ---------------------------------------------------------------------------- kernel
 
 
+# ---------------------------------------------------------------------------- estimators
+#
+# The estimator's stages are chosen by the class of its lane bundle (:data:`ESTIMATOR_LANES`)
+# when the loop compiles: each hook below is overloaded on that type, so a scenario's loop
+# types and compiles the stages of its own estimator only.
+
+
+def estimator_update(est, Z, ring, blk, i, cst, st, fol):
+    """The update stage(s) of the estimator ``est`` for follower ``i`` (compiled hook)."""
+    raise NotImplementedError("a compiled hook: called from the loop only")
+
+
+def estimator_after_update(est, Z, blk, i):
+    """What the estimator does after the alarm and repair, before anything reads the polar
+    posterior (the inverse-range EKF converts it to polar)."""
+    raise NotImplementedError("a compiled hook: called from the loop only")
+
+
+def estimator_control_predict(est, Z, blk, i, cst, st, fol):
+    """Control, metrics, the estimator's prediction and the world step of follower ``i``, and
+    what the estimator keeps around them (the iterated EKF its posterior, the inverse-range
+    EKF its coordinates)."""
+    raise NotImplementedError("a compiled hook: called from the loop only")
+
+
+def _lanes_class(ty):
+    return getattr(ty, "instance_class", None) if isinstance(ty, nbtypes.BaseNamedTuple) else None
+
+
+@overload(estimator_update, jit_options=dict(cache=True, error_model="numpy"))
+def _ov_estimator_update(est, Z, ring, blk, i, cst, st, fol):
+    cls = _lanes_class(est)
+    if cls is EkfLanes:
+        def impl(est, Z, ring, blk, i, cst, st, fol):
+            update_stage(Z, ring, blk, i, st.slot, cst, fol)
+    elif cls is UkfLanes:
+        def impl(est, Z, ring, blk, i, cst, st, fol):
+            ukf_update_stage(Z, ring, blk, i, st.slot, cst, fol, est)
+    elif cls is MpEkfLanes:
+        def impl(est, Z, ring, blk, i, cst, st, fol):
+            mp_update_stage(Z, ring, blk, i, st.slot, cst, fol, est)
+    elif cls is IekfLanes:
+        def impl(est, Z, ring, blk, i, cst, st, fol):
+            iekf_first_stage(Z, blk, i, cst, st, fol)
+            if st.k > 0:
+                for _it in range(est.iterations - 1):
+                    if not iekf_iterate_stage(Z, blk, i, cst, st, fol, est.tol):
+                        break
+            iekf_finish_stage(Z, ring, blk, i, st.slot, cst)
+    else:
+        return None
+    return impl
+
+
+@overload(estimator_after_update, jit_options=dict(cache=True, error_model="numpy"))
+def _ov_estimator_after_update(est, Z, blk, i):
+    if _lanes_class(est) is MpEkfLanes:  # the repair acts on P_m; downstream reads polar
+        def impl(est, Z, blk, i):
+            mp_polar_stage(Z, blk, i)
+    elif _lanes_class(est) in (EkfLanes, UkfLanes, IekfLanes):
+        def impl(est, Z, blk, i):
+            pass
+    else:
+        return None
+    return impl
+
+
+@overload(estimator_control_predict, jit_options=dict(cache=True, error_model="numpy"))
+def _ov_estimator_control_predict(est, Z, blk, i, cst, st, fol):
+    cls = _lanes_class(est)
+    if cls is UkfLanes:
+        def impl(est, Z, blk, i, cst, st, fol):
+            control_ukf_predict_stage(Z, blk, i, cst, st, fol, est)
+    elif cls is IekfLanes:
+        def impl(est, Z, blk, i, cst, st, fol):
+            iekf_keep_stage(Z, blk, i)
+            control_predict_stage(Z, blk, i, cst, st, fol, None)
+    elif cls is MpEkfLanes:
+        def impl(est, Z, blk, i, cst, st, fol):
+            control_predict_stage(Z, blk, i, cst, st, fol, None)
+            mp_polar_stage(Z, blk, i)
+    elif cls is EkfLanes:
+        def impl(est, Z, blk, i, cst, st, fol):
+            control_predict_stage(Z, blk, i, cst, st, fol, None)
+    else:
+        return None
+    return impl
+
+
+# ---------------------------------------------------------------------------- the loop
+
+
 @nb.njit(cache=True, error_model="numpy", nogil=True, fastmath=_FASTMATH)
-def soa_chunk(
-    blk0, blk1, k0, C, K_total, seed, trials, u_leader, LT, seg_of_step,
-    Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, nis_alarm, blob,
-    meas_noise, proc_chol, proc_noise, fault_u, fault_n, has_proc, faults_on,
-    acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, seg_start, det_buf, det_med,
-    rec_every, rec_s_true, rec_s_est, rec_P, rec_u, rec_follower, rec_nis, est_kind, epar,
-):
-    """Advance the lane blocks ``blk0 .. blk1 - 1`` (:data:`LANES` lanes each) by steps
+def soa_chunk(blocks, k0, C, cst, tab, lanes, acc, est, meas, proc, faults, rec):
+    """Advance the lane blocks ``blocks = (first, end)`` (:data:`LANES` lanes each) by steps
     ``k0 .. k0 + C - 1``. Blocks share nothing, so threads may run disjoint ranges of blocks
     at once (the function releases the GIL).
 
-    State, updated in place: ``Z`` (blocks, q, NZ * LANES) every lane variable of every
-    follower (see the lane layout), ``ring`` (blocks, q, W, 2 LANES) the NIS and degrees of
-    freedom of the last ``W`` steps (the slot an index of its own: inside the loop over the
-    lanes only the lane index varies, so the compiler sees that the accesses do not overlap),
-    ``dmin_run`` (blocks, LANES) the smallest robot distance of the current tract. ``trials`` (blocks, LANES) are the lanes' trial numbers; ``LT`` (K, 5)
-    is the leader's ``x, y, theta, cos theta, sin theta`` at every step.
+    ``cst`` the run's scalar constants (:class:`Consts`), ``tab`` its tables (:class:`Tables`),
+    ``lanes`` the lane state (:class:`Lanes`, updated in place: inside the loop over the lanes
+    only the lane index varies, so the compiler sees that the accesses do not overlap), ``acc``
+    the outputs (:class:`Accumulators`): at the end of each tract its sums and smallest
+    distance, each step's 3q-state NEES, ``|det J_bar|`` of follower 1 at the step's place in
+    its tract and at the tract's end its median.
 
-    Noise, lanes split as ``(..., blocks, LANES)``: ``meas_noise`` (C, q, 3, ...) standard
-    normals, or ``None`` to draw them in place from the counter-based generator keyed by
-    ``seed`` and each lane's trial; likewise ``proc_noise`` (with ``proc_chol`` (q, 3, 3)) and
-    ``fault_u`` (C, 4, q, 3, ...), ``fault_n`` (C, q, 3, ...). The four are all ``None``
-    (counter mode) or all arrays (exact mode; empty when the feature is off), so that the kernel
-    compiles twice; ``has_proc`` and ``faults_on`` switch the truth's noise and the faults.
-
-    Outputs (lanes split): at the end of each tract its sums go to ``acc_rho``, ``acc_form``
-    (S, ...), ``acc_loop`` (S, 5, ...) and its smallest distance to ``min_dist`` (S, ...);
-    ``nees_lane`` (C, ...) each step's 3q-state NEES (summed over the steps in ``acc_nees``
-    (...)); ``|det J_bar|`` of follower 1 goes to ``det_buf`` (L, ...) at the step's place in
-    its tract (tract ``j`` starts at step ``seg_start[j]``; ``L`` the longest tract) and at the
-    end of the tract its median to ``det_med`` (S, ...). Every ``rec_every``-th step (> 0) the
-    state goes to the ``rec_*`` arrays.
-
-    The estimator's blocks are chosen by ``est_kind`` (its ``kernel_id``: EKF, inverse-range
-    EKF, UKF or iterated EKF) with its ``kernel_params`` ``epar``, once per follower and
-    stage, outside the loops over lanes; for the iterated EKF the rows of ``Z`` are
-    ``(NZ + NE) * LANES`` long (its own lane variables after the others).
+    The run's parts are chosen by type when the loop compiles: ``est`` the estimator's lane
+    bundle (:data:`ESTIMATOR_LANES`); ``meas`` the measurement normals (C, q, 3, blocks,
+    LANES), or ``None`` to draw them in place from the counter-based generator keyed by
+    ``cst.seed`` and each lane's trial; ``proc`` the truth's :class:`ProcessNoise` or ``None``
+    (none); ``faults`` the :class:`Faults` or ``None``; ``rec`` the :class:`Records` or ``None``.
+    For the iterated EKF the rows of ``Z`` are ``(NZ + NE) * LANES`` long (its own lane
+    variables after the others).
     """
+    Z = lanes.Z
+    ring = lanes.ring
+    dmin_run = lanes.dmin_run
+    trials = lanes.trials
+    u_leader = tab.u_leader
+    LT = tab.LT
+    seg_of_step = tab.seg_of_step
+    seg_start = tab.seg_start
+    F = tab.followers
+    det_buf = acc.det_buf
+    nees_lane = acc.nees_lane
     q = Z.shape[1]
     W = ring.shape[2]
-    dt = fpar[0]
-    rho_min = fpar[1]
-    v_max = fpar[2]
-    w_max = fpar[3]
-    sat_v = fpar[4] > 0.5
-    sat_w = fpar[5] > 0.5
-    sig_xi = fpar[6]
-    sig_psi = fpar[7]
-    sig_eta = fpar[8]
-    rho_floor = fpar[9]
-    lost_timeout = hpar[_H_LOST_TIMEOUT]
-    stop_lost = hpar[_H_STOP_LOST] > 0.5
-    eig_floor = hpar[_H_EIG_FLOOR]
-    p_out = hpar[_H_P_OUT]
-    sig_out = hpar[_H_SIG_OUT]
-    p_sp = hpar[_H_P_SP]
-    p_drop = hpar[_H_P_DROP]
-    gate1 = gate[1]
-    gate2 = gate[2]
+    K_total = cst.steps
     med_tmp = np.empty(det_buf.shape[0])
-    for blk in range(blk0, blk1):
+    for blk in range(blocks[0], blocks[1]):
         for c in range(C):
             k = k0 + c
             if k >= K_total:
                 break
-            vl = u_leader[k, 0]
-            wl = u_leader[k, 1]
-            vl_prev = u_leader[max(k - 1, 0), 0]  # the inputs of the last prediction
-            wl_prev = u_leader[max(k - 1, 0), 1]
-            lx = LT[k, 0]
-            ly = LT[k, 1]
-            lth = LT[k, 2]
-            cl = LT[k, 3]
-            sl = LT[k, 4]
+            kp = max(k - 1, 0)  # the inputs of the last prediction
             kn = min(k + 1, K_total - 1)
             seg = seg_of_step[k]
-            slot = k % W
             last = k == K_total - 1
+            st = Step(k, c, k % W, k == 0, last, u_leader[k, 0], u_leader[k, 1], u_leader[kp, 0],
+                      u_leader[kp, 1], LT[k, 0], LT[k, 1], LT[k, 2], LT[k, 3], LT[k, 4])
             tract_end = last or seg_of_step[kn] != seg
-            recording = rec_every > 0 and k % rec_every == 0
             for i in range(q):
-                di = d[i]
-                sensor_stage(Z, meas_noise, seed, trials, k, i, c, blk, lx, ly, lth, cl, sl, di,
-                             sig_xi, sig_psi, sig_eta)
-                if faults_on:
-                    fault_stage(Z, fault_u, fault_n, seed, trials, k, i, c, blk, blob[k, i] != 0,
-                                p_out, sig_out, p_sp, p_drop)
-                R00 = R[i, 0, 0]
-                R01 = 0.5 * (R[i, 0, 1] + R[i, 1, 0])
-                R11 = R[i, 1, 1]
-                Q00 = Qd[i, 0, 0]
-                Q01 = 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0])
-                Q02 = 0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0])
-                Q11 = Qd[i, 1, 1]
-                Q12 = 0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1])
-                Q22 = Qd[i, 2, 2]
-                if est_kind == EST_UKF:
-                    ukf_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1,
-                                     gate2, rho_floor, eig_floor, epar)
-                elif est_kind == EST_IEKF:
-                    iekf_first_stage(Z, blk, i, k > 0, dt, lost_timeout, R00, R01, R11, gate1,
-                                     gate2, vl_prev, wl_prev, di)
-                    if k > 0:
-                        for _it in range(int(epar[0]) - 1):
-                            if not iekf_iterate_stage(Z, blk, i, dt, R00, R01, R11, vl_prev, wl_prev,
-                                                      di, epar[1], Q00, Q01, Q02, Q11, Q12, Q22):
-                                break
-                    iekf_finish_stage(Z, ring, blk, i, slot, dt, lost_timeout, rho_floor,
-                                      eig_floor)
-                elif est_kind == EST_MP_EKF:
-                    mp_update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1,
-                                    gate2, rho_floor, eig_floor, epar[0])
-                else:
-                    update_stage(Z, ring, blk, i, slot, dt, lost_timeout, R00, R01, R11, gate1,
-                                 gate2, rho_floor, eig_floor)
-                alarm_repair_stage(Z, blk, i, nis_alarm, eig_floor)
-                if est_kind == EST_MP_EKF:  # the repair acts on P_m; downstream reads polar
-                    mp_polar_stage(Z, blk, i)
-                if recording:
-                    record_state(Z, k // rec_every, rec_s_true, rec_s_est, rec_P, rec_follower,
-                                 rec_nis, i, blk)
-                if est_kind == EST_IEKF:
-                    iekf_keep_stage(Z, blk, i)
-                if est_kind == EST_UKF:
-                    control_ukf_predict_stage(
-                        Z, blk, i, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
-                        gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
-                        Q00, Q01, Q02, Q11, Q12, Q22, epar)
-                else:
-                    control_predict_stage(
-                        Z, blk, i, k == 0, last, dt, di, vl, wl, cl, sl, s_des[i, 0], s_des[i, 1],
-                        gains[i, 0], gains[i, 1], rho_min, v_max, w_max, sat_v, sat_w, stop_lost,
-                        Q00, Q01, Q02, Q11, Q12, Q22, None)
-                if est_kind == EST_MP_EKF:
-                    mp_polar_stage(Z, blk, i)
-                if has_proc:
-                    truth_noise_stage(Z, proc_noise, proc_chol, seed, trials, k, i, c, blk,
-                                      LT[kn, 0], LT[kn, 1], LT[kn, 2], LT[kn, 3], LT[kn, 4], di)
-                if recording:
-                    for j in range(LANES):
-                        rec_u[k // rec_every, i, 0, blk, j] = Z[blk, i, _VF + j]
-                        rec_u[k // rec_every, i, 1, blk, j] = Z[blk, i, _WF + j]
+                fol = Follower(F[i, 0], F[i, 1], F[i, 2], F[i, 3], F[i, 4], F[i, 5], F[i, 6], F[i, 7],
+                               F[i, 8], F[i, 9], F[i, 10], F[i, 11], F[i, 12], F[i, 13])
+                sensor_stage(Z, meas, trials, blk, i, cst, st, fol.d)
+                if faults is not None:
+                    fault_stage(Z, faults.u, faults.n, trials, blk, i, cst, st, faults)
+                estimator_update(est, Z, ring, blk, i, cst, st, fol)
+                alarm_repair_stage(Z, blk, i, tab.nis_alarm, cst.eig_floor)
+                estimator_after_update(est, Z, blk, i)
+                if rec is not None:
+                    if k % rec.every == 0:
+                        record_state(Z, rec, k // rec.every, i, blk)
+                estimator_control_predict(est, Z, blk, i, cst, st, fol)
+                if proc is not None:
+                    truth_noise_stage(Z, proc.normals, proc.chol, trials, blk, i, cst, st,
+                                      (LT[kn, 0], LT[kn, 1], LT[kn, 2], LT[kn, 3], LT[kn, 4]), fol.d)
+                if rec is not None:
+                    if k % rec.every == 0:
+                        for j in range(LANES):
+                            rec.u[k // rec.every, i, 0, blk, j] = Z[blk, i, _VF + j]
+                            rec.u[k // rec.every, i, 1, blk, j] = Z[blk, i, _WF + j]
             # per-step values of the block: NEES, det J_bar of follower 1, smallest distance
             pos = k - seg_start[seg]
             for j in range(LANES):
@@ -1396,7 +1639,7 @@ def soa_chunk(
                 for j in range(LANES):
                     nees_lane[c, blk, j] += Z[blk, i, _NEES + j]
             for j in range(LANES):
-                acc_nees[blk, j] += nees_lane[c, blk, j]
+                acc.nees[blk, j] += nees_lane[c, blk, j]
             for i in range(q):
                 for j in range(LANES):
                     dmin_run[blk, j] = min(dmin_run[blk, j], Z[blk, i, _RHO + j])
@@ -1408,18 +1651,18 @@ def soa_chunk(
             if tract_end:  # hand the tract's sums over and restart them
                 for i in range(q):
                     for j in range(LANES):
-                        acc_rho[seg, blk, j] += Z[blk, i, _ARHO + j]
-                        acc_form[seg, blk, j] += Z[blk, i, _AFORM + j]
+                        acc.rho[seg, blk, j] += Z[blk, i, _ARHO + j]
+                        acc.form[seg, blk, j] += Z[blk, i, _AFORM + j]
                         Z[blk, i, _ARHO + j] = 0.0
                         Z[blk, i, _AFORM + j] = 0.0
                     for a in range(5):
                         for j in range(LANES):
-                            acc_loop[seg, a, blk, j] += Z[blk, i, _AL0 + a * LANES + j]
+                            acc.loop[seg, a, blk, j] += Z[blk, i, _AL0 + a * LANES + j]
                             Z[blk, i, _AL0 + a * LANES + j] = 0.0
                 for j in range(LANES):
-                    min_dist[seg, blk, j] = dmin_run[blk, j]
+                    acc.min_dist[seg, blk, j] = dmin_run[blk, j]
                     dmin_run[blk, j] = np.inf
-                tract_medians(det_buf, k + 1 - seg_start[seg], blk, det_med[seg, blk], med_tmp)
+                tract_medians(det_buf, k + 1 - seg_start[seg], blk, acc.det_med[seg, blk], med_tmp)
 
 
 # ---------------------------------------------------------------------------- driver
@@ -1478,7 +1721,6 @@ def health_params(sc, params) -> np.ndarray:
 
 
 _EMPTY5 = np.zeros((0, 0, 0, 0, 0))
-_EMPTY6 = np.zeros((0, 0, 0, 0, 0, 0))
 
 
 class _ExactFaultDraws:
@@ -1595,10 +1837,8 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     W = params.nis_window
     nblk = (B + LANES - 1) // LANES
     leader, followers, prior = initial_state(sc, params, B)
-    est = params.estimator
-    est_kind = int(est.kernel_id)
-    epar = np.ascontiguousarray(est.kernel_params(), dtype=float)
-    nz = NZ + NE if est_kind == EST_IEKF else NZ
+    est = estimator_lanes(params.estimator)
+    nz = NZ + NE if isinstance(est, IekfLanes) else NZ
     Zv = np.zeros((nblk, q, nz, LANES))
     Zv[:, :, _VF0:_VF0 + 3] = np.moveaxis(_lanes(np.moveaxis(followers, 0, -1), nblk), 2, 0)
     # the estimator's own moments (kernel_state: the polar ones but for the inverse-range EKF)
@@ -1637,33 +1877,38 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     pool = ThreadPoolExecutor(n_threads) if n_threads > 1 else None
     cuts = np.linspace(0, nblk, n_threads + 1).round().astype(int)
     parts = [(int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
-    chol_k = np.ascontiguousarray(chol) if has_proc else np.zeros((q, 3, 3))
+    cst = run_constants(sc, params, fpar, hpar, gate, seed, K)
+    tab = Tables(u_leader, LT, seg_of_step, seg_start, follower_table(d, R, Qd, s_des, gains),
+                 np.ascontiguousarray(params.nis_alarm, dtype=float))
+    lanes = Lanes(Z, ring, dmin_run, trials_l)
+    acc = Accumulators(acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, det_buf, det_med)
+    records = (Records(int(record_every), rec["s_true"], rec["s_est"], rec["P"], rec["u"],
+                       rec["follower"], rec["nis"]) if record_every > 0 else None)
+    f = sc.faults
     try:
         for k0 in range(0, K, C):
             steps = min(C, K - k0)
-            meas = proc = fu = fn = None
+            meas = None
+            proc = ProcessNoise(np.ascontiguousarray(chol), None) if has_proc else None
+            faults = (Faults(float(f.outlier_probability), float(f.outlier_sigma),
+                             float(f.spurious_probability), float(f.drop_probability), blob, None, None)
+                      if faults_on else None)
             if exact:
-                meas, proc = streams.chunk(steps)
+                meas, pn = streams.chunk(steps)
+                if has_proc:
+                    proc = proc._replace(normals=pn)
                 if fdraws is not None:
                     u, n = fdraws.chunk(steps)
-                    fu, fn = _noise_lanes(np.moveaxis(u, -1, 0), nblk), _noise_lanes(np.moveaxis(n, -1, 0), nblk)
-                else:
-                    fu, fn = _EMPTY6, _EMPTY5
-            args = (
-                k0, steps, K, seed, trials_l, u_leader, LT, seg_of_step,
-                Z, ring, dmin_run, d, Qd, R, s_des, gains, fpar, hpar, gate, params.nis_alarm, blob,
-                meas, chol_k, proc, fu, fn, has_proc, faults_on,
-                acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, seg_start, det_buf,
-                det_med, record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u"],
-                rec["follower"], rec["nis"], est_kind, epar,
-            )
+                    faults = faults._replace(u=_noise_lanes(np.moveaxis(u, -1, 0), nblk),
+                                             n=_noise_lanes(np.moveaxis(n, -1, 0), nblk))
+            args = (k0, steps, cst, tab, lanes, acc, est, meas, proc, faults, records)
             if k0 == 0:
                 _jit.compile_note("the vectorised campaign kernel", _jit.COMPILE_TIMES["campaign-soa"],
-                                  soa_chunk, (0, nblk) + args)
+                                  soa_chunk, ((0, nblk),) + args)
             if pool is None:
-                soa_chunk(0, nblk, *args)
+                soa_chunk((0, nblk), *args)
             else:
-                for fut in [pool.submit(soa_chunk, lo, hi, *args) for lo, hi in parts]:
+                for fut in [pool.submit(soa_chunk, part, *args) for part in parts]:
                     fut.result()
             nl = _unlanes(nees_lane[:steps], B)
             nees_sum[k0 : k0 + steps] = nl.sum(axis=1)
@@ -1693,6 +1938,29 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
         )
         out = {k: np.ascontiguousarray(v) for k, v in out.items()}
     return out
+
+
+def run_constants(sc, params, fpar, hpar, gate, seed, steps) -> Consts:
+    """The loop's :class:`Consts` from the packed parameter vectors (by their names)."""
+    from ..compiled import KernelParams as P
+
+    return Consts(
+        dt=float(fpar[P.DT]), rho_min=float(fpar[P.RHO_MIN]), v_max=float(fpar[P.V_MAX]),
+        w_max=float(fpar[P.OMEGA_MAX]), sat_v=bool(fpar[P.SAT_V] > 0.5), sat_w=bool(fpar[P.SAT_W] > 0.5),
+        sig_xi=float(fpar[P.SIG_XI]), sig_psi=float(fpar[P.SIG_PSI]), sig_eta=float(fpar[P.SIG_ETA]),
+        rho_floor=float(fpar[P.RHO_FLOOR]), eig_floor=float(hpar[_H_EIG_FLOOR]),
+        lost_timeout=float(hpar[_H_LOST_TIMEOUT]), stop_lost=bool(hpar[_H_STOP_LOST] > 0.5),
+        gate1=float(gate[1]), gate2=float(gate[2]), seed=int(seed), steps=int(steps))
+
+
+def follower_table(d, R, Qd, s_des, gains) -> np.ndarray:
+    """The followers' constants, one row each in the order of :data:`FOLLOWER_FIELDS`
+    (the symmetric parts of ``R`` and ``Qd``)."""
+    sym = lambda M, a, b: 0.5 * (M[:, a, b] + M[:, b, a])  # noqa: E731
+    cols = [np.asarray(d, dtype=float), R[:, 0, 0], sym(R, 0, 1), R[:, 1, 1],
+            Qd[:, 0, 0], sym(Qd, 0, 1), sym(Qd, 0, 2), Qd[:, 1, 1], sym(Qd, 1, 2), Qd[:, 2, 2],
+            s_des[:, 0], s_des[:, 1], gains[:, 0], gains[:, 1]]
+    return np.ascontiguousarray(np.stack(cols, axis=1), dtype=float)
 
 
 def soa_static(sc, params, u_leader, t):
