@@ -333,3 +333,24 @@ def test_compiled_tract_medians_equal_numpy():
         for blk in range(3):
             tract_medians(buf, n, blk, out, tmp)
             np.testing.assert_array_equal(out, np.median(buf[:n, blk], axis=0))
+
+
+def test_tract_medians_equal_numpy_median():
+    """The kernel's own selection gives numpy's median bit for bit: odd and even counts, ties,
+    sorted and reversed input, one value."""
+    from omniform.campaigns.soa import LANES, tract_medians
+
+    rng = np.random.default_rng(11)
+    for n in (1, 2, 3, 4, 5, 10, 11, 100, 101, 777):
+        for kind in ("normal", "ties", "sorted", "reversed"):
+            a = rng.standard_normal(n)
+            if kind == "ties":
+                a = np.round(a, 1)
+            elif kind == "sorted":
+                a = np.sort(a)
+            elif kind == "reversed":
+                a = np.sort(a)[::-1].copy()
+            buf = np.ascontiguousarray(np.broadcast_to(a[:, None, None], (n, 1, LANES)))
+            out = np.zeros(LANES)
+            tract_medians(buf, n, 0, out, np.zeros(n))
+            assert np.all(out == np.median(a)), (n, kind)

@@ -74,7 +74,7 @@ from numba.extending import overload
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
-from ..compiled import EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF
+from ..compiled import EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF, _eigh3
 from ..estimation.base import Capabilities
 from . import rng as crng
 from .vmath import vatan2, vsincos, vwrap
@@ -1260,7 +1260,7 @@ def repair_lane(Z, blk, i, j, floor):
             elif math.isinf(v):
                 v = 1.0 / floor if v > 0 else 0.0
             P[r, c] = v
-    w, V = np.linalg.eigh(P)
+    w, V = _eigh3(P)
     for m in range(3):
         w[m] = max(w[m], floor)
     for r in range(3):
@@ -1458,12 +1458,51 @@ def record_state(Z, rec, r, i, blk):
 @nb.njit(cache=True, error_model="numpy", nogil=True)
 def tract_medians(buf, n, blk, out, tmp):
     """``out[j]`` = the median of ``buf[:n, blk, j]`` for every lane ``j`` (the tract's values
-    of one lane gathered into ``tmp``, then :func:`numpy.median`'s selection: the middle value,
-    or the mean of the two middle values, as numpy computes it)."""
+    of one lane gathered into ``tmp``, then :func:`select`: the middle value, or the mean of
+    the two middle values, as :func:`numpy.median` computes it)."""
     for j in range(LANES):
         for m in range(n):
             tmp[m] = buf[m, blk, j]
-        out[j] = np.median(tmp[:n])
+        lo = (n - 1) // 2
+        v = select(tmp, n, lo)
+        if n % 2 == 0:  # the smallest of the upper part, which select left above lo
+            w = tmp[lo + 1]
+            for m in range(lo + 2, n):
+                w = min(w, tmp[m])
+            v = (v + w) / 2.0
+        out[j] = v
+
+
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def select(a, n, k):
+    """The ``k``-th smallest of ``a[:n]`` (Hoare's selection with a median-of-three pivot);
+    ``a`` is reordered so that ``a[:k] <= a[k] <= a[k + 1:n]``. Written here rather than
+    :func:`numpy.median`'s, whose compiled form costs seconds of compilation."""
+    lo = 0
+    hi = n - 1
+    while hi > lo:
+        mid = (lo + hi) // 2
+        # median of three to a[hi]
+        if a[mid] < a[lo]:
+            a[mid], a[lo] = a[lo], a[mid]
+        if a[hi] < a[lo]:
+            a[hi], a[lo] = a[lo], a[hi]
+        if a[mid] < a[hi]:
+            a[mid], a[hi] = a[hi], a[mid]
+        pivot = a[hi]
+        store = lo
+        for m in range(lo, hi):
+            if a[m] < pivot:
+                a[m], a[store] = a[store], a[m]
+                store += 1
+        a[store], a[hi] = a[hi], a[store]
+        if store == k:
+            return a[k]
+        if store < k:
+            lo = store + 1
+        else:
+            hi = store - 1
+    return a[k]
 
 
 # ---------------------------------------------------------------------------- kernel
