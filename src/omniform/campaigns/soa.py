@@ -24,7 +24,7 @@ sensor, estimator or controller is a new block, not a new kernel:
   - ``ukf`` -- :func:`ukf_update_block`, :func:`ukf_predict_block`: the seven scaled sigma
     points (:func:`ukf_sigma_block`), circular means, ``P - K S K^T``;
   - ``iekf`` -- the EKF update, then Gauss-Newton iterates (:func:`iekf_smooth_block`,
-    :func:`iekf_linearize_block` on :func:`transition_block` and
+    :func:`iekf_linearize_block` on :func:`omniform.blocks.euler_transition` and
     :func:`covariance_predict_block`, the EKF prediction's own pieces, and the EKF update
     without the gate). A lane stops iterating when its smoothed ``s(k-1|k)`` moves by less
     than the tolerance, and keeps its iterate; a block of lanes stops when its last lane has,
@@ -74,6 +74,7 @@ from numba.extending import overload
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
+from ..blocks import det_jbar, euler_transition, polar_rates
 from ..compiled import EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF, _eigh3
 from ..estimation.base import Capabilities
 from . import rng as crng
@@ -520,32 +521,9 @@ def feedback_linearization_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl
 
 
 @nb.njit(**_JIT)
-def transition_block(s0, s1, s2, vf, wf, vl, wl, d, dt, cg, sg, cp, sp):
-    """Euler step of the model (eq. 2, Sec. III-E) and its Jacobian
-    (:func:`omniform.compiled.transition_block`), from ``cos, sin`` of ``gamma = beta + psi``
-    and of ``psi``.
-
-    Returns ``(rho', psi', beta', a01, a02, a10, a11, a12)``: the next state, angles not
-    wrapped, and the entries of ``A = I + dt ds'/ds`` (rows ``(1, a01, a02)``,
-    ``(a10, a11, a12)``, ``(0, 0, 1)``).
-    """
-    a = -vf * sg + d * wf * cg
-    bb = -vf * cg - d * wf * sg
-    num = a + vl * sp
-    rho_dot = vf * cg + d * wf * sg - vl * cp
-    psi_dot = num / s0 - wl
-    a01 = dt * num
-    a02 = dt * a
-    a10 = dt * (-num / (s0 * s0))
-    a11 = 1.0 + dt * ((bb + vl * cp) / s0)
-    a12 = dt * (bb / s0)
-    return s0 + dt * rho_dot, s1 + dt * psi_dot, s2 + dt * (wl - wf), a01, a02, a10, a11, a12
-
-
-@nb.njit(**_JIT)
 def covariance_predict_block(p00, p01, p02, p11, p12, p22, a01, a02, a10, a11, a12,
                              Q00, Q01, Q02, Q11, Q12, Q22):
-    """``A P A^T + Qd`` (upper triangle) for the Jacobian entries of :func:`transition_block`."""
+    """``A P A^T + Qd`` (upper triangle) for the Jacobian entries of :func:`omniform.blocks.euler_transition`."""
     # T = A P (rows), then T A^T
     T00 = p00 + a01 * p01 + a02 * p02
     T01 = p01 + a01 * p11 + a02 * p12
@@ -566,7 +544,7 @@ def covariance_predict_block(p00, p01, p02, p11, p12, p22, a01, a02, a10, a11, a
 def ekf_predict_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
                       cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22):
     """EKF prediction through the Euler model (Sec. III-E): ``s(k+1|k)`` and ``A P A^T + Qd``."""
-    n0, n1, n2, a01, a02, a10, a11, a12 = transition_block(s0, s1, s2, vf, wf, vl, wl, d, dt,
+    n0, n1, n2, a01, a02, a10, a11, a12 = euler_transition(s0, s1, s2, vf, wf, vl, wl, d, dt,
                                                            cg, sg, cp, sp)
     o00, o01, o02, o11, o12, o22 = covariance_predict_block(
         p00, p01, p02, p11, p12, p22, a01, a02, a10, a11, a12, Q00, Q01, Q02, Q11, Q12, Q22)
@@ -604,14 +582,14 @@ def iekf_smooth_block(o0, o1, o2, t0, t1, t2, c00, c01, c02, c11, c12, c22,
 def iekf_linearize_block(xi0, xi1, xi2, x0, x1, x2, b00, b01, b02, b11, b12, b22,
                          vf, wf, vl, wl, d, dt, Q00, Q01, Q02, Q11, Q12, Q22):
     """Prediction of the iterated EKF linearised about ``xi``: ``Gamma(xi) + A (x0 - xi)`` and
-    ``A P0 A^T + Qd`` (:func:`transition_block`, :func:`covariance_predict_block`).
+    ``A P0 A^T + Qd`` (:func:`omniform.blocks.euler_transition`, :func:`covariance_predict_block`).
 
     Returns the prediction ``(t0, t1, t2)``, its covariance (six entries) and the Jacobian
     entries ``a01, a02, a10, a11, a12``.
     """
     sg, cg = vsincos(xi1 + xi2)
     sp, cp = vsincos(xi1)
-    n0, n1, n2, a01, a02, a10, a11, a12 = transition_block(xi0, xi1, xi2, vf, wf, vl, wl, d, dt,
+    n0, n1, n2, a01, a02, a10, a11, a12 = euler_transition(xi0, xi1, xi2, vf, wf, vl, wl, d, dt,
                                                            cg, sg, cp, sp)
     r0 = x0 - xi0
     r1 = vwrap(x1 - xi1)
@@ -728,12 +706,12 @@ def ukf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
 
 @nb.njit(**_JIT)
 def _ukf_point(rho, psi, beta, vf, wf, vl, wl, d, dt):
-    """One sigma point through the Euler model (eq. 2), angles wrapped."""
+    """One sigma point through the Euler model (eq. 2, :func:`omniform.blocks.polar_rates`),
+    angles wrapped."""
     sg, cg = vsincos(beta + psi)
     sp, cp = vsincos(psi)
-    return (rho + dt * (vf * cg + d * wf * sg - vl * cp),
-            vwrap(psi + dt * ((-vf * sg + d * wf * cg + vl * sp) / rho - wl)),
-            vwrap(beta + dt * (wl - wf)))
+    r_dot, p_dot, b_dot = polar_rates(rho, vf, wf, vl, wl, d, cg, sg, cp, sp)
+    return rho + dt * r_dot, vwrap(psi + dt * p_dot), vwrap(beta + dt * b_dot)
 
 
 @nb.njit(**_JIT)
@@ -1101,7 +1079,7 @@ def iekf_first_stage(Z, blk, i, cst, st, fol):
         x2 = Z[blk, i, _X2 + j]
         sg, cg = vsincos(x1 + x2)
         sp, cp = vsincos(x1)
-        _, _, _, a01, a02, a10, a11, a12 = transition_block(
+        _, _, _, a01, a02, a10, a11, a12 = euler_transition(
             x0, x1, x2, Z[blk, i, _VF + j], Z[blk, i, _WF + j], vl, wl, d, dt, cg, sg, cp, sp)
         Z[blk, i, _O0 + j] = o0
         Z[blk, i, _O1 + j] = o1
@@ -1300,14 +1278,12 @@ def nees_block(e0, e1, e2, p00, p01, p02, p11, p12, p22):
 
 @nb.njit(**_JIT)
 def det_jbar_block(rho, cpt, spt, cf, sf, cl, sl, vf, wf, vl, d):
-    """``det J_bar`` of eq. (13) on the true state (:func:`omniform.models.det_jbar`):
-    ``(-v_F sin g + d omega_F cos g + v_L sin psi) / rho**2``, ``g = beta + psi``, from the
-    ``cos, sin`` of ``psi``, of the follower's and of the leader's heading."""
+    """``det J_bar`` of eq. (13) on the true state (:func:`omniform.blocks.det_jbar`), from the
+    ``cos, sin`` of ``psi``, of the follower's and of the leader's heading (``beta`` is their
+    difference)."""
     cbt = cl * cf + sl * sf
     sbt = sl * cf - cl * sf
-    sgt = sbt * cpt + cbt * spt
-    cgt = cbt * cpt - sbt * spt
-    return (-vf * sgt + d * wf * cgt + vl * spt) / (rho * rho)
+    return det_jbar(rho, vf, wf, vl, d, cbt * cpt - sbt * spt, sbt * cpt + cbt * spt, spt)
 
 
 @nb.njit(**_JIT)
