@@ -111,3 +111,89 @@ def test_resume_gives_identical_results(paper, tmp_path):
     np.testing.assert_array_equal(resumed.nees, full.nees)
     with pytest.raises(ValueError, match="another configuration"):
         run_campaign(sc, trials=6, seed=3, batch_size=2, out_dir=out, resume=True)
+
+
+#: (scenario, overrides, health flags that must occur in the run): the scalar kernel with every
+#: estimator feature around every compiled estimator, controller and the safety filter
+SCALAR_CASES = {
+    "active+gate": ("paper-sim-active", ["estimator.nis_gate=0.999", "faults.outlier_probability=0.1"],
+                    ("rejected_steps",)),
+    "outliers+spurious+alarm": ("paper-sim-active", ["estimator.nis_gate=0.99", "faults.outlier_probability=0.1",
+                                                     "faults.spurious_probability=0.05"],
+                                ("rejected_steps", "diverging_steps")),
+    "ukf+drops": ("paper-sim", ["estimator.kind=ukf", "estimator.nis_gate=0.99",
+                                "faults.drop_probability=0.3", "controller.kind=sinusoid"], ()),
+    "iekf+lost+stop": ("paper-sim", ["estimator.kind=iekf", "faults.blob_loss=[[1,0.5,2.0]]",
+                                     "estimator.lost_timeout=0.5", "estimator.on_lost=stop"],
+                       ("lost_steps",)),
+    "mp-ekf+d0": ("paper-sim-d0", ["estimator.kind=mp-ekf", "faults.drop_probability=0.2"], ()),
+    "safety+drops": ("crossing-safe", ["faults.drop_probability=0.2", "estimator.nis_gate=0.99"], ()),
+    "repair": ("paper-sim", ["estimator.eigenvalue_floor=1e-3", "faults.drop_probability=0.1"],
+               ("repaired_steps",)),
+}
+
+_HEALTH_BITS = {"rejected_steps": 1, "lost_steps": 2, "diverging_steps": 4, "repaired_steps": 8}
+
+
+@pytest.mark.parametrize("case", list(SCALAR_CASES))
+def test_scalar_kernel_with_every_loop_feature_equals_simulate(case):
+    """Gate, faults, lost follower (and stop), NIS alarm and repair in the scalar kernel: the
+    numbers of ``simulate`` with the same seed, and the same health counts."""
+    name, sets, must = SCALAR_CASES[case]
+    sc = load_scenario(name, ["duration=4"] + sets)
+    ref = simulate(sc, trials=3, seed=2)
+    fast = run_campaign(sc, trials=3, seed=2, record_every=1, kernel="scalar")
+    assert fast.summary["kernel"] == "scalar"
+    ts = fast.timeseries
+    np.testing.assert_allclose(estimation_error(ts["s_est"], ref.s_est), 0, atol=1e-9)
+    np.testing.assert_allclose(ts["P"], ref.P, atol=1e-9)
+    np.testing.assert_allclose(ts["u_follower"], ref.u_follower, atol=1e-9)
+    np.testing.assert_allclose(ts["follower_pose"], ref.follower_pose, atol=1e-9)
+    np.testing.assert_allclose(ts["nis"], ref.nis, atol=1e-8)
+    np.testing.assert_allclose(fast.nees, ref.nees, rtol=1e-8)
+    for col, bit in _HEALTH_BITS.items():
+        expected = ((ref.health & bit) > 0).sum(axis=(1, 2))
+        np.testing.assert_array_equal(fast.trials[col], expected, err_msg=col)
+    for col in must:  # the feature acted in this run
+        assert fast.trials[col].sum() > 0, col
+    for ra, rb in zip(fast.summary["segments"], ref.summary()["segments"], strict=True):
+        for key in ("rho_error_rms", "formation_error_rms", "min_inter_robot_distance"):
+            assert ra[key] == pytest.approx(rb[key], rel=1e-8, abs=1e-12), key
+
+
+def test_particle_filter_campaign_equals_simulate():
+    """``estimator.kind=pf`` runs in campaigns (the step-by-step path, the filter's compiled
+    particle loops): the numbers of ``simulate`` draw for draw, whatever the batches, because
+    every trial draws its particles, process noise and resampling from its own streams."""
+    sc = load_scenario("paper-sim", ["duration=2", "estimator.kind=pf", "estimator.pf.particles=64",
+                                     "estimator.nis_gate=0.99", "faults.drop_probability=0.2"])
+    ref = simulate(sc, trials=5, seed=2)
+    fast = run_campaign(sc, trials=5, seed=2, record_every=1, batch_size=2)
+    assert fast.summary["kernel"] == "stepwise" and "pf" in fast.summary["notes"][0]
+    ts = fast.timeseries
+    np.testing.assert_allclose(estimation_error(ts["s_est"], ref.s_est), 0, atol=1e-9)
+    np.testing.assert_allclose(ts["P"], ref.P, atol=1e-9)
+    np.testing.assert_allclose(ts["u_follower"], ref.u_follower, atol=1e-9)
+    np.testing.assert_allclose(fast.nees, ref.nees, rtol=1e-9)
+    a, b = fast.summary, ref.summary()
+    for ra, rb in zip(a["segments"], b["segments"], strict=True):
+        for key in ("rho_error_rms", "formation_error_rms", "det_j_median_abs", "nees_median",
+                    "min_inter_robot_distance", "bearing_formation_error_rms"):
+            assert ra[key] == pytest.approx(rb[key], rel=1e-9, abs=1e-12), key
+        for key, val in rb["control_effort"].items():
+            assert ra["control_effort"][key] == pytest.approx(val, rel=1e-9), key
+    for col, bit in _HEALTH_BITS.items():
+        np.testing.assert_array_equal(fast.trials[col], ((ref.health & bit) > 0).sum(axis=(1, 2)))
+    assert fast.trials["rejected_steps"].sum() > 0
+    alone = run_campaign(sc, seed=2, trial_indices=[3])
+    for col in fast.columns:
+        assert alone.trials[col][0] == fast.trials[col][3], col
+
+
+def test_particle_filter_campaign_cli(tmp_path):
+    out = tmp_path / "pf"
+    r = runner.invoke(app, ["campaign", "--out", str(out), "-n", "2", "--set", "duration=1",
+                            "--set", "estimator.kind=pf", "--set", "estimator.pf.particles=32"])
+    assert r.exit_code == 0, r.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["kernel"] == "stepwise" and s["trials"] == 2

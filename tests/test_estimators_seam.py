@@ -72,12 +72,14 @@ def test_requested_features_follow_the_scenario():
 
 def test_refusals_come_from_the_declarations(monkeypatch):
     sc = load_scenario("paper-sim", ["estimator.nis_gate=0.99"])
+    assert check_campaign_scenario(sc) is None  # the scalar kernel declares the gate
+    # a kernel that did not declare the gate and the lost-follower logic would refuse it: the
+    # refusal is nothing but the declaration
+    paths = dict(engine.PATHS)
+    paths["scalar"] = paths["scalar"]._replace(loop=Capabilities(covariance_repair=True, range_floor=True))
+    monkeypatch.setattr(engine, "PATHS", paths)
     why = check_campaign_scenario(sc)
     assert "gating" in why and "estimator.nis_gate=0.99" in why
-    # a kernel that declared the gate and the lost-follower logic would accept it: the refusal
-    # is nothing but the declaration
-    monkeypatch.setattr(engine, "KERNEL_CAPABILITIES", Capabilities(True, True, True, True, True))
-    assert check_campaign_scenario(sc) is None
     assert refusal(sc, Capabilities(), "x") .startswith("x does not implement")
     assert refusal(sc, None, "x") == "x does not exist"
 
@@ -88,7 +90,9 @@ def test_campaign_refuses_an_estimator_without_compiled_path(monkeypatch):
     sc = load_scenario("paper-sim", ["duration=1"])
     assert "no compiled path" in check_campaign_scenario(sc)
     with pytest.raises(ValueError, match="no compiled path"):
-        run_campaign(sc, trials=1)
+        run_campaign(sc, trials=1, kernel="scalar")
+    # nothing is left without a campaign: the step-by-step path runs the numpy estimator
+    assert run_campaign(sc, trials=1).summary["kernel"] == "stepwise"
     with pytest.raises(ValueError, match="no compiled block"):
         FormationNode.from_scenario(sc, compiled=True)
     assert FormationNode.from_scenario(sc).compiled is False

@@ -281,13 +281,15 @@ def test_kernel_choice_follows_declared_blocks():
     with pytest.raises(ValueError, match="rng"):
         select_kernel(sc, "auto", "fast")
     gated = _sc("estimator.nis_gate=0.99")
-    with pytest.raises(ValueError, match="gate"):
-        select_kernel(gated, "scalar")
+    assert select_kernel(gated, "scalar")[0] == "scalar"  # both kernels gate
     assert select_kernel(gated)[0] == "soa"
     for kind in ESTIMATOR_BLOCKS:
         assert select_kernel(_sc(f"estimator.kind={kind}"), "auto", "counter") == ("soa", "counter", [])
     with pytest.raises(ValueError, match="no estimator block 'pf'"):  # nor a compiled path
-        select_kernel(_sc("estimator.kind=pf"), "auto", "counter")
+        select_kernel(_sc("estimator.kind=pf"), "soa", "counter")
+    kernel, rng, notes = select_kernel(_sc("estimator.kind=pf"), "auto", "counter")
+    assert (kernel, rng) == ("stepwise", "exact")
+    assert "no estimator block 'pf'" in notes[0] and "no compiled path" in notes[1]
 
 
 # ---------------------------------------------------------------- leader table, medians

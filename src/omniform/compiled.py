@@ -18,10 +18,11 @@ Each block does for one follower what the batched numpy functions do for many:
   between steps and hands the polar moments to the rest of the loop, the unscented filter,
   or the iterated EKF (:func:`iekf_update_block`, made of the EKF's blocks), which carries
   the posterior and inputs of its last prediction as well;
-* :func:`node_step` -- :func:`omniform.simulation.closed_loop_update` followed by
+* :func:`loop_step_block` -- :func:`omniform.simulation.closed_loop_update` followed by
   :func:`~omniform.simulation.closed_loop_predict` for the ``q`` followers of one leader,
-  with the loop's health logic (range floor, covariance repair, lost-follower timeout,
-  running-NIS alarm).
+  with the loop's health logic (NIS gate, range floor, covariance repair, lost-follower
+  timeout, running-NIS alarm, stop when lost): the one step body of the on-robot step
+  :func:`node_step` and of the campaign kernel :func:`omniform.campaigns.kernel.run_chunk`.
 
 ``tests/test_compiled.py`` and ``tests/test_campaigns.py`` check them against the numpy
 reference.
@@ -42,7 +43,8 @@ __all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step"
            "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "ukf_update_block",
            "transition_block", "covariance_predict_block", "iekf_update_block",
            "IEKF_STATE_SIZE", "IEKF_COV_COLUMNS",
-           "ukf_predict_block", "masked_innovation"]
+           "ukf_predict_block", "masked_innovation", "loop_step_block", "loop_work",
+           "predict_followers_block", "LOOP_WORK"]
 
 #: ``kernel_id`` of the estimators with a compiled block.
 EST_EKF, EST_MP_EKF, EST_UKF, EST_IEKF = 0, 1, 2, 3
@@ -888,32 +890,42 @@ def estimator_predict_block(kind, epar, s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg
             out_Px[j, 0] = out_Px[j, 0] * a
 
 
+#: Scratch of :func:`loop_step_block` for ``q`` followers (:func:`loop_work`): ``T, A`` (3, 3),
+#: ``Kg`` (3, 2), ``SIG`` (7, 3), the safety filter's ``As`` (q, 2), ``bs`` (q,) and ``Cs``
+#: (1 + q + q(q-1)/2, 2), and ``Qs`` (3, 3), the scaled process noise of the prediction.
+LOOP_WORK = ("T", "A", "Kg", "SIG", "As", "bs", "Cs", "Qs")
+
+
 @nb.njit(**_JIT)
-def node_step(
+def loop_work(q):
+    """The scratch arrays of :func:`loop_step_block` (:data:`LOOP_WORK`) for ``q`` followers,
+    allocated once by a host that calls the block many times."""
+    return (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 2)), np.empty((7, 3)),
+            np.empty((q, 2)), np.empty(q), np.empty((1 + q + q * (q - 1) // 2, 2)),
+            np.empty((3, 3)))
+
+
+@nb.njit(**_JIT)
+def loop_step_block(
     s_prior, P_prior, y, vl, wl, R, Qd, s_des, gains, d, fpar, gate,
     unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, kind, epar,
     ccode, cpar, cst, dt_pred, q_scale,
-    s_post, P_post, u_f, nis, rejected, lost, diverging, repaired, safe,
+    s_post, P_post, u_f, nis, rejected, lost, diverging, repaired, safe, work,
 ):
-    """One on-robot step for ``q`` followers: update, health, control, safety filter, prediction.
+    """The loop's step for the ``q`` followers of one leader, the one body of the on-robot
+    step (:func:`node_step`) and of the campaign kernel
+    (:func:`omniform.campaigns.kernel.run_chunk`): :func:`omniform.simulation.closed_loop_update`
+    (the estimator's update with the NIS gate, bypassed for a follower lost before the
+    update, the range floor and the covariance repair; the lost-follower timeout; the
+    running-NIS alarm; the controller and the safety filter; zero commands for a lost
+    follower when ``stop_lost``) followed by :func:`~omniform.simulation.closed_loop_predict`.
 
-    ``s_prior`` (q, 3), ``P_prior`` (q, 3, 3), ``unseen`` (q,), ``nis_ring`` and ``dof_ring``
-    (q, W) and the controller state ``cst`` (q, :data:`CTRL_STATE_DIM`) are updated in place
-    (the prior becomes that of the next step, predicted over ``dt_pred`` seconds with the
-    process noise ``q_scale Qd``); the posterior, the commands and the flags are written to
-    ``s_post``, ``P_post``, ``u_f``, ``nis``, ``rejected``, ``lost``, ``diverging``,
-    ``repaired``, ``safe`` (safety filter active). ``fpar`` is the campaign kernel's parameter
-    vector (:class:`KernelParams`); ``kind`` and ``epar`` the estimator's ``kernel_id`` and
-    ``kernel_params`` (``s_prior``, ``P_prior`` hold its ``kernel_state``); ``(ccode, cpar)``
-    the controller's (:func:`pack_controller`).
+    Arguments as :func:`node_step`'s; ``work`` is the scratch of :func:`loop_work`.
     """
     q = s_prior.shape[0]
     W = nis_ring.shape[1]
     dt, rho_min, v_max, w_max, sat_v, sat_w, _, _, _, rho_floor, eig_floor = unpack_params(fpar)
-    SIG = np.empty((7, 3))
-    T = np.empty((3, 3))
-    A = np.empty((3, 3))
-    Kg = np.empty((3, 2))
+    T, A, Kg, SIG, As, bs, Cs, Qs = work
     slot = step % W
     for i in range(q):
         m0 = 0.0 if math.isnan(y[i, 0]) else 1.0
@@ -953,25 +965,51 @@ def node_step(
         u_f[i, 1] = wf
         safe[i] = False
     if cpar[6] > 0.5:
-        safety_block(s_post, u_f, vl, d, cpar, safe, np.empty((q, 2)), np.empty(q),
-                     np.empty((1 + q + q * (q - 1) // 2, 2)))
+        safety_block(s_post, u_f, vl, d, cpar, safe, As, bs, Cs)
     for i in range(q):
         if stop_lost and lost[i]:
             u_f[i, 0] = 0.0
             u_f[i, 1] = 0.0
-    node_predict(kind, epar, s_post, P_post, u_f, vl, wl, d, dt_pred, Qd, q_scale, s_prior, P_prior)
+    predict_followers_block(kind, epar, s_post, P_post, u_f, vl, wl, d, dt_pred, Qd, q_scale,
+                            s_prior, P_prior, T, A, SIG, Qs)
 
 
 @nb.njit(**_JIT)
-def node_predict(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x, out_Px):
+def node_step(
+    s_prior, P_prior, y, vl, wl, R, Qd, s_des, gains, d, fpar, gate,
+    unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, kind, epar,
+    ccode, cpar, cst, dt_pred, q_scale,
+    s_post, P_post, u_f, nis, rejected, lost, diverging, repaired, safe,
+):
+    """One on-robot step for ``q`` followers: update, health, control, safety filter, prediction
+    (:func:`loop_step_block`).
+
+    ``s_prior`` (q, 3), ``P_prior`` (q, 3, 3), ``unseen`` (q,), ``nis_ring`` and ``dof_ring``
+    (q, W) and the controller state ``cst`` (q, :data:`CTRL_STATE_DIM`) are updated in place
+    (the prior becomes that of the next step, predicted over ``dt_pred`` seconds with the
+    process noise ``q_scale Qd``); the posterior, the commands and the flags are written to
+    ``s_post``, ``P_post``, ``u_f``, ``nis``, ``rejected``, ``lost``, ``diverging``,
+    ``repaired``, ``safe`` (safety filter active). ``fpar`` is the campaign kernel's parameter
+    vector (:class:`KernelParams`); ``kind`` and ``epar`` the estimator's ``kernel_id`` and
+    ``kernel_params`` (``s_prior``, ``P_prior`` hold its ``kernel_state``); ``(ccode, cpar)``
+    the controller's (:func:`pack_controller`).
+    """
+    loop_step_block(
+        s_prior, P_prior, y, vl, wl, R, Qd, s_des, gains, d, fpar, gate,
+        unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, kind, epar,
+        ccode, cpar, cst, dt_pred, q_scale,
+        s_post, P_post, u_f, nis, rejected, lost, diverging, repaired, safe,
+        loop_work(s_prior.shape[0]),
+    )
+
+
+@nb.njit(**_JIT)
+def predict_followers_block(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x,
+                            out_Px, T, A, SIG, Qs):
     """Prediction of ``q`` followers from the polar posterior ``(s_post, P_post)`` over ``dt``
     seconds with process noise ``q_scale Qd`` by the estimator ``kind``; writes its
-    ``kernel_state`` into ``out_x``, ``out_Px`` (:func:`omniform.simulation.closed_loop_predict`
-    with a per-call ``dt``)."""
-    T = np.empty((3, 3))
-    A = np.empty((3, 3))
-    SIG = np.empty((7, 3))
-    Qs = np.empty((3, 3))
+    ``kernel_state`` into ``out_x``, ``out_Px``. ``T, A, Qs`` (3, 3) and ``SIG`` (7, 3) are
+    scratch."""
     for i in range(s_post.shape[0]):
         for r in range(3):
             for c in range(3):
@@ -983,3 +1021,14 @@ def node_predict(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, ou
         estimator_predict_block(kind, epar, s0, s1, s2, P_post[i], u_f[i, 0], u_f[i, 1], vl, wl,
                                 d[i], dt, math.cos(g), math.sin(g), math.cos(s1), math.sin(s1), Qs,
                                 out_x[i], out_Px[i], T, A, SIG)
+
+
+@nb.njit(**_JIT)
+def node_predict(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x, out_Px):
+    """Prediction of ``q`` followers from the polar posterior ``(s_post, P_post)`` over ``dt``
+    seconds with process noise ``q_scale Qd`` by the estimator ``kind``; writes its
+    ``kernel_state`` into ``out_x``, ``out_Px`` (:func:`omniform.simulation.closed_loop_predict`
+    with a per-call ``dt``; :func:`predict_followers_block`)."""
+    predict_followers_block(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x,
+                            out_Px, np.empty((3, 3)), np.empty((3, 3)), np.empty((7, 3)),
+                            np.empty((3, 3)))

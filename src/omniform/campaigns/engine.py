@@ -21,7 +21,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from ..estimation import nees_band
-from ..estimation.base import Capabilities, intersect, make_estimator, refusal
+from ..estimation.base import ALL as ALL_CAPABILITIES, Capabilities, intersect, make_estimator, refusal
 from ..files import FileError, read_json, write_json, write_npz
 from ..scenarios import Scenario
 from ..scenarios.limits import campaign_bytes, check_run_size, trial_table_bytes
@@ -29,12 +29,14 @@ from ..simulation.closed_loop import NOISE_CHUNK, NoiseStreams, initial_state, t
 from ..simulation.params import LoopParams, leader_inputs, leader_segments, tract_index
 from ..simulation.result import loop_row, tract_row
 from ..compiled import initial_controller_state, pack_controller, pack_params
-from .kernel import run_chunk
+from .stepwise import STEPWISE_BATCH, run_stepwise_batch
+from .kernel import Accumulators, Noise, Records, RunConstants, TrialState, run_chunk
 from ..jit import COMPILE_TIMES, compile_note
-from .soa import HEALTH_COUNTS, RNG_MODES, default_threads, run_soa_batch, soa_refusal, soa_static
+from .soa import BLOCKS, CAPABILITIES as SOA_CAPABILITIES, HEALTH_COUNTS, RNG_MODES, default_threads, run_soa_batch, soa_static
 
 __all__ = ["CampaignResult", "run_campaign", "CampaignSetup", "prepare_campaign", "TRIAL_COLUMNS", "kernel_inputs", "check_campaign_scenario",
-           "check_campaign_size", "Tracts", "KernelStatic"]
+           "check_campaign_size", "Tracts", "KernelStatic", "PATHS",
+           "PathCapabilities", "path_refusal", "select_kernel", "campaign_refusal"]
 
 #: Per-trial columns independent of the tracts (``finite``: 1 if every statistic of the trial
 #: is finite, 0 if the trial diverged, its non-finite cells then empty; ``nees_mean``: time
@@ -89,82 +91,151 @@ def _csv_number(x) -> str:
     return repr(x) if np.isfinite(x) else ""
 
 
-#: Sensors the kernel simulates.
-KERNEL_SENSORS = ("angles",)
-#: Whether the kernel injects sensor faults.
-KERNEL_FAULTS = False
-#: Loop features the kernel implements around the estimator's block: no gate, hence no
-#: refused or missing measurements and no lost followers.
-KERNEL_CAPABILITIES = Capabilities(covariance_repair=True, range_floor=True)
+class PathCapabilities(NamedTuple):
+    """What a campaign path runs, declared once: which kernel runs a scenario and what is
+    refused both follow from these declarations intersected with the components' own
+    (:func:`path_refusal`).
+
+    Attributes
+    ----------
+    name, title : str
+        The path's ``--kernel`` name and how messages name it.
+    loop : Capabilities
+        Loop features the path implements around the estimator
+        (:class:`omniform.estimation.base.Capabilities`); what runs is their intersection with
+        the estimator's declaration (its compiled block's when ``compiled``).
+    sensors : tuple of str
+        The ``sensor.kind`` it simulates.
+    faults : bool
+        Injects the sensor faults of :class:`omniform.sensing.faults.FaultInjector`.
+    safety_filter : bool
+        Runs the inter-robot safety filter (``controller.safety_distance``).
+    compiled : bool
+        Runs the estimator's and the controller's compiled blocks: it needs the estimator to
+        declare one (``Estimator.compiled``) and the controller too
+        (``capabilities.compiled``); otherwise it runs their numpy code.
+    estimators, controllers : tuple of str or None
+        The only kinds it has blocks for (``None``: any that declares what ``compiled`` needs).
+    rng : tuple of str
+        The noise modes it draws.
+    """
+
+    name: str
+    title: str
+    loop: Capabilities
+    sensors: tuple
+    faults: bool
+    safety_filter: bool
+    compiled: bool
+    estimators: tuple | None = None
+    controllers: tuple | None = None
+    rng: tuple = ("exact",)
+
+
+#: The campaign paths in the order ``kernel="auto"`` tries them.
+PATHS = {
+    "soa": PathCapabilities(
+        "soa", "the vectorised kernel", SOA_CAPABILITIES, BLOCKS["sensor"], faults=True,
+        safety_filter=False, compiled=True, estimators=BLOCKS["estimator"],
+        controllers=BLOCKS["controller"], rng=RNG_MODES),
+    "scalar": PathCapabilities(
+        "scalar", "the scalar campaign kernel", ALL_CAPABILITIES, ("angles",), faults=True,
+        safety_filter=True, compiled=True),
+    "stepwise": PathCapabilities(
+        "stepwise", "the step-by-step campaign path", ALL_CAPABILITIES, ("angles",), faults=True,
+        safety_filter=True, compiled=False),
+}
+
+
+def _fault_settings(sc: Scenario) -> str:
+    f = sc.faults
+    on = [f"faults.{k}={getattr(f, k)}" for k in ("drop_probability", "spurious_probability",
+                                                    "outlier_probability") if getattr(f, k)]
+    return ", ".join(on + (["faults.blob_loss"] if f.blob_loss else []))
+
+
+def path_refusal(sc: Scenario, path: PathCapabilities) -> str | None:
+    """Why ``path`` cannot run ``sc`` (``None`` if it can), from the declarations only: the
+    path's (:class:`PathCapabilities`), the estimator's (``capabilities`` / ``compiled``)
+    and the controller's (``capabilities``), against what the scenario names and turns on
+    (:func:`omniform.estimation.base.requested_features`, faults, the safety filter)."""
+    from ..control import controller_class
+
+    who = path.title
+    if sc.sensor.kind not in path.sensors:
+        return f"{who} has no sensor sensor.kind={sc.sensor.kind} (it has {', '.join(path.sensors)})"
+    est = make_estimator(sc.estimator)
+    if path.estimators is not None and est.kind not in path.estimators:
+        return f"{who} has no estimator block {est.kind!r} (it has {', '.join(path.estimators)})"
+    if path.compiled and est.compiled is None:
+        return f"{who} needs a compiled block and estimator.kind={est.kind} has no compiled path"
+    ctl = controller_class(sc.controller.kind)
+    if path.controllers is not None and sc.controller.kind not in path.controllers:
+        return (f"{who} has no controller block {sc.controller.kind!r} "
+                f"(it has {', '.join(path.controllers)})")
+    if path.compiled and not ctl.capabilities.compiled:
+        return f"{who} needs a compiled block and controller.kind {sc.controller.kind!r} has none"
+    if sc.controller.safety_distance is not None and not path.safety_filter:
+        return (f"{who} does not implement the safety filter (asked for by "
+                f"controller.safety_distance={sc.controller.safety_distance})")
+    if sc.faults.active and not path.faults:
+        return f"{who} does not implement sensor faults (asked for by {_fault_settings(sc)})"
+    caps = intersect(path.loop, est.compiled if path.compiled else est.capabilities)
+    return refusal(sc, caps, f"{who} (estimator.kind={est.kind})")
+
+
+def _advice(why: str) -> str:
+    return why + "; use `omniform simulate --trials N`"
 
 
 def campaign_refusal(sc: Scenario) -> str | None:
-    """Why no compiled loop can run ``sc`` (``None`` if one can): see :func:`select_kernel`."""
-    if soa_refusal(sc) is None:
-        return None
-    return check_campaign_scenario(sc)
+    """Why no campaign path can run ``sc`` (``None`` if one can): see :func:`select_kernel`."""
+    whys = [path_refusal(sc, p) for p in PATHS.values()]
+    return None if any(w is None for w in whys) else _advice(whys[0])
 
 
 def check_campaign_scenario(sc: Scenario) -> str | None:
-    """Why the scalar kernel cannot run ``sc`` (``None`` if it can).
-
-    The kernel simulates the sensors of :data:`KERNEL_SENSORS` (and faults if
-    :data:`KERNEL_FAULTS`); of the estimator it runs the compiled block, and refuses every
-    feature the scenario turns on that the estimator's compiled declaration does not list
-    (:func:`omniform.estimation.base.refusal`). Everything refused runs in ``omniform simulate``.
-    """
-    if sc.sensor.kind not in KERNEL_SENSORS:
-        return (f"campaigns run the sensors {', '.join(KERNEL_SENSORS)}; use `omniform simulate` "
-                f"for sensor.kind={sc.sensor.kind}")
-    if sc.faults.active and not KERNEL_FAULTS:
-        return "campaigns do not inject sensor faults; use `omniform simulate --trials N` for them"
-    est = make_estimator(sc.estimator)
-    if est.compiled is None:
-        return (f"estimator.kind={est.kind} has no compiled path for campaigns; "
-                "use `omniform simulate --trials N`")
-    why = refusal(sc, intersect(KERNEL_CAPABILITIES, est.compiled),
-                  f"the campaign kernel (estimator.kind={est.kind})")
-    if why is not None:
-        return why + "; use `omniform simulate --trials N`"
-    from ..control import controller_class
-
-    if not controller_class(sc.controller.kind).capabilities.compiled:
-        return (f"controller.kind {sc.controller.kind!r} has no compiled block; "
-                "use `omniform simulate`")
-    return None
+    """Why the scalar kernel cannot run ``sc`` (``None`` if it can): :func:`path_refusal` of
+    ``PATHS["scalar"]``, with the advice to use ``simulate``."""
+    why = path_refusal(sc, PATHS["scalar"])
+    return None if why is None else _advice(why)
 
 
-#: Campaign kernels: the vectorised structure-of-arrays kernel and the scalar one.
-KERNELS = ("auto", "soa", "scalar")
+#: Campaign kernels: ``auto`` and the paths of :data:`PATHS`: the vectorised
+#: structure-of-arrays kernel, the scalar one, and the step-by-step path of the estimators
+#: without a kernel block (:mod:`omniform.campaigns.stepwise`).
+KERNELS = ("auto",) + tuple(PATHS)
 
 
 def select_kernel(sc: Scenario, kernel: str = "auto", rng: str = "exact") -> tuple[str, str, list]:
     """The kernel and noise mode that run ``sc``, and notes on any substitution.
 
-    ``auto`` takes the structure-of-arrays kernel when it has a block for every component the
-    scenario names (:data:`omniform.campaigns.soa.BLOCKS`), the scalar kernel otherwise. The
-    scalar kernel draws only the exact streams: asked for counter-based noise it says so in
-    the notes rather than change the numbers silently. Raises ``ValueError`` naming what no
-    kernel can run.
+    ``auto`` takes the first path of :data:`PATHS` that accepts ``sc`` (:func:`path_refusal`):
+    the structure-of-arrays kernel when it has a block for every component the scenario
+    names, else the scalar kernel when the estimator and the controller have compiled blocks,
+    else the step-by-step path (:mod:`omniform.campaigns.stepwise`: the reference loop batch
+    by batch, e.g. for the particle filter), with a note saying why the earlier ones did not.
+    A path that draws only the exact streams says so in the notes when asked for
+    counter-based noise rather than change the numbers silently. Raises ``ValueError``
+    naming what the asked-for path (``auto``: the first) does not run.
     """
     if kernel not in KERNELS:
         raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
     if rng not in RNG_MODES:
         raise ValueError(f"rng must be one of {', '.join(RNG_MODES)}, got {rng!r}")
-    why_soa = soa_refusal(sc)
     notes = []
-    if kernel in ("auto", "soa") and why_soa is None:
-        return "soa", rng, notes
-    if kernel == "soa":
-        raise ValueError(why_soa)
-    why = check_campaign_scenario(sc)
-    if why:
-        raise ValueError(why_soa if kernel == "auto" and why_soa else why)
-    if kernel == "auto":
-        notes.append(f"scalar kernel: {why_soa}")
-    if rng != "exact":
-        notes.append("the scalar kernel draws the exact streams (rng = exact)")
-    return "scalar", "exact", notes
+    candidates = list(PATHS.values()) if kernel == "auto" else [PATHS[kernel]]
+    first = None
+    for path in candidates:
+        why = path_refusal(sc, path)
+        if why is None:
+            if rng not in path.rng:
+                notes.append(f"{path.title} draws the exact streams (rng = exact)")
+            return path.name, rng if rng in path.rng else "exact", notes
+        first = first or why
+        if kernel == "auto":
+            notes.append(f"not {path.title}: {why}")
+    raise ValueError(_advice(first))
 
 
 def kernel_compile_note(sc: Scenario, kernel: str = "auto", rng: str = "exact", where: str = "") -> bool:
@@ -177,6 +248,8 @@ def kernel_compile_note(sc: Scenario, kernel: str = "auto", rng: str = "exact", 
     try:
         name, _, _ = select_kernel(sc, kernel, rng)
     except ValueError:  # refused: the run says why, not the note
+        return False
+    if name == "stepwise":  # the estimator's own code announces itself
         return False
     what = "the vectorised campaign kernel" if name == "soa" else "the scalar campaign kernel"
     return compile_note(what + where, COMPILE_TIMES[f"campaign-{name}"],
@@ -307,56 +380,105 @@ def _config_hash(sc: Scenario, seed: int, indices, batch_size: int, record_every
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _run_batch(sc, params, static, seed, idx, record_every):
-    """Run one batch of trials; returns a dict of arrays (what a batch file holds)."""
-    u_leader, seg_of_step, chol = static.u_leader, static.seg_of_step, static.chol
+def scalar_constants(sc, params, static) -> RunConstants:
+    """The scalar kernel's :class:`~omniform.campaigns.kernel.RunConstants` of ``sc``."""
+    from .soa import blob_table
+
+    est = params.estimator
+    f = sc.faults
+    fault_par = (np.array([f.outlier_probability, f.outlier_sigma, f.spurious_probability,
+                           f.drop_probability]) if f.active else np.zeros(0))
+    gate = np.zeros(0) if params.gate is None else np.ascontiguousarray(params.gate, dtype=float)
+    return RunConstants(
+        u_leader=static.u_leader, seg_of_step=static.seg_of_step, d=static.d, Qd=static.Qd,
+        R=static.R, s_des=static.s_des, gains=static.gains, fpar=static.fpar, gate=gate,
+        alarm=np.ascontiguousarray(params.nis_alarm, dtype=float),
+        lost_timeout=float(params.lost_timeout), stop_lost=params.on_lost == "stop",
+        est_kind=int(est.kernel_id), epar=np.ascontiguousarray(est.kernel_params(), dtype=float),
+        ccode=int(static.ccode), cpar=static.cpar,
+        proc_chol=np.ascontiguousarray(static.chol, dtype=float), fault_par=fault_par,
+        blob=blob_table(sc, static.t, params.q))
+
+
+class _FaultDraws:
+    """The draws of :class:`~omniform.sensing.faults.FaultInjector` from the trials' own fault
+    streams (:data:`~omniform.simulation.closed_loop.STREAM_FAULTS`), in its order (each
+    step: 4 q 3 uniforms, then 3 q normals), trials first."""
+
+    def __init__(self, seed, idx, q):
+        from ..simulation.closed_loop import STREAM_FAULTS, stream_generators
+
+        self.gens = stream_generators(seed, idx, STREAM_FAULTS)
+        self.q = q
+
+    def chunk(self, steps):
+        B, q = len(self.gens), self.q
+        u = np.empty((B, steps, 4, q, 3))
+        n = np.empty((B, steps, q, 3))
+        for b, g in enumerate(self.gens):
+            for c in range(steps):
+                u[b, c] = g.random((4, q, 3))
+                n[b, c] = g.standard_normal((q, 3))
+        return u, n
+
+
+_NO_FAULT_U = np.zeros((0, 1, 4, 1, 3))
+_NO_FAULT_N = np.zeros((0, 1, 1, 3))
+_NO_PROC = np.zeros((0, 1, 1, 3))
+
+
+def _run_batch(sc, params, static, seed, idx, record_every, const=None):
+    """Run one batch of trials through the scalar kernel; returns a dict of arrays (what a
+    batch file holds, with the per-trial ``health`` counts)."""
+    const = scalar_constants(sc, params, static) if const is None else const
+    seg_of_step = static.seg_of_step
     q, K, S = params.q, sc.steps, len(static.segs)
+    W = params.nis_window
     B = len(idx)
     leader, followers, prior = initial_state(sc, params, B, seed, idx)
     est = params.estimator
     x, Px = est.kernel_state(prior.belief)
-    s_prior, P_prior = np.ascontiguousarray(x), np.ascontiguousarray(Px)
-    epar = np.ascontiguousarray(est.kernel_params(), dtype=float)
-    ctrl = initial_controller_state(params.controller, prior.s, np.broadcast_to(u_leader[0], (B, 2)))
-    u_prev = np.zeros((B, q, 2))
-    acc_loop = np.zeros((B, S, 5))
-    min_dist = np.full((B, S), np.inf)
+    state = TrialState(
+        leader=np.ascontiguousarray(leader, dtype=float),
+        followers=np.ascontiguousarray(followers, dtype=float),
+        s_prior=np.ascontiguousarray(x, dtype=float), P_prior=np.ascontiguousarray(Px, dtype=float),
+        ctrl=initial_controller_state(params.controller, prior.s,
+                                      np.broadcast_to(static.u_leader[0], (B, 2))),
+        u_prev=np.zeros((B, q, 2)), unseen=np.zeros((B, q), dtype=np.int64),
+        nis_ring=np.zeros((B, q, W)), dof_ring=np.zeros((B, q, W), dtype=np.int64))
+    acc = Accumulators(
+        acc_rho=np.zeros((B, S)), acc_form=np.zeros((B, S)), acc_loop=np.zeros((B, S, 5)),
+        min_dist=np.full((B, S), np.inf), acc_nees=np.zeros(B), final_sq=np.zeros((B, 2)),
+        nees_sum=np.zeros(K), det_j1=np.zeros((B, K)),
+        health=np.zeros((B, len(HEALTH_COUNTS)), dtype=np.int64))
     streams = NoiseStreams([trial_seed_sequence(seed, int(i)) for i in idx], q,
                            [3, 3 if sc.truth.process_noise else 0])
-    det_j1 = np.zeros((B, K))
-    ar, af, an, fin = np.zeros((B, S)), np.zeros((B, S)), np.zeros(B), np.zeros((B, 2))
-    nees_sum = np.zeros(K)
+    faults = _FaultDraws(seed, idx, q) if sc.faults.active else None
     Kr = (K - 1) // record_every + 1 if record_every > 0 else 1
     Br = B if record_every > 0 else 0
-    rec = dict(
-        s_true=np.zeros((Br, Kr, q, 3)), s_est=np.zeros((Br, Kr, q, 3)),
-        P=np.zeros((Br, Kr, q, 3, 3)), u_follower=np.zeros((Br, Kr, q, 2)),
-        leader_pose=np.zeros((Br, Kr, 3)), follower_pose=np.zeros((Br, Kr, q, 3)),
-        nis=np.zeros((Br, Kr, q)),
-    )
-    empty_noise = np.zeros((0, 1, 1, 3))
+    rec = Records(
+        every=int(record_every), s_true=np.zeros((Br, Kr, q, 3)), s_est=np.zeros((Br, Kr, q, 3)),
+        P=np.zeros((Br, Kr, q, 3, 3)), u=np.zeros((Br, Kr, q, 2)), leader=np.zeros((Br, Kr, 3)),
+        follower=np.zeros((Br, Kr, q, 3)), nis=np.zeros((Br, Kr, q)))
     for k0 in range(0, K, NOISE_CHUNK):
         steps = min(NOISE_CHUNK, K - k0)
         meas, proc = streams.chunk(steps)
-        args = (
-            k0, u_leader, seg_of_step, leader, followers, s_prior, P_prior,
-            meas, chol, proc if proc is not None else empty_noise,
-            static.d, static.Qd, static.R, static.s_des, static.gains, static.fpar,
-            ar, af, an, fin, nees_sum, det_j1,
-            record_every, rec["s_true"], rec["s_est"], rec["P"], rec["u_follower"],
-            rec["leader_pose"], rec["follower_pose"], rec["nis"], est.kernel_id, epar,
-            static.ccode, static.cpar, ctrl, u_prev, acc_loop, min_dist,
-        )
+        fu, fn = faults.chunk(steps) if faults is not None else (_NO_FAULT_U, _NO_FAULT_N)
+        noise = Noise(meas=meas, proc=proc if proc is not None else _NO_PROC, fault_u=fu, fault_n=fn)
+        args = (k0, const, state, noise, acc, rec)
         if k0 == 0:
             compile_note("the scalar campaign kernel", COMPILE_TIMES["campaign-scalar"], run_chunk, args)
         run_chunk(*args)
+    det_j1 = acc.det_j1
     det_med = np.stack([np.median(np.abs(det_j1[:, seg_of_step == j]), axis=1) for j in range(S)], 1)
     out = dict(
-        trial=np.asarray(idx, dtype=np.int64), acc_rho=ar, acc_form=af, acc_nees=an,
-        final_sq=fin, det_med=det_med, nees_sum=nees_sum, acc_loop=acc_loop, min_dist=min_dist,
+        trial=np.asarray(idx, dtype=np.int64), acc_rho=acc.acc_rho, acc_form=acc.acc_form,
+        acc_nees=acc.acc_nees, final_sq=acc.final_sq, det_med=det_med, nees_sum=acc.nees_sum,
+        acc_loop=acc.acc_loop, min_dist=acc.min_dist, health=acc.health,
     )
     if record_every > 0:
-        out.update({f"rec_{k}": v for k, v in rec.items()})
+        out.update(rec_s_true=rec.s_true, rec_s_est=rec.s_est, rec_P=rec.P, rec_u_follower=rec.u,
+                   rec_leader_pose=rec.leader, rec_follower_pose=rec.follower, rec_nis=rec.nis)
     return out
 
 
@@ -454,7 +576,7 @@ def prepare_campaign(sc: Scenario, kernel: str = "auto", rng: str = "exact") -> 
         t, u_leader, segs, seg_of_step, fpar, chol, np.ascontiguousarray(params.d),
         np.ascontiguousarray(params.Qd), np.ascontiguousarray(params.R),
         np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.controller.base.k),
-        *pack_controller(params.controller, params.safety),
+        *(pack_controller(params.controller, params.safety) if chosen != "stepwise" else (None, None)),
         *(soa_static(sc, params, u_leader, t) if chosen == "soa" else ()))
     return CampaignSetup(scenario=sc, request=(kernel, rng), kernel=chosen, rng=rng_used, notes=notes,
                          params=params, static=static)
@@ -528,8 +650,8 @@ def _run_campaign(sc, trials, seed, batch_size, record_every, trial_indices, pro
     from .. import arguments as args
 
     sc = args.scenario(sc, "sc")
-    if kernel not in ("auto", "soa", "scalar"):
-        raise args.ArgumentError(f"kernel must be auto, soa or scalar, got {kernel!r}"[:120])
+    if kernel not in KERNELS:
+        raise args.ArgumentError(f"kernel must be {', '.join(KERNELS)}, got {kernel!r}"[:120])
     if rng not in RNG_MODES:
         raise args.ArgumentError(f"rng must be one of {', '.join(RNG_MODES)}, got {rng!r}"[:120])
     if setup is None:
@@ -550,6 +672,9 @@ def _run_campaign(sc, trials, seed, batch_size, record_every, trial_indices, pro
         setup = prepare_campaign(sc, kernel, rng)
     kernel, rng, notes = setup.kernel, setup.rng, setup.notes
     params, static = setup.params, setup.static
+    if kernel == "stepwise":  # the reference loop holds a batch's time series
+        batch_size = min(batch_size, STEPWISE_BATCH)
+    const = scalar_constants(sc, params, static) if kernel == "scalar" else None
     tracts = static.tracts
     t, segs, seg_of_step = tracts
     seg_steps, rate_steps = tracts.steps, tracts.rate_steps
@@ -601,8 +726,10 @@ def _run_campaign(sc, trials, seed, batch_size, record_every, trial_indices, pro
             if kernel == "soa":
                 data = run_soa_batch(sc, params, static, seed, idx, record_every, rng,
                                      threads=n_threads)
+            elif kernel == "stepwise":
+                data = run_stepwise_batch(sc, params, static, seed, idx, record_every)
             else:
-                data = _run_batch(sc, params, static, seed, idx, record_every)
+                data = _run_batch(sc, params, static, seed, idx, record_every, const)
             if path is not None:
                 _save_batch(path, data, campaign_id, bi)
         nees_sum += data["nees_sum"]  # batch order, as in an uninterrupted run

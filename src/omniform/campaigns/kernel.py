@@ -1,35 +1,214 @@
-"""Compiled closed loop for Monte Carlo campaigns (numba).
+"""Compiled closed loop for Monte Carlo campaigns (numba), trial by trial.
 
-The kernel performs, for a block of trials and a chunk of steps, exactly the operations of the
-reference loop :func:`omniform.simulation.simulate` with the noisy-angle sensor — view angles
-(eq. 3), the estimator's update with the range floor and the covariance repair (the blocks of
-:mod:`omniform.compiled` for the estimators that declare a compiled path: ``ekf``, ``iekf``,
-``ukf``, ``mp-ekf``, whose updates share ``masked_innovation``), the scenario's
-controller (eqs. (19)-(20) by default) and safety filter, the estimator's prediction and the
-exact unicycle step (eq. 1) — written
-as scalar loops so that nothing is allocated per step. ``tests/test_campaigns.py`` checks that
-it reproduces the reference path.
+For a block of trials and a chunk of steps the kernel performs exactly the operations of the
+reference loop :func:`omniform.simulation.simulate` with the noisy-angle sensor: view angles
+(eq. 3) with the trial's measurement noise, the sensor faults of
+:class:`omniform.sensing.faults.FaultInjector` from the trial's fault stream, then the loop's
+step :func:`omniform.compiled.loop_step_block` -- the one step body it shares with the on-robot
+step: the estimator's update (``ekf``, ``iekf``, ``ukf``, ``mp-ekf``) with the NIS gate, the
+range floor and the covariance repair, the lost-follower timeout and stop, the running-NIS
+alarm, the scenario's controller and safety filter, the estimator's prediction -- then the
+exact unicycle step (eq. 1), the truth's process noise and the metrics. Nothing is allocated
+per step. ``tests/test_campaigns.py`` and ``tests/test_campaign_conformance.py`` check that it
+reproduces the reference path.
 
-The blocks of :mod:`omniform.compiled` are inlined here; the cache of the kernel is stamped with
-every compiled source of the package (:mod:`omniform.jit`), so an edit of a block recompiles it.
+Inputs come in named bundles (:class:`RunConstants`, :class:`TrialState`, :class:`Noise`,
+:class:`Accumulators`, :class:`Records`), built by :mod:`omniform.campaigns.engine`.
+
+The blocks of :mod:`omniform.compiled` are called from here; the cache of the kernel is stamped
+with every compiled source of the package (:mod:`omniform.jit`), so an edit of a block
+recompiles it.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
-from ..compiled import controller_block, estimator_predict_block, estimator_update_block, safety_block
-from ..compiled import unpack_params
+from ..compiled import loop_step_block, loop_work, unpack_params
 from ..compiled import wrap as _wrap
 
-__all__ = ["run_chunk"]
+__all__ = ["run_chunk", "RunConstants", "TrialState", "Noise", "Accumulators", "Records",
+           "FAULT_PARAMS", "HEALTH_COUNTS"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+
+#: Entries of :attr:`RunConstants.fault_par`, as in :class:`omniform.scenarios.config.Faults`.
+FAULT_PARAMS = ("outlier_probability", "outlier_sigma", "spurious_probability", "drop_probability")
+#: Columns of :attr:`Accumulators.health`: follower-steps with a refused measurement, a lost
+#: follower, the running-NIS alarm and a repaired covariance (the flags of ``simulate``'s
+#: ``health``).
+HEALTH_COUNTS = ("rejected", "lost", "diverging", "repaired")
+
+
+class RunConstants(NamedTuple):
+    """What every batch of a run reads and never writes.
+
+    Attributes
+    ----------
+    u_leader : ndarray, shape (K, 2)
+        Leader input ``(v_L, omega_L)`` at every sample.
+    seg_of_step : ndarray of int64, shape (K,)
+        The leader's tract of every sample.
+    d, Qd, R, s_des, gains : ndarray
+        Marker offsets (q,), process noise (q, 3, 3), measurement noise (q, 2, 2), desired
+        states (q, 2) and base gains (q, 2).
+    fpar : ndarray
+        Loop parameters (:func:`omniform.compiled.pack_params`, with the sensor's noise).
+    gate : ndarray, shape (3,) or (0,)
+        NIS gate thresholds by number of present components; empty: no gate.
+    alarm : ndarray, shape (2 W + 1,)
+        Running-NIS alarm thresholds by degrees of freedom.
+    lost_timeout : float
+        Seconds without an accepted measurement after which a follower is lost, s.
+    stop_lost : bool
+        Zero commands for a lost follower (``estimator.on_lost = stop``).
+    est_kind : int
+        The estimator's ``kernel_id``; ``epar`` its ``kernel_params``.
+    ccode, cpar
+        The packed controller and safety filter (:func:`omniform.compiled.pack_controller`).
+    proc_chol : ndarray, shape (q, 3, 3) or (0, 3, 3)
+        Cholesky factors of ``Qd`` when the truth has process noise, else empty.
+    fault_par : ndarray, shape (4,) or (0,)
+        :data:`FAULT_PARAMS` when faults are injected, else empty.
+    blob : ndarray of uint8, shape (K, q)
+        1 where a lost-blob window hides the follower from the leader.
+    """
+
+    u_leader: np.ndarray
+    seg_of_step: np.ndarray
+    d: np.ndarray
+    Qd: np.ndarray
+    R: np.ndarray
+    s_des: np.ndarray
+    gains: np.ndarray
+    fpar: np.ndarray
+    gate: np.ndarray
+    alarm: np.ndarray
+    lost_timeout: float
+    stop_lost: bool
+    est_kind: int
+    epar: np.ndarray
+    ccode: int
+    cpar: np.ndarray
+    proc_chol: np.ndarray
+    fault_par: np.ndarray
+    blob: np.ndarray
+
+
+class TrialState(NamedTuple):
+    """Everything of a block of ``B`` trials that is carried from step to step (updated in
+    place).
+
+    Attributes
+    ----------
+    leader : (B, 3), followers : (B, q, 3)
+        True poses.
+    s_prior, P_prior : (B, q, n), (B, q, 3, m)
+        The estimator's ``kernel_state`` for the next step.
+    ctrl : (B, q, CTRL_STATE_DIM)
+        The controller's state.
+    u_prev : (B, q, 2)
+        The last commands (for the command rates).
+    unseen : int64 (B, q)
+        Steps since each follower's last accepted measurement.
+    nis_ring : (B, q, W), dof_ring : int64 (B, q, W)
+        The last ``W`` NIS values and their degrees of freedom.
+    """
+
+    leader: np.ndarray
+    followers: np.ndarray
+    s_prior: np.ndarray
+    P_prior: np.ndarray
+    ctrl: np.ndarray
+    u_prev: np.ndarray
+    unseen: np.ndarray
+    nis_ring: np.ndarray
+    dof_ring: np.ndarray
+
+
+class Noise(NamedTuple):
+    """One chunk of ``C`` steps of the trials' exact streams, trials first.
+
+    Attributes
+    ----------
+    meas : (B, C, q, 3)
+        Standard normals of ``(xi, psi, eta)``.
+    proc : (B, C, q, 3) or (0, 1, 1, 3)
+        Standard normals of the truth's process noise, or empty.
+    fault_u : (B, C, 4, q, 3) or empty
+        The uniforms of :class:`~omniform.sensing.faults.FaultInjector` (outlier, spurious,
+        spurious value, drop), or empty when no faults are injected.
+    fault_n : (B, C, q, 3) or empty
+        Its normals (the outliers' errors).
+    """
+
+    meas: np.ndarray
+    proc: np.ndarray
+    fault_u: np.ndarray
+    fault_n: np.ndarray
+
+
+class Accumulators(NamedTuple):
+    """Per-trial sums, updated in place.
+
+    Attributes
+    ----------
+    acc_rho, acc_form : (B, S)
+        Sums over steps and followers of squared ``rho - rho_hat`` and ``rho - rho_des`` per
+        tract.
+    acc_loop : (B, S, 5)
+        Sums of squared ``psi - psi_des``, ``v_F``, ``omega_F`` and of the rates of ``v_F``,
+        ``omega_F`` (from the second step on).
+    min_dist : (B, S)
+        The smallest distance between two robots.
+    acc_nees : (B,)
+        Sum over steps of each trial's 3q-state NEES.
+    final_sq : (B, 2)
+        Sums over followers of the squared range and formation errors at the last step.
+    nees_sum : (K,)
+        Sum over the block of the 3q-state NEES at every step.
+    det_j1 : (B, K)
+        ``det J_bar`` of follower 1 on the true state.
+    health : int64 (B, 4)
+        Follower-steps counted by :data:`HEALTH_COUNTS`.
+    """
+
+    acc_rho: np.ndarray
+    acc_form: np.ndarray
+    acc_loop: np.ndarray
+    min_dist: np.ndarray
+    acc_nees: np.ndarray
+    final_sq: np.ndarray
+    nees_sum: np.ndarray
+    det_j1: np.ndarray
+    health: np.ndarray
+
+
+class Records(NamedTuple):
+    """Decimated time series: every ``every``-th step (``every > 0``) at index
+    ``k // every``; arrays with a zero first axis when nothing is recorded.
+
+    Attributes
+    ----------
+    every : int
+    s_true, s_est : (B, Kr, q, 3); P : (B, Kr, q, 3, 3); u : (B, Kr, q, 2)
+    leader : (B, Kr, 3); follower : (B, Kr, q, 3); nis : (B, Kr, q)
+    """
+
+    every: int
+    s_true: np.ndarray
+    s_est: np.ndarray
+    P: np.ndarray
+    u: np.ndarray
+    leader: np.ndarray
+    follower: np.ndarray
+    nis: np.ndarray
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
@@ -45,91 +224,66 @@ def _cos_sin_sinc(h):
     return math.cos(h), s, s / h
 
 
-@nb.njit(cache=True, error_model="numpy")
-def run_chunk(
-    k0,
-    u_leader,
-    seg_of_step,
-    leader,
-    followers,
-    s_prior,
-    P_prior,
-    meas_noise,
-    proc_chol,
-    proc_noise,
-    d,
-    Qd,
-    R,
-    s_des,
-    gains,
-    fpar,
-    acc_rho,
-    acc_form,
-    acc_nees,
-    final_sq,
-    nees_sum,
-    det_j1,
-    rec_every,
-    rec_s_true,
-    rec_s_est,
-    rec_P,
-    rec_u,
-    rec_leader,
-    rec_follower,
-    rec_nis,
-    est_kind,
-    epar,
-    ccode,
-    cpar,
-    ctrl_state,
-    u_prev,
-    acc_loop,
-    min_dist,
-):
-    """Advance a block of trials by ``meas_noise.shape[1]`` steps starting at step ``k0``.
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _fault_angle(a, u_out, n_out, u_sp, u_val, p_out, sig_out, p_sp):
+    """An outlier, then a spurious blob, on one view angle (:class:`FaultInjector`'s order)."""
+    if u_out < p_out:
+        a = _wrap(a + sig_out * n_out)
+    if u_sp < p_sp:
+        a = _wrap(_TWO_PI * u_val - _PI)
+    return a
 
-    State arrays are updated in place: ``leader`` (B, 3), ``followers`` (B, q, 3),
-    ``s_prior`` (B, q, 3), ``P_prior`` (B, q, 3, 3) hold the world and the EKF prior of the next
-    step, ``ctrl_state`` (B, q, CTRL_STATE_DIM) the controller's state and ``u_prev`` (B, q, 2)
-    the last commands. ``meas_noise`` (B, C, q, 3) are standard normals of ``(xi, psi, eta)``;
-    ``proc_noise`` (B, C, q, 3) those of the truth's process noise when ``proc_chol`` (q, 3, 3)
-    is non-empty. ``(ccode, cpar)`` select the controller and the safety filter
-    (:func:`omniform.compiled.pack_controller`). Accumulators per trial and tract: ``acc_rho``,
-    ``acc_form`` (B, S) sums of squared ``rho - rho_hat`` and ``rho - rho_des``; ``acc_loop``
-    (B, S, 5) sums of squared ``psi - psi_des``, ``v_F``, ``omega_F`` and of the rates of
-    ``v_F``, ``omega_F`` (from the second step on); ``min_dist`` (B, S) the smallest distance
-    between two robots; ``acc_nees`` (B,) the sum over steps of each trial's NEES;
-    ``final_sq`` (B, 2) the sums over followers of the squared range and formation errors at
-    the last step; ``nees_sum`` (K,) sum over the block of the 3q-state NEES; ``det_j1`` (B, K)
-    ``det J_bar`` of follower 1. Every ``rec_every``-th step (``rec_every > 0``) the state is
-    recorded into the ``rec_*`` arrays at index ``k // rec_every`` (``rec_nis``: the
-    update's NIS). ``est_kind`` and ``epar``
-    choose the estimator's block (its ``kernel_id`` and ``kernel_params``); ``s_prior`` and
-    ``P_prior`` then hold its ``kernel_state``.
+
+@nb.njit(cache=True, error_model="numpy")
+def run_chunk(k0, const, state, noise, acc, rec):
+    """Advance a block of trials by ``noise.meas.shape[1]`` steps starting at step ``k0``.
+
+    ``const`` (:class:`RunConstants`) is read; ``state`` (:class:`TrialState`), ``acc``
+    (:class:`Accumulators`) and ``rec`` (:class:`Records`) are updated in place; ``noise``
+    (:class:`Noise`) holds the chunk's draws.
     """
+    leader = state.leader
+    followers = state.followers
+    meas_noise = noise.meas
     B = leader.shape[0]
     C = meas_noise.shape[1]
     q = followers.shape[1]
-    dt, rho_min, v_max, w_max, sat_v, sat_w, sig_xi, sig_psi, sig_eta, rho_floor, eig_floor = unpack_params(fpar)
+    u_leader = const.u_leader
+    d = const.d
+    s_des = const.s_des
+    dt, _, _, _, _, _, sig_xi, sig_psi, sig_eta, _, _ = unpack_params(const.fpar)
     K_total = u_leader.shape[0]
-    has_proc = proc_chol.shape[0] > 0
-    SIG = np.empty((7, 3))
-    safety_on = cpar[6] > 0.5
-    T = np.empty((3, 3))
-    A = np.empty((3, 3))
-    Kg = np.empty((3, 2))
+    has_proc = const.proc_chol.shape[0] > 0
+    faults_on = const.fault_par.shape[0] > 0
+    p_out = p_sp = p_drop = sig_out = 0.0
+    if faults_on:
+        p_out = const.fault_par[0]
+        sig_out = const.fault_par[1]
+        p_sp = const.fault_par[2]
+        p_drop = const.fault_par[3]
+    rec_every = rec.every
+    work = loop_work(q)
+    y = np.empty((q, 2))
     uf = np.empty((q, 2))
     csf = np.empty((q, 2))
     post = np.empty((q, 3))
     Ppost = np.empty((q, 3, 3))
+    nis = np.empty(q)
+    rejected = np.empty(q, dtype=np.bool_)
+    lost = np.empty(q, dtype=np.bool_)
+    diverging = np.empty(q, dtype=np.bool_)
+    repaired = np.empty(q, dtype=np.bool_)
+    safe = np.empty(q, dtype=np.bool_)
     truth = np.empty((q, 7))  # rho, psi, beta, cos psi, sin psi, cos beta, sin beta
     marker = np.empty((q, 2))
-    safe = np.empty(q, dtype=np.bool_)
-    As = np.empty((q, 2))
-    bs = np.empty(q)
-    Cs = np.empty((1 + q + q * (q - 1) // 2, 2))
-    no_gate = np.empty(0)
+    ang = np.empty((q, 3))
     for b in range(B):
+        s_prior_b = state.s_prior[b]
+        P_prior_b = state.P_prior[b]
+        ctrl_b = state.ctrl[b]
+        unseen_b = state.unseen[b]
+        nis_ring_b = state.nis_ring[b]
+        dof_ring_b = state.dof_ring[b]
         for c in range(C):
             k = k0 + c
             if k >= K_total:
@@ -141,10 +295,10 @@ def run_chunk(
             lth = leader[b, 2]
             cl = math.cos(lth)
             sl = math.sin(lth)
-            seg = seg_of_step[k]
-            nees_b = 0.0
-            rec = rec_every > 0 and k % rec_every == 0
+            seg = const.seg_of_step[k]
+            rec_now = rec_every > 0 and k % rec_every == 0
             r_idx = k // rec_every if rec_every > 0 else 0
+            # ---- sensor: true polar state, view angles with noise (sensing.AngleSensor) ----
             for i in range(q):
                 fx = followers[b, i, 0]
                 fy = followers[b, i, 1]
@@ -173,33 +327,47 @@ def run_chunk(
                 truth[i, 4] = by / rho_t
                 truth[i, 5] = cl * cf + sl * sf
                 truth[i, 6] = sl * cf - cl * sf
-                # measured view angles (sensing.true_view_angles + noise). The true psi is the
-                # bearing of P; the true eta follows from xi and the headings:
-                # theta_F + eta = theta_L + xi + pi.
+                # The true psi is the bearing of P; the true eta follows from xi and the
+                # headings: theta_F + eta = theta_L + xi + pi.
                 xi_t = _wrap(math.atan2(fy - ly, fx - lx) - lth)
                 eta_t = _wrap(xi_t + beta_t + _PI)
-                xi = _wrap(xi_t + meas_noise[b, c, i, 0] * sig_xi)
-                psi_m = _wrap(psi_t + meas_noise[b, c, i, 1] * sig_psi)
-                eta = _wrap(eta_t + meas_noise[b, c, i, 2] * sig_eta)
-                y0 = psi_m
-                y1 = _wrap(-xi + eta + _PI)
-                m0 = 1.0
-                m1 = 1.0
-                # ---- estimator update, range floor, covariance repair (simulation.step) ----
+                ang[i, 0] = _wrap(xi_t + meas_noise[b, c, i, 0] * sig_xi)
+                ang[i, 1] = _wrap(psi_t + meas_noise[b, c, i, 1] * sig_psi)
+                ang[i, 2] = _wrap(eta_t + meas_noise[b, c, i, 2] * sig_eta)
+            # ---- injected faults (sensing.faults.FaultInjector.apply) ----
+            if faults_on:
+                fu = noise.fault_u
+                fn = noise.fault_n
+                lead_gone = fu[b, c, 3, 0, 0] < p_drop
+                for i in range(q):
+                    for m in range(3):
+                        ang[i, m] = _fault_angle(ang[i, m], fu[b, c, 0, i, m], fn[b, c, i, m],
+                                                 fu[b, c, 1, i, m], fu[b, c, 2, i, m],
+                                                 p_out, sig_out, p_sp)
+                    if lead_gone or const.blob[k, i] != 0:
+                        ang[i, 0] = np.nan
+                        ang[i, 1] = np.nan
+                    if fu[b, c, 3, i, 2] < p_drop:
+                        ang[i, 2] = np.nan
+            for i in range(q):
+                y[i, 0] = ang[i, 1]
+                y[i, 1] = _wrap(-ang[i, 0] + ang[i, 2] + _PI)
+            # ---- the loop's step: update, health, control, safety, prediction ----
+            loop_step_block(
+                s_prior_b, P_prior_b, y, vl, wl, const.R, const.Qd, s_des, const.gains, d,
+                const.fpar, const.gate, unseen_b, nis_ring_b, dof_ring_b, k, const.alarm,
+                const.lost_timeout, const.stop_lost, const.est_kind, const.epar, const.ccode,
+                const.cpar, ctrl_b, dt, 1.0,
+                post, Ppost, uf, nis, rejected, lost, diverging, repaired, safe, work,
+            )
+            # ---- metrics and records ----
+            nees_b = 0.0
+            for i in range(q):
                 Pp = Ppost[i]
-                s0, s1, s2, _nis, _rej, _rep = estimator_update_block(
-                    est_kind, epar, s_prior[b, i], P_prior[b, i], y0, y1, m0, m1, R[i], no_gate,
-                    False, rho_floor, eig_floor, Pp, T, A, Kg, SIG,
-                )
-                post[i, 0] = s0
-                post[i, 1] = s1
-                post[i, 2] = s2
-                if rec:
-                    rec_nis[b, r_idx, i] = _nis
-                # ---- NEES of this block (consistency.nees) ----
-                e0 = rho_t - s0
-                e1 = _wrap(psi_t - s1)
-                e2 = _wrap(beta_t - s2)
+                # NEES of this block (consistency.nees)
+                e0 = truth[i, 0] - post[i, 0]
+                e1 = _wrap(truth[i, 1] - post[i, 1])
+                e2 = _wrap(truth[i, 2] - post[i, 2])
                 c00 = Pp[1, 1] * Pp[2, 2] - Pp[1, 2] * Pp[2, 1]
                 c01 = -(Pp[1, 0] * Pp[2, 2] - Pp[1, 2] * Pp[2, 0])
                 c02 = Pp[1, 0] * Pp[2, 1] - Pp[1, 1] * Pp[2, 0]
@@ -210,18 +378,10 @@ def run_chunk(
                 quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
                         + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
                 nees_b += quad / detP
-            # ---- control (control.Controller.control), then the safety filter ----
-            for i in range(q):
-                vf, wf = controller_block(
-                    ccode, cpar, post[i, 0], post[i, 1], post[i, 2], Ppost[i, 0, 0],
-                    ctrl_state[b, i], s_des[i, 0], s_des[i, 1], gains[i, 0], gains[i, 1], d[i],
-                    vl, wl, dt, rho_min, v_max, w_max, sat_v, sat_w,
-                )
-                uf[i, 0] = vf
-                uf[i, 1] = wf
-            if safety_on:
-                safety_block(post, uf, vl, d, cpar, safe, As, bs, Cs)
-            # ---- metrics, records, EKF prediction ----
+                acc.health[b, 0] += 1 if rejected[i] else 0
+                acc.health[b, 1] += 1 if lost[i] else 0
+                acc.health[b, 2] += 1 if diverging[i] else 0
+                acc.health[b, 3] += 1 if repaired[i] else 0
             dmin = np.inf
             for i in range(q):
                 if truth[i, 0] < dmin:
@@ -230,16 +390,12 @@ def run_chunk(
                     dd = math.hypot(marker[i, 0] - marker[j, 0], marker[i, 1] - marker[j, 1])
                     if dd < dmin:
                         dmin = dd
-            if dmin < min_dist[b, seg]:
-                min_dist[b, seg] = dmin
+            if dmin < acc.min_dist[b, seg]:
+                acc.min_dist[b, seg] = dmin
             for i in range(q):
                 di = d[i]
                 vf = uf[i, 0]
                 wf = uf[i, 1]
-                s0 = post[i, 0]
-                s1 = post[i, 1]
-                s2 = post[i, 2]
-                Pp = Ppost[i]
                 rho_t = truth[i, 0]
                 # det J_bar on the true state; sin/cos of psi_t and beta_t from the geometry
                 cpt = truth[i, 3]
@@ -250,53 +406,41 @@ def run_chunk(
                 cgt = cbt * cpt - sbt * spt
                 dj = (-vf * sgt + di * wf * cgt + vl * spt) / (rho_t * rho_t)
                 if i == 0:
-                    det_j1[b, k] = dj
-                er = rho_t - s0
+                    acc.det_j1[b, k] = dj
+                er = rho_t - post[i, 0]
                 ef = rho_t - s_des[i, 0]
                 ep = _wrap(truth[i, 1] - s_des[i, 1])
-                acc_rho[b, seg] += er * er
-                acc_form[b, seg] += ef * ef
-                acc_loop[b, seg, 0] += ep * ep
-                acc_loop[b, seg, 1] += vf * vf
-                acc_loop[b, seg, 2] += wf * wf
+                acc.acc_rho[b, seg] += er * er
+                acc.acc_form[b, seg] += ef * ef
+                acc.acc_loop[b, seg, 0] += ep * ep
+                acc.acc_loop[b, seg, 1] += vf * vf
+                acc.acc_loop[b, seg, 2] += wf * wf
                 if k > 0:
-                    dv = (vf - u_prev[b, i, 0]) / dt
-                    dw = (wf - u_prev[b, i, 1]) / dt
-                    acc_loop[b, seg, 3] += dv * dv
-                    acc_loop[b, seg, 4] += dw * dw
-                u_prev[b, i, 0] = vf
-                u_prev[b, i, 1] = wf
+                    dv = (vf - state.u_prev[b, i, 0]) / dt
+                    dw = (wf - state.u_prev[b, i, 1]) / dt
+                    acc.acc_loop[b, seg, 3] += dv * dv
+                    acc.acc_loop[b, seg, 4] += dw * dw
+                state.u_prev[b, i, 0] = vf
+                state.u_prev[b, i, 1] = wf
                 if k == K_total - 1:
-                    final_sq[b, 0] += er * er
-                    final_sq[b, 1] += ef * ef
-                if rec:
-                    rec_s_true[b, r_idx, i, 0] = rho_t
-                    rec_s_true[b, r_idx, i, 1] = truth[i, 1]
-                    rec_s_true[b, r_idx, i, 2] = truth[i, 2]
-                    rec_s_est[b, r_idx, i, 0] = s0
-                    rec_s_est[b, r_idx, i, 1] = s1
-                    rec_s_est[b, r_idx, i, 2] = s2
+                    acc.final_sq[b, 0] += er * er
+                    acc.final_sq[b, 1] += ef * ef
+                if rec_now:
                     for r in range(3):
+                        rec.s_true[b, r_idx, i, r] = truth[i, r]
+                        rec.s_est[b, r_idx, i, r] = post[i, r]
+                        rec.follower[b, r_idx, i, r] = followers[b, i, r]
                         for cc in range(3):
-                            rec_P[b, r_idx, i, r, cc] = Pp[r, cc]
-                    rec_u[b, r_idx, i, 0] = vf
-                    rec_u[b, r_idx, i, 1] = wf
-                    rec_follower[b, r_idx, i, 0] = followers[b, i, 0]
-                    rec_follower[b, r_idx, i, 1] = followers[b, i, 1]
-                    rec_follower[b, r_idx, i, 2] = followers[b, i, 2]
-                # ---- estimator prediction ----
-                if k + 1 < K_total:
-                    g = s1 + s2
-                    estimator_predict_block(est_kind, epar, s0, s1, s2, Pp, vf, wf, vl, wl, di, dt,
-                                            math.cos(g), math.sin(g), math.cos(s1), math.sin(s1),
-                                            Qd[i], s_prior[b, i], P_prior[b, i], T, A,
-                                            SIG)
-            nees_sum[k] += nees_b
-            acc_nees[b] += nees_b
-            if rec:
-                rec_leader[b, r_idx, 0] = lx
-                rec_leader[b, r_idx, 1] = ly
-                rec_leader[b, r_idx, 2] = lth
+                            rec.P[b, r_idx, i, r, cc] = Ppost[i, r, cc]
+                    rec.u[b, r_idx, i, 0] = vf
+                    rec.u[b, r_idx, i, 1] = wf
+                    rec.nis[b, r_idx, i] = nis[i]
+            acc.nees_sum[k] += nees_b
+            acc.acc_nees[b] += nees_b
+            if rec_now:
+                rec.leader[b, r_idx, 0] = lx
+                rec.leader[b, r_idx, 1] = ly
+                rec.leader[b, r_idx, 2] = lth
             # ---- world step (models.unicycle_step) ----
             if k + 1 < K_total:
                 dth = wl * dt
@@ -320,7 +464,7 @@ def run_chunk(
                     followers[b, i, 1] = followers[b, i, 1] + chord * (sf * ch + cf * sh)
                     followers[b, i, 2] = _wrap(fth + dth)
                 if has_proc:
-                    _truth_process_noise(b, c, leader, followers, d, proc_chol, proc_noise)
+                    _truth_process_noise(b, c, leader, followers, d, const.proc_chol, noise.proc)
 
 
 @nb.njit(cache=True, error_model="numpy")
