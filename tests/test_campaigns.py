@@ -163,8 +163,9 @@ def test_scalar_kernel_with_every_loop_feature_equals_simulate(case):
 
 def test_particle_filter_campaign_equals_simulate():
     """``estimator.kind=pf`` runs in campaigns (the step-by-step path, the filter's compiled
-    particle loops): the numbers of ``simulate`` draw for draw, whatever the batches, because
-    every trial draws its particles, process noise and resampling from its own streams."""
+    particle loops): the numbers of ``simulate`` with the same draws, whatever the batches,
+    because every trial draws its particles, process noise and resampling from its own
+    streams."""
     sc = load_scenario("paper-sim", ["duration=2", "estimator.kind=pf", "estimator.pf.particles=64",
                                      "estimator.nis_gate=0.99", "faults.drop_probability=0.2"])
     ref = simulate(sc, trials=5, seed=2)
@@ -185,9 +186,11 @@ def test_particle_filter_campaign_equals_simulate():
     for col, bit in _HEALTH_BITS.items():
         np.testing.assert_array_equal(fast.trials[col], ((ref.health & bit) > 0).sum(axis=(1, 2)))
     assert fast.trials["rejected_steps"].sum() > 0
+    # a trial replays alone: the same draws; numpy's arithmetic over a batch of another size
+    # may round the last bit differently
     alone = run_campaign(sc, seed=2, trial_indices=[3])
     for col in fast.columns:
-        assert alone.trials[col][0] == fast.trials[col][3], col
+        assert alone.trials[col][0] == pytest.approx(fast.trials[col][3], rel=1e-12, abs=1e-15), col
 
 
 def test_particle_filter_campaign_cli(tmp_path):

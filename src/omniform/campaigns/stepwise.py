@@ -7,8 +7,9 @@ particles at once). A campaign runs such an estimator through
 :func:`omniform.simulation.simulate` on each batch of trials and reduces the batch's time
 series to the kernels' per-trial summaries (:func:`batch_from_result`), so the campaign's
 batches, files, resume and tables are those of the compiled kernels and its numbers are those
-of ``simulate --trials N`` with the same seed, draw for draw (each trial draws from its own
-streams, so a trial's numbers do not depend on the batch it is run in).
+of ``simulate --trials N`` with the same seed and the same draws (each trial draws from its
+own streams, so a trial's draws do not depend on the batch it is run in; numpy's arithmetic
+over a batch of another size may round the last bit differently).
 
 Memory: ``simulate`` keeps a batch's full time series, so the batch is at most
 :data:`STEPWISE_BATCH` trials.
