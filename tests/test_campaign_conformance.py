@@ -25,8 +25,11 @@ SHORT = ["duration=1.5", "estimator.pf.particles=32"]
 FEATURES = {
     "plain": ([], None),
     "gating": (["estimator.nis_gate=0.9"], "gating"),
+    # with the gate, as a run with outliers and spurious blobs needs it: ungated, they drive
+    # rho_hat to its floor, and in that diverged filter the last bits by which a compiled block
+    # and its numpy estimator differ grow past 1e-9
     "faults": (["faults.outlier_probability=0.1", "faults.spurious_probability=0.05",
-                "faults.drop_probability=0.2"], "sensor faults"),
+                "faults.drop_probability=0.2", "estimator.nis_gate=0.999"], "sensor faults"),
     "lost_follower": (["faults.blob_loss=[[1,0.2,0.8]]", "estimator.lost_timeout=0.3",
                        "estimator.on_lost=stop"], "lost follower"),
     "safety_filter": (["controller.safety_distance=0.25"], "safety filter"),
