@@ -242,9 +242,46 @@ def run_chunk(k0, const, state, noise, acc, rec):
     (:class:`Accumulators`) and ``rec`` (:class:`Records`) are updated in place; ``noise``
     (:class:`Noise`) holds the chunk's draws.
     """
+    # every array taken out of its bundle once: an attribute read inside the loops would take
+    # (and drop) a reference to the array each time
     leader = state.leader
     followers = state.followers
+    u_prev = state.u_prev
     meas_noise = noise.meas
+    fault_u = noise.fault_u
+    fault_n = noise.fault_n
+    proc_noise = noise.proc
+    seg_of_step = const.seg_of_step
+    blob = const.blob
+    R = const.R
+    Qd = const.Qd
+    gains = const.gains
+    fpar = const.fpar
+    gate = const.gate
+    alarm = const.alarm
+    epar = const.epar
+    cpar = const.cpar
+    proc_chol = const.proc_chol
+    acc_rho = acc.acc_rho
+    acc_form = acc.acc_form
+    acc_loop = acc.acc_loop
+    min_dist = acc.min_dist
+    acc_nees = acc.acc_nees
+    final_sq = acc.final_sq
+    nees_sum = acc.nees_sum
+    det_j1 = acc.det_j1
+    health = acc.health
+    rec_s_true = rec.s_true
+    rec_s_est = rec.s_est
+    rec_P = rec.P
+    rec_u = rec.u
+    rec_leader = rec.leader
+    rec_follower = rec.follower
+    rec_nis = rec.nis
+    lost_timeout = const.lost_timeout
+    stop_lost = const.stop_lost
+    est_kind = const.est_kind
+    ccode = const.ccode
     B = leader.shape[0]
     C = meas_noise.shape[1]
     q = followers.shape[1]
@@ -295,7 +332,7 @@ def run_chunk(k0, const, state, noise, acc, rec):
             lth = leader[b, 2]
             cl = math.cos(lth)
             sl = math.sin(lth)
-            seg = const.seg_of_step[k]
+            seg = seg_of_step[k]
             rec_now = rec_every > 0 and k % rec_every == 0
             r_idx = k // rec_every if rec_every > 0 else 0
             # ---- sensor: true polar state, view angles with noise (sensing.AngleSensor) ----
@@ -336,15 +373,15 @@ def run_chunk(k0, const, state, noise, acc, rec):
                 ang[i, 2] = _wrap(eta_t + meas_noise[b, c, i, 2] * sig_eta)
             # ---- injected faults (sensing.faults.FaultInjector.apply) ----
             if faults_on:
-                fu = noise.fault_u
-                fn = noise.fault_n
+                fu = fault_u
+                fn = fault_n
                 lead_gone = fu[b, c, 3, 0, 0] < p_drop
                 for i in range(q):
                     for m in range(3):
                         ang[i, m] = _fault_angle(ang[i, m], fu[b, c, 0, i, m], fn[b, c, i, m],
                                                  fu[b, c, 1, i, m], fu[b, c, 2, i, m],
                                                  p_out, sig_out, p_sp)
-                    if lead_gone or const.blob[k, i] != 0:
+                    if lead_gone or blob[k, i] != 0:
                         ang[i, 0] = np.nan
                         ang[i, 1] = np.nan
                     if fu[b, c, 3, i, 2] < p_drop:
@@ -354,10 +391,10 @@ def run_chunk(k0, const, state, noise, acc, rec):
                 y[i, 1] = _wrap(-ang[i, 0] + ang[i, 2] + _PI)
             # ---- the loop's step: update, health, control, safety, prediction ----
             loop_step_block(
-                s_prior_b, P_prior_b, y, vl, wl, const.R, const.Qd, s_des, const.gains, d,
-                const.fpar, const.gate, unseen_b, nis_ring_b, dof_ring_b, k, const.alarm,
-                const.lost_timeout, const.stop_lost, const.est_kind, const.epar, const.ccode,
-                const.cpar, ctrl_b, dt, 1.0,
+                s_prior_b, P_prior_b, y, vl, wl, R, Qd, s_des, gains, d,
+                fpar, gate, unseen_b, nis_ring_b, dof_ring_b, k, alarm,
+                lost_timeout, stop_lost, est_kind, epar, ccode,
+                cpar, ctrl_b, dt, 1.0,
                 post, Ppost, uf, nis, rejected, lost, diverging, repaired, safe, work,
             )
             # ---- metrics and records ----
@@ -378,10 +415,10 @@ def run_chunk(k0, const, state, noise, acc, rec):
                 quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
                         + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
                 nees_b += quad / detP
-                acc.health[b, 0] += 1 if rejected[i] else 0
-                acc.health[b, 1] += 1 if lost[i] else 0
-                acc.health[b, 2] += 1 if diverging[i] else 0
-                acc.health[b, 3] += 1 if repaired[i] else 0
+                health[b, 0] += 1 if rejected[i] else 0
+                health[b, 1] += 1 if lost[i] else 0
+                health[b, 2] += 1 if diverging[i] else 0
+                health[b, 3] += 1 if repaired[i] else 0
             dmin = np.inf
             for i in range(q):
                 if truth[i, 0] < dmin:
@@ -390,8 +427,8 @@ def run_chunk(k0, const, state, noise, acc, rec):
                     dd = math.hypot(marker[i, 0] - marker[j, 0], marker[i, 1] - marker[j, 1])
                     if dd < dmin:
                         dmin = dd
-            if dmin < acc.min_dist[b, seg]:
-                acc.min_dist[b, seg] = dmin
+            if dmin < min_dist[b, seg]:
+                min_dist[b, seg] = dmin
             for i in range(q):
                 di = d[i]
                 vf = uf[i, 0]
@@ -406,41 +443,41 @@ def run_chunk(k0, const, state, noise, acc, rec):
                 cgt = cbt * cpt - sbt * spt
                 dj = (-vf * sgt + di * wf * cgt + vl * spt) / (rho_t * rho_t)
                 if i == 0:
-                    acc.det_j1[b, k] = dj
+                    det_j1[b, k] = dj
                 er = rho_t - post[i, 0]
                 ef = rho_t - s_des[i, 0]
                 ep = _wrap(truth[i, 1] - s_des[i, 1])
-                acc.acc_rho[b, seg] += er * er
-                acc.acc_form[b, seg] += ef * ef
-                acc.acc_loop[b, seg, 0] += ep * ep
-                acc.acc_loop[b, seg, 1] += vf * vf
-                acc.acc_loop[b, seg, 2] += wf * wf
+                acc_rho[b, seg] += er * er
+                acc_form[b, seg] += ef * ef
+                acc_loop[b, seg, 0] += ep * ep
+                acc_loop[b, seg, 1] += vf * vf
+                acc_loop[b, seg, 2] += wf * wf
                 if k > 0:
-                    dv = (vf - state.u_prev[b, i, 0]) / dt
-                    dw = (wf - state.u_prev[b, i, 1]) / dt
-                    acc.acc_loop[b, seg, 3] += dv * dv
-                    acc.acc_loop[b, seg, 4] += dw * dw
-                state.u_prev[b, i, 0] = vf
-                state.u_prev[b, i, 1] = wf
+                    dv = (vf - u_prev[b, i, 0]) / dt
+                    dw = (wf - u_prev[b, i, 1]) / dt
+                    acc_loop[b, seg, 3] += dv * dv
+                    acc_loop[b, seg, 4] += dw * dw
+                u_prev[b, i, 0] = vf
+                u_prev[b, i, 1] = wf
                 if k == K_total - 1:
-                    acc.final_sq[b, 0] += er * er
-                    acc.final_sq[b, 1] += ef * ef
+                    final_sq[b, 0] += er * er
+                    final_sq[b, 1] += ef * ef
                 if rec_now:
                     for r in range(3):
-                        rec.s_true[b, r_idx, i, r] = truth[i, r]
-                        rec.s_est[b, r_idx, i, r] = post[i, r]
-                        rec.follower[b, r_idx, i, r] = followers[b, i, r]
+                        rec_s_true[b, r_idx, i, r] = truth[i, r]
+                        rec_s_est[b, r_idx, i, r] = post[i, r]
+                        rec_follower[b, r_idx, i, r] = followers[b, i, r]
                         for cc in range(3):
-                            rec.P[b, r_idx, i, r, cc] = Ppost[i, r, cc]
-                    rec.u[b, r_idx, i, 0] = vf
-                    rec.u[b, r_idx, i, 1] = wf
-                    rec.nis[b, r_idx, i] = nis[i]
-            acc.nees_sum[k] += nees_b
-            acc.acc_nees[b] += nees_b
+                            rec_P[b, r_idx, i, r, cc] = Ppost[i, r, cc]
+                    rec_u[b, r_idx, i, 0] = vf
+                    rec_u[b, r_idx, i, 1] = wf
+                    rec_nis[b, r_idx, i] = nis[i]
+            nees_sum[k] += nees_b
+            acc_nees[b] += nees_b
             if rec_now:
-                rec.leader[b, r_idx, 0] = lx
-                rec.leader[b, r_idx, 1] = ly
-                rec.leader[b, r_idx, 2] = lth
+                rec_leader[b, r_idx, 0] = lx
+                rec_leader[b, r_idx, 1] = ly
+                rec_leader[b, r_idx, 2] = lth
             # ---- world step (models.unicycle_step) ----
             if k + 1 < K_total:
                 dth = wl * dt
@@ -464,7 +501,7 @@ def run_chunk(k0, const, state, noise, acc, rec):
                     followers[b, i, 1] = followers[b, i, 1] + chord * (sf * ch + cf * sh)
                     followers[b, i, 2] = _wrap(fth + dth)
                 if has_proc:
-                    _truth_process_noise(b, c, leader, followers, d, const.proc_chol, noise.proc)
+                    _truth_process_noise(b, c, leader, followers, d, proc_chol, proc_noise)
 
 
 @nb.njit(cache=True, error_model="numpy")
