@@ -241,12 +241,16 @@ def test_the_digest_follows_the_jitted_sources_only(tmp_path):
     (pkg / "sub").mkdir()
     (pkg / "sub" / "d.py").write_text("from ..jit import compile_note\n")
     (pkg / "sub" / "e.py").write_text('"""numba is named here only."""\nfrom . import jitter\n')
+    (pkg / "sub" / "f.py").write_text("from numba import njit\n")
     found = {p.relative_to(pkg).as_posix() for p in jit.jitted_sources(str(pkg))}
-    assert found == {"a.py", "b.py", "sub/d.py"}
+    # the modules that import numba: one that only imports the locator module (or its
+    # compile note) holds no compiled code
+    assert found == {"a.py", "sub/f.py"}
     d0 = jit.library_digest(str(pkg))
     (pkg / "c.py").write_text("x = 2\n")
-    assert jit.library_digest(str(pkg)) == d0  # a file without compiled code
     (pkg / "sub" / "d.py").write_text("from ..jit import compile_note  # edited\n")
+    assert jit.library_digest(str(pkg)) == d0  # files without compiled code
+    (pkg / "sub" / "f.py").write_text("from numba import njit  # edited\n")
     assert jit.library_digest(str(pkg)) != d0
 
 

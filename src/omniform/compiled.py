@@ -36,6 +36,8 @@ import numba as nb
 from . import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
+from .blocks import euler_transition, polar_rates
+
 __all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step", "KernelParams",
            "pack_params", "ControlKernelParams", "CONTROLLER_CODES", "pack_controller",
            "controller_block", "safety_block", "CTRL_STATE_DIM", "node_predict",
@@ -77,7 +79,7 @@ def pack_params(params, sigma=(0.0, 0.0, 0.0)) -> np.ndarray:
     return fpar
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def unpack_params(fpar):
     """``(dt, rho_min, v_max, omega_max, saturate_v, saturate_omega, sigma_xi, sigma_psi,
     sigma_eta, rho_floor, eigenvalue_floor)`` from a :func:`pack_params` vector."""
@@ -85,7 +87,7 @@ def unpack_params(fpar):
             fpar[6], fpar[7], fpar[8], fpar[9], fpar[10])
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def wrap(a):
     """:func:`omniform.geometry.wrap_angle` for one angle (fast exit when already in range)."""
     if a > -_PI and a <= _PI:
@@ -96,7 +98,7 @@ def wrap(a):
     return w
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def masked_innovation(S00, S01, S10, S11, y0, y1, z0, z1, m0, m1, gate, force):
     """Innovation, inverse innovation covariance, NIS and gate of a masked 2-component
     measurement, shared by every compiled update.
@@ -129,7 +131,7 @@ def masked_innovation(S00, S01, S10, S11, y0, y1, z0, z1, m0, m1, gate, force):
     return nu0, nu1, (S00, S01, S10, S11), (i00, i01, i10, i11), nis, rejected
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def update_block(s, P, y0, y1, m0, m1, R, gate, force, T, A, Kg):
     """EKF update of one follower. ``P`` (3, 3) is overwritten with the posterior.
 
@@ -192,7 +194,7 @@ def update_block(s, P, y0, y1, m0, m1, R, gate, force, T, A, Kg):
     return s0, s1, s2, nis, False
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def control_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w):
     """Feedback-linearizing control (eqs. 19-20) of one follower on its estimate, for a fixed
     formation (:func:`tracking_block` with zero reference rates).
@@ -252,7 +254,7 @@ def initial_controller_state(controller, s_hat, u_l) -> np.ndarray:
     return np.ascontiguousarray(out)
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def tracking_block(s0, s1, s2, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k2, d, vl, wl,
                    rho_min, v_max, w_max, sat_v, sat_w):
     """:func:`control_block` tracking a moving reference with its rate fed forward."""
@@ -273,7 +275,7 @@ def tracking_block(s0, s1, s2, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k
     return vf, wf
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def _wrap_phase(phi):
     return phi - _TWO_PI * math.floor(phi / _TWO_PI)
 
@@ -337,9 +339,9 @@ def controller_block(code, cpar, s0, s1, s2, P00, cst, rho_des, psi_des, k1, k2,
     sg = math.sin(g)
     cp = math.cos(s1)
     sp = math.sin(s1)
-    rho_dot = v * cg - vl * cp
-    turn = (-v * sg + vl * sp) / rho
-    psi_dot = turn - wl
+    # eq. (2) with d = 0 and the follower at speed v: rho' and psi' = turn - omega_L
+    rho_dot, psi_dot, _ = polar_rates(rho, v, 0.0, vl, wl, 0.0, cg, sg, cp, sp)
+    turn = psi_dot + wl
     c_rho = -v * sg * turn + vl * sp * psi_dot
     c_psi = (-v * cg * turn + vl * cp * psi_dot - rho_dot * turn) / rho
     w_rho = -2.0 * k1 * rho_dot - k1 * k1 * (rho - rho_des) - c_rho
@@ -441,30 +443,20 @@ def safety_block(s_post, u, vl, d, cpar, active, A, b, C):
             u[i, 1] = (sb * vx + cb * vy) / d[i]
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def transition_block(s0, s1, s2, vf, wf, vl, wl, d, dt, cg, sg, cp, sp):
     """Euler step of the model (eq. 2, Sec. III-E) of one follower and its Jacobian.
 
     ``cg, sg, cp, sp`` are the cosine and sine of ``gamma = beta + psi`` and of ``psi``. Returns
     ``(rho', psi', beta', a01, a02, a10, a11, a12)``: the next state, angles not wrapped, and
     the entries of ``A = I + dt ds'/ds``, whose rows are ``(1, a01, a02)``,
-    ``(a10, a11, a12)``, ``(0, 0, 1)``.
+    ``(a10, a11, a12)``, ``(0, 0, 1)`` (:func:`omniform.blocks.euler_transition`, the one
+    spelling of eq. (2) in compiled code).
     """
-    a = -vf * sg + d * wf * cg
-    bb = -vf * cg - d * wf * sg
-    num = a + vl * sp
-    rho_dot = vf * cg + d * wf * sg - vl * cp
-    psi_dot = num / s0 - wl
-    beta_dot = wl - wf
-    a01 = dt * (a + vl * sp)
-    a02 = dt * a
-    a10 = dt * (-num / (s0 * s0))
-    a11 = 1.0 + dt * ((bb + vl * cp) / s0)
-    a12 = dt * (bb / s0)
-    return s0 + dt * rho_dot, s1 + dt * psi_dot, s2 + dt * beta_dot, a01, a02, a10, a11, a12
+    return euler_transition(s0, s1, s2, vf, wf, vl, wl, d, dt, cg, sg, cp, sp)
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def covariance_predict_block(P, a01, a02, a10, a11, a12, Qd, out_P, T):
     """``out_P = A P A^T + Qd`` (symmetric) for the Jacobian entries of
     :func:`transition_block`; ``T`` (3, 3) is scratch."""
@@ -493,7 +485,7 @@ def covariance_predict_block(P, a01, a02, a10, a11, a12, Qd, out_P, T):
     out_P[2, 1] = out_P[1, 2]
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_s, out_P, T, A):
     """EKF prediction of one follower through the Euler model; writes ``out_s``, ``out_P``."""
     n0, n1, n2, a01, a02, a10, a11, a12 = transition_block(s0, s1, s2, vf, wf, vl, wl, d, dt,
@@ -511,7 +503,7 @@ def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_
 IEKF_STATE_SIZE, IEKF_COV_COLUMNS = 13, 9
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def _iekf_linearize(x0, x, Px, xi0, xi1, xi2, s_pred, P_pred, T):
     """Prediction of the iterated EKF linearised about ``xi``: ``s_pred = Gamma(xi) +
     A (x0 - xi)`` and ``P_pred = A P0 A^T + Qd`` (:func:`transition_block`,
@@ -530,7 +522,7 @@ def _iekf_linearize(x0, x, Px, xi0, xi1, xi2, s_pred, P_pred, T):
     return a01, a02, a10, a11, a12
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def iekf_update_block(x, Px, y0, y1, m0, m1, R, gate, force, epar, Pp, T, A, Kg, sig):
     """:class:`omniform.estimation.iekf.IEKF` update of one follower: the EKF update
     (:func:`update_block`), then Gauss-Newton iterates that relinearise the transition about
@@ -672,7 +664,7 @@ def _repair(P, floor):
 
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def _ukf_sigmas(s0, s1, s2, P, lam, sig):
     """The 7 scaled sigma points ``s, s + L_k, s - L_k`` (``L L^T = (3 + lam) P``) into ``sig``."""
     c = 3.0 + lam
@@ -697,7 +689,7 @@ def _ukf_sigmas(s0, s1, s2, P, lam, sig):
         sig[4 + k, 2] = s2 - a2
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def ukf_update_block(s, P, y0, y1, m0, m1, R, gate, force, epar, sig):
     """:class:`omniform.estimation.ukf.UKF` update of one follower; ``P`` (3, 3) is overwritten
     with the posterior. ``epar`` = ``(lam, Wm0, Wc0, Wi)``; ``sig`` (7, 3) is scratch.
@@ -768,7 +760,7 @@ def ukf_update_block(s, P, y0, y1, m0, m1, R, gate, force, epar, sig):
     return o0, o1, o2, nis, False
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def ukf_predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, Qd, out_s, out_P, epar, sig):
     """:class:`omniform.estimation.ukf.UKF` prediction of one follower through the Euler model
     (eq. 2, Sec. III-E); writes ``out_s``, ``out_P``."""
@@ -779,11 +771,11 @@ def ukf_predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, Qd, out_s, out_P, ep
     for j in range(7):
         rho, psi, beta = sig[j, 0], sig[j, 1], sig[j, 2]
         g = beta + psi
-        cg = math.cos(g)
-        sg = math.sin(g)
-        rho_n = rho + dt * (vf * cg + d * wf * sg - vl * math.cos(psi))
-        psi_n = wrap(psi + dt * ((-vf * sg + d * wf * cg + vl * math.sin(psi)) / rho - wl))
-        beta_n = wrap(beta + dt * (wl - wf))
+        r_dot, p_dot, b_dot = polar_rates(rho, vf, wf, vl, wl, d, math.cos(g), math.sin(g),
+                                          math.cos(psi), math.sin(psi))
+        rho_n = rho + dt * r_dot
+        psi_n = wrap(psi + dt * p_dot)
+        beta_n = wrap(beta + dt * b_dot)
         sig[j, 0] = rho_n
         sig[j, 1] = psi_n
         sig[j, 2] = beta_n
@@ -818,7 +810,7 @@ def ukf_predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, Qd, out_s, out_P, ep
     out_P[1, 2] = out_P[2, 1] = c12 + 0.5 * (Qd[1, 2] + Qd[2, 1])
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def estimator_update_block(kind, epar, x, Px, y0, y1, m0, m1, R, gate, force, rho_floor, eig_floor,
                            Pp, T, A, Kg, sig):
     """Update of one follower by the estimator ``kind``, with the range floor and the repair.
@@ -854,7 +846,7 @@ def estimator_update_block(kind, epar, x, Px, y0, y1, m0, m1, R, gate, force, rh
     return x0, x1, x2, nis, rej, repaired
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def estimator_predict_block(kind, epar, s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd,
                             out_x, out_Px, T, A, sig):
     """Prediction of one follower by the estimator ``kind`` from its polar posterior ``(s, P)``;
@@ -905,7 +897,7 @@ def loop_work(q):
             np.empty((3, 3)))
 
 
-@nb.njit(**_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def loop_step_block(
     s_prior, P_prior, y, vl, wl, R, Qd, s_des, gains, d, fpar, gate,
     unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, kind, epar,

@@ -66,9 +66,10 @@ COMPILE_TIMES = {
 
 
 def _imports_jit(text: bytes) -> bool:
-    """Whether ``text`` imports numba or this module (``from .jit import``, ``from .. import
-    jit``, ``from omniform import jit``, ``import omniform.jit``, ``from omniform.jit
-    import``)."""
+    """Whether ``text`` imports numba (``import numba``, ``import numba.x``, ``from numba
+    import``, ``from numba.x import``): the modules that define compiled functions. A module
+    that only imports this one (for :func:`compile_note`) holds no compiled code, and its
+    edits do not touch the cache."""
     for line in text.splitlines():
         s = line.strip()
         if not (s.startswith(b"import ") or s.startswith(b"from ")):
@@ -79,29 +80,19 @@ def _imports_jit(text: bytes) -> bool:
         mod = words[1]
         if mod == b"numba" or mod.startswith(b"numba."):
             return True
-        pkg = ROOT.name.encode()
-        if words[0] == b"import":
-            if mod == pkg + b".jit" or mod.startswith(pkg + b".jit."):
-                return True
-            continue
-        # from X import names
-        if mod.lstrip(b".") == b"jit" or mod == pkg + b".jit":
-            return True
-        if (mod.strip(b".") == b"" or mod == pkg) and b"jit" in words[3:]:
-            return True
     return False
 
 
 def jitted_sources(root: str | None = None) -> tuple[Path, ...]:
     """The ``.py`` files of the package under ``root`` (default: this package) that hold
-    compiled code: those that import numba or this module, sorted."""
+    compiled code: those that import numba, sorted."""
     base = Path(root) if root is not None else ROOT
     found = []
     for p in sorted(base.rglob("*.py")):
         if "__pycache__" in p.parts:
             continue
         text = p.read_bytes()
-        if (b"numba" in text or b"jit" in text) and _imports_jit(text):
+        if b"numba" in text and _imports_jit(text):
             found.append(p)
     return tuple(found)
 

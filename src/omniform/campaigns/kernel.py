@@ -29,6 +29,7 @@ import numba as nb
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
+from ..blocks import det_jbar
 from ..compiled import loop_step_block, loop_work, unpack_params
 from ..compiled import wrap as _wrap
 
@@ -211,7 +212,7 @@ class Records(NamedTuple):
     nis: np.ndarray
 
 
-@nb.njit(cache=True, error_model="numpy", inline="always")
+@nb.njit(cache=True, error_model="numpy", forceinline=True)
 def _cos_sin_sinc(h):
     """``cos h, sin h, sin(h)/h``; Taylor series for the small half-turns of one step (the
     truncation error is below 1e-17 for ``|h| < 0.05``), the library otherwise."""
@@ -224,7 +225,7 @@ def _cos_sin_sinc(h):
     return math.cos(h), s, s / h
 
 
-@nb.njit(cache=True, error_model="numpy", inline="always")
+@nb.njit(cache=True, error_model="numpy", forceinline=True)
 def _fault_angle(a, u_out, n_out, u_sp, u_val, p_out, sig_out, p_sp):
     """An outlier, then a spurious blob, on one view angle (:class:`FaultInjector`'s order)."""
     if u_out < p_out:
@@ -441,7 +442,7 @@ def run_chunk(k0, const, state, noise, acc, rec):
                 sbt = truth[i, 6]
                 sgt = sbt * cpt + cbt * spt
                 cgt = cbt * cpt - sbt * spt
-                dj = (-vf * sgt + di * wf * cgt + vl * spt) / (rho_t * rho_t)
+                dj = det_jbar(rho_t, vf, wf, vl, di, cgt, sgt, spt)
                 if i == 0:
                     det_j1[b, k] = dj
                 er = rho_t - post[i, 0]

@@ -738,7 +738,7 @@ def _measure_kernel(x, n, node_a, node_b, H):
     return h
 
 
-@_nb.njit(cache=True, inline="always")
+@_nb.njit(cache=True, forceinline=True)
 def _gain_terms(P, n, H, PH, R):
     """``PH = P[n] H`` into ``PH``; returns the innovation variance ``H P H + R``."""
     S = R

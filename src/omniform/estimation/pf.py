@@ -35,6 +35,7 @@ import numba as nb
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
+from ..blocks import polar_rates
 from ..geometry import wrap_angle
 from .base import ALL, Estimator, register
 from .ekf import UpdateResult, gate_refusals, measurement_rows
@@ -171,7 +172,7 @@ def roughen(x, K, normals, min_spread=0.0, shrink=False, angles=()):
     return ref + mu + a * (r - mu) + sd * normals
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, forceinline=True)
 def _wrap1(a):
     if a > -math.pi and a <= math.pi:
         return a
@@ -181,7 +182,7 @@ def _wrap1(a):
     return w
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, forceinline=True)
 def _set_trig(trig, b, m, psi, beta):
     trig[b, m, 0] = math.cos(psi)
     trig[b, m, 1] = math.sin(psi)
@@ -254,9 +255,10 @@ def _propagate(x, trig, u, d, dt, L, n, out, out_trig):
             cp, sp, cb, sb = trig[b, m, 0], trig[b, m, 1], trig[b, m, 2], trig[b, m, 3]
             cg = cb * cp - sb * sp
             sg = sb * cp + cb * sp
-            r = rho + dt * (vf * cg + db * wf * sg - vl * cp)
-            p = psi + dt * ((-vf * sg + db * wf * cg + vl * sp) / rho - wl)
-            q = beta + dt * (wl - wf)
+            r_dot, p_dot, q_dot = polar_rates(rho, vf, wf, vl, wl, db, cg, sg, cp, sp)
+            r = rho + dt * r_dot
+            p = psi + dt * p_dot
+            q = beta + dt * q_dot
             if noisy:
                 n0, n1, n2 = n[b, m, 0], n[b, m, 1], n[b, m, 2]
                 r += L[b, 0, 0] * n0 + L[b, 0, 1] * n1 + L[b, 0, 2] * n2
@@ -270,7 +272,7 @@ def _propagate(x, trig, u, d, dt, L, n, out, out_trig):
             _set_trig(out_trig, b, m, p, q)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, forceinline=True)
 def _normalise_row(out_logw, w, ess, b, mx):
     """Normalise the log-weights of block ``b`` (their maximum ``mx``); weights and ESS."""
     M = out_logw.shape[1]
