@@ -48,7 +48,7 @@ from cuspidal import kinematics as kin  # noqa: E402
 from cuspidal.design import load_design  # noqa: E402
 from cuspidal.dkp import pose_from_theta, solve_dkp  # noqa: E402
 from cuspidal.joint_space import exact_range, sweep_range  # noqa: E402
-from cuspidal import section  # noqa: E402
+from cuspidal import cache, torus  # noqa: E402
 from cuspidal.elimination import eliminate  # noqa: E402
 from cuspidal.section import find_cusps  # noqa: E402
 
@@ -56,7 +56,7 @@ from cuspidal.section import find_cusps  # noqa: E402
 def _cost(fn, repeat):
     c0, w0 = time.process_time(), time.perf_counter()
     for _ in range(repeat):
-        section._MEMO.clear()
+        cache.clear_derived("cusp search")
         out = fn()
     return (time.process_time() - c0) / repeat, (time.perf_counter() - w0) / repeat, out
 
@@ -97,8 +97,8 @@ def interactive(rows, quick: bool) -> None:
     for name in ("ipc-3rpr", "3prr-equilateral", "3rrr-symmetric"):
         def build(env):
             os.environ["CUSPIDAL_CACHE_DIR"] = env
-            section._BY_CONTENT.clear()
-            return section.section_conditions(load(name))
+            cache.clear_derived()
+            return torus.section_conditions(load(name))
 
         with tempfile.TemporaryDirectory() as cache:
             build(cache)  # fills the cache

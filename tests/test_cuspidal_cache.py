@@ -11,13 +11,13 @@ import sys
 import numpy as np
 import pytest
 
-from cuspidal import section
+from cuspidal import cache as disk, torus
 from cuspidal.design import load_design
 
 
 def _fresh(name):
-    section._BY_CONTENT.clear()
-    return section.section_conditions(load_design(name))
+    disk.clear_derived()
+    return torus.section_conditions(load_design(name))
 
 
 def _values(cond, rng):
@@ -32,14 +32,14 @@ def _values(cond, rng):
 def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("CUSPIDAL_CACHE_DIR", str(tmp_path / "cache"))
     yield tmp_path / "cache"
-    section._BY_CONTENT.clear()
+    disk.clear_derived()
 
 
 def test_cached_conditions_equal_a_fresh_derivation(cache, monkeypatch):
     d = load_design("ipc-3rpr")
     first = _fresh("ipc-3rpr")
     (entry,) = cache.glob("*.json")
-    assert entry.stem == section.cache_key(d)
+    assert entry.stem == disk.cache_key(d)
     assert set(json.loads(entry.read_text())["functions"]) == {"system", "jac", "S", "C", "rows"}
     stamp = entry.stat().st_mtime_ns
     again = _fresh("ipc-3rpr")  # read from the cache
@@ -55,21 +55,21 @@ def test_cached_conditions_equal_a_fresh_derivation(cache, monkeypatch):
 def test_a_change_of_the_deriving_source_invalidates_the_entry(cache, monkeypatch):
     d = load_design("ipc-3rpr")
     _fresh("ipc-3rpr")
-    old = section.cache_key(d)
-    monkeypatch.setattr(section, "_SOURCE_DIGEST", ["another derivation"])
-    new = section.cache_key(d)
+    old = disk.cache_key(d)
+    monkeypatch.setattr(disk, "_SOURCE_DIGEST", ["another derivation"])
+    new = disk.cache_key(d)
     assert new != old
     _fresh("ipc-3rpr")
     assert {p.stem for p in cache.glob("*.json")} == {old, new}
     # the digest really covers the deriving modules' text
-    monkeypatch.setattr(section, "_SOURCE_DIGEST", [])
-    assert section.source_digest() != "another derivation" and section.cache_key(d) == old
+    monkeypatch.setattr(disk, "_SOURCE_DIGEST", [])
+    assert disk.source_digest() != "another derivation" and disk.cache_key(d) == old
 
 
 def test_a_damaged_entry_is_derived_again(cache):
     d = load_design("ipc-3rpr")
     _fresh("ipc-3rpr")
-    entry = cache / f"{section.cache_key(d)}.json"
+    entry = cache / f"{disk.cache_key(d)}.json"
     for bad in ("{not json", json.dumps({"key": "other", "functions": {}}),
                 json.dumps({"key": entry.stem, "functions": {k: "def (" for k in ("system", "jac", "S", "C", "rows")}})):
         entry.write_text(bad)
@@ -79,10 +79,10 @@ def test_a_damaged_entry_is_derived_again(cache):
 
 
 def test_a_second_process_skips_the_derivation(cache):
-    code = ("import time; from cuspidal.design import load_design; from cuspidal import section, derive; "
+    code = ("import time; from cuspidal.design import load_design; from cuspidal import torus, derive; "
             "calls = []; f = derive.section_polynomials; "
             "derive.section_polynomials = lambda d: calls.append(1) or f(d); "
-            "section.section_conditions(load_design('ipc-3rpr')); print(len(calls))")
+            "torus.section_conditions(load_design('ipc-3rpr')); print(len(calls))")
     env = {"CUSPIDAL_CACHE_DIR": str(cache), "PATH": "/usr/bin:/bin"}
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
             for _ in range(2)]
@@ -96,7 +96,7 @@ def test_an_entry_others_could_have_written_is_not_executed(cache, tmp_path, whe
     again (and nothing is written into a directory others can write)."""
     d = load_design("ipc-3rpr")
     _fresh("ipc-3rpr")
-    entry = cache / f"{section.cache_key(d)}.json"
+    entry = cache / f"{disk.cache_key(d)}.json"
     marker = tmp_path / "ran"
     planted = json.dumps({"key": entry.stem, "functions": {
         k: f"def _lambdifygenerated(*a):\n    open({str(marker)!r}, 'w').write('x')\n    return 0\n"
@@ -118,9 +118,9 @@ def test_an_entry_others_could_have_written_is_not_executed(cache, tmp_path, whe
         assert json.loads(entry.read_text())["functions"]["S"] != json.loads(planted)["functions"]["S"]
         entry.write_text(planted)
         entry.chmod(0o644)
-        section._BY_CONTENT.clear()
+        disk.clear_derived()
         try:
-            section.section_conditions(d).S_value(0.0, 0.0, 17.0, 1.0, 1.0, 0.0)
+            torus.section_conditions(d).S_value(0.0, 0.0, 17.0, 1.0, 1.0, 0.0)
         except Exception:  # noqa: BLE001 - the planted function returns nonsense; only its running matters
             pass
         assert marker.exists()

@@ -34,8 +34,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
+from .cache import derived
 from .design import Design
-from .dkp import RHO, T, dkp_polynomial, pose_from_theta
+from .dkp import RHO, T, dkp_polynomial, pose_from_theta, taylor_at
 
 __all__ = ["DKPStructure", "dkp_structure", "geometric_class", "FourModePoint", "four_mode_points"]
 
@@ -103,9 +104,10 @@ def geometric_class(design: Design) -> str | None:
 
 def dkp_structure(design: Design) -> DKPStructure:
     """Factor ``P(t; rho1, rho2, rho3)`` over Q (the family parameter at its value); cached."""
-    cached = design.__dict__.get("_dkp_structure")
-    if cached is not None:
-        return cached
+    return derived(design, "dkp structure", _dkp_structure)
+
+
+def _dkp_structure(design: Design) -> DKPStructure:
     poly = dkp_polynomial(design)
     p = design.param_symbol
     sub = {p: sp.Rational(repr(float(design.param_value)))} if design.param_name else {}
@@ -134,9 +136,7 @@ def dkp_structure(design: Design) -> DKPStructure:
                 parts.append(f"a factor of degree {f['degree']}" + (f" squared" if f["multiplicity"] == 2 else
                                                                    (f" to the power {f['multiplicity']}" if f["multiplicity"] > 2 else "")))
         structure = "P = " + " x ".join(parts)
-    out = DKPStructure(deg, factors, analytic, geometric_class(design), structure)
-    object.__setattr__(design, "_dkp_structure", out)
-    return out
+    return DKPStructure(deg, factors, analytic, geometric_class(design), structure)
 
 
 @dataclass(frozen=True)
@@ -192,15 +192,11 @@ def four_mode_points(design: Design, rho1: float) -> list[FourModePoint]:
     positive leg lengths are kept; each is checked to be a root of multiplicity four (the
     normalised Taylor coefficients of ``P`` at its orientation).
     """
-    memo = design.__dict__.setdefault("_four_mode_points", {})
-    if float(rho1) not in memo:
-        memo[float(rho1)] = _four_mode_points(design, float(rho1))
-    return list(memo[float(rho1)])
+    rho1 = float(rho1)
+    return list(derived(design, ("four-mode points", rho1), lambda d: _four_mode_points(d, rho1)))
 
 
 def _four_mode_points(design: Design, rho1: float) -> list[FourModePoint]:
-    from .section import taylor_at
-
     orientations = _singular_orientations(design)
     if not orientations:
         return []

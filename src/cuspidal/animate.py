@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 
 from .design import Design  # noqa: E402
 from .plots import draw_manipulator, plain, plot_surface, singular_curves  # noqa: E402
-from .section import branches  # noqa: E402
+from .torus import branches  # noqa: E402
 
 __all__ = ["animate_transition", "mp4_available"]
 

@@ -47,7 +47,10 @@ from fractions import Fraction
 
 import numpy as np
 
+from . import kinematics as kin
+from .elimination import rotate_chart
 from .optional import import_flint
+from .torus import branches, section_map, section_pose
 
 flint = import_flint()
 from flint import acb, acb_poly, arb, arb_mat, ctx, fmpq, fmpz_poly  # noqa: E402
@@ -520,8 +523,6 @@ class _Section:
     """Everything the certificate of one section needs, built from the exact elimination."""
 
     def __init__(self, design, elim, sysm):
-        from .elimination import rotate_chart
-
         vals = elim.vals
         self.design, self.elim = design, elim
         # the chart's angles: phi = phi' + offset[0], theta = theta' + offset[1]; every polynomial
@@ -571,8 +572,6 @@ class _Section:
         return phi + self.offset[0], theta + self.offset[1]
 
     def _starts(self, phi: float, theta: float, unknowns):
-        from .section import branches, section_map
-
         starts = []
         tphi, ttheta = self._true(phi, theta)
         for br in branches(self.design):
@@ -591,9 +590,6 @@ class _Section:
         """The generator ``r_i`` of leg ``i``'s input ``rho`` at the section's angles (floats)."""
         if self.input_kind[i] != "across":
             return rho / self.kscale[i]
-        from .section import section_pose
-        from . import kinematics as kin
-
         X = section_pose(self.design, float(self.elim.rho1), phi, theta)
         w = kin.platform_points(self.design, X)[i] - self.design.base[i]
         return float(-w[1] * math.cos(rho) + w[0] * math.sin(rho)) * float(self.geometry.z1sq().mid())

@@ -107,7 +107,7 @@ def member(data: dict, values: dict, family_value=None) -> Design:
 
 def _section_box(design: Design, rho1: float, n: int = 60):
     """The range of ``(rho2, rho3)`` the section reaches: the inverse kinematics over the torus."""
-    from .section import branches, section_map
+    from .torus import branches, section_map
 
     ax = np.linspace(-np.pi, np.pi, n)
     PH, TH = np.meshgrid(ax, ax)
@@ -176,7 +176,7 @@ def _fold_samples(design: Design, rho1: float, n: int, span: float):
     import contourpy
 
     from . import kinematics as kin
-    from .section import branches, section_pose
+    from .torus import branches, section_pose
 
     ax = np.linspace(-np.pi, np.pi, n)
     PH, TH = np.meshgrid(ax, ax)

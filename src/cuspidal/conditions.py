@@ -6,7 +6,7 @@ import sympy as sp
 
 from .design import Design
 from .dkp import RHO, T, dkp_polynomial
-from .section import PHI, THETA, section_conditions
+from .torus import PHI, THETA, section_conditions
 
 __all__ = ["conditions_dict", "conditions_latex"]
 

@@ -31,6 +31,8 @@ from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, StrictFloat,
 from omniform.files import FileError, check_file, parse_yaml, read_text
 from omniform.scenarios.expr import MAX_MAGNITUDE, evaluate_exact
 
+from .cache import LABELS, design_key
+
 __all__ = ["Design", "DesignError", "builtin_designs", "load_design", "design_from_dict", "MAX_DESIGN_BYTES",
            "MAX_PARAM_DEGREE", "MAX_DIMENSION_BITS", "shown"]
 
@@ -149,9 +151,13 @@ class DesignFile(_Model):
         return v
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Design:
     """A validated design with its dimensions as exact sympy numbers and as floats.
+
+    A plain immutable value: nothing derived is stored on it (see :mod:`cuspidal.cache`). Two
+    designs are equal when they have the same content key (:attr:`key`) and the same labels
+    (``name``, ``description``, ``provenance``, ``source``); the hash is the key's.
 
     Attributes
     ----------
@@ -189,6 +195,20 @@ class Design:
     example_rho1: Optional[float] = None
     rho1_range: tuple[float, float] = (0.1, 10.0)
     source: str = ""
+
+    @property
+    def key(self) -> str:
+        """The content key (:func:`cuspidal.cache.design_key`): everything that defines the
+        manipulator, the labels aside; the key under which its derived data are cached."""
+        return design_key(self)
+
+    def __eq__(self, other):
+        if not isinstance(other, Design):
+            return NotImplemented
+        return design_key(self) == design_key(other) and all(getattr(self, f) == getattr(other, f) for f in LABELS)
+
+    def __hash__(self):
+        return hash(design_key(self))
 
     @property
     def param_symbol(self) -> sp.Symbol:

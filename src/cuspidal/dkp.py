@@ -22,9 +22,11 @@ import numpy as np
 import sympy as sp
 
 from . import kinematics as kin
+from .cache import derived
 from .design import Design
 
-__all__ = ["DKPPolynomial", "DKPSolutions", "dkp_polynomial", "solve_dkp", "shift_polynomial", "input_variables"]
+__all__ = ["DKPPolynomial", "DKPSolutions", "dkp_polynomial", "solve_dkp", "shift_polynomial", "taylor_at",
+           "input_variables"]
 
 T = sp.Symbol("t", real=True)
 RHO = sp.symbols("rho1 rho2 rho3", real=True)
@@ -244,35 +246,29 @@ class DKPPolynomial:
 
 
 def _symbolic(design: Design):
-    cached = design.__dict__.get("_dkp_symbolic")
-    if cached is None:
-        cached = _symbolic_cached(_key(design), design)
-        object.__setattr__(design, "_dkp_symbolic", cached)
-    return cached
+    """The coefficients of ``P`` and of the leg determinants' product as expressions of the inputs
+    and the family parameter, derived once per family content key (:mod:`cuspidal.cache`)."""
+    return derived(design, "dkp expressions", _derive_symbolic, scope="family")
 
 
-_SYMBOLIC: dict = {}
-
-
-def _symbolic_cached(key, design):
-    if key not in _SYMBOLIC:
-        P, Dp = _eliminate(design, with_det=True)
-        _SYMBOLIC[key] = (tuple(sp.expand(c) for c in P.all_coeffs()), tuple(sp.expand(c) for c in Dp.all_coeffs()))
-    return _SYMBOLIC[key]
-
-
-def _key(design: Design):
-    return (design.kinds, str(design.sym), design.param_name)
+def _derive_symbolic(design: Design):
+    P, Dp = _eliminate(design, with_det=True)
+    return tuple(sp.expand(c) for c in P.all_coeffs()), tuple(sp.expand(c) for c in Dp.all_coeffs())
 
 
 def dkp_polynomial(design: Design) -> DKPPolynomial:
     """The design's DKP polynomial (a light object bound to the design; its symbolic coefficients
     are derived on first use and shared by designs of one content, members of a family too)."""
-    cached = design.__dict__.get("_dkp")
-    if cached is None:
-        cached = DKPPolynomial(design)
-        object.__setattr__(design, "_dkp", cached)
-    return cached
+    return DKPPolynomial(design)
+
+
+def taylor_at(design: Design, rho, theta) -> np.ndarray:
+    """Normalised ``(P, P', P'', P''')`` at ``theta`` in ``t' = tan((theta' - theta)/2)``."""
+    c = dkp_polynomial(design).coeffs(np.asarray(rho, float), design.param_value)
+    cs = shift_polynomial(c, theta)
+    cs = cs / np.max(np.abs(cs))
+    low = cs[::-1][:4]
+    return low * np.array([1.0, 1.0, 2.0, 6.0])
 
 
 def shift_polynomial(coeffs: np.ndarray, theta0: float) -> np.ndarray:
@@ -569,27 +565,28 @@ def _solve_exact(design, rho, tol) -> DKPSolutions:
 def _exact_dims(design):
     """The design's dimensions as sympy rationals at its parameter value (cached); ``None`` if
     one is irrational."""
-    cached = design.__dict__.get("_dkp_dims")
-    if cached is None:
-        p = design.param_symbol
-        sub = {p: sp.Rational(repr(float(design.param_value)))}
+    return derived(design, "exact dimensions", _derive_exact_dims)
 
-        def ev(e):
-            e = sp.nsimplify(e.xreplace(sub)) if getattr(e, "free_symbols", None) else sp.nsimplify(e)
-            if not e.is_Rational:
-                raise ValueError("irrational dimension")
-            return e
-        from .derive import prr_scale
 
-        try:
-            cached = {k: [[ev(v) for v in row] if isinstance(row, (list, tuple)) else ev(row) for row in design.sym[k]]
-                      for k in ("base", "link", "crank", "b")}
-            cached["u"] = [[ev(v) for v in prr_scale(design, i)[1]] if design.kinds[i] == "PRR" else [0, 0]
-                           for i in range(3)]  # k u: the inputs are r = rho / k
-        except ValueError:
-            cached = False
-        object.__setattr__(design, "_dkp_dims", cached)
-    return cached
+def _derive_exact_dims(design):
+    from .derive import prr_scale
+
+    sub = {design.param_symbol: sp.Rational(repr(float(design.param_value)))}
+
+    def ev(e):
+        e = sp.nsimplify(e.xreplace(sub)) if getattr(e, "free_symbols", None) else sp.nsimplify(e)
+        if not e.is_Rational:
+            raise ValueError("irrational dimension")
+        return e
+
+    try:
+        dims = {k: [[ev(v) for v in row] if isinstance(row, (list, tuple)) else ev(row) for row in design.sym[k]]
+                for k in ("base", "link", "crank", "b")}
+        dims["u"] = [[ev(v) for v in prr_scale(design, i)[1]] if design.kinds[i] == "PRR" else [0, 0]
+                     for i in range(3)]  # k u: the inputs are r = rho / k
+    except ValueError:
+        return False
+    return dims
 
 
 def _exact_legs(design, q, cs):

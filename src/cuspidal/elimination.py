@@ -80,13 +80,13 @@ from fractions import Fraction
 import numpy as np
 import sympy as sp
 
+from .cache import derived
 from .design import Design
 from . import modular
 from .optional import EliminationError, import_flint
 
 flint = import_flint()  # the 'cuspidal' extra; MissingExtra names it when absent
 from .dkp import RHO
-from .section import PHI, THETA, cached_on_design, section_conditions
 
 __all__ = ["EliminationError", "Eliminant", "TrigSystem", "CriticalValues", "trig_system", "eliminate", "exact", "resultant_y",
            "critical_rho1"]
@@ -268,8 +268,8 @@ def _build(design: Design) -> TrigSystem:
 
 
 def trig_system(design: Design) -> TrigSystem:
-    """The design's :class:`TrigSystem` (built once per design content, kept on the design)."""
-    return cached_on_design(design, "_trig", _build)
+    """The design's :class:`TrigSystem` (built once per family content key, :mod:`cuspidal.cache`)."""
+    return derived(design, "trigonometric system", _build, scope="family")
 
 
 def _coeffs(poly, var: int) -> list:

@@ -17,7 +17,7 @@ resolution, or a pair of cusps that is born and dies between two samples, can be
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -155,8 +155,6 @@ class _Sections:
             from concurrent.futures import ProcessPoolExecutor
 
             self.pool = ProcessPoolExecutor(jobs, initializer=_ignore_sigint)
-            # a fresh copy: the derived closed forms cached on the design do not pickle
-            self.shipped = replace(design)
 
     def __call__(self, rho1s) -> list[list[Cusp]]:
         rho1s = [float(r) for r in rho1s]
@@ -168,7 +166,7 @@ class _Sections:
             return out
         n = len(rho1s)
         out = []
-        for r, c in zip(rho1s, self.pool.map(_section_cusps, [self.shipped] * n, rho1s, [self.grid] * n,
+        for r, c in zip(rho1s, self.pool.map(_section_cusps, [self.design] * n, rho1s, [self.grid] * n,
                                              [self.method] * n)):
             out.append(c)  # as each arrives (in order): what an interrupted stage has done
             self._tick([r], [c])

@@ -16,7 +16,7 @@ import numpy as np  # noqa: E402
 from . import kinematics as kin  # noqa: E402
 from .design import Design  # noqa: E402
 from .dkp import solve_dkp  # noqa: E402
-from .section import branches, branch_label, section_conditions, section_map  # noqa: E402
+from .torus import branch_label, branches, section_conditions, section_map  # noqa: E402
 
 __all__ = ["singular_curves", "mode_count_grid", "plot_section", "plot_surface", "plot_cusp_curves",
            "plot_transition", "draw_manipulator"]

@@ -30,305 +30,22 @@ its ``theta``; no vanishing row of ``N``).
 
 from __future__ import annotations
 
-import itertools
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
-import sympy as sp
 
 from . import kinematics as kin
+from .analytic import dkp_structure, four_mode_points, geometric_class
+from .cache import derived
 from .design import Design
-from .dkp import RHO, T, dkp_polynomial, shift_polynomial
+from .dkp import dkp_polynomial, shift_polynomial, taylor_at
+# the section's torus and its defining conditions live below every module that works on a section
+# (cuspidal.torus); they are named here too, where a reader of the cusp search looks for them
+from .torus import PHI, THETA, SectionConditions, branch_label, branches, section_conditions, section_map, \
+    section_pose
 
 __all__ = ["SectionConditions", "Cusp", "CuspSearch", "section_conditions", "find_cusps", "search_cusps", "branches",
-           "section_map", "triple_root_newton", "shift_matrix"]
-
-PHI, THETA = sp.symbols("phi theta", real=True)
-
-
-@dataclass(frozen=True)
-class SectionConditions:
-    """The defining conditions of one design: compiled functions, and (on first access) the same
-    conditions as sympy expressions ``F2, F3, S, C, N`` of ``(phi, theta, rho1, rho2, rho3, p)``
-    (only ``cuspidal conditions`` prints them; writing them costs about a second for RRR legs).
-    """
-
-    _system: object  # (phi, theta, rho1, rho2, rho3, p) -> (..., 4)
-    _jac: object     # -> (..., 16) d system / d(phi, theta, rho2, rho3)
-    _S: object       # -> S
-    _C: object       # -> C
-    _rows: object    # -> (..., 4) N row-major
-    _design: object = None
-
-    def _exprs(self) -> dict:
-        cached = self.__dict__.get("_expr_cache")
-        if cached is None:
-            from .derive import section_polynomials, to_expr
-
-            sp_ = section_polynomials(self._design)
-            ex = lambda f: to_expr(f, self._design, PHI, THETA)  # noqa: E731
-            cached = {"F": tuple(ex(f) for f in sp_.F), "S": ex(sp_.S), "C": ex(sp_.C),
-                      "N": sp.Matrix(2, 2, [ex(f) for f in sp_.N])}
-            object.__setattr__(self, "_expr_cache", cached)
-        return cached
-
-    @property
-    def F(self) -> tuple:
-        return self._exprs()["F"]
-
-    @property
-    def S(self) -> sp.Expr:
-        return self._exprs()["S"]
-
-    @property
-    def C(self) -> sp.Expr:
-        return self._exprs()["C"]
-
-    @property
-    def N(self) -> sp.Matrix:
-        return self._exprs()["N"]
-
-    def system(self, v, rho1, p):
-        v = np.asarray(v, float)
-        return self._system(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p)
-
-    def jacobian(self, v, rho1, p):
-        v = np.asarray(v, float)
-        return self._jac(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p).reshape(v.shape[:-1] + (4, 4))
-
-    def S_value(self, phi, theta, rho1, rho2, rho3, p):
-        return self._S(phi, theta, rho1, rho2, rho3, p)
-
-    def C_value(self, phi, theta, rho1, rho2, rho3, p):
-        return self._C(phi, theta, rho1, rho2, rho3, p)
-
-    def N_rows(self, v, rho1, p):
-        v = np.asarray(v, float)
-        return self._rows(v[..., 0], v[..., 1], rho1, v[..., 2], v[..., 3], p).reshape(v.shape[:-1] + (2, 2))
-
-
-def _vec_wrap(fn):
-    def f(*vals):
-        out = fn(*vals)
-        return np.stack(np.broadcast_arrays(*[np.asarray(o, float) for o in out]), -1)
-
-    return f
-
-
-def _scalar_wrap(fn):
-    def f(*vals):
-        out = np.asarray(fn(*vals), float)
-        return np.broadcast_to(out, np.broadcast_shapes(*[np.shape(v) for v in vals])) if out.ndim == 0 else out
-
-    return f
-
-
-def _source(fn) -> str:
-    """The Python source sympy's ``lambdify`` generated for ``fn``."""
-    import inspect
-
-    return inspect.getsource(fn)
-
-
-_NAMESPACE: dict = {}
-
-
-def _compile(source: str, name: str):
-    """A function from source written by ``lambdify`` (from this package's cache), in the
-    namespace ``lambdify`` gives its numpy functions."""
-    if not _NAMESPACE:
-        x = sp.Symbol("x")
-        _NAMESPACE.update(sp.lambdify(x, sp.cos(x), "numpy").__globals__)
-    ns = dict(_NAMESPACE)
-    exec(compile(source, f"<cuspidal cache: {name}>", "exec"), ns)  # noqa: S102 - our own generated code
-    return ns["_lambdifygenerated"]
-
-
-#: Version of the cache's layout; part of the key with the digest of the deriving source.
-CACHE_VERSION = 1
-#: The modules whose source derives the compiled conditions: a change in any of them invalidates
-#: every cached entry.
-DERIVING_SOURCES = ("derive.py", "section.py", "design.py")
-
-
-def cache_dir():
-    """Where the compiled conditions are cached: ``$CUSPIDAL_CACHE_DIR``, else
-    ``$XDG_CACHE_HOME/cuspidal``, else ``~/.cache/cuspidal``; ``None`` (no disk cache) when
-    ``CUSPIDAL_CACHE_DIR`` is ``off`` or empty."""
-    import os
-    from pathlib import Path
-
-    env = os.environ.get("CUSPIDAL_CACHE_DIR")
-    if env is not None:
-        return None if env.strip() in ("", "off", "0") else Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "cuspidal"
-
-
-_SOURCE_DIGEST: list = []
-
-
-def source_digest() -> str:
-    """sha256 of the deriving source (:data:`DERIVING_SOURCES`), sympy's version and the layout."""
-    import hashlib
-    from pathlib import Path
-
-    if not _SOURCE_DIGEST:
-        h = hashlib.sha256(f"{CACHE_VERSION} sympy {sp.__version__}\n".encode())
-        here = Path(__file__).resolve().parent
-        for name in DERIVING_SOURCES:
-            h.update(name.encode() + b"\0" + (here / name).read_bytes())
-        _SOURCE_DIGEST.append(h.hexdigest())
-    return _SOURCE_DIGEST[0]
-
-
-def cache_key(design: Design) -> str:
-    """The cache key of a design's compiled conditions: the deriving source's digest and the
-    design's content (leg types, exact dimensions, family parameter)."""
-    import hashlib
-
-    text = f"{source_digest()}|{design.kinds}|{design.sym}|{design.param_name}"
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-_FUNCTIONS = ("system", "jac", "S", "C", "rows")
-
-
-def _private(path, directory: bool) -> bool:
-    """Whether ``path`` can hold cache entries this package may execute: owned by this
-    process's user, writable by no one else (no group or other write bit) and, for an entry,
-    a regular file and not a symbolic link -- so only the user (or the superuser) can have
-    written what is run, the trust of the user's own installed code."""
-    import os
-    import stat
-
-    try:
-        st = os.stat(path) if directory else os.lstat(path)
-    except OSError:
-        return False
-    kind = stat.S_ISDIR if directory else stat.S_ISREG
-    return kind(st.st_mode) and st.st_uid == os.geteuid() and not st.st_mode & 0o022
-
-
-def _load_cached(path):
-    import json
-
-    if not (_private(path.parent, True) and _private(path, False)):
-        return None  # missing, or a place others could have written: derived again, not run
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        if data.get("key") != path.stem or set(data.get("functions", {})) != set(_FUNCTIONS):
-            return None
-        return {k: _compile(v, k) for k, v in data["functions"].items()}
-    except (OSError, ValueError, SyntaxError, KeyError, TypeError):
-        return None  # unreadable or stale: derived again and rewritten
-
-
-def _store(path, key: str, sources: dict) -> None:
-    import json
-    import os
-    import tempfile
-
-    try:
-        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-        if not _private(path.parent, True):
-            return  # not the user's own directory: nothing is cached there
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump({"key": key, "functions": sources}, f)
-        os.replace(tmp, path)
-    except OSError:
-        pass  # a cache that cannot be written only costs the derivation next time
-
-
-def _leg_circle(design: Design, i: int):
-    """Centre (sympy 2-vector) and radius of leg ``i``'s circle, symbolic in its input."""
-    base, u = design.sym["base"][i], design.sym["u"][i]
-    if design.kinds[i] == "RPR":
-        return sp.Matrix(base), RHO[i]
-    if design.kinds[i] == "RRR":
-        l1 = design.sym["crank"][i]
-        return sp.Matrix([base[0] + l1 * sp.cos(RHO[i]), base[1] + l1 * sp.sin(RHO[i])]), design.sym["link"][i]
-    return sp.Matrix([base[0] + RHO[i] * u[0], base[1] + RHO[i] * u[1]]), design.sym["link"][i]
-
-
-def _leg1_point(design: Design):
-    a, r = _leg_circle(design, 0)
-    return sp.Matrix([a[0] + r * sp.cos(PHI), a[1] + r * sp.sin(PHI)])
-
-
-def _build(design: Design) -> SectionConditions:
-    """The conditions derived as polynomials (:mod:`cuspidal.derive`), written with the section's
-    symbols and compiled by ``lambdify``; the compiled source is cached on disk
-    (:func:`cache_dir`) under :func:`cache_key`, so later processes skip the derivation."""
-    root = cache_dir()
-    key = cache_key(design)
-    fns = _load_cached(root / f"{key}.json") if root is not None else None
-    if fns is None:
-        from .derive import section_polynomials, to_expr
-
-        sp_ = section_polynomials(design)
-        ex = lambda f: to_expr(f, design, PHI, THETA)  # noqa: E731
-        F = tuple(ex(f) for f in sp_.F)
-        N = [ex(f) for f in sp_.N]
-        S, C = ex(sp_.S), ex(sp_.C)
-        jac = [to_expr(f, design, PHI, THETA, d_input=(k % 4) - 1 if k % 4 >= 2 else None)
-               for k, f in enumerate(sp_.jacobian)]
-        args = (PHI, THETA, *RHO, design.param_symbol)
-        lam = lambda e: sp.lambdify(args, e, "numpy", cse=True)  # noqa: E731
-        fns = {"system": lam([F[0], F[1], S, C]), "jac": lam(jac), "S": lam(S), "C": lam(C), "rows": lam(N)}
-        if root is not None:
-            _store(root / f"{key}.json", key, {k: _source(f) for k, f in fns.items()})
-    return SectionConditions(_vec_wrap(fns["system"]), _vec_wrap(fns["jac"]), _scalar_wrap(fns["S"]),
-                             _scalar_wrap(fns["C"]), _vec_wrap(fns["rows"]), design)
-
-
-_BY_CONTENT: dict = {}
-
-
-def cached_on_design(design: Design, attr: str, build):
-    """``build(design)``, derived once per design content (members of a family share it, as their
-    dimensions are the same expressions of the parameter) and kept on the design as ``attr``."""
-    cached = design.__dict__.get(attr)
-    if cached is None:
-        key = (attr, design.name, design.source, design.kinds, str(design.sym))
-        cached = _BY_CONTENT.get(key)
-        if cached is None:
-            cached = _BY_CONTENT[key] = build(design)
-        object.__setattr__(design, attr, cached)
-    return cached
-
-
-def section_conditions(design: Design) -> SectionConditions:
-    """The design's defining conditions (derived on first use, cached per design/family)."""
-    return cached_on_design(design, "_section", _build)
-
-
-def branches(design: Design) -> list[tuple[int, int, int]]:
-    """Working-mode sign vectors of the section map: two per PRR leg among legs 2 and 3."""
-    choices = [(1,) if design.kinds[i] == "RPR" else (1, -1) for i in (1, 2)]  # PRR and RRR: two working modes
-    return [(1, s2, s3) for s2, s3 in itertools.product(*choices)]
-
-
-def branch_label(design: Design, branch) -> str:
-    return "".join("+" if s > 0 else "-" for s in branch[1:])
-
-
-def section_pose(design: Design, rho1: float, phi, theta) -> np.ndarray:
-    """Pose ``X(phi, theta)`` of the section (leg 1 at input ``rho1``)."""
-    phi, theta = np.broadcast_arrays(np.asarray(phi, float), np.asarray(theta, float))
-    a, r = kin.circles(design, np.array([rho1, 0.0, 0.0]))
-    B1 = a[0] + r[0] * np.stack([np.cos(phi), np.sin(phi)], -1)
-    P = B1 - np.einsum("...jk,k->...j", kin.rotation(theta), design.b[0])
-    return np.concatenate([P, theta[..., None]], -1)
-
-
-def section_map(design: Design, rho1: float, phi, theta, branch=(1, 1, 1), clip: bool = False):
-    """``(rho2, rho3) = G(phi, theta)`` on one branch; NaN where a PRR leg cannot reach
-    (unless ``clip``, see :func:`cuspidal.kinematics.ikp`)."""
-    X = section_pose(design, rho1, phi, theta)
-    rho = kin.ikp(design, X, branch, clip=clip)
-    return rho[..., 1], rho[..., 2]
+           "section_map", "section_pose", "taylor_at", "triple_root_newton", "shift_matrix", "PHI", "THETA"]
 
 
 @dataclass(frozen=True)
@@ -441,15 +158,6 @@ def _newton(cond: SectionConditions, v, rho1, p, weights, iterations=30, max_ang
     return v, r
 
 
-def taylor_at(design: Design, rho, theta) -> np.ndarray:
-    """Normalised ``(P, P', P'', P''')`` at ``theta`` in ``t' = tan((theta' - theta)/2)``."""
-    c = dkp_polynomial(design).coeffs(np.asarray(rho, float), design.param_value)
-    cs = shift_polynomial(c, theta)
-    cs = cs / np.max(np.abs(cs))
-    low = cs[::-1][:4]
-    return low * np.array([1.0, 1.0, 2.0, 6.0])
-
-
 def _scale(design: Design, rho1: float) -> float:
     """The section's length scale (the design's size plus the constant input when it is a length):
     every tolerance on lengths below is relative to it, so the results do not depend on the units."""
@@ -506,7 +214,6 @@ class CuspSearch:
 
 
 METHODS = ("elimination", "grid")
-_MEMO: dict = {}
 
 
 def find_cusps(design: Design, rho1: float, grid: int = 241, tol: float = 1e-9,
@@ -543,19 +250,14 @@ def search_cusps(design: Design, rho1: float, grid: int = 241, tol: float = 1e-9
     the four defining equations and certify it (branch read off the configuration; no serial
     singularity, zero-length leg or vanishing row of ``N``; isolated, i.e. a well-conditioned
     Jacobian; a triple root of the DKP polynomial with non-zero third derivative). Results are
-    memoised per design and section.
+    memoised per design content key and section (:func:`cuspidal.cache.derived`).
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    key = (design.name, design.source, design.kinds, str(design.sym), design.param_value,
-           float(rho1), method, int(grid) if method == "grid" else 0, float(tol))
-    hit = _MEMO.get(key)
-    if hit is None:
-        hit = _search(design, float(rho1), grid, tol, method)
-        if len(_MEMO) > 4096:
-            _MEMO.clear()
-        _MEMO[key] = hit
-    return hit
+    what = ("cusp search", float(rho1), method, int(grid) if method == "grid" else 0, float(tol))
+    hit = derived(design, what, lambda d: _search(d, float(rho1), grid, tol, method))
+    # kept under the content key, which leaves out the labels: the record names this design
+    return hit if hit.design == design.name else replace(hit, design=design.name)
 
 
 def _grid_seeds(design, cond, rho1, grid):
@@ -597,6 +299,8 @@ CHARTS = ((0, 0), (0, 1), (1, 1), (1, 0))
 
 def _search_certified(design, rho1) -> CuspSearch:
     """The elimination with the interval certificate (:func:`cuspidal.certify.certify_section`)."""
+    # imported here, not above: they need python-flint (the 'cuspidal' extra), and the grid search
+    # runs on the core install
     from .certify import certify_section
     from .elimination import eliminate, trig_system
 
@@ -605,8 +309,6 @@ def _search_certified(design, rho1) -> CuspSearch:
         charts.remove((0, 1))
         charts.insert(0, (0, 1))
     special, structure, four = [], None, []
-    from .analytic import dkp_structure, four_mode_points, geometric_class
-
     if geometric_class(design) is not None:  # an analytic class (exact geometry test, cheap)
         try:
             structure = dkp_structure(design)
@@ -689,7 +391,7 @@ def _search(design, rho1, grid, tol, method) -> CuspSearch:
     if method == "grid":
         seeds = _grid_seeds(design, cond, rho1, grid)
     else:
-        from .elimination import eliminate
+        from .elimination import eliminate  # python-flint, see _search_certified
 
         elim = eliminate(design, rho1)
         pts = elim.seeds()

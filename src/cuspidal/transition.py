@@ -22,7 +22,8 @@ import numpy as np
 from . import kinematics as kin
 from .design import Design
 from .dkp import solve_dkp
-from .section import Cusp, find_cusps, section_map
+from .section import Cusp, find_cusps
+from .torus import section_map
 
 __all__ = ["Path", "track", "circle_loop", "Transition", "plan_transition", "wedge_direction", "plan_loop",
            "NoTransition"]
@@ -302,8 +303,6 @@ def plan_loop(design: Design, rho1: float, centre, X_centre, radius: float | Non
     around the point can be nonsingular (the mode would have to cease to exist); this is raised
     as :class:`NoTransition` with the counts met along the circle.
     """
-    from .section import Cusp
-
     c = np.asarray(centre, float)
     size = design.size + abs(rho1)
     if radius is None:
