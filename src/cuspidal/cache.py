@@ -57,8 +57,8 @@ def _text(value) -> str:
     if isinstance(value, np.ndarray):
         a = np.ascontiguousarray(value, dtype=float)
         return f"array{a.shape}:{a.tobytes().hex()}"
-    if isinstance(value, float):
-        return float(value).hex()
+    if isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool):
+        return float(value).hex()  # a number of a design file: 1 and 1.0 are one value
     if isinstance(value, sp.Basic):
         return sp.srepr(value)
     if isinstance(value, dict):
