@@ -6,8 +6,8 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from omniform.cli import EXIT_BAD_INPUT, app
-from omniform.geometry import follower_poses_from_polar, marker_position
-from omniform.io.frames import ellipse_axes, marker_in_leader_frame, marker_in_world, yaw_quaternion
+from omniform.geometry import (ellipse_axes, follower_poses_from_polar, marker_in_leader_frame, marker_in_world,
+                               marker_position, yaw_quaternion)
 from omniform.plots.animation import frame_indices, mp4_available
 
 runner = CliRunner()

@@ -5,7 +5,7 @@ components and the gate behave, and the polar moments are what downstream reads.
 import numpy as np
 import pytest
 
-from omniform.estimation.base import registry
+from omniform.estimation.registry import registry
 from omniform.estimation.ekf import EKF
 from omniform.estimation.health import nis_gate_thresholds
 from omniform.estimation.iekf import IEKF, IEKFParams

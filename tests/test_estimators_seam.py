@@ -7,7 +7,8 @@ import pytest
 from omniform.campaigns import run_campaign
 from omniform.campaigns import engine
 from omniform.campaigns.engine import check_campaign_scenario
-from omniform.estimation.base import Capabilities, make_estimator, refusal, registry, requested_features
+from omniform.estimation.base import Capabilities, refusal, requested_features
+from omniform.estimation.registry import make_estimator, registry
 from omniform.estimation.consistency import estimation_error
 from omniform.robot import FormationNode
 from omniform.scenarios import load_scenario

@@ -30,19 +30,23 @@ def test_scenario_name_with_markup_is_printed_as_text(tmp_path):
 
 
 def test_command_modules_import_only_the_public_helpers():
-    """No command module reaches into omniform.cli for private names."""
-    for module in ("campaigns/cli.py", "io/cli.py", "observability/cli.py"):
-        tree = ast.parse((SRC / module).read_text())
+    """No command module reaches into omniform.cli for private names or into another command
+    module: from the CLI each imports only public names of omniform.cli.common."""
+    modules = sorted(p for p in (SRC / "cli").glob("*.py") if p.name not in ("__init__.py", "__main__.py", "common.py"))
+    assert len(modules) >= 7, modules
+    for path in modules:
+        tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.module and node.module.lstrip(".").startswith("cli"):
-                assert node.module.lstrip(".") == "cli.common", (module, node.module)
-                assert all(not a.name.startswith("_") for a in node.names), (module, [a.name for a in node.names])
-            if isinstance(node, ast.ImportFrom) and node.level == 2 and node.module is None:
-                assert all(a.name != "cli" for a in node.names), module
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                assert node.module == "common", (path.name, node.module)
+                assert all(not a.name.startswith("_") for a in node.names), (path.name, [a.name for a in node.names])
+            if isinstance(node, ast.ImportFrom) and node.level == 2:
+                assert node.module != "cli" and not (node.module or "").startswith("cli."), (path.name, node.module)
+                assert node.module is not None or all(a.name != "cli" for a in node.names), path.name
 
 
 def test_command_module_imported_first_still_registers_everything():
-    code = ("import omniform.io.cli, omniform.campaigns.cli, omniform.observability.cli\n"
+    code = ("import omniform.cli.io, omniform.cli.campaign, omniform.cli.observability\n"
             "from omniform.cli import app\n"
             "import typer.main\n"
             "print(sorted(typer.main.get_command(app).commands))")

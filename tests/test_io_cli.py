@@ -6,7 +6,7 @@ import yaml
 from typer.testing import CliRunner
 
 from omniform.cli import EXIT_BAD_INPUT, app
-from omniform.io.cli import parse_trials
+from omniform.cli.common import parse_trials
 from omniform.scenarios import builtin_scenarios, load_scenario
 
 runner = CliRunner()

@@ -11,7 +11,7 @@ import typer
 from typer.testing import CliRunner
 
 from omniform.observability.analysis import analyse
-from omniform.observability.cli import register
+from omniform.cli.observability import register
 from omniform.observability.extras import extended_output_jacobian
 from omniform.observability.model import load_user_model
 from omniform.observability.report import CLOSED_FORM, NUMERIC, to_dict

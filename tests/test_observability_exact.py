@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from omniform.observability import symbolic as S
 from omniform.observability.analysis import analyse
-from omniform.observability.cli import register
+from omniform.cli.observability import register
 from omniform.observability.exact import (
     GRID,
     PRIME,

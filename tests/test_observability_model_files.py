@@ -9,7 +9,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from omniform.observability.cli import register
+from omniform.cli.observability import register
 
 GOOD = "import sympy as sp\nx, v = sp.symbols('x v')\nstates = [x, v]\ninputs = []\nf = [v, 0]\nh = [x]\n"
 

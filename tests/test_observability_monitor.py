@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from omniform.geometry import polar_from_poses
 from omniform.models import det_jbar, unicycle_step
 from omniform.observability import symbolic as S
-from omniform.observability.cli import register
+from omniform.cli.observability import register
 from omniform.observability.monitor import (
     _fast_sigma,
     eoj_numeric,

@@ -12,7 +12,7 @@ import typer
 from typer.testing import CliRunner
 
 from omniform.observability.analysis import analyse
-from omniform.observability.cli import register
+from omniform.cli.observability import register
 from omniform.observability.exact import (
     GRID,
     PRIME,

@@ -12,7 +12,7 @@ import typer
 from typer.testing import CliRunner
 
 from omniform.observability import symbolic as S
-from omniform.observability.cli import register
+from omniform.cli.observability import register
 from omniform.observability.exact import matrix_values_mod, rank_mod
 from omniform.observability.report import to_dict, to_json
 

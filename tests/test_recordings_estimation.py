@@ -7,7 +7,7 @@ import sympy as sp
 
 from omniform.estimation.asynchronous import (AsyncOptions, chi2_quantiles, held_input_integral,
                                               input_process_noise, run_pairwise)
-from omniform.estimation.base import registry
+from omniform.estimation.registry import registry
 from omniform.estimation.initialization import SightingPrior, _team_residuals, compose, mixture_moments
 from omniform.estimation.network import NetworkSteps, network_from_team, network_predict, network_update, polar_from_poses
 from omniform.estimation.smoother import odometry_increment, odometry_increments
@@ -241,7 +241,7 @@ def test_polar_from_poses_jacobians():
     cov = np.diag([0.01, 0.02, 0.003, 0.04, 0.01, 0.002])
     x, Pn = network_from_team(poses, cov, 0, [1])
     np.testing.assert_allclose(x[0], s)
-    from omniform.estimation.network import _body_to_world
+    from omniform.estimation.team_poses import _body_to_world
 
     Bw = _body_to_world(poses)
     J = np.concatenate([Ji @ Bw[0], Jj @ Bw[1]], axis=1)

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from omniform.cli import EXIT_BAD_INPUT, app
 from omniform.estimation.asynchronous import AsyncOptions, run_pairwise
-from omniform.estimation.base import registry
+from omniform.estimation.registry import registry
 from omniform.recordings import (RecordingError, read_events, read_mrclam, synthetic_team, write_events,
                                  write_mrclam)
 

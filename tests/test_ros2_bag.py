@@ -12,7 +12,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 
 from omniform.io import LogError, TopicMap, read_log, read_ros2, recording_from_result, replay, write_run_logs
-from omniform.io.frames import marker_in_leader_frame
+from omniform.geometry import marker_in_leader_frame
 from omniform.io.ros2 import MSG_DEFS, WORLD_FRAME, msgdef, pose_covariance
 from omniform.scenarios import load_scenario
 from omniform.simulation import simulate

@@ -31,8 +31,8 @@ def test_frames_every_period_with_the_kept_ones_as_they_were(vision_run):
     assert ks == [0, 5, 10, 15, 20]  # T_c = 0.1 s
     assert [im.robot for im in imgs[:2]] == ["leader", "follower_1"]
     # the frame the run kept at t = 0 is logged as it was, with the detections drawn on
-    from omniform.plots.frames import annotated_views
-    from omniform.sensing import make_sensor
+    from omniform.vision.annotate import annotated_views
+    from omniform.simulation import make_sensor
     from omniform.simulation.params import LoopParams
 
     sc = load_scenario("paper-experiment", ["duration=2"])

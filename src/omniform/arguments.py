@@ -14,6 +14,9 @@ Bounds shared by every command and function:
 * a trial number lies in ``0 .. MAX_TRIAL`` (``2**32 - 1``: the counter-based generator keys
   a trial on 32 bits, so trials ``i`` and ``i + 2**32`` would draw the same noise);
 * threads and worker processes lie in ``1 .. MAX_WORKERS``.
+
+The two error classes live in :mod:`omniform.errors`, below every package, so that the modules
+these checks call (the scenario loader among them) raise them without importing this module.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import numbers
 import os
 
 import numpy as np
+
+from .errors import ArgumentError, ArgumentTypeError
 
 __all__ = ["ArgumentError", "ArgumentTypeError", "MAX_SEED", "MAX_TRIAL", "MAX_WORKERS", "MAX_BLOCK",
            "integer", "seed", "count", "trial_indices", "run_trials", "scenario", "real",
@@ -38,12 +43,6 @@ MAX_WORKERS = 1024
 MAX_BLOCK = 10**7
 
 
-class ArgumentError(ValueError):
-    """An argument of a public function is out of range; the message names it."""
-
-
-class ArgumentTypeError(ArgumentError, TypeError):
-    """An argument of a public function is of the wrong kind; the message names it."""
 
 
 def _shown(value) -> str:

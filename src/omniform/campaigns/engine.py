@@ -21,7 +21,8 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from ..estimation import nees_band
-from ..estimation.base import Capabilities, intersect, make_estimator, refusal
+from ..estimation.base import Capabilities, intersect, refusal
+from ..estimation.registry import make_estimator
 from ..files import FileError, read_json, write_json, write_npz
 from ..scenarios import Scenario
 from ..scenarios.limits import campaign_bytes, check_run_size, trial_table_bytes

@@ -118,7 +118,8 @@ def soa_refusal(sc) -> str | None:
     the loop features it turns on against :data:`CAPABILITIES`
     (:func:`omniform.estimation.base.refusal`).
     """
-    from ..estimation.base import make_estimator, refusal
+    from ..estimation.base import refusal
+    from ..estimation.registry import make_estimator
 
     named = {
         "sensor": sc.sensor.kind,

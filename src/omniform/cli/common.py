@@ -1,8 +1,10 @@
-"""Helpers shared by every ``omniform`` command: messages, exit codes, progress, tables, outputs.
+"""Helpers shared by every ``omniform`` command: messages, exit codes, progress, tables, outputs,
+lists of trials.
 
-The command modules (``omniform.cli``, ``omniform.campaigns.cli``, ``omniform.io.cli``,
-``omniform.observability.cli``) import from here and from nowhere else in the CLI, so no
-command module depends on another.
+The command modules (``omniform.cli.simulate``, ``.scenarios``, ``.io``, ``.animate``,
+``.campaign``, ``.compare``, ``.observability``) import from here and from nowhere else in the
+CLI, so no command module depends on another; :mod:`omniform.cli` adds their commands to the
+app. No module outside ``omniform.cli`` imports any of them.
 
 Everything user-supplied (paths, scenario names, descriptions, error messages that quote a
 value) is printed as plain text: it is never interpreted as Rich markup, so a path such as
@@ -27,7 +29,7 @@ __all__ = [
     "EXIT_OK", "EXIT_FAILURE", "EXIT_USAGE", "EXIT_BAD_INPUT", "EXIT_INTERRUPTED",
     "console", "out_console", "fail", "warn", "say", "progress", "print_table",
     "print_segments", "print_json", "default_out", "prepare_out", "PlainProgress",
-    "PLAIN_PROGRESS_EVERY", "HELP", "interrupted",
+    "PLAIN_PROGRESS_EVERY", "HELP", "interrupted", "parse_trials", "MAX_TRIAL_LIST",
 ]
 
 #: Settings of every Typer app and sub-app: plain help, in which flags show as flags.
@@ -240,3 +242,33 @@ def interrupted(place, stage: str, expected=(), resume_hint: str | None = None) 
         text += " (rerun with --overwrite to replace it)"
     console.print(Text(text), highlight=False, soft_wrap=True)
     raise typer.Exit(EXIT_INTERRUPTED)
+
+
+#: Most trials one --trials/--log-trials list may name.
+MAX_TRIAL_LIST = 100_000
+
+
+def parse_trials(text: str | None, default=(0,)) -> list[int]:
+    """``"0,3,7"`` or ``"0-4"`` (or a mix) -> trial numbers; ``None`` -> ``default``."""
+    if text is None or not str(text).strip():
+        return list(default)
+    out = []
+    for part in str(text).split(","):
+        part = part.strip()
+        try:
+            if "-" in part:
+                a, b = (int(x) for x in part.split("-", 1))
+                if b < a or a < 0:
+                    raise ValueError
+                if len(out) + b - a + 1 > MAX_TRIAL_LIST:
+                    raise OverflowError
+                out += list(range(a, b + 1))
+            else:
+                out.append(int(part))
+        except OverflowError:
+            raise ValueError(f"trials: at most {MAX_TRIAL_LIST} trials, got {text[:60]!r}") from None
+        except ValueError:
+            raise ValueError(f"trials must be like 0,3,7 or 0-4, got {text[:60]!r}") from None
+    if any(i < 0 for i in out):
+        raise ValueError(f"trial numbers must be >= 0, got {text[:60]!r}")
+    return list(dict.fromkeys(out))

@@ -158,7 +158,7 @@ def compare_estimators(sc: Scenario, kinds, trials: int | None = None, seed: int
     ``kinds`` must name registered estimators, each once.
     """
     from .. import arguments as args
-    from ..estimation.base import registry
+    from ..estimation.registry import registry
 
     sc = args.scenario(sc, "sc")
     if isinstance(kinds, str) or not hasattr(kinds, "__iter__"):

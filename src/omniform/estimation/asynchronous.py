@@ -35,7 +35,7 @@ scenario's ``Q`` this is the fixed-period loop, to rounding (:func:`run_frames`)
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -254,8 +254,6 @@ class Timeline:
     @classmethod
     def build(cls, log, options: AsyncOptions, t0: float | None = None, t1: float | None = None) -> "Timeline":
         """The clock of ``log`` from ``t0`` to ``t1`` (default: the whole recording)."""
-        from ..recordings.events import Sightings
-
         t0 = log.t_start if t0 is None else float(t0)
         t1 = log.t_end if t1 is None else float(t1)
         if not t1 > t0:
@@ -264,8 +262,9 @@ class Timeline:
         ts = _us(sg.t - options.latency)
         keep = (ts >= t0) & (ts <= t1)
         order = np.argsort(ts[keep], kind="stable")
-        sg = Sightings(ts[keep][order], sg.observer[keep][order], sg.target[keep][order],
-                       sg.bearing[keep][order], sg.range[keep][order])
+        # the log's own sightings type (it validates what it holds), shifted and kept
+        sg = replace(sg, t=ts[keep][order], observer=sg.observer[keep][order], target=sg.target[keep][order],
+                     bearing=sg.bearing[keep][order], range=sg.range[keep][order])
         rec = _us(np.arange(np.ceil(t0 / options.record_every) * options.record_every, t1 + 1e-9,
                             options.record_every))
         parts = [rec, sg.t, _us(np.array([t0, t1]))]

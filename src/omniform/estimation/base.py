@@ -23,7 +23,8 @@ The loop step (:mod:`omniform.simulation.step`) calls, per sample::
     belief = est.predict(belief, u_f, u_l, d, dt, Qd)        # s(k|k) -> s(k+1|k)
 
 Estimators register themselves with :func:`register` under their ``kind``; the scenario's
-``estimator.kind`` chooses one through :func:`make_estimator`.
+``estimator.kind`` chooses one through :func:`omniform.estimation.registry.make_estimator`
+(that module, not this one, imports the shipped estimators, so none of them imports it).
 """
 
 from __future__ import annotations
@@ -40,8 +41,6 @@ __all__ = [
     "Gaussian",
     "Estimator",
     "register",
-    "registry",
-    "make_estimator",
     "requested_features",
     "refusal",
     "intersect",
@@ -203,26 +202,12 @@ _REGISTRY: dict[str, type[Estimator]] = {}
 
 
 def register(cls: type[Estimator]) -> type[Estimator]:
-    """Class decorator: make ``cls`` available as ``estimator.kind: <cls.kind>``."""
+    """Class decorator: make ``cls`` available as ``estimator.kind: <cls.kind>``
+    (:func:`omniform.estimation.registry.registry`)."""
     if not cls.kind:
         raise ValueError(f"{cls.__name__} has no kind")
     _REGISTRY[cls.kind] = cls
     return cls
-
-
-def registry() -> dict[str, type[Estimator]]:
-    """The registered estimators by kind."""
-    from . import estimators  # noqa: F401  (registers the shipped estimators)
-
-    return dict(_REGISTRY)
-
-
-def make_estimator(cfg) -> Estimator:
-    """The estimator named by a scenario's ``estimator`` section (``cfg.kind``)."""
-    reg = registry()
-    if cfg.kind not in reg:
-        raise ValueError(f"estimator.kind: unknown estimator {cfg.kind!r} (known: {', '.join(reg)})")
-    return reg[cfg.kind].from_config(cfg)
 
 
 def requested_features(sc) -> dict[str, str]:

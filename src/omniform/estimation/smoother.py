@@ -29,6 +29,7 @@ import numpy as np
 
 from ..geometry import wrap_angle
 from .initialization import compose, dead_reckon, relative_to
+from .team_poses import network_from_team, polar_from_poses
 
 __all__ = ["PoseGraphError", "ODOMETRY_FLOOR", "SmootherOptions", "odometry_increment", "odometry_increments", "PoseGraphSolution", "solve_pose_graph", "smooth_recording"]
 
@@ -406,7 +407,6 @@ def smooth_recording(log, result, leader: int, robots=None, options=None, smooth
     from dataclasses import replace as _replace
 
     from .asynchronous import AsyncOptions, PairwiseResult, Timeline
-    from .network import network_from_team, polar_from_poses
 
     wall0 = _time.perf_counter()
     options = AsyncOptions() if options is None else options

@@ -12,6 +12,7 @@ from .mcap_log import read_mcap, write_mcap
 from .recording import LogError, Recording, recording_from_result
 from .replay import ReplayResult, replay, replay_batch
 from .ros2 import TopicMap, is_ros2_bag, read_ros2, write_ros2, write_ros2_bag
+from .team_recording import RECORDING_FORMATS, detect_recording_format, read_recording
 
 #: Log formats :func:`write_run_logs` writes.
 LOG_FORMATS = ("mcap", "ros2", "csv")
@@ -38,6 +39,9 @@ __all__ = [
     "ReplayResult",
     "replay",
     "replay_batch",
+    "RECORDING_FORMATS",
+    "detect_recording_format",
+    "read_recording",
 ]
 
 

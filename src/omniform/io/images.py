@@ -65,10 +65,10 @@ def camera_images(rec: Recording, every: float = DEFAULT_IMAGE_EVERY, kept: dict
     if every < 0:
         raise ValueError(f"image period must be >= 0 s, got {every}")
     cv2 = require("cv2", "vision", "camera frames in the logs")
-    from ..plots.frames import annotated_views
     from ..scenarios import Scenario
-    from ..sensing import make_sensor
+    from ..simulation import make_sensor
     from ..simulation.params import LoopParams
+    from ..vision.annotate import annotated_views
 
     sc = Scenario.model_validate(sc_data)
     sensor = make_sensor(sc, LoopParams.from_scenario(sc))

@@ -23,7 +23,7 @@ import yaml
 
 from .. import __version__ as _omniform_version
 from ..sensing import beta_from_view_angles
-from .frames import ellipse_axes, marker_in_leader_frame, yaw_quaternion
+from ..geometry import ellipse_axes, marker_in_leader_frame, yaw_quaternion
 from .recording import LogError, Recording
 from .schemas import FORMAT_VERSION, TOPICS, schema_bytes
 

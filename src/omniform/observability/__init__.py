@@ -4,7 +4,8 @@ nonlinear model, and a numeric monitor along runs (:mod:`.monitor`).
 The engine: :mod:`.model` (models, unknown parameters, the model file, the paper's model),
 :mod:`.exact` (exact generic rank by Taylor-mode differentiation modulo a prime),
 :mod:`.analysis` (blocks, per-coordinate verdicts), :mod:`.extras` (closed forms under a time
-budget) and :mod:`.report` (text, LaTeX, JSON). :mod:`.symbolic` keeps the former names.
+budget), :mod:`.report` (text, LaTeX, JSON) and :mod:`.model_file` (a user's model file run in a
+child process under a time limit). :mod:`.symbolic` keeps the former names.
 
 Only :mod:`omniform.models` is needed; the engine is imported lazily so that the monitor does
 not pay for sympy.
@@ -34,6 +35,9 @@ __all__ = [
     "leader_follower_model",
     "leader_follower_operating_points",
     "load_user_model",
+    "load_model_file",
+    "ModelFileError",
+    "MODEL_TIMEOUT",
     "rank_on",
 ]
 
@@ -42,6 +46,9 @@ _LAZY = {
     "leader_follower_model": "model",
     "leader_follower_operating_points": "model",
     "load_user_model": "model",
+    "load_model_file": "model_file",
+    "ModelFileError": "model_file",
+    "MODEL_TIMEOUT": "model_file",
     "analyse": "analysis",
     "rank_on": "analysis",
     "exact_generic_rank": "exact",

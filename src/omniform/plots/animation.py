@@ -9,7 +9,7 @@ Two panels, drawn from a :class:`~omniform.simulation.SimulationResult` alone:
   the estimated marker positions (``+``) with their 95 % uncertainty ellipses, and short trails.
 
 The ellipse of follower ``i`` is ``R(theta_L) J P_{rho psi} J^T R(theta_L)^T`` (see
-:func:`omniform.io.frames.marker_in_world`), placed with the leader's true pose.
+:func:`omniform.geometry.marker_in_world`), placed with the leader's true pose.
 
 Video is MP4 (H.264) through the ffmpeg binary shipped by ``imageio-ffmpeg``; where that is not
 available, an animated GIF through Pillow.
@@ -31,9 +31,8 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 from matplotlib.patches import Ellipse, Polygon, Rectangle  # noqa: E402
 
-from ..geometry import marker_position  # noqa: E402
-from ..io.frames import ellipse_axes, marker_in_world  # noqa: E402
-from .figures import FOLLOWER_COLOURS, LEADER_COLOUR  # noqa: E402
+from ..geometry import ellipse_axes, marker_in_world, marker_position  # noqa: E402
+from .colours import FOLLOWER_COLOURS, LEADER_COLOUR  # noqa: E402
 
 __all__ = ["AnimationInfo", "animate", "save_frame", "frame_indices", "mp4_available", "ELLIPSE_SCALE"]
 

@@ -8,7 +8,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .figures import _colour  # noqa: E402
+from .colours import follower_colour  # noqa: E402
 
 __all__ = ["fig_compare_nees", "fig_compare_rms_pcrb", "fig_rms_pcrb"]
 
@@ -25,7 +25,7 @@ def fig_compare_nees(result, tracts):
     _shade(ax, tracts)
     t = result.series["t"]
     for i, kind in enumerate(result.meta["estimators"]):
-        ax.semilogy(t, result.series[kind]["nees"], color=_colour(i), lw=1, label=kind)
+        ax.semilogy(t, result.series[kind]["nees"], color=follower_colour(i), lw=1, label=kind)
     lo, hi = result.meta["nees_band"]
     ax.axhspan(lo, hi, color="tab:green", alpha=0.15, label=f"95 % band [{lo:.2f}, {hi:.2f}]")
     top = max(np.nanmax(result.series[k]["nees"]) for k in result.meta["estimators"])
@@ -46,8 +46,8 @@ def fig_compare_rms_pcrb(result, tracts):
     t = result.series["t"]
     for i, kind in enumerate(result.meta["estimators"]):
         s = result.series[kind]
-        ax.semilogy(t, s["rho_rms"], color=_colour(i), lw=1, label=f"{kind} RMS ρ−ρ̂")
-        ax.semilogy(t, s["rho_bound"], color=_colour(i), lw=1, ls="--")
+        ax.semilogy(t, s["rho_rms"], color=follower_colour(i), lw=1, label=f"{kind} RMS ρ−ρ̂")
+        ax.semilogy(t, s["rho_bound"], color=follower_colour(i), lw=1, ls="--")
     ax.plot([], [], color="k", ls="--", label="√PCRB of ρ (dashed)")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("range error [m]")
@@ -68,9 +68,9 @@ def fig_rms_pcrb(result):
         rms = np.sqrt(np.mean(estimation_error(result.s_true, result.s_est)[..., 0] ** 2, axis=0))
     n = int(getattr(result, "nees_trials", None) or result.trials)
     for i in range(result.q):
-        ax.semilogy(result.t, rms[:, i], color=_colour(i), lw=1,
+        ax.semilogy(result.t, rms[:, i], color=follower_colour(i), lw=1,
                     label=f"follower {i + 1}: RMS ρ−ρ̂")
-        ax.semilogy(result.t, np.sqrt(result.pcrb[:, i, 0, 0]), color=_colour(i), lw=1, ls="--",
+        ax.semilogy(result.t, np.sqrt(result.pcrb[:, i, 0, 0]), color=follower_colour(i), lw=1, ls="--",
                     label=f"follower {i + 1}: √PCRB")
     kind = result.scenario.get("estimator", {}).get("kind", "ekf")
     ax.set_xlabel("t [s]")

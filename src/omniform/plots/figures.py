@@ -11,14 +11,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
+from .colours import LEADER_COLOUR, follower_colour  # noqa: E402
+
 __all__ = ["draw_run_figures", "fig_trajectories", "fig_nees", "fig_det_j", "fig_range_error", "shade_straight"]
-
-FOLLOWER_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink")
-LEADER_COLOUR = "tab:red"
-
-
-def _colour(i):
-    return FOLLOWER_COLOURS[i % len(FOLLOWER_COLOURS)]
 
 
 def shade_straight(ax, result, label=True):
@@ -48,13 +43,13 @@ def fig_trajectories(result, trial=0, every=2.0, ax=None):
     F = result.follower_pose[trial]
     ax.plot(L[:, 0], L[:, 1], color=LEADER_COLOUR, lw=1.5, label="leader")
     for i in range(result.q):
-        ax.plot(F[:, i, 0], F[:, i, 1], color=_colour(i), lw=1.0, label=f"follower {i + 1}")
+        ax.plot(F[:, i, 0], F[:, i, 1], color=follower_colour(i), lw=1.0, label=f"follower {i + 1}")
     step = max(1, int(round(every / result.dt)))
     size = 0.06
     for k in range(0, t.size, step):
         ax.add_patch(Polygon(_robot_triangle(*L[k], size), closed=True, fc=LEADER_COLOUR, ec="k", lw=0.4, alpha=0.8))
         for i in range(result.q):
-            ax.add_patch(Polygon(_robot_triangle(*F[k, i], size), closed=True, fc=_colour(i), ec="k", lw=0.4, alpha=0.8))
+            ax.add_patch(Polygon(_robot_triangle(*F[k, i], size), closed=True, fc=follower_colour(i), ec="k", lw=0.4, alpha=0.8))
     ax.plot(*L[0, :2], "k.", ms=4)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")

@@ -157,7 +157,7 @@ def localize(log: EventLog, leaders, followers_of, config: RecordingConfig = Rec
     -------
     LocalizationRun
     """
-    from ..estimation.base import registry
+    from ..estimation.registry import registry
     from ..estimation.asynchronous import run_pairwise
     from ..estimation.network import run_formation
 

@@ -829,7 +829,7 @@ def load_scenario(name_or_path: str = "paper-sim", overrides: list[str] | None =
         and what is wrong (see :func:`omniform.files.read_text`).
     """
     if not isinstance(name_or_path, (str, os.PathLike)):
-        from ..arguments import ArgumentTypeError
+        from ..errors import ArgumentTypeError
 
         raise ArgumentTypeError(f"name_or_path must be a scenario name or the path of a scenario "
                                 f"file, got {type(name_or_path).__name__}")
@@ -838,7 +838,7 @@ def load_scenario(name_or_path: str = "paper-sim", overrides: list[str] | None =
         ok = not isinstance(overrides, (str, bytes)) and hasattr(overrides, "__iter__")
         overrides = list(overrides) if ok else overrides
         if not ok or not all(isinstance(o, str) for o in overrides):
-            from ..arguments import ArgumentTypeError
+            from ..errors import ArgumentTypeError
 
             raise ArgumentTypeError("overrides must be a list of 'path.to.field=value' strings, "
                                     f"got {overrides!r}"[:160])

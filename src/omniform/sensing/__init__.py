@@ -6,10 +6,10 @@ A sensor maps world poses to measurements. Every sensor provides::
 
 where ``Measurement.y`` has shape ``(N, q, 2)`` = ``(psi, beta)`` per follower and holds NaN for a
 measurement that is missing (the estimator then only predicts). The noisy-angle sensor of this
-module and the vision front end (render -> detect) are interchangeable through that call.
+module and the vision front end (render -> detect, :mod:`omniform.vision`) are interchangeable
+through that call; :func:`omniform.simulation.make_sensor` builds the one a scenario names.
 """
 
 from .angles import AngleSensor, Measurement, true_view_angles, beta_from_view_angles
-from .factory import make_sensor
 
-__all__ = ["AngleSensor", "Measurement", "true_view_angles", "beta_from_view_angles", "make_sensor"]
+__all__ = ["AngleSensor", "Measurement", "true_view_angles", "beta_from_view_angles"]

@@ -2,6 +2,7 @@
 its result object and summaries."""
 
 from .params import LoopParams, leader_inputs, leader_segments
+from .sensor import make_sensor
 from .step import LoopState, closed_loop_update, closed_loop_predict
 from .closed_loop import simulate, trial_seed_sequence
 from .result import SimulationResult, segment_summary
@@ -10,6 +11,7 @@ __all__ = [
     "LoopParams",
     "leader_inputs",
     "leader_segments",
+    "make_sensor",
     "LoopState",
     "closed_loop_update",
     "closed_loop_predict",

@@ -12,7 +12,7 @@ from ..geometry import follower_poses_from_polar, polar_from_poses
 from ..models import det_jbar, unicycle_step
 from ..scenarios import Scenario
 from ..scenarios.limits import check_run_size, simulate_bytes
-from ..sensing import make_sensor
+from .sensor import make_sensor
 from .params import LoopParams, leader_inputs
 from .result import (HEALTH_DIVERGING, HEALTH_LOST, HEALTH_REJECTED, HEALTH_REPAIRED, HEALTH_SAFETY,
                      SimulationResult)

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..control import ControlGains, Controller, FormationParams, SafetyParams, make_controller
 from ..estimation import process_noise_per_step
-from ..estimation.base import Estimator, make_estimator
+from ..estimation.base import Estimator
 from ..estimation.health import nis_alarm_table, nis_gate_thresholds
 from ..scenarios import Scenario
 from ..scenarios.config import NIS_ALARM_PROBABILITY
@@ -94,6 +94,8 @@ class LoopParams:
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> "LoopParams":
+        from ..estimation.registry import make_estimator  # the shipped estimators, on first use
+
         d = sc.per_follower([[x] for x in sc.followers.d])[:, 0]
         Q = np.stack([np.diag(r) for r in sc.per_follower(sc.estimator.Q_diag)])
         R = np.stack([np.diag(r) for r in sc.per_follower(sc.estimator.R_diag)])

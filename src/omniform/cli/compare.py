@@ -1,8 +1,7 @@
-"""``omniform compare``: the same seeded trials through several estimators."""
+"""``omniform compare``: the same seeded trials through several estimators (:mod:`omniform.comparison`)."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional
 
@@ -13,7 +12,7 @@ from ..arguments import MAX_SEED, MAX_TRIAL
 
 def register(app: typer.Typer) -> None:
     """Add the ``compare`` command to the ``omniform`` app."""
-    from ..cli.common import default_out, fail, print_json, print_table, progress, quiet_compile_notes, say
+    from .common import default_out, fail, print_json, print_table, progress, quiet_compile_notes, say
 
     @app.command()
     def compare(
@@ -37,10 +36,10 @@ def register(app: typer.Typer) -> None:
         OUT/compare_nees.png and OUT/compare_rms_pcrb.png.
         """
         quiet_compile_notes(quiet)
-        from ..estimation.base import registry
+        from ..estimation.registry import registry
         from ..scenarios import ScenarioError, load_scenario
         from ..simulation.params import leader_segments
-        from .compare import compare_estimators
+        from ..comparison.compare import compare_estimators
 
         try:
             sc = load_scenario(scenario, set_)
@@ -53,7 +52,7 @@ def register(app: typer.Typer) -> None:
             fail(f"--estimators: unknown estimator {', '.join(bad) or '(none given)'} (known: {', '.join(known)})")
         if len(set(kinds)) != len(kinds):
             fail("--estimators: an estimator is listed twice")
-        from ..cli.common import interrupted
+        from .common import interrupted
         from ..files import FileError, OutputDir, describe_os_error
 
         out = out or default_out(f"compare-{sc.name}")

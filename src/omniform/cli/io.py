@@ -1,13 +1,10 @@
-"""Commands for scenarios, logs, replay and animations, added to the ``omniform`` app.
-
-``omniform scenarios``, ``omniform scenario show NAME`` / ``check FILE``,
-``omniform log RUN_DIR``, ``omniform estimate LOG`` and ``omniform animate RUN_DIR``.
-"""
+"""``omniform log RUN_DIR`` and ``omniform estimate LOG``: the logs of a saved run, and the
+estimator over a recorded log of the paper's loop or a multi-robot recording (:mod:`omniform.io`,
+:mod:`omniform.recordings`)."""
 
 from __future__ import annotations
 
 import copy
-import sys
 import time
 from pathlib import Path
 from typing import Optional
@@ -15,136 +12,15 @@ from typing import Optional
 import typer
 from rich.text import Text
 
-__all__ = ["register", "parse_trials"]
+from .common import parse_trials
 
-
-#: Most trials one --trials/--log-trials list may name.
-MAX_TRIAL_LIST = 100_000
-
-
-def parse_trials(text: str | None, default=(0,)) -> list[int]:
-    """``"0,3,7"`` or ``"0-4"`` (or a mix) -> trial numbers; ``None`` -> ``default``."""
-    if text is None or not str(text).strip():
-        return list(default)
-    out = []
-    for part in str(text).split(","):
-        part = part.strip()
-        try:
-            if "-" in part:
-                a, b = (int(x) for x in part.split("-", 1))
-                if b < a or a < 0:
-                    raise ValueError
-                if len(out) + b - a + 1 > MAX_TRIAL_LIST:
-                    raise OverflowError
-                out += list(range(a, b + 1))
-            else:
-                out.append(int(part))
-        except OverflowError:
-            raise ValueError(f"trials: at most {MAX_TRIAL_LIST} trials, got {text[:60]!r}") from None
-        except ValueError:
-            raise ValueError(f"trials must be like 0,3,7 or 0-4, got {text[:60]!r}") from None
-    if any(i < 0 for i in out):
-        raise ValueError(f"trial numbers must be >= 0, got {text[:60]!r}")
-    return list(dict.fromkeys(out))
+__all__ = ["register", "estimate_recording"]
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
-    from ..cli.common import EXIT_FAILURE, HELP, fail, print_json, print_table, progress, quiet_compile_notes, say
-    from ..scenarios import ScenarioError, builtin_scenarios, load_scenario
-
-    # ------------------------------------------------------------------ scenarios
-    @app.command("scenarios")
-    def scenarios_cmd(
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors (exit code 3 if "
-                                   "a built-in scenario is invalid)"),
-        as_json: bool = typer.Option(False, "--json", help="print as JSON"),
-    ):
-        """List the built-in scenarios (use one with --scenario NAME; copy one with `scenario show`)."""
-        rows = []
-        for name, path in builtin_scenarios().items():
-            try:
-                sc = load_scenario(name)
-                rows.append(dict(name=name, followers=sc.q, duration=sc.duration, dt=sc.dt,
-                                 trials=sc.trials, description=sc.description, path=str(path)))
-            except ScenarioError as exc:
-                rows.append(dict(name=name, error=str(exc), path=str(path)))
-        if quiet:
-            bad = [r for r in rows if "error" in r]
-            if bad:
-                fail(f"built-in scenario {bad[0]['name']} is invalid: {bad[0]['error']}")
-            return
-        if as_json:
-            print_json(rows)
-            return
-        print_table(
-            "built-in scenarios", ("name", "followers", "duration [s]", "T_c [s]", "trials", "description"),
-            [(r["name"], "", "", "", "", Text(f"invalid: {r['error']}", style="red")) if "error" in r
-             else (r["name"], r["followers"], f"{r['duration']:g}", f"{r['dt']:g}", r["trials"], r["description"])
-             for r in rows],
-            justify="left",
-        )
-        say("copy one: omniform scenario show NAME > my.yaml; run it: omniform simulate --scenario my.yaml")
-
-    scenario_app = typer.Typer(help="Show or check scenario files.", no_args_is_help=True, **HELP)
-    app.add_typer(scenario_app, name="scenario")
-
-    @scenario_app.command("show")
-    def scenario_show(
-        name: str = typer.Argument(..., help="built-in scenario name or path to a YAML file"),
-        set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
-        resolved: bool = typer.Option(False, "--resolved", help="print every field as validated "
-                                      "(defaults filled in, expressions evaluated) instead of the file"),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors (validate only)"),
-        as_json: bool = typer.Option(False, "--json", help="print the resolved scenario as JSON"),
-    ):
-        """Print a scenario file to copy and edit (`omniform scenario show paper-sim > my.yaml`).
-
-        Without --set or --resolved the file is printed as it is, with its comments; it is
-        validated first.
-        """
-        import yaml
-
-        from ..scenarios import scenario_path
-
-        try:
-            sc = load_scenario(name, set_)
-            path = scenario_path(name)
-        except ScenarioError as exc:
-            fail(str(exc))
-        if quiet:
-            return
-        if as_json:
-            print_json(sc.to_dict())
-            return
-        if resolved or set_:
-            text = yaml.safe_dump(sc.to_dict(), sort_keys=False)
-        else:
-            from ..files import FileError, read_text
-
-            try:
-                text = read_text(path, "scenario")
-            except FileError as exc:
-                fail(str(exc))
-        sys.stdout.write(text if text.endswith("\n") else text + "\n")
-
-    @scenario_app.command("check")
-    def scenario_check(
-        name: str = typer.Argument(..., help="built-in scenario name or path to a YAML file"),
-        set_: list[str] = typer.Option([], "--set", help="override a field: path.to.field=value (repeatable)"),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
-        as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
-    ):
-        """Validate a scenario file; every invalid field is named (exit code 3 if any)."""
-        try:
-            sc = load_scenario(name, set_)
-        except ScenarioError as exc:
-            fail(str(exc))
-        if as_json:
-            print_json({"name": name, "valid": True, "followers": sc.q, "samples": sc.steps, "dt": sc.dt,
-                        "trials": sc.trials})
-        elif not quiet:
-            say(f"{name}: valid ({sc.q} followers, {sc.steps} samples of {sc.dt:g} s, {sc.trials} trials)")
+    """Add ``log`` and ``estimate`` to ``app``."""
+    from .common import EXIT_FAILURE, fail, print_json, progress, quiet_compile_notes, say
+    from ..scenarios import ScenarioError, load_scenario
 
     # ------------------------------------------------------------------ log
     @app.command("log")
@@ -164,10 +40,10 @@ def register(app: typer.Typer) -> None:
         By default the first trial of the run is logged; an existing log is replaced only with
         --overwrite.
         """
-        from ..cli.common import interrupted
+        from .common import interrupted
         from ..files import FileError, OutputDir, describe_os_error
         from ..simulation import SimulationResult
-        from . import LOG_FORMATS, LogError, log_format_missing, log_path, write_run_logs
+        from ..io import LOG_FORMATS, LogError, log_format_missing, log_path, write_run_logs
 
         if fmt not in LOG_FORMATS:
             fail(f"--format must be one of {', '.join(LOG_FORMATS)}, got {fmt!r}"[:200])
@@ -266,16 +142,16 @@ def register(app: typer.Typer) -> None:
         quiet_compile_notes(quiet)
         from ..files import FileError, load_yaml
         from ..scenarios import validate_scenario
-        from . import LogError, TopicMap, read_log, replay
-        from .replay_plot import draw_replay_figure
+        from ..io import LogError, TopicMap, read_log, replay
+        from ..io.replay_plot import draw_replay_figure
 
         if not (log.is_file() or log.is_dir()):
             fail(f"{log}: no such log file or recording")
-        from ..recordings.cli import RECORDING_FORMATS, detect_format, estimate_recording
+        from ..io.team_recording import RECORDING_FORMATS, detect_recording_format
 
         if fmt not in ("auto", "log") + RECORDING_FORMATS:
             fail(f"--format must be auto, log, {', '.join(RECORDING_FORMATS)}; got {fmt!r}")
-        kind = detect_format(log) if fmt == "auto" else (None if fmt == "log" else fmt)
+        kind = detect_recording_format(log) if fmt == "auto" else (None if fmt == "log" else fmt)
         if kind is not None:
             if scenario is not None:
                 fail("--scenario applies to logs of the paper's loop, not to recordings (use --config/--set)")
@@ -310,7 +186,7 @@ def register(app: typer.Typer) -> None:
                 sc = validate_scenario(copy.deepcopy(data), source, list(set_))
         except (LogError, ScenarioError, FileError) as exc:
             fail(str(exc))
-        from ..cli.common import warn
+        from .common import warn
 
         for note in rec.meta.get("warnings", []) if not quiet else []:
             warn(f"{log}: {note}")
@@ -327,7 +203,7 @@ def register(app: typer.Typer) -> None:
                 task = prog.add_task(f"replaying {log.name}", total=rec.K)
                 result = replay(rec, sc, progress=lambda k, K: prog.update(task, completed=k))
         except KeyboardInterrupt:
-            from ..cli.common import EXIT_INTERRUPTED, console
+            from .common import EXIT_INTERRUPTED, console
 
             console.print(Text("interrupted during the replay: nothing was saved"), highlight=False)
             raise typer.Exit(EXIT_INTERRUPTED)
@@ -336,7 +212,7 @@ def register(app: typer.Typer) -> None:
         wall = time.perf_counter() - t0
         summary = result.summary()
         if out is not None:
-            from ..cli.common import interrupted
+            from .common import interrupted
             from ..files import OutputDir
 
             place = OutputDir(out, overwrite=overwrite, command="estimate")
@@ -365,71 +241,9 @@ def register(app: typer.Typer) -> None:
                  f"{', '.join(map(str, health['diverged_followers']))}, from t = "
                  f"{health['first_nonfinite_t']:.6g} s){where}", EXIT_FAILURE)
 
-    # ------------------------------------------------------------------ animate
-    @app.command("animate")
-    def animate_cmd(
-        run_dir: Path = typer.Argument(..., help="directory written by `omniform simulate`"),
-        trial: int = typer.Option(0, "--trial", "-t", min=0, help="trial to show"),
-        fps: float = typer.Option(15.0, "--fps", min=1.0, max=60.0, help="frames per second of video"),
-        speed: float = typer.Option(2.0, "--speed", min=0.05, help="seconds of run per second of video"),
-        fmt: str = typer.Option("auto", "--format", "-f", help="auto (MP4 if an encoder is available, else GIF), mp4 or gif"),
-        out: Optional[Path] = typer.Option(None, "--out", "-o", help="output file (default RUN_DIR/animation.mp4 or .gif)"),
-        still: Optional[float] = typer.Option(None, "--still", help="write only the frame at this time (s) as a PNG"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file outside a "
-                                       "run's directory (in one, only a file omniform wrote is replaced)"),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="print nothing but errors"),
-        as_json: bool = typer.Option(False, "--json", help="print what was written as JSON"),
-    ):
-        """Animate a saved run: robots, markers, 95 % ellipses of the estimates, observability-coloured path."""
-        from ..plots.animation import animate, save_frame
-        from ..simulation import SimulationResult
-
-        try:
-            result = SimulationResult.load(run_dir)
-        except (FileNotFoundError, KeyError, ValueError) as exc:
-            fail(str(exc))
-        if fmt not in ("auto", "mp4", "gif"):
-            fail(f"--format must be auto, mp4 or gif, got {fmt!r}")
-        from ..files import FileError, output_file
-        from ..plots.animation import mp4_available
-
-        if still is not None:
-            target = out or run_dir / f"frame-{still:g}s.png"
-        else:
-            chosen = ("mp4" if mp4_available() else "gif") if fmt == "auto" else fmt
-            target = Path(out or run_dir / "animation.mp4").with_suffix("." + chosen)
-        t0 = time.perf_counter()
-        try:
-            # in a run's directory only a file omniform wrote is replaced; elsewhere an existing
-            # file is refused
-            with output_file(target, "animate", overwrite=overwrite):
-                if still is not None:
-                    path = save_frame(result, still, target, trial=trial)
-                    info = {"path": str(path), "format": "png", "frames": 1}
-                else:
-                    with progress(quiet or as_json) as prog:
-                        task = prog.add_task("animating", total=None)
-                        a = animate(result, target, trial=trial, fps=fps, speed=speed, fmt=fmt,
-                                    progress=lambda n, N: prog.update(task, completed=n, total=N))
-                    info = {"path": str(a.path), "format": a.format, "frames": a.frames, "fps": a.fps,
-                            "speed": a.speed}
-        except KeyboardInterrupt:
-            from ..cli.common import EXIT_INTERRUPTED, console
-
-            console.print(Text(f"interrupted: {target} was not written (nothing half-written is "
-                               "left)"), highlight=False, soft_wrap=True)
-            raise typer.Exit(EXIT_INTERRUPTED)
-        except (FileError, ValueError) as exc:
-            fail(str(exc))
-        info["wall_time_s"] = time.perf_counter() - t0
-        if as_json:
-            print_json(info)
-        elif not quiet:
-            say(f"{info['path']} ({info['format']}, {info['frames']} frame(s), {info['wall_time_s']:.1f} s)")
-
 
 def _report_paths(paths, wall, quiet, as_json):
-    from ..cli.common import print_json, say
+    from .common import print_json, say
 
     if as_json:
         print_json({"logs": [str(p) for p in paths], "wall_time_s": wall})
@@ -439,7 +253,7 @@ def _report_paths(paths, wall, quiet, as_json):
 
 
 def _print_replay(summary: dict, wall: float) -> None:
-    from ..cli.common import print_table, say
+    from .common import print_table, say
 
     truth = any("rho_error_rms" in r for r in summary["tracts"])
     cols = ["tract [s]", "kind", "σ_ρ at end [m]", "median |det J̄(ŝ)|"]
@@ -462,22 +276,142 @@ def _print_replay(summary: dict, wall: float) -> None:
         say("sampling is not uniform at the scenario's T_c: each step used its own interval")
 
 
-def write_logs_for_run(result, out_dir, trials, quiet: bool, fmt: str = "mcap",
-                       image_every: float | None = None) -> list:
-    """Write the logs of a run just simulated (``omniform simulate --log``).
+def _f(x, fmt=".3f"):
+    return "—" if x is None else format(x, fmt)
 
-    ``trials``: a list of trial numbers, or text for :func:`parse_trials`; by default the first
-    trial of the run.
-    """
-    from ..cli.common import fail, progress
-    from . import LogError, write_run_logs
 
+def estimate_recording(path: Path, fmt: str, leader, followers, all_pairs: bool, smooth: bool, estimator: str,
+                       mode: str, config, set_, out, overwrite: bool, quiet: bool, as_json: bool,
+                       figures: bool = True, mcap: bool | None = None, topics=None) -> None:
+    """``omniform estimate`` on a multi-robot recording (MRCLAM, the event layout, ROS 2 team
+    bags): reads it, estimates the requested pairs (:func:`omniform.recordings.localize`),
+    prints a table per pair and writes ``out``: ``summary.json`` (a list ``pairs``),
+    ``estimates.npz``, ``config.yaml``, the figures (``range.png``, ``range_smoothed.png``,
+    ``paths.png``) and the MCAP log ``estimates.mcap`` for Foxglove. Exits through
+    :func:`fail` on bad input."""
+    from ..files import FileError, OutputDir
+    from ..io.team_recording import read_recording
+    from ..optional import missing_extra
+    from ..recordings import RecordingError
+    from ..recordings.config import ConfigError, load_recording_config
+    from ..recordings.localize import MODES, localize, resolve_pairs
+    from .common import EXIT_FAILURE, default_out, fail, print_json, print_table, progress, say, warn
+
+    if mode not in MODES:
+        fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if smooth and mode != "formation":
+        fail("--smooth starts from the formation filter: drop --mode pairwise")
     try:
-        first = [int(result.trial_indices[0])]
-        wanted = list(trials) if isinstance(trials, (list, tuple)) else parse_trials(trials, first)
-        with progress(quiet) as prog:
-            task = prog.add_task("writing log", total=len(wanted) * result.t.size)
-            return write_run_logs(result, out_dir, wanted, fmt, image_every=image_every,
-                                  progress=lambda k, K: prog.update(task, completed=k, total=K))
-    except (LogError, ValueError) as exc:
+        cfg = load_recording_config(config, list(set_))
+    except ConfigError as exc:
         fail(str(exc))
+    followers_list = None
+    if followers:
+        try:
+            followers_list = [int(x) for x in str(followers).split(",") if x.strip()]
+        except ValueError:
+            fail(f"--followers must be robot numbers like 2,3,4, got {followers!r}")
+    t0 = time.perf_counter()
+    try:
+        log = read_recording(path, fmt, topics)
+        leaders, followers_of = resolve_pairs(log, leader, followers_list, all_pairs)
+    except (RecordingError, FileError) as exc:
+        fail(str(exc))
+    except ImportError as exc:
+        why = missing_extra(exc)
+        if why is None:
+            raise
+        fail(why, EXIT_FAILURE)
+    read_s = time.perf_counter() - t0
+    out = Path(out) if out is not None else default_out(f"estimate-{path.name}")
+    try:
+        OutputDir(out, overwrite=overwrite).check()
+    except FileError as exc:
+        fail(str(exc))
+    if not quiet and not as_json:
+        s = log.summary()
+        say(f"{path}: {len(log.robots)} robots, {s['sightings']} robot sightings over {log.duration:.0f} s "
+            f"({s['set_aside'].get('misread_identities', 0)} misread identities dropped)")
+        for note in log.notes:
+            say(f"  note: {note}")
+    try:
+        with progress(quiet or as_json) as prog:
+            tasks = {}
+
+            def cb(stage, t, te):
+                if stage not in tasks:
+                    tasks[stage] = prog.add_task(stage, total=round(te - log.t_start))
+                prog.update(tasks[stage], completed=round(t - log.t_start))
+
+            run = localize(log, leaders, followers_of, cfg, estimator=estimator, mode=mode, smooth=smooth,
+                           progress=cb)
+    except ImportError as exc:
+        why = missing_extra(exc)
+        if why is None:
+            raise
+        fail(why, EXIT_FAILURE)
+    except (RecordingError, ValueError) as exc:
+        fail(str(exc))
+    run.timings["read"] = read_s
+    written = []
+    try:
+        with OutputDir(out, overwrite=overwrite, command="estimate"):
+            written += run.save(out)
+            if figures:
+                from ..plots.recordings import draw_paths_figure, draw_range_figure
+
+                start = (run.filtered.extra or {}).get("start")
+                written.append(draw_range_figure(log, run.filtered, out / "range.png", run.metrics,
+                                                 marks={"formation": start},
+                                                 title=f"{path.name}: {run.filtered.estimator} (causal, from the "
+                                                       "sightings alone); truth in black"))
+                if run.smoothed is not None:
+                    written.append(draw_range_figure(log, run.smoothed, out / "range_smoothed.png",
+                                                     run.smoothed_metrics,
+                                                     title=f"{path.name}: pose-graph smoother; truth in black"))
+                written.append(draw_paths_figure(log, out / "paths.png", run.filtered, leader=leaders[0],
+                                                 smoothed=run.graph, title=f"{path.name}: paths"))
+            if mcap is not False:
+                from ..optional import have
+
+                if have("mcap"):
+                    from ..io.team_log import write_team_mcap
+
+                    written.append(write_team_mcap(log, run.filtered, out / "estimates.mcap", smoothed=run.smoothed))
+                elif mcap:
+                    fail("the MCAP log needs the 'logs' extra (mcap): pip install 'omniform[logs]'", EXIT_FAILURE)
+                else:
+                    warn("estimates.mcap skipped: the 'logs' extra (mcap) is not installed")
+    except FileError as exc:
+        fail(str(exc))
+    summary = run.summary()
+    if as_json:
+        print_json({"out": str(out), **summary})
+        return
+    if quiet:
+        return
+    rows = []
+    sm = {(m["leader"], m["follower"]): m for m in (run.smoothed_metrics or [])}
+    for m in run.metrics:
+        s2 = sm.get((m["leader"], m["follower"]), {})
+        rows.append((f"{m['leader']}→{m['follower']}", m["sightings"], _f(m.get("duration_s"), ".0f"),
+                     _f(m.get("rho_error_rms")),
+                     "—" if m.get("rho_within_3sigma") is None else f"{100 * m['rho_within_3sigma']:.1f} %",
+                     m["gated"], _f(s2.get("rho_error_rms"))))
+    print_table(f"{path.name}: {run.filtered.estimator}", ("pair", "sightings", "scored [s]", "RMS ρ−ρ̂ [m]",
+                                                           "in 3σ", "gated", "smoothed RMS [m]"), rows)
+    sumry = summary["summary"]
+    if sumry.get("pairs_with_truth"):
+        say(f"filter: median RMS {sumry['rho_error_rms_median']:.3f} m, worst {sumry['rho_error_rms_worst']:.3f} m "
+            f"({sumry['worst_pair']}), least share within 3σ {100 * sumry['rho_within_3sigma_min']:.1f} %")
+    if run.smoothed is not None and summary["smoother"]["summary"].get("pairs_with_truth"):
+        ss = summary["smoother"]["summary"]
+        say(f"smoother: median RMS {ss['rho_error_rms_median']:.3f} m, worst {ss['rho_error_rms_worst']:.3f} m "
+            f"({ss['worst_pair']})")
+    st = summary.get("start")
+    if st and st.get("formation_started_s") is not None:
+        say(f"formation filter started at {st['formation_started_s']:.1f} s (input lag {st['input_lag_s']:.3f} s); "
+            "before that each pair's own filter")
+    tm = run.timings
+    say(f"read {tm['read']:.1f} s, filter {tm['filter']:.1f} s" + (f", smoother {tm['smoother']:.1f} s" if "smoother" in tm else "")
+        + f"; results in {out}")

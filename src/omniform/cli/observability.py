@@ -1,105 +1,22 @@
-"""``omniform observability``: the EOJ analysis of a model, and the monitor of a saved run."""
+"""``omniform observability``: the EOJ analysis of a model, and the monitor of a saved run
+(:mod:`omniform.observability`)."""
 
 from __future__ import annotations
 
-from pathlib import Path
 from dataclasses import replace
+from pathlib import Path
 from typing import Optional
 
 import typer
 
-__all__ = ["register", "load_user_model", "ModelFileError", "MODEL_TIMEOUT"]
+from ..observability.model_file import MODEL_TIMEOUT, load_model_file
 
-
-#: Seconds a model file may take to run (``--model-timeout``).
-MODEL_TIMEOUT = 30.0
-
-
-class ModelFileError(ValueError):
-    """A model file that failed to run or defined a bad model (its own message, plain text)."""
-
-
-def _child(path, conn):
-    """Run the model file in this (forked) process and send back the model or the error."""
-    import os
-    import traceback
-
-    os.dup2(2, 1)  # what the file prints must not mix with the command's --json output
-    try:
-        from .model import load_user_model as load
-
-        got = load(path, with_setup=True)
-        conn.send(("ok", got))
-    except SystemExit as exc:
-        conn.send(("error", f"{path}: the model file called sys.exit({exc.code!r})"))
-    except BaseException as exc:  # noqa: BLE001 - every failure of user code is reported
-        where = ""
-        for frame in traceback.extract_tb(exc.__traceback__):
-            if frame.filename == str(path):
-                where = f" (line {frame.lineno})"
-        msg = str(exc) if isinstance(exc, ValueError) and str(exc).startswith(str(path)) \
-            else f"{path}{where}: {type(exc).__name__}: {exc}"
-        try:
-            conn.send(("error", msg))
-        except Exception:  # noqa: BLE001 - an unpicklable message
-            conn.send(("error", f"{path}{where}: {type(exc).__name__}"))
-    finally:
-        conn.close()
-
-
-def load_user_model(path, timeout: float | None = MODEL_TIMEOUT, with_setup: bool = False):
-    """The user's model file as a model and its cases (:func:`~.model.load_user_model`), run
-    in a child process under a time limit.
-
-    Model files are Python and run as Python: nothing in them is sandboxed, so run only files
-    you trust. Their failures -- an exception, ``sys.exit``, an import of a missing module, a
-    value that is not a sympy object, a duplicate symbol, a state that is also an input, a file
-    that loops or sleeps past ``timeout`` seconds -- come back as a :class:`ModelFileError`
-    with the model's own message (the command exits with code 3).
-    """
-    import multiprocessing as mp
-
-    from ..files import read_text
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"model file {path} not found")
-    read_text(path, "model file")  # a regular UTF-8 text file, or a FileError naming it
-    try:
-        ctx = mp.get_context("fork")
-    except ValueError:  # pragma: no cover - platforms without fork
-        from .model import load_user_model as load
-
-        got = load(path, with_setup=True)
-        return got if with_setup else got[:2]
-    recv, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(str(path), send), daemon=True)
-    proc.start()
-    send.close()
-    try:
-        ready = recv.poll(timeout)
-        if not ready:
-            raise ModelFileError(f"{path}: the model file did not finish within {timeout:g} s "
-                                 "(--model-timeout); does it loop or sleep?")
-        try:
-            status, payload = recv.recv()
-        except EOFError:
-            proc.join(5)
-            raise ModelFileError(f"{path}: the model file ended its process (exit code "
-                                 f"{proc.exitcode}) before defining a model") from None
-    finally:
-        if proc.is_alive():
-            proc.kill()
-        proc.join(5)
-        recv.close()
-    if status != "ok":
-        raise ModelFileError(payload)
-    return payload if with_setup else payload[:2]
+__all__ = ["register"]
 
 
 def register(app: typer.Typer) -> None:
     """Add the ``observability`` command to ``app``."""
-    from ..cli.common import fail
+    from .common import fail
 
     @app.command("observability")
     def observability(
@@ -168,13 +85,13 @@ def register(app: typer.Typer) -> None:
     ):
         """EOJ observability and identifiability (Sec. III): the paper's model by default, or
         --model FILE (a Python file, run as Python)."""
-        from .analysis import analyse
-        from .assumptions import experiments as with_experiments
-        from .assumptions import known_initial as with_known
-        from .assumptions import with_input_signals
-        from .exact import LoweringError
-        from .model import ModelSetup, leader_follower_model, leader_follower_operating_points
-        from .report import to_json, to_latex, to_text
+        from ..observability.analysis import analyse
+        from ..observability.assumptions import experiments as with_experiments
+        from ..observability.assumptions import known_initial as with_known
+        from ..observability.assumptions import with_input_signals
+        from ..observability.exact import LoweringError
+        from ..observability.model import ModelSetup, leader_follower_model, leader_follower_operating_points
+        from ..observability.report import to_json, to_latex, to_text
 
         if latex and as_json:
             raise typer.BadParameter("choose one of --latex and --json")
@@ -184,7 +101,7 @@ def register(app: typer.Typer) -> None:
             fail(f"--inputs must be generic or constant, not {inputs!r}", 2)
         try:
             if model_file is not None:
-                model, cases, setup = load_user_model(model_file, model_timeout,
+                model, cases, setup = load_model_file(model_file, model_timeout,
                                                       with_setup=True)
             else:
                 model = leader_follower_model(followers)
@@ -213,7 +130,7 @@ def register(app: typer.Typer) -> None:
             fail(str(exc))
         extra = {}
         if identifiable_functions:
-            from .combinations import identifiable_combinations
+            from ..observability.combinations import identifiable_combinations
 
             if unknown:
                 fail("--identifiable-functions: not with unknown inputs", 2)
@@ -224,7 +141,7 @@ def register(app: typer.Typer) -> None:
             except (LoweringError, ValueError) as exc:
                 fail(str(exc))
         if global_:
-            from .globalid import GlobalUnavailable, global_identifiability
+            from ..observability.globalid import GlobalUnavailable, global_identifiability
 
             if unknown:
                 fail("--global: not with unknown inputs", 2)
@@ -244,7 +161,7 @@ def register(app: typer.Typer) -> None:
             return
         from ..files import OutputDir
         from ..plots.observability import draw_monitor_figure
-        from .monitor import monitor_run_dir
+        from ..observability.monitor import monitor_run_dir
 
         # the run's directory is extended: a file of its name that omniform did not write is kept
         try:
@@ -260,7 +177,7 @@ def register(app: typer.Typer) -> None:
             return
         if as_json:
             from ..files import dumps_json
-            from .report import to_dict
+            from ..observability.report import to_dict
 
             typer.echo(dumps_json({"analysis": to_dict(analysis, cases), "monitor": summary},
                                   indent=2))

@@ -1,22 +1,21 @@
-"""``omniform campaign``: Monte Carlo campaigns from the command line."""
+"""``omniform campaign`` and ``omniform sweep``: Monte Carlo campaigns and parameter sweeps from the
+command line (:mod:`omniform.campaigns`)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
 
 from ..arguments import MAX_BLOCK, MAX_SEED, MAX_TRIAL, MAX_WORKERS
-import yaml
 
 
 def register(app: typer.Typer) -> None:
     """Add the ``campaign`` command to the ``omniform`` app."""
-    from ..cli.common import (EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, fail,
+    from .common import (EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, fail,
                               print_json, print_segments, progress, quiet_compile_notes, say, warn)
-    from .sweep import DEFAULT_MAX_CORE_HOURS, ESTIMATE_NS_PER_FOLLOWER_STEP, MAX_GRID_POINTS
+    from ..campaigns.sweep import DEFAULT_MAX_CORE_HOURS, ESTIMATE_NS_PER_FOLLOWER_STEP, MAX_GRID_POINTS
 
     @app.command()
     def campaign(
@@ -61,7 +60,8 @@ def register(app: typer.Typer) -> None:
         from ..files import FileError, OutputDir, describe_os_error
         from ..scenarios import ScenarioError, load_scenario
         from ..scenarios.formation import with_followers
-        from .engine import campaign_refusal, check_campaign_size, run_campaign
+        from ..campaigns.engine import campaign_refusal, check_campaign_size, run_campaign
+        from ..campaigns.output import write_campaign
 
         # every input is checked before anything in --out is touched
         n = len(trial) if trial else (trials or 0)
@@ -82,7 +82,7 @@ def register(app: typer.Typer) -> None:
         if scheduler is not None:
             if trial:
                 fail("--trial replays run locally; drop --scheduler")
-            from .sweep import check_scheduler
+            from ..campaigns.sweep import check_scheduler
 
             try:
                 scheduler = check_scheduler(scheduler)
@@ -105,7 +105,7 @@ def register(app: typer.Typer) -> None:
                         progress=lambda k, total: prog.update(task, completed=k),
                         rng=rng, kernel=kernel, threads=threads,
                     )
-                _write_results(out, sc, res)
+                write_campaign(out, sc, res)
         except KeyboardInterrupt:
             done = len(list((out / "batches").glob("batch-[0-9]*.npz")))
             typer.echo(
@@ -181,7 +181,7 @@ def register(app: typer.Typer) -> None:
         quiet_compile_notes(quiet)
         from ..files import FileError, OutputDir, describe_os_error
         from ..scenarios import ScenarioError
-        from .sweep import (TaskError, WorkerSetupError, check_scheduler, estimate_sweep, parse_grid,
+        from ..campaigns.sweep import (TaskError, WorkerSetupError, check_scheduler, estimate_sweep, parse_grid,
                             run_sweep, sweep_points, write_sweep)
 
         if resume and overwrite:
@@ -231,8 +231,8 @@ def register(app: typer.Typer) -> None:
         if as_json:
             print_json(res.summary)
         elif not quiet:
-            from ..cli.common import print_table
-            from .sweep import METRICS
+            from .common import print_table
+            from ..campaigns.sweep import METRICS
 
             cols = [k for k, _ in res.axes] + list(METRICS)
             print_table(
@@ -254,7 +254,8 @@ def register(app: typer.Typer) -> None:
                               as_json, place):
         from ..files import FileError
         from ..scenarios import ScenarioError
-        from .sweep import TaskError, WorkerSetupError, run_sweep
+        from ..campaigns.output import write_distributed_campaign
+        from ..campaigns.sweep import TaskError, WorkerSetupError, run_sweep
 
         try:
             with progress(quiet or as_json) as prog:
@@ -281,20 +282,7 @@ def register(app: typer.Typer) -> None:
             fail(f"cannot write the campaign into {out} ({exc})", EXIT_BAD_INPUT)
         except (ScenarioError, FileError, ValueError) as exc:
             fail(str(exc), EXIT_BAD_INPUT)
-        point = res.points[0]["summary"]
-        summary = {"scenario": sc.name, "seed": res.summary["seed"], "rng": rng,
-                   "scheduler": scheduler, **{k: v for k, v in res.summary.items() if k not in ("axes",)},
-                   **point}
-        tab = res.trials[0]
-        cols = list(tab)
-        lines = [",".join(cols)] + [
-            ",".join(repr(float(tab[c][r])) if tab[c].dtype.kind == "f" else str(int(tab[c][r])) for c in cols)
-            for r in range(len(tab["trial"]))
-        ]
-        from ..files import write_json, write_text
-
-        write_text(out / "trials.csv", "\n".join(lines) + "\n")
-        write_json(out / "summary.json", summary)  # strict JSON, last
+        summary = write_distributed_campaign(out, sc, res, rng, scheduler)
         if as_json:
             print_json(summary)
         elif not quiet:
@@ -313,17 +301,3 @@ def _startup(summary: dict) -> str:
 def _cell(v):
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
-
-def _write_results(out: Path, sc, res) -> None:
-    """Write the campaign's files, each atomically, ``summary.json`` (strict JSON) last."""
-    from ..files import write_json, write_npz, write_text
-
-    write_text(out / "scenario.yaml", yaml.safe_dump(sc.to_dict(), sort_keys=False))
-    write_text(out / "trials.csv", res.trials_csv())
-    write_npz(out / "nees.npz", {"t": np.arange(res.nees.size) * sc.dt, "nees": res.nees})
-    if res.timeseries is not None:
-        # memory-mapped series are written in chunks
-        write_npz(out / "timeseries.npz", res.timeseries, compressed=True, level=1)
-        for p in (out / "batches").glob("series-*.npy"):
-            p.unlink()
-    write_json(out / "summary.json", res.summary)

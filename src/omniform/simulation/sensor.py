@@ -1,9 +1,11 @@
 """Building the sensor a scenario names (``sensor.kind``): the one place that maps a scenario's
-sensor section to a sensor object, beside the sensors themselves."""
+sensor section to a sensor object -- the noisy angles of :mod:`omniform.sensing` or the vision
+front end of :mod:`omniform.vision` -- for the loop and for whatever redraws a run's camera
+frames."""
 
 from __future__ import annotations
 
-from .angles import AngleSensor
+from ..sensing import AngleSensor
 
 __all__ = ["make_sensor"]
 
@@ -21,7 +23,7 @@ def make_sensor(sc, params):
         return AngleSensor(d=params.d, sigma=tuple(sc.sensor.sigma))
     if sc.sensor.kind == "vision":
         from ..scenarios.config import COLOURS
-        from .camera import CatadioptricCamera, RenderOptions, RobotLook
+        from ..sensing.camera import CatadioptricCamera, RenderOptions, RobotLook
         from ..vision import VisionSensor
 
         v = sc.sensor.vision
