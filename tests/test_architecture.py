@@ -1,5 +1,6 @@
 """omniform's import structure: no cycle between its packages, none among the modules of one
-package, and no domain module that imports the command line (``omniform.cli``).
+package, and no domain module that imports the command line (``omniform.cli``); and the map of
+the tests (tests/README.md) lists every test file.
 
 The graph is read from the source (``tests/import_graph.py``): every import statement counts,
 also one inside a function (a lazy import that dodges a cycle at import time is still a cycle),
@@ -117,3 +118,14 @@ def test_graph_builder_finds_the_cycles_of_a_synthetic_package(tmp_path):
     bad = domain_imports_of_cli(imports, "pkg")
     assert [(i.source, i.target, i.line, i.top_level) for i in bad] == [
         ("pkg.high.user", "pkg.cli.common", 6, False)]
+
+
+def test_every_test_file_says_what_it_covers_in_the_readme():
+    """tests/README.md has one row per test file, and no row for a file that is gone."""
+    import re
+
+    here = Path(__file__).resolve().parent
+    rows = set(re.findall(r"^\| `([\w.]+\.py)` \|", (here / "README.md").read_text(), re.M))
+    files = {p.name for p in here.glob("*.py")}
+    assert files - rows == set(), "test files without a row in tests/README.md"
+    assert rows - files == set(), "rows of tests/README.md naming no file"

@@ -98,3 +98,22 @@ def test_fuzz_mutated_model_files_never_trace_back(tmp_path, seed):
     res = _run(tmp_path, "\n".join(lines) + "\n")
     assert res.exit_code in (0, 3), res.output
     assert "Traceback" not in res.output
+
+
+def test_the_runner_behind_the_command_is_public(tmp_path):
+    """``omniform.observability.load_model_file``: the model and its cases of a good file, the
+    file's own message as a ModelFileError for a bad one, the time limit."""
+    from omniform.observability import ModelFileError, load_model_file
+
+    good = tmp_path / "good.py"
+    good.write_text(GOOD)
+    model, cases = load_model_file(good)
+    assert [str(s) for s in model.states] == ["x", "v"] and cases == {}
+    bad = tmp_path / "bad.py"
+    bad.write_text("raise RuntimeError('my own message')\n")
+    with pytest.raises(ModelFileError, match="bad.py.*my own message"):
+        load_model_file(bad)
+    slow = tmp_path / "slow.py"
+    slow.write_text("import time\ntime.sleep(60)\n")
+    with pytest.raises(ModelFileError, match="did not finish within 0.5 s"):
+        load_model_file(slow, timeout=0.5)

@@ -1,3 +1,6 @@
+"""``omniform simulate`` and ``omniform plot`` (:mod:`omniform.cli.simulate`): the files and figures a run
+writes, redrawing from them, refusals, ``--json`` and ``--trial`` replays."""
+
 import json
 
 import numpy as np
