@@ -13,7 +13,7 @@ import pytest
 from omniform.campaigns import run_campaign
 from omniform.campaigns.engine import PATHS, path_refusal, select_kernel
 from omniform.control.base import CONTROLLERS
-from omniform.estimation.base import registry
+from omniform.estimation.registry import registry
 from omniform.estimation.consistency import estimation_error
 from omniform.scenarios import load_scenario
 from omniform.simulation import simulate
