@@ -18,8 +18,12 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/omniform simulate
 
+# the test files run on TEST_JOBS worker processes (pytest-xdist; auto: one per core), each file
+# whole on one worker (its compiled kernels are compiled once, in that worker)
+TEST_JOBS ?= auto
+
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
