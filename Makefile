@@ -19,11 +19,13 @@ run: $(STAMP)
 	$(BIN)/omniform simulate
 
 # the test files run on TEST_JOBS worker processes (pytest-xdist; auto: one per core), each file
-# whole on one worker (its compiled kernels are compiled once, in that worker)
+# whole on one worker (its compiled kernels are compiled once, in that worker); then the tests
+# marked serial (they start process clusters of their own) run alone
 TEST_JOBS ?= auto
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile
+	$(BIN)/python -m pytest -n $(TEST_JOBS) --dist loadfile -m "not serial"
+	$(BIN)/python -m pytest -m serial
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py

@@ -17,7 +17,9 @@ from omniform.campaigns import run_campaign
 from omniform.campaigns.sweep import parse_grid, run_sweep, sweep_points
 from omniform.cli import EXIT_BAD_INPUT, EXIT_FAILURE, app
 
-pytestmark = pytest.mark.slow
+# slow; serial: its Dask clusters restart worker processes, which must not compete with other
+# test processes (make test runs these files after the parallel ones, on their own)
+pytestmark = [pytest.mark.slow, pytest.mark.serial]
 
 runner = CliRunner()
 GRID = ["followers.d.0=0.05,0.2", "estimator.initial_range_scale=1.2,2.0"]
