@@ -57,11 +57,11 @@ ROOT = Path(__file__).resolve().parent
 #: so this is the wall time on an idle machine), measured on a 2-core machine by
 #: ``benchmarks/bench_compile.py``. A busy machine takes longer.
 COMPILE_TIMES = {
-    "campaign-soa": "about 4 min",
-    "campaign-scalar": "about 1 min",
+    "campaign-soa": "about 15 s",
+    "campaign-scalar": "about 30 s",
     "particle-filter": "a few seconds",
     "formation-filter": "about 20 s",
-    "on-robot-step": "about 40 s",
+    "on-robot-step": "about 20 s",
 }
 
 
