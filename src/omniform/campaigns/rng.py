@@ -41,7 +41,7 @@ from .vmath import bits_to_double, vlog, vsincos
 __all__ = ["philox4x32", "uniform4", "normal4", "normal", "uniform", "normals", "uniforms",
            "STREAM_MEASUREMENT", "STREAM_PROCESS", "STREAM_FAULT_UNIFORM", "STREAM_FAULT_NORMAL"]
 
-_JIT = dict(cache=True, error_model="numpy", forceinline=True, fastmath={"contract"})
+_JIT = dict(cache=True, error_model="numpy", forceinline=True)
 
 STREAM_MEASUREMENT, STREAM_PROCESS, STREAM_FAULT_UNIFORM, STREAM_FAULT_NORMAL = 0, 1, 3, 4
 

@@ -82,13 +82,10 @@ from .vmath import vatan2, vsincos, vwrap
 
 __all__ = ["BLOCKS", "soa_refusal", "run_soa_batch", "RNG_MODES", "LANES", "HEALTH_COUNTS"]
 
+_JIT = dict(cache=True, error_model="numpy", forceinline=True)
 #: Floating-point licence of the kernel: fused multiply-adds only (no ``nnan``/``ninf``: the
 #: covariance check and divergence detection test for NaN and infinity).
 _FASTMATH = {"contract"}
-#: The blocks and stages: inlined by LLVM into their caller (``forceinline``; numba's own
-#: ``inline="always"`` gives the same machine code after minutes of type inference), each
-#: with the kernel's licence, which the flags of its instructions keep once inlined.
-_JIT = dict(cache=True, error_model="numpy", forceinline=True, fastmath=_FASTMATH)
 #: The stages of the estimators other than the EKF are compiled on their own and called (not
 #: inlined) from :func:`soa_chunk`: each is compiled once for both noise modes, and the
 #: kernel's compile time stays that of the EKF's (a call per follower and block of lanes costs

@@ -28,7 +28,7 @@ from numba.extending import intrinsic
 
 __all__ = ["vsincos", "vsin", "vcos", "vatan2", "vlog", "vwrap", "bits_to_double", "double_to_bits"]
 
-_JIT = dict(cache=True, error_model="numpy", forceinline=True, fastmath={"contract"})
+_JIT = dict(cache=True, error_model="numpy", forceinline=True)
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
