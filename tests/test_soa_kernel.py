@@ -8,7 +8,7 @@ import pytest
 
 from omniform.campaigns import run_campaign
 from omniform.campaigns.engine import select_kernel
-from omniform.campaigns.soa import soa_refusal
+from omniform.campaigns.engine import PATHS, path_refusal
 from omniform.campaigns.vmath import vatan2, vlog, vsincos, vwrap
 from omniform.estimation.consistency import estimation_error
 from omniform.geometry import wrap_angle
@@ -274,7 +274,7 @@ def test_exact_mode_is_independent_of_threads():
 
 def test_kernel_choice_follows_declared_blocks():
     sc = _sc()
-    assert soa_refusal(sc) is None
+    assert path_refusal(sc, PATHS["soa"]) is None
     assert select_kernel(sc, "auto", "counter") == ("soa", "counter", [])
     kernel, rng, notes = select_kernel(sc, "scalar", "counter")
     assert (kernel, rng) == ("scalar", "exact") and "exact" in notes[0]

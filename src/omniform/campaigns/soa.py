@@ -51,10 +51,10 @@ the loop: the array's reference-count updates), and an index whose sign LLVM can
 section of ``benchmarks/README.md``, and ``benchmarks/profile_soa.py``, which counts each
 stage's packed instructions.
 
-:data:`BLOCKS` declares what the kernel implements; :func:`soa_refusal` says why a scenario
-needs another kernel. The estimator is chosen per follower and stage outside the loops over
-lanes (its ``kernel_id``); the stages of the estimators other than the EKF are compiled once
-as functions of their own, so that they neither lengthen the EKF's compilation nor compile
+:data:`BLOCKS` and :data:`CAPABILITIES` declare what the kernel implements (the campaign
+engine's ``PATHS`` refuses from them what it does not). The estimator is chosen by the class of
+its lane bundle when the loop compiles (:data:`ESTIMATOR_LANES`); the stages of the estimators
+other than the EKF are compiled once as functions of their own, so that they neither lengthen the EKF's compilation nor compile
 again for each noise mode. Noise comes either from the trials' numpy streams (``rng="exact"``, the
 numbers of ``simulate``) or in place from the counter-based generator of
 :mod:`omniform.campaigns.rng` (``rng="counter"``, the default). Trial blocks run on numba's
@@ -80,7 +80,7 @@ from ..estimation.base import Capabilities
 from . import rng as crng
 from .vmath import vatan2, vsincos, vwrap
 
-__all__ = ["BLOCKS", "soa_refusal", "run_soa_batch", "RNG_MODES", "LANES", "HEALTH_COUNTS"]
+__all__ = ["BLOCKS", "CAPABILITIES", "run_soa_batch", "RNG_MODES", "LANES", "HEALTH_COUNTS"]
 
 _JIT = dict(cache=True, error_model="numpy", forceinline=True)
 #: Floating-point licence of the kernel: fused multiply-adds only (no ``nnan``/``ninf``: the
@@ -309,34 +309,6 @@ def estimator_lanes(est):
     if cls is IekfLanes:
         return IekfLanes(int(p[0]), float(p[1]))
     return cls(*(float(v) for v in p[: len(cls._fields)]))
-
-
-def soa_refusal(sc) -> str | None:
-    """Why the structure-of-arrays kernel cannot run ``sc`` (``None`` if it can).
-
-    Derived from declarations: the components the scenario names against :data:`BLOCKS`, then
-    the loop features it turns on against :data:`CAPABILITIES`
-    (:func:`omniform.estimation.base.refusal`).
-    """
-    from ..estimation.base import refusal
-    from ..estimation.registry import make_estimator
-
-    named = {
-        "sensor": sc.sensor.kind,
-        "estimator": getattr(sc.estimator, "kind", "ekf"),
-        "controller": sc.controller.kind,
-    }
-    for comp, kind in named.items():
-        if kind not in BLOCKS[comp]:
-            return (f"the vectorised kernel has no {comp} block {kind!r} "
-                    f"(it has {', '.join(BLOCKS[comp])})")
-    if sc.controller.safety_distance is not None:
-        return "the vectorised kernel has no safety filter (controller.safety_distance)"
-    est = make_estimator(sc.estimator)
-    if est.compiled is None:
-        return (f"estimator.kind={est.kind} has no compiled path for campaigns; "
-                "use `omniform simulate --trials N`")
-    return refusal(sc, CAPABILITIES, "the vectorised kernel")
 
 
 # ---------------------------------------------------------------------------- blocks
@@ -1625,6 +1597,10 @@ def soa_chunk(blocks, k0, C, cst, tab, lanes, acc, est, meas, proc, faults, rec)
             st = Step(k, c, k % W, k == 0, last, u_leader[k, 0], u_leader[k, 1], u_leader[kp, 0],
                       u_leader[kp, 1], LT[k, 0], LT[k, 1], LT[k, 2], LT[k, 3], LT[k, 4])
             tract_end = last or seg_of_step[kn] != seg
+            rec_row = -1  # the row of the recorded series this step writes, if any
+            if rec is not None:
+                if k % rec.every == 0:
+                    rec_row = k // rec.every
             for i in range(q):
                 fol = Follower(F[i, 0], F[i, 1], F[i, 2], F[i, 3], F[i, 4], F[i, 5], F[i, 6], F[i, 7],
                                F[i, 8], F[i, 9], F[i, 10], F[i, 11], F[i, 12], F[i, 13])
@@ -1635,17 +1611,17 @@ def soa_chunk(blocks, k0, C, cst, tab, lanes, acc, est, meas, proc, faults, rec)
                 alarm_repair_stage(Z, blk, i, tab.nis_alarm, cst.eig_floor)
                 estimator_after_update(est, Z, blk, i)
                 if rec is not None:
-                    if k % rec.every == 0:
-                        record_state(Z, rec, k // rec.every, i, blk)
+                    if rec_row >= 0:
+                        record_state(Z, rec, rec_row, i, blk)
                 estimator_control_predict(est, Z, blk, i, cst, st, fol)
                 if proc is not None:
                     truth_noise_stage(Z, proc.normals, proc.chol, trials, blk, i, cst, st,
                                       (LT[kn, 0], LT[kn, 1], LT[kn, 2], LT[kn, 3], LT[kn, 4]), fol.d)
                 if rec is not None:
-                    if k % rec.every == 0:
+                    if rec_row >= 0:
                         for j in range(LANES):
-                            rec.u[k // rec.every, i, 0, blk, j] = Z[blk, i, _VF + j]
-                            rec.u[k // rec.every, i, 1, blk, j] = Z[blk, i, _WF + j]
+                            rec.u[rec_row, i, 0, blk, j] = Z[blk, i, _VF + j]
+                            rec.u[rec_row, i, 1, blk, j] = Z[blk, i, _WF + j]
             # per-step values of the block: NEES, det J_bar of follower 1, smallest distance
             pos = k - seg_start[seg]
             for j in range(LANES):
@@ -1901,14 +1877,14 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     records = (Records(int(record_every), rec["s_true"], rec["s_est"], rec["P"], rec["u"],
                        rec["follower"], rec["nis"]) if record_every > 0 else None)
     f = sc.faults
+    proc0 = ProcessNoise(np.ascontiguousarray(chol), None) if has_proc else None
+    faults0 = (Faults(float(f.outlier_probability), float(f.outlier_sigma),
+                      float(f.spurious_probability), float(f.drop_probability), blob, None, None)
+               if faults_on else None)
     try:
         for k0 in range(0, K, C):
             steps = min(C, K - k0)
-            meas = None
-            proc = ProcessNoise(np.ascontiguousarray(chol), None) if has_proc else None
-            faults = (Faults(float(f.outlier_probability), float(f.outlier_sigma),
-                             float(f.spurious_probability), float(f.drop_probability), blob, None, None)
-                      if faults_on else None)
+            meas, proc, faults = None, proc0, faults0  # counter mode: the draws are made in place
             if exact:
                 meas, pn = streams.chunk(steps)
                 if has_proc:
