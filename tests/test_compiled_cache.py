@@ -186,6 +186,29 @@ def test_every_cached_function_of_omniform_carries_the_library_digest():
     assert count > 50  # the library's functions were found
 
 
+def test_a_function_numba_cannot_cache_is_warned_about_not_an_error():
+    """numba refuses to cache code that holds dynamic globals (large constant arrays, ctypes
+    pointers) with a warning naming the function's file, which it reads from the locator: the
+    stamping locator answers with its inner locator's file."""
+    import warnings
+    from types import SimpleNamespace
+
+    from numba.core.errors import NumbaWarning
+
+    from omniform.compiled import wrap
+
+    impl = wrap._cache._impl
+    assert isinstance(impl.locator, jit.LibraryStampLocator)
+    assert impl.locator._py_file == impl.locator.inner._py_file
+    cres = SimpleNamespace(lifted=(), library=SimpleNamespace(has_dynamic_globals=True),
+                           fndesc=SimpleNamespace(qualname="wrap"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert impl.check_cachable(cres) is False
+    assert any(issubclass(w.category, NumbaWarning) and "Cannot cache" in str(w.message)
+               and w.filename == impl.locator.inner._py_file for w in caught)
+
+
 def _import_source(path: Path, node: ast.ImportFrom, name: str) -> Path | None:
     """The file of omniform that ``from ... import name`` in ``path`` takes ``name`` from."""
     if node.level:

@@ -111,13 +111,15 @@ def test_sdist_carries_its_tests_and_they_pass_unpacked(built, tmp_path):
     env = {**os.environ, "PYTHONPATH": str(root / "src")}
     # the unpacked sources, not the installed package; tests that use conftest, golden files,
     # the examples and the message definitions
-    tests = ["tests/test_simulation.py", "tests/test_observability_symbolic.py::test_landmark_example_published_answer",
+    tests = ["tests/test_simulation.py::test_golden_short_run", "tests/test_simulation.py::test_save_load_round_trip",
+             "tests/test_observability_symbolic.py::test_landmark_example_published_answer",
              "tests/test_ros2_bag.py::test_replay_of_the_bag_is_exact", "tests/test_geometry.py"]
     probe = subprocess.run([sys.executable, "-c", "import omniform; print(omniform.__file__)"], cwd=root, env=env,
                            capture_output=True, text=True)
     assert probe.stdout.startswith(str(root / "src")), probe.stdout
-    present = [t for t in tests if (root / t.split("::")[0]).is_file()]
-    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *present], cwd=root, env=env,
+    missing = [t for t in tests if not (root / t.split("::")[0]).is_file()]
+    assert not missing, missing
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests], cwd=root, env=env,
                        capture_output=True, text=True, timeout=560)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert " passed" in r.stdout and "failed" not in r.stdout

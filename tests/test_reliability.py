@@ -139,12 +139,18 @@ FAULTS = {
 }
 
 
+@pytest.fixture(scope="module")
+def gated_fault_free():
+    """The fault-free run the fault cases are measured against (run once for all of them)."""
+    return simulate(load_scenario("paper-sim", ["estimator.nis_gate=0.999"]), trials=15, seed=42)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(FAULTS))
-def test_faults_survived_with_gate(name):
+def test_faults_survived_with_gate(name, gated_fault_free):
     """Every trial survives (finite, positive range) and the range error stays within the
     fault-free run's envelope widened by half."""
-    base = simulate(load_scenario("paper-sim", ["estimator.nis_gate=0.999"]), trials=15, seed=42)
+    base = gated_fault_free
     res = simulate(load_scenario("paper-sim", ["estimator.nis_gate=0.999"] + FAULTS[name]), trials=15, seed=42)
     assert np.isfinite(res.s_est).all() and (res.s_est[..., 0] > 0).all()
     rms = lambda r: np.sqrt(np.mean((r.s_true[..., 0] - r.s_est[..., 0]) ** 2))

@@ -362,11 +362,19 @@ _COMPILED_STAGES = """
 import json, sys
 from omniform.campaigns import run_campaign, soa
 from omniform.scenarios import load_scenario
-sc = load_scenario(sys.argv[1], sys.argv[2:])
-run_campaign(sc, trials=8, rng="counter", kernel="soa", threads=1)
 names = ("update_stage", "control_predict_stage", "ukf_update_stage", "control_ukf_predict_stage",
          "iekf_first_stage", "mp_update_stage", "fault_stage", "truth_noise_stage", "record_state")
-print(json.dumps({n: len(getattr(soa, n).signatures) for n in names}))
+groups = [[]]
+for a in sys.argv[1:]:
+    if a == "--":
+        groups.append([])
+    else:
+        groups[-1].append(a)
+for overrides in groups:
+    before = {n: len(getattr(soa, n).signatures) for n in names}
+    sc = load_scenario("paper-sim", ["duration=0.5", *overrides])
+    run_campaign(sc, trials=8, rng="counter", kernel="soa", threads=1)
+    print(json.dumps({n: len(getattr(soa, n).signatures) - before[n] for n in names}))
 """
 
 
@@ -374,24 +382,21 @@ print(json.dumps({n: len(getattr(soa, n).signatures) for n in names}))
 def test_the_vectorised_loop_compiles_only_what_the_scenario_uses(tmp_path):
     """From an empty cache, the paper's EKF scenario compiles the EKF's stages and none of
     the other estimators', nor the faults', the truth noise's or the records' (they are
-    chosen by type when the loop compiles); a UKF scenario with faults compiles those."""
+    chosen by type when the loop compiles); a UKF scenario with faults, run next in the same
+    process, compiles those and nothing of the EKF's again."""
     import json
     import os
     import subprocess
     import sys
 
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), OMNIFORM_QUIET_COMPILE="1")
-
-    def compiled(*args):
-        r = subprocess.run([sys.executable, "-c", _COMPILED_STAGES, "paper-sim", "duration=0.5", *args],
-                           capture_output=True, text=True, env=env, check=True)
-        return json.loads(r.stdout.strip().splitlines()[-1])
-
-    ekf = compiled()
+    r = subprocess.run([sys.executable, "-c", _COMPILED_STAGES, "--", "estimator.kind=ukf",
+                        "faults.outlier_probability=0.05"],
+                       capture_output=True, text=True, env=env, check=True)
+    ekf, ukf = (json.loads(line) for line in r.stdout.strip().splitlines()[-2:])
     assert ekf["update_stage"] == 1 and ekf["control_predict_stage"] == 1
     assert all(ekf[n] == 0 for n in ("ukf_update_stage", "control_ukf_predict_stage",
                                      "iekf_first_stage", "mp_update_stage", "fault_stage",
                                      "truth_noise_stage", "record_state")), ekf
-    ukf = compiled("estimator.kind=ukf", "faults.outlier_probability=0.05")
     assert ukf["ukf_update_stage"] == 1 and ukf["control_ukf_predict_stage"] == 1 and ukf["fault_stage"] == 1
     assert ukf["update_stage"] == 0 and ukf["iekf_first_stage"] == 0, ukf

@@ -153,6 +153,13 @@ class LibraryStampLocator(caching._CacheLocator):
     def get_disambiguator(self):
         return self._inner.get_disambiguator()
 
+    def __getattr__(self, name):
+        # what numba reads of a locator beyond its interface (the source file its warnings
+        # name, e.g. "cannot cache ... as it uses dynamic globals") is the inner locator's
+        if name == "_inner":
+            raise AttributeError(name)
+        return getattr(self._inner, name)
+
     @classmethod
     def from_function(cls, py_func, py_file):
         try:
