@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from omniform.compiled import _repair
+from omniform.compiled import repair
 from omniform.estimation.consistency import estimation_error
 from omniform.estimation.health import repair_covariance
 from omniform.robot import FormationNode
@@ -56,5 +56,5 @@ def test_compiled_repair_equals_numpy_repair(rng):
     ref, bad = repair_covariance(P, 1e-9)
     for i in range(20):
         Q = P[i].copy()
-        assert _repair(Q, 1e-9) == bad[i]
+        assert repair(Q, 1e-9) == bad[i]
         np.testing.assert_allclose(Q, ref[i], atol=1e-12)

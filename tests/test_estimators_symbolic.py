@@ -51,7 +51,6 @@ def test_compiled_prediction_equals_symbolic(points):
     s, u_f, u_l, d, dt = points
     Gam = _sym("transition", *points)
     A_sym = _sym("transition_jacobian", *points)
-    T, A = np.empty((3, 3)), np.empty((3, 3))
     for i in range(len(s)):
         r, p, b = s[i]
         vf, wf = u_f[i]
@@ -59,11 +58,10 @@ def test_compiled_prediction_equals_symbolic(points):
         out_s, out_P = np.empty(3), np.empty((3, 3))
         g = p + b
         predict_block(r, p, b, np.eye(3), vf, wf, vl, wl, d[i], dt, np.cos(g), np.sin(g), np.cos(p),
-                      np.sin(p), np.zeros((3, 3)), out_s, out_P, T, A)
+                      np.sin(p), np.zeros((3, 3)), out_s, out_P)
         np.testing.assert_allclose(out_s[0], Gam[i, 0], rtol=1e-12)
         np.testing.assert_allclose(wrap_angle(out_s[1:] - Gam[i, 1:]), 0, atol=1e-12)
-        # with P = I and Qd = 0 the block forms T = A P = A and out_P = A A^T
-        np.testing.assert_allclose(T, A_sym[i], rtol=1e-12, atol=1e-12)
+        # with P = I and Qd = 0 the block forms out_P = A A^T (A itself: tests/test_blocks.py)
         np.testing.assert_allclose(out_P, A_sym[i] @ A_sym[i].T, rtol=1e-11, atol=1e-12)
 
 

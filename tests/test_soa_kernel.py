@@ -9,7 +9,7 @@ import pytest
 from omniform.campaigns import run_campaign
 from omniform.campaigns.engine import select_kernel
 from omniform.campaigns.engine import PATHS, path_refusal
-from omniform.campaigns.vmath import vatan2, vlog, vsincos, vwrap
+from omniform.vmath import vatan2, vlog, vsincos, vwrap
 from omniform.estimation.consistency import estimation_error
 from omniform.geometry import wrap_angle
 from omniform.scenarios import load_scenario

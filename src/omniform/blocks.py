@@ -3,7 +3,7 @@
 Every compiled host -- the lane stages of :mod:`omniform.campaigns.soa`, the scalar blocks of
 :mod:`omniform.compiled` -- calls these functions of scalars. The trigonometric values are
 passed in (``cos, sin`` of ``gamma = beta + psi`` and of ``psi``): the scalar host takes them from
-the library, the lane host from its polynomial versions (:mod:`omniform.campaigns.vmath`), and
+the library, the lane host from its polynomial versions (:mod:`omniform.vmath`), and
 a caller that needs them twice computes them once. Each block is inlined by LLVM into its
 caller (``forceinline``), so it costs nothing beside writing the expression in place.
 

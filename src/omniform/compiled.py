@@ -1,23 +1,22 @@
 """Compiled building blocks of the loop (numba), shared by the campaign kernel and the on-robot
-step.
+step: the scalar host of the estimator blocks of :mod:`omniform.estimation.blocks`.
 
 Each block does for one follower what the batched numpy functions do for many:
 
-* :func:`update_block` -- :func:`omniform.estimation.ekf_update` (masked components, wrapped
-  innovations, Joseph form, optional NIS gate);
 * :func:`control_block` -- :func:`omniform.control.formation_control` (eqs. 19-20);
 * :func:`controller_block` -- every compiled ``controller.kind`` (:mod:`omniform.control`),
   dispatched on :data:`CONTROLLER_CODES`, and :func:`safety_block`, the CBF safety filter;
-* :func:`predict_block` -- :func:`omniform.estimation.ekf_predict` (Sec. III-E), from
-  :func:`transition_block` (the Euler step and its Jacobian) and
-  :func:`covariance_predict_block`;
 * :func:`estimator_update_block`, :func:`estimator_predict_block` -- the update (with the range
-  floor and the covariance repair) and the prediction of the estimator chosen by its
-  ``kernel_id`` (:mod:`omniform.estimation.base`): the EKF, or the EKF in inverse-range
-  coordinates (:class:`omniform.estimation.mp_ekf.MPEKF`) which carries ``(1/rho, psi, beta)``
-  between steps and hands the polar moments to the rest of the loop, the unscented filter,
-  or the iterated EKF (:func:`iekf_update_block`, made of the EKF's blocks), which carries
-  the posterior and inputs of its last prediction as well;
+  floor and the covariance repair, :func:`repair`) and the prediction of the estimator chosen
+  by its ``kernel_id`` (:mod:`omniform.estimation.base`): the EKF, or the EKF in
+  inverse-range coordinates (:class:`omniform.estimation.mp_ekf.MPEKF`) which carries
+  ``(1/rho, psi, beta)`` between steps and hands the polar moments to the rest of the loop,
+  the unscented filter, or the iterated EKF (:func:`iekf_update`, made of the EKF's blocks),
+  which carries the posterior and inputs of its last prediction as well. They are adaptors:
+  each loads the follower's arrays into scalars, calls the shared block of
+  :mod:`omniform.estimation.blocks` (the same the vectorised kernel
+  :mod:`omniform.campaigns.soa` inlines into its loop over trials) and stores the result;
+  :func:`update_block` and :func:`predict_block` are the EKF's alone;
 * :func:`loop_step_block` -- :func:`omniform.simulation.closed_loop_update` followed by
   :func:`~omniform.simulation.closed_loop_predict` for the ``q`` followers of one leader,
   with the loop's health logic (NIS gate, range floor, covariance repair, lost-follower
@@ -25,28 +24,32 @@ Each block does for one follower what the batched numpy functions do for many:
   :func:`node_step` and of the campaign kernel :func:`omniform.campaigns.kernel.run_chunk`.
 
 ``tests/test_compiled.py`` and ``tests/test_campaigns.py`` check them against the numpy
-reference.
+reference, ``tests/test_blocks.py`` the shared blocks.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 from . import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
 from .blocks import euler_transition, polar_rates
+from .estimation.blocks import (clamp, covariance_ok, ekf_predict_block, ekf_update_block,
+                                iekf_linearize_block, iekf_smooth_block, inverse_range_block,
+                                lift_eigenvalues, ukf_predict_block, ukf_update_block)
+from .vmath import vsincos, vwrap
 
 __all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step", "KernelParams",
            "pack_params", "ControlKernelParams", "CONTROLLER_CODES", "pack_controller",
            "controller_block", "safety_block", "CTRL_STATE_DIM", "node_predict",
            "initial_controller_state", "estimator_update_block", "estimator_predict_block",
-           "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "ukf_update_block",
-           "transition_block", "covariance_predict_block", "iekf_update_block",
-           "IEKF_STATE_SIZE", "IEKF_COV_COLUMNS",
-           "ukf_predict_block", "masked_innovation", "loop_step_block", "loop_work",
-           "predict_followers_block", "LOOP_WORK"]
+           "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "transition_block", "iekf_update",
+           "IEKF_STATE_SIZE", "IEKF_COV_COLUMNS", "repair", "loop_step_block", "loop_work",
+           "predict_followers_block", "LOOP_WORK", "gate_thresholds", "load_covariance",
+           "store_covariance", "Formation", "Limits", "window_sum"]
 
 #: ``kernel_id`` of the estimators with a compiled block.
 EST_EKF, EST_MP_EKF, EST_UKF, EST_IEKF = 0, 1, 2, 3
@@ -96,102 +99,6 @@ def wrap(a):
     if w <= -_PI:
         w += _TWO_PI
     return w
-
-
-@nb.njit(forceinline=True, **_JIT)
-def masked_innovation(S00, S01, S10, S11, y0, y1, z0, z1, m0, m1, gate, force):
-    """Innovation, inverse innovation covariance, NIS and gate of a masked 2-component
-    measurement, shared by every compiled update.
-
-    ``S`` is the unmasked innovation covariance ``P_zz + R`` of the measurement
-    ``(y0, y1)`` with predicted value ``(z0, z1)`` and presence ``(m0, m1)`` in {0, 1}. An
-    absent component gets unit variance and no correlation, so its row of the inverse is the
-    unit row and its innovation is zero: the update then acts through the present component
-    only, as the numpy filters do by dropping it. ``gate`` (3,) holds the NIS thresholds by
-    number of present components (empty: no gate); ``force`` bypasses it.
-
-    Returns ``(nu0, nu1, Sm, Si, nis, rejected)``: the wrapped, masked innovation, the masked
-    ``S`` and its inverse as ``(00, 01, 10, 11)`` tuples, the NIS ``nu^T S^-1 nu`` and whether
-    the gate refused the measurement.
-    """
-    S00 = S00 * m0 + (1.0 - m0)
-    S11 = S11 * m1 + (1.0 - m1)
-    S01 = S01 * m0 * m1
-    S10 = S10 * m0 * m1
-    det = S00 * S11 - S01 * S10
-    i00 = S11 / det
-    i01 = -S01 / det
-    i10 = -S10 / det
-    i11 = S00 / det
-    nu0 = wrap((y0 if m0 > 0.0 else 0.0) - z0) * m0
-    nu1 = wrap((y1 if m1 > 0.0 else 0.0) - z1) * m1
-    nis = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i10 * nu0 + i11 * nu1)
-    n_used = int(m0 + m1)
-    rejected = gate.shape[0] > 0 and n_used > 0 and not force and nis > gate[n_used]
-    return nu0, nu1, (S00, S01, S10, S11), (i00, i01, i10, i11), nis, rejected
-
-
-@nb.njit(forceinline=True, **_JIT)
-def update_block(s, P, y0, y1, m0, m1, R, gate, force, T, A, Kg):
-    """EKF update of one follower. ``P`` (3, 3) is overwritten with the posterior.
-
-    Parameters: prior ``s`` (3,), prior ``P`` (3, 3), measurement ``(y0, y1)`` with presence
-    ``(m0, m1)`` in {0, 1}, ``R`` (2, 2), ``gate`` (3,) thresholds by present components (empty:
-    no gate), ``force`` bypasses the gate; ``T, A`` (3, 3) and ``Kg`` (3, 2) are scratch.
-
-    Returns ``(s0, s1, s2, nis, rejected)``: the posterior state, the NIS and whether the
-    gate refused the measurement (then the posterior is the wrapped prior and ``P`` the prior).
-    """
-    s0 = s[0]
-    s1 = s[1]
-    s2 = s[2]
-    nu0, nu1, _, Si, nis, rejected = masked_innovation(
-        P[1, 1] + R[0, 0], P[1, 2] + R[0, 1], P[2, 1] + R[1, 0], P[2, 2] + R[1, 1],
-        y0, y1, s1, s2, m0, m1, gate, force)
-    i00, i01, i10, i11 = Si
-    if rejected:
-        return s0, wrap(s1), wrap(s2), nis, True
-    R00 = R[0, 0] * m0 + (1.0 - m0)  # the masked R of the Joseph form below
-    R01 = R[0, 1] * m0 * m1
-    R10 = R[1, 0] * m0 * m1
-    R11 = R[1, 1] * m1 + (1.0 - m1)
-    for r in range(3):
-        a0 = P[r, 1] * m0
-        a1 = P[r, 2] * m1
-        Kg[r, 0] = a0 * i00 + a1 * i10
-        Kg[r, 1] = a0 * i01 + a1 * i11
-    s0 = s0 + (Kg[0, 0] * nu0 + Kg[0, 1] * nu1)
-    s1 = wrap(s1 + (Kg[1, 0] * nu0 + Kg[1, 1] * nu1))
-    s2 = wrap(s2 + (Kg[2, 0] * nu0 + Kg[2, 1] * nu1))
-    # Joseph form (I - K C) P (I - K C)^T + K R K^T with C selecting (psi, beta): only the
-    # columns 1, 2 of K C are non-zero, which the products below exploit.
-    k00 = Kg[0, 0] * m0
-    k10 = Kg[1, 0] * m0
-    k20 = Kg[2, 0] * m0
-    k01 = Kg[0, 1] * m1
-    k11 = Kg[1, 1] * m1
-    k21 = Kg[2, 1] * m1
-    for c in range(3):  # T = (I - K C) P
-        p1 = P[1, c]
-        p2 = P[2, c]
-        T[0, c] = P[0, c] - k00 * p1 - k01 * p2
-        T[1, c] = P[1, c] - k10 * p1 - k11 * p2
-        T[2, c] = P[2, c] - k20 * p1 - k21 * p2
-    for r in range(3):  # A = T (I - K C)^T + K R K^T, upper triangle
-        t1 = T[r, 1]
-        t2 = T[r, 2]
-        kr0 = Kg[r, 0] * R00 + Kg[r, 1] * R10
-        kr1 = Kg[r, 0] * R01 + Kg[r, 1] * R11
-        for c in range(r, 3):
-            kc0 = Kg[c, 0] * m0
-            kc1 = Kg[c, 1] * m1
-            A[r, c] = T[r, c] - t1 * kc0 - t2 * kc1 + kr0 * Kg[c, 0] + kr1 * Kg[c, 1]
-    for r in range(3):
-        P[r, r] = A[r, r]
-        for c in range(r + 1, 3):
-            P[r, c] = A[r, c]
-            P[c, r] = A[r, c]
-    return s0, s1, s2, nis, False
 
 
 @nb.njit(forceinline=True, **_JIT)
@@ -258,12 +165,18 @@ def initial_controller_state(controller, s_hat, u_l) -> np.ndarray:
 def tracking_block(s0, s1, s2, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k2, d, vl, wl,
                    rho_min, v_max, w_max, sat_v, sat_w):
     """:func:`control_block` tracking a moving reference with its rate fed forward."""
-    rho_c = s0 if s0 > rho_min else rho_min
     g = s1 + s2
-    cg = math.cos(g)
-    sg = math.sin(g)
-    cp = math.cos(s1)
-    sp = math.sin(s1)
+    return tracking_trig_block(s0, s1, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k2, d, vl,
+                               wl, rho_min, v_max, w_max, sat_v, sat_w, math.cos(g), math.sin(g),
+                               math.cos(s1), math.sin(s1))
+
+
+@nb.njit(forceinline=True, **_JIT)
+def tracking_trig_block(s0, s1, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k2, d, vl, wl,
+                        rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp):
+    """:func:`tracking_block` with the trigonometric values of the estimate passed in
+    (``cos, sin`` of ``gamma = psi + beta`` and of ``psi``)."""
+    rho_c = s0 if s0 > rho_min else rho_min
     w_rho = -k1 * (rho_c - rho_ref) + rho_ref_dot + vl * cp
     w_psi = -k2 * wrap(s1 - psi_ref) + psi_ref_dot - vl * sp / rho_c + wl
     vf = cg * w_rho - rho_c * sg * w_psi
@@ -280,29 +193,56 @@ def _wrap_phase(phi):
     return phi - _TWO_PI * math.floor(phi / _TWO_PI)
 
 
-@nb.njit(**_JIT)
-def controller_block(code, cpar, s0, s1, s2, P00, cst, rho_des, psi_des, k1, k2, d, vl, wl, dt,
-                     rho_min, v_max, w_max, sat_v, sat_w):
-    """One follower's command of the controller ``code`` (:data:`CONTROLLER_CODES`), as the
+class Formation(NamedTuple):
+    """One follower's place in the formation and gains (eq. 20): desired ``(rho, psi)``, the
+    gains ``k1, k2`` and its marker offset ``d``."""
+
+    rho_des: float
+    psi_des: float
+    k1: float
+    k2: float
+    d: float
+
+
+class Limits(NamedTuple):
+    """The controller's range floor and saturations (:class:`KernelParams`)."""
+
+    rho_min: float
+    v_max: float
+    w_max: float
+    sat_v: bool
+    sat_w: bool
+
+
+@nb.njit(forceinline=True, **_JIT)
+def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt, lim):
+    """Follower ``i``'s command of the controller ``code`` (:data:`CONTROLLER_CODES`), as the
     ``control`` method of its class in :mod:`omniform.control` computes it; the controller
-    state ``cst`` (:data:`CTRL_STATE_DIM`,) is advanced in place by ``dt``. Returns
-    ``(v_F, omega_F)``."""
+    state ``cst[i]`` (:data:`CTRL_STATE_DIM`,) is advanced in place by ``dt``.
+
+    ``(s0, s1, s2)`` is the estimate, ``P00`` its range variance, ``trig`` ``(cos, sin)`` of
+    ``gamma = psi + beta`` and of ``psi`` (``cg, sg, cp, sp``), ``form`` the follower's
+    :class:`Formation`, ``lim`` the :class:`Limits`. Returns ``(v_F, omega_F)``.
+    """
+    cg, sg, cp, sp = trig
+    rho_des, psi_des, k1, k2, d = form
+    rho_min, v_max, w_max, sat_v, sat_w = lim
     if code == 0:
-        return tracking_block(s0, s1, s2, rho_des, psi_des, 0.0, 0.0, k1, k2, d, vl, wl,
-                              rho_min, v_max, w_max, sat_v, sat_w)
+        return tracking_trig_block(s0, s1, rho_des, psi_des, 0.0, 0.0, k1, k2, d, vl, wl,
+                                   rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
     if code == 1:  # sinusoid on straight tracts
         freq = cpar[1]
         if abs(wl) <= cpar[2]:
-            phi = cst[0]
+            phi = cst[i, 0]
             a = cpar[0]
         else:
             phi = 0.0
             a = 0.0
-        vf, wf = tracking_block(s0, s1, s2, rho_des, psi_des + a * math.sin(phi), 0.0,
-                                a * freq * math.cos(phi), k1, k2, d, vl, wl,
-                                rho_min, v_max, w_max, sat_v, sat_w)
-        cst[0] = _wrap_phase(phi + freq * dt) if abs(wl) <= cpar[2] else 0.0
-        cst[1] = a
+        vf, wf = tracking_trig_block(s0, s1, rho_des, psi_des + a * math.sin(phi), 0.0,
+                                     a * freq * math.cos(phi), k1, k2, d, vl, wl,
+                                     rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
+        cst[i, 0] = _wrap_phase(phi + freq * dt) if abs(wl) <= cpar[2] else 0.0
+        cst[i, 1] = a
         return vf, wf
     if code == 2:  # observability-aware excitation
         freq = cpar[1]
@@ -319,26 +259,21 @@ def controller_block(code, cpar, s0, s1, s2, P00, cst, rho_des, psi_des, k1, k2,
         target = target * scale
         if target > cpar[0]:
             target = cpar[0]
-        phi = cst[0]
-        a = cst[1]
+        phi = cst[i, 0]
+        a = cst[i, 1]
         a_dot = (target - a) / tau
         sp_ = math.sin(phi)
-        vf, wf = tracking_block(s0, s1, s2, rho_des, psi_des + a * sp_, 0.0,
-                                a_dot * sp_ + a * freq * math.cos(phi), k1, k2, d, vl, wl,
-                                rho_min, v_max, w_max, sat_v, sat_w)
-        cst[0] = _wrap_phase(phi + freq * dt)
-        cst[1] = target + (a - target) * math.exp(-dt / tau)
+        vf, wf = tracking_trig_block(s0, s1, rho_des, psi_des + a * sp_, 0.0,
+                                     a_dot * sp_ + a * freq * math.cos(phi), k1, k2, d, vl, wl,
+                                     rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
+        cst[i, 0] = _wrap_phase(phi + freq * dt)
+        cst[i, 1] = target + (a - target) * math.exp(-dt / tau)
         return vf, wf
     # code == 3: dynamic extension (d = 0)
-    v = cst[0]
+    v = cst[i, 0]
     if sat_v:
         v = min(max(v, -v_max), v_max)
     rho = s0 if s0 > rho_min else rho_min
-    g = s1 + s2
-    cg = math.cos(g)
-    sg = math.sin(g)
-    cp = math.cos(s1)
-    sp = math.sin(s1)
     # eq. (2) with d = 0 and the follower at speed v: rho' and psi' = turn - omega_L
     rho_dot, psi_dot, _ = polar_rates(rho, v, 0.0, vl, wl, 0.0, cg, sg, cp, sp)
     turn = psi_dot + wl
@@ -353,7 +288,7 @@ def controller_block(code, cpar, s0, s1, s2, P00, cst, rho_des, psi_des, k1, k2,
     wf = (sg * w_rho + rho * cg * w_psi) / v_eff
     if sat_w:
         wf = min(max(wf, -w_max), w_max)
-    cst[0] = v + acc * dt
+    cst[i, 0] = v + acc * dt
     return v, wf
 
 
@@ -443,57 +378,90 @@ def safety_block(s_post, u, vl, d, cpar, active, A, b, C):
             u[i, 1] = (sb * vx + cb * vy) / d[i]
 
 
+# ---------------------------------------------------------------------------- estimator adaptors
+#
+# The estimator math is :mod:`omniform.estimation.blocks` (scalars in, tuples out), shared with
+# the vectorised kernel; what follows loads a follower's arrays into scalars, calls a block and
+# stores the result.
+
+
 @nb.njit(forceinline=True, **_JIT)
 def transition_block(s0, s1, s2, vf, wf, vl, wl, d, dt, cg, sg, cp, sp):
-    """Euler step of the model (eq. 2, Sec. III-E) of one follower and its Jacobian.
+    """Euler step of the model (eq. 2, Sec. III-E) of one follower and its Jacobian:
+    :func:`omniform.blocks.euler_transition`, the one spelling of eq. (2) in compiled code.
 
     ``cg, sg, cp, sp`` are the cosine and sine of ``gamma = beta + psi`` and of ``psi``. Returns
     ``(rho', psi', beta', a01, a02, a10, a11, a12)``: the next state, angles not wrapped, and
     the entries of ``A = I + dt ds'/ds``, whose rows are ``(1, a01, a02)``,
-    ``(a10, a11, a12)``, ``(0, 0, 1)`` (:func:`omniform.blocks.euler_transition`, the one
-    spelling of eq. (2) in compiled code).
+    ``(a10, a11, a12)``, ``(0, 0, 1)``.
     """
     return euler_transition(s0, s1, s2, vf, wf, vl, wl, d, dt, cg, sg, cp, sp)
 
 
 @nb.njit(forceinline=True, **_JIT)
-def covariance_predict_block(P, a01, a02, a10, a11, a12, Qd, out_P, T):
-    """``out_P = A P A^T + Qd`` (symmetric) for the Jacobian entries of
-    :func:`transition_block`; ``T`` (3, 3) is scratch."""
-    for c in range(3):  # T = A P
-        p0 = P[0, c]
-        p1 = P[1, c]
-        p2 = P[2, c]
-        T[0, c] = p0 + a01 * p1 + a02 * p2
-        T[1, c] = a10 * p0 + a11 * p1 + a12 * p2
-        T[2, c] = p2
-    for r in range(3):  # out_P = T A^T + Qd, upper triangle mirrored
-        n0 = T[r, 0] + a01 * T[r, 1] + a02 * T[r, 2]
-        n1 = a10 * T[r, 0] + a11 * T[r, 1] + a12 * T[r, 2]
-        n2 = T[r, 2]
-        if r == 0:
-            out_P[0, 0] = n0 + Qd[0, 0]
-            out_P[0, 1] = n1 + 0.5 * (Qd[0, 1] + Qd[1, 0])
-            out_P[0, 2] = n2 + 0.5 * (Qd[0, 2] + Qd[2, 0])
-        elif r == 1:
-            out_P[1, 1] = n1 + Qd[1, 1]
-            out_P[1, 2] = n2 + 0.5 * (Qd[1, 2] + Qd[2, 1])
-        else:
-            out_P[2, 2] = n2 + Qd[2, 2]
-    out_P[1, 0] = out_P[0, 1]
-    out_P[2, 0] = out_P[0, 2]
-    out_P[2, 1] = out_P[1, 2]
+def gate_thresholds(gate):
+    """The NIS thresholds ``(one component, two components)`` of a gate vector (3,) indexed by
+    the number of present components; ``inf`` for an empty one (no gate)."""
+    if gate.shape[0] > 0:
+        return gate[1], gate[2]
+    return np.inf, np.inf
 
 
 @nb.njit(forceinline=True, **_JIT)
-def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_s, out_P, T, A):
-    """EKF prediction of one follower through the Euler model; writes ``out_s``, ``out_P``."""
-    n0, n1, n2, a01, a02, a10, a11, a12 = transition_block(s0, s1, s2, vf, wf, vl, wl, d, dt,
-                                                           cg, sg, cp, sp)
-    covariance_predict_block(P, a01, a02, a10, a11, a12, Qd, out_P, T)
+def load_covariance(P, i, c0):
+    """The six entries ``(p00, p01, p02, p11, p12, p22)`` of follower ``i``'s symmetric (3, 3)
+    block of ``P`` (q, 3, m) that starts at column ``c0`` (its upper triangle). Indexed, not
+    sliced: a per-follower view costs reference-count updates in the loop."""
+    return (P[i, 0, c0], P[i, 0, c0 + 1], P[i, 0, c0 + 2], P[i, 1, c0 + 1], P[i, 1, c0 + 2],
+            P[i, 2, c0 + 2])
+
+
+@nb.njit(forceinline=True, **_JIT)
+def store_covariance(P, i, c0, p00, p01, p02, p11, p12, p22):
+    """Write follower ``i``'s symmetric (3, 3) block of ``P`` (q, 3, m) that starts at column
+    ``c0``."""
+    P[i, 0, c0] = p00
+    P[i, 1, c0 + 1] = p11
+    P[i, 2, c0 + 2] = p22
+    P[i, 0, c0 + 1] = P[i, 1, c0] = p01
+    P[i, 0, c0 + 2] = P[i, 2, c0] = p02
+    P[i, 1, c0 + 2] = P[i, 2, c0 + 1] = p12
+
+
+@nb.njit(forceinline=True, **_JIT)
+def update_block(s, P, y0, y1, m0, m1, R, gate, force):
+    """EKF update of one follower (:func:`omniform.estimation.blocks.ekf_update_block`;
+    :func:`omniform.estimation.ekf_update`); ``P`` (3, 3) is overwritten with the posterior.
+
+    Prior ``s`` (3,), ``P`` (3, 3), measurement ``(y0, y1)`` with presence ``(m0, m1)`` in
+    {0, 1}, ``R`` (2, 2), ``gate`` (3,) thresholds by present components (empty: no gate),
+    ``force`` bypasses the gate. Returns ``(s0, s1, s2, nis, rejected)`` (refused: the wrapped
+    prior, ``P`` unchanged).
+    """
+    g1, g2 = gate_thresholds(gate)
+    P3 = P.reshape((1, 3, 3))
+    p00, p01, p02, p11, p12, p22 = load_covariance(P3, 0, 0)
+    o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = ekf_update_block(
+        s[0], s[1], s[2], p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
+        R[0, 0], R[0, 1], R[1, 1], g1, g2, force)
+    store_covariance(P3, 0, 0, q00, q01, q02, q11, q12, q22)
+    return o0, o1, o2, nis, rej
+
+
+@nb.njit(forceinline=True, **_JIT)
+def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_s, out_P):
+    """EKF prediction of one follower through the Euler model (Sec. III-E;
+    :func:`omniform.estimation.blocks.ekf_predict_block`): writes ``out_s`` (3,) and
+    ``out_P`` (3, 3) from the posterior ``(s, P)``, the inputs and ``Qd`` (3, 3)."""
+    p00, p01, p02, p11, p12, p22 = load_covariance(P.reshape((1, 3, 3)), 0, 0)
+    n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
+        s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt, cg, sg, cp, sp,
+        Qd[0, 0], 0.5 * (Qd[0, 1] + Qd[1, 0]), 0.5 * (Qd[0, 2] + Qd[2, 0]), Qd[1, 1],
+        0.5 * (Qd[1, 2] + Qd[2, 1]), Qd[2, 2])
     out_s[0] = n0
-    out_s[1] = wrap(n1)
-    out_s[2] = wrap(n2)
+    out_s[1] = n1
+    out_s[2] = n2
+    store_covariance(out_P.reshape((1, 3, 3)), 0, 0, o00, o01, o02, o11, o12, o22)
 
 
 #: Layout of the iterated EKF's kernel state: ``x`` holds the prediction ``s(k|k-1)``, the
@@ -504,397 +472,252 @@ IEKF_STATE_SIZE, IEKF_COV_COLUMNS = 13, 9
 
 
 @nb.njit(forceinline=True, **_JIT)
-def _iekf_linearize(x0, x, Px, xi0, xi1, xi2, s_pred, P_pred, T):
-    """Prediction of the iterated EKF linearised about ``xi``: ``s_pred = Gamma(xi) +
-    A (x0 - xi)`` and ``P_pred = A P0 A^T + Qd`` (:func:`transition_block`,
-    :func:`covariance_predict_block`); returns the Jacobian entries of ``A``."""
-    vf, wf, vl, wl, d, dt = x[6], x[7], x[8], x[9], x[10], x[11]
-    g = xi1 + xi2
-    n0, n1, n2, a01, a02, a10, a11, a12 = transition_block(
-        xi0, xi1, xi2, vf, wf, vl, wl, d, dt, math.cos(g), math.sin(g), math.cos(xi1), math.sin(xi1))
-    r0 = x0[0] - xi0
-    r1 = wrap(x0[1] - xi1)
-    r2 = wrap(x0[2] - xi2)
-    s_pred[0] = n0 + r0 + a01 * r1 + a02 * r2
-    s_pred[1] = wrap(n1 + a10 * r0 + a11 * r1 + a12 * r2)
-    s_pred[2] = wrap(n2 + r2)
-    covariance_predict_block(Px[:, 3:6], a01, a02, a10, a11, a12, Px[:, 6:9], P_pred, T)
-    return a01, a02, a10, a11, a12
+def iekf_update(x, Px, i, y0, y1, m0, m1, R00, R01, R11, gate1, gate2, force, iterations, tol):
+    """:class:`omniform.estimation.iekf.IEKF` update of follower ``i`` from its kernel state
+    ``x[i]`` (13,), ``Px[i]`` (3, 9) (:data:`IEKF_STATE_SIZE`): the EKF update, then Gauss-Newton
+    iterates (:func:`omniform.estimation.blocks.iekf_smooth_block`, ``iekf_linearize_block``,
+    ``ekf_update_block`` without the gate) until the smoothed ``s(k-1|k)`` moves by less than
+    ``tol`` or ``iterations`` updates are made.
 
-
-@nb.njit(forceinline=True, **_JIT)
-def iekf_update_block(x, Px, y0, y1, m0, m1, R, gate, force, epar, Pp, T, A, Kg, sig):
-    """:class:`omniform.estimation.iekf.IEKF` update of one follower: the EKF update
-    (:func:`update_block`), then Gauss-Newton iterates that relinearise the transition about
-    the smoothed ``s(k-1|k)`` and update again (:func:`transition_block`,
-    :func:`covariance_predict_block`, :func:`update_block`).
-
-    ``x`` (13,), ``Px`` (3, 9): the kernel state (:data:`IEKF_STATE_SIZE`); ``Pp`` (3, 3) holds
-    ``P(k|k-1)`` on entry and receives the posterior. ``epar`` = ``(iterations, tolerance)``;
-    ``T, A`` (3, 3), ``Kg`` (3, 2) and ``sig`` (7, 3) are scratch. Returns
-    ``(s0, s1, s2, nis, rejected)`` (NIS and refusal of the first iterate, as the EKF's).
+    Returns as :func:`omniform.estimation.blocks.ekf_update_block` (NIS, components used and
+    refusal of the first iterate, as the EKF's).
     """
-    o0, o1, o2, nis, rej = update_block(x, Pp, y0, y1, m0, m1, R, gate, force, T, A, Kg)
-    iterations = int(epar[0])
-    tol = epar[1]
-    if rej or x[12] < 0.5 or iterations <= 1:
-        return o0, o1, o2, nis, rej
-    x0 = x[3:6]
-    P0 = Px[:, 3:6]
-    s_pred = sig[0]
-    P_pred = sig[4:7]
-    for j in range(3):
-        s_pred[j] = x[j]
-        for c in range(3):
-            P_pred[j, c] = Px[j, c]
+    t0, t1, t2 = x[i, 0], x[i, 1], x[i, 2]
+    c00, c01, c02, c11, c12, c22 = load_covariance(Px, i, 0)
+    o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
+        t0, t1, t2, c00, c01, c02, c11, c12, c22, y0, y1, m0, m1, R00, R01, R11, gate1, gate2,
+        force)
+    if rej or x[i, 12] < 0.5 or iterations <= 1:
+        return o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, used, rej
+    x0, x1, x2 = x[i, 3], x[i, 4], x[i, 5]
+    vf, wf, vl, wl, d, dt = x[i, 6], x[i, 7], x[i, 8], x[i, 9], x[i, 10], x[i, 11]
+    b00, b01, b02, b11, b12, b22 = load_covariance(Px, i, 3)
+    Q00, Q01, Q02, Q11, Q12, Q22 = load_covariance(Px, i, 6)
     # iterate 1 (the EKF) is linearised about x0
-    xi0, xi1, xi2 = x0[0], x0[1], x0[2]
-    g = xi1 + xi2
-    _, _, _, a01, a02, a10, a11, a12 = transition_block(
-        xi0, xi1, xi2, x[6], x[7], x[8], x[9], x[10], x[11], math.cos(g), math.sin(g),
-        math.cos(xi1), math.sin(xi1))
-    no_gate = gate[:0]
+    xi0, xi1, xi2 = x0, x1, x2
+    sg, cg = vsincos(x1 + x2)
+    sp, cp = vsincos(x1)
+    _, _, _, a01, a02, a10, a11, a12 = euler_transition(x0, x1, x2, vf, wf, vl, wl, d, dt,
+                                                        cg, sg, cp, sp)
     for _ in range(iterations - 1):
-        # smooth back: s(k-1|k) = x0 + P0 A^T P_pred^-1 (s(k|k) - s_pred)
-        r0 = o0 - s_pred[0]
-        r1 = wrap(o1 - s_pred[1])
-        r2 = wrap(o2 - s_pred[2])
-        c00 = P_pred[1, 1] * P_pred[2, 2] - P_pred[1, 2] * P_pred[2, 1]
-        c01 = P_pred[0, 2] * P_pred[2, 1] - P_pred[0, 1] * P_pred[2, 2]
-        c02 = P_pred[0, 1] * P_pred[1, 2] - P_pred[0, 2] * P_pred[1, 1]
-        c10 = P_pred[1, 2] * P_pred[2, 0] - P_pred[1, 0] * P_pred[2, 2]
-        c11 = P_pred[0, 0] * P_pred[2, 2] - P_pred[0, 2] * P_pred[2, 0]
-        c12 = P_pred[0, 2] * P_pred[1, 0] - P_pred[0, 0] * P_pred[1, 2]
-        c20 = P_pred[1, 0] * P_pred[2, 1] - P_pred[1, 1] * P_pred[2, 0]
-        c21 = P_pred[0, 1] * P_pred[2, 0] - P_pred[0, 0] * P_pred[2, 1]
-        c22 = P_pred[0, 0] * P_pred[1, 1] - P_pred[0, 1] * P_pred[1, 0]
-        det = P_pred[0, 0] * c00 + P_pred[0, 1] * c10 + P_pred[0, 2] * c20
-        z0 = (c00 * r0 + c01 * r1 + c02 * r2) / det
-        z1 = (c10 * r0 + c11 * r1 + c12 * r2) / det
-        z2 = (c20 * r0 + c21 * r1 + c22 * r2) / det
-        v0 = z0 + a10 * z1
-        v1 = a01 * z0 + a11 * z1
-        v2 = a02 * z0 + a12 * z1 + z2
-        n0 = x0[0] + P0[0, 0] * v0 + P0[0, 1] * v1 + P0[0, 2] * v2
-        n1 = wrap(x0[1] + P0[1, 0] * v0 + P0[1, 1] * v1 + P0[1, 2] * v2)
-        n2 = wrap(x0[2] + P0[2, 0] * v0 + P0[2, 1] * v1 + P0[2, 2] * v2)
-        change = max(abs(n0 - xi0), abs(wrap(n1 - xi1)), abs(wrap(n2 - xi2)))
+        n0, n1, n2 = iekf_smooth_block(o0, o1, o2, t0, t1, t2, c00, c01, c02, c11, c12, c22,
+                                       x0, x1, x2, b00, b01, b02, b11, b12, b22,
+                                       a01, a02, a10, a11, a12)
+        change = max(abs(n0 - xi0), abs(vwrap(n1 - xi1)), abs(vwrap(n2 - xi2)))
         if change < tol:
             break
         xi0, xi1, xi2 = n0, n1, n2
-        a01, a02, a10, a11, a12 = _iekf_linearize(x0, x, Px, xi0, xi1, xi2, s_pred, P_pred, T)
-        for j in range(3):
-            for c in range(3):
-                Pp[j, c] = P_pred[j, c]
-        o0, o1, o2, _, _ = update_block(s_pred, Pp, y0, y1, m0, m1, R, no_gate, False, T, A, Kg)
-    return o0, o1, o2, nis, False
+        t0, t1, t2, c00, c01, c02, c11, c12, c22, a01, a02, a10, a11, a12 = iekf_linearize_block(
+            xi0, xi1, xi2, x0, x1, x2, b00, b01, b02, b11, b12, b22, vf, wf, vl, wl, d, dt,
+            Q00, Q01, Q02, Q11, Q12, Q22)
+        o0, o1, o2, q00, q01, q02, q11, q12, q22, _, _, _ = ekf_update_block(
+            t0, t1, t2, c00, c01, c02, c11, c12, c22, y0, y1, m0, m1, R00, R01, R11,
+            np.inf, np.inf, False)
+    return o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, used, False
 
 
 @nb.njit(**_JIT)
-def _eigh3(P):
-    """Eigenvalues and eigenvectors (columns) of a symmetric 3x3 matrix by cyclic Jacobi
-    rotations, to machine precision — numba's ``np.linalg.eigh`` would need SciPy's LAPACK."""
-    A = P.copy()
-    V = np.eye(3)
-    for _ in range(50):
-        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
-        scale = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
-        if off <= 1e-36 * scale or off == 0.0:
-            break
-        for p, r in ((0, 1), (0, 2), (1, 2)):
-            apr = A[p, r]
-            if apr == 0.0:
-                continue
-            theta = (A[r, r] - A[p, p]) / (2.0 * apr)
-            t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
-            c = 1.0 / math.sqrt(t * t + 1.0)
-            sn = t * c
-            for k in range(3):  # A <- A J
-                akp, akr = A[k, p], A[k, r]
-                A[k, p] = c * akp - sn * akr
-                A[k, r] = sn * akp + c * akr
-            for k in range(3):  # A <- J^T A
-                apk, ark = A[p, k], A[r, k]
-                A[p, k] = c * apk - sn * ark
-                A[r, k] = sn * apk + c * ark
-            for k in range(3):
-                vkp, vkr = V[k, p], V[k, r]
-                V[k, p] = c * vkp - sn * vkr
-                V[k, r] = sn * vkp + c * vkr
-    w = np.empty(3)
-    for j in range(3):
-        w[j] = A[j, j]
-    return w, V
-
-
-@nb.njit(**_JIT)
-def _repair(P, floor):
-    """:func:`omniform.estimation.health.repair_covariance` for one block; returns repaired?"""
-    finite = True
-    for r in range(3):
-        for c in range(3):
-            if not math.isfinite(P[r, c]):
-                finite = False
-    if finite:
-        m1 = P[0, 0]
-        m2 = P[0, 0] * P[1, 1] - P[0, 1] * P[1, 0]
-        m3 = (P[0, 0] * (P[1, 1] * P[2, 2] - P[1, 2] * P[2, 1])
-              - P[0, 1] * (P[1, 0] * P[2, 2] - P[1, 2] * P[2, 0])
-              + P[0, 2] * (P[1, 0] * P[2, 1] - P[1, 1] * P[2, 0]))
-        if m1 > floor and m2 > floor * floor and m3 > floor * floor * floor:
-            return False
-    for r in range(3):
-        for c in range(3):
-            v = P[r, c]
-            if math.isnan(v):
-                P[r, c] = floor
-            elif math.isinf(v):
-                P[r, c] = 1.0 / floor if v > 0 else 0.0
-    w, V = _eigh3(P)
-    for j in range(3):
-        if w[j] < floor:
-            w[j] = floor
-    for r in range(3):
-        for c in range(3):
-            acc = 0.0
-            for j in range(3):
-                acc += V[r, j] * w[j] * V[c, j]
-            P[r, c] = acc
+def repair(P, floor):
+    """:func:`omniform.estimation.health.repair_covariance` for one covariance ``P`` (3, 3), in
+    place (:func:`omniform.estimation.blocks.covariance_ok`, ``lift_eigenvalues``); returns
+    whether it was repaired."""
+    if covariance_ok(P[0, 0], P[0, 1], P[0, 2], P[1, 1], P[1, 2], P[2, 2], floor):
+        return False
+    lift_eigenvalues(P, floor)
     return True
 
 
-
 @nb.njit(forceinline=True, **_JIT)
-def _ukf_sigmas(s0, s1, s2, P, lam, sig):
-    """The 7 scaled sigma points ``s, s + L_k, s - L_k`` (``L L^T = (3 + lam) P``) into ``sig``."""
-    c = 3.0 + lam
-    l00 = math.sqrt(c * P[0, 0])
-    l10 = c * P[1, 0] / l00
-    l20 = c * P[2, 0] / l00
-    l11 = math.sqrt(c * P[1, 1] - l10 * l10)
-    l21 = (c * P[2, 1] - l20 * l10) / l11
-    l22 = math.sqrt(c * P[2, 2] - l20 * l20 - l21 * l21)
-    sig[0, 0] = s0
-    sig[0, 1] = s1
-    sig[0, 2] = s2
-    # columns of L: (l00, l10, l20), (0, l11, l21), (0, 0, l22)
-    cols = ((l00, l10, l20), (0.0, l11, l21), (0.0, 0.0, l22))
-    for k in range(3):
-        a0, a1, a2 = cols[k]
-        sig[1 + k, 0] = s0 + a0
-        sig[1 + k, 1] = s1 + a1
-        sig[1 + k, 2] = s2 + a2
-        sig[4 + k, 0] = s0 - a0
-        sig[4 + k, 1] = s1 - a1
-        sig[4 + k, 2] = s2 - a2
+def estimator_update_block(kind, epar, x, Px, i, y0, y1, m0, m1, R00, R01, R11, gate1, gate2,
+                           force, rho_floor, eig_floor, Pp):
+    """Update of follower ``i`` by the estimator ``kind``, with the range floor and the repair.
 
-
-@nb.njit(forceinline=True, **_JIT)
-def ukf_update_block(s, P, y0, y1, m0, m1, R, gate, force, epar, sig):
-    """:class:`omniform.estimation.ukf.UKF` update of one follower; ``P`` (3, 3) is overwritten
-    with the posterior. ``epar`` = ``(lam, Wm0, Wc0, Wi)``; ``sig`` (7, 3) is scratch.
-    Returns ``(s0, s1, s2, nis, rejected)``."""
-    lam, wm0, wc0, wi = epar[0], epar[1], epar[2], epar[3]
-    _ukf_sigmas(s[0], s[1], s[2], P, lam, sig)
-    sn0 = wm0 * math.sin(sig[0, 1])
-    cs0 = wm0 * math.cos(sig[0, 1])
-    sn1 = wm0 * math.sin(sig[0, 2])
-    cs1 = wm0 * math.cos(sig[0, 2])
-    for j in range(1, 7):
-        sn0 += wi * math.sin(sig[j, 1])
-        cs0 += wi * math.cos(sig[j, 1])
-        sn1 += wi * math.sin(sig[j, 2])
-        cs1 += wi * math.cos(sig[j, 2])
-    zp0 = math.atan2(sn0, cs0)
-    zp1 = math.atan2(sn1, cs1)
-    S00 = S01 = S11 = 0.0
-    X00 = X01 = X10 = X11 = X20 = X21 = 0.0
-    for j in range(7):
-        w = wc0 if j == 0 else wi
-        r0 = wrap(sig[j, 1] - zp0)
-        r1 = wrap(sig[j, 2] - zp1)
-        e0 = sig[j, 0] - s[0]
-        e1 = wrap(sig[j, 1] - s[1])
-        e2 = wrap(sig[j, 2] - s[2])
-        S00 += w * r0 * r0
-        S01 += w * r0 * r1
-        S11 += w * r1 * r1
-        X00 += w * e0 * r0
-        X01 += w * e0 * r1
-        X10 += w * e1 * r0
-        X11 += w * e1 * r1
-        X20 += w * e2 * r0
-        X21 += w * e2 * r1
-    nu0, nu1, Sm, Si, nis, rejected = masked_innovation(
-        S00 + R[0, 0], S01 + R[0, 1], S01 + R[1, 0], S11 + R[1, 1],
-        y0, y1, zp0, zp1, m0, m1, gate, force)
-    S00, S01m, S10m, S11 = Sm
-    i00, i01, i10, i11 = Si
-    if rejected:
-        return s[0], wrap(s[1]), wrap(s[2]), nis, True
-    X00 *= m0
-    X10 *= m0
-    X20 *= m0
-    X01 *= m1
-    X11 *= m1
-    X21 *= m1
-    K00 = X00 * i00 + X01 * i10
-    K01 = X00 * i01 + X01 * i11
-    K10 = X10 * i00 + X11 * i10
-    K11 = X10 * i01 + X11 * i11
-    K20 = X20 * i00 + X21 * i10
-    K21 = X20 * i01 + X21 * i11
-    o0 = s[0] + K00 * nu0 + K01 * nu1
-    o1 = wrap(s[1] + K10 * nu0 + K11 * nu1)
-    o2 = wrap(s[2] + K20 * nu0 + K21 * nu1)
-    Kr = ((K00, K01), (K10, K11), (K20, K21))
-    for r in range(3):
-        a0, a1 = Kr[r]
-        t0 = a0 * S00 + a1 * S10m
-        t1 = a0 * S01m + a1 * S11
-        for c in range(r, 3):
-            b0, b1 = Kr[c]
-            v = 0.5 * (P[r, c] + P[c, r]) - (t0 * b0 + t1 * b1)
-            P[r, c] = v
-            P[c, r] = v
-    return o0, o1, o2, nis, False
-
-
-@nb.njit(forceinline=True, **_JIT)
-def ukf_predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, Qd, out_s, out_P, epar, sig):
-    """:class:`omniform.estimation.ukf.UKF` prediction of one follower through the Euler model
-    (eq. 2, Sec. III-E); writes ``out_s``, ``out_P``."""
-    lam, wm0, wc0, wi = epar[0], epar[1], epar[2], epar[3]
-    _ukf_sigmas(s0, s1, s2, P, lam, sig)
-    r_m = 0.0
-    sn1 = cs1 = sn2 = cs2 = 0.0
-    for j in range(7):
-        rho, psi, beta = sig[j, 0], sig[j, 1], sig[j, 2]
-        g = beta + psi
-        r_dot, p_dot, b_dot = polar_rates(rho, vf, wf, vl, wl, d, math.cos(g), math.sin(g),
-                                          math.cos(psi), math.sin(psi))
-        rho_n = rho + dt * r_dot
-        psi_n = wrap(psi + dt * p_dot)
-        beta_n = wrap(beta + dt * b_dot)
-        sig[j, 0] = rho_n
-        sig[j, 1] = psi_n
-        sig[j, 2] = beta_n
-        w = wm0 if j == 0 else wi
-        r_m += w * rho_n
-        sn1 += w * math.sin(psi_n)
-        cs1 += w * math.cos(psi_n)
-        sn2 += w * math.sin(beta_n)
-        cs2 += w * math.cos(beta_n)
-    m1 = math.atan2(sn1, cs1)
-    m2 = math.atan2(sn2, cs2)
-    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
-    for j in range(7):
-        w = wc0 if j == 0 else wi
-        e0 = sig[j, 0] - r_m
-        e1 = wrap(sig[j, 1] - m1)
-        e2 = wrap(sig[j, 2] - m2)
-        c00 += w * e0 * e0
-        c01 += w * e0 * e1
-        c02 += w * e0 * e2
-        c11 += w * e1 * e1
-        c12 += w * e1 * e2
-        c22 += w * e2 * e2
-    out_s[0] = r_m
-    out_s[1] = m1
-    out_s[2] = m2
-    out_P[0, 0] = c00 + Qd[0, 0]
-    out_P[1, 1] = c11 + Qd[1, 1]
-    out_P[2, 2] = c22 + Qd[2, 2]
-    out_P[0, 1] = out_P[1, 0] = c01 + 0.5 * (Qd[0, 1] + Qd[1, 0])
-    out_P[0, 2] = out_P[2, 0] = c02 + 0.5 * (Qd[0, 2] + Qd[2, 0])
-    out_P[1, 2] = out_P[2, 1] = c12 + 0.5 * (Qd[1, 2] + Qd[2, 1])
-
-
-@nb.njit(forceinline=True, **_JIT)
-def estimator_update_block(kind, epar, x, Px, y0, y1, m0, m1, R, gate, force, rho_floor, eig_floor,
-                           Pp, T, A, Kg, sig):
-    """Update of one follower by the estimator ``kind``, with the range floor and the repair.
-
-    ``x`` (3,), ``Px`` (3, 3) are the estimator's prior as carried between steps (``kernel_state``
-    of the estimator); ``Pp`` (3, 3) receives the polar posterior covariance. ``epar`` holds
-    the estimator's ``kernel_params``; ``IKC``, ``T``, ``A`` (3, 3), ``Kg`` (3, 2) and ``sig``
-    (7, 3) are scratch. Returns ``(rho, psi, beta, nis, rejected, repaired)``.
+    ``x[i]``, ``Px[i]`` are the estimator's prior as carried between steps (its
+    ``kernel_state``); ``Pp[i]`` (3, 3) receives the polar posterior covariance; ``gate1,
+    gate2`` the NIS thresholds (:func:`gate_thresholds`). ``epar`` holds the estimator's
+    ``kernel_params``: the UKF's ``(lam, Wm0, Wc0, Wi)``, the iterated EKF's ``(iterations,
+    tolerance)``, the inverse-range EKF's ``(max_range,)``. Returns ``(rho, psi, beta, nis,
+    rejected, repaired)``.
     """
-    for r in range(3):
-        for c in range(3):
-            Pp[r, c] = Px[r, c]
-    if kind == EST_UKF:
-        x0, x1, x2, nis, rej = ukf_update_block(x, Pp, y0, y1, m0, m1, R, gate, force, epar, sig)
-    elif kind == EST_IEKF:
-        x0, x1, x2, nis, rej = iekf_update_block(x, Px, y0, y1, m0, m1, R, gate, force, epar, Pp,
-                                                 T, A, Kg, sig)
+    g1, g2 = gate1, gate2
+    if kind == EST_IEKF:
+        o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = iekf_update(
+            x, Px, i, y0, y1, m0, m1, R00, R01, R11, g1, g2, force, int(epar[0]), epar[1])
     else:
-        x0, x1, x2, nis, rej = update_block(x, Pp, y0, y1, m0, m1, R, gate, force, T, A, Kg)
+        p00, p01, p02, p11, p12, p22 = load_covariance(Px, i, 0)
+        if kind == EST_UKF:
+            o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = ukf_update_block(
+                x[i, 0], x[i, 1], x[i, 2], p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
+                R00, R01, R11, g1, g2, force, epar[0], epar[1], epar[2], epar[3])
+        else:
+            o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = ekf_update_block(
+                x[i, 0], x[i, 1], x[i, 2], p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
+                R00, R01, R11, g1, g2, force)
     if kind == EST_MP_EKF:
         # inverse range kept in [1/max_range, 1/rho_floor]; repair on P_m; back to polar
-        r_inv = min(max(x0, 1.0 / epar[0]), 1.0 / rho_floor)
-        repaired = _repair(Pp, eig_floor)
-        a = -1.0 / (r_inv * r_inv)
-        Pp[0, 0] = Pp[0, 0] * a * a
-        for j in range(1, 3):
-            Pp[0, j] = Pp[0, j] * a
-            Pp[j, 0] = Pp[j, 0] * a
-        return 1.0 / r_inv, x1, x2, nis, rej, repaired
-    if x0 < rho_floor:
-        x0 = rho_floor
-    repaired = _repair(Pp, eig_floor)
-    return x0, x1, x2, nis, rej, repaired
+        o0 = clamp(o0, 1.0 / epar[0], 1.0 / rho_floor)
+        repaired = _store_repaired(Pp, i, q00, q01, q02, q11, q12, q22, eig_floor)
+        o0, p00, p01, p02 = inverse_range_block(o0, Pp[i, 0, 0], Pp[i, 0, 1], Pp[i, 0, 2])
+        Pp[i, 0, 0] = p00
+        Pp[i, 0, 1] = Pp[i, 1, 0] = p01
+        Pp[i, 0, 2] = Pp[i, 2, 0] = p02
+        return o0, o1, o2, nis, rej, repaired
+    if o0 < rho_floor:
+        o0 = rho_floor
+    repaired = _store_repaired(Pp, i, q00, q01, q02, q11, q12, q22, eig_floor)
+    return o0, o1, o2, nis, rej, repaired
 
 
 @nb.njit(forceinline=True, **_JIT)
-def estimator_predict_block(kind, epar, s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd,
-                            out_x, out_Px, T, A, sig):
-    """Prediction of one follower by the estimator ``kind`` from its polar posterior ``(s, P)``;
-    writes the prior it carries to the next step into ``out_x``, ``out_Px``."""
+def _store_repaired(P, i, p00, p01, p02, p11, p12, p22, floor):
+    """Store follower ``i``'s posterior covariance, repaired (:func:`repair`, the rare path
+    called on its own) where :func:`~omniform.estimation.blocks.covariance_ok` fails; returns
+    whether it was."""
+    store_covariance(P, i, 0, p00, p01, p02, p11, p12, p22)
+    if covariance_ok(p00, p01, p02, p11, p12, p22, floor):
+        return False
+    return repair(P[i], floor)
+
+
+@nb.njit(forceinline=True, **_JIT)
+def estimator_predict_block(kind, epar, i, s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp,
+                            Qd, q_scale, out_x, out_Px):
+    """Prediction of follower ``i`` by the estimator ``kind`` from its polar posterior ``(s,
+    P[i])`` with process noise ``q_scale Qd[i]``; writes the prior it carries to the next step
+    (its ``kernel_state``) into ``out_x[i]``, ``out_Px[i]``. ``cg, sg, cp, sp`` as
+    :func:`transition_block`'s, of the posterior."""
+    p00, p01, p02, p11, p12, p22 = load_covariance(P, i, 0)
+    Q00 = Qd[i, 0, 0] * q_scale
+    Q11 = Qd[i, 1, 1] * q_scale
+    Q22 = Qd[i, 2, 2] * q_scale
+    Q01 = 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0]) * q_scale
+    Q02 = 0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0]) * q_scale
+    Q12 = 0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1]) * q_scale
     if kind == EST_UKF:
-        ukf_predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, Qd, out_x, out_Px, epar, sig)
-        return
-    predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_x, out_Px, T, A)
+        n0, n1, n2, o00, o01, o02, o11, o12, o22 = ukf_predict_block(
+            s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
+            Q00, Q01, Q02, Q11, Q12, Q22, epar[0], epar[1], epar[2], epar[3])
+    else:
+        n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
+            s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt, cg, sg, cp, sp,
+            Q00, Q01, Q02, Q11, Q12, Q22)
+    if kind == EST_MP_EKF:
+        n0, o00, o01, o02 = inverse_range_block(n0, o00, o01, o02)
+    out_x[i, 0] = n0
+    out_x[i, 1] = n1
+    out_x[i, 2] = n2
+    store_covariance(out_Px, i, 0, o00, o01, o02, o11, o12, o22)
     if kind == EST_IEKF:
         # keep what the next update's iterates relinearise from
-        out_x[3] = s0
-        out_x[4] = s1
-        out_x[5] = s2
-        out_x[6] = vf
-        out_x[7] = wf
-        out_x[8] = vl
-        out_x[9] = wl
-        out_x[10] = d
-        out_x[11] = dt
-        out_x[12] = 1.0
-        for r in range(3):
-            for c in range(3):
-                out_Px[r, 3 + c] = P[r, c]
-                out_Px[r, 6 + c] = Qd[r, c]
-        return
-    if kind == EST_MP_EKF:
-        rho = out_x[0]
-        a = -1.0 / (rho * rho)
-        out_x[0] = 1.0 / rho
-        out_Px[0, 0] = out_Px[0, 0] * a * a
-        for j in range(1, 3):
-            out_Px[0, j] = out_Px[0, j] * a
-            out_Px[j, 0] = out_Px[j, 0] * a
+        out_x[i, 3] = s0
+        out_x[i, 4] = s1
+        out_x[i, 5] = s2
+        out_x[i, 6] = vf
+        out_x[i, 7] = wf
+        out_x[i, 8] = vl
+        out_x[i, 9] = wl
+        out_x[i, 10] = d
+        out_x[i, 11] = dt
+        out_x[i, 12] = 1.0
+        store_covariance(out_Px, i, 3, p00, p01, p02, p11, p12, p22)
+        store_covariance(out_Px, i, 6, Q00, Q01, Q02, Q11, Q12, Q22)
+
+@nb.njit(forceinline=True, **_JIT)
+def window_sum(ring, i, lo, n):
+    """``ring[i, lo:lo + n].sum()`` with numpy's own pairwise summation (eight partial sums
+    over blocks of up to 128 values, halves beyond), so that the running NIS and its alarm
+    flags are bit for bit those of :func:`omniform.simulation.closed_loop_update`
+    (``nis_ring.sum(axis=-1)``); the eight independent sums are also faster than one."""
+    if n > 128:
+        return _window_sum_halves(ring, i, lo, n)
+    return _block_sum(ring, i, lo, n)
 
 
-#: Scratch of :func:`loop_step_block` for ``q`` followers (:func:`loop_work`): ``T, A`` (3, 3),
-#: ``Kg`` (3, 2), ``SIG`` (7, 3), the safety filter's ``As`` (q, 2), ``bs`` (q,) and ``Cs``
-#: (1 + q + q(q-1)/2, 2), and ``Qs`` (3, 3), the scaled process noise of the prediction.
-LOOP_WORK = ("T", "A", "Kg", "SIG", "As", "bs", "Cs", "Qs")
+@nb.njit(forceinline=True, **_JIT)
+def _block_sum(ring, i, lo, n):
+    """numpy's pairwise sum of ``n <= 128`` values of row ``i``: eight partial sums."""
+    if n < 8:
+        res = 0.0
+        for j in range(lo, lo + n):
+            res += ring[i, j]
+        return res
+    r0 = ring[i, lo]
+    r1 = ring[i, lo + 1]
+    r2 = ring[i, lo + 2]
+    r3 = ring[i, lo + 3]
+    r4 = ring[i, lo + 4]
+    r5 = ring[i, lo + 5]
+    r6 = ring[i, lo + 6]
+    r7 = ring[i, lo + 7]
+    m = n - n % 8
+    for j in range(lo + 8, lo + m, 8):
+        r0 += ring[i, j]
+        r1 += ring[i, j + 1]
+        r2 += ring[i, j + 2]
+        r3 += ring[i, j + 3]
+        r4 += ring[i, j + 4]
+        r5 += ring[i, j + 5]
+        r6 += ring[i, j + 6]
+        r7 += ring[i, j + 7]
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for j in range(lo + m, lo + n):
+        res += ring[i, j]
+    return res
+
+
+@nb.njit(**_JIT)
+def _window_sum_halves(ring, i, lo, n):
+    """:func:`window_sum` of more than 128 values: numpy's recursive split into two halves
+    (the first a multiple of 8) down to blocks of at most 128, evaluated with an explicit
+    stack (numba's cache cannot link a recursive function)."""
+    los = np.empty(64, np.int64)
+    ns = np.empty(64, np.int64)
+    phase = np.empty(64, np.int64)  # 0 new, 1 left half pending, 2 right half pending, 3 done
+    acc = np.empty(64)
+    top = 0
+    los[0] = lo
+    ns[0] = n
+    phase[0] = 0
+    while True:
+        if ns[top] > 128 and phase[top] == 0:
+            n2 = ns[top] // 2
+            n2 -= n2 % 8
+            phase[top] = 1
+            los[top + 1] = los[top]
+            ns[top + 1] = n2
+            phase[top + 1] = 0
+            top += 1
+            continue
+        v = _block_sum(ring, i, los[top], ns[top]) if ns[top] <= 128 else acc[top]
+        top -= 1
+        if top < 0:
+            return v
+        if phase[top] == 1:
+            acc[top] = v
+            phase[top] = 2
+            n2 = ns[top] // 2
+            n2 -= n2 % 8
+            los[top + 1] = los[top] + n2
+            ns[top + 1] = ns[top] - n2
+            phase[top + 1] = 0
+            top += 1
+        else:
+            acc[top] = acc[top] + v
+            phase[top] = 3
+
+
+#: Scratch of :func:`loop_step_block` for ``q`` followers (:func:`loop_work`): the safety
+#: filter's ``As`` (q, 2), ``bs`` (q,) and ``Cs`` (1 + q + q(q-1)/2, 2), and ``trig`` (q, 4),
+#: the posterior's ``cos, sin`` of ``gamma`` and ``psi`` (the controller's, then the
+#: prediction's).
+LOOP_WORK = ("As", "bs", "Cs", "trig")
 
 
 @nb.njit(**_JIT)
 def loop_work(q):
     """The scratch arrays of :func:`loop_step_block` (:data:`LOOP_WORK`) for ``q`` followers,
     allocated once by a host that calls the block many times."""
-    return (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 2)), np.empty((7, 3)),
-            np.empty((q, 2)), np.empty(q), np.empty((1 + q + q * (q - 1) // 2, 2)),
-            np.empty((3, 3)))
+    return np.empty((q, 2)), np.empty(q), np.empty((1 + q + q * (q - 1) // 2, 2)), np.empty((q, 4))
 
 
 @nb.njit(forceinline=True, **_JIT)
@@ -917,16 +740,17 @@ def loop_step_block(
     q = s_prior.shape[0]
     W = nis_ring.shape[1]
     dt, rho_min, v_max, w_max, sat_v, sat_w, _, _, _, rho_floor, eig_floor = unpack_params(fpar)
-    T, A, Kg, SIG, As, bs, Cs, Qs = work
+    lim = Limits(rho_min, v_max, w_max, sat_v, sat_w)
+    g1, g2 = gate_thresholds(gate)
+    As, bs, Cs, trig = work
     slot = step % W
     for i in range(q):
         m0 = 0.0 if math.isnan(y[i, 0]) else 1.0
         m1 = 0.0 if math.isnan(y[i, 1]) else 1.0
         was_lost = unseen[i] * dt > lost_timeout
-        Pi = P_post[i]
         s0, s1, s2, nis_i, rej, repaired[i] = estimator_update_block(
-            kind, epar, s_prior[i], P_prior[i], y[i, 0], y[i, 1], m0, m1, R[i], gate, was_lost,
-            rho_floor, eig_floor, Pi, T, A, Kg, SIG,
+            kind, epar, s_prior, P_prior, i, y[i, 0], y[i, 1], m0, m1, R[i, 0, 0], R[i, 0, 1],
+            R[i, 1, 1], g1, g2, was_lost, rho_floor, eig_floor, P_post,
         )
         used = 0 if rej else int(m0 + m1)
         if used > 0:
@@ -936,22 +760,28 @@ def loop_step_block(
         lost[i] = unseen[i] * dt > lost_timeout
         nis_ring[i, slot] = nis_i if used > 0 else 0.0
         dof_ring[i, slot] = used
-        total = 0.0
         dof = 0
         for j in range(W):
-            total += nis_ring[i, j]
             dof += dof_ring[i, j]
-        diverging[i] = total > alarm[dof]
+        diverging[i] = window_sum(nis_ring, i, 0, W) > alarm[dof]
         nis[i] = nis_i
         rejected[i] = rej
         s_post[i, 0] = s0
         s_post[i, 1] = s1
         s_post[i, 2] = s2
-    for i in range(q):
+        # the controller on the posterior; its trigonometry serves the prediction as well
+        g = s1 + s2
+        cg = math.cos(g)
+        sg = math.sin(g)
+        cp = math.cos(s1)
+        sp = math.sin(s1)
+        trig[i, 0] = cg
+        trig[i, 1] = sg
+        trig[i, 2] = cp
+        trig[i, 3] = sp
         vf, wf = controller_block(
-            ccode, cpar, s_post[i, 0], s_post[i, 1], s_post[i, 2], P_post[i, 0, 0], cst[i],
-            s_des[i, 0], s_des[i, 1], gains[i, 0], gains[i, 1], d[i], vl, wl, dt,
-            rho_min, v_max, w_max, sat_v, sat_w,
+            ccode, cpar, cst, i, s0, s1, s2, P_post[i, 0, 0], (cg, sg, cp, sp),
+            Formation(s_des[i, 0], s_des[i, 1], gains[i, 0], gains[i, 1], d[i]), vl, wl, dt, lim,
         )
         u_f[i, 0] = vf
         u_f[i, 1] = wf
@@ -962,8 +792,9 @@ def loop_step_block(
         if stop_lost and lost[i]:
             u_f[i, 0] = 0.0
             u_f[i, 1] = 0.0
-    predict_followers_block(kind, epar, s_post, P_post, u_f, vl, wl, d, dt_pred, Qd, q_scale,
-                            s_prior, P_prior, T, A, SIG, Qs)
+        estimator_predict_block(kind, epar, i, s_post[i, 0], s_post[i, 1], s_post[i, 2], P_post,
+                                u_f[i, 0], u_f[i, 1], vl, wl, d[i], dt_pred, trig[i, 0],
+                                trig[i, 1], trig[i, 2], trig[i, 3], Qd, q_scale, s_prior, P_prior)
 
 
 @nb.njit(**_JIT)
@@ -997,22 +828,18 @@ def node_step(
 
 @nb.njit(**_JIT)
 def predict_followers_block(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x,
-                            out_Px, T, A, SIG, Qs):
+                            out_Px):
     """Prediction of ``q`` followers from the polar posterior ``(s_post, P_post)`` over ``dt``
     seconds with process noise ``q_scale Qd`` by the estimator ``kind``; writes its
-    ``kernel_state`` into ``out_x``, ``out_Px``. ``T, A, Qs`` (3, 3) and ``SIG`` (7, 3) are
-    scratch."""
+    ``kernel_state`` into ``out_x``, ``out_Px`` (:func:`estimator_predict_block`)."""
     for i in range(s_post.shape[0]):
-        for r in range(3):
-            for c in range(3):
-                Qs[r, c] = Qd[i, r, c] * q_scale
         s0 = s_post[i, 0]
         s1 = s_post[i, 1]
         s2 = s_post[i, 2]
         g = s1 + s2
-        estimator_predict_block(kind, epar, s0, s1, s2, P_post[i], u_f[i, 0], u_f[i, 1], vl, wl,
-                                d[i], dt, math.cos(g), math.sin(g), math.cos(s1), math.sin(s1), Qs,
-                                out_x[i], out_Px[i], T, A, SIG)
+        estimator_predict_block(kind, epar, i, s0, s1, s2, P_post, u_f[i, 0], u_f[i, 1], vl, wl,
+                                d[i], dt, math.cos(g), math.sin(g), math.cos(s1), math.sin(s1),
+                                Qd, q_scale, out_x, out_Px)
 
 
 @nb.njit(**_JIT)
@@ -1022,5 +849,4 @@ def node_predict(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, ou
     ``kernel_state`` into ``out_x``, ``out_Px`` (:func:`omniform.simulation.closed_loop_predict`
     with a per-call ``dt``; :func:`predict_followers_block`)."""
     predict_followers_block(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x,
-                            out_Px, np.empty((3, 3)), np.empty((3, 3)), np.empty((7, 3)),
-                            np.empty((3, 3)))
+                            out_Px)

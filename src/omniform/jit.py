@@ -6,7 +6,7 @@ numba caches a function's machine code on disk (``cache=True``) under a *source 
 file that defines it, and reuses the code as long as that file is unchanged. A compiled
 function that calls a compiled function of another file (a block of
 :mod:`omniform.compiled` inlined into the campaign kernel, a lane function of
-:mod:`omniform.campaigns.vmath` into :mod:`omniform.campaigns.soa`) carries the callee's
+:mod:`omniform.vmath` into :mod:`omniform.campaigns.soa`) carries the callee's
 machine code in its own cache entry, so with numba alone an edit of the callee's file would
 leave the caller's stale code in use.
 

@@ -36,7 +36,7 @@ import numba as nb
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
-from .vmath import bits_to_double, vlog, vsincos
+from ..vmath import bits_to_double, vlog, vsincos
 
 __all__ = ["philox4x32", "uniform4", "normal4", "normal", "uniform", "normals", "uniforms",
            "STREAM_MEASUREMENT", "STREAM_PROCESS", "STREAM_FAULT_UNIFORM", "STREAM_FAULT_NORMAL"]

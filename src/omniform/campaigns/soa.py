@@ -6,7 +6,7 @@ is an array whose last axis is the trial ("lane"): poses ``(q, 3, B)``, estimate
 covariances as their six symmetric entries ``(q, 6, B)`` (``00, 01, 02, 11, 12, 22``), health
 bookkeeping ``(q, B)``. Wraps, clamps, the gate and the fault logic are selects, not branches;
 ``sin``, ``cos``, ``atan2`` and ``log`` are the polynomial versions of
-:mod:`omniform.campaigns.vmath`.
+:mod:`omniform.vmath`.
 
 The loop is composed of blocks, each an inlined function of one lane's scalars, so that another
 sensor, estimator or controller is a new block, not a new kernel:
@@ -14,24 +14,24 @@ sensor, estimator or controller is a new block, not a new kernel:
 * :func:`angle_sensor_block` -- true polar state and view angles (eq. 3) plus noise;
 * :func:`fault_block` -- :class:`omniform.sensing.faults.FaultInjector` (outliers, spurious
   blobs, dropped frames, lost blobs);
-* :func:`ekf_update_block` -- masked EKF update, wrapped innovations, Joseph form, NIS gate
-  (:func:`omniform.estimation.ekf_update`), on :func:`masked_innovation_block` (the masked
-  innovation, its covariance's inverse, the NIS and the gate) and :func:`keep_prior_block`
-  (the prior where the gate refuses), which every update block shares;
-* the other estimators' blocks, each the lane form of its scalar compiled block in
-  :mod:`omniform.compiled` (and equal to its numpy reference):
+* the estimator blocks of :mod:`omniform.estimation.blocks`, which the scalar host
+  (:mod:`omniform.compiled`) calls as well, each equal to its numpy reference:
 
-  - ``ukf`` -- :func:`ukf_update_block`, :func:`ukf_predict_block`: the seven scaled sigma
-    points (:func:`ukf_sigma_block`), circular means, ``P - K S K^T``;
-  - ``iekf`` -- the EKF update, then Gauss-Newton iterates (:func:`iekf_smooth_block`,
-    :func:`iekf_linearize_block` on :func:`omniform.blocks.euler_transition` and
-    :func:`covariance_predict_block`, the EKF prediction's own pieces, and the EKF update
-    without the gate). A lane stops iterating when its smoothed ``s(k-1|k)`` moves by less
-    than the tolerance, and keeps its iterate; a block of lanes stops when its last lane has,
-    so the cost is that of the slowest of :data:`LANES` trials;
+  - ``ekf`` -- :func:`~omniform.estimation.blocks.ekf_update_block` (masked update, wrapped
+    innovations, Joseph form, NIS gate, on ``masked_innovation_block`` and
+    ``keep_prior_block``, which every update block shares) and
+    :func:`~omniform.estimation.blocks.ekf_predict_block`;
+  - ``ukf`` -- ``ukf_update_block``, ``ukf_predict_block``: the seven scaled sigma points,
+    circular means, ``P - K S K^T``;
+  - ``iekf`` -- the EKF update, then Gauss-Newton iterates (``iekf_smooth_block``,
+    ``iekf_linearize_block`` on :func:`omniform.blocks.euler_transition` and the EKF
+    prediction's covariance block, and the EKF update without the gate). A lane stops
+    iterating when its smoothed ``s(k-1|k)`` moves by less than the tolerance, and keeps its
+    iterate; a block of lanes stops when its last lane has, so the cost is that of the
+    slowest of :data:`LANES` trials;
   - ``mp-ekf`` -- the EKF update on ``m = (1/rho, psi, beta)``, the inverse range clamped,
     health and repair on ``P_m``, and the change of coordinates to polar and back around the
-    EKF prediction (:func:`mp_polar_stage`);
+    EKF prediction (:func:`mp_polar_stage`, on ``inverse_range_block``);
 * :func:`_update_health` -- lost-follower timeout, running NIS, covariance check
   (:func:`omniform.simulation.closed_loop_update`; the range floor is each estimator's); the
   running-NIS alarm and the rare repair (an eigenvalue lift) run in a loop of their own
@@ -74,11 +74,15 @@ from numba.extending import overload
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
-from ..blocks import det_jbar, euler_transition, polar_rates
-from ..compiled import EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF, _eigh3
+from ..blocks import det_jbar, euler_transition
+from ..compiled import EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF
 from ..estimation.base import Capabilities
+from ..estimation.blocks import (clamp, covariance_ok, ekf_predict_block, ekf_update_block,
+                                 iekf_linearize_block, iekf_smooth_block, inverse_range_block,
+                                 lift_eigenvalues,
+                                 ukf_predict_block, ukf_update_block)
 from . import rng as crng
-from .vmath import vatan2, vsincos, vwrap
+from ..vmath import vatan2, vsincos, vwrap
 
 __all__ = ["BLOCKS", "CAPABILITIES", "run_soa_batch", "RNG_MODES", "LANES", "HEALTH_COUNTS"]
 
@@ -342,139 +346,6 @@ def fault_block(ang, u_out, n_out, u_sp, u_sp_val, p_out, sig_out, p_sp):
 
 
 @nb.njit(**_JIT)
-def masked_innovation_block(S00, S01, S11, y0, y1, z0, z1, m0, m1, gate1, gate2, force):
-    """Innovation, inverse innovation covariance, NIS and gate of a masked two-component
-    measurement, shared by every update block (:func:`omniform.compiled.masked_innovation`).
-
-    ``S00, S01, S11`` is the unmasked innovation covariance ``P_zz + R`` of the measurement
-    ``(y0, y1)`` with predicted value ``(z0, z1)`` and presence ``m0, m1`` in {0, 1}: an absent
-    component gets unit variance and no correlation, hence a zero innovation. ``gate1, gate2``
-    are the NIS thresholds for one and two components (``inf``: no gate); ``force`` bypasses
-    the gate.
-
-    Returns ``nu0, nu1``, the masked ``S`` (``S00, S01, S11``), its inverse (``i00, i01,
-    i11``), the NIS, the number of present components and whether the gate refused them.
-    """
-    S00 = S00 * m0 + (1.0 - m0)
-    S01 = S01 * m0 * m1
-    S11 = S11 * m1 + (1.0 - m1)
-    det = S00 * S11 - S01 * S01
-    i00 = S11 / det
-    i01 = -S01 / det
-    i11 = S00 / det
-    nu0 = vwrap((y0 if m0 > 0.0 else 0.0) - z0) * m0
-    nu1 = vwrap((y1 if m1 > 0.0 else 0.0) - z1) * m1
-    nis = nu0 * (i00 * nu0 + i01 * nu1) + nu1 * (i01 * nu0 + i11 * nu1)
-    n_used = m0 + m1
-    thr = gate2 if n_used > 1.5 else gate1
-    rejected = (n_used > 0.5) & (nis > thr) & (not force)
-    return nu0, nu1, S00, S01, S11, i00, i01, i11, nis, n_used, rejected
-
-
-@nb.njit(**_JIT)
-def keep_prior_block(rejected, s0, s1, s2, p00, p01, p02, p11, p12, p22,
-                     n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, n_used):
-    """The posterior of an update block, or the (wrapped) prior where the gate refused the
-    measurement: ``(s0, s1, s2, p00, p01, p02, p11, p12, p22, nis, used, rejected)``."""
-    n0 = s0 if rejected else n0
-    n1 = vwrap(s1) if rejected else n1
-    n2 = vwrap(s2) if rejected else n2
-    q00 = p00 if rejected else q00
-    q01 = p01 if rejected else q01
-    q02 = p02 if rejected else q02
-    q11 = p11 if rejected else q11
-    q12 = p12 if rejected else q12
-    q22 = p22 if rejected else q22
-    used = 0.0 if rejected else n_used
-    return n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, used, rejected
-
-
-@nb.njit(**_JIT)
-def ekf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
-                     R00, R01, R11, gate1, gate2, force):
-    """Masked EKF update with ``y = (psi, beta) = C s + v`` (eq. 16), Joseph form.
-
-    ``m0, m1`` in {0, 1} mark present components; ``gate1, gate2`` are the NIS thresholds for
-    one and two components (``inf``: no gate); ``force`` bypasses the gate.
-
-    Returns the posterior ``(s0, s1, s2, p00, p01, p02, p11, p12, p22)``, the NIS, the number of
-    components used and whether the gate refused the measurement.
-    """
-    nu0, nu1, _S00, _S01, _S11, i00, i01, i11, nis, n_used, rejected = masked_innovation_block(
-        p11 + R00, p12 + R01, p22 + R11, y0, y1, s1, s2, m0, m1, gate1, gate2, force)
-    R00e = R00 * m0 + (1.0 - m0)  # the masked R of the Joseph form
-    R01e = R01 * m0 * m1
-    R11e = R11 * m1 + (1.0 - m1)
-    # K = P C^T S^-1, C selecting (psi, beta) of the present components
-    a00 = p01 * m0
-    a01 = p02 * m1
-    a10 = p11 * m0
-    a11 = p12 * m1
-    a20 = p12 * m0
-    a21 = p22 * m1
-    K00 = a00 * i00 + a01 * i01
-    K01 = a00 * i01 + a01 * i11
-    K10 = a10 * i00 + a11 * i01
-    K11 = a10 * i01 + a11 * i11
-    K20 = a20 * i00 + a21 * i01
-    K21 = a20 * i01 + a21 * i11
-    n0 = s0 + (K00 * nu0 + K01 * nu1)
-    n1 = vwrap(s1 + (K10 * nu0 + K11 * nu1))
-    n2 = vwrap(s2 + (K20 * nu0 + K21 * nu1))
-    # T = (I - K C) P, then (I - K C) P (I - K C)^T + K R K^T (upper triangle)
-    k00 = K00 * m0
-    k01 = K01 * m1
-    k10 = K10 * m0
-    k11 = K11 * m1
-    k20 = K20 * m0
-    k21 = K21 * m1
-    T00 = p00 - k00 * p01 - k01 * p02
-    T01 = p01 - k00 * p11 - k01 * p12
-    T02 = p02 - k00 * p12 - k01 * p22
-    T10 = p01 - k10 * p01 - k11 * p02
-    T11 = p11 - k10 * p11 - k11 * p12
-    T12 = p12 - k10 * p12 - k11 * p22
-    T20 = p02 - k20 * p01 - k21 * p02
-    T21 = p12 - k20 * p11 - k21 * p12
-    T22 = p22 - k20 * p12 - k21 * p22
-    r00 = K00 * R00e + K01 * R01e
-    r01 = K00 * R01e + K01 * R11e
-    r10 = K10 * R00e + K11 * R01e
-    r11 = K10 * R01e + K11 * R11e
-    r20 = K20 * R00e + K21 * R01e
-    r21 = K20 * R01e + K21 * R11e
-    q00 = T00 - T01 * k00 - T02 * k01 + r00 * K00 + r01 * K01
-    q01 = T01 - T01 * k10 - T02 * k11 + r00 * K10 + r01 * K11
-    q02 = T02 - T01 * k20 - T02 * k21 + r00 * K20 + r01 * K21
-    q11 = T11 - T11 * k10 - T12 * k11 + r10 * K10 + r11 * K11
-    q12 = T12 - T11 * k20 - T12 * k21 + r10 * K20 + r11 * K21
-    q22 = T22 - T21 * k20 - T22 * k21 + r20 * K20 + r21 * K21
-    return keep_prior_block(rejected, s0, s1, s2, p00, p01, p02, p11, p12, p22,
-                            n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, n_used)
-
-
-@nb.njit(**_JIT)
-def covariance_ok(p00, p01, p02, p11, p12, p22, floor):
-    """Sylvester's criterion with the floor's powers, and finiteness (no repair needed)."""
-    m2 = p00 * p11 - p01 * p01
-    m3 = p00 * (p11 * p22 - p12 * p12) - p01 * (p01 * p22 - p12 * p02) + p02 * (p01 * p12 - p11 * p02)
-    fin = ((abs(p00) < np.inf) & (abs(p01) < np.inf) & (abs(p02) < np.inf)
-           & (abs(p11) < np.inf) & (abs(p12) < np.inf) & (abs(p22) < np.inf))
-    return fin & (p00 > floor) & (m2 > floor * floor) & (m3 > floor * floor * floor)
-
-
-@nb.njit(**_JIT)
-def clamp(x, lo, hi):
-    """``x`` limited to ``[lo, hi]`` by two selects (:func:`numpy.clip`; NaN stays NaN).
-
-    Used in the stages compiled on their own, where LLVM reported the built-in ``min`` and
-    ``max`` as calls it could not vectorise; inlined into the EKF's stages they become one
-    vector instruction each, and the feedback linearisation keeps them."""
-    x = lo if x < lo else x
-    return hi if x > hi else x
-
-
-@nb.njit(**_JIT)
 def feedback_linearization_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl,
                                  rho_min, v_max, w_max, sat_v, sat_w):
     """Feedback-linearizing control (eqs. 19-20) on the estimate, with saturation.
@@ -491,255 +362,6 @@ def feedback_linearization_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl
     vf = min(max(vf, -v_max), v_max) if sat_v else vf
     wf = min(max(wf, -w_max), w_max) if sat_w else wf
     return vf, wf, cg, sg, cp, sp
-
-
-@nb.njit(**_JIT)
-def covariance_predict_block(p00, p01, p02, p11, p12, p22, a01, a02, a10, a11, a12,
-                             Q00, Q01, Q02, Q11, Q12, Q22):
-    """``A P A^T + Qd`` (upper triangle) for the Jacobian entries of :func:`omniform.blocks.euler_transition`."""
-    # T = A P (rows), then T A^T
-    T00 = p00 + a01 * p01 + a02 * p02
-    T01 = p01 + a01 * p11 + a02 * p12
-    T02 = p02 + a01 * p12 + a02 * p22
-    T10 = a10 * p00 + a11 * p01 + a12 * p02
-    T11 = a10 * p01 + a11 * p11 + a12 * p12
-    T12 = a10 * p02 + a11 * p12 + a12 * p22
-    o00 = T00 + a01 * T01 + a02 * T02 + Q00
-    o01 = a10 * T00 + a11 * T01 + a12 * T02 + Q01
-    o02 = T02 + Q02
-    o11 = a10 * T10 + a11 * T11 + a12 * T12 + Q11
-    o12 = T12 + Q12
-    o22 = p22 + Q22
-    return o00, o01, o02, o11, o12, o22
-
-
-@nb.njit(**_JIT)
-def ekf_predict_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
-                      cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22):
-    """EKF prediction through the Euler model (Sec. III-E): ``s(k+1|k)`` and ``A P A^T + Qd``."""
-    n0, n1, n2, a01, a02, a10, a11, a12 = euler_transition(s0, s1, s2, vf, wf, vl, wl, d, dt,
-                                                           cg, sg, cp, sp)
-    o00, o01, o02, o11, o12, o22 = covariance_predict_block(
-        p00, p01, p02, p11, p12, p22, a01, a02, a10, a11, a12, Q00, Q01, Q02, Q11, Q12, Q22)
-    return n0, vwrap(n1), vwrap(n2), o00, o01, o02, o11, o12, o22
-
-
-@nb.njit(**_JIT)
-def iekf_smooth_block(o0, o1, o2, t0, t1, t2, c00, c01, c02, c11, c12, c22,
-                      x0, x1, x2, b00, b01, b02, b11, b12, b22, a01, a02, a10, a11, a12):
-    """Smoothed ``s(k-1|k) = x0 + P0 A^T P_pred^-1 (s(k|k) - s_pred)`` of the iterated EKF
-    (:func:`omniform.compiled.iekf_update_block`): ``o`` the posterior, ``t, c`` the prediction
-    and its covariance, ``x, b`` the posterior ``x0, P0`` the prediction started from, ``a``
-    the Jacobian entries of the linearisation. ``P_pred^-1 r`` by cofactors."""
-    r0 = o0 - t0
-    r1 = vwrap(o1 - t1)
-    r2 = vwrap(o2 - t2)
-    d00 = c11 * c22 - c12 * c12
-    d01 = c02 * c12 - c01 * c22
-    d02 = c01 * c12 - c02 * c11
-    d11 = c00 * c22 - c02 * c02
-    d12 = c02 * c01 - c00 * c12
-    d22 = c00 * c11 - c01 * c01
-    det = c00 * d00 + c01 * d01 + c02 * d02
-    z0 = (d00 * r0 + d01 * r1 + d02 * r2) / det
-    z1 = (d01 * r0 + d11 * r1 + d12 * r2) / det
-    z2 = (d02 * r0 + d12 * r1 + d22 * r2) / det
-    v0 = z0 + a10 * z1
-    v1 = a01 * z0 + a11 * z1
-    v2 = a02 * z0 + a12 * z1 + z2
-    return (x0 + b00 * v0 + b01 * v1 + b02 * v2, vwrap(x1 + b01 * v0 + b11 * v1 + b12 * v2),
-            vwrap(x2 + b02 * v0 + b12 * v1 + b22 * v2))
-
-
-@nb.njit(**_JIT)
-def iekf_linearize_block(xi0, xi1, xi2, x0, x1, x2, b00, b01, b02, b11, b12, b22,
-                         vf, wf, vl, wl, d, dt, Q00, Q01, Q02, Q11, Q12, Q22):
-    """Prediction of the iterated EKF linearised about ``xi``: ``Gamma(xi) + A (x0 - xi)`` and
-    ``A P0 A^T + Qd`` (:func:`omniform.blocks.euler_transition`, :func:`covariance_predict_block`).
-
-    Returns the prediction ``(t0, t1, t2)``, its covariance (six entries) and the Jacobian
-    entries ``a01, a02, a10, a11, a12``.
-    """
-    sg, cg = vsincos(xi1 + xi2)
-    sp, cp = vsincos(xi1)
-    n0, n1, n2, a01, a02, a10, a11, a12 = euler_transition(xi0, xi1, xi2, vf, wf, vl, wl, d, dt,
-                                                           cg, sg, cp, sp)
-    r0 = x0 - xi0
-    r1 = vwrap(x1 - xi1)
-    r2 = vwrap(x2 - xi2)
-    c00, c01, c02, c11, c12, c22 = covariance_predict_block(
-        b00, b01, b02, b11, b12, b22, a01, a02, a10, a11, a12, Q00, Q01, Q02, Q11, Q12, Q22)
-    return (n0 + r0 + a01 * r1 + a02 * r2, vwrap(n1 + a10 * r0 + a11 * r1 + a12 * r2),
-            vwrap(n2 + r2), c00, c01, c02, c11, c12, c22, a01, a02, a10, a11, a12)
-
-
-@nb.njit(**_JIT)
-def ukf_sigma_block(p00, p01, p02, p11, p12, p22, lam):
-    """The columns of ``L``, ``L L^T = (3 + lam) P`` (Cholesky): ``l00, l10, l20, l11, l21,
-    l22``; the sigma points are ``s``, ``s + L_k``, ``s - L_k``
-    (:func:`omniform.estimation.ukf.sigma_points`)."""
-    c = 3.0 + lam
-    l00 = math.sqrt(c * p00)
-    l10 = c * p01 / l00
-    l20 = c * p02 / l00
-    l11 = math.sqrt(c * p11 - l10 * l10)
-    l21 = (c * p12 - l20 * l10) / l11
-    l22 = math.sqrt(c * p22 - l20 * l20 - l21 * l21)
-    return l00, l10, l20, l11, l21, l22
-
-
-@nb.njit(**_JIT)
-def _circular_add(a, w, sn, cs):
-    """``sn + w sin a, cs + w cos a`` (a term of a circular mean)."""
-    sa, ca = vsincos(a)
-    return sn + w * sa, cs + w * ca
-
-
-@nb.njit(**_JIT)
-def _ukf_cross_add(w, e0, e1, e2, r0, r1, acc):
-    """One sigma point's terms of ``P_zz`` and ``P_xz`` added to the sums ``acc``."""
-    S00, S01, S11, X00, X01, X10, X11, X20, X21 = acc
-    return (S00 + w * r0 * r0, S01 + w * r0 * r1, S11 + w * r1 * r1, X00 + w * e0 * r0,
-            X01 + w * e0 * r1, X10 + w * e1 * r0, X11 + w * e1 * r1, X20 + w * e2 * r0,
-            X21 + w * e2 * r1)
-
-
-@nb.njit(**_JIT)
-def ukf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
-                     R00, R01, R11, gate1, gate2, force, lam, wm0, wc0, wi):
-    """:class:`omniform.estimation.ukf.UKF` update (:func:`omniform.compiled.ukf_update_block`):
-    sigma points of the prior, circular means of ``h = (psi, beta)`` (eq. 16), wrapped
-    residuals, ``P - K S K^T``. ``lam, wm0, wc0, wi`` are the scaling and the weights (of the
-    centre, and of each other point). Arguments and returns as :func:`ekf_update_block`."""
-    l00, l10, l20, l11, l21, l22 = ukf_sigma_block(p00, p01, p02, p11, p12, p22, lam)
-    # the angles (psi, beta) of the points 0, 1..3 (s + L_k) and 4..6 (s - L_k)
-    u1, v1, w1 = s1 + l10, s1 + l11, s1
-    u2, v2, w2 = s2 + l20, s2 + l21, s2 + l22
-    g1, h1, k1 = s1 - l10, s1 - l11, s1
-    g2, h2, k2 = s2 - l20, s2 - l21, s2 - l22
-    sa, ca = vsincos(s1)
-    sb, cb = vsincos(s2)
-    sn0, cs0, sn1, cs1 = wm0 * sa, wm0 * ca, wm0 * sb, wm0 * cb
-    sn0, cs0 = _circular_add(u1, wi, sn0, cs0)
-    sn1, cs1 = _circular_add(u2, wi, sn1, cs1)
-    sn0, cs0 = _circular_add(v1, wi, sn0, cs0)
-    sn1, cs1 = _circular_add(v2, wi, sn1, cs1)
-    sn0, cs0 = _circular_add(w1, wi, sn0, cs0)
-    sn1, cs1 = _circular_add(w2, wi, sn1, cs1)
-    sn0, cs0 = _circular_add(g1, wi, sn0, cs0)
-    sn1, cs1 = _circular_add(g2, wi, sn1, cs1)
-    sn0, cs0 = _circular_add(h1, wi, sn0, cs0)
-    sn1, cs1 = _circular_add(h2, wi, sn1, cs1)
-    sn0, cs0 = _circular_add(k1, wi, sn0, cs0)
-    sn1, cs1 = _circular_add(k2, wi, sn1, cs1)
-    zp0 = vatan2(sn0, cs0)
-    zp1 = vatan2(sn1, cs1)
-    acc = _ukf_cross_add(wc0, s0 - s0, vwrap(s1 - s1), vwrap(s2 - s2), vwrap(s1 - zp0), vwrap(s2 - zp1),
-                         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-    acc = _ukf_cross_add(wi, (s0 + l00) - s0, vwrap(u1 - s1), vwrap(u2 - s2), vwrap(u1 - zp0), vwrap(u2 - zp1), acc)
-    acc = _ukf_cross_add(wi, s0 - s0, vwrap(v1 - s1), vwrap(v2 - s2), vwrap(v1 - zp0), vwrap(v2 - zp1), acc)
-    acc = _ukf_cross_add(wi, s0 - s0, vwrap(w1 - s1), vwrap(w2 - s2), vwrap(w1 - zp0), vwrap(w2 - zp1), acc)
-    acc = _ukf_cross_add(wi, (s0 - l00) - s0, vwrap(g1 - s1), vwrap(g2 - s2), vwrap(g1 - zp0), vwrap(g2 - zp1), acc)
-    acc = _ukf_cross_add(wi, s0 - s0, vwrap(h1 - s1), vwrap(h2 - s2), vwrap(h1 - zp0), vwrap(h2 - zp1), acc)
-    S00, S01, S11, X00, X01, X10, X11, X20, X21 = _ukf_cross_add(
-        wi, s0 - s0, vwrap(k1 - s1), vwrap(k2 - s2), vwrap(k1 - zp0), vwrap(k2 - zp1), acc)
-    nu0, nu1, S00, S01, S11, i00, i01, i11, nis, n_used, rejected = masked_innovation_block(
-        S00 + R00, S01 + R01, S11 + R11, y0, y1, zp0, zp1, m0, m1, gate1, gate2, force)
-    X00 *= m0
-    X10 *= m0
-    X20 *= m0
-    X01 *= m1
-    X11 *= m1
-    X21 *= m1
-    K00 = X00 * i00 + X01 * i01
-    K01 = X00 * i01 + X01 * i11
-    K10 = X10 * i00 + X11 * i01
-    K11 = X10 * i01 + X11 * i11
-    K20 = X20 * i00 + X21 * i01
-    K21 = X20 * i01 + X21 * i11
-    n0 = s0 + K00 * nu0 + K01 * nu1
-    n1 = vwrap(s1 + K10 * nu0 + K11 * nu1)
-    n2 = vwrap(s2 + K20 * nu0 + K21 * nu1)
-    # P - K S K^T
-    t00 = K00 * S00 + K01 * S01
-    t01 = K00 * S01 + K01 * S11
-    t10 = K10 * S00 + K11 * S01
-    t11 = K10 * S01 + K11 * S11
-    t20 = K20 * S00 + K21 * S01
-    t21 = K20 * S01 + K21 * S11
-    q00 = p00 - (t00 * K00 + t01 * K01)
-    q01 = p01 - (t00 * K10 + t01 * K11)
-    q02 = p02 - (t00 * K20 + t01 * K21)
-    q11 = p11 - (t10 * K10 + t11 * K11)
-    q12 = p12 - (t10 * K20 + t11 * K21)
-    q22 = p22 - (t20 * K20 + t21 * K21)
-    return keep_prior_block(rejected, s0, s1, s2, p00, p01, p02, p11, p12, p22,
-                            n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, n_used)
-
-
-@nb.njit(**_JIT)
-def _ukf_point(rho, psi, beta, vf, wf, vl, wl, d, dt):
-    """One sigma point through the Euler model (eq. 2, :func:`omniform.blocks.polar_rates`),
-    angles wrapped."""
-    sg, cg = vsincos(beta + psi)
-    sp, cp = vsincos(psi)
-    r_dot, p_dot, b_dot = polar_rates(rho, vf, wf, vl, wl, d, cg, sg, cp, sp)
-    return rho + dt * r_dot, vwrap(psi + dt * p_dot), vwrap(beta + dt * b_dot)
-
-
-@nb.njit(**_JIT)
-def _ukf_mean_add(w, r, a, b, acc):
-    """One point's terms of the mean (arithmetic in ``rho``, circular in the angles) added to
-    the sums ``acc``."""
-    rm, sn1, cs1, sn2, cs2 = acc
-    sa, ca = vsincos(a)
-    sb, cb = vsincos(b)
-    return rm + w * r, sn1 + w * sa, cs1 + w * ca, sn2 + w * sb, cs2 + w * cb
-
-
-@nb.njit(**_JIT)
-def _ukf_cov_add(w, r, a, b, m0, m1, m2, acc):
-    """One point's terms of the predicted covariance (wrapped angle residuals) added to the
-    sums ``acc``."""
-    c00, c01, c02, c11, c12, c22 = acc
-    e0 = r - m0
-    e1 = vwrap(a - m1)
-    e2 = vwrap(b - m2)
-    return (c00 + w * e0 * e0, c01 + w * e0 * e1, c02 + w * e0 * e2, c11 + w * e1 * e1,
-            c12 + w * e1 * e2, c22 + w * e2 * e2)
-
-
-@nb.njit(**_JIT)
-def ukf_predict_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
-                      Q00, Q01, Q02, Q11, Q12, Q22, lam, wm0, wc0, wi):
-    """:class:`omniform.estimation.ukf.UKF` prediction (:func:`omniform.compiled.ukf_predict_block`):
-    the seven sigma points of the posterior through the Euler model (eq. 2, Sec. III-E), their
-    mean (circular in the angles) and covariance plus ``Qd``. Returns as :func:`ekf_predict_block`."""
-    l00, l10, l20, l11, l21, l22 = ukf_sigma_block(p00, p01, p02, p11, p12, p22, lam)
-    r0, a0, b0 = _ukf_point(s0, s1, s2, vf, wf, vl, wl, d, dt)
-    r1, a1, b1 = _ukf_point(s0 + l00, s1 + l10, s2 + l20, vf, wf, vl, wl, d, dt)
-    r2, a2, b2 = _ukf_point(s0, s1 + l11, s2 + l21, vf, wf, vl, wl, d, dt)
-    r3, a3, b3 = _ukf_point(s0, s1, s2 + l22, vf, wf, vl, wl, d, dt)
-    r4, a4, b4 = _ukf_point(s0 - l00, s1 - l10, s2 - l20, vf, wf, vl, wl, d, dt)
-    r5, a5, b5 = _ukf_point(s0, s1 - l11, s2 - l21, vf, wf, vl, wl, d, dt)
-    r6, a6, b6 = _ukf_point(s0, s1, s2 - l22, vf, wf, vl, wl, d, dt)
-    acc = _ukf_mean_add(wm0, r0, a0, b0, (0.0, 0.0, 0.0, 0.0, 0.0))
-    acc = _ukf_mean_add(wi, r1, a1, b1, acc)
-    acc = _ukf_mean_add(wi, r2, a2, b2, acc)
-    acc = _ukf_mean_add(wi, r3, a3, b3, acc)
-    acc = _ukf_mean_add(wi, r4, a4, b4, acc)
-    acc = _ukf_mean_add(wi, r5, a5, b5, acc)
-    rm, sn1, cs1, sn2, cs2 = _ukf_mean_add(wi, r6, a6, b6, acc)
-    m1 = vatan2(sn1, cs1)
-    m2 = vatan2(sn2, cs2)
-    c = _ukf_cov_add(wc0, r0, a0, b0, rm, m1, m2, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-    c = _ukf_cov_add(wi, r1, a1, b1, rm, m1, m2, c)
-    c = _ukf_cov_add(wi, r2, a2, b2, rm, m1, m2, c)
-    c = _ukf_cov_add(wi, r3, a3, b3, rm, m1, m2, c)
-    c = _ukf_cov_add(wi, r4, a4, b4, rm, m1, m2, c)
-    c = _ukf_cov_add(wi, r5, a5, b5, rm, m1, m2, c)
-    c00, c01, c02, c11, c12, c22 = _ukf_cov_add(wi, r6, a6, b6, rm, m1, m2, c)
-    return rm, m1, m2, c00 + Q00, c01 + Q01, c02 + Q02, c11 + Q11, c12 + Q12, c22 + Q22
 
 
 @nb.njit(**_JIT)
@@ -1005,12 +627,12 @@ def mp_polar_stage(Z, blk, i):
     1, 1)`` (:func:`omniform.estimation.mp_ekf.from_modified_polar`), and the same arithmetic
     back from polar to ``m`` (``to_modified_polar``, ``J = diag(-1/rho^2, 1, 1)``)."""
     for j in range(LANES):
-        x = Z[blk, i, _S0 + j]
-        a = -1.0 / (x * x)
-        Z[blk, i, _S0 + j] = 1.0 / x
-        Z[blk, i, _P00 + j] = Z[blk, i, _P00 + j] * a * a
-        Z[blk, i, _P01 + j] = Z[blk, i, _P01 + j] * a
-        Z[blk, i, _P02 + j] = Z[blk, i, _P02 + j] * a
+        x, p00, p01, p02 = inverse_range_block(Z[blk, i, _S0 + j], Z[blk, i, _P00 + j],
+                                               Z[blk, i, _P01 + j], Z[blk, i, _P02 + j])
+        Z[blk, i, _S0 + j] = x
+        Z[blk, i, _P00 + j] = p00
+        Z[blk, i, _P01 + j] = p01
+        Z[blk, i, _P02 + j] = p02
 
 
 # The iterated EKF's lane variables, after the others in a follower's row of ``Z`` (which is
@@ -1081,7 +703,7 @@ def iekf_first_stage(Z, blk, i, cst, st, fol):
 @nb.njit(**_OWN_STAGE)
 def iekf_iterate_stage(Z, blk, i, cst, st, fol, tol):
     """One Gauss-Newton iterate of the iterated EKF on the lanes still iterating
-    (:func:`omniform.compiled.iekf_update_block`): smooth back (:func:`iekf_smooth_block`);
+    (:func:`omniform.compiled.iekf_update`): smooth back (:func:`iekf_smooth_block`);
     a lane whose smoothed ``s(k-1|k)`` moved by less than ``tol`` stops, the others
     relinearise about it (:func:`iekf_linearize_block`) and update again without the gate.
     Returns whether a lane is still iterating."""
@@ -1205,21 +827,11 @@ def repair_lane(Z, blk, i, j, floor):
     P = np.empty((3, 3))
     for r in range(3):
         for c in range(3):
-            v = Z[blk, i, _P_OFF[r][c] + j]
-            if math.isnan(v):
-                v = floor
-            elif math.isinf(v):
-                v = 1.0 / floor if v > 0 else 0.0
-            P[r, c] = v
-    w, V = _eigh3(P)
-    for m in range(3):
-        w[m] = max(w[m], floor)
+            P[r, c] = Z[blk, i, _P_OFF[r][c] + j]
+    lift_eigenvalues(P, floor)
     for r in range(3):
         for c in range(r, 3):
-            acc = 0.0
-            for m in range(3):
-                acc += V[r, m] * w[m] * V[c, m]
-            Z[blk, i, _P_OFF[r][c] + j] = acc
+            Z[blk, i, _P_OFF[r][c] + j] = P[r, c]
 
 
 @nb.njit(**_JIT)

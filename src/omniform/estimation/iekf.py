@@ -12,8 +12,8 @@ smoothed estimate moves by less than ``tolerance``, so a block's result does not
 others of the batch. The filter therefore keeps the previous posterior and the inputs of the
 last prediction in its belief.
 
-The compiled block (:func:`omniform.compiled.iekf_update_block`) is made of the EKF's blocks
-and carries the same belief packed into its kernel state
+The compiled update (:func:`omniform.compiled.iekf_update`, on the shared blocks of
+:mod:`omniform.estimation.blocks`) is made of the EKF's blocks and carries the same belief packed into its kernel state
 (:data:`omniform.compiled.IEKF_STATE_SIZE`).
 """
 

@@ -565,7 +565,8 @@ import math as _math  # noqa: E402
 import numba as _nb  # noqa: E402
 from .. import jit as _jit  # noqa: E402,F401 - the cache locator, before the decorators below
 
-from ..compiled import transition_block as _transition_block, wrap as _wrap  # noqa: E402
+from ..blocks import euler_transition as _transition_block  # noqa: E402
+from ..vmath import vwrap as _wrap  # noqa: E402
 
 
 @_nb.njit(cache=True)

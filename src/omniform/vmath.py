@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 
 import numba as nb
-from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
+from . import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 from llvmlite import ir
 from numba.core import types
