@@ -49,7 +49,8 @@ __all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step"
            "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "transition_block", "iekf_update",
            "IEKF_STATE_SIZE", "IEKF_COV_COLUMNS", "repair", "loop_step_block", "loop_work",
            "predict_followers_block", "LOOP_WORK", "gate_thresholds", "load_covariance",
-           "store_covariance", "Formation", "Limits", "window_sum"]
+           "store_covariance", "Formation", "Limits", "window_sum", "LoopConstants", "NodeState",
+           "StepInputs", "StepOutputs"]
 
 #: ``kernel_id`` of the estimators with a compiled block.
 EST_EKF, EST_MP_EKF, EST_UKF, EST_IEKF = 0, 1, 2, 3
@@ -720,13 +721,97 @@ def loop_work(q):
     return np.empty((q, 2)), np.empty(q), np.empty((1 + q + q * (q - 1) // 2, 2)), np.empty((q, 4))
 
 
+class LoopConstants(NamedTuple):
+    """What every step of :func:`loop_step_block` reads and never writes.
+
+    Attributes
+    ----------
+    R, Qd : ndarray, shapes (q, 2, 2), (q, 3, 3)
+        Measurement and per-step process noise of each follower.
+    s_des, gains : ndarray, shape (q, 2)
+        Desired ``(rho, psi)`` and base gains ``(k1, k2)`` (eq. 20).
+    d : ndarray, shape (q,)
+        Marker offsets, m.
+    fpar : ndarray
+        The loop's parameter vector (:func:`pack_params`, :class:`KernelParams`).
+    gate : ndarray, shape (3,) or (0,)
+        NIS gate thresholds by number of present components; empty: no gate.
+    alarm : ndarray, shape (2 W + 1,)
+        Running-NIS alarm thresholds by degrees of freedom.
+    lost_timeout : float
+        Seconds without an accepted measurement after which a follower is lost.
+    stop_lost : bool
+        Zero commands for a lost follower.
+    kind : int
+        The estimator's ``kernel_id``; ``epar`` its ``kernel_params``.
+    ccode, cpar
+        The packed controller and safety filter (:func:`pack_controller`).
+    """
+
+    R: np.ndarray
+    Qd: np.ndarray
+    s_des: np.ndarray
+    gains: np.ndarray
+    d: np.ndarray
+    fpar: np.ndarray
+    gate: np.ndarray
+    alarm: np.ndarray
+    lost_timeout: float
+    stop_lost: bool
+    kind: int
+    epar: np.ndarray
+    ccode: int
+    cpar: np.ndarray
+
+
+class NodeState(NamedTuple):
+    """What :func:`loop_step_block` carries from step to step, updated in place: the
+    estimator's ``kernel_state`` ``s_prior`` (q, n), ``P_prior`` (q, 3, m) (the prior of the
+    next step once the step is done), the controller state ``cst`` (q,
+    :data:`CTRL_STATE_DIM`), ``unseen`` (q,) steps since each follower's last accepted
+    measurement, and the last ``W`` NIS values ``nis_ring`` and their degrees of freedom
+    ``dof_ring`` (q, W)."""
+
+    s_prior: np.ndarray
+    P_prior: np.ndarray
+    cst: np.ndarray
+    unseen: np.ndarray
+    nis_ring: np.ndarray
+    dof_ring: np.ndarray
+
+
+class StepInputs(NamedTuple):
+    """One step's inputs: the measurements ``y`` (q, 2) (NaN where missing), the leader's
+    ``(v_L, omega_L)``, the step index ``step`` (the NIS ring's slot is ``step % W``), and the
+    prediction's period ``dt_pred`` (s) and process-noise scale ``q_scale``."""
+
+    y: np.ndarray
+    vl: float
+    wl: float
+    step: int
+    dt_pred: float
+    q_scale: float
+
+
+class StepOutputs(NamedTuple):
+    """What :func:`loop_step_block` writes for each follower: the posterior ``s_post`` (q, 3),
+    ``P_post`` (q, 3, 3), the commands ``u_f`` (q, 2), the NIS ``nis`` and the flags
+    ``rejected``, ``lost``, ``diverging``, ``repaired`` and ``safe`` (safety filter active),
+    (q,) each."""
+
+    s_post: np.ndarray
+    P_post: np.ndarray
+    u_f: np.ndarray
+    nis: np.ndarray
+    rejected: np.ndarray
+    lost: np.ndarray
+    diverging: np.ndarray
+    repaired: np.ndarray
+    safe: np.ndarray
+
+
 @nb.njit(forceinline=True, **_JIT)
-def loop_step_block(
-    s_prior, P_prior, y, vl, wl, R, Qd, s_des, gains, d, fpar, gate,
-    unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, kind, epar,
-    ccode, cpar, cst, dt_pred, q_scale,
-    s_post, P_post, u_f, nis, rejected, lost, diverging, repaired, safe, work,
-):
+def loop_step_block(const, state, inp, out, work):
     """The loop's step for the ``q`` followers of one leader, the one body of the on-robot
     step (:func:`node_step`) and of the campaign kernel
     (:func:`omniform.campaigns.kernel.run_chunk`): :func:`omniform.simulation.closed_loop_update`
@@ -735,8 +820,21 @@ def loop_step_block(
     running-NIS alarm; the controller and the safety filter; zero commands for a lost
     follower when ``stop_lost``) followed by :func:`~omniform.simulation.closed_loop_predict`.
 
-    Arguments as :func:`node_step`'s; ``work`` is the scratch of :func:`loop_work`.
+    ``const`` (:class:`LoopConstants`) is read, ``state`` (:class:`NodeState`) updated in
+    place, ``inp`` (:class:`StepInputs`) the step's inputs, ``out`` (:class:`StepOutputs`)
+    written; ``work`` is the scratch of :func:`loop_work`.
     """
+    # every array taken out of its bundle once (an attribute read in a loop would take and
+    # drop a reference each time)
+    R, Qd, s_des, gains, d = const.R, const.Qd, const.s_des, const.gains, const.d
+    fpar, gate, alarm, epar, cpar = const.fpar, const.gate, const.alarm, const.epar, const.cpar
+    lost_timeout, stop_lost, kind, ccode = const.lost_timeout, const.stop_lost, const.kind, const.ccode
+    s_prior, P_prior, cst = state.s_prior, state.P_prior, state.cst
+    unseen, nis_ring, dof_ring = state.unseen, state.nis_ring, state.dof_ring
+    y, vl, wl, step, dt_pred, q_scale = inp.y, inp.vl, inp.wl, inp.step, inp.dt_pred, inp.q_scale
+    s_post, P_post, u_f, nis = out.s_post, out.P_post, out.u_f, out.nis
+    rejected, lost, diverging, repaired, safe = (out.rejected, out.lost, out.diverging,
+                                                 out.repaired, out.safe)
     q = s_prior.shape[0]
     W = nis_ring.shape[1]
     dt, rho_min, v_max, w_max, sat_v, sat_w, _, _, _, rho_floor, eig_floor = unpack_params(fpar)
@@ -798,32 +896,19 @@ def loop_step_block(
 
 
 @nb.njit(**_JIT)
-def node_step(
-    s_prior, P_prior, y, vl, wl, R, Qd, s_des, gains, d, fpar, gate,
-    unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, kind, epar,
-    ccode, cpar, cst, dt_pred, q_scale,
-    s_post, P_post, u_f, nis, rejected, lost, diverging, repaired, safe,
-):
+def node_step(const, state, inp, out):
     """One on-robot step for ``q`` followers: update, health, control, safety filter, prediction
     (:func:`loop_step_block`).
 
-    ``s_prior`` (q, 3), ``P_prior`` (q, 3, 3), ``unseen`` (q,), ``nis_ring`` and ``dof_ring``
-    (q, W) and the controller state ``cst`` (q, :data:`CTRL_STATE_DIM`) are updated in place
-    (the prior becomes that of the next step, predicted over ``dt_pred`` seconds with the
-    process noise ``q_scale Qd``); the posterior, the commands and the flags are written to
-    ``s_post``, ``P_post``, ``u_f``, ``nis``, ``rejected``, ``lost``, ``diverging``,
-    ``repaired``, ``safe`` (safety filter active). ``fpar`` is the campaign kernel's parameter
-    vector (:class:`KernelParams`); ``kind`` and ``epar`` the estimator's ``kernel_id`` and
-    ``kernel_params`` (``s_prior``, ``P_prior`` hold its ``kernel_state``); ``(ccode, cpar)``
-    the controller's (:func:`pack_controller`).
+    ``const`` (:class:`LoopConstants`) holds the followers' constants and the packed loop,
+    estimator and controller parameters; ``state`` (:class:`NodeState`) the estimator's
+    ``kernel_state``, the controller state and the health bookkeeping, updated in place (the
+    prior becomes that of the next step, predicted over ``inp.dt_pred`` seconds with the
+    process noise ``inp.q_scale Qd``); ``inp`` (:class:`StepInputs`) the step's measurements
+    and leader input; the posterior, the commands and the flags are written to ``out``
+    (:class:`StepOutputs`).
     """
-    loop_step_block(
-        s_prior, P_prior, y, vl, wl, R, Qd, s_des, gains, d, fpar, gate,
-        unseen, nis_ring, dof_ring, step, alarm, lost_timeout, stop_lost, kind, epar,
-        ccode, cpar, cst, dt_pred, q_scale,
-        s_post, P_post, u_f, nis, rejected, lost, diverging, repaired, safe,
-        loop_work(s_prior.shape[0]),
-    )
+    loop_step_block(const, state, inp, out, loop_work(state.s_prior.shape[0]))
 
 
 @nb.njit(**_JIT)

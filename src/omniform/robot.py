@@ -17,7 +17,8 @@ from .arguments import ArgumentError, ArgumentTypeError
 from .scenarios import Scenario
 from .sensing import beta_from_view_angles
 from .simulation.params import LoopParams
-from .compiled import initial_controller_state, node_predict, node_step, pack_controller, pack_params
+from .compiled import (LoopConstants, NodeState, StepInputs, StepOutputs, initial_controller_state,
+                       node_predict, node_step, pack_controller, pack_params)
 from .jit import COMPILE_TIMES, compile_note
 from .simulation.step import LoopState, closed_loop_predict, closed_loop_update
 
@@ -158,10 +159,11 @@ class FormationNode:
                 np.ascontiguousarray(a, dtype=float)
                 for a in (params.R, params.Qd, params.s_r_des, params.controller.base.k, params.d)
             )
-            # node_step's constant arguments, gathered once (the call is the on-robot hot path)
-            self._fixed = (*self._arrays, self._fpar, self._gate)
-            self._fixed2 = (params.nis_alarm, params.lost_timeout, params.on_lost == "stop",
-                            est.kernel_id, self._epar, self._ccode, self._cpar)
+            # node_step's constants, gathered once (the call is the on-robot hot path)
+            self._const = LoopConstants(
+                *self._arrays, self._fpar, self._gate, np.asarray(params.nis_alarm, dtype=float),
+                float(params.lost_timeout), bool(params.on_lost == "stop"), int(est.kernel_id),
+                self._epar, int(self._ccode), self._cpar)
 
     @classmethod
     def from_scenario(cls, sc: Scenario, compiled: bool | None = None) -> "FormationNode":
@@ -295,10 +297,10 @@ class FormationNode:
         if self._step == 0:
             compile_note("the on-robot step", COMPILE_TIMES["on-robot-step"], node_step)
         node_step(
-            self._x, self._Px, y, vl, wl, *self._fixed,
-            self._unseen, self._nis_ring, self._dof_ring, self._step, *self._fixed2,
-            self._ctrl, dt_pred, q_scale,
-            s, P, u_f, nis, rejected, lost, diverging, repaired, safe,
+            self._const,
+            NodeState(self._x, self._Px, self._ctrl, self._unseen, self._nis_ring, self._dof_ring),
+            StepInputs(y, vl, wl, int(self._step), float(dt_pred), float(q_scale)),
+            StepOutputs(s, P, u_f, nis, rejected, lost, diverging, repaired, safe),
         )
         if dt is not None:
             self._last = (s.copy(), P.copy(), u_f.copy(), vl, wl)

@@ -30,7 +30,8 @@ from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorat
 import numpy as np
 
 from ..blocks import det_jbar
-from ..compiled import loop_step_block, loop_work, unpack_params
+from ..compiled import (LoopConstants, NodeState, StepInputs, StepOutputs, loop_step_block,
+                        loop_work, unpack_params)
 from ..compiled import wrap as _wrap
 
 __all__ = ["run_chunk", "RunConstants", "TrialState", "Noise", "Accumulators", "Records",
@@ -315,13 +316,12 @@ def run_chunk(k0, const, state, noise, acc, rec):
     truth = np.empty((q, 7))  # rho, psi, beta, cos psi, sin psi, cos beta, sin beta
     marker = np.empty((q, 2))
     ang = np.empty((q, 3))
+    loop_const = LoopConstants(R, Qd, s_des, gains, d, fpar, gate, alarm, lost_timeout, stop_lost,
+                               est_kind, epar, ccode, cpar)
+    out = StepOutputs(post, Ppost, uf, nis, rejected, lost, diverging, repaired, safe)
     for b in range(B):
-        s_prior_b = state.s_prior[b]
-        P_prior_b = state.P_prior[b]
-        ctrl_b = state.ctrl[b]
-        unseen_b = state.unseen[b]
-        nis_ring_b = state.nis_ring[b]
-        dof_ring_b = state.dof_ring[b]
+        trial = NodeState(state.s_prior[b], state.P_prior[b], state.ctrl[b], state.unseen[b],
+                          state.nis_ring[b], state.dof_ring[b])
         for c in range(C):
             k = k0 + c
             if k >= K_total:
@@ -391,13 +391,7 @@ def run_chunk(k0, const, state, noise, acc, rec):
                 y[i, 0] = ang[i, 1]
                 y[i, 1] = _wrap(-ang[i, 0] + ang[i, 2] + _PI)
             # ---- the loop's step: update, health, control, safety, prediction ----
-            loop_step_block(
-                s_prior_b, P_prior_b, y, vl, wl, R, Qd, s_des, gains, d,
-                fpar, gate, unseen_b, nis_ring_b, dof_ring_b, k, alarm,
-                lost_timeout, stop_lost, est_kind, epar, ccode,
-                cpar, ctrl_b, dt, 1.0,
-                post, Ppost, uf, nis, rejected, lost, diverging, repaired, safe, work,
-            )
+            loop_step_block(loop_const, trial, StepInputs(y, vl, wl, k, dt, 1.0), out, work)
             # ---- metrics and records ----
             nees_b = 0.0
             for i in range(q):
