@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time as _time
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -493,13 +493,17 @@ def run_network(log, leaders, followers_of, options: AsyncOptions = AsyncOptions
         P = Pa
         st = NetworkSteps(q, m)
     C_out = np.full((N, rec_t.size, m), np.nan)
-    _network_loop(tl.t, U, li, fi, np.ascontiguousarray(nz[fi]), np.ascontiguousarray(nz[li]), sg_a, sg_b,
-                  np.ascontiguousarray(sg.bearing), tl.first.astype(np.int64), tl.record, rec_index, k_start,
-                  node_of, x, c, np.asarray(network.scale_walk, dtype=float), P, active,
-                  float(options.bearing_sigma), g1, int(network.iterations),
-                  float(options.rho_floor), int(options.reacquire_after),
-                  float(network.reacquire_inflate), S_out, P_out, C_out, used, gated, restarts,
-                  st._A, st._L, st._Qf, st._T, st._H, st._PH, st._K, st._x0, st._xi, st._M, st._F)
+    _network_loop(
+        NetworkClock(tl.t, U, li, fi, np.ascontiguousarray(nz[fi]), np.ascontiguousarray(nz[li]), sg_a,
+                     sg_b, np.ascontiguousarray(sg.bearing), tl.first.astype(np.int64), tl.record,
+                     rec_index, int(k_start), node_of),
+        NetworkBelief(x, c, np.asarray(network.scale_walk, dtype=float), P, active),
+        NetworkLoopSettings(float(options.bearing_sigma), float(g1), int(network.iterations),
+                            float(options.rho_floor), int(options.reacquire_after),
+                            float(network.reacquire_inflate)),
+        NetworkRecords(S_out, P_out, C_out, used, gated, restarts),
+        (st._A, st._L, st._Qf, st._T, st._H, st._PH, st._K, st._x0, st._xi, st._M, st._F),
+    )
     if m:
         # each robot's scales as its own network estimated them (the leader's slot), at the end
         extra["input_scale"] = {str(i): [float(v) for v in c[n, :2]] for n, i in enumerate(leaders)}
@@ -927,18 +931,88 @@ class NetworkSteps:
         return nis, refused
 
 
+class NetworkClock(NamedTuple):
+    """What the clock loop of :func:`run_network` reads: the clock times ``t`` and inputs ``U``,
+    the leaders' and followers' robot indices ``li``, ``fi`` and their motion noise ``nz_l``,
+    ``nz_f``, the sightings (``sg_a`` observer, ``sg_b`` target -- ``-1`` outside the networks
+    -- and bearing ``sg_z``) from index ``first[k]`` at time ``k``, which times are recorded
+    (``record``, ``rec_index``), the first time ``k_start`` and each robot's node ``node_of``."""
+
+    t: np.ndarray
+    U: np.ndarray
+    li: np.ndarray
+    fi: np.ndarray
+    nz_f: np.ndarray
+    nz_l: np.ndarray
+    sg_a: np.ndarray
+    sg_b: np.ndarray
+    sg_z: np.ndarray
+    first: np.ndarray
+    record: np.ndarray
+    rec_index: np.ndarray
+    k_start: int
+    node_of: np.ndarray
+
+
+class NetworkBelief(NamedTuple):
+    """The networks' state, updated in place: the states ``x``, the input scales ``c`` and
+    their random walk ``walk``, the covariances ``P`` and which blocks are ``active``."""
+
+    x: np.ndarray
+    c: np.ndarray
+    walk: np.ndarray
+    P: np.ndarray
+    active: np.ndarray
+
+
+class NetworkLoopSettings(NamedTuple):
+    """The loop's settings: the bearing noise ``sigma`` (rad), the NIS ``gate`` (``inf``:
+    none), Gauss-Newton ``iterations``, the range floor ``rho_floor`` (m), and the re-acquisition
+    after ``reacquire_after`` refusals in a row (0: never) with standard deviations multiplied
+    by ``reacquire_inflate``."""
+
+    sigma: float
+    gate: float
+    iterations: int
+    rho_floor: float
+    reacquire_after: int
+    reacquire_inflate: float
+
+
+class NetworkRecords(NamedTuple):
+    """What the loop writes: the recorded states ``S_out``, covariances ``P_out`` and scales
+    ``C_out``, and per block the sightings ``used`` and ``gated`` and the ``restarts``."""
+
+    S_out: np.ndarray
+    P_out: np.ndarray
+    C_out: np.ndarray
+    used: np.ndarray
+    gated: np.ndarray
+    restarts: np.ndarray
+
+
 @_nb.njit(cache=True)
-def _network_loop(t, U, li, fi, nz_f, nz_l, sg_a, sg_b, sg_z, first, record, rec_index, k_start, node_of,
-                  x, c, walk, P, active, sigma, gate, iterations, rho_floor, reacquire_after, reacquire_inflate,
-                  S_out, P_out, C_out, used, gated, restarts, A, L, Qf, T, H, PH, K, x0, xi, M, Fd):
-    """The clock loop of :func:`run_network` from ``k_start``: sightings at each clock time
+def _network_loop(clk, bel, opt, out, work):
+    """The clock loop of :func:`run_network` from ``clk.k_start``: sightings at each clock time
     (robot indices ``sg_a`` observer, ``sg_b`` target, ``-1`` outside the networks), records,
-    prediction to the next time. Writes the records and the per-block counts in place.
+    prediction to the next time. Writes the records (:class:`NetworkRecords`) and the
+    per-block counts in place; ``clk`` (:class:`NetworkClock`) is read, ``bel``
+    (:class:`NetworkBelief`) updated, ``opt`` the :class:`NetworkLoopSettings`, ``work`` the
+    scratch of :class:`NetworkSteps` ``(A, L, Qf, T, H, PH, K, x0, xi, M, F)``.
 
     A block whose sightings the gate refuses ``reacquire_after`` times in a row (0: never) is
     re-acquired: its standard deviations are multiplied by ``reacquire_inflate`` (its
     correlations kept), so that the next sightings are taken and pull it back, instead of being
     refused by an estimate that is sure and wrong."""
+    # every array taken out of its bundle once
+    t, U, li, fi, nz_f, nz_l, sg_a, sg_b, sg_z = (clk.t, clk.U, clk.li, clk.fi, clk.nz_f, clk.nz_l,
+                                                  clk.sg_a, clk.sg_b, clk.sg_z)
+    first, record, rec_index, k_start, node_of = clk.first, clk.record, clk.rec_index, clk.k_start, clk.node_of
+    x, c, walk, P, active = bel.x, bel.c, bel.walk, bel.P, bel.active
+    sigma, gate, iterations, rho_floor = opt.sigma, opt.gate, opt.iterations, opt.rho_floor
+    reacquire_after, reacquire_inflate = opt.reacquire_after, opt.reacquire_inflate
+    S_out, P_out, C_out, used, gated, restarts = out
+    A, L, Qf, T, H, PH, K, x0, xi, M, Fd = work
     N, q = x.shape[0], x.shape[1]
     run = np.zeros((N, q), dtype=np.int64)
     Tn = t.shape[0]
