@@ -12,12 +12,14 @@ STAMP := $(VENV)/.installed
 REQUIREMENTS := -e '.[video,dask,logs,cuspidal,recordings,global,test,bench]' 'opencv-contrib-python-headless>=4.8'
 
 # installed by uv (from PyPI, into the venv: it fetches and unpacks the wheels in parallel, about
-# 4x faster than pip on a fresh machine); by pip if uv cannot be had
+# 4x faster than pip on a fresh machine), compiled to bytecode as pip does (every process of the
+# tests then imports from .pyc files, also where PYTHONDONTWRITEBYTECODE is set); by pip if uv
+# cannot be had
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	if $(BIN)/pip install --quiet uv; then \
-		$(BIN)/uv pip install --quiet --python $(BIN)/python $(REQUIREMENTS); \
+		$(BIN)/uv pip install --quiet --compile-bytecode --python $(BIN)/python $(REQUIREMENTS); \
 	else \
 		$(BIN)/pip install --quiet $(REQUIREMENTS); \
 	fi

@@ -300,3 +300,33 @@ def test_window_sum_is_numpys_sum(W):
     if W >= 50:
         seq = np.array([math.fsum([0.0]) + sum(float(v) for v in row) for row in ring])
         assert (seq != want).any()
+
+
+# ---------------------------------------------------------------------------- control block
+
+
+@pytest.mark.parametrize("saturated", [False, True])
+def test_feedback_linearization_block_equals_numpy(saturated):
+    """The compiled law of eqs. (19)-(20) (:mod:`omniform.control.blocks`, called by both hosts)
+    against :func:`omniform.control.formation_control`, with and without the reference's rates
+    and the saturation, at random estimates (ranges below the floor included)."""
+    from omniform.control import ControlGains, formation_control
+    from omniform.control.blocks import feedback_linearization_block
+
+    rng = np.random.default_rng(19)
+    v_max, w_max = (0.4, 1.2) if saturated else (None, None)
+    for _ in range(200):
+        s = np.array([rng.uniform(0.0, 4.0), rng.uniform(-4.0, 4.0), rng.uniform(-4.0, 4.0)])
+        des = rng.uniform([0.3, -3.0], [3.0, 3.0])
+        des_dot = rng.uniform(-0.5, 0.5, 2) if rng.random() < 0.5 else np.zeros(2)
+        k = rng.uniform(0.2, 3.0, 2)
+        d = rng.uniform(0.05, 0.5)
+        u_l = rng.uniform([-1.0, -2.0], [1.0, 2.0])
+        gains = ControlGains(k=k[None], d=np.array([d]), v_max=v_max, omega_max=w_max, rho_min=0.5)
+        want = formation_control(s[None], des[None], u_l, gains, s_r_des_dot=des_dot[None])[0]
+        g = s[1] + s[2]
+        got = feedback_linearization_block(
+            s[0], s[1], des[0], des[1], des_dot[0], des_dot[1], k[0], k[1], d, u_l[0], u_l[1],
+            0.5, v_max or 0.0, w_max or 0.0, saturated, saturated,
+            math.cos(g), math.sin(g), math.cos(s[1]), math.sin(s[1]))
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)

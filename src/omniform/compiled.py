@@ -3,8 +3,8 @@ step: the scalar host of the estimator blocks of :mod:`omniform.estimation.block
 
 Each block does for one follower what the batched numpy functions do for many:
 
-* :func:`control_block` -- :func:`omniform.control.formation_control` (eqs. 19-20);
-* :func:`controller_block` -- every compiled ``controller.kind`` (:mod:`omniform.control`),
+* :func:`controller_block` -- every compiled ``controller.kind`` (:mod:`omniform.control`) on
+  the law of eqs. (19)-(20) written once in :mod:`omniform.control.blocks`,
   dispatched on :data:`CONTROLLER_CODES`, and :func:`safety_block`, the CBF safety filter;
 * :func:`estimator_update_block`, :func:`estimator_predict_block` -- the update (with the range
   floor and the covariance repair, :func:`repair`) and the prediction of the estimator chosen
@@ -37,12 +37,13 @@ from . import jit as _jit  # noqa: F401 - the cache locator, before the decorato
 import numpy as np
 
 from .blocks import euler_transition, polar_rates
+from .control.blocks import feedback_linearization_block
 from .estimation.blocks import (clamp, covariance_ok, ekf_predict_block, ekf_update_block,
                                 iekf_linearize_block, iekf_smooth_block, inverse_range_block,
                                 lift_eigenvalues, ukf_predict_block, ukf_update_block)
 from .vmath import vsincos, vwrap
 
-__all__ = ["wrap", "update_block", "control_block", "predict_block", "node_step", "KernelParams",
+__all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
            "pack_params", "ControlKernelParams", "CONTROLLER_CODES", "pack_controller",
            "controller_block", "safety_block", "CTRL_STATE_DIM", "node_predict",
            "initial_controller_state", "estimator_update_block", "estimator_predict_block",
@@ -102,20 +103,6 @@ def wrap(a):
     return w
 
 
-@nb.njit(forceinline=True, **_JIT)
-def control_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w):
-    """Feedback-linearizing control (eqs. 19-20) of one follower on its estimate, for a fixed
-    formation (:func:`tracking_block` with zero reference rates).
-
-    Returns ``(v_F, omega_F, cos g, sin g, cos psi, sin psi)``; the trigonometric values are
-    reused by the prediction.
-    """
-    vf, wf = tracking_block(s0, s1, s2, rho_des, psi_des, 0.0, 0.0, k1, k2, d, vl, wl,
-                            rho_min, v_max, w_max, sat_v, sat_w)
-    g = s1 + s2
-    return vf, wf, math.cos(g), math.sin(g), math.cos(s1), math.sin(s1)
-
-
 class ControlKernelParams:
     """Names of the float parameters packed into the controller's ``cpar`` vector."""
 
@@ -163,33 +150,6 @@ def initial_controller_state(controller, s_hat, u_l) -> np.ndarray:
 
 
 @nb.njit(forceinline=True, **_JIT)
-def tracking_block(s0, s1, s2, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k2, d, vl, wl,
-                   rho_min, v_max, w_max, sat_v, sat_w):
-    """:func:`control_block` tracking a moving reference with its rate fed forward."""
-    g = s1 + s2
-    return tracking_trig_block(s0, s1, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k2, d, vl,
-                               wl, rho_min, v_max, w_max, sat_v, sat_w, math.cos(g), math.sin(g),
-                               math.cos(s1), math.sin(s1))
-
-
-@nb.njit(forceinline=True, **_JIT)
-def tracking_trig_block(s0, s1, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k2, d, vl, wl,
-                        rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp):
-    """:func:`tracking_block` with the trigonometric values of the estimate passed in
-    (``cos, sin`` of ``gamma = psi + beta`` and of ``psi``)."""
-    rho_c = s0 if s0 > rho_min else rho_min
-    w_rho = -k1 * (rho_c - rho_ref) + rho_ref_dot + vl * cp
-    w_psi = -k2 * wrap(s1 - psi_ref) + psi_ref_dot - vl * sp / rho_c + wl
-    vf = cg * w_rho - rho_c * sg * w_psi
-    wf = (sg * w_rho + rho_c * cg * w_psi) / d
-    if sat_v:
-        vf = min(max(vf, -v_max), v_max)
-    if sat_w:
-        wf = min(max(wf, -w_max), w_max)
-    return vf, wf
-
-
-@nb.njit(forceinline=True, **_JIT)
 def _wrap_phase(phi):
     return phi - _TWO_PI * math.floor(phi / _TWO_PI)
 
@@ -229,8 +189,8 @@ def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt
     rho_des, psi_des, k1, k2, d = form
     rho_min, v_max, w_max, sat_v, sat_w = lim
     if code == 0:
-        return tracking_trig_block(s0, s1, rho_des, psi_des, 0.0, 0.0, k1, k2, d, vl, wl,
-                                   rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
+        return feedback_linearization_block(s0, s1, rho_des, psi_des, 0.0, 0.0, k1, k2, d, vl, wl,
+                                            rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
     if code == 1:  # sinusoid on straight tracts
         freq = cpar[1]
         if abs(wl) <= cpar[2]:
@@ -239,9 +199,9 @@ def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt
         else:
             phi = 0.0
             a = 0.0
-        vf, wf = tracking_trig_block(s0, s1, rho_des, psi_des + a * math.sin(phi), 0.0,
-                                     a * freq * math.cos(phi), k1, k2, d, vl, wl,
-                                     rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
+        vf, wf = feedback_linearization_block(s0, s1, rho_des, psi_des + a * math.sin(phi), 0.0,
+                                              a * freq * math.cos(phi), k1, k2, d, vl, wl,
+                                              rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
         cst[i, 0] = _wrap_phase(phi + freq * dt) if abs(wl) <= cpar[2] else 0.0
         cst[i, 1] = a
         return vf, wf
@@ -264,9 +224,10 @@ def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt
         a = cst[i, 1]
         a_dot = (target - a) / tau
         sp_ = math.sin(phi)
-        vf, wf = tracking_trig_block(s0, s1, rho_des, psi_des + a * sp_, 0.0,
-                                     a_dot * sp_ + a * freq * math.cos(phi), k1, k2, d, vl, wl,
-                                     rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
+        vf, wf = feedback_linearization_block(s0, s1, rho_des, psi_des + a * sp_, 0.0,
+                                              a_dot * sp_ + a * freq * math.cos(phi), k1, k2, d,
+                                              vl, wl, rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp,
+                                              sp)
         cst[i, 0] = _wrap_phase(phi + freq * dt)
         cst[i, 1] = target + (a - target) * math.exp(-dt / tau)
         return vf, wf

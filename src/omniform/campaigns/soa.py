@@ -38,7 +38,7 @@ sensor, estimator or controller is a new block, not a new kernel:
   (:func:`alarm_repair_stage`) on the lanes that need it;
 * :func:`nees_block`, :func:`det_jbar_block` -- the NEES and ``det J_bar`` (eq. 13) of the
   loop's metrics;
-* :func:`feedback_linearization_block` -- eqs. (19)-(20) with saturation;
+* :func:`omniform.control.blocks.feedback_linearization_block` -- eqs. (19)-(20) with saturation;
 * :func:`ekf_predict_block` -- Sec. III-E;
 * :func:`unicycle_block`, :func:`truth_noise_block` -- the exact arc (eq. 1) and the truth's
   optional process noise.
@@ -76,6 +76,7 @@ import numpy as np
 
 from ..blocks import det_jbar, euler_transition
 from ..compiled import EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF
+from ..control.blocks import feedback_linearization_block
 from ..estimation.base import Capabilities
 from ..estimation.blocks import (clamp, covariance_ok, ekf_predict_block, ekf_update_block,
                                  iekf_linearize_block, iekf_smooth_block, inverse_range_block,
@@ -115,9 +116,6 @@ LANES = 32
 #: Per-trial health counts (follower-steps) reported by the kernel.
 HEALTH_COUNTS = ("rejected", "lost", "diverging", "repaired")
 
-
-# indices of the health / fault parameter vector
-_H_LOST_TIMEOUT, _H_STOP_LOST, _H_EIG_FLOOR, _H_P_OUT, _H_SIG_OUT, _H_P_SP, _H_P_DROP = range(7)
 
 
 # ---------------------------------------------------------------------------- bundles
@@ -343,25 +341,6 @@ def fault_block(ang, u_out, n_out, u_sp, u_sp_val, p_out, sig_out, p_sp):
     """Outlier then spurious-blob replacement of one view angle (as ``FaultInjector``)."""
     ang = vwrap(ang + sig_out * n_out) if u_out < p_out else ang
     return vwrap(_TWO_PI * u_sp_val - _PI) if u_sp < p_sp else ang
-
-
-@nb.njit(**_JIT)
-def feedback_linearization_block(s0, s1, s2, rho_des, psi_des, k1, k2, d, vl, wl,
-                                 rho_min, v_max, w_max, sat_v, sat_w):
-    """Feedback-linearizing control (eqs. 19-20) on the estimate, with saturation.
-
-    Returns ``(v_F, omega_F, cos g, sin g, cos psi, sin psi)`` (reused by the prediction).
-    """
-    rho_c = s0 if s0 > rho_min else rho_min
-    sg, cg = vsincos(s1 + s2)
-    sp, cp = vsincos(s1)
-    w_rho = -k1 * (rho_c - rho_des) + vl * cp
-    w_psi = -k2 * vwrap(s1 - psi_des) - vl * sp / rho_c + wl
-    vf = cg * w_rho - rho_c * sg * w_psi
-    wf = (sg * w_rho + rho_c * cg * w_psi) / d
-    vf = min(max(vf, -v_max), v_max) if sat_v else vf
-    wf = min(max(wf, -w_max), w_max) if sat_w else wf
-    return vf, wf, cg, sg, cp, sp
 
 
 @nb.njit(**_JIT)
@@ -916,8 +895,10 @@ def control_predict_stage(Z, blk, i, cst, st, fol, ukf):
         e0 = rho_t - s0
         Z[blk, i, _NEES + j] = nees_block(e0, vwrap(psi_t - s1), vwrap(Z[blk, i, _BETA + j] - s2),
                                           p00, p01, p02, p11, p12, p22)
-        vf, wf, cg, sg, cp, sp = feedback_linearization_block(
-            s0, s1, s2, rd, pd, g1, g2, d, vl, wl, rho_min, v_max, w_max, sat_v, sat_w)
+        sg, cg = vsincos(s1 + s2)
+        sp, cp = vsincos(s1)
+        vf, wf = feedback_linearization_block(s0, s1, rd, pd, 0.0, 0.0, g1, g2, d, vl, wl, rho_min,
+                                              v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
         stop = stop_lost & (Z[blk, i, _LOST + j] > 0.5)
         vf = 0.0 if stop else vf
         wf = 0.0 if stop else wf
@@ -1316,12 +1297,19 @@ def blob_table(sc, t, q) -> np.ndarray:
     return blob
 
 
-def health_params(sc, params) -> np.ndarray:
-    """The kernel's health and fault parameter vector."""
-    f = sc.faults
-    return np.array([params.lost_timeout, float(params.on_lost == "stop"), params.eigenvalue_floor,
-                     f.outlier_probability, f.outlier_sigma, f.spurious_probability,
-                     f.drop_probability])
+class HealthParams(NamedTuple):
+    """The loop's health settings, by name (:attr:`Consts.lost_timeout` and the others;
+    the faults' probabilities reach the loop in :class:`Faults`)."""
+
+    lost_timeout: float
+    stop_lost: bool
+    eig_floor: float
+
+
+def health_params(sc, params) -> HealthParams:
+    """The kernel's :class:`HealthParams` from the loop parameters."""
+    return HealthParams(lost_timeout=float(params.lost_timeout), stop_lost=params.on_lost == "stop",
+                        eig_floor=float(params.eigenvalue_floor))
 
 
 _EMPTY5 = np.zeros((0, 0, 0, 0, 0))
@@ -1434,8 +1422,10 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
 
     if rng not in RNG_MODES:
         raise ValueError(f"rng must be one of {', '.join(RNG_MODES)}, got {rng!r}")
-    t, u_leader, segs, seg_of_step, fpar, chol, d, Qd, R, s_des, gains = static[:11]
-    LT, hpar, gate, blob = static[-4:]
+    u_leader, segs, seg_of_step, fpar, chol = (static.u_leader, static.segs, static.seg_of_step,
+                                                static.fpar, static.chol)
+    d, Qd, R, s_des, gains = static.d, static.Qd, static.R, static.s_des, static.gains
+    LT, health, gate, blob = static.leader_table, static.health, static.gate, static.blob
     q, K, S = params.q, sc.steps, len(segs)
     B = len(idx)
     W = params.nis_window
@@ -1481,7 +1471,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     pool = ThreadPoolExecutor(n_threads) if n_threads > 1 else None
     cuts = np.linspace(0, nblk, n_threads + 1).round().astype(int)
     parts = [(int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
-    cst = run_constants(sc, params, fpar, hpar, gate, seed, K)
+    cst = run_constants(params, fpar, health, gate, seed, K)
     tab = Tables(u_leader, LT, seg_of_step, seg_start, follower_table(d, R, Qd, s_des, gains),
                  np.ascontiguousarray(params.nis_alarm, dtype=float))
     lanes = Lanes(Z, ring, dmin_run, trials_l)
@@ -1544,16 +1534,17 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     return out
 
 
-def run_constants(sc, params, fpar, hpar, gate, seed, steps) -> Consts:
-    """The loop's :class:`Consts` from the packed parameter vectors (by their names)."""
+def run_constants(params, fpar, health, gate, seed, steps) -> Consts:
+    """The loop's :class:`Consts` from the packed parameter vector (read by its names) and the
+    :class:`HealthParams`."""
     from ..compiled import KernelParams as P
 
     return Consts(
         dt=float(fpar[P.DT]), rho_min=float(fpar[P.RHO_MIN]), v_max=float(fpar[P.V_MAX]),
         w_max=float(fpar[P.OMEGA_MAX]), sat_v=bool(fpar[P.SAT_V] > 0.5), sat_w=bool(fpar[P.SAT_W] > 0.5),
         sig_xi=float(fpar[P.SIG_XI]), sig_psi=float(fpar[P.SIG_PSI]), sig_eta=float(fpar[P.SIG_ETA]),
-        rho_floor=float(fpar[P.RHO_FLOOR]), eig_floor=float(hpar[_H_EIG_FLOOR]),
-        lost_timeout=float(hpar[_H_LOST_TIMEOUT]), stop_lost=bool(hpar[_H_STOP_LOST] > 0.5),
+        rho_floor=float(fpar[P.RHO_FLOOR]), eig_floor=health.eig_floor,
+        lost_timeout=health.lost_timeout, stop_lost=bool(health.stop_lost),
         gate1=float(gate[1]), gate2=float(gate[2]), seed=int(seed), steps=int(steps))
 
 
