@@ -145,6 +145,10 @@ def _mask(y):
 GATE = nis_gate_thresholds(0.99)
 
 
+def _R(R):
+    return eb.MeasurementCovariance(float(R[0, 0]), float(R[0, 1]), float(R[1, 1]))
+
+
 def _assert_update(got, upd, s_ref, P_ref, rtol=1e-9, atol=1e-12):
     n0, n1, n2, *p, nis, used, rej = got
     assert bool(rej) == bool(upd.rejected)
@@ -160,8 +164,8 @@ def test_ekf_update_block_equals_numpy():
     for s, P, y, R, Qd, u_f, u_l, d, force in _gaussians():
         m0, m1 = _mask(y)
         upd = ekf_update(s, P, y, R, gate=GATE, force=np.array(force))
-        got = eb.ekf_update_block(*s, *_upper(P), y[0], y[1], m0, m1, R[0, 0], R[0, 1], R[1, 1],
-                                  GATE[1], GATE[2], force)
+        got = eb.ekf_update_block(eb.Gaussian(*s, *_upper(P)), eb.Measurement(y[0], y[1], m0, m1),
+                                  _R(R), eb.Gate(GATE[1], GATE[2], force))
         _assert_update(got, upd, upd.s, upd.P)
         rejected += bool(upd.rejected)
         # the scalar host's adaptor: the same numbers through its arrays
@@ -177,8 +181,9 @@ def test_ekf_predict_block_equals_numpy():
         dt = 0.05
         s_ref, P_ref = ekf_predict(s, P, u_f, u_l, d, dt, Qd)
         g = s[1] + s[2]
-        out = eb.ekf_predict_block(*s, *_upper(P), *u_f, *u_l, d, dt, math.cos(g), math.sin(g),
-                                   math.cos(s[1]), math.sin(s[1]), *_upper(Qd))
+        out = eb.ekf_predict_block(eb.Gaussian(*s, *_upper(P)), eb.Inputs(*u_f, *u_l, d, dt),
+                                   eb.Trig(math.cos(g), math.sin(g), math.cos(s[1]), math.sin(s[1])),
+                                   eb.ProcessCovariance(*_upper(Qd)))
         np.testing.assert_allclose(out[:3], s_ref, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(_full(out[3:]), P_ref, rtol=1e-11, atol=1e-14)
 
@@ -189,11 +194,13 @@ def test_ukf_blocks_equal_numpy():
     for s, P, y, R, Qd, u_f, u_l, d, force in _gaussians(seed=13):
         m0, m1 = _mask(y)
         b, upd = ukf.update(ukf.init(s, P), y, R, gate=GATE, force=np.array(force))
-        got = eb.ukf_update_block(*s, *_upper(P), y[0], y[1], m0, m1, R[0, 0], R[0, 1], R[1, 1],
-                                  GATE[1], GATE[2], force, lam, wm0, wc0, wi)
+        w = eb.UkfWeights(lam, wm0, wc0, wi)
+        got = eb.ukf_update_block(eb.Gaussian(*s, *_upper(P)), eb.Measurement(y[0], y[1], m0, m1),
+                                  _R(R), eb.Gate(GATE[1], GATE[2], force), w)
         _assert_update(got, upd, b.s, b.P)
         p = ukf.predict(ukf.init(s, P), u_f, u_l, d, 0.05, Qd)
-        out = eb.ukf_predict_block(*s, *_upper(P), *u_f, *u_l, d, 0.05, *_upper(Qd), lam, wm0, wc0, wi)
+        out = eb.ukf_predict_block(eb.Gaussian(*s, *_upper(P)), eb.Inputs(*u_f, *u_l, d, 0.05),
+                                   eb.ProcessCovariance(*_upper(Qd)), w)
         np.testing.assert_allclose(out[0], p.s[0], rtol=1e-11)
         np.testing.assert_allclose(wrap_angle(np.array(out[1:3]) - p.s[1:]), 0.0, atol=1e-11)
         np.testing.assert_allclose(_full(out[3:]), p.P, rtol=1e-9, atol=1e-13)
@@ -209,7 +216,8 @@ def test_iekf_blocks_equal_numpy_and_symbolic():
         dt = 0.1
         xi = s + np.array([0.05, -0.03, 0.02])
         x0 = s
-        t0, t1, t2, *rest = eb.iekf_linearize_block(*xi, *x0, *_upper(P), *u_f, *u_l, d, dt, *_upper(Qd))
+        t0, t1, t2, *rest = eb.iekf_linearize_block(tuple(xi), eb.Gaussian(*x0, *_upper(P)),
+                                                    eb.Inputs(*u_f, *u_l, d, dt), eb.ProcessCovariance(*_upper(Qd)))
         c, a = rest[:6], rest[6:]
         args = (xi[0], xi[1], xi[2], u_f[0], u_f[1], u_l[0], u_l[1], d, dt)
         F = np.asarray(sym["transition_jacobian"](*args), dtype=float)
@@ -222,7 +230,8 @@ def test_iekf_blocks_equal_numpy_and_symbolic():
         # smoothing back: x0 + P0 F^T P_pred^-1 (o - t)
         o = np.array([t0, t1, t2]) + np.array([0.01, 0.02, -0.01])
         Pp = _full(c)
-        sm = eb.iekf_smooth_block(*o, t0, t1, t2, *_upper(Pp), *x0, *_upper(P), *a)
+        sm = eb.iekf_smooth_block(tuple(o), eb.Gaussian(t0, t1, t2, *_upper(Pp)), eb.Gaussian(*x0, *_upper(P)),
+                                  tuple(a))
         res = o - np.array([t0, t1, t2])
         res[1:] = wrap_angle(res[1:])
         want = x0 + P @ F.T @ np.linalg.solve(Pp, res)
@@ -233,8 +242,8 @@ def test_iekf_blocks_equal_numpy_and_symbolic():
         bel = iekf.predict(iekf.init(s, P), u_f, u_l, d, dt, Qd)
         ref, upd = iekf.update(bel, y, R, gate=GATE, force=np.array(force))
         x, Px = iekf.kernel_state(bel)
-        got = compiled.iekf_update(x[None], Px[None], 0, y[0], y[1], m0, m1, R[0, 0], R[0, 1], R[1, 1],
-                                   GATE[1], GATE[2], force, 6, 1e-12)
+        got = compiled.iekf_update(x[None], Px[None], 0, eb.Measurement(y[0], y[1], m0, m1), _R(R),
+                                   eb.Gate(GATE[1], GATE[2], force), 6, 1e-12)
         _assert_update(got, upd, ref.s, ref.P, rtol=1e-8, atol=1e-11)
         iters += not upd.rejected and (m0 + m1) > 0
     assert iters > 10
@@ -256,8 +265,8 @@ def test_inverse_range_block_equals_numpy_and_the_mp_ekf_update():
         bel, _ = mp.repair(bel, 1e-12)
         Pp = np.empty((1, 3, 3))
         o = compiled.estimator_update_block(compiled.EST_MP_EKF, mp.kernel_params(), m[None], Pm[None], 0,
-                                            y[0], y[1], m0, m1, R[0, 0], R[0, 1], R[1, 1], GATE[1],
-                                            GATE[2], force, 0.05, 1e-12, Pp)
+                                            eb.Measurement(y[0], y[1], m0, m1), _R(R),
+                                            eb.Gate(GATE[1], GATE[2], force), 0.05, 1e-12, Pp)
         Pp = Pp[0]
         assert o[4] == bool(upd.rejected)
         np.testing.assert_allclose(o[0], bel.s[0], rtol=1e-9)
@@ -311,7 +320,7 @@ def test_feedback_linearization_block_equals_numpy(saturated):
     against :func:`omniform.control.formation_control`, with and without the reference's rates
     and the saturation, at random estimates (ranges below the floor included)."""
     from omniform.control import ControlGains, formation_control
-    from omniform.control.blocks import feedback_linearization_block
+    from omniform.control.blocks import Limits, feedback_linearization_block
 
     rng = np.random.default_rng(19)
     v_max, w_max = (0.4, 1.2) if saturated else (None, None)
@@ -326,7 +335,7 @@ def test_feedback_linearization_block_equals_numpy(saturated):
         want = formation_control(s[None], des[None], u_l, gains, s_r_des_dot=des_dot[None])[0]
         g = s[1] + s[2]
         got = feedback_linearization_block(
-            s[0], s[1], des[0], des[1], des_dot[0], des_dot[1], k[0], k[1], d, u_l[0], u_l[1],
-            0.5, v_max or 0.0, w_max or 0.0, saturated, saturated,
-            math.cos(g), math.sin(g), math.cos(s[1]), math.sin(s[1]))
+            s[0], s[1], (des[0], des[1], des_dot[0], des_dot[1]), k[0], k[1], d, u_l[0], u_l[1],
+            Limits(0.5, v_max or 0.0, w_max or 0.0, saturated, saturated),
+            eb.Trig(math.cos(g), math.sin(g), math.cos(s[1]), math.sin(s[1])))
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from omniform.compiled import predict_block
+from omniform.estimation.blocks import Inputs, Trig
 from omniform.estimation.ekf import MEASUREMENT_MATRIX
 from omniform.estimation.pcrb import true_transition_jacobian
 from omniform.estimation.pf import _propagate
@@ -57,8 +58,8 @@ def test_compiled_prediction_equals_symbolic(points):
         vl, wl = u_l[i]
         out_s, out_P = np.empty(3), np.empty((3, 3))
         g = p + b
-        predict_block(r, p, b, np.eye(3), vf, wf, vl, wl, d[i], dt, np.cos(g), np.sin(g), np.cos(p),
-                      np.sin(p), np.zeros((3, 3)), out_s, out_P)
+        predict_block((r, p, b), np.eye(3), Inputs(vf, wf, vl, wl, d[i], dt),
+                      Trig(np.cos(g), np.sin(g), np.cos(p), np.sin(p)), np.zeros((3, 3)), out_s, out_P)
         np.testing.assert_allclose(out_s[0], Gam[i, 0], rtol=1e-12)
         np.testing.assert_allclose(wrap_angle(out_s[1:] - Gam[i, 1:]), 0, atol=1e-12)
         # with P = I and Qd = 0 the block forms out_P = A A^T (A itself: tests/test_blocks.py)

@@ -464,8 +464,8 @@ def test_scaled_network_steps_against_numpy_and_finite_differences():
     use = active[:, 0].copy()
     xk, ck, Pk = x.copy(), c.copy(), P.copy()
     nis, refused = np.zeros(N), np.zeros(N, dtype=bool)
-    _update_kernel(xk, ck, Pk, na, nb, 0.4, 0.02**2, use, np.inf, 1, 0.05, nis, refused,
-                   st._H, st._PH, st._K, st._x0, st._xi, st._M, st._T)
+    _update_kernel(xk, ck, Pk, na, nb, 0.4, 0.02**2, use, (np.inf, 1, 0.05), (nis, refused),
+                   (st._H, st._PH, st._K, st._x0, st._xi, st._M, st._T))
     for nn in np.flatnonzero(use):
         from omniform.estimation.network import _measure
 

@@ -37,10 +37,12 @@ from . import jit as _jit  # noqa: F401 - the cache locator, before the decorato
 import numpy as np
 
 from .blocks import euler_transition, polar_rates
-from .control.blocks import feedback_linearization_block
-from .estimation.blocks import (clamp, covariance_ok, ekf_predict_block, ekf_update_block,
-                                iekf_linearize_block, iekf_smooth_block, inverse_range_block,
-                                lift_eigenvalues, ukf_predict_block, ukf_update_block)
+from .control.blocks import Limits, feedback_linearization_block
+from .estimation.blocks import (Gate, Gaussian, Inputs, Measurement, MeasurementCovariance,
+                                ProcessCovariance, Trig, UkfWeights, clamp, covariance_ok,
+                                ekf_predict_block, ekf_update_block, iekf_linearize_block,
+                                iekf_smooth_block, inverse_range_block, lift_eigenvalues,
+                                ukf_predict_block, ukf_update_block)
 from .vmath import vsincos, vwrap
 
 __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
@@ -165,16 +167,6 @@ class Formation(NamedTuple):
     d: float
 
 
-class Limits(NamedTuple):
-    """The controller's range floor and saturations (:class:`KernelParams`)."""
-
-    rho_min: float
-    v_max: float
-    w_max: float
-    sat_v: bool
-    sat_w: bool
-
-
 @nb.njit(forceinline=True, **_JIT)
 def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt, lim):
     """Follower ``i``'s command of the controller ``code`` (:data:`CONTROLLER_CODES`), as the
@@ -189,8 +181,8 @@ def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt
     rho_des, psi_des, k1, k2, d = form
     rho_min, v_max, w_max, sat_v, sat_w = lim
     if code == 0:
-        return feedback_linearization_block(s0, s1, rho_des, psi_des, 0.0, 0.0, k1, k2, d, vl, wl,
-                                            rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
+        return feedback_linearization_block(s0, s1, (rho_des, psi_des, 0.0, 0.0), k1, k2, d, vl, wl,
+                                            lim, trig)
     if code == 1:  # sinusoid on straight tracts
         freq = cpar[1]
         if abs(wl) <= cpar[2]:
@@ -199,9 +191,9 @@ def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt
         else:
             phi = 0.0
             a = 0.0
-        vf, wf = feedback_linearization_block(s0, s1, rho_des, psi_des + a * math.sin(phi), 0.0,
-                                              a * freq * math.cos(phi), k1, k2, d, vl, wl,
-                                              rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
+        vf, wf = feedback_linearization_block(
+            s0, s1, (rho_des, psi_des + a * math.sin(phi), 0.0, a * freq * math.cos(phi)),
+            k1, k2, d, vl, wl, lim, trig)
         cst[i, 0] = _wrap_phase(phi + freq * dt) if abs(wl) <= cpar[2] else 0.0
         cst[i, 1] = a
         return vf, wf
@@ -224,10 +216,9 @@ def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt
         a = cst[i, 1]
         a_dot = (target - a) / tau
         sp_ = math.sin(phi)
-        vf, wf = feedback_linearization_block(s0, s1, rho_des, psi_des + a * sp_, 0.0,
-                                              a_dot * sp_ + a * freq * math.cos(phi), k1, k2, d,
-                                              vl, wl, rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp,
-                                              sp)
+        vf, wf = feedback_linearization_block(
+            s0, s1, (rho_des, psi_des + a * sp_, 0.0, a_dot * sp_ + a * freq * math.cos(phi)),
+            k1, k2, d, vl, wl, lim, trig)
         cst[i, 0] = _wrap_phase(phi + freq * dt)
         cst[i, 1] = target + (a - target) * math.exp(-dt / tau)
         return vf, wf
@@ -404,22 +395,24 @@ def update_block(s, P, y0, y1, m0, m1, R, gate, force):
     P3 = P.reshape((1, 3, 3))
     p00, p01, p02, p11, p12, p22 = load_covariance(P3, 0, 0)
     o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = ekf_update_block(
-        s[0], s[1], s[2], p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
-        R[0, 0], R[0, 1], R[1, 1], g1, g2, force)
+        Gaussian(s[0], s[1], s[2], p00, p01, p02, p11, p12, p22), Measurement(y0, y1, m0, m1),
+        MeasurementCovariance(R[0, 0], R[0, 1], R[1, 1]), Gate(g1, g2, force))
     store_covariance(P3, 0, 0, q00, q01, q02, q11, q12, q22)
     return o0, o1, o2, nis, rej
 
 
 @nb.njit(forceinline=True, **_JIT)
-def predict_block(s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp, Qd, out_s, out_P):
+def predict_block(s, P, inp, trig, Qd, out_s, out_P):
     """EKF prediction of one follower through the Euler model (Sec. III-E;
     :func:`omniform.estimation.blocks.ekf_predict_block`): writes ``out_s`` (3,) and
-    ``out_P`` (3, 3) from the posterior ``(s, P)``, the inputs and ``Qd`` (3, 3)."""
+    ``out_P`` (3, 3) from the posterior ``s = (s0, s1, s2)``, ``P`` (3, 3), the
+    :class:`~omniform.estimation.blocks.Inputs` ``inp``, the posterior's
+    :class:`~omniform.estimation.blocks.Trig` and ``Qd`` (3, 3)."""
     p00, p01, p02, p11, p12, p22 = load_covariance(P.reshape((1, 3, 3)), 0, 0)
     n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
-        s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt, cg, sg, cp, sp,
-        Qd[0, 0], 0.5 * (Qd[0, 1] + Qd[1, 0]), 0.5 * (Qd[0, 2] + Qd[2, 0]), Qd[1, 1],
-        0.5 * (Qd[1, 2] + Qd[2, 1]), Qd[2, 2])
+        Gaussian(s[0], s[1], s[2], p00, p01, p02, p11, p12, p22), inp, trig,
+        ProcessCovariance(Qd[0, 0], 0.5 * (Qd[0, 1] + Qd[1, 0]), 0.5 * (Qd[0, 2] + Qd[2, 0]),
+                          Qd[1, 1], 0.5 * (Qd[1, 2] + Qd[2, 1]), Qd[2, 2]))
     out_s[0] = n0
     out_s[1] = n1
     out_s[2] = n2
@@ -434,12 +427,13 @@ IEKF_STATE_SIZE, IEKF_COV_COLUMNS = 13, 9
 
 
 @nb.njit(forceinline=True, **_JIT)
-def iekf_update(x, Px, i, y0, y1, m0, m1, R00, R01, R11, gate1, gate2, force, iterations, tol):
+def iekf_update(x, Px, i, meas, R, gate, iterations, tol):
     """:class:`omniform.estimation.iekf.IEKF` update of follower ``i`` from its kernel state
     ``x[i]`` (13,), ``Px[i]`` (3, 9) (:data:`IEKF_STATE_SIZE`): the EKF update, then Gauss-Newton
     iterates (:func:`omniform.estimation.blocks.iekf_smooth_block`, ``iekf_linearize_block``,
     ``ekf_update_block`` without the gate) until the smoothed ``s(k-1|k)`` moves by less than
-    ``tol`` or ``iterations`` updates are made.
+    ``tol`` or ``iterations`` updates are made. ``meas``, ``R`` and ``gate`` as
+    :func:`~omniform.estimation.blocks.ekf_update_block`'s.
 
     Returns as :func:`omniform.estimation.blocks.ekf_update_block` (NIS, components used and
     refusal of the first iterate, as the EKF's).
@@ -447,14 +441,16 @@ def iekf_update(x, Px, i, y0, y1, m0, m1, R00, R01, R11, gate1, gate2, force, it
     t0, t1, t2 = x[i, 0], x[i, 1], x[i, 2]
     c00, c01, c02, c11, c12, c22 = load_covariance(Px, i, 0)
     o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
-        t0, t1, t2, c00, c01, c02, c11, c12, c22, y0, y1, m0, m1, R00, R01, R11, gate1, gate2,
-        force)
+        Gaussian(t0, t1, t2, c00, c01, c02, c11, c12, c22), meas, R, gate)
     if rej or x[i, 12] < 0.5 or iterations <= 1:
         return o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, used, rej
     x0, x1, x2 = x[i, 3], x[i, 4], x[i, 5]
     vf, wf, vl, wl, d, dt = x[i, 6], x[i, 7], x[i, 8], x[i, 9], x[i, 10], x[i, 11]
     b00, b01, b02, b11, b12, b22 = load_covariance(Px, i, 3)
-    Q00, Q01, Q02, Q11, Q12, Q22 = load_covariance(Px, i, 6)
+    start = Gaussian(x0, x1, x2, b00, b01, b02, b11, b12, b22)
+    inp = Inputs(vf, wf, vl, wl, d, dt)
+    Q = ProcessCovariance(*load_covariance(Px, i, 6))
+    no_gate = Gate(np.inf, np.inf, False)
     # iterate 1 (the EKF) is linearised about x0
     xi0, xi1, xi2 = x0, x1, x2
     sg, cg = vsincos(x1 + x2)
@@ -462,19 +458,17 @@ def iekf_update(x, Px, i, y0, y1, m0, m1, R00, R01, R11, gate1, gate2, force, it
     _, _, _, a01, a02, a10, a11, a12 = euler_transition(x0, x1, x2, vf, wf, vl, wl, d, dt,
                                                         cg, sg, cp, sp)
     for _ in range(iterations - 1):
-        n0, n1, n2 = iekf_smooth_block(o0, o1, o2, t0, t1, t2, c00, c01, c02, c11, c12, c22,
-                                       x0, x1, x2, b00, b01, b02, b11, b12, b22,
-                                       a01, a02, a10, a11, a12)
+        n0, n1, n2 = iekf_smooth_block((o0, o1, o2),
+                                       Gaussian(t0, t1, t2, c00, c01, c02, c11, c12, c22), start,
+                                       (a01, a02, a10, a11, a12))
         change = max(abs(n0 - xi0), abs(vwrap(n1 - xi1)), abs(vwrap(n2 - xi2)))
         if change < tol:
             break
         xi0, xi1, xi2 = n0, n1, n2
         t0, t1, t2, c00, c01, c02, c11, c12, c22, a01, a02, a10, a11, a12 = iekf_linearize_block(
-            xi0, xi1, xi2, x0, x1, x2, b00, b01, b02, b11, b12, b22, vf, wf, vl, wl, d, dt,
-            Q00, Q01, Q02, Q11, Q12, Q22)
+            (xi0, xi1, xi2), start, inp, Q)
         o0, o1, o2, q00, q01, q02, q11, q12, q22, _, _, _ = ekf_update_block(
-            t0, t1, t2, c00, c01, c02, c11, c12, c22, y0, y1, m0, m1, R00, R01, R11,
-            np.inf, np.inf, False)
+            Gaussian(t0, t1, t2, c00, c01, c02, c11, c12, c22), meas, R, no_gate)
     return o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, used, False
 
 
@@ -490,31 +484,29 @@ def repair(P, floor):
 
 
 @nb.njit(forceinline=True, **_JIT)
-def estimator_update_block(kind, epar, x, Px, i, y0, y1, m0, m1, R00, R01, R11, gate1, gate2,
-                           force, rho_floor, eig_floor, Pp):
+def estimator_update_block(kind, epar, x, Px, i, meas, R, gate, rho_floor, eig_floor, Pp):
     """Update of follower ``i`` by the estimator ``kind``, with the range floor and the repair.
 
     ``x[i]``, ``Px[i]`` are the estimator's prior as carried between steps (its
-    ``kernel_state``); ``Pp[i]`` (3, 3) receives the polar posterior covariance; ``gate1,
-    gate2`` the NIS thresholds (:func:`gate_thresholds`). ``epar`` holds the estimator's
+    ``kernel_state``); ``Pp[i]`` (3, 3) receives the polar posterior covariance; ``meas``,
+    ``R`` and ``gate`` as :func:`~omniform.estimation.blocks.ekf_update_block`'s (the NIS
+    thresholds from :func:`gate_thresholds`). ``epar`` holds the estimator's
     ``kernel_params``: the UKF's ``(lam, Wm0, Wc0, Wi)``, the iterated EKF's ``(iterations,
     tolerance)``, the inverse-range EKF's ``(max_range,)``. Returns ``(rho, psi, beta, nis,
     rejected, repaired)``.
     """
-    g1, g2 = gate1, gate2
     if kind == EST_IEKF:
         o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = iekf_update(
-            x, Px, i, y0, y1, m0, m1, R00, R01, R11, g1, g2, force, int(epar[0]), epar[1])
+            x, Px, i, meas, R, gate, int(epar[0]), epar[1])
     else:
         p00, p01, p02, p11, p12, p22 = load_covariance(Px, i, 0)
+        g = Gaussian(x[i, 0], x[i, 1], x[i, 2], p00, p01, p02, p11, p12, p22)
         if kind == EST_UKF:
             o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = ukf_update_block(
-                x[i, 0], x[i, 1], x[i, 2], p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
-                R00, R01, R11, g1, g2, force, epar[0], epar[1], epar[2], epar[3])
+                g, meas, R, gate, UkfWeights(epar[0], epar[1], epar[2], epar[3]))
         else:
             o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = ekf_update_block(
-                x[i, 0], x[i, 1], x[i, 2], p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
-                R00, R01, R11, g1, g2, force)
+                g, meas, R, gate)
     if kind == EST_MP_EKF:
         # inverse range kept in [1/max_range, 1/rho_floor]; repair on P_m; back to polar
         o0 = clamp(o0, 1.0 / epar[0], 1.0 / rho_floor)
@@ -542,27 +534,24 @@ def _store_repaired(P, i, p00, p01, p02, p11, p12, p22, floor):
 
 
 @nb.njit(forceinline=True, **_JIT)
-def estimator_predict_block(kind, epar, i, s0, s1, s2, P, vf, wf, vl, wl, d, dt, cg, sg, cp, sp,
-                            Qd, q_scale, out_x, out_Px):
-    """Prediction of follower ``i`` by the estimator ``kind`` from its polar posterior ``(s,
-    P[i])`` with process noise ``q_scale Qd[i]``; writes the prior it carries to the next step
-    (its ``kernel_state``) into ``out_x[i]``, ``out_Px[i]``. ``cg, sg, cp, sp`` as
-    :func:`transition_block`'s, of the posterior."""
+def estimator_predict_block(kind, epar, i, s, P, inp, trig, Qd, q_scale, out_x, out_Px):
+    """Prediction of follower ``i`` by the estimator ``kind`` from its polar posterior
+    ``s = (s0, s1, s2)``, ``P[i]`` with the :class:`~omniform.estimation.blocks.Inputs` ``inp``
+    and process noise ``q_scale Qd[i]``; writes the prior it carries to the next step (its
+    ``kernel_state``) into ``out_x[i]``, ``out_Px[i]``. ``trig`` the posterior's
+    :class:`~omniform.estimation.blocks.Trig`."""
+    s0, s1, s2 = s
+    vf, wf, vl, wl, d, dt = inp
     p00, p01, p02, p11, p12, p22 = load_covariance(P, i, 0)
-    Q00 = Qd[i, 0, 0] * q_scale
-    Q11 = Qd[i, 1, 1] * q_scale
-    Q22 = Qd[i, 2, 2] * q_scale
-    Q01 = 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0]) * q_scale
-    Q02 = 0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0]) * q_scale
-    Q12 = 0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1]) * q_scale
+    g = Gaussian(s0, s1, s2, p00, p01, p02, p11, p12, p22)
+    Q = ProcessCovariance(Qd[i, 0, 0] * q_scale, 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0]) * q_scale,
+                          0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0]) * q_scale, Qd[i, 1, 1] * q_scale,
+                          0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1]) * q_scale, Qd[i, 2, 2] * q_scale)
     if kind == EST_UKF:
         n0, n1, n2, o00, o01, o02, o11, o12, o22 = ukf_predict_block(
-            s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
-            Q00, Q01, Q02, Q11, Q12, Q22, epar[0], epar[1], epar[2], epar[3])
+            g, inp, Q, UkfWeights(epar[0], epar[1], epar[2], epar[3]))
     else:
-        n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
-            s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt, cg, sg, cp, sp,
-            Q00, Q01, Q02, Q11, Q12, Q22)
+        n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(g, inp, trig, Q)
     if kind == EST_MP_EKF:
         n0, o00, o01, o02 = inverse_range_block(n0, o00, o01, o02)
     out_x[i, 0] = n0
@@ -582,7 +571,7 @@ def estimator_predict_block(kind, epar, i, s0, s1, s2, P, vf, wf, vl, wl, d, dt,
         out_x[i, 11] = dt
         out_x[i, 12] = 1.0
         store_covariance(out_Px, i, 3, p00, p01, p02, p11, p12, p22)
-        store_covariance(out_Px, i, 6, Q00, Q01, Q02, Q11, Q12, Q22)
+        store_covariance(out_Px, i, 6, Q.q00, Q.q01, Q.q02, Q.q11, Q.q12, Q.q22)
 
 @nb.njit(forceinline=True, **_JIT)
 def window_sum(ring, i, lo, n):
@@ -808,8 +797,9 @@ def loop_step_block(const, state, inp, out, work):
         m1 = 0.0 if math.isnan(y[i, 1]) else 1.0
         was_lost = unseen[i] * dt > lost_timeout
         s0, s1, s2, nis_i, rej, repaired[i] = estimator_update_block(
-            kind, epar, s_prior, P_prior, i, y[i, 0], y[i, 1], m0, m1, R[i, 0, 0], R[i, 0, 1],
-            R[i, 1, 1], g1, g2, was_lost, rho_floor, eig_floor, P_post,
+            kind, epar, s_prior, P_prior, i, Measurement(y[i, 0], y[i, 1], m0, m1),
+            MeasurementCovariance(R[i, 0, 0], R[i, 0, 1], R[i, 1, 1]), Gate(g1, g2, was_lost),
+            rho_floor, eig_floor, P_post,
         )
         used = 0 if rej else int(m0 + m1)
         if used > 0:
@@ -851,9 +841,10 @@ def loop_step_block(const, state, inp, out, work):
         if stop_lost and lost[i]:
             u_f[i, 0] = 0.0
             u_f[i, 1] = 0.0
-        estimator_predict_block(kind, epar, i, s_post[i, 0], s_post[i, 1], s_post[i, 2], P_post,
-                                u_f[i, 0], u_f[i, 1], vl, wl, d[i], dt_pred, trig[i, 0],
-                                trig[i, 1], trig[i, 2], trig[i, 3], Qd, q_scale, s_prior, P_prior)
+        estimator_predict_block(kind, epar, i, (s_post[i, 0], s_post[i, 1], s_post[i, 2]), P_post,
+                                Inputs(u_f[i, 0], u_f[i, 1], vl, wl, d[i], dt_pred),
+                                Trig(trig[i, 0], trig[i, 1], trig[i, 2], trig[i, 3]), Qd, q_scale,
+                                s_prior, P_prior)
 
 
 @nb.njit(**_JIT)
@@ -883,8 +874,9 @@ def predict_followers_block(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, 
         s1 = s_post[i, 1]
         s2 = s_post[i, 2]
         g = s1 + s2
-        estimator_predict_block(kind, epar, i, s0, s1, s2, P_post, u_f[i, 0], u_f[i, 1], vl, wl,
-                                d[i], dt, math.cos(g), math.sin(g), math.cos(s1), math.sin(s1),
+        estimator_predict_block(kind, epar, i, (s0, s1, s2), P_post,
+                                Inputs(u_f[i, 0], u_f[i, 1], vl, wl, d[i], dt),
+                                Trig(math.cos(g), math.sin(g), math.cos(s1), math.sin(s1)),
                                 Qd, q_scale, out_x, out_Px)
 
 

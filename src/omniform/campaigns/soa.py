@@ -76,11 +76,12 @@ import numpy as np
 
 from ..blocks import det_jbar, euler_transition
 from ..compiled import EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF
-from ..control.blocks import feedback_linearization_block
+from ..control.blocks import Limits, feedback_linearization_block
 from ..estimation.base import Capabilities
-from ..estimation.blocks import (clamp, covariance_ok, ekf_predict_block, ekf_update_block,
-                                 iekf_linearize_block, iekf_smooth_block, inverse_range_block,
-                                 lift_eigenvalues,
+from ..estimation.blocks import (Gate, Gaussian, Inputs, Measurement, MeasurementCovariance,
+                                 ProcessCovariance, Trig, UkfWeights, clamp, covariance_ok,
+                                 ekf_predict_block, ekf_update_block, iekf_linearize_block,
+                                 iekf_smooth_block, inverse_range_block, lift_eigenvalues,
                                  ukf_predict_block, ukf_update_block)
 from . import rng as crng
 from ..vmath import vatan2, vsincos, vwrap
@@ -537,16 +538,16 @@ def update_stage(Z, ring, blk, i, slot, cst, fol):
     ``i``. The posterior replaces the prior in ``Z``."""
     dt, lost_timeout, rho_floor = cst.dt, cst.lost_timeout, cst.rho_floor
     gate1, gate2 = cst.gate1, cst.gate2
-    R00, R01, R11 = fol.R00, fol.R01, fol.R11
+    R = MeasurementCovariance(fol.R00, fol.R01, fol.R11)
     for j in range(LANES):
         y0, y1, m0, m1, was_lost = measurement_block(
             Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
             Z[blk, i, _M1 + j], Z[blk, i, _UN + j], dt, lost_timeout)
         s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
-            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
-            Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
-            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
-            y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
+            Gaussian(Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
+                     Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
+                     Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j]),
+            Measurement(y0, y1, m0, m1), R, Gate(gate1, gate2, was_lost))
         s0 = s0 if s0 > rho_floor else rho_floor
         _update_health(Z, ring, blk, i, j, slot, cst, (s0, s1, s2, q00, q01, q02, q11, q12, q22),
                        nis, used, rej)
@@ -558,17 +559,17 @@ def ukf_update_stage(Z, ring, blk, i, slot, cst, fol, est):
     :class:`UkfLanes` weights."""
     dt, lost_timeout, rho_floor = cst.dt, cst.lost_timeout, cst.rho_floor
     gate1, gate2 = cst.gate1, cst.gate2
-    R00, R01, R11 = fol.R00, fol.R01, fol.R11
-    lam, wm0, wc0, wi = est.lam, est.wm0, est.wc0, est.wi
+    R = MeasurementCovariance(fol.R00, fol.R01, fol.R11)
+    w = UkfWeights(est.lam, est.wm0, est.wc0, est.wi)
     for j in range(LANES):
         y0, y1, m0, m1, was_lost = measurement_block(
             Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
             Z[blk, i, _M1 + j], Z[blk, i, _UN + j], dt, lost_timeout)
         s0, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ukf_update_block(
-            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
-            Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
-            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
-            y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost, lam, wm0, wc0, wi)
+            Gaussian(Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
+                     Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
+                     Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j]),
+            Measurement(y0, y1, m0, m1), R, Gate(gate1, gate2, was_lost), w)
         s0 = s0 if s0 > rho_floor else rho_floor
         _update_health(Z, ring, blk, i, j, slot, cst, (s0, s1, s2, q00, q01, q02, q11, q12, q22),
                        nis, used, rej)
@@ -583,7 +584,7 @@ def mp_update_stage(Z, ring, blk, i, slot, cst, fol, est):
     ``est`` is the :class:`MpEkfLanes` bundle."""
     dt, lost_timeout, rho_floor = cst.dt, cst.lost_timeout, cst.rho_floor
     gate1, gate2 = cst.gate1, cst.gate2
-    R00, R01, R11 = fol.R00, fol.R01, fol.R11
+    R = MeasurementCovariance(fol.R00, fol.R01, fol.R11)
     r_lo = 1.0 / est.max_range
     r_hi = 1.0 / rho_floor
     for j in range(LANES):
@@ -591,10 +592,10 @@ def mp_update_stage(Z, ring, blk, i, slot, cst, fol, est):
             Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
             Z[blk, i, _M1 + j], Z[blk, i, _UN + j], dt, lost_timeout)
         r, s1, s2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
-            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
-            Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
-            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
-            y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
+            Gaussian(Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
+                     Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
+                     Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j]),
+            Measurement(y0, y1, m0, m1), R, Gate(gate1, gate2, was_lost))
         _update_health(Z, ring, blk, i, j, slot, cst,
                        (clamp(r, r_lo, r_hi), s1, s2, q00, q01, q02, q11, q12, q22), nis, used, rej)
 
@@ -636,7 +637,7 @@ def iekf_first_stage(Z, blk, i, cst, st, fol):
     go on iterating, linearised about ``x0`` with the inputs of the last prediction
     (``v_F, omega_F`` of ``Z``, the leader's ``vl_prev, wl_prev``, ``d``)."""
     dt, lost_timeout, gate1, gate2 = cst.dt, cst.lost_timeout, cst.gate1, cst.gate2
-    R00, R01, R11, d = fol.R00, fol.R01, fol.R11, fol.d
+    R, d = MeasurementCovariance(fol.R00, fol.R01, fol.R11), fol.d
     has_prev = st.k > 0
     vl, wl = st.vl_prev, st.wl_prev
     for j in range(LANES):
@@ -644,10 +645,10 @@ def iekf_first_stage(Z, blk, i, cst, st, fol):
             Z[blk, i, _PSIM + j], Z[blk, i, _XI + j], Z[blk, i, _ETA + j], Z[blk, i, _M0 + j],
             Z[blk, i, _M1 + j], Z[blk, i, _UN + j], dt, lost_timeout)
         o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, used, rej = ekf_update_block(
-            Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
-            Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
-            Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j],
-            y0, y1, m0, m1, R00, R01, R11, gate1, gate2, was_lost)
+            Gaussian(Z[blk, i, _S0 + j], Z[blk, i, _S1 + j], Z[blk, i, _S2 + j],
+                     Z[blk, i, _P00 + j], Z[blk, i, _P01 + j], Z[blk, i, _P02 + j],
+                     Z[blk, i, _P11 + j], Z[blk, i, _P12 + j], Z[blk, i, _P22 + j]),
+            Measurement(y0, y1, m0, m1), R, Gate(gate1, gate2, was_lost))
         x0 = Z[blk, i, _X0 + j]
         x1 = Z[blk, i, _X1 + j]
         x2 = Z[blk, i, _X2 + j]
@@ -687,9 +688,9 @@ def iekf_iterate_stage(Z, blk, i, cst, st, fol, tol):
     relinearise about it (:func:`iekf_linearize_block`) and update again without the gate.
     Returns whether a lane is still iterating."""
     dt, d, vl, wl = cst.dt, fol.d, st.vl_prev, st.wl_prev
-    R00, R01, R11 = fol.R00, fol.R01, fol.R11
-    Q00, Q01, Q02, Q11, Q12, Q22 = fol.Q00, fol.Q01, fol.Q02, fol.Q11, fol.Q12, fol.Q22
-    inf = np.inf
+    R = MeasurementCovariance(fol.R00, fol.R01, fol.R11)
+    Q = ProcessCovariance(fol.Q00, fol.Q01, fol.Q02, fol.Q11, fol.Q12, fol.Q22)
+    no_gate = Gate(np.inf, np.inf, False)
     for j in range(LANES):
         act = Z[blk, i, _ACT + j] > 0.5
         t0 = Z[blk, i, _S0 + j]
@@ -713,11 +714,12 @@ def iekf_iterate_stage(Z, blk, i, cst, st, fol, tol):
         xi0 = Z[blk, i, _XI0 + j]
         xi1 = Z[blk, i, _XI1 + j]
         xi2 = Z[blk, i, _XI2 + j]
+        start = Gaussian(x0, x1, x2, b00, b01, b02, b11, b12, b22)
         n0, n1, n2 = iekf_smooth_block(
-            Z[blk, i, _O0 + j], Z[blk, i, _O1 + j], Z[blk, i, _O2 + j], t0, t1, t2,
-            c00, c01, c02, c11, c12, c22, x0, x1, x2, b00, b01, b02, b11, b12, b22,
-            Z[blk, i, _A01 + j], Z[blk, i, _A02 + j], Z[blk, i, _A10 + j],
-            Z[blk, i, _A11 + j], Z[blk, i, _A12 + j])
+            (Z[blk, i, _O0 + j], Z[blk, i, _O1 + j], Z[blk, i, _O2 + j]),
+            Gaussian(t0, t1, t2, c00, c01, c02, c11, c12, c22), start,
+            (Z[blk, i, _A01 + j], Z[blk, i, _A02 + j], Z[blk, i, _A10 + j],
+             Z[blk, i, _A11 + j], Z[blk, i, _A12 + j]))
         c0 = abs(n0 - xi0)
         c1 = abs(vwrap(n1 - xi1))
         c2 = abs(vwrap(n2 - xi2))
@@ -725,12 +727,11 @@ def iekf_iterate_stage(Z, blk, i, cst, st, fol, tol):
         change = change if change > c2 else c2
         act = act & (change >= tol)
         u0, u1, u2, e00, e01, e02, e11, e12, e22, a01, a02, a10, a11, a12 = iekf_linearize_block(
-            n0, n1, n2, x0, x1, x2, b00, b01, b02, b11, b12, b22,
-            Z[blk, i, _VF + j], Z[blk, i, _WF + j], vl, wl, d, dt, Q00, Q01, Q02, Q11, Q12, Q22)
+            (n0, n1, n2), start, Inputs(Z[blk, i, _VF + j], Z[blk, i, _WF + j], vl, wl, d, dt), Q)
         o0, o1, o2, q00, q01, q02, q11, q12, q22, _, _, _ = ekf_update_block(
-            u0, u1, u2, e00, e01, e02, e11, e12, e22,
-            Z[blk, i, _PSIM + j], Z[blk, i, _Y1 + j], Z[blk, i, _M0 + j], Z[blk, i, _M1 + j],
-            R00, R01, R11, inf, inf, False)
+            Gaussian(u0, u1, u2, e00, e01, e02, e11, e12, e22),
+            Measurement(Z[blk, i, _PSIM + j], Z[blk, i, _Y1 + j], Z[blk, i, _M0 + j],
+                        Z[blk, i, _M1 + j]), R, no_gate)
         Z[blk, i, _S0 + j] = u0 if act else t0
         Z[blk, i, _S1 + j] = u1 if act else t1
         Z[blk, i, _S2 + j] = u2 if act else t2
@@ -868,18 +869,12 @@ def control_predict_stage(Z, blk, i, cst, st, fol, ukf):
     first, last, dt, d = st.first, st.last, cst.dt, fol.d
     vl, wl, cl, sl = st.vl, st.wl, st.cl, st.sl
     rd, pd, g1, g2 = fol.rho_des, fol.psi_des, fol.k1, fol.k2
-    rho_min, v_max, w_max, sat_v, sat_w = cst.rho_min, cst.v_max, cst.w_max, cst.sat_v, cst.sat_w
+    lim = Limits(cst.rho_min, cst.v_max, cst.w_max, cst.sat_v, cst.sat_w)
     stop_lost = cst.stop_lost
-    Q00, Q01, Q02, Q11, Q12, Q22 = fol.Q00, fol.Q01, fol.Q02, fol.Q11, fol.Q12, fol.Q22
-    lam = 0.0
-    wm0 = 0.0
-    wc0 = 0.0
-    wi = 0.0
+    Q = ProcessCovariance(fol.Q00, fol.Q01, fol.Q02, fol.Q11, fol.Q12, fol.Q22)
+    w = UkfWeights(0.0, 0.0, 0.0, 0.0)
     if ukf is not None:
-        lam = ukf.lam
-        wm0 = ukf.wm0
-        wc0 = ukf.wc0
-        wi = ukf.wi
+        w = UkfWeights(ukf.lam, ukf.wm0, ukf.wc0, ukf.wi)
     for j in range(LANES):
         rho_t = Z[blk, i, _RHO + j]
         psi_t = Z[blk, i, _PSI + j]
@@ -897,8 +892,8 @@ def control_predict_stage(Z, blk, i, cst, st, fol, ukf):
                                           p00, p01, p02, p11, p12, p22)
         sg, cg = vsincos(s1 + s2)
         sp, cp = vsincos(s1)
-        vf, wf = feedback_linearization_block(s0, s1, rd, pd, 0.0, 0.0, g1, g2, d, vl, wl, rho_min,
-                                              v_max, w_max, sat_v, sat_w, cg, sg, cp, sp)
+        trig = Trig(cg, sg, cp, sp)
+        vf, wf = feedback_linearization_block(s0, s1, (rd, pd, 0.0, 0.0), g1, g2, d, vl, wl, lim, trig)
         stop = stop_lost & (Z[blk, i, _LOST + j] > 0.5)
         vf = 0.0 if stop else vf
         wf = 0.0 if stop else wf
@@ -924,14 +919,12 @@ def control_predict_stage(Z, blk, i, cst, st, fol, ukf):
         Z[blk, i, _AFORM + j] += ef * ef
         Z[blk, i, _FS0 + j] = e0 * e0 if last else Z[blk, i, _FS0 + j]
         Z[blk, i, _FS1 + j] = ef * ef if last else Z[blk, i, _FS1 + j]
+        g = Gaussian(s0, s1, s2, p00, p01, p02, p11, p12, p22)
+        inp = Inputs(vf, wf, vl, wl, d, dt)
         if ukf is None:
-            n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(
-                s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
-                cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22)
+            n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(g, inp, trig, Q)
         else:
-            n0, n1, n2, o00, o01, o02, o11, o12, o22 = ukf_predict_block(
-                s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
-                Q00, Q01, Q02, Q11, Q12, Q22, lam, wm0, wc0, wi)
+            n0, n1, n2, o00, o01, o02, o11, o12, o22 = ukf_predict_block(g, inp, Q, w)
         Z[blk, i, _S0 + j] = n0
         Z[blk, i, _S1 + j] = n1
         Z[blk, i, _S2 + j] = n2

@@ -13,34 +13,45 @@ reference. ``tests/test_blocks.py`` checks it against the numpy law.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 
 from ..vmath import vwrap
 
-__all__ = ["feedback_linearization_block"]
+__all__ = ["Limits", "feedback_linearization_block"]
+
+
+class Limits(NamedTuple):
+    """The law's range floor and the saturations of its commands (the loop parameters'
+    ``rho_min``, ``v_max``, ``omega_max``; ``sat_v``, ``sat_w``: whether each is on)."""
+
+    rho_min: float
+    v_max: float
+    w_max: float
+    sat_v: bool
+    sat_w: bool
 
 
 @nb.njit(cache=True, error_model="numpy", forceinline=True)
-def feedback_linearization_block(s0, s1, rho_ref, psi_ref, rho_ref_dot, psi_ref_dot, k1, k2, d,
-                                 vl, wl, rho_min, v_max, w_max, sat_v, sat_w, cg, sg, cp, sp):
+def feedback_linearization_block(s0, s1, ref, k1, k2, d, vl, wl, lim, trig):
     """Commands ``(v_F, omega_F)`` of eqs. (19)-(20) on the estimate ``(s0, s1) = (rho, psi)``.
 
     Parameters
     ----------
     s0, s1 : float
-        Estimated range and bearing; the range is taken at least ``rho_min``.
-    rho_ref, psi_ref, rho_ref_dot, psi_ref_dot : float
-        The desired range and bearing and their rates (fed forward; zero for a fixed formation).
+        Estimated range and bearing; the range is taken at least ``lim.rho_min``.
+    ref : tuple of float
+        ``(rho_ref, psi_ref, rho_ref_dot, psi_ref_dot)``: the desired range and bearing and
+        their rates (fed forward; zero for a fixed formation).
     k1, k2, d : float
         The gains of eq. (19) and the marker offset.
     vl, wl : float
         The leader's input.
-    rho_min, v_max, w_max : float
+    lim : Limits
         Range floor of the law and the command limits.
-    sat_v, sat_w : bool
-        Whether ``v_F`` and ``omega_F`` are saturated.
-    cg, sg, cp, sp : float
+    trig : omniform.estimation.blocks.Trig
         ``cos, sin`` of ``gamma = psi + beta`` and of ``psi`` on the estimate.
 
     Returns
@@ -48,6 +59,9 @@ def feedback_linearization_block(s0, s1, rho_ref, psi_ref, rho_ref_dot, psi_ref_
     tuple of float
         ``(v_F, omega_F)``.
     """
+    rho_ref, psi_ref, rho_ref_dot, psi_ref_dot = ref
+    rho_min, v_max, w_max, sat_v, sat_w = lim
+    cg, sg, cp, sp = trig
     rho_c = s0 if s0 > rho_min else rho_min
     w_rho = -k1 * (rho_c - rho_ref) + rho_ref_dot + vl * cp
     w_psi = -k2 * vwrap(s1 - psi_ref) + psi_ref_dot - vl * sp / rho_c + wl

@@ -1,12 +1,15 @@
 """The compiled estimator blocks, each written once, in the one calling convention of the
-compiled hosts: scalars in, a tuple of scalars out, no arrays.
+compiled hosts: named tuples of scalars in, a tuple of scalars out, no arrays.
 
-A follower's Gaussian is its state ``(s0, s1, s2) = (rho, psi, beta)`` (or, for the
+A follower's :class:`Gaussian` is its state ``(s0, s1, s2) = (rho, psi, beta)`` (or, for the
 inverse-range EKF, ``(1/rho, psi, beta)``) and the six entries of its symmetric covariance
-``(p00, p01, p02, p11, p12, p22)``; the measurement is ``y = (psi, beta)`` with presence
-``(m0, m1)`` in {0, 1} and noise ``R = (R00, R01, R11)``; process noise ``Q00 .. Q22``. The
-trigonometric values of the state a block does not compute itself (``cos, sin`` of
-``gamma = beta + psi`` and of ``psi``) are passed in. Angles are wrapped with
+``(p00, p01, p02, p11, p12, p22)``; the :class:`Measurement` is ``y = (psi, beta)`` with
+presence ``(m0, m1)`` in {0, 1}, its noise a :class:`MeasurementCovariance`, the NIS gate a
+:class:`Gate`; the prediction takes its :class:`Inputs` and a :class:`ProcessCovariance`, the
+unscented filter its :class:`UkfWeights`. The trigonometric values of the state a block does
+not compute itself (a :class:`Trig`: ``cos, sin`` of ``gamma = beta + psi`` and of ``psi``)
+are passed in. Inlined, a bundle's fields are registers: the machine code is that of the
+scalars spelt out (``benchmarks/profile_soa.py`` counts the same instructions). Angles are wrapped with
 :func:`omniform.vmath.vwrap` (bit for bit :func:`omniform.geometry.wrap_angle`) and the UKF's
 sigma points use :func:`omniform.vmath.vsincos` / :func:`~omniform.vmath.vatan2` (a few ulp of
 the library's), so that a block inlined into a loop over trials vectorises.
@@ -40,6 +43,7 @@ points, and the Jacobians against :mod:`omniform.models.symbolic`.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
@@ -48,7 +52,8 @@ import numpy as np
 from ..blocks import euler_transition, polar_rates
 from ..vmath import vatan2, vsincos, vwrap
 
-__all__ = ["masked_innovation_block", "keep_prior_block", "ekf_update_block", "covariance_ok",
+__all__ = ["Gaussian", "Measurement", "Gate", "MeasurementCovariance", "ProcessCovariance", "Inputs", "Trig",
+           "UkfWeights", "masked_innovation_block", "keep_prior_block", "ekf_update_block", "covariance_ok",
            "clamp", "covariance_predict_block", "ekf_predict_block", "iekf_smooth_block",
            "iekf_linearize_block", "ukf_sigma_block", "ukf_update_block", "ukf_predict_block",
            "inverse_range_block", "eigh3", "lift_eigenvalues"]
@@ -56,20 +61,111 @@ __all__ = ["masked_innovation_block", "keep_prior_block", "ekf_update_block", "c
 _JIT = dict(cache=True, error_model="numpy", forceinline=True)
 
 
+# ---------------------------------------------------------------------------- bundles
+#
+# What the blocks take, as named tuples of scalars: inlined, their fields are registers (no
+# arrays, no reference counts), and a block's signature reads as its equation's.
+
+
+class Gaussian(NamedTuple):
+    """A follower's state ``(s0, s1, s2) = (rho, psi, beta)`` (the inverse-range EKF's
+    ``(1/rho, psi, beta)``) and the six entries of its symmetric covariance."""
+
+    s0: float
+    s1: float
+    s2: float
+    p00: float
+    p01: float
+    p02: float
+    p11: float
+    p12: float
+    p22: float
+
+
+class Measurement(NamedTuple):
+    """The measurement ``y = (psi, beta)`` (eq. 16) and the presence ``m0, m1`` in {0, 1} of its
+    components."""
+
+    y0: float
+    y1: float
+    m0: float
+    m1: float
+
+
+class Gate(NamedTuple):
+    """The NIS thresholds for one and two present components (``inf``: no gate) and whether the
+    gate is bypassed (a follower lost before the update)."""
+
+    gate1: float
+    gate2: float
+    force: bool
+
+
+class MeasurementCovariance(NamedTuple):
+    """The symmetric measurement noise ``R`` (2, 2): ``r00, r01, r11``."""
+
+    r00: float
+    r01: float
+    r11: float
+
+
+class ProcessCovariance(NamedTuple):
+    """The symmetric process noise ``Qd`` (3, 3): its upper triangle."""
+
+    q00: float
+    q01: float
+    q02: float
+    q11: float
+    q12: float
+    q22: float
+
+
+class Inputs(NamedTuple):
+    """The prediction's inputs: the follower's ``(v_F, omega_F)``, the leader's ``(v_L,
+    omega_L)``, the marker offset and the step."""
+
+    vf: float
+    wf: float
+    vl: float
+    wl: float
+    d: float
+    dt: float
+
+
+class Trig(NamedTuple):
+    """``cos, sin`` of ``gamma = psi + beta`` and of ``psi`` on the state a block is given."""
+
+    cg: float
+    sg: float
+    cp: float
+    sp: float
+
+
+class UkfWeights(NamedTuple):
+    """The unscented transform's scaling ``lam`` and weights (of the centre's mean and
+    covariance, and of each other point)."""
+
+    lam: float
+    wm0: float
+    wc0: float
+    wi: float
+
+
 @nb.njit(**_JIT)
-def masked_innovation_block(S00, S01, S11, y0, y1, z0, z1, m0, m1, gate1, gate2, force):
+def masked_innovation_block(S, z0, z1, meas, gate):
     """Innovation, inverse innovation covariance, NIS and gate of a masked two-component
     measurement, shared by every update block.
 
-    ``S00, S01, S11`` is the unmasked innovation covariance ``P_zz + R`` of the measurement
-    ``(y0, y1)`` with predicted value ``(z0, z1)`` and presence ``m0, m1`` in {0, 1}: an absent
-    component gets unit variance and no correlation, hence a zero innovation. ``gate1, gate2``
-    are the NIS thresholds for one and two components (``inf``: no gate); ``force`` bypasses
-    the gate.
+    ``S = (S00, S01, S11)`` is the unmasked innovation covariance ``P_zz + R`` of the
+    :class:`Measurement` ``meas`` with predicted value ``(z0, z1)``: an absent component gets
+    unit variance and no correlation, hence a zero innovation. ``gate`` is the :class:`Gate`.
 
     Returns ``nu0, nu1``, the masked ``S`` (``S00, S01, S11``), its inverse (``i00, i01,
     i11``), the NIS, the number of present components and whether the gate refused them.
     """
+    S00, S01, S11 = S
+    y0, y1, m0, m1 = meas
+    gate1, gate2, force = gate
     S00 = S00 * m0 + (1.0 - m0)
     S01 = S01 * m0 * m1
     S11 = S11 * m1 + (1.0 - m1)
@@ -87,10 +183,12 @@ def masked_innovation_block(S00, S01, S11, y0, y1, z0, z1, m0, m1, gate1, gate2,
 
 
 @nb.njit(**_JIT)
-def keep_prior_block(rejected, s0, s1, s2, p00, p01, p02, p11, p12, p22,
-                     n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, n_used):
+def keep_prior_block(rejected, prior, post, nis, n_used):
     """The posterior of an update block, or the (wrapped) prior where the gate refused the
-    measurement: ``(s0, s1, s2, p00, p01, p02, p11, p12, p22, nis, used, rejected)``."""
+    measurement (both :class:`Gaussian`): ``(s0, s1, s2, p00, p01, p02, p11, p12, p22, nis,
+    used, rejected)``."""
+    s0, s1, s2, p00, p01, p02, p11, p12, p22 = prior
+    n0, n1, n2, q00, q01, q02, q11, q12, q22 = post
     n0 = s0 if rejected else n0
     n1 = vwrap(s1) if rejected else n1
     n2 = vwrap(s2) if rejected else n2
@@ -105,18 +203,20 @@ def keep_prior_block(rejected, s0, s1, s2, p00, p01, p02, p11, p12, p22,
 
 
 @nb.njit(**_JIT)
-def ekf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
-                     R00, R01, R11, gate1, gate2, force):
+def ekf_update_block(g, meas, R, gate):
     """Masked EKF update with ``y = (psi, beta) = C s + v`` (eq. 16), Joseph form.
 
-    ``m0, m1`` in {0, 1} mark present components; ``gate1, gate2`` are the NIS thresholds for
-    one and two components (``inf``: no gate); ``force`` bypasses the gate.
+    ``g`` the prior (:class:`Gaussian`), ``meas`` the :class:`Measurement` (its presence marks
+    the components used), ``R`` the :class:`MeasurementCovariance`, ``gate`` the :class:`Gate`.
 
     Returns the posterior ``(s0, s1, s2, p00, p01, p02, p11, p12, p22)``, the NIS, the number of
     components used and whether the gate refused the measurement.
     """
+    s0, s1, s2, p00, p01, p02, p11, p12, p22 = g
+    m0, m1 = meas.m0, meas.m1
+    R00, R01, R11 = R
     nu0, nu1, _S00, _S01, _S11, i00, i01, i11, nis, n_used, rejected = masked_innovation_block(
-        p11 + R00, p12 + R01, p22 + R11, y0, y1, s1, s2, m0, m1, gate1, gate2, force)
+        (p11 + R00, p12 + R01, p22 + R11), s1, s2, meas, gate)
     R00e = R00 * m0 + (1.0 - m0)  # the masked R of the Joseph form
     R01e = R01 * m0 * m1
     R11e = R11 * m1 + (1.0 - m1)
@@ -164,8 +264,8 @@ def ekf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
     q11 = T11 - T11 * k10 - T12 * k11 + r10 * K10 + r11 * K11
     q12 = T12 - T11 * k20 - T12 * k21 + r10 * K20 + r11 * K21
     q22 = T22 - T21 * k20 - T22 * k21 + r20 * K20 + r21 * K21
-    return keep_prior_block(rejected, s0, s1, s2, p00, p01, p02, p11, p12, p22,
-                            n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, n_used)
+    return keep_prior_block(rejected, g, Gaussian(n0, n1, n2, q00, q01, q02, q11, q12, q22),
+                            nis, n_used)
 
 
 @nb.njit(**_JIT)
@@ -190,9 +290,13 @@ def clamp(x, lo, hi):
 
 
 @nb.njit(**_JIT)
-def covariance_predict_block(p00, p01, p02, p11, p12, p22, a01, a02, a10, a11, a12,
-                             Q00, Q01, Q02, Q11, Q12, Q22):
-    """``A P A^T + Qd`` (upper triangle) for the Jacobian entries of :func:`omniform.blocks.euler_transition`."""
+def covariance_predict_block(P, a, Q):
+    """``A P A^T + Qd`` (upper triangle) for the Jacobian entries ``a = (a01, a02, a10, a11,
+    a12)`` of :func:`omniform.blocks.euler_transition`; ``P`` the six entries of the
+    covariance, ``Q`` the :class:`ProcessCovariance`."""
+    p00, p01, p02, p11, p12, p22 = P
+    a01, a02, a10, a11, a12 = a
+    Q00, Q01, Q02, Q11, Q12, Q22 = Q
     # T = A P (rows), then T A^T
     T00 = p00 + a01 * p01 + a02 * p02
     T01 = p01 + a01 * p11 + a02 * p12
@@ -210,23 +314,32 @@ def covariance_predict_block(p00, p01, p02, p11, p12, p22, a01, a02, a10, a11, a
 
 
 @nb.njit(**_JIT)
-def ekf_predict_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
-                      cg, sg, cp, sp, Q00, Q01, Q02, Q11, Q12, Q22):
-    """EKF prediction through the Euler model (Sec. III-E): ``s(k+1|k)`` and ``A P A^T + Qd``."""
+def ekf_predict_block(g, inp, trig, Q):
+    """EKF prediction through the Euler model (Sec. III-E): ``s(k+1|k)`` and ``A P A^T + Qd``
+    from the posterior ``g`` (:class:`Gaussian`) with the :class:`Inputs` ``inp``, the
+    :class:`Trig` of the posterior and the :class:`ProcessCovariance` ``Q``."""
+    s0, s1, s2, p00, p01, p02, p11, p12, p22 = g
+    vf, wf, vl, wl, d, dt = inp
+    cg, sg, cp, sp = trig
     n0, n1, n2, a01, a02, a10, a11, a12 = euler_transition(s0, s1, s2, vf, wf, vl, wl, d, dt,
                                                            cg, sg, cp, sp)
     o00, o01, o02, o11, o12, o22 = covariance_predict_block(
-        p00, p01, p02, p11, p12, p22, a01, a02, a10, a11, a12, Q00, Q01, Q02, Q11, Q12, Q22)
+        (p00, p01, p02, p11, p12, p22), (a01, a02, a10, a11, a12), Q)
     return n0, vwrap(n1), vwrap(n2), o00, o01, o02, o11, o12, o22
 
 
 @nb.njit(**_JIT)
-def iekf_smooth_block(o0, o1, o2, t0, t1, t2, c00, c01, c02, c11, c12, c22,
-                      x0, x1, x2, b00, b01, b02, b11, b12, b22, a01, a02, a10, a11, a12):
+def iekf_smooth_block(o, pred, start, a):
     """Smoothed ``s(k-1|k) = x0 + P0 A^T P_pred^-1 (s(k|k) - s_pred)`` of the iterated EKF
-    (:func:`omniform.compiled.iekf_update`, :func:`omniform.campaigns.soa.iekf_iterate_stage`): ``o`` the posterior, ``t, c`` the prediction
-    and its covariance, ``x, b`` the posterior ``x0, P0`` the prediction started from, ``a``
-    the Jacobian entries of the linearisation. ``P_pred^-1 r`` by cofactors."""
+    (:func:`omniform.compiled.iekf_update`, :func:`omniform.campaigns.soa.iekf_iterate_stage`):
+    ``o = (o0, o1, o2)`` the posterior state, ``pred`` the prediction with its covariance and
+    ``start`` the posterior ``x0, P0`` the prediction started from (both :class:`Gaussian`),
+    ``a = (a01, a02, a10, a11, a12)`` the Jacobian entries of the linearisation.
+    ``P_pred^-1 r`` by cofactors."""
+    o0, o1, o2 = o
+    t0, t1, t2, c00, c01, c02, c11, c12, c22 = pred
+    x0, x1, x2, b00, b01, b02, b11, b12, b22 = start
+    a01, a02, a10, a11, a12 = a
     r0 = o0 - t0
     r1 = vwrap(o1 - t1)
     r2 = vwrap(o2 - t2)
@@ -248,14 +361,18 @@ def iekf_smooth_block(o0, o1, o2, t0, t1, t2, c00, c01, c02, c11, c12, c22,
 
 
 @nb.njit(**_JIT)
-def iekf_linearize_block(xi0, xi1, xi2, x0, x1, x2, b00, b01, b02, b11, b12, b22,
-                         vf, wf, vl, wl, d, dt, Q00, Q01, Q02, Q11, Q12, Q22):
-    """Prediction of the iterated EKF linearised about ``xi``: ``Gamma(xi) + A (x0 - xi)`` and
-    ``A P0 A^T + Qd`` (:func:`omniform.blocks.euler_transition`, :func:`covariance_predict_block`).
+def iekf_linearize_block(xi, start, inp, Q):
+    """Prediction of the iterated EKF linearised about ``xi = (xi0, xi1, xi2)``:
+    ``Gamma(xi) + A (x0 - xi)`` and ``A P0 A^T + Qd`` (:func:`omniform.blocks.euler_transition`,
+    :func:`covariance_predict_block`) from ``start = (x0, P0)`` (:class:`Gaussian`) with the
+    :class:`Inputs` ``inp`` and the :class:`ProcessCovariance` ``Q``.
 
     Returns the prediction ``(t0, t1, t2)``, its covariance (six entries) and the Jacobian
     entries ``a01, a02, a10, a11, a12``.
     """
+    xi0, xi1, xi2 = xi
+    x0, x1, x2, b00, b01, b02, b11, b12, b22 = start
+    vf, wf, vl, wl, d, dt = inp
     sg, cg = vsincos(xi1 + xi2)
     sp, cp = vsincos(xi1)
     n0, n1, n2, a01, a02, a10, a11, a12 = euler_transition(xi0, xi1, xi2, vf, wf, vl, wl, d, dt,
@@ -264,16 +381,17 @@ def iekf_linearize_block(xi0, xi1, xi2, x0, x1, x2, b00, b01, b02, b11, b12, b22
     r1 = vwrap(x1 - xi1)
     r2 = vwrap(x2 - xi2)
     c00, c01, c02, c11, c12, c22 = covariance_predict_block(
-        b00, b01, b02, b11, b12, b22, a01, a02, a10, a11, a12, Q00, Q01, Q02, Q11, Q12, Q22)
+        (b00, b01, b02, b11, b12, b22), (a01, a02, a10, a11, a12), Q)
     return (n0 + r0 + a01 * r1 + a02 * r2, vwrap(n1 + a10 * r0 + a11 * r1 + a12 * r2),
             vwrap(n2 + r2), c00, c01, c02, c11, c12, c22, a01, a02, a10, a11, a12)
 
 
 @nb.njit(**_JIT)
-def ukf_sigma_block(p00, p01, p02, p11, p12, p22, lam):
+def ukf_sigma_block(P, lam):
     """The columns of ``L``, ``L L^T = (3 + lam) P`` (Cholesky): ``l00, l10, l20, l11, l21,
     l22``; the sigma points are ``s``, ``s + L_k``, ``s - L_k``
-    (:func:`omniform.estimation.ukf.sigma_points`)."""
+    (:func:`omniform.estimation.ukf.sigma_points`); ``P`` the six entries of the covariance."""
+    p00, p01, p02, p11, p12, p22 = P
     c = 3.0 + lam
     l00 = math.sqrt(c * p00)
     l10 = c * p01 / l00
@@ -301,13 +419,16 @@ def _ukf_cross_add(w, e0, e1, e2, r0, r1, acc):
 
 
 @nb.njit(**_JIT)
-def ukf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
-                     R00, R01, R11, gate1, gate2, force, lam, wm0, wc0, wi):
+def ukf_update_block(g, meas, R, gate, w):
     """:class:`omniform.estimation.ukf.UKF` update:
     sigma points of the prior, circular means of ``h = (psi, beta)`` (eq. 16), wrapped
-    residuals, ``P - K S K^T``. ``lam, wm0, wc0, wi`` are the scaling and the weights (of the
-    centre, and of each other point). Arguments and returns as :func:`ekf_update_block`."""
-    l00, l10, l20, l11, l21, l22 = ukf_sigma_block(p00, p01, p02, p11, p12, p22, lam)
+    residuals, ``P - K S K^T``. ``w`` the :class:`UkfWeights`. Other arguments and returns as
+    :func:`ekf_update_block`."""
+    s0, s1, s2, p00, p01, p02, p11, p12, p22 = g
+    m0, m1 = meas.m0, meas.m1
+    R00, R01, R11 = R
+    lam, wm0, wc0, wi = w
+    l00, l10, l20, l11, l21, l22 = ukf_sigma_block((p00, p01, p02, p11, p12, p22), lam)
     # the angles (psi, beta) of the points 0, 1..3 (s + L_k) and 4..6 (s - L_k)
     u1, v1, w1 = s1 + l10, s1 + l11, s1
     u2, v2, w2 = s2 + l20, s2 + l21, s2 + l22
@@ -340,7 +461,7 @@ def ukf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
     S00, S01, S11, X00, X01, X10, X11, X20, X21 = _ukf_cross_add(
         wi, s0 - s0, vwrap(k1 - s1), vwrap(k2 - s2), vwrap(k1 - zp0), vwrap(k2 - zp1), acc)
     nu0, nu1, S00, S01, S11, i00, i01, i11, nis, n_used, rejected = masked_innovation_block(
-        S00 + R00, S01 + R01, S11 + R11, y0, y1, zp0, zp1, m0, m1, gate1, gate2, force)
+        (S00 + R00, S01 + R01, S11 + R11), zp0, zp1, meas, gate)
     X00 *= m0
     X10 *= m0
     X20 *= m0
@@ -369,8 +490,8 @@ def ukf_update_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, y0, y1, m0, m1,
     q11 = p11 - (t10 * K10 + t11 * K11)
     q12 = p12 - (t10 * K20 + t11 * K21)
     q22 = p22 - (t20 * K20 + t21 * K21)
-    return keep_prior_block(rejected, s0, s1, s2, p00, p01, p02, p11, p12, p22,
-                            n0, n1, n2, q00, q01, q02, q11, q12, q22, nis, n_used)
+    return keep_prior_block(rejected, g, Gaussian(n0, n1, n2, q00, q01, q02, q11, q12, q22),
+                            nis, n_used)
 
 
 @nb.njit(**_JIT)
@@ -406,12 +527,17 @@ def _ukf_cov_add(w, r, a, b, m0, m1, m2, acc):
 
 
 @nb.njit(**_JIT)
-def ukf_predict_block(s0, s1, s2, p00, p01, p02, p11, p12, p22, vf, wf, vl, wl, d, dt,
-                      Q00, Q01, Q02, Q11, Q12, Q22, lam, wm0, wc0, wi):
+def ukf_predict_block(g, inp, Q, w):
     """:class:`omniform.estimation.ukf.UKF` prediction:
-    the seven sigma points of the posterior through the Euler model (eq. 2, Sec. III-E), their
-    mean (circular in the angles) and covariance plus ``Qd``. Returns as :func:`ekf_predict_block`."""
-    l00, l10, l20, l11, l21, l22 = ukf_sigma_block(p00, p01, p02, p11, p12, p22, lam)
+    the seven sigma points of the posterior ``g`` (:class:`Gaussian`) through the Euler model
+    (eq. 2, Sec. III-E) with the :class:`Inputs` ``inp``, their mean (circular in the angles)
+    and covariance plus the :class:`ProcessCovariance` ``Q``; ``w`` the :class:`UkfWeights`.
+    Returns as :func:`ekf_predict_block`."""
+    s0, s1, s2, p00, p01, p02, p11, p12, p22 = g
+    vf, wf, vl, wl, d, dt = inp
+    Q00, Q01, Q02, Q11, Q12, Q22 = Q
+    lam, wm0, wc0, wi = w
+    l00, l10, l20, l11, l21, l22 = ukf_sigma_block((p00, p01, p02, p11, p12, p22), lam)
     r0, a0, b0 = _ukf_point(s0, s1, s2, vf, wf, vl, wl, d, dt)
     r1, a1, b1 = _ukf_point(s0 + l00, s1 + l10, s2 + l20, vf, wf, vl, wl, d, dt)
     r2, a2, b2 = _ukf_point(s0, s1 + l11, s2 + l21, vf, wf, vl, wl, d, dt)

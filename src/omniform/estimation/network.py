@@ -694,13 +694,17 @@ def _gain_terms(P, n, H, PH, R):
 
 
 @_nb.njit(cache=True)
-def _update_kernel(x, c, P, node_a, node_b, z, R, use, gate, iterations, rho_floor, nis_out, refused_out,
-                   H, PH, K, x0, xi, M, T):
-    """In place: :func:`network_update` for every network; the trailing arrays are scratch.
+def _update_kernel(x, c, P, node_a, node_b, z, R, use, settings, out, work):
+    """In place: :func:`network_update` for every network. ``settings`` is ``(gate,
+    iterations, rho_floor)``, ``out`` the arrays ``(nis, refused)`` (N,) written, ``work`` the
+    scratch ``(H, PH, K, x0, xi, M, T)``.
 
     ``c`` (N, m): states after the followers' blocks (the online input scales, ``m = 0``
     without them); the sighting does not depend on them but the update moves them through
     their correlations."""
+    gate, iterations, rho_floor = settings
+    nis_out, refused_out = out
+    H, PH, K, x0, xi, M, T = work
     N, q = x.shape[0], x.shape[1]
     n3 = 3 * q + c.shape[1]
     nb3 = 3 * q
@@ -926,8 +930,8 @@ class NetworkSteps:
         refused = np.zeros(N, dtype=np.bool_)
         _update_kernel(x, np.zeros((N, 0)), P, np.ascontiguousarray(node_a, dtype=np.int64), np.ascontiguousarray(node_b, dtype=np.int64),
                        float(z), float(sigma) ** 2, np.ascontiguousarray(use, dtype=np.bool_),
-                       np.inf if gate is None else float(gate), int(iterations), float(rho_floor), nis, refused,
-                       self._H, self._PH, self._K, self._x0, self._xi, self._M, self._T)
+                       (np.inf if gate is None else float(gate), int(iterations), float(rho_floor)),
+                       (nis, refused), (self._H, self._PH, self._K, self._x0, self._xi, self._M, self._T))
         return nis, refused
 
 
@@ -1038,8 +1042,8 @@ def _network_loop(clk, bel, opt, out, work):
                     anyuse = anyuse or use[n]
                 if not anyuse:
                     continue
-                _update_kernel(x, c, P, na, nb, sg_z[s_i], R, use, gate, iterations, rho_floor, nis, refused,
-                               H, PH, K, x0, xi, M, T)
+                _update_kernel(x, c, P, na, nb, sg_z[s_i], R, use, (gate, iterations, rho_floor),
+                               (nis, refused), (H, PH, K, x0, xi, M, T))
                 for n in range(N):
                     if use[n]:
                         for node in (na[n], nb[n]):
