@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -203,6 +204,8 @@ def _kernel_loaded() -> bool:
 
 def test_the_warm_up_loads_the_kernel_on_every_worker_a_restarted_one_included(cluster):
     lc, client = cluster
+    from distributed.comm.core import CommClosedError
+
     from omniform.campaigns.sweep_worker import WarmUp, warm_up_report
 
     # a fresh process has not loaded the kernel: what the check below sees is the plugin's doing
@@ -218,16 +221,27 @@ def test_the_warm_up_loads_the_kernel_on_every_worker_a_restarted_one_included(c
         assert len(reports) == 2
         assert all(r["error"] is None and r["seconds"] > 0 for r in reports.values()), reports
         pids = client.run(os.getpid)
-        restarted = sorted(pids)[0]
-        client.restart_workers([restarted], timeout=120)
-        client.wait_for_workers(2, timeout=120)
-        new = {w: p for w, p in client.run(os.getpid).items() if p not in pids.values()}
-        assert len(new) == 1, new
-        (worker,) = new
-        report = client.run(warm_up_report, name, workers=[worker])[worker]
+        # the worker process dies, as in a sweep, and its nanny starts a new one
+        os.kill(min(pids.values()), signal.SIGKILL)
+        report = ran = loaded = None
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            try:
+                client.wait_for_workers(2, timeout=60)
+                new = {w: p for w, p in client.run(os.getpid).items() if p not in pids.values()}
+                if len(new) != 1:
+                    time.sleep(0.5)
+                    continue
+                (worker,) = new
+                report = client.run(warm_up_report, name, workers=[worker])[worker]
+                ran = client.run(lambda dask_worker: dask_worker.state.executed_count, workers=[worker])[worker]
+                loaded = client.run(_kernel_loaded, workers=[worker])[worker]
+                break
+            except (CommClosedError, OSError):  # the new worker was still starting or closing
+                time.sleep(0.5)
+        assert report is not None, "no worker replaced the killed one within 120 s"
         assert report["error"] is None and report["seconds"] > 0
-        ran = client.run(lambda dask_worker: dask_worker.state.executed_count, workers=[worker])[worker]
-        assert ran == 0 and client.run(_kernel_loaded, workers=[worker])[worker]
+        assert ran == 0 and loaded
     finally:
         client.unregister_worker_plugin(name)
 
