@@ -339,3 +339,16 @@ def test_feedback_linearization_block_equals_numpy(saturated):
             Limits(0.5, v_max or 0.0, w_max or 0.0, saturated, saturated),
             eb.Trig(math.cos(g), math.sin(g), math.cos(s[1]), math.sin(s[1])))
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_nees_and_adjugate_blocks_equal_numpy():
+    """The one cofactor block (NEES of both kernels, the IEKF's smoothing) against numpy's
+    inverse and :func:`omniform.estimation.consistency.nees`."""
+    from omniform.estimation.consistency import nees
+
+    for s, P, y, R, Qd, u_f, u_l, d, force in _gaussians(seed=21):
+        *C, det = eb.adjugate3(_upper(P))
+        np.testing.assert_allclose(_full(C) / det, np.linalg.inv(P), rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(det, np.linalg.det(P), rtol=1e-10)
+        e = np.array([0.1, 0.02, -0.03]) * (1.0 + s[0])
+        np.testing.assert_allclose(eb.nees_block(*e, _upper(P)), nees(e, np.zeros(3), P), rtol=1e-9)

@@ -30,6 +30,7 @@ from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorat
 import numpy as np
 
 from ..blocks import det_jbar
+from ..estimation.blocks import nees_block
 from ..compiled import (LoopConstants, NodeState, StepInputs, StepOutputs, loop_step_block,
                         loop_work, unpack_params)
 from ..compiled import wrap as _wrap
@@ -395,21 +396,12 @@ def run_chunk(k0, const, state, noise, acc, rec):
             # ---- metrics and records ----
             nees_b = 0.0
             for i in range(q):
-                Pp = Ppost[i]
                 # NEES of this block (consistency.nees)
                 e0 = truth[i, 0] - post[i, 0]
                 e1 = _wrap(truth[i, 1] - post[i, 1])
                 e2 = _wrap(truth[i, 2] - post[i, 2])
-                c00 = Pp[1, 1] * Pp[2, 2] - Pp[1, 2] * Pp[2, 1]
-                c01 = -(Pp[1, 0] * Pp[2, 2] - Pp[1, 2] * Pp[2, 0])
-                c02 = Pp[1, 0] * Pp[2, 1] - Pp[1, 1] * Pp[2, 0]
-                c11 = Pp[0, 0] * Pp[2, 2] - Pp[0, 2] * Pp[2, 0]
-                c12 = -(Pp[0, 0] * Pp[2, 1] - Pp[0, 1] * Pp[2, 0])
-                c22 = Pp[0, 0] * Pp[1, 1] - Pp[0, 1] * Pp[1, 0]
-                detP = Pp[0, 0] * c00 + Pp[0, 1] * c01 + Pp[0, 2] * c02
-                quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
-                        + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
-                nees_b += quad / detP
+                nees_b += nees_block(e0, e1, e2, (Ppost[i, 0, 0], Ppost[i, 0, 1], Ppost[i, 0, 2],
+                                                  Ppost[i, 1, 1], Ppost[i, 1, 2], Ppost[i, 2, 2]))
                 health[b, 0] += 1 if rejected[i] else 0
                 health[b, 1] += 1 if lost[i] else 0
                 health[b, 2] += 1 if diverging[i] else 0

@@ -36,7 +36,7 @@ sensor, estimator or controller is a new block, not a new kernel:
   (:func:`omniform.simulation.closed_loop_update`; the range floor is each estimator's); the
   running-NIS alarm and the rare repair (an eigenvalue lift) run in a loop of their own
   (:func:`alarm_repair_stage`) on the lanes that need it;
-* :func:`nees_block`, :func:`det_jbar_block` -- the NEES and ``det J_bar`` (eq. 13) of the
+* :func:`~omniform.estimation.blocks.nees_block`, :func:`det_jbar_block` -- the NEES and ``det J_bar`` (eq. 13) of the
   loop's metrics;
 * :func:`omniform.control.blocks.feedback_linearization_block` -- eqs. (19)-(20) with saturation;
 * :func:`ekf_predict_block` -- Sec. III-E;
@@ -80,7 +80,7 @@ from ..control.blocks import Limits, feedback_linearization_block
 from ..estimation.base import Capabilities
 from ..estimation.blocks import (Gate, Gaussian, Inputs, Measurement, MeasurementCovariance,
                                  ProcessCovariance, Trig, UkfWeights, clamp, covariance_ok,
-                                 ekf_predict_block, ekf_update_block, iekf_linearize_block,
+                                 ekf_predict_block, ekf_update_block, iekf_linearize_block, nees_block,
                                  iekf_smooth_block, inverse_range_block, lift_eigenvalues,
                                  ukf_predict_block, ukf_update_block)
 from . import rng as crng
@@ -826,22 +826,6 @@ def alarm_repair_stage(Z, blk, i, nis_alarm, eig_floor):
 
 
 @nb.njit(**_JIT)
-def nees_block(e0, e1, e2, p00, p01, p02, p11, p12, p22):
-    """``e^T P^-1 e`` of one follower's error (:func:`omniform.estimation.consistency.nees`),
-    by cofactors."""
-    c00 = p11 * p22 - p12 * p12
-    c01 = p12 * p02 - p01 * p22
-    c02 = p01 * p12 - p11 * p02
-    c11 = p00 * p22 - p02 * p02
-    c12 = p01 * p02 - p00 * p12
-    c22 = p00 * p11 - p01 * p01
-    det = p00 * c00 + p01 * c01 + p02 * c02
-    quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
-            + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
-    return quad / det
-
-
-@nb.njit(**_JIT)
 def det_jbar_block(rho, cpt, spt, cf, sf, cl, sl, vf, wf, vl, d):
     """``det J_bar`` of eq. (13) on the true state (:func:`omniform.blocks.det_jbar`), from the
     ``cos, sin`` of ``psi``, of the follower's and of the leader's heading (``beta`` is their
@@ -889,7 +873,7 @@ def control_predict_stage(Z, blk, i, cst, st, fol, ukf):
         p22 = Z[blk, i, _P22 + j]
         e0 = rho_t - s0
         Z[blk, i, _NEES + j] = nees_block(e0, vwrap(psi_t - s1), vwrap(Z[blk, i, _BETA + j] - s2),
-                                          p00, p01, p02, p11, p12, p22)
+                                          (p00, p01, p02, p11, p12, p22))
         sg, cg = vsincos(s1 + s2)
         sp, cp = vsincos(s1)
         trig = Trig(cg, sg, cp, sp)

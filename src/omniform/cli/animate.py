@@ -14,7 +14,7 @@ __all__ = ["register"]
 
 def register(app: typer.Typer) -> None:
     """Add ``animate`` to ``app``."""
-    from .common import fail, print_json, progress, say
+    from .common import fail, load_run, print_json, progress, say
 
     @app.command("animate")
     def animate_cmd(
@@ -32,12 +32,8 @@ def register(app: typer.Typer) -> None:
     ):
         """Animate a saved run: robots, markers, 95 % ellipses of the estimates, observability-coloured path."""
         from ..plots.animation import animate, save_frame
-        from ..simulation import SimulationResult
 
-        try:
-            result = SimulationResult.load(run_dir)
-        except (FileNotFoundError, KeyError, ValueError) as exc:
-            fail(str(exc))
+        result = load_run(run_dir)
         if fmt not in ("auto", "mp4", "gif"):
             fail(f"--format must be auto, mp4 or gif, got {fmt!r}")
         from ..files import FileError, output_file

@@ -52,6 +52,17 @@ def fail(message: str, code: int = EXIT_BAD_INPUT) -> NoReturn:
     raise typer.Exit(code)
 
 
+def load_run(run_dir: Path):
+    """The :class:`~omniform.simulation.SimulationResult` saved in ``run_dir``, or exit with
+    its reason (missing, incomplete or malformed files are bad input)."""
+    from ..simulation import SimulationResult
+
+    try:
+        return SimulationResult.load(run_dir)
+    except (FileNotFoundError, KeyError, ValueError) as exc:
+        fail(str(exc))
+
+
 def warn(message: str) -> None:
     """Print ``warning: message`` on stderr, as plain text."""
     console.print(Text.assemble(("warning: ", "bold yellow"), str(message)), highlight=False,

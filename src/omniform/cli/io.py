@@ -19,7 +19,7 @@ __all__ = ["register", "estimate_recording"]
 
 def register(app: typer.Typer) -> None:
     """Add ``log`` and ``estimate`` to ``app``."""
-    from .common import EXIT_FAILURE, fail, print_json, progress, quiet_compile_notes, say
+    from .common import EXIT_FAILURE, fail, load_run, print_json, progress, quiet_compile_notes, say
     from ..scenarios import ScenarioError, load_scenario
 
     # ------------------------------------------------------------------ log
@@ -42,7 +42,6 @@ def register(app: typer.Typer) -> None:
         """
         from .common import interrupted
         from ..files import FileError, OutputDir, describe_os_error
-        from ..simulation import SimulationResult
         from ..io import LOG_FORMATS, LogError, log_format_missing, log_path, write_run_logs
 
         if fmt not in LOG_FORMATS:
@@ -50,10 +49,7 @@ def register(app: typer.Typer) -> None:
         why = log_format_missing(fmt)
         if why:
             fail(why, EXIT_FAILURE)
-        try:
-            result = SimulationResult.load(run_dir)
-        except (FileNotFoundError, KeyError, ValueError) as exc:
-            fail(str(exc))
+        result = load_run(run_dir)
         try:
             wanted = parse_trials(trials, [int(result.trial_indices[0])])
             absent = sorted(set(wanted) - {int(i) for i in result.trial_indices})

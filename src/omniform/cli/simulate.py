@@ -19,6 +19,7 @@ from .common import (
     default_out,
     fail,
     interrupted,
+    load_run,
     parse_trials,
     print_json,
     print_segments,
@@ -198,12 +199,8 @@ def plot(
     """Redraw a run's figures from its saved results alone."""
     from ..files import FileError, OutputDir
     from ..plots import draw_run_figures
-    from ..simulation import SimulationResult
 
-    try:
-        result = SimulationResult.load(run_dir)
-    except (FileNotFoundError, KeyError, ValueError) as exc:
-        fail(str(exc))
+    result = load_run(run_dir)
     place = OutputDir(run_dir, extend=True, command="plot")  # a figure omniform did not write is kept
     try:
         with place:

@@ -56,7 +56,7 @@ __all__ = ["Gaussian", "Measurement", "Gate", "MeasurementCovariance", "ProcessC
            "UkfWeights", "masked_innovation_block", "keep_prior_block", "ekf_update_block", "covariance_ok",
            "clamp", "covariance_predict_block", "ekf_predict_block", "iekf_smooth_block",
            "iekf_linearize_block", "ukf_sigma_block", "ukf_update_block", "ukf_predict_block",
-           "inverse_range_block", "eigh3", "lift_eigenvalues"]
+           "inverse_range_block", "eigh3", "lift_eigenvalues", "adjugate3", "nees_block"]
 
 _JIT = dict(cache=True, error_model="numpy", forceinline=True)
 
@@ -329,6 +329,31 @@ def ekf_predict_block(g, inp, trig, Q):
 
 
 @nb.njit(**_JIT)
+def adjugate3(P):
+    """Cofactors of the symmetric 3x3 matrix with upper triangle ``P = (p00, p01, p02, p11,
+    p12, p22)`` and its determinant: ``(c00, c01, c02, c11, c12, c22, det)``, with
+    ``P^-1 = C / det``."""
+    p00, p01, p02, p11, p12, p22 = P
+    c00 = p11 * p22 - p12 * p12
+    c01 = p12 * p02 - p01 * p22
+    c02 = p01 * p12 - p11 * p02
+    c11 = p00 * p22 - p02 * p02
+    c12 = p01 * p02 - p00 * p12
+    c22 = p00 * p11 - p01 * p01
+    return c00, c01, c02, c11, c12, c22, p00 * c00 + p01 * c01 + p02 * c02
+
+
+@nb.njit(**_JIT)
+def nees_block(e0, e1, e2, P):
+    """``e^T P^-1 e`` of one follower's error (:func:`omniform.estimation.consistency.nees`)
+    with the covariance's upper triangle ``P``, by cofactors (:func:`adjugate3`)."""
+    c00, c01, c02, c11, c12, c22, det = adjugate3(P)
+    quad = (c00 * e0 * e0 + c11 * e1 * e1 + c22 * e2 * e2
+            + 2.0 * (c01 * e0 * e1 + c02 * e0 * e2 + c12 * e1 * e2))
+    return quad / det
+
+
+@nb.njit(**_JIT)
 def iekf_smooth_block(o, pred, start, a):
     """Smoothed ``s(k-1|k) = x0 + P0 A^T P_pred^-1 (s(k|k) - s_pred)`` of the iterated EKF
     (:func:`omniform.compiled.iekf_update`, :func:`omniform.campaigns.soa.iekf_iterate_stage`):
@@ -343,13 +368,7 @@ def iekf_smooth_block(o, pred, start, a):
     r0 = o0 - t0
     r1 = vwrap(o1 - t1)
     r2 = vwrap(o2 - t2)
-    d00 = c11 * c22 - c12 * c12
-    d01 = c02 * c12 - c01 * c22
-    d02 = c01 * c12 - c02 * c11
-    d11 = c00 * c22 - c02 * c02
-    d12 = c02 * c01 - c00 * c12
-    d22 = c00 * c11 - c01 * c01
-    det = c00 * d00 + c01 * d01 + c02 * d02
+    d00, d01, d02, d11, d12, d22, det = adjugate3((c00, c01, c02, c11, c12, c22))
     z0 = (d00 * r0 + d01 * r1 + d02 * r2) / det
     z1 = (d01 * r0 + d11 * r1 + d12 * r2) / det
     z2 = (d02 * r0 + d12 * r1 + d22 * r2) / det
