@@ -31,8 +31,9 @@ def rng():
 
 def pytest_collection_modifyitems(config, items):
     """Files with the most slow tests first (``make test`` keeps this order among its workers,
-    each file whole on one worker): the files left to start last are then short ones, and no
-    worker waits long at the end for another's slow file. Tests keep their order in a file."""
+    each file whole on one worker), so that the files left to start last are short ones (its
+    effect on the wall time has not been measured apart from other changes). Tests keep their
+    order in a file."""
     weight = {}
     for item in items:
         weight[item.path] = weight.get(item.path, 0) + (10 if item.get_closest_marker("slow") else 1)
