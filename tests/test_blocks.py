@@ -264,7 +264,7 @@ def test_inverse_range_block_equals_numpy_and_the_mp_ekf_update():
         bel = mp.floor_range(bel, 0.05)
         bel, _ = mp.repair(bel, 1e-12)
         Pp = np.empty((1, 3, 3))
-        o = compiled.estimator_update_block(compiled.EST_MP_EKF, mp.kernel_params(), m[None], Pm[None], 0,
+        o = compiled.estimator_update_block(eb.estimator_params(mp), m[None], Pm[None], 0,
                                             eb.Measurement(y[0], y[1], m0, m1), _R(R),
                                             eb.Gate(GATE[1], GATE[2], force), 0.05, 1e-12, Pp)
         Pp = Pp[0]

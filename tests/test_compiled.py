@@ -58,3 +58,52 @@ def test_compiled_repair_equals_numpy_repair(rng):
         Q = P[i].copy()
         assert repair(Q, 1e-9) == bad[i]
         np.testing.assert_allclose(Q, ref[i], atol=1e-12)
+
+
+_TYPED_BLOCKS = r"""
+import json
+import numpy as np
+from omniform import compiled
+from omniform.estimation import blocks as eb
+from omniform.estimation.registry import make_estimator
+from omniform.scenarios import load_scenario
+
+NAMES = ("ekf_update_block", "ekf_predict_block", "ukf_update_block", "ukf_predict_block",
+         "iekf_smooth_block", "iekf_linearize_block", "inverse_range_block")
+q = 2
+for kind in ("ekf", "ukf"):
+    before = {n: len(getattr(eb, n).signatures) for n in NAMES}
+    est = eb.estimator_params(make_estimator(load_scenario("paper-sim", [f"estimator.kind={kind}"]).estimator))
+    x, Px, Pp = np.zeros((q, 13)), np.zeros((q, 3, 9)), np.zeros((q, 3, 3))
+    x[:, 0] = 1.0
+    Px[:, :, :3] = np.eye(3)
+    compiled.estimator_update_block(est, x, Px, 0, eb.Measurement(0.1, 0.2, 1.0, 1.0),
+                                    eb.MeasurementCovariance(1e-3, 0.0, 1e-3), eb.Gate(np.inf, np.inf, False),
+                                    0.05, 0.0, Pp)
+    compiled.estimator_predict_block(est, 0, (1.0, 0.1, 0.2), Pp, eb.Inputs(0.1, 0.0, 0.1, 0.0, 0.2, 0.1),
+                                     eb.Trig(1.0, 0.0, 1.0, 0.0), np.zeros((q, 3, 3)), 1.0, x, Px)
+    print(json.dumps({n: len(getattr(eb, n).signatures) - before[n] for n in NAMES}))
+"""
+
+
+@pytest.mark.slow
+def test_the_scalar_host_compiles_only_the_estimator_it_is_given(tmp_path):
+    """From an empty cache, the scalar host's update and prediction for the EKF's parameter
+    bundle type the EKF's blocks and none of the unscented filter's, the iterated EKF's or the
+    inverse-range EKF's (the bundle's class chooses them when the host compiles); the UKF's
+    bundle, next in the same process, types the UKF's blocks and nothing of the others."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), OMNIFORM_QUIET_COMPILE="1")
+    r = subprocess.run([sys.executable, "-c", _TYPED_BLOCKS], capture_output=True, text=True, env=env,
+                       check=True)
+    ekf, ukf = (json.loads(line) for line in r.stdout.strip().splitlines()[-2:])
+    assert ekf["ekf_update_block"] == 1 and ekf["ekf_predict_block"] == 1, ekf
+    assert all(ekf[n] == 0 for n in ("ukf_update_block", "ukf_predict_block", "iekf_smooth_block",
+                                     "iekf_linearize_block", "inverse_range_block")), ekf
+    assert ukf["ukf_update_block"] == 1 and ukf["ukf_predict_block"] == 1, ukf
+    assert all(ukf[n] == 0 for n in ("ekf_update_block", "iekf_smooth_block", "iekf_linearize_block",
+                                     "inverse_range_block")), ukf

@@ -8,7 +8,9 @@ Each block does for one follower what the batched numpy functions do for many:
   dispatched on :data:`CONTROLLER_CODES`, and :func:`safety_block`, the CBF safety filter;
 * :func:`estimator_update_block`, :func:`estimator_predict_block` -- the update (with the range
   floor and the covariance repair, :func:`repair`) and the prediction of the estimator chosen
-  by its ``kernel_id`` (:mod:`omniform.estimation.base`): the EKF, or the EKF in
+  by the class of its parameter bundle when the host compiles
+  (:func:`omniform.estimation.blocks.estimator_params`, so that a loop compiles its own
+  estimator's blocks only): the EKF, or the EKF in
   inverse-range coordinates (:class:`omniform.estimation.mp_ekf.MPEKF`) which carries
   ``(1/rho, psi, beta)`` between steps and hands the polar moments to the rest of the loop,
   the unscented filter, or the iterated EKF (:func:`iekf_update`, made of the EKF's blocks),
@@ -33,16 +35,18 @@ import math
 from typing import NamedTuple
 
 import numba as nb
+from numba.extending import overload
 from . import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
 from .blocks import euler_transition, polar_rates
 from .control.blocks import Limits, feedback_linearization_block
-from .estimation.blocks import (Gate, Gaussian, Inputs, Measurement, MeasurementCovariance,
-                                ProcessCovariance, Trig, UkfWeights, clamp, covariance_ok,
+from .estimation.blocks import (EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF, EkfParams, Gate, Gaussian,
+                                IekfParams, Inputs, Measurement, MeasurementCovariance, MpEkfParams,
+                                ProcessCovariance, Trig, UkfParams, UkfWeights, clamp, covariance_ok,
                                 ekf_predict_block, ekf_update_block, iekf_linearize_block,
                                 iekf_smooth_block, inverse_range_block, lift_eigenvalues,
-                                ukf_predict_block, ukf_update_block)
+                                params_class, ukf_predict_block, ukf_update_block)
 from .vmath import vsincos, vwrap
 
 __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
@@ -54,9 +58,6 @@ __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
            "predict_followers_block", "LOOP_WORK", "gate_thresholds", "load_covariance",
            "store_covariance", "Formation", "Limits", "window_sum", "LoopConstants", "NodeState",
            "StepInputs", "StepOutputs"]
-
-#: ``kernel_id`` of the estimators with a compiled block.
-EST_EKF, EST_MP_EKF, EST_UKF, EST_IEKF = 0, 1, 2, 3
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -483,42 +484,90 @@ def repair(P, floor):
     return True
 
 
+# The estimator is chosen by the class of its parameter bundle
+# (:data:`omniform.estimation.blocks.ESTIMATOR_PARAMS`) when a host compiles: the hooks below
+# are overloaded on that type, so a loop types and compiles its own estimator's blocks only.
+
+_OVERLOAD = dict(jit_options=dict(_JIT, forceinline=True), inline="always")
+
+
+def _update_moments(est, x, Px, i, meas, R, gate):
+    """The estimator's update of follower ``i`` in its own coordinates: the return of
+    :func:`~omniform.estimation.blocks.ekf_update_block` (compiled hook)."""
+    raise NotImplementedError("a compiled hook: called from compiled code only")
+
+
+@overload(_update_moments, **_OVERLOAD)
+def _ov_update_moments(est, x, Px, i, meas, R, gate):
+    cls = params_class(est)
+    if cls is IekfParams:
+        def impl(est, x, Px, i, meas, R, gate):
+            return iekf_update(x, Px, i, meas, R, gate, est.iterations, est.tol)
+    elif cls is UkfParams:
+        def impl(est, x, Px, i, meas, R, gate):
+            return ukf_update_block(_gaussian(x, Px, i), meas, R, gate,
+                                    UkfWeights(est.lam, est.wm0, est.wc0, est.wi))
+    elif cls is EkfParams or cls is MpEkfParams:  # the inverse-range EKF: the EKF on (1/rho, psi, beta)
+        def impl(est, x, Px, i, meas, R, gate):
+            return ekf_update_block(_gaussian(x, Px, i), meas, R, gate)
+    else:
+        return None
+    return impl
+
+
+def _to_polar(est, o0, o1, o2, q, i, rho_floor, eig_floor, Pp):
+    """The posterior's range limit, covariance repair and polar moments (compiled hook):
+    writes ``Pp[i]``, returns ``(rho, psi, beta, repaired)``."""
+    raise NotImplementedError("a compiled hook: called from compiled code only")
+
+
+@overload(_to_polar, **_OVERLOAD)
+def _ov_to_polar(est, o0, o1, o2, q, i, rho_floor, eig_floor, Pp):
+    cls = params_class(est)
+    if cls is MpEkfParams:
+        def impl(est, o0, o1, o2, q, i, rho_floor, eig_floor, Pp):
+            # inverse range kept in [1/max_range, 1/rho_floor]; repair on P_m; back to polar
+            o0 = clamp(o0, 1.0 / est.max_range, 1.0 / rho_floor)
+            repaired = _store_repaired(Pp, i, q[0], q[1], q[2], q[3], q[4], q[5], eig_floor)
+            o0, p00, p01, p02 = inverse_range_block(o0, Pp[i, 0, 0], Pp[i, 0, 1], Pp[i, 0, 2])
+            Pp[i, 0, 0] = p00
+            Pp[i, 0, 1] = Pp[i, 1, 0] = p01
+            Pp[i, 0, 2] = Pp[i, 2, 0] = p02
+            return o0, o1, o2, repaired
+    elif cls is EkfParams or cls is UkfParams or cls is IekfParams:
+        def impl(est, o0, o1, o2, q, i, rho_floor, eig_floor, Pp):
+            if o0 < rho_floor:
+                o0 = rho_floor
+            repaired = _store_repaired(Pp, i, q[0], q[1], q[2], q[3], q[4], q[5], eig_floor)
+            return o0, o1, o2, repaired
+    else:
+        return None
+    return impl
+
+
 @nb.njit(forceinline=True, **_JIT)
-def estimator_update_block(kind, epar, x, Px, i, meas, R, gate, rho_floor, eig_floor, Pp):
-    """Update of follower ``i`` by the estimator ``kind``, with the range floor and the repair.
+def _gaussian(x, Px, i):
+    """Follower ``i``'s :class:`~omniform.estimation.blocks.Gaussian` from ``x[i]``, ``Px[i]``."""
+    p00, p01, p02, p11, p12, p22 = load_covariance(Px, i, 0)
+    return Gaussian(x[i, 0], x[i, 1], x[i, 2], p00, p01, p02, p11, p12, p22)
+
+
+@nb.njit(forceinline=True, **_JIT)
+def estimator_update_block(est, x, Px, i, meas, R, gate, rho_floor, eig_floor, Pp):
+    """Update of follower ``i`` by the estimator of the parameter bundle ``est``
+    (:func:`~omniform.estimation.blocks.estimator_params`), with the range floor and the repair.
 
     ``x[i]``, ``Px[i]`` are the estimator's prior as carried between steps (its
     ``kernel_state``); ``Pp[i]`` (3, 3) receives the polar posterior covariance; ``meas``,
     ``R`` and ``gate`` as :func:`~omniform.estimation.blocks.ekf_update_block`'s (the NIS
-    thresholds from :func:`gate_thresholds`). ``epar`` holds the estimator's
-    ``kernel_params``: the UKF's ``(lam, Wm0, Wc0, Wi)``, the iterated EKF's ``(iterations,
-    tolerance)``, the inverse-range EKF's ``(max_range,)``. Returns ``(rho, psi, beta, nis,
-    rejected, repaired)``.
+    thresholds from :func:`gate_thresholds`). The bundle's class chooses the blocks when the
+    caller compiles: the EKF's, the unscented filter's (its weights), the iterated EKF's (its
+    iteration count and tolerance) or the EKF's in inverse-range coordinates (its largest
+    range). Returns ``(rho, psi, beta, nis, rejected, repaired)``.
     """
-    if kind == EST_IEKF:
-        o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = iekf_update(
-            x, Px, i, meas, R, gate, int(epar[0]), epar[1])
-    else:
-        p00, p01, p02, p11, p12, p22 = load_covariance(Px, i, 0)
-        g = Gaussian(x[i, 0], x[i, 1], x[i, 2], p00, p01, p02, p11, p12, p22)
-        if kind == EST_UKF:
-            o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = ukf_update_block(
-                g, meas, R, gate, UkfWeights(epar[0], epar[1], epar[2], epar[3]))
-        else:
-            o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = ekf_update_block(
-                g, meas, R, gate)
-    if kind == EST_MP_EKF:
-        # inverse range kept in [1/max_range, 1/rho_floor]; repair on P_m; back to polar
-        o0 = clamp(o0, 1.0 / epar[0], 1.0 / rho_floor)
-        repaired = _store_repaired(Pp, i, q00, q01, q02, q11, q12, q22, eig_floor)
-        o0, p00, p01, p02 = inverse_range_block(o0, Pp[i, 0, 0], Pp[i, 0, 1], Pp[i, 0, 2])
-        Pp[i, 0, 0] = p00
-        Pp[i, 0, 1] = Pp[i, 1, 0] = p01
-        Pp[i, 0, 2] = Pp[i, 2, 0] = p02
-        return o0, o1, o2, nis, rej, repaired
-    if o0 < rho_floor:
-        o0 = rho_floor
-    repaired = _store_repaired(Pp, i, q00, q01, q02, q11, q12, q22, eig_floor)
+    o0, o1, o2, q00, q01, q02, q11, q12, q22, nis, _, rej = _update_moments(est, x, Px, i, meas, R, gate)
+    o0, o1, o2, repaired = _to_polar(est, o0, o1, o2, (q00, q01, q02, q11, q12, q22), i, rho_floor,
+                                     eig_floor, Pp)
     return o0, o1, o2, nis, rej, repaired
 
 
@@ -533,45 +582,82 @@ def _store_repaired(P, i, p00, p01, p02, p11, p12, p22, floor):
     return repair(P[i], floor)
 
 
+def _predict_moments(est, g, inp, trig, Q):
+    """The estimator's prediction of one follower's polar posterior ``g`` in its own
+    coordinates: the return of :func:`~omniform.estimation.blocks.ekf_predict_block`
+    (compiled hook)."""
+    raise NotImplementedError("a compiled hook: called from compiled code only")
+
+
+@overload(_predict_moments, **_OVERLOAD)
+def _ov_predict_moments(est, g, inp, trig, Q):
+    cls = params_class(est)
+    if cls is UkfParams:
+        def impl(est, g, inp, trig, Q):
+            return ukf_predict_block(g, inp, Q, UkfWeights(est.lam, est.wm0, est.wc0, est.wi))
+    elif cls is MpEkfParams:
+        def impl(est, g, inp, trig, Q):
+            n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(g, inp, trig, Q)
+            n0, o00, o01, o02 = inverse_range_block(n0, o00, o01, o02)
+            return n0, n1, n2, o00, o01, o02, o11, o12, o22
+    elif cls is EkfParams or cls is IekfParams:
+        def impl(est, g, inp, trig, Q):
+            return ekf_predict_block(g, inp, trig, Q)
+    else:
+        return None
+    return impl
+
+
+def _keep_linearisation(est, i, g, inp, Q, out_x, out_Px):
+    """What the estimator keeps of the prediction for its next update (compiled hook): the
+    iterated EKF the posterior, inputs and noise it relinearises from; the others nothing."""
+    raise NotImplementedError("a compiled hook: called from compiled code only")
+
+
+@overload(_keep_linearisation, **_OVERLOAD)
+def _ov_keep_linearisation(est, i, g, inp, Q, out_x, out_Px):
+    cls = params_class(est)
+    if cls is IekfParams:
+        def impl(est, i, g, inp, Q, out_x, out_Px):
+            out_x[i, 3] = g.s0
+            out_x[i, 4] = g.s1
+            out_x[i, 5] = g.s2
+            out_x[i, 6] = inp.vf
+            out_x[i, 7] = inp.wf
+            out_x[i, 8] = inp.vl
+            out_x[i, 9] = inp.wl
+            out_x[i, 10] = inp.d
+            out_x[i, 11] = inp.dt
+            out_x[i, 12] = 1.0
+            store_covariance(out_Px, i, 3, g.p00, g.p01, g.p02, g.p11, g.p12, g.p22)
+            store_covariance(out_Px, i, 6, Q.q00, Q.q01, Q.q02, Q.q11, Q.q12, Q.q22)
+    elif cls is EkfParams or cls is UkfParams or cls is MpEkfParams:
+        def impl(est, i, g, inp, Q, out_x, out_Px):
+            pass
+    else:
+        return None
+    return impl
+
+
 @nb.njit(forceinline=True, **_JIT)
-def estimator_predict_block(kind, epar, i, s, P, inp, trig, Qd, q_scale, out_x, out_Px):
-    """Prediction of follower ``i`` by the estimator ``kind`` from its polar posterior
-    ``s = (s0, s1, s2)``, ``P[i]`` with the :class:`~omniform.estimation.blocks.Inputs` ``inp``
-    and process noise ``q_scale Qd[i]``; writes the prior it carries to the next step (its
-    ``kernel_state``) into ``out_x[i]``, ``out_Px[i]``. ``trig`` the posterior's
-    :class:`~omniform.estimation.blocks.Trig`."""
+def estimator_predict_block(est, i, s, P, inp, trig, Qd, q_scale, out_x, out_Px):
+    """Prediction of follower ``i`` by the estimator of the parameter bundle ``est`` from its
+    polar posterior ``s = (s0, s1, s2)``, ``P[i]`` with the
+    :class:`~omniform.estimation.blocks.Inputs` ``inp`` and process noise ``q_scale Qd[i]``;
+    writes the prior it carries to the next step (its ``kernel_state``) into ``out_x[i]``,
+    ``out_Px[i]``. ``trig`` the posterior's :class:`~omniform.estimation.blocks.Trig`."""
     s0, s1, s2 = s
-    vf, wf, vl, wl, d, dt = inp
     p00, p01, p02, p11, p12, p22 = load_covariance(P, i, 0)
     g = Gaussian(s0, s1, s2, p00, p01, p02, p11, p12, p22)
     Q = ProcessCovariance(Qd[i, 0, 0] * q_scale, 0.5 * (Qd[i, 0, 1] + Qd[i, 1, 0]) * q_scale,
                           0.5 * (Qd[i, 0, 2] + Qd[i, 2, 0]) * q_scale, Qd[i, 1, 1] * q_scale,
                           0.5 * (Qd[i, 1, 2] + Qd[i, 2, 1]) * q_scale, Qd[i, 2, 2] * q_scale)
-    if kind == EST_UKF:
-        n0, n1, n2, o00, o01, o02, o11, o12, o22 = ukf_predict_block(
-            g, inp, Q, UkfWeights(epar[0], epar[1], epar[2], epar[3]))
-    else:
-        n0, n1, n2, o00, o01, o02, o11, o12, o22 = ekf_predict_block(g, inp, trig, Q)
-    if kind == EST_MP_EKF:
-        n0, o00, o01, o02 = inverse_range_block(n0, o00, o01, o02)
+    n0, n1, n2, o00, o01, o02, o11, o12, o22 = _predict_moments(est, g, inp, trig, Q)
     out_x[i, 0] = n0
     out_x[i, 1] = n1
     out_x[i, 2] = n2
     store_covariance(out_Px, i, 0, o00, o01, o02, o11, o12, o22)
-    if kind == EST_IEKF:
-        # keep what the next update's iterates relinearise from
-        out_x[i, 3] = s0
-        out_x[i, 4] = s1
-        out_x[i, 5] = s2
-        out_x[i, 6] = vf
-        out_x[i, 7] = wf
-        out_x[i, 8] = vl
-        out_x[i, 9] = wl
-        out_x[i, 10] = d
-        out_x[i, 11] = dt
-        out_x[i, 12] = 1.0
-        store_covariance(out_Px, i, 3, p00, p01, p02, p11, p12, p22)
-        store_covariance(out_Px, i, 6, Q.q00, Q.q01, Q.q02, Q.q11, Q.q12, Q.q22)
+    _keep_linearisation(est, i, g, inp, Q, out_x, out_Px)
 
 @nb.njit(forceinline=True, **_JIT)
 def window_sum(ring, i, lo, n):
@@ -692,8 +778,10 @@ class LoopConstants(NamedTuple):
         Seconds without an accepted measurement after which a follower is lost.
     stop_lost : bool
         Zero commands for a lost follower.
-    kind : int
-        The estimator's ``kernel_id``; ``epar`` its ``kernel_params``.
+    est : NamedTuple
+        The estimator's parameter bundle
+        (:func:`~omniform.estimation.blocks.estimator_params`): its class chooses the
+        estimator's blocks when the step compiles.
     ccode, cpar
         The packed controller and safety filter (:func:`pack_controller`).
     """
@@ -708,8 +796,7 @@ class LoopConstants(NamedTuple):
     alarm: np.ndarray
     lost_timeout: float
     stop_lost: bool
-    kind: int
-    epar: np.ndarray
+    est: tuple
     ccode: int
     cpar: np.ndarray
 
@@ -777,8 +864,8 @@ def loop_step_block(const, state, inp, out, work):
     # every array taken out of its bundle once (an attribute read in a loop would take and
     # drop a reference each time)
     R, Qd, s_des, gains, d = const.R, const.Qd, const.s_des, const.gains, const.d
-    fpar, gate, alarm, epar, cpar = const.fpar, const.gate, const.alarm, const.epar, const.cpar
-    lost_timeout, stop_lost, kind, ccode = const.lost_timeout, const.stop_lost, const.kind, const.ccode
+    fpar, gate, alarm, est, cpar = const.fpar, const.gate, const.alarm, const.est, const.cpar
+    lost_timeout, stop_lost, ccode = const.lost_timeout, const.stop_lost, const.ccode
     s_prior, P_prior, cst = state.s_prior, state.P_prior, state.cst
     unseen, nis_ring, dof_ring = state.unseen, state.nis_ring, state.dof_ring
     y, vl, wl, step, dt_pred, q_scale = inp.y, inp.vl, inp.wl, inp.step, inp.dt_pred, inp.q_scale
@@ -797,7 +884,7 @@ def loop_step_block(const, state, inp, out, work):
         m1 = 0.0 if math.isnan(y[i, 1]) else 1.0
         was_lost = unseen[i] * dt > lost_timeout
         s0, s1, s2, nis_i, rej, repaired[i] = estimator_update_block(
-            kind, epar, s_prior, P_prior, i, Measurement(y[i, 0], y[i, 1], m0, m1),
+            est, s_prior, P_prior, i, Measurement(y[i, 0], y[i, 1], m0, m1),
             MeasurementCovariance(R[i, 0, 0], R[i, 0, 1], R[i, 1, 1]), Gate(g1, g2, was_lost),
             rho_floor, eig_floor, P_post,
         )
@@ -841,7 +928,7 @@ def loop_step_block(const, state, inp, out, work):
         if stop_lost and lost[i]:
             u_f[i, 0] = 0.0
             u_f[i, 1] = 0.0
-        estimator_predict_block(kind, epar, i, (s_post[i, 0], s_post[i, 1], s_post[i, 2]), P_post,
+        estimator_predict_block(est, i, (s_post[i, 0], s_post[i, 1], s_post[i, 2]), P_post,
                                 Inputs(u_f[i, 0], u_f[i, 1], vl, wl, d[i], dt_pred),
                                 Trig(trig[i, 0], trig[i, 1], trig[i, 2], trig[i, 3]), Qd, q_scale,
                                 s_prior, P_prior)
@@ -864,27 +951,25 @@ def node_step(const, state, inp, out):
 
 
 @nb.njit(**_JIT)
-def predict_followers_block(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x,
-                            out_Px):
+def predict_followers_block(est, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x, out_Px):
     """Prediction of ``q`` followers from the polar posterior ``(s_post, P_post)`` over ``dt``
-    seconds with process noise ``q_scale Qd`` by the estimator ``kind``; writes its
+    seconds with process noise ``q_scale Qd`` by the estimator of the parameter bundle ``est``; writes its
     ``kernel_state`` into ``out_x``, ``out_Px`` (:func:`estimator_predict_block`)."""
     for i in range(s_post.shape[0]):
         s0 = s_post[i, 0]
         s1 = s_post[i, 1]
         s2 = s_post[i, 2]
         g = s1 + s2
-        estimator_predict_block(kind, epar, i, (s0, s1, s2), P_post,
+        estimator_predict_block(est, i, (s0, s1, s2), P_post,
                                 Inputs(u_f[i, 0], u_f[i, 1], vl, wl, d[i], dt),
                                 Trig(math.cos(g), math.sin(g), math.cos(s1), math.sin(s1)),
                                 Qd, q_scale, out_x, out_Px)
 
 
 @nb.njit(**_JIT)
-def node_predict(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x, out_Px):
+def node_predict(est, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x, out_Px):
     """Prediction of ``q`` followers from the polar posterior ``(s_post, P_post)`` over ``dt``
-    seconds with process noise ``q_scale Qd`` by the estimator ``kind``; writes its
+    seconds with process noise ``q_scale Qd`` by the estimator of the parameter bundle ``est``; writes its
     ``kernel_state`` into ``out_x``, ``out_Px`` (:func:`omniform.simulation.closed_loop_predict`
     with a per-call ``dt``; :func:`predict_followers_block`)."""
-    predict_followers_block(kind, epar, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x,
-                            out_Px)
+    predict_followers_block(est, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x, out_Px)

@@ -58,10 +58,10 @@ ROOT = Path(__file__).resolve().parent
 #: ``benchmarks/bench_compile.py``. A busy machine takes longer.
 COMPILE_TIMES = {
     "campaign-soa": "about 15 s",
-    "campaign-scalar": "about 30 s",
+    "campaign-scalar": "about 20 s",
     "particle-filter": "a few seconds",
     "formation-filter": "about 20 s",
-    "on-robot-step": "about 20 s",
+    "on-robot-step": "about 15 s",
 }
 
 

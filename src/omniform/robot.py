@@ -19,6 +19,7 @@ from .sensing import beta_from_view_angles
 from .simulation.params import LoopParams
 from .compiled import (LoopConstants, NodeState, StepInputs, StepOutputs, initial_controller_state,
                        node_predict, node_step, pack_controller, pack_params)
+from .estimation.blocks import estimator_params
 from .jit import COMPILE_TIMES, compile_note
 from .simulation.step import LoopState, closed_loop_predict, closed_loop_update
 
@@ -142,7 +143,7 @@ class FormationNode:
             x, Px = est.kernel_state(self._belief)
             self._x = np.ascontiguousarray(x, dtype=float)
             self._Px = np.ascontiguousarray(Px, dtype=float)
-            self._epar = np.ascontiguousarray(est.kernel_params(), dtype=float)
+            self._est = estimator_params(est)
         self._unseen = np.zeros(q, dtype=np.int64)
         self._nis_ring = np.zeros((q, W))
         self._dof_ring = np.zeros((q, W), dtype=np.int64)
@@ -162,8 +163,8 @@ class FormationNode:
             # node_step's constants, gathered once (the call is the on-robot hot path)
             self._const = LoopConstants(
                 *self._arrays, self._fpar, self._gate, np.asarray(params.nis_alarm, dtype=float),
-                float(params.lost_timeout), bool(params.on_lost == "stop"), int(est.kernel_id),
-                self._epar, int(self._ccode), self._cpar)
+                float(params.lost_timeout), bool(params.on_lost == "stop"), self._est,
+                int(self._ccode), self._cpar)
 
     @classmethod
     def from_scenario(cls, sc: Scenario, compiled: bool | None = None) -> "FormationNode":
@@ -287,8 +288,8 @@ class FormationNode:
             self._ctrl = initial_controller_state(p.controller, self.prior.s, u_l)
         if dt is not None and self._last is not None:
             s_prev, P_prev, u_prev, vl_prev, wl_prev = self._last
-            node_predict(p.estimator.kernel_id, self._epar, s_prev, P_prev, u_prev, vl_prev,
-                         wl_prev, d, dt, Qd, dt / p.dt, self._x, self._Px)
+            node_predict(self._est, s_prev, P_prev, u_prev, vl_prev, wl_prev, d, dt, Qd, dt / p.dt,
+                         self._x, self._Px)
         s, P, u_f, nis = np.empty((q, 3)), np.empty((q, 3, 3)), np.empty((q, 2)), np.empty(q)
         rejected, lost, diverging, repaired, safe = (np.empty(q, dtype=np.bool_), np.empty(q, dtype=np.bool_),
                                                      np.empty(q, dtype=np.bool_), np.empty(q, dtype=np.bool_),

@@ -21,6 +21,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from ..estimation import nees_band
+from ..estimation.blocks import estimator_params
 from ..estimation.base import ALL as ALL_CAPABILITIES, Capabilities, intersect, refusal
 from ..estimation.registry import make_estimator
 from ..files import FileError, read_json, write_json, write_npz
@@ -395,7 +396,7 @@ def scalar_constants(sc, params, static) -> RunConstants:
         R=static.R, s_des=static.s_des, gains=static.gains, fpar=static.fpar, gate=gate,
         alarm=np.ascontiguousarray(params.nis_alarm, dtype=float),
         lost_timeout=float(params.lost_timeout), stop_lost=params.on_lost == "stop",
-        est_kind=int(est.kernel_id), epar=np.ascontiguousarray(est.kernel_params(), dtype=float),
+        est=estimator_params(est),
         ccode=int(static.ccode), cpar=static.cpar,
         proc_chol=np.ascontiguousarray(static.chol, dtype=float), fault_par=fault_par,
         blob=blob_table(sc, static.t, params.q))

@@ -71,8 +71,10 @@ class RunConstants(NamedTuple):
         Seconds without an accepted measurement after which a follower is lost, s.
     stop_lost : bool
         Zero commands for a lost follower (``estimator.on_lost = stop``).
-    est_kind : int
-        The estimator's ``kernel_id``; ``epar`` its ``kernel_params``.
+    est : NamedTuple
+        The estimator's parameter bundle
+        (:func:`omniform.estimation.blocks.estimator_params`): its class chooses the
+        estimator's blocks when the kernel compiles.
     ccode, cpar
         The packed controller and safety filter (:func:`omniform.compiled.pack_controller`).
     proc_chol : ndarray, shape (q, 3, 3) or (0, 3, 3)
@@ -95,8 +97,7 @@ class RunConstants(NamedTuple):
     alarm: np.ndarray
     lost_timeout: float
     stop_lost: bool
-    est_kind: int
-    epar: np.ndarray
+    est: tuple
     ccode: int
     cpar: np.ndarray
     proc_chol: np.ndarray
@@ -262,7 +263,6 @@ def run_chunk(k0, const, state, noise, acc, rec):
     fpar = const.fpar
     gate = const.gate
     alarm = const.alarm
-    epar = const.epar
     cpar = const.cpar
     proc_chol = const.proc_chol
     acc_rho = acc.acc_rho
@@ -283,7 +283,7 @@ def run_chunk(k0, const, state, noise, acc, rec):
     rec_nis = rec.nis
     lost_timeout = const.lost_timeout
     stop_lost = const.stop_lost
-    est_kind = const.est_kind
+    est = const.est
     ccode = const.ccode
     B = leader.shape[0]
     C = meas_noise.shape[1]
@@ -318,7 +318,7 @@ def run_chunk(k0, const, state, noise, acc, rec):
     marker = np.empty((q, 2))
     ang = np.empty((q, 3))
     loop_const = LoopConstants(R, Qd, s_des, gains, d, fpar, gate, alarm, lost_timeout, stop_lost,
-                               est_kind, epar, ccode, cpar)
+                               est, ccode, cpar)
     out = StepOutputs(post, Ppost, uf, nis, rejected, lost, diverging, repaired, safe)
     for b in range(B):
         trial = NodeState(state.s_prior[b], state.P_prior[b], state.ctrl[b], state.unseen[b],

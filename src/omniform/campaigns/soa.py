@@ -53,9 +53,10 @@ stage's packed instructions.
 
 :data:`BLOCKS` and :data:`CAPABILITIES` declare what the kernel implements (the campaign
 engine's ``PATHS`` refuses from them what it does not). The estimator is chosen by the class of
-its lane bundle when the loop compiles (:data:`ESTIMATOR_LANES`); the stages of the estimators
-other than the EKF are compiled once as functions of their own, so that they neither lengthen the EKF's compilation nor compile
-again for each noise mode. Noise comes either from the trials' numpy streams (``rng="exact"``, the
+its parameter bundle when the loop compiles
+(:data:`~omniform.estimation.blocks.ESTIMATOR_PARAMS`); the stages of the estimators other
+than the EKF are compiled once as functions of their own, so that they neither lengthen the
+EKF's compilation nor compile again for each noise mode. Noise comes either from the trials' numpy streams (``rng="exact"``, the
 numbers of ``simulate``) or in place from the counter-based generator of
 :mod:`omniform.campaigns.rng` (``rng="counter"``, the default). Trial blocks run on numba's
 threads; each trial's arithmetic is the same whatever the thread count or batch size.
@@ -69,17 +70,17 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numba as nb
-from numba.core import types as nbtypes
 from numba.extending import overload
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
 from ..blocks import det_jbar, euler_transition
-from ..compiled import EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF
 from ..control.blocks import Limits, feedback_linearization_block
 from ..estimation.base import Capabilities
-from ..estimation.blocks import (Gate, Gaussian, Inputs, Measurement, MeasurementCovariance,
-                                 ProcessCovariance, Trig, UkfWeights, clamp, covariance_ok,
+from ..estimation.blocks import (EkfParams, Gate, Gaussian, IekfParams, Inputs, Measurement,
+                                 MeasurementCovariance, MpEkfParams, ProcessCovariance, Trig,
+                                 UkfParams, UkfWeights, clamp, covariance_ok, estimator_params,
+                                 params_class,
                                  ekf_predict_block, ekf_update_block, iekf_linearize_block, nees_block,
                                  iekf_smooth_block, inverse_range_block, lift_eigenvalues,
                                  ukf_predict_block, ukf_update_block)
@@ -272,46 +273,6 @@ class Faults(NamedTuple):
     blob: np.ndarray
     u: object
     n: object
-
-
-class EkfLanes(NamedTuple):
-    """Selects the EKF's stages (it has no parameters of its own)."""
-
-
-class UkfLanes(NamedTuple):
-    """The UKF's weights (``UKF.kernel_params``): ``lam``, ``Wm0``, ``Wc0``, ``Wi``."""
-
-    lam: float
-    wm0: float
-    wc0: float
-    wi: float
-
-
-class IekfLanes(NamedTuple):
-    """The iterated EKF's iteration count and tolerance (``IEKF.kernel_params``)."""
-
-    iterations: int
-    tol: float
-
-
-class MpEkfLanes(NamedTuple):
-    """The inverse-range EKF's largest range (``MPEKF.kernel_params``)."""
-
-    max_range: float
-
-
-#: The estimators' lane bundles by ``kernel_id``: each built from the estimator's own
-#: ``kernel_params`` (:func:`estimator_lanes`).
-ESTIMATOR_LANES = {EST_EKF: EkfLanes, EST_UKF: UkfLanes, EST_IEKF: IekfLanes, EST_MP_EKF: MpEkfLanes}
-
-
-def estimator_lanes(est):
-    """The lane bundle of the estimator ``est`` (its class selects the compiled stages)."""
-    cls = ESTIMATOR_LANES[int(est.kernel_id)]
-    p = np.asarray(est.kernel_params(), dtype=float).ravel()
-    if cls is IekfLanes:
-        return IekfLanes(int(p[0]), float(p[1]))
-    return cls(*(float(v) for v in p[: len(cls._fields)]))
 
 
 # ---------------------------------------------------------------------------- blocks
@@ -556,7 +517,7 @@ def update_stage(Z, ring, blk, i, slot, cst, fol):
 @nb.njit(**_OWN_STAGE)
 def ukf_update_stage(Z, ring, blk, i, slot, cst, fol, est):
     """:func:`update_stage` with the unscented update (:func:`ukf_update_block`); ``est`` the
-    :class:`UkfLanes` weights."""
+    :class:`UkfParams` weights."""
     dt, lost_timeout, rho_floor = cst.dt, cst.lost_timeout, cst.rho_floor
     gate1, gate2 = cst.gate1, cst.gate2
     R = MeasurementCovariance(fol.R00, fol.R01, fol.R11)
@@ -581,7 +542,7 @@ def mp_update_stage(Z, ring, blk, i, slot, cst, fol, est):
     (:class:`omniform.estimation.mp_ekf.MPEKF`): the EKF update on ``m = (1/rho, psi, beta)``
     (``C`` is the same), the inverse range kept in ``[1/max_range, 1/rho_floor]``; the health
     checks and the repair then act on ``P_m``, and :func:`mp_polar_stage` converts.
-    ``est`` is the :class:`MpEkfLanes` bundle."""
+    ``est`` is the :class:`MpEkfParams` bundle."""
     dt, lost_timeout, rho_floor = cst.dt, cst.lost_timeout, cst.rho_floor
     gate1, gate2 = cst.gate1, cst.gate2
     R = MeasurementCovariance(fol.R00, fol.R01, fol.R11)
@@ -842,7 +803,7 @@ def control_predict_stage(Z, blk, i, cst, st, fol, ukf):
     prediction and the world step (:func:`unicycle_block`); the prediction replaces the
     posterior in ``Z``.
 
-    ``ukf`` ``None``: the EKF prediction (:func:`ekf_predict_block`); a :class:`UkfLanes`
+    ``ukf`` ``None``: the EKF prediction (:func:`ekf_predict_block`); a :class:`UkfParams`
     bundle: the unscented one (:func:`ukf_predict_block`). The choice is made when the stage
     compiles.
 
@@ -1029,9 +990,10 @@ def select(a, n, k):
 
 # ---------------------------------------------------------------------------- estimators
 #
-# The estimator's stages are chosen by the class of its lane bundle (:data:`ESTIMATOR_LANES`)
-# when the loop compiles: each hook below is overloaded on that type, so a scenario's loop
-# types and compiles the stages of its own estimator only.
+# The estimator's stages are chosen by the class of its parameter bundle
+# (:data:`omniform.estimation.blocks.ESTIMATOR_PARAMS`) when the loop compiles: each hook below
+# is overloaded on that type, so a scenario's loop types and compiles the stages of its own
+# estimator only.
 
 
 def estimator_update(est, Z, ring, blk, i, cst, st, fol):
@@ -1052,23 +1014,19 @@ def estimator_control_predict(est, Z, blk, i, cst, st, fol):
     raise NotImplementedError("a compiled hook: called from the loop only")
 
 
-def _lanes_class(ty):
-    return getattr(ty, "instance_class", None) if isinstance(ty, nbtypes.BaseNamedTuple) else None
-
-
 @overload(estimator_update, jit_options=dict(cache=True, error_model="numpy"))
 def _ov_estimator_update(est, Z, ring, blk, i, cst, st, fol):
-    cls = _lanes_class(est)
-    if cls is EkfLanes:
+    cls = params_class(est)
+    if cls is EkfParams:
         def impl(est, Z, ring, blk, i, cst, st, fol):
             update_stage(Z, ring, blk, i, st.slot, cst, fol)
-    elif cls is UkfLanes:
+    elif cls is UkfParams:
         def impl(est, Z, ring, blk, i, cst, st, fol):
             ukf_update_stage(Z, ring, blk, i, st.slot, cst, fol, est)
-    elif cls is MpEkfLanes:
+    elif cls is MpEkfParams:
         def impl(est, Z, ring, blk, i, cst, st, fol):
             mp_update_stage(Z, ring, blk, i, st.slot, cst, fol, est)
-    elif cls is IekfLanes:
+    elif cls is IekfParams:
         def impl(est, Z, ring, blk, i, cst, st, fol):
             iekf_first_stage(Z, blk, i, cst, st, fol)
             if st.k > 0:
@@ -1083,10 +1041,10 @@ def _ov_estimator_update(est, Z, ring, blk, i, cst, st, fol):
 
 @overload(estimator_after_update, jit_options=dict(cache=True, error_model="numpy"))
 def _ov_estimator_after_update(est, Z, blk, i):
-    if _lanes_class(est) is MpEkfLanes:  # the repair acts on P_m; downstream reads polar
+    if params_class(est) is MpEkfParams:  # the repair acts on P_m; downstream reads polar
         def impl(est, Z, blk, i):
             mp_polar_stage(Z, blk, i)
-    elif _lanes_class(est) in (EkfLanes, UkfLanes, IekfLanes):
+    elif params_class(est) in (EkfParams, UkfParams, IekfParams):
         def impl(est, Z, blk, i):
             pass
     else:
@@ -1096,19 +1054,19 @@ def _ov_estimator_after_update(est, Z, blk, i):
 
 @overload(estimator_control_predict, jit_options=dict(cache=True, error_model="numpy"))
 def _ov_estimator_control_predict(est, Z, blk, i, cst, st, fol):
-    cls = _lanes_class(est)
-    if cls is UkfLanes:
+    cls = params_class(est)
+    if cls is UkfParams:
         def impl(est, Z, blk, i, cst, st, fol):
             control_ukf_predict_stage(Z, blk, i, cst, st, fol, est)
-    elif cls is IekfLanes:
+    elif cls is IekfParams:
         def impl(est, Z, blk, i, cst, st, fol):
             iekf_keep_stage(Z, blk, i)
             control_predict_stage(Z, blk, i, cst, st, fol, None)
-    elif cls is MpEkfLanes:
+    elif cls is MpEkfParams:
         def impl(est, Z, blk, i, cst, st, fol):
             control_predict_stage(Z, blk, i, cst, st, fol, None)
             mp_polar_stage(Z, blk, i)
-    elif cls is EkfLanes:
+    elif cls is EkfParams:
         def impl(est, Z, blk, i, cst, st, fol):
             control_predict_stage(Z, blk, i, cst, st, fol, None)
     else:
@@ -1132,9 +1090,9 @@ def soa_chunk(blocks, k0, C, cst, tab, lanes, acc, est, meas, proc, faults, rec)
     distance, each step's 3q-state NEES, ``|det J_bar|`` of follower 1 at the step's place in
     its tract and at the tract's end its median.
 
-    The run's parts are chosen by type when the loop compiles: ``est`` the estimator's lane
-    bundle (:data:`ESTIMATOR_LANES`); ``meas`` the measurement normals (C, q, 3, blocks,
-    LANES), or ``None`` to draw them in place from the counter-based generator keyed by
+    The run's parts are chosen by type when the loop compiles: ``est`` the estimator's
+    parameter bundle (:data:`~omniform.estimation.blocks.ESTIMATOR_PARAMS`); ``meas`` the
+    measurement normals (C, q, 3, blocks, LANES), or ``None`` to draw them in place from the counter-based generator keyed by
     ``cst.seed`` and each lane's trial; ``proc`` the truth's :class:`ProcessNoise` or ``None``
     (none); ``faults`` the :class:`Faults` or ``None``; ``rec`` the :class:`Records` or ``None``.
     For the iterated EKF the rows of ``Z`` are ``(NZ + NE) * LANES`` long (its own lane
@@ -1408,8 +1366,8 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     W = params.nis_window
     nblk = (B + LANES - 1) // LANES
     leader, followers, prior = initial_state(sc, params, B)
-    est = estimator_lanes(params.estimator)
-    nz = NZ + NE if isinstance(est, IekfLanes) else NZ
+    est = estimator_params(params.estimator)
+    nz = NZ + NE if isinstance(est, IekfParams) else NZ
     Zv = np.zeros((nblk, q, nz, LANES))
     Zv[:, :, _VF0:_VF0 + 3] = np.moveaxis(_lanes(np.moveaxis(followers, 0, -1), nblk), 2, 0)
     # the estimator's own moments (kernel_state: the polar ones but for the inverse-range EKF)

@@ -53,7 +53,8 @@ from ..blocks import euler_transition, polar_rates
 from ..vmath import vatan2, vsincos, vwrap
 
 __all__ = ["Gaussian", "Measurement", "Gate", "MeasurementCovariance", "ProcessCovariance", "Inputs", "Trig",
-           "UkfWeights", "masked_innovation_block", "keep_prior_block", "ekf_update_block", "covariance_ok",
+           "UkfWeights", "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "EkfParams", "UkfParams", "IekfParams",
+           "MpEkfParams", "ESTIMATOR_PARAMS", "estimator_params", "params_class", "masked_innovation_block", "keep_prior_block", "ekf_update_block", "covariance_ok",
            "clamp", "covariance_predict_block", "ekf_predict_block", "iekf_smooth_block",
            "iekf_linearize_block", "ukf_sigma_block", "ukf_update_block", "ukf_predict_block",
            "inverse_range_block", "eigh3", "lift_eigenvalues", "adjugate3", "nees_block"]
@@ -149,6 +150,66 @@ class UkfWeights(NamedTuple):
     wm0: float
     wc0: float
     wi: float
+
+
+# ---------------------------------------------------------------------------- estimators
+#
+# Which estimator a compiled loop runs is chosen by type, when the loop compiles: each host
+# takes the estimator's parameter bundle below, and its hooks are overloaded on the bundle's
+# class, so a loop types and compiles the blocks of its own estimator only.
+
+#: ``kernel_id`` of the estimators with compiled blocks (``Estimator.kernel_id``).
+EST_EKF, EST_MP_EKF, EST_UKF, EST_IEKF = 0, 1, 2, 3
+
+
+class EkfParams(NamedTuple):
+    """Selects the EKF's blocks (it has no parameters of its own)."""
+
+
+class UkfParams(NamedTuple):
+    """The UKF's weights (``UKF.kernel_params``): ``lam``, ``Wm0``, ``Wc0``, ``Wi``."""
+
+    lam: float
+    wm0: float
+    wc0: float
+    wi: float
+
+
+class IekfParams(NamedTuple):
+    """The iterated EKF's iteration count and tolerance (``IEKF.kernel_params``)."""
+
+    iterations: int
+    tol: float
+
+
+class MpEkfParams(NamedTuple):
+    """The inverse-range EKF's largest range (``MPEKF.kernel_params``)."""
+
+    max_range: float
+
+
+#: The estimators' parameter bundles by ``kernel_id``, each built from the estimator's own
+#: ``kernel_params`` (:func:`estimator_params`).
+ESTIMATOR_PARAMS = {EST_EKF: EkfParams, EST_UKF: UkfParams, EST_IEKF: IekfParams, EST_MP_EKF: MpEkfParams}
+
+
+def estimator_params(est):
+    """The parameter bundle of the estimator ``est``; its class selects the compiled blocks.
+
+    Raises ``KeyError`` for an estimator without compiled blocks (``kernel_id`` not in
+    :data:`ESTIMATOR_PARAMS`)."""
+    cls = ESTIMATOR_PARAMS[int(est.kernel_id)]
+    p = np.asarray(est.kernel_params(), dtype=float).ravel()
+    if cls is IekfParams:
+        return IekfParams(int(p[0]), float(p[1]))
+    return cls(*(float(v) for v in p[: len(cls._fields)]))
+
+
+def params_class(ty):
+    """The bundle class of a numba type (in an overload), or ``None`` for another type."""
+    from numba.core import types as nbtypes
+
+    return getattr(ty, "instance_class", None) if isinstance(ty, nbtypes.BaseNamedTuple) else None
 
 
 @nb.njit(**_JIT)
