@@ -189,7 +189,8 @@ class Estimator(ABC):
         return Gaussian(np.asarray(x, dtype=float), np.asarray(Px, dtype=float))
 
     def kernel_params(self) -> np.ndarray:
-        """Float parameters of the compiled block (see :mod:`omniform.compiled`)."""
+        """Float parameters of the compiled blocks, packed into the estimator's parameter bundle
+        (:func:`omniform.estimation.blocks.estimator_params`)."""
         return np.zeros(0)
 
     @classmethod
