@@ -83,15 +83,38 @@ for kind in ("ekf", "ukf"):
     compiled.estimator_predict_block(est, 0, (1.0, 0.1, 0.2), Pp, eb.Inputs(0.1, 0.0, 0.1, 0.0, 0.2, 0.1),
                                      eb.Trig(1.0, 0.0, 1.0, 0.0), np.zeros((q, 3, 3)), 1.0, x, Px)
     print(json.dumps({n: len(getattr(eb, n).signatures) - before[n] for n in NAMES}))
+
+import numba as nb
+
+CONTROL = ("_sinusoid_control", "_active_control", "_dynamic_extension_control", "safety_block")
+
+
+@nb.njit
+def control(ctrl, safe, cst, s_post, u, d, active, A, b, C):
+    v = compiled.controller_block(ctrl, cst, 0, 1.0, 0.1, 0.2, 0.01, (1.0, 0.0, 1.0, 0.0),
+                                  compiled.Formation(1.0, 0.5, 1.0, 1.0, 0.2), 0.1, 0.0, 0.1,
+                                  compiled.Limits(0.05, 1.0, 1.0, False, False))
+    compiled.safety_stage(safe, s_post, u, 0.1, d, active, A, b, C)
+    return v
+
+
+for ctrl, safe in ((compiled.PaperControl(), compiled.NoSafety()),
+                   (compiled.ActiveControl(0.3, 1.0, 0.2, 0.05, 2.0), compiled.SafetyFilter(0.5, 1.0))):
+    before = {n: len(getattr(compiled, n).signatures) for n in CONTROL}
+    s_post = np.array([[1.0, 0.1, 0.2], [1.5, -0.4, 0.1]])
+    control(ctrl, safe, np.zeros((q, 2)), s_post, np.ones((q, 2)), np.full(q, 0.2), np.zeros(q, np.bool_),
+            np.empty((q, 2)), np.empty(q), np.empty((1 + q + q * (q - 1) // 2, 2)))
+    print(json.dumps({n: len(getattr(compiled, n).signatures) - before[n] for n in CONTROL}))
 """
 
 
 @pytest.mark.slow
-def test_the_scalar_host_compiles_only_the_estimator_it_is_given(tmp_path):
+def test_the_scalar_host_compiles_only_the_components_it_is_given(tmp_path):
     """From an empty cache, the scalar host's update and prediction for the EKF's parameter
     bundle type the EKF's blocks and none of the unscented filter's, the iterated EKF's or the
     inverse-range EKF's (the bundle's class chooses them when the host compiles); the UKF's
-    bundle, next in the same process, types the UKF's blocks and nothing of the others."""
+    bundle, next in the same process, types the UKF's blocks and nothing of the others. The
+    same for the controller's and the safety filter's bundles."""
     import json
     import os
     import subprocess
@@ -100,10 +123,15 @@ def test_the_scalar_host_compiles_only_the_estimator_it_is_given(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), OMNIFORM_QUIET_COMPILE="1")
     r = subprocess.run([sys.executable, "-c", _TYPED_BLOCKS], capture_output=True, text=True, env=env,
                        check=True)
-    ekf, ukf = (json.loads(line) for line in r.stdout.strip().splitlines()[-2:])
+    ekf, ukf, paper, active = (json.loads(line) for line in r.stdout.strip().splitlines()[-4:])
     assert ekf["ekf_update_block"] == 1 and ekf["ekf_predict_block"] == 1, ekf
     assert all(ekf[n] == 0 for n in ("ukf_update_block", "ukf_predict_block", "iekf_smooth_block",
                                      "iekf_linearize_block", "inverse_range_block")), ekf
     assert ukf["ukf_update_block"] == 1 and ukf["ukf_predict_block"] == 1, ukf
     assert all(ukf[n] == 0 for n in ("ekf_update_block", "iekf_smooth_block", "iekf_linearize_block",
                                      "inverse_range_block")), ukf
+    # the controller and the safety filter likewise: the paper's law without a filter compiles
+    # neither another controller nor the filter; the excitation with a filter compiles those two
+    assert all(v == 0 for v in paper.values()), paper
+    assert active == {"_sinusoid_control": 0, "_active_control": 1, "_dynamic_extension_control": 0,
+                      "safety_block": 1}, active

@@ -4,8 +4,10 @@ step: the scalar host of the estimator blocks of :mod:`omniform.estimation.block
 Each block does for one follower what the batched numpy functions do for many:
 
 * :func:`controller_block` -- every compiled ``controller.kind`` (:mod:`omniform.control`) on
-  the law of eqs. (19)-(20) written once in :mod:`omniform.control.blocks`,
-  dispatched on :data:`CONTROLLER_CODES`, and :func:`safety_block`, the CBF safety filter;
+  the law of eqs. (19)-(20) written once in :mod:`omniform.control.blocks`, chosen by the class
+  of its parameter bundle (:data:`CONTROLLER_BUNDLES`) when the host compiles, and
+  :func:`safety_block`, the CBF safety filter (:func:`safety_stage`: compiled only for a
+  scenario with one);
 * :func:`estimator_update_block`, :func:`estimator_predict_block` -- the update (with the range
   floor and the covariance repair, :func:`repair`) and the prediction of the estimator chosen
   by the class of its parameter bundle when the host compiles
@@ -50,7 +52,8 @@ from .estimation.blocks import (EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF, EkfParam
 from .vmath import vsincos, vwrap
 
 __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
-           "pack_params", "ControlKernelParams", "CONTROLLER_CODES", "pack_controller",
+           "pack_params", "CONTROLLER_BUNDLES", "PaperControl", "SinusoidControl", "ActiveControl",
+           "DynamicExtensionControl", "NoSafety", "SafetyFilter", "safety_stage", "pack_controller",
            "controller_block", "safety_block", "CTRL_STATE_DIM", "node_predict",
            "initial_controller_state", "estimator_update_block", "estimator_predict_block",
            "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "transition_block", "iekf_update",
@@ -62,6 +65,9 @@ __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _JIT = dict(cache=True, error_model="numpy")
+#: The compiled hooks (overloaded on the class of a parameter bundle): each is one call of a
+#: block, inlined at numba's level into its caller; the blocks are inlined by LLVM.
+_OVERLOAD = dict(jit_options=dict(_JIT, forceinline=True), inline="always")
 
 
 class KernelParams:
@@ -106,42 +112,85 @@ def wrap(a):
     return w
 
 
-class ControlKernelParams:
-    """Names of the float parameters packed into the controller's ``cpar`` vector."""
+# ---------------------------------------------------------------------------- controllers
+#
+# The controller and the safety filter are chosen by the class of their parameter bundles when
+# a host compiles (:func:`pack_controller`): :func:`controller_block` and :func:`safety_stage`
+# are overloaded on it, so a loop compiles its own controller only, and the safety filter only
+# when the scenario has one.
 
-    AMPLITUDE, FREQUENCY, SWITCH, SIGMA_TARGET, TIME_CONSTANT, V_MIN, SAFETY, SAFE_D, SAFE_RATE = range(9)
-    SIZE = 9
+
+class PaperControl(NamedTuple):
+    """The paper's feedback-linearizing controller (eqs. 19-20; no parameters of its own)."""
 
 
-#: ``controller.kind`` -> integer code of :func:`controller_block`.
-CONTROLLER_CODES = {"paper": 0, "sinusoid": 1, "active": 2, "dynamic-extension": 3}
+class SinusoidControl(NamedTuple):
+    """The sinusoidal excitation on straight tracts (``controller.sinusoid``)."""
+
+    amplitude: float
+    frequency: float
+    turn_rate_threshold: float
+
+
+class ActiveControl(NamedTuple):
+    """The observability-aware excitation (``controller.active``)."""
+
+    amplitude_max: float
+    frequency: float
+    det_j_target: float
+    sigma_rho_target: float
+    time_constant: float
+
+
+class DynamicExtensionControl(NamedTuple):
+    """The dynamic extension for ``d = 0`` (``controller.dynamic_extension``)."""
+
+    v_min: float
+
+
+class NoSafety(NamedTuple):
+    """No safety filter."""
+
+
+class SafetyFilter(NamedTuple):
+    """The CBF safety filter: the distance it keeps (``safety.distance + safety.margin``, m) and
+    its rate ``alpha`` (1/s)."""
+
+    distance: float
+    rate: float
+
+
+#: ``controller.kind`` -> the class of its parameter bundle (the controllers with a compiled block).
+CONTROLLER_BUNDLES = {"paper": PaperControl, "sinusoid": SinusoidControl, "active": ActiveControl,
+                      "dynamic-extension": DynamicExtensionControl}
 
 #: Width of the controller-state arrays of the compiled loops (the largest ``state_dim``).
 CTRL_STATE_DIM = 2
 
 
 def pack_controller(controller, safety=None):
-    """``(code, cpar)`` of a :class:`~omniform.control.Controller` and optional
-    :class:`~omniform.control.SafetyParams` for :func:`controller_block` / :func:`safety_block`.
+    """``(ctrl, safe)``: the parameter bundles of a :class:`~omniform.control.Controller` and of
+    an optional :class:`~omniform.control.SafetyParams` for :func:`controller_block` and
+    :func:`safety_stage` (their classes choose the compiled code).
 
     Raises ``ValueError`` for a controller without a compiled block (``capabilities.compiled``).
     """
-    if not controller.capabilities.compiled or controller.kind not in CONTROLLER_CODES:
+    if not controller.capabilities.compiled or controller.kind not in CONTROLLER_BUNDLES:
         raise ValueError(f"controller.kind {controller.kind!r} has no compiled block; "
                          "use `omniform simulate`")
-    P = ControlKernelParams
-    cpar = np.zeros(P.SIZE)
     o = controller.options
     if controller.kind == "sinusoid":
-        cpar[P.AMPLITUDE], cpar[P.FREQUENCY], cpar[P.SWITCH] = o.amplitude, o.frequency, o.turn_rate_threshold
+        ctrl = SinusoidControl(float(o.amplitude), float(o.frequency), float(o.turn_rate_threshold))
     elif controller.kind == "active":
-        cpar[P.AMPLITUDE], cpar[P.FREQUENCY], cpar[P.SWITCH] = o.amplitude_max, o.frequency, o.det_j_target
-        cpar[P.SIGMA_TARGET], cpar[P.TIME_CONSTANT] = o.sigma_rho_target, o.time_constant
+        ctrl = ActiveControl(float(o.amplitude_max), float(o.frequency), float(o.det_j_target),
+                             float(o.sigma_rho_target), float(o.time_constant))
     elif controller.kind == "dynamic-extension":
-        cpar[P.V_MIN] = o.v_min
-    if safety is not None:
-        cpar[P.SAFETY], cpar[P.SAFE_D], cpar[P.SAFE_RATE] = 1.0, safety.distance + safety.margin, safety.rate
-    return CONTROLLER_CODES[controller.kind], cpar
+        ctrl = DynamicExtensionControl(float(o.v_min))
+    else:
+        ctrl = PaperControl()
+    safe = NoSafety() if safety is None else SafetyFilter(float(safety.distance + safety.margin),
+                                                          float(safety.rate))
+    return ctrl, safe
 
 
 def initial_controller_state(controller, s_hat, u_l) -> np.ndarray:
@@ -168,62 +217,97 @@ class Formation(NamedTuple):
     d: float
 
 
-@nb.njit(forceinline=True, **_JIT)
-def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt, lim):
-    """Follower ``i``'s command of the controller ``code`` (:data:`CONTROLLER_CODES`), as the
-    ``control`` method of its class in :mod:`omniform.control` computes it; the controller
-    state ``cst[i]`` (:data:`CTRL_STATE_DIM`,) is advanced in place by ``dt``.
+def controller_block(ctrl, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt, lim):
+    """Follower ``i``'s command of the controller of the parameter bundle ``ctrl``
+    (:func:`pack_controller`), as the ``control`` method of its class in
+    :mod:`omniform.control` computes it; the controller state ``cst[i]``
+    (:data:`CTRL_STATE_DIM`,) is advanced in place by ``dt`` (compiled hook: the bundle's class
+    chooses the controller when the caller compiles).
 
     ``(s0, s1, s2)`` is the estimate, ``P00`` its range variance, ``trig`` ``(cos, sin)`` of
     ``gamma = psi + beta`` and of ``psi`` (``cg, sg, cp, sp``), ``form`` the follower's
     :class:`Formation`, ``lim`` the :class:`Limits`. Returns ``(v_F, omega_F)``.
     """
-    cg, sg, cp, sp = trig
-    rho_des, psi_des, k1, k2, d = form
-    rho_min, v_max, w_max, sat_v, sat_w = lim
-    if code == 0:
-        return feedback_linearization_block(s0, s1, (rho_des, psi_des, 0.0, 0.0), k1, k2, d, vl, wl,
-                                            lim, trig)
-    if code == 1:  # sinusoid on straight tracts
-        freq = cpar[1]
-        if abs(wl) <= cpar[2]:
-            phi = cst[i, 0]
-            a = cpar[0]
-        else:
-            phi = 0.0
-            a = 0.0
-        vf, wf = feedback_linearization_block(
-            s0, s1, (rho_des, psi_des + a * math.sin(phi), 0.0, a * freq * math.cos(phi)),
-            k1, k2, d, vl, wl, lim, trig)
-        cst[i, 0] = _wrap_phase(phi + freq * dt) if abs(wl) <= cpar[2] else 0.0
-        cst[i, 1] = a
-        return vf, wf
-    if code == 2:  # observability-aware excitation
-        freq = cpar[1]
-        tau = cpar[4]
-        rho = s0 if s0 > 1e-3 else 1e-3
-        deficit = cpar[2] * cpar[2] - (wl / rho) * (wl / rho)
-        if deficit < 0.0:
-            deficit = 0.0
-        target = rho * math.sqrt(2.0 * deficit) / freq
-        sig = math.sqrt(P00 if P00 > 0.0 else 0.0) / cpar[3]
-        scale = sig * sig
-        if scale > 1.0:
-            scale = 1.0
-        target = target * scale
-        if target > cpar[0]:
-            target = cpar[0]
+    raise NotImplementedError("a compiled hook: called from compiled code only")
+
+
+@overload(controller_block, **_OVERLOAD)
+def _ov_controller_block(ctrl, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt, lim):
+    cls = params_class(ctrl)
+    if cls is PaperControl:
+        def impl(ctrl, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt, lim):
+            return feedback_linearization_block(s0, s1, (form.rho_des, form.psi_des, 0.0, 0.0), form.k1,
+                                                form.k2, form.d, vl, wl, lim, trig)
+    elif cls is SinusoidControl:
+        def impl(ctrl, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt, lim):
+            return _sinusoid_control(ctrl, cst, i, s0, s1, trig, form, vl, wl, dt, lim)
+    elif cls is ActiveControl:
+        def impl(ctrl, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt, lim):
+            return _active_control(ctrl, cst, i, s0, s1, P00, trig, form, vl, wl, dt, lim)
+    elif cls is DynamicExtensionControl:
+        def impl(ctrl, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt, lim):
+            return _dynamic_extension_control(ctrl, cst, i, s0, s1, trig, form, vl, wl, dt, lim)
+    else:
+        return None
+    return impl
+
+
+@nb.njit(forceinline=True, **_JIT)
+def _sinusoid_control(ctrl, cst, i, s0, s1, trig, form, vl, wl, dt, lim):
+    """:class:`omniform.control.SinusoidController`: the paper's law about a reference that
+    oscillates in ``psi`` on straight tracts."""
+    freq = ctrl.frequency
+    straight = abs(wl) <= ctrl.turn_rate_threshold
+    if straight:
         phi = cst[i, 0]
-        a = cst[i, 1]
-        a_dot = (target - a) / tau
-        sp_ = math.sin(phi)
-        vf, wf = feedback_linearization_block(
-            s0, s1, (rho_des, psi_des + a * sp_, 0.0, a_dot * sp_ + a * freq * math.cos(phi)),
-            k1, k2, d, vl, wl, lim, trig)
-        cst[i, 0] = _wrap_phase(phi + freq * dt)
-        cst[i, 1] = target + (a - target) * math.exp(-dt / tau)
-        return vf, wf
-    # code == 3: dynamic extension (d = 0)
+        a = ctrl.amplitude
+    else:
+        phi = 0.0
+        a = 0.0
+    vf, wf = feedback_linearization_block(
+        s0, s1, (form.rho_des, form.psi_des + a * math.sin(phi), 0.0, a * freq * math.cos(phi)),
+        form.k1, form.k2, form.d, vl, wl, lim, trig)
+    cst[i, 0] = _wrap_phase(phi + freq * dt) if straight else 0.0
+    cst[i, 1] = a
+    return vf, wf
+
+
+@nb.njit(forceinline=True, **_JIT)
+def _active_control(ctrl, cst, i, s0, s1, P00, trig, form, vl, wl, dt, lim):
+    """:class:`omniform.control.ActiveController`: the observability-aware excitation."""
+    freq = ctrl.frequency
+    tau = ctrl.time_constant
+    rho = s0 if s0 > 1e-3 else 1e-3
+    deficit = ctrl.det_j_target * ctrl.det_j_target - (wl / rho) * (wl / rho)
+    if deficit < 0.0:
+        deficit = 0.0
+    target = rho * math.sqrt(2.0 * deficit) / freq
+    sig = math.sqrt(P00 if P00 > 0.0 else 0.0) / ctrl.sigma_rho_target
+    scale = sig * sig
+    if scale > 1.0:
+        scale = 1.0
+    target = target * scale
+    if target > ctrl.amplitude_max:
+        target = ctrl.amplitude_max
+    phi = cst[i, 0]
+    a = cst[i, 1]
+    a_dot = (target - a) / tau
+    sp_ = math.sin(phi)
+    vf, wf = feedback_linearization_block(
+        s0, s1, (form.rho_des, form.psi_des + a * sp_, 0.0, a_dot * sp_ + a * freq * math.cos(phi)),
+        form.k1, form.k2, form.d, vl, wl, lim, trig)
+    cst[i, 0] = _wrap_phase(phi + freq * dt)
+    cst[i, 1] = target + (a - target) * math.exp(-dt / tau)
+    return vf, wf
+
+
+@nb.njit(forceinline=True, **_JIT)
+def _dynamic_extension_control(ctrl, cst, i, s0, s1, trig, form, vl, wl, dt, lim):
+    """:class:`omniform.control.DynamicExtensionController` (``d = 0``): the follower's speed is
+    a state, its acceleration the input."""
+    cg, sg, cp, sp = trig
+    rho_min, v_max, w_max, sat_v, sat_w = lim
+    k1, k2 = form.k1, form.k2
     v = cst[i, 0]
     if sat_v:
         v = min(max(v, -v_max), v_max)
@@ -233,9 +317,9 @@ def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt
     turn = psi_dot + wl
     c_rho = -v * sg * turn + vl * sp * psi_dot
     c_psi = (-v * cg * turn + vl * cp * psi_dot - rho_dot * turn) / rho
-    w_rho = -2.0 * k1 * rho_dot - k1 * k1 * (rho - rho_des) - c_rho
-    w_psi = -2.0 * k2 * psi_dot - k2 * k2 * wrap(s1 - psi_des) - c_psi
-    v_eff = max(abs(v), cpar[5])
+    w_rho = -2.0 * k1 * rho_dot - k1 * k1 * (rho - form.rho_des) - c_rho
+    w_psi = -2.0 * k2 * psi_dot - k2 * k2 * wrap(s1 - form.psi_des) - c_psi
+    v_eff = max(abs(v), ctrl.v_min)
     if v < 0.0:
         v_eff = -v_eff
     acc = cg * w_rho - rho * sg * w_psi
@@ -246,14 +330,35 @@ def controller_block(code, cpar, cst, i, s0, s1, s2, P00, trig, form, vl, wl, dt
     return v, wf
 
 
+def safety_stage(safe, s_post, u, vl, d, active, A, b, C):
+    """The safety filter of the bundle ``safe`` (:func:`pack_controller`) on the commands ``u``
+    (q, 2) of the ``q`` followers: :func:`safety_block` for a :class:`SafetyFilter`, nothing for
+    :class:`NoSafety` (compiled hook)."""
+    raise NotImplementedError("a compiled hook: called from compiled code only")
+
+
+@overload(safety_stage, **_OVERLOAD)
+def _ov_safety_stage(safe, s_post, u, vl, d, active, A, b, C):
+    cls = params_class(safe)
+    if cls is SafetyFilter:
+        def impl(safe, s_post, u, vl, d, active, A, b, C):
+            safety_block(s_post, u, vl, d, safe.distance, safe.rate, active, A, b, C)
+    elif cls is NoSafety:
+        def impl(safe, s_post, u, vl, d, active, A, b, C):
+            pass
+    else:
+        return None
+    return impl
+
+
 @nb.njit(**_JIT)
-def safety_block(s_post, u, vl, d, cpar, active, A, b, C):
-    """:func:`omniform.control.safety_filter` for the ``q`` followers of one leader: ``u``
-    (q, 2) is replaced in place by the filtered commands and ``active`` (q,) says which changed.
-    ``A`` (q, 2), ``b`` (q,) and ``C`` (1 + q + q(q-1)/2, 2) are scratch."""
+def safety_block(s_post, u, vl, d, distance, alpha, active, A, b, C):
+    """:func:`omniform.control.safety_filter` for the ``q`` followers of one leader, keeping
+    ``distance`` (m) at the rate ``alpha`` (1/s): ``u`` (q, 2) is replaced in place by the
+    filtered commands and ``active`` (q,) says which changed. ``A`` (q, 2), ``b`` (q,) and ``C``
+    (1 + q + q(q-1)/2, 2) are scratch."""
     q = s_post.shape[0]
-    D2 = cpar[7] * cpar[7]
-    alpha = cpar[8]
+    D2 = distance * distance
     for i in range(q):
         pix = s_post[i, 0] * math.cos(s_post[i, 1])
         piy = s_post[i, 0] * math.sin(s_post[i, 1])
@@ -487,8 +592,6 @@ def repair(P, floor):
 # The estimator is chosen by the class of its parameter bundle
 # (:data:`omniform.estimation.blocks.ESTIMATOR_PARAMS`) when a host compiles: the hooks below
 # are overloaded on that type, so a loop types and compiles its own estimator's blocks only.
-
-_OVERLOAD = dict(jit_options=dict(_JIT, forceinline=True), inline="always")
 
 
 def _update_moments(est, x, Px, i, meas, R, gate):
@@ -782,8 +885,9 @@ class LoopConstants(NamedTuple):
         The estimator's parameter bundle
         (:func:`~omniform.estimation.blocks.estimator_params`): its class chooses the
         estimator's blocks when the step compiles.
-    ccode, cpar
-        The packed controller and safety filter (:func:`pack_controller`).
+    ctrl, safe : NamedTuple
+        The controller's and the safety filter's parameter bundles (:func:`pack_controller`):
+        their classes choose the compiled code when the step compiles.
     """
 
     R: np.ndarray
@@ -797,8 +901,8 @@ class LoopConstants(NamedTuple):
     lost_timeout: float
     stop_lost: bool
     est: tuple
-    ccode: int
-    cpar: np.ndarray
+    ctrl: tuple
+    safe: tuple
 
 
 class NodeState(NamedTuple):
@@ -864,8 +968,8 @@ def loop_step_block(const, state, inp, out, work):
     # every array taken out of its bundle once (an attribute read in a loop would take and
     # drop a reference each time)
     R, Qd, s_des, gains, d = const.R, const.Qd, const.s_des, const.gains, const.d
-    fpar, gate, alarm, est, cpar = const.fpar, const.gate, const.alarm, const.est, const.cpar
-    lost_timeout, stop_lost, ccode = const.lost_timeout, const.stop_lost, const.ccode
+    fpar, gate, alarm, est, ctrl, safe_par = const.fpar, const.gate, const.alarm, const.est, const.ctrl, const.safe
+    lost_timeout, stop_lost = const.lost_timeout, const.stop_lost
     s_prior, P_prior, cst = state.s_prior, state.P_prior, state.cst
     unseen, nis_ring, dof_ring = state.unseen, state.nis_ring, state.dof_ring
     y, vl, wl, step, dt_pred, q_scale = inp.y, inp.vl, inp.wl, inp.step, inp.dt_pred, inp.q_scale
@@ -916,14 +1020,13 @@ def loop_step_block(const, state, inp, out, work):
         trig[i, 2] = cp
         trig[i, 3] = sp
         vf, wf = controller_block(
-            ccode, cpar, cst, i, s0, s1, s2, P_post[i, 0, 0], (cg, sg, cp, sp),
+            ctrl, cst, i, s0, s1, s2, P_post[i, 0, 0], (cg, sg, cp, sp),
             Formation(s_des[i, 0], s_des[i, 1], gains[i, 0], gains[i, 1], d[i]), vl, wl, dt, lim,
         )
         u_f[i, 0] = vf
         u_f[i, 1] = wf
         safe[i] = False
-    if cpar[6] > 0.5:
-        safety_block(s_post, u_f, vl, d, cpar, safe, As, bs, Cs)
+    safety_stage(safe_par, s_post, u_f, vl, d, safe, As, bs, Cs)
     for i in range(q):
         if stop_lost and lost[i]:
             u_f[i, 0] = 0.0

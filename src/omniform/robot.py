@@ -153,7 +153,7 @@ class FormationNode:
         self._timestamps = None
         self._last = None  # the posterior and inputs awaiting the next frame's prediction
         if compiled:
-            self._ccode, self._cpar = pack_controller(params.controller, params.safety)
+            self._ctrl_par, self._safe_par = pack_controller(params.controller, params.safety)
             self._fpar = pack_params(params)
             self._gate = np.empty(0) if params.gate is None else np.asarray(params.gate, dtype=float)
             self._arrays = tuple(
@@ -164,7 +164,7 @@ class FormationNode:
             self._const = LoopConstants(
                 *self._arrays, self._fpar, self._gate, np.asarray(params.nis_alarm, dtype=float),
                 float(params.lost_timeout), bool(params.on_lost == "stop"), self._est,
-                int(self._ccode), self._cpar)
+                self._ctrl_par, self._safe_par)
 
     @classmethod
     def from_scenario(cls, sc: Scenario, compiled: bool | None = None) -> "FormationNode":

@@ -332,8 +332,9 @@ class KernelStatic(NamedTuple):
     d, Qd, R, s_des, gains : ndarray
         Marker offsets, process and measurement noise, desired states and base gains of the
         loop parameters, contiguous.
-    ccode, cpar
-        The packed controller (:func:`omniform.compiled.pack_controller`).
+    ctrl, safe
+        The controller's and the safety filter's parameter bundles
+        (:func:`omniform.compiled.pack_controller`).
     leader_table, health, gate, blob
         The vectorised kernel's further inputs (:func:`~omniform.campaigns.soa.soa_static`);
         ``None`` for the scalar kernel.
@@ -350,8 +351,8 @@ class KernelStatic(NamedTuple):
     R: np.ndarray
     s_des: np.ndarray
     gains: np.ndarray
-    ccode: object
-    cpar: object
+    ctrl: object
+    safe: object
     leader_table: object = None
     health: object = None
     gate: object = None
@@ -397,7 +398,7 @@ def scalar_constants(sc, params, static) -> RunConstants:
         alarm=np.ascontiguousarray(params.nis_alarm, dtype=float),
         lost_timeout=float(params.lost_timeout), stop_lost=params.on_lost == "stop",
         est=estimator_params(est),
-        ccode=int(static.ccode), cpar=static.cpar,
+        ctrl=static.ctrl, safe=static.safe,
         proc_chol=np.ascontiguousarray(static.chol, dtype=float), fault_par=fault_par,
         blob=blob_table(sc, static.t, params.q))
 

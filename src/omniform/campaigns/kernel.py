@@ -75,8 +75,9 @@ class RunConstants(NamedTuple):
         The estimator's parameter bundle
         (:func:`omniform.estimation.blocks.estimator_params`): its class chooses the
         estimator's blocks when the kernel compiles.
-    ccode, cpar
-        The packed controller and safety filter (:func:`omniform.compiled.pack_controller`).
+    ctrl, safe : NamedTuple
+        The controller's and the safety filter's parameter bundles
+        (:func:`omniform.compiled.pack_controller`).
     proc_chol : ndarray, shape (q, 3, 3) or (0, 3, 3)
         Cholesky factors of ``Qd`` when the truth has process noise, else empty.
     fault_par : ndarray, shape (4,) or (0,)
@@ -98,8 +99,8 @@ class RunConstants(NamedTuple):
     lost_timeout: float
     stop_lost: bool
     est: tuple
-    ccode: int
-    cpar: np.ndarray
+    ctrl: tuple
+    safe: tuple
     proc_chol: np.ndarray
     fault_par: np.ndarray
     blob: np.ndarray
@@ -263,7 +264,6 @@ def run_chunk(k0, const, state, noise, acc, rec):
     fpar = const.fpar
     gate = const.gate
     alarm = const.alarm
-    cpar = const.cpar
     proc_chol = const.proc_chol
     acc_rho = acc.acc_rho
     acc_form = acc.acc_form
@@ -284,7 +284,8 @@ def run_chunk(k0, const, state, noise, acc, rec):
     lost_timeout = const.lost_timeout
     stop_lost = const.stop_lost
     est = const.est
-    ccode = const.ccode
+    ctrl = const.ctrl
+    safe_par = const.safe
     B = leader.shape[0]
     C = meas_noise.shape[1]
     q = followers.shape[1]
@@ -318,7 +319,7 @@ def run_chunk(k0, const, state, noise, acc, rec):
     marker = np.empty((q, 2))
     ang = np.empty((q, 3))
     loop_const = LoopConstants(R, Qd, s_des, gains, d, fpar, gate, alarm, lost_timeout, stop_lost,
-                               est, ccode, cpar)
+                               est, ctrl, safe_par)
     out = StepOutputs(post, Ppost, uf, nis, rejected, lost, diverging, repaired, safe)
     for b in range(B):
         trial = NodeState(state.s_prior[b], state.P_prior[b], state.ctrl[b], state.unseen[b],
