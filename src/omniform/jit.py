@@ -61,7 +61,7 @@ COMPILE_TIMES = {
     "campaign-scalar": "about 20 s",
     "particle-filter": "a few seconds",
     "formation-filter": "about 20 s",
-    "on-robot-step": "about 15 s",
+    "on-robot-step": "about 10 s",
 }
 
 
