@@ -44,6 +44,7 @@ import numpy as np
 from .blocks import euler_transition, polar_rates
 from .control.blocks import Limits, feedback_linearization_block
 from .estimation.blocks import (EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF, EkfParams, Gate, Gaussian,
+                                estimator_params,
                                 IekfParams, Inputs, Measurement, MeasurementCovariance, MpEkfParams,
                                 ProcessCovariance, Trig, UkfParams, UkfWeights, clamp, covariance_ok,
                                 ekf_predict_block, ekf_update_block, iekf_linearize_block,
@@ -60,7 +61,7 @@ __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
            "IEKF_STATE_SIZE", "IEKF_COV_COLUMNS", "repair", "loop_step_block", "loop_work",
            "predict_followers_block", "LOOP_WORK", "gate_thresholds", "load_covariance",
            "store_covariance", "Formation", "Limits", "window_sum", "LoopConstants", "NodeState",
-           "StepInputs", "StepOutputs"]
+           "StepInputs", "StepOutputs", "loop_constants"]
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -903,6 +904,22 @@ class LoopConstants(NamedTuple):
     est: tuple
     ctrl: tuple
     safe: tuple
+
+
+def loop_constants(params, fpar=None) -> LoopConstants:
+    """The :class:`LoopConstants` of a :class:`~omniform.simulation.LoopParams`, the arrays
+    contiguous, the estimator, controller and safety filter packed as their bundles
+    (:func:`~omniform.estimation.blocks.estimator_params`, :func:`pack_controller`); ``fpar``
+    the loop's parameter vector (default :func:`pack_params` without sensor noise; a campaign
+    kernel that draws the noise passes its own)."""
+    c = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
+    ctrl, safe = pack_controller(params.controller, params.safety)
+    return LoopConstants(
+        R=c(params.R), Qd=c(params.Qd), s_des=c(params.s_r_des), gains=c(params.controller.base.k),
+        d=c(params.d), fpar=pack_params(params) if fpar is None else fpar,
+        gate=np.zeros(0) if params.gate is None else c(params.gate), alarm=c(params.nis_alarm),
+        lost_timeout=float(params.lost_timeout), stop_lost=bool(params.on_lost == "stop"),
+        est=estimator_params(params.estimator), ctrl=ctrl, safe=safe)
 
 
 class NodeState(NamedTuple):

@@ -17,9 +17,8 @@ from .arguments import ArgumentError, ArgumentTypeError
 from .scenarios import Scenario
 from .sensing import beta_from_view_angles
 from .simulation.params import LoopParams
-from .compiled import (LoopConstants, NodeState, StepInputs, StepOutputs, initial_controller_state,
-                       node_predict, node_step, pack_controller, pack_params)
-from .estimation.blocks import estimator_params
+from .compiled import (NodeState, StepInputs, StepOutputs, initial_controller_state, loop_constants,
+                       node_predict, node_step)
 from .jit import COMPILE_TIMES, compile_note
 from .simulation.step import LoopState, closed_loop_predict, closed_loop_update
 
@@ -143,7 +142,6 @@ class FormationNode:
             x, Px = est.kernel_state(self._belief)
             self._x = np.ascontiguousarray(x, dtype=float)
             self._Px = np.ascontiguousarray(Px, dtype=float)
-            self._est = estimator_params(est)
         self._unseen = np.zeros(q, dtype=np.int64)
         self._nis_ring = np.zeros((q, W))
         self._dof_ring = np.zeros((q, W), dtype=np.int64)
@@ -153,18 +151,8 @@ class FormationNode:
         self._timestamps = None
         self._last = None  # the posterior and inputs awaiting the next frame's prediction
         if compiled:
-            self._ctrl_par, self._safe_par = pack_controller(params.controller, params.safety)
-            self._fpar = pack_params(params)
-            self._gate = np.empty(0) if params.gate is None else np.asarray(params.gate, dtype=float)
-            self._arrays = tuple(
-                np.ascontiguousarray(a, dtype=float)
-                for a in (params.R, params.Qd, params.s_r_des, params.controller.base.k, params.d)
-            )
             # node_step's constants, gathered once (the call is the on-robot hot path)
-            self._const = LoopConstants(
-                *self._arrays, self._fpar, self._gate, np.asarray(params.nis_alarm, dtype=float),
-                float(params.lost_timeout), bool(params.on_lost == "stop"), self._est,
-                self._ctrl_par, self._safe_par)
+            self._const = loop_constants(params)
 
     @classmethod
     def from_scenario(cls, sc: Scenario, compiled: bool | None = None) -> "FormationNode":
@@ -282,13 +270,13 @@ class FormationNode:
         q, p = self.params.q, self.params
         u_l = u_leader
         vl, wl = float(u_l[0]), float(u_l[1])
-        _, Qd, _, _, d = self._arrays
+        Qd, d = self._const.Qd, self._const.d
         invalid_any = invalid.any()
         if self._ctrl is None:
             self._ctrl = initial_controller_state(p.controller, self.prior.s, u_l)
         if dt is not None and self._last is not None:
             s_prev, P_prev, u_prev, vl_prev, wl_prev = self._last
-            node_predict(self._est, s_prev, P_prev, u_prev, vl_prev, wl_prev, d, dt, Qd, dt / p.dt,
+            node_predict(self._const.est, s_prev, P_prev, u_prev, vl_prev, wl_prev, d, dt, Qd, dt / p.dt,
                          self._x, self._Px)
         s, P, u_f, nis = np.empty((q, 3)), np.empty((q, 3, 3)), np.empty((q, 2)), np.empty(q)
         rejected, lost, diverging, repaired, safe = (np.empty(q, dtype=np.bool_), np.empty(q, dtype=np.bool_),

@@ -21,7 +21,6 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from ..estimation import nees_band
-from ..estimation.blocks import estimator_params
 from ..estimation.base import ALL as ALL_CAPABILITIES, Capabilities, intersect, refusal
 from ..estimation.registry import make_estimator
 from ..files import FileError, read_json, write_json, write_npz
@@ -30,7 +29,7 @@ from ..scenarios.limits import campaign_bytes, check_run_size, trial_table_bytes
 from ..simulation.closed_loop import NOISE_CHUNK, NoiseStreams, initial_state, trial_seed_sequence
 from ..simulation.params import LoopParams, leader_inputs, leader_segments, tract_index
 from ..simulation.result import loop_row, tract_row
-from ..compiled import initial_controller_state, pack_controller, pack_params
+from ..compiled import initial_controller_state, loop_constants, pack_params
 from .stepwise import STEPWISE_BATCH, run_stepwise_batch
 from .kernel import Accumulators, Noise, Records, RunConstants, TrialState, run_chunk
 from ..jit import COMPILE_TIMES, compile_note
@@ -332,9 +331,6 @@ class KernelStatic(NamedTuple):
     d, Qd, R, s_des, gains : ndarray
         Marker offsets, process and measurement noise, desired states and base gains of the
         loop parameters, contiguous.
-    ctrl, safe
-        The controller's and the safety filter's parameter bundles
-        (:func:`omniform.compiled.pack_controller`).
     leader_table, health, gate, blob
         The vectorised kernel's further inputs (:func:`~omniform.campaigns.soa.soa_static`);
         ``None`` for the scalar kernel.
@@ -351,8 +347,6 @@ class KernelStatic(NamedTuple):
     R: np.ndarray
     s_des: np.ndarray
     gains: np.ndarray
-    ctrl: object
-    safe: object
     leader_table: object = None
     health: object = None
     gate: object = None
@@ -387,18 +381,12 @@ def scalar_constants(sc, params, static) -> RunConstants:
     """The scalar kernel's :class:`~omniform.campaigns.kernel.RunConstants` of ``sc``."""
     from .soa import blob_table
 
-    est = params.estimator
     f = sc.faults
     fault_par = (np.array([f.outlier_probability, f.outlier_sigma, f.spurious_probability,
                            f.drop_probability]) if f.active else np.zeros(0))
-    gate = np.zeros(0) if params.gate is None else np.ascontiguousarray(params.gate, dtype=float)
     return RunConstants(
-        u_leader=static.u_leader, seg_of_step=static.seg_of_step, d=static.d, Qd=static.Qd,
-        R=static.R, s_des=static.s_des, gains=static.gains, fpar=static.fpar, gate=gate,
-        alarm=np.ascontiguousarray(params.nis_alarm, dtype=float),
-        lost_timeout=float(params.lost_timeout), stop_lost=params.on_lost == "stop",
-        est=estimator_params(est),
-        ctrl=static.ctrl, safe=static.safe,
+        u_leader=static.u_leader, seg_of_step=static.seg_of_step,
+        loop=loop_constants(params, static.fpar),  # fpar with the sensor's noise
         proc_chol=np.ascontiguousarray(static.chol, dtype=float), fault_par=fault_par,
         blob=blob_table(sc, static.t, params.q))
 
@@ -579,7 +567,6 @@ def prepare_campaign(sc: Scenario, kernel: str = "auto", rng: str = "exact") -> 
         t, u_leader, segs, seg_of_step, fpar, chol, np.ascontiguousarray(params.d),
         np.ascontiguousarray(params.Qd), np.ascontiguousarray(params.R),
         np.ascontiguousarray(params.s_r_des), np.ascontiguousarray(params.controller.base.k),
-        *(pack_controller(params.controller, params.safety) if chosen != "stepwise" else (None, None)),
         *(soa_static(sc, params, u_leader, t) if chosen == "soa" else ()))
     return CampaignSetup(scenario=sc, request=(kernel, rng), kernel=chosen, rng=rng_used, notes=notes,
                          params=params, static=static)

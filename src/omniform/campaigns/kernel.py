@@ -58,26 +58,9 @@ class RunConstants(NamedTuple):
         Leader input ``(v_L, omega_L)`` at every sample.
     seg_of_step : ndarray of int64, shape (K,)
         The leader's tract of every sample.
-    d, Qd, R, s_des, gains : ndarray
-        Marker offsets (q,), process noise (q, 3, 3), measurement noise (q, 2, 2), desired
-        states (q, 2) and base gains (q, 2).
-    fpar : ndarray
-        Loop parameters (:func:`omniform.compiled.pack_params`, with the sensor's noise).
-    gate : ndarray, shape (3,) or (0,)
-        NIS gate thresholds by number of present components; empty: no gate.
-    alarm : ndarray, shape (2 W + 1,)
-        Running-NIS alarm thresholds by degrees of freedom.
-    lost_timeout : float
-        Seconds without an accepted measurement after which a follower is lost, s.
-    stop_lost : bool
-        Zero commands for a lost follower (``estimator.on_lost = stop``).
-    est : NamedTuple
-        The estimator's parameter bundle
-        (:func:`omniform.estimation.blocks.estimator_params`): its class chooses the
-        estimator's blocks when the kernel compiles.
-    ctrl, safe : NamedTuple
-        The controller's and the safety filter's parameter bundles
-        (:func:`omniform.compiled.pack_controller`).
+    loop : LoopConstants
+        What the loop's step reads (:func:`omniform.compiled.loop_constants`, its ``fpar``
+        with the sensor's noise).
     proc_chol : ndarray, shape (q, 3, 3) or (0, 3, 3)
         Cholesky factors of ``Qd`` when the truth has process noise, else empty.
     fault_par : ndarray, shape (4,) or (0,)
@@ -88,19 +71,7 @@ class RunConstants(NamedTuple):
 
     u_leader: np.ndarray
     seg_of_step: np.ndarray
-    d: np.ndarray
-    Qd: np.ndarray
-    R: np.ndarray
-    s_des: np.ndarray
-    gains: np.ndarray
-    fpar: np.ndarray
-    gate: np.ndarray
-    alarm: np.ndarray
-    lost_timeout: float
-    stop_lost: bool
-    est: tuple
-    ctrl: tuple
-    safe: tuple
+    loop: LoopConstants
     proc_chol: np.ndarray
     fault_par: np.ndarray
     blob: np.ndarray
@@ -258,12 +229,7 @@ def run_chunk(k0, const, state, noise, acc, rec):
     proc_noise = noise.proc
     seg_of_step = const.seg_of_step
     blob = const.blob
-    R = const.R
-    Qd = const.Qd
-    gains = const.gains
-    fpar = const.fpar
-    gate = const.gate
-    alarm = const.alarm
+    loop_const = const.loop
     proc_chol = const.proc_chol
     acc_rho = acc.acc_rho
     acc_form = acc.acc_form
@@ -281,18 +247,13 @@ def run_chunk(k0, const, state, noise, acc, rec):
     rec_leader = rec.leader
     rec_follower = rec.follower
     rec_nis = rec.nis
-    lost_timeout = const.lost_timeout
-    stop_lost = const.stop_lost
-    est = const.est
-    ctrl = const.ctrl
-    safe_par = const.safe
     B = leader.shape[0]
     C = meas_noise.shape[1]
     q = followers.shape[1]
     u_leader = const.u_leader
-    d = const.d
-    s_des = const.s_des
-    dt, _, _, _, _, _, sig_xi, sig_psi, sig_eta, _, _ = unpack_params(const.fpar)
+    d = loop_const.d
+    s_des = loop_const.s_des
+    dt, _, _, _, _, _, sig_xi, sig_psi, sig_eta, _, _ = unpack_params(loop_const.fpar)
     K_total = u_leader.shape[0]
     has_proc = const.proc_chol.shape[0] > 0
     faults_on = const.fault_par.shape[0] > 0
@@ -318,8 +279,6 @@ def run_chunk(k0, const, state, noise, acc, rec):
     truth = np.empty((q, 7))  # rho, psi, beta, cos psi, sin psi, cos beta, sin beta
     marker = np.empty((q, 2))
     ang = np.empty((q, 3))
-    loop_const = LoopConstants(R, Qd, s_des, gains, d, fpar, gate, alarm, lost_timeout, stop_lost,
-                               est, ctrl, safe_par)
     out = StepOutputs(post, Ppost, uf, nis, rejected, lost, diverging, repaired, safe)
     for b in range(B):
         trial = NodeState(state.s_prior[b], state.P_prior[b], state.ctrl[b], state.unseen[b],

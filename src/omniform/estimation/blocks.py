@@ -46,6 +46,7 @@ import math
 from typing import NamedTuple
 
 import numba as nb
+from numba.core import types as nbtypes
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
@@ -207,8 +208,6 @@ def estimator_params(est):
 
 def params_class(ty):
     """The bundle class of a numba type (in an overload), or ``None`` for another type."""
-    from numba.core import types as nbtypes
-
     return getattr(ty, "instance_class", None) if isinstance(ty, nbtypes.BaseNamedTuple) else None
 
 
@@ -304,13 +303,12 @@ def ekf_update_block(g, meas, R, gate):
     k11 = K11 * m1
     k20 = K20 * m0
     k21 = K21 * m1
+    # (T10 and T20 enter the lower triangle only: (I - K C) has ones and zeros in its first column)
     T00 = p00 - k00 * p01 - k01 * p02
     T01 = p01 - k00 * p11 - k01 * p12
     T02 = p02 - k00 * p12 - k01 * p22
-    T10 = p01 - k10 * p01 - k11 * p02
     T11 = p11 - k10 * p11 - k11 * p12
     T12 = p12 - k10 * p12 - k11 * p22
-    T20 = p02 - k20 * p01 - k21 * p02
     T21 = p12 - k20 * p11 - k21 * p12
     T22 = p22 - k20 * p12 - k21 * p22
     r00 = K00 * R00e + K01 * R01e
