@@ -20,7 +20,10 @@ Cases (``--cases``, comma separated; default ``campaign,simulate,simulate-pf,est
   filter, compiled), written first in the MRCLAM layout;
 * ``sweep``: ``omniform sweep`` over two grid points (two local workers);
 * ``on-robot-step``: a Python process that makes a :class:`omniform.FormationNode` of the
-  paper's scenario and steps it 100 times (the compiled on-robot step).
+  paper's scenario and steps it 100 times (the compiled on-robot step);
+* ``cuspidal-cusps``: ``cuspidal cusps ipc-3rpr --rho1 17`` (the exact elimination's compiled
+  modular arithmetic; its disk cache of derived conditions, ``CUSPIDAL_CACHE_DIR``, is emptied
+  with numba's, so the cold run derives them too).
 
 Run ``python benchmarks/bench_compile.py`` (cold runs take minutes each on two cores); the
 machine should be otherwise idle, or the numbers say how loaded it was (load average printed).
@@ -41,7 +44,8 @@ import tempfile
 import time
 from pathlib import Path
 
-CASES = ("campaign", "campaign-scalar", "simulate", "simulate-pf", "estimate", "sweep", "on-robot-step")
+CASES = ("campaign", "campaign-scalar", "simulate", "simulate-pf", "estimate", "sweep", "on-robot-step",
+         "cuspidal-cusps")
 DEFAULT_CASES = ("campaign", "simulate", "simulate-pf", "estimate")
 
 
@@ -94,6 +98,10 @@ def command(case: str, work: Path) -> list[str]:
                        "--out", out, "--overwrite"]
     if case == "on-robot-step":
         return [sys.executable, "-c", ROBOT]
+    if case == "cuspidal-cusps":
+        exe = Path(sys.executable).with_name("cuspidal")
+        return ([str(exe)] if exe.exists() else [sys.executable, "-m", "cuspidal.cli"]) + [
+            "cusps", "ipc-3rpr", "--rho1", "17", "--json"]
     raise ValueError(f"unknown case {case!r} (one of {', '.join(CASES)})")
 
 
@@ -101,6 +109,7 @@ def run(cmd: list[str], cache: Path) -> dict:
     """Wall and CPU seconds (this child and its own children) of one run, and its note."""
     env = {k: v for k, v in os.environ.items() if k != "OMNIFORM_QUIET_COMPILE"}
     env["NUMBA_CACHE_DIR"] = str(cache)
+    env["CUSPIDAL_CACHE_DIR"] = str(cache / "cuspidal")
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run(cmd, env=env, capture_output=True, text=True)
@@ -123,7 +132,8 @@ def bench(case: str, work: Path, warm_runs: int) -> dict:
     w_cpu = statistics.median(r["cpu_s"] for r in warm)
     return {
         "case": case,
-        "command": "python -c ..." if case == "on-robot-step" else " ".join(["omniform"] + cmd[len(_omniform()):]),
+        "command": ("python -c ..." if case == "on-robot-step" else " ".join(["cuspidal"] + cmd[-5:]) if case == "cuspidal-cusps"
+                    else " ".join(["omniform"] + cmd[len(_omniform()):])),
         "cold_wall_s": cold["wall_s"], "warm_wall_s": w_wall, "cold_cpu_s": cold["cpu_s"],
         "warm_cpu_s": w_cpu, "ratio_wall": cold["wall_s"] / w_wall,
         "compile_wall_s": cold["wall_s"] - w_wall, "compile_cpu_s": cold["cpu_s"] - w_cpu,

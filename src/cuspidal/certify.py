@@ -88,6 +88,10 @@ class TrigPoly:
         self.degs = [max((m[k] for m, _ in self.terms), default=0) for k in range(_NG)]
         self._E = np.array([m for m, _ in self.terms], float).reshape(-1, _NG)
         self._c = np.array([float(c) for _, c in self.terms], float)
+        # per term, the (generator, exponent) pairs of its monomial; the coefficients as balls
+        # are made once per working precision (the same balls as converting them at every call)
+        self._factors = [tuple((k, e) for k, e in enumerate(m) if e) for m, _ in self.terms]
+        self._balls = {}
 
     def floats(self, vals, length: float = 1.0) -> tuple[float, float]:
         """The value in floating point and a bound of its terms' magnitudes (cosines and sines
@@ -103,12 +107,13 @@ class TrigPoly:
     def __call__(self, vals, pw=None) -> arb:
         if pw is None:
             pw = _powers(vals, self.degs)
+        balls = self._balls.get(ctx.prec)
+        if balls is None:
+            balls = self._balls[ctx.prec] = [arb(c) for _, c in self.terms]
         out = arb(0)
-        for m, c in self.terms:
-            t = arb(c)
-            for k in range(_NG):
-                if m[k]:
-                    t *= pw[k][m[k]]
+        for t, factors in zip(balls, self._factors):
+            for k, e in factors:
+                t = t * pw[k][e]
             out += t
         return out
 
@@ -532,6 +537,8 @@ class _Section:
         self.S, self.C = rot(sysm.S), rot(sysm.C)
         self.F = {j: rot(f) for j, f in sysm.F.items()}  # 1 -> leg 2, 2 -> leg 3
         self.N = [rot(n) for n in sysm.N]
+        self._ball_S, self._ball_C = TrigPoly(self.S), TrigPoly(self.C)  # evaluated at balls
+        self._ball_N = [TrigPoly(n) for n in self.N]
         self.prr = [design.kinds[i] == "PRR" for i in (1, 2)]
         unk = ["phi", "theta"] + [f"r{i + 2}" for i, p in enumerate(self.prr) if p]
         polys = [self.S, self.C] + [self.F[j] for j in (1, 2) if j in self.F]
@@ -601,7 +608,7 @@ class _Section:
             z = [box.ball(k) for k in range(len(self.cusp_unknowns))]
             vals = self.cusp_system._vals(z)
             for i in range(2):
-                n1, n2 = TrigPoly(self.N[2 * i])(vals), TrigPoly(self.N[2 * i + 1])(vals)
+                n1, n2 = self._ball_N[2 * i](vals), self._ball_N[2 * i + 1](vals)
                 if _contains_zero(n1 * n1 + n2 * n2):
                     return False, f"a row of N (leg {i + 2}) not separated from zero", ""
             r = {k: z[idx] for idx, k in enumerate(self.cusp_unknowns) if k.startswith("r")}
@@ -668,7 +675,7 @@ class _Section:
         for combo in itertools.product(*choices):
             z = [Phi, Theta] + [r for r in combo if r is not None]
             vals = self.cusp_system._vals(z)
-            S, C = TrigPoly(self.S)(vals), TrigPoly(self.C)(vals)
+            S, C = self._ball_S(vals), self._ball_C(vals)
             if _contains_zero(S) and _contains_zero(C):
                 return False
         return True

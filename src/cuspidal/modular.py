@@ -62,7 +62,7 @@ def _fma(typingctx, a, b, c):
     return sig, codegen
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def _mul(a, b, p, pinv):
     """``a b mod p`` for integers ``0 <= a, b < p < 2^50`` held in doubles, branch-free."""
     h = a * b
@@ -73,13 +73,13 @@ def _mul(a, b, p, pinv):
     return r - p if r >= p else r
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def _add(a, b, p):
     s = a + b
     return s - p if s >= p else s
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def _sub(a, b, p):
     s = a - b
     return s + p if s < 0.0 else s
@@ -144,7 +144,7 @@ def _ntt(a, tw, rev, p, pinv):
         length <<= 1
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(forceinline=True, **_JIT)
 def _degree(a, d):
     while d >= 0 and a[d] == 0.0:
         d -= 1
@@ -228,8 +228,12 @@ def _resultants_lockstep(ca, cb, p, pinv, num, den, bad):
     h = max(m, n) + 1
     A = np.zeros((h, N))
     B = np.zeros((h, N))
-    A[:m + 1] = ca
-    B[:n + 1] = cb
+    for j in range(m + 1):
+        for k in range(N):
+            A[j, k] = ca[j, k]
+    for j in range(n + 1):
+        for k in range(N):
+            B[j, k] = cb[j, k]
     dA, dB = m, n
     for k in range(N):
         num[k] = 1.0
