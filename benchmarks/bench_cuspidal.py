@@ -100,21 +100,21 @@ def interactive(rows, quick: bool) -> None:
             cache.clear_derived()
             return torus.section_conditions(load(name))
 
-        with tempfile.TemporaryDirectory() as cache:
-            build(cache)  # fills the cache
+        with tempfile.TemporaryDirectory() as folder:
+            build(folder)  # fills the cache
             cb, wb, _ = _cost(lambda: build("off"), 1)
-            c, w, _ = _cost(lambda: build(cache), 3)
+            c, w, _ = _cost(lambda: build(folder), 3)
         os.environ.pop("CUSPIDAL_CACHE_DIR")
         label = f"derivation {name}"
         rows.append((label, "baseline derived", cb, wb, "sympy lambdify of the conditions", 1.0))
         rows.append((label, "cuspidal disk cache", c, w, "compiled source read back", cb / c))
 
-    with tempfile.TemporaryDirectory() as cache:
+    with tempfile.TemporaryDirectory() as folder:
         cmd = ["cusps", "ipc-3rpr", "--rho1", "17", "--json"]
-        runs = [_child(cmd, {"CUSPIDAL_CACHE_DIR": os.path.join(cache, f"empty{k}")}) for k in range(2)]
+        runs = [_child(cmd, {"CUSPIDAL_CACHE_DIR": os.path.join(folder, f"empty{k}")}) for k in range(2)]
         cb, wb = min(r[0] for r in runs), min(r[1] for r in runs)
-        _child(cmd, {"CUSPIDAL_CACHE_DIR": cache})
-        runs = [_child(cmd, {"CUSPIDAL_CACHE_DIR": cache}) for _ in range(3)]
+        _child(cmd, {"CUSPIDAL_CACHE_DIR": folder})
+        runs = [_child(cmd, {"CUSPIDAL_CACHE_DIR": folder}) for _ in range(3)]
         c, w = min(r[0] for r in runs), min(r[1] for r in runs)
         n = len(json.loads(runs[0][2])["cusps"])
     label = "command: cusps ipc-3rpr --rho1 17"
