@@ -67,8 +67,9 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _JIT = dict(cache=True, error_model="numpy")
 #: The compiled hooks (overloaded on the class of a parameter bundle): each is one call of a
-#: block, inlined at numba's level into its caller; the blocks are inlined by LLVM.
-_OVERLOAD = dict(jit_options=dict(_JIT, forceinline=True), inline="always")
+#: block, inlined at numba's level into its caller (so no compiled copy of a hook is ever
+#: called, and LLVM options for it would be moot); the blocks are inlined by LLVM.
+_OVERLOAD = dict(jit_options=_JIT, inline="always")
 
 
 class KernelParams:
