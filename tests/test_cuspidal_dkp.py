@@ -113,3 +113,27 @@ def test_solution_lost_at_infinity_is_recovered():
 
 
 _ = find_cusps
+
+
+@pytest.mark.parametrize("name,rho", [("ipc-3rpr", [14.98, 15.38, 12.0]), ("rpr2prr-d1", [1.0, -1.5, 1.5]),
+                                      ("rpr2prr-family", [1.2, -1.1, 1.3]), ("3rrr-symmetric", [0.4, 2.1, -1.3])])
+def test_exact_coefficients_are_the_symbolic_polynomial_at_the_exact_input(name, rho):
+    """The exact DKP polynomial of solve_dkp (the circles' elimination in flint's Q[t]) is, up to
+    a constant factor, sympy's closed form in the inputs (derived separately in a sympy ring) at
+    the same exact rational input; RRR cranks at their exact cosine and sine."""
+    flint = pytest.importorskip("flint")
+    from cuspidal.dkp import _exact_inputs, exact_coefficients
+
+    d = load_design(name)
+    q, cs = _exact_inputs(d, rho)
+    P, _D = exact_coefficients(d, q, cs, flint)
+    rat = lambda f: sp.Rational(f.numerator, f.denominator)  # noqa: E731
+    sub = {RHO[i]: rat(q[i]) for i in range(3)}
+    if d.param_symbol is not None:
+        sub[d.param_symbol] = rat(q[3])
+    trig = {f(RHO[i]): rat(v) for i, (c, s_) in cs.items() for f, v in ((sp.cos, c), (sp.sin, s_))}
+    coeffs = [e.xreplace(trig).xreplace(sub) for e in dkp_polynomial(d).exprs][::-1]  # lowest first
+    assert all(c.is_Rational for c in coeffs)
+    S = flint.fmpq_poly([flint.fmpq(int(c.p), int(c.q)) for c in coeffs])
+    assert P.degree() == S.degree() == 6
+    assert (P * S.coeffs()[-1] - S * P.coeffs()[-1]).is_zero()

@@ -1,6 +1,8 @@
 """The multi-modular resultant in y: equal to sympy's and to flint's bivariate resultant, and the
 cusps it leads to are those the previous (bivariate) resultant led to, on every shipped design."""
 
+import math
+
 import numpy as np
 import pytest
 import sympy as sp
@@ -151,6 +153,83 @@ def test_ball_subresultants_and_the_common_root_against_sympy(seed):
     assert abs(s1[0] * float(root) + s1[1]) <= 1e-9 * max(abs(s1[0]), abs(s1[1]))
     found = _unique_y(A, B)
     assert found is not None and found.contains(arb(str(root)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_unique_y_by_lu_and_newton_equals_the_preconditioned_solve(seed):
+    """The common root of two polynomials of degree 20 with ball coefficients (the size of the
+    fibres of rpr2prr-d1): _unique_y's plain LU solve, narrowed by interval Newton, encloses the
+    root to the accuracy the certificate asks for and meets the preconditioned solve's ball; with
+    two common roots (psc_1 = 0) there is no unique one; with coefficient balls too wide for LU
+    to prove the matrix regular it returns None (the caller then takes more bits)."""
+    from flint import arb, arb_mat, ctx
+
+    from cuspidal.certify import _accurate, _sylvester_rows, _unique_y
+
+    rng = np.random.default_rng(seed)
+    y = sp.Symbol("y")
+    root = sp.Rational(int(rng.integers(-30, 31)), int(rng.integers(7, 13)))
+    cofactor = lambda n: sp.Poly([int(v) for v in rng.integers(-9, 10, n)] + [1], y).as_expr()  # noqa: E731
+    f, g = sp.expand((y - root) * cofactor(20)), sp.expand((y - root) * cofactor(20))
+
+    def balls(e, rad):
+        return [arb(sp.Float(c, 60).__str__(), rad * max(1, abs(float(c))))
+                for c in reversed(sp.Poly(e, y).all_coeffs())]
+
+    old = ctx.prec
+    ctx.prec = 128
+    try:
+        A, B = balls(f, 1e-36), balls(g, 1e-36)
+        found = _unique_y(A, B)
+        assert found is not None and _accurate(found) and found.contains(arb(str(root)))
+        rows, ncol = _sylvester_rows(A, B, 1)
+        nr = len(rows)
+        M = arb_mat([[rows[i][c] for c in range(nr - 1)] + [rows[i][ncol - 2]] for i in range(nr)])
+        rhs = arb_mat([[-rows[i][ncol - 1]] for i in range(nr)])
+        pre = M.solve(rhs, nonstop=True)[nr - 1, 0]
+        assert pre.overlaps(found)
+        lu = M.solve(rhs, nonstop=True, algorithm="lu")[nr - 1, 0]  # LU alone: a valid but wide ball
+        assert lu.contains(found) and float(lu.rad()) > 1e6 * float(found.rad())
+        second = sp.Rational(1, 3) if root != sp.Rational(1, 3) else sp.Rational(2, 3)
+        two = [sp.expand(e * (y - second)) for e in (f, g)]  # two common roots: psc_1 = 0
+        got = _unique_y(balls(two[0], 1e-36), balls(two[1], 1e-36))
+        assert got is None or not _accurate(got)
+        assert _unique_y(balls(f, 1e-3), balls(g, 1e-3)) is None
+    finally:
+        ctx.prec = old
+
+
+def test_krawczyk_certifies_from_a_poor_start_the_box_of_the_exact_zero():
+    """krawczyk's Newton steps keep one Jacobian while they contract and take a new one when they
+    do not: from a start 1e-15 and one 3e-2 away from the zero of a coupled trigonometric system
+    whose zero is known exactly (cos phi = 3/5, cos theta = 5/13, both sines positive), the
+    certified box holds the exact zero and both starts give the same point."""
+    from flint import arb, fmpq
+
+    from cuspidal.certify import Square, krawczyk
+    from cuspidal.elimination import _CTX
+
+    cp, sp_, ct, st = _CTX.gens()[:4]
+    f1 = cp * ct - fmpq(3, 13) + (sp_ - fmpq(4, 5)) * (st - fmpq(12, 13))  # a product of the roots' values
+    f2 = sp_ * st + cp * cp - fmpq(48, 65) - fmpq(9, 25)
+    system = Square([f1, f2], ["phi", "theta"])
+    evaluated = []
+    jacobian = system.jacobian
+    system.jacobian = lambda z: evaluated.append(z) or jacobian(z)
+    phi, theta = math.atan2(4, 3), math.atan2(12, 5)
+    exact = (arb.atan2(arb(4), arb(3)), arb.atan2(arb(12), arb(5)))
+    points, jacobians = [], []
+    for off in (1e-15, 3e-2):
+        evaluated.clear()
+        box = krawczyk(system, [phi + off, theta - off], [1.0, 1.0])
+        jacobians.append(len(evaluated))
+        assert box is not None
+        assert all(box.ball(k).contains(exact[k]) for k in range(2))
+        points.append(box.floats())
+    assert np.allclose(points[0], points[1], rtol=0, atol=1e-15)
+    assert np.allclose(points[0], [phi, theta], rtol=0, atol=1e-15)
+    # a good start: one Jacobian for the Newton steps and one on the box; a poor one takes more
+    assert jacobians[0] == 2 and jacobians[1] > 2
 
 
 def test_number_field_subresultants_equal_the_ball_ones_and_sympy():

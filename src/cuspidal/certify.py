@@ -53,7 +53,7 @@ from .optional import import_flint
 from .torus import branches, section_map, section_pose
 
 flint = import_flint()
-from flint import acb, acb_poly, arb, arb_mat, ctx, fmpq, fmpz_poly  # noqa: E402
+from flint import acb, acb_poly, arb, arb_mat, arb_poly, ctx, fmpq, fmpz_poly  # noqa: E402
 
 __all__ = ["TrigPoly", "Square", "krawczyk", "Certificate", "certify_section", "PRECISIONS", "Accounted"]
 
@@ -179,27 +179,38 @@ class Square:
         return [f(vals, pw) for f in self.f]
 
     def _pack(self):
-        """All terms of ``f`` and ``J`` in one array, for one vectorised evaluation."""
+        """All terms of ``f`` and ``J`` in one array, for one vectorised evaluation; and the
+        number of terms and polynomials of ``f`` alone (its residual needs no Jacobian)."""
         if getattr(self, "_packed", None) is None:
             polys = list(self.f) + [j for row in self.J for j in row]
-            E = np.concatenate([q._E for q in polys], 0)
+            E = np.concatenate([q._E for q in polys], 0).astype(np.intp)
             c = np.concatenate([q._c for q in polys])
             lens = np.array([len(q._c) for q in polys])
             starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
-            self._packed = (E, c, starts, lens == 0)
+            nf = int(np.sum(lens[:len(self.f)]))
+            self._packed = (E, c, starts, lens == 0, nf, int(E.max(initial=0)))
         return self._packed
 
-    def _all_floats(self, z, length: float = 1.0):
-        E, c, starts, empty = self._pack()
+    def _all_floats(self, z, length: float = 1.0, f_only: bool = False):
+        """Values of ``f`` and ``J`` (``f`` alone with ``f_only``) in floating point, and their
+        terms' magnitudes (see :meth:`TrigPoly.floats`)."""
+        E, c, starts, empty, nf, top = self._pack()
+        npoly = len(starts)
+        if f_only:
+            E, c, npoly = E[:nf], c[:nf], len(self.f)
+            starts, empty = starts[:npoly], empty[:npoly]
         v = np.asarray(self._fvals(z), float)
         w = np.maximum(np.abs(v), length)
         w[:4] = 1.0
+        # the powers v_k^e (e <= top) gathered by the exponents: no power function per term
+        rows = np.arange(_NG)
         with np.errstate(all="ignore"):
-            t = c * np.prod(v ** E, axis=1)
-            a = np.abs(c) * np.prod(w ** E, axis=1)
+            pv = np.cumprod(np.concatenate([np.ones((_NG, 1)), np.repeat(v[:, None], top, 1)], 1), 1)
+            pa = np.cumprod(np.concatenate([np.ones((_NG, 1)), np.repeat(w[:, None], top, 1)], 1), 1)
+            t = c * np.prod(pv[rows, E], axis=1)
+            a = np.abs(c) * np.prod(pa[rows, E], axis=1)
         if len(t) == 0:
-            n = len(starts)
-            return np.zeros(n), np.zeros(n)
+            return np.zeros(npoly), np.zeros(npoly)
         vals = np.add.reduceat(t, np.minimum(starts, len(t) - 1))
         mags = np.add.reduceat(a, np.minimum(starts, len(t) - 1))
         vals[empty], mags[empty] = 0.0, 0.0
@@ -220,7 +231,7 @@ class Square:
     def residual(self, z, length: float = 1.0) -> float:
         """Largest relative residual ``|f_k| / sum |terms of f_k|`` in floating point (inputs
         weighted as at least ``length``)."""
-        vals, mags = self._all_floats(z, length)
+        vals, mags = self._all_floats(z, length, f_only=True)
         n = len(self.f)
         v, a = vals[:n], mags[:n]
         with np.errstate(all="ignore"):
@@ -277,15 +288,23 @@ def krawczyk(system: Square, z0, scales, precisions=PRECISIONS) -> Box | None:
     ``scales``: the size of each unknown (1 for angles, the section's length scale for inputs);
     the box radius is ``2^(-prec/3)`` times it. Returns ``None`` if the test fails at every
     precision (no zero near ``z0``, or a singular one).
+
+    ``z0`` is a floating-point zero already (:meth:`Square.newton_floats`), so the Newton steps
+    in ball arithmetic keep the Jacobian of their first point (each step then gains as many
+    digits as the start had); they take a new one only when a step has not shrunk a thousandfold.
+    The preconditioner of the test is the inverse of that Jacobian's midpoint, and if the test
+    fails with it, of the Jacobian at the refined point (the classic choice): a box the classic
+    test accepts is accepted.
     """
     n = len(z0)
     for prec in precisions:
         with _Prec(prec):
             z = [arb(float(v)) if not isinstance(v, arb) else _mid(v) for v in z0]
-            ok = False
+            ok, J, last = False, None, math.inf
             for _ in range(60):
                 f = system.values(z)
-                J = system.jacobian(z)
+                if J is None:
+                    J = system.jacobian(z)
                 try:
                     dz = J.solve(arb_mat([[v] for v in f]), nonstop=True)
                 except (ZeroDivisionError, ValueError):
@@ -294,28 +313,33 @@ def krawczyk(system: Square, z0, scales, precisions=PRECISIONS) -> Box | None:
                 if not all(s.is_finite() for s in step):
                     break
                 z = [_mid(a - s) for a, s in zip(z, step)]
-                small = all(abs(float(s.mid())) <= 2.0 ** (-prec / 2) * sc for s, sc in zip(step, scales))
-                if small:
+                size = max(abs(float(s.mid())) / sc for s, sc in zip(step, scales))
+                if size <= 2.0 ** (-prec / 2):
                     ok = True
                     break
+                if size > 1e-3 * last:
+                    J = None  # too slow a contraction: Newton's own Jacobian at the next step
+                last = size
             if not ok:
                 continue
             rad = [2.0 ** (-prec / 3) * sc for sc in scales]
             Z = [arb(c.mid(), r) for c, r in zip(z, rad)]
-            Jm = system.jacobian(z)
-            try:
-                Y = arb_mat([[_mid(Jm[i, j]) for j in range(n)] for i in range(n)]).inv(nonstop=True)
-                Y = arb_mat([[_mid(Y[i, j]) for j in range(n)] for i in range(n)])
-            except (ZeroDivisionError, ValueError):
-                continue
             fz = arb_mat([[v] for v in system.values(z)])
             JZ = system.jacobian(Z)
             I = arb_mat([[arb(1) if i == j else arb(0) for j in range(n)] for i in range(n)])
             D = arb_mat([[Z[k] - z[k]] for k in range(n)])
             Zm = arb_mat([[z[k]] for k in range(n)])
-            K = Zm - Y * fz + (I - Y * JZ) * D
-            if all(Z[k].contains_interior(K[k, 0]) for k in range(n)):
-                return Box(tuple(z), tuple(rad), prec)
+            for Jm in (J, None):
+                if Jm is None:
+                    Jm = system.jacobian(z)
+                try:
+                    Y = arb_mat([[_mid(Jm[i, j]) for j in range(n)] for i in range(n)]).inv(nonstop=True)
+                    Y = arb_mat([[_mid(Y[i, j]) for j in range(n)] for i in range(n)])
+                except (ZeroDivisionError, ValueError):
+                    continue
+                K = Zm - Y * fz + (I - Y * JZ) * D
+                if all(Z[k].contains_interior(K[k, 0]) for k in range(n)):
+                    return Box(tuple(z), tuple(rad), prec)
     return None
 
 
@@ -365,6 +389,12 @@ def _subresultant(a: list, b: list, j: int) -> list:
     return out
 
 
+def _accurate(Y: arb) -> bool:
+    """A fibre coordinate accurate enough to start the classification from (relative radius
+    at most ``1e-20``)."""
+    return Y.is_finite() and float(Y.rad()) <= 1e-20 * (1 + abs(float(Y.mid())))
+
+
 def _unique_y(a: list, b: list):
     """The common root of the ball polynomials ``a``, ``b`` (lowest first) when their first
     subresultant's leading coefficient excludes zero, else ``None``.
@@ -372,11 +402,27 @@ def _unique_y(a: list, b: list):
     ``S_1(y) = det [M | c_1 y + c_0]`` with ``M`` the first ``n - 1`` columns of the Sylvester
     submatrix, so its root makes ``c_1 y + c_0`` a combination of ``M``'s columns: ``y`` is the last
     unknown of ``[M | c_1] z = -c_0`` (one solve; the matrix is regular exactly when
-    ``psc_1 != 0``)."""
+    ``psc_1 != 0``).
+
+    The solve is done by plain ball LU (a fifth of the cost of the preconditioned solve). When it
+    succeeds, every matrix in the ball is regular, so its enclosure ``Y`` holds the unique common
+    root; the enclosure is then narrowed by the interval Newton operator on ``a`` (or ``b``;
+    :func:`_refine`): where the derivative excludes zero on ``Y`` the polynomial has a single root
+    in ``Y``, which is therefore the common one. If that does not reach :func:`_accurate`, the
+    preconditioned solve (whose enclosure is the tighter) is tried. If LU cannot show the matrix
+    regular, ``None``: the caller tries again with more bits (on the sections of the benchmarks
+    the preconditioned solve reached the accuracy at the same precision in 1 of 400 such cases)."""
     rows, ncol = _sylvester_rows(a, b, 1)
     nr = len(rows)
     M = arb_mat([[rows[i][c] for c in range(nr - 1)] + [rows[i][ncol - 2]] for i in range(nr)])
     rhs = arb_mat([[-rows[i][ncol - 1]] for i in range(nr)])
+    y = M.solve(rhs, nonstop=True, algorithm="lu")[nr - 1, 0]
+    if not y.is_finite():
+        return None
+    for p in (a, b):
+        Y = _refine(arb_poly(p), y, ctx.prec)
+        if _accurate(Y):
+            return Y
     try:
         z = M.solve(rhs, nonstop=True)
     except (ZeroDivisionError, ValueError):
@@ -570,6 +616,7 @@ class _Section:
         self.geometry.r1 = elim.vals["r1"]
         self.input_kind = sysm.input_kind
         self.C1, self.C2 = _y_coefficients(elim.G1), _y_coefficients(elim.G2)
+        self._inputs_at = None  # the last point's branch inputs (see _branch_inputs)
 
     # -- starting points for the square systems: the inputs of the PRR legs from the inverse kinematics
     def _true(self, phi, theta):
@@ -578,18 +625,29 @@ class _Section:
             return phi + arb.pi() * self.elim.chart[0] / 2, theta + arb.pi() * self.elim.chart[1] / 2
         return phi + self.offset[0], theta + self.offset[1]
 
-    def _starts(self, phi: float, theta: float, unknowns):
-        starts = []
+    def _branch_inputs(self, phi: float, theta: float) -> list:
+        """``(branch, {"r2": .., "r3": ..})`` for every inverse kinematics branch at the chart angles;
+        the last point's are kept, as every square system of one candidate starts from them."""
+        if self._inputs_at is not None and self._inputs_at[0] == (phi, theta):
+            return self._inputs_at[1]
+        out = []
         tphi, ttheta = self._true(phi, theta)
         for br in branches(self.design):
             r2, r3 = section_map(self.design, float(self.elim.rho1), tphi, ttheta, br)
-            r = {"r2": self._r_of_rho(1, float(r2), tphi, ttheta), "r3": self._r_of_rho(2, float(r3), tphi, ttheta)}
+            out.append((br, {"r2": self._r_of_rho(1, float(r2), tphi, ttheta),
+                             "r3": self._r_of_rho(2, float(r3), tphi, ttheta)}))
+        self._inputs_at = ((phi, theta), out)
+        return out
+
+    def _starts(self, phi: float, theta: float, unknowns):
+        starts = []
+        for br, r in self._branch_inputs(phi, theta):
             z = [phi, theta] + [r[u] for u in unknowns[2:]]
             if all(np.isfinite(z)):
                 starts.append((br, z))
         uniq = []
-        for br, z in starts:
-            if not any(np.allclose(z, w) for _, w in uniq):
+        for br, z in starts:  # np.allclose's test, written out (it is called for every start)
+            if not any(all(abs(a - b) <= 1e-8 + 1e-5 * abs(b) for a, b in zip(z, w)) for _, w in uniq):
                 uniq.append((br, z))
         return uniq or [(None, [phi, theta] + [0.0] * (len(unknowns) - 2))]
 
@@ -802,7 +860,7 @@ def certify_section(design, elim, sysm, special=()) -> Certificate:
                     Y = _unique_y(A, B)
                     if Y is None:
                         continue
-                    if not Y.is_finite() or float(Y.rad()) > 1e-20 * (1 + abs(float(Y.mid()))):
+                    if not _accurate(Y):
                         continue  # not accurate enough to start from: more bits
                     fibre_y[idx] = [Y]
                 top = max(top, prec)
@@ -904,8 +962,8 @@ def _clustered_fibre(sec, f, X, where, mult, fibre_y, idx) -> Accounted | None:
     return None
 
 
-def _refine(f: fmpz_poly, X: arb, prec: int) -> arb:
-    """The simple real root of ``f`` in the isolating ball ``X``, refined to ``prec`` bits by the
+def _refine(f: fmpz_poly | arb_poly, X: arb, prec: int) -> arb:
+    """The simple real root of ``f`` (exact, or with ball coefficients) in the ball ``X``, refined to ``prec`` bits by the
     interval Newton operator ``N(Y) = m - f(m)/f'(Y)``: ``N(Y)`` holds the root whenever ``Y``
     does, and ``N(Y) & Y`` shrinks quadratically to the working precision (called at it)."""
     df = f.derivative()

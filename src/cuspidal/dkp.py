@@ -15,6 +15,7 @@ derived once per design with sympy and compiled with ``lambdify``.
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -150,30 +151,44 @@ def _pmul(a, b):
     return out
 
 
+def _eliminate_circles(b, a, R, c, s_, w, mul):
+    """The elimination of the module docstring, written once for any ring of polynomials in
+    ``t``: ``D, D_x, D_y`` (degree 4) and ``Q = D_x^2 + D_y^2 - R_1 D^2`` (degree 8, divisible by
+    ``1 + t^2``).
+
+    ``b``: the platform points ``(3, 2)`` as scalars; ``a[i] = (a_ix, a_iy)`` and ``R[i]``: the legs'
+    centres and squared radii, as coefficients (numbers, or batched arrays broadcasting against
+    the polynomials); ``c, s_, w``: ``cos``, ``sin`` and ``1`` times ``1 + t^2`` as polynomials;
+    ``mul``: the product of two polynomials (``+``, ``-`` and products with coefficients are the
+    operators)."""
+    rows, ks = [], []
+    for i in (1, 2):
+        dx, dy = a[i][0] - a[0][0], a[i][1] - a[0][1]
+        ex, ey = b[i][0] - b[0][0], b[i][1] - b[0][1]
+        rx, ry = c * ex - s_ * ey, s_ * ex + c * ey
+        rows.append((2 * (rx - dx * w), 2 * (ry - dy * w)))
+        kk = ex * ex + ey * ey + dx * dx + dy * dy - R[i] + R[0]
+        ks.append(-(kk * w - 2 * (dx * rx + dy * ry)))
+    D = mul(rows[0][0], rows[1][1]) - mul(rows[0][1], rows[1][0])
+    Dx = mul(ks[0], rows[1][1]) - mul(ks[1], rows[0][1])
+    Dy = mul(rows[0][0], ks[1]) - mul(rows[1][0], ks[0])
+    return mul(Dx, Dx) + mul(Dy, Dy) - R[0] * mul(D, D), D
+
+
 def coefficients_from_circles(b, a, R):
     """``P(t)`` and ``D(t)`` (lowest first, batched) for the platform ``b`` (3, 2) and the legs'
     circles: centres ``a`` (..., 3, 2), squared radii ``R`` (..., 3). The elimination of the
-    module docstring done numerically: ``D``, ``D_x``, ``D_y`` of degree 4, ``P = (D_x^2 + D_y^2 -
-    R_1 D^2)/(1 + t^2)`` of degree 6. Works for every leg type (the legs only supply circles) and
-    for exact rationals too (``fmpq`` entries, :func:`exact_coefficients`)."""
+    module docstring done numerically (:func:`_eliminate_circles` on coefficient arrays): ``D``,
+    ``D_x``, ``D_y`` of degree 4, ``P = (D_x^2 + D_y^2 - R_1 D^2)/(1 + t^2)`` of degree 6. Works for
+    every leg type (the legs only supply circles)."""
     a = np.asarray(a)
     R = np.asarray(R)
     one = np.ones(a.shape[:-2] + (1,), dtype=a.dtype)
     c = np.array([1, 0, -1]) * one  # cos (1 + t^2)
     s_ = np.array([0, 2, 0]) * one  # sin (1 + t^2)
     w = np.array([1, 0, 1]) * one   # 1 + t^2
-    rows, ks = [], []
-    for i in (1, 2):
-        dx, dy = (a[..., i, 0] - a[..., 0, 0])[..., None], (a[..., i, 1] - a[..., 0, 1])[..., None]
-        ex, ey = b[i][0] - b[0][0], b[i][1] - b[0][1]
-        rx, ry = c * ex - s_ * ey, s_ * ex + c * ey
-        rows.append((2 * (rx - dx * w), 2 * (ry - dy * w)))
-        kk = (ex * ex + ey * ey + dx * dx + dy * dy - R[..., i][..., None] + R[..., 0][..., None])
-        ks.append(-(kk * w - 2 * (dx * rx + dy * ry)))
-    D = _pmul(rows[0][0], rows[1][1]) - _pmul(rows[0][1], rows[1][0])
-    Dx = _pmul(ks[0], rows[1][1]) - _pmul(ks[1], rows[0][1])
-    Dy = _pmul(rows[0][0], ks[1]) - _pmul(rows[1][0], ks[0])
-    Q = _pmul(Dx, Dx) + _pmul(Dy, Dy) - R[..., 0][..., None] * _pmul(D, D)  # degree 8, divisible by 1 + t^2
+    centres = [(a[..., i, 0][..., None], a[..., i, 1][..., None]) for i in range(3)]
+    Q, D = _eliminate_circles(b, centres, [R[..., i][..., None] for i in range(3)], c, s_, w, _pmul)
     P = np.zeros(Q.shape[:-1] + (7,), Q.dtype)
     rem = Q.copy()
     for k in range(8, 1, -1):  # synthetic division by t^2 + 1, highest first
@@ -422,7 +437,7 @@ def _polished(design, rho, thetas, tol, extra=()):
     X = X[np.all(np.isfinite(X), -1)]
     if len(extra):
         X = np.concatenate([X, np.asarray(extra, float).reshape(-1, 3)], 0)
-    size = design.size + np.max(np.abs(rho))
+    size = derived(design, "size", lambda d: d.size) + np.max(np.abs(rho))
     X = kin.polish(design, X, rho, iterations=4, circles=(a, r))  # batched over the candidates
     X[:, 2] = np.angle(np.exp(1j * X[:, 2]))
     f, J = kin.residual_and_jacobian(design, X, rho, circles=(a, r))
@@ -477,18 +492,21 @@ def _exact_inputs(design, rho):
 
 def exact_coefficients(design, q, cs, flint):
     """``P`` and ``D`` as exact ``fmpq_poly`` at the exact inputs (:func:`_exact_inputs`), from
-    the exact circles (:func:`coefficients_from_circles` on rationals); ``None`` if a dimension is
+    the exact circles (:func:`_eliminate_circles` in flint's polynomials over Q); ``None`` if a dimension is
     irrational."""
     try:
         a, r2, b = _exact_legs(design, q, cs)
     except ValueError:
         return None
     fq = lambda v: flint.fmpq(int(v.p), int(v.q))  # noqa: E731
-    A = np.array([[[fq(v) for v in row] for row in a]], dtype=object)
-    R = np.array([[fq(v) for v in r2]], dtype=object)
-    B = [[fq(v) for v in row] for row in b]
-    P, D = coefficients_from_circles(B, A, R)
-    return flint.fmpq_poly(list(P[0])), flint.fmpq_poly(list(D[0]))
+    poly = flint.fmpq_poly
+    w = poly([1, 0, 1])
+    Q, D = _eliminate_circles([[fq(v) for v in row] for row in b], [[fq(v) for v in row] for row in a],
+                              [fq(v) for v in r2], poly([1, 0, -1]), poly([0, 2]), w, operator.mul)
+    P, rem = divmod(Q, w)
+    if not rem.is_zero():  # an identity of the elimination: a failure is a defect, not an input
+        raise ArithmeticError("D_x^2 + D_y^2 - R_1 D^2 is not divisible by 1 + t^2")
+    return P, D
 
 
 def _solve_exact(design, rho, tol) -> DKPSolutions:
@@ -511,10 +529,13 @@ def _solve_exact(design, rho, tol) -> DKPSolutions:
                             "P vanishes identically at this input (a continuum of poses)")
     extra = []
     old = flint.ctx.prec
-    flint.ctx.prec = 128
+    g = P.gcd(D) if not D.is_zero() else P
+    # the roots are isolated exactly at any working precision, which only sets their accuracy:
+    # 64 bits where they only give theta (a start for Newton), 128 where a root of P shared with
+    # D is decided by the signs of balls (_line_circle_count)
+    flint.ctx.prec = 128 if g.degree() > 0 else 64
     try:
         roots = [(r.real, m) for r, m in P.numer().complex_roots() if r.imag.is_zero()]
-        g = P.gcd(D) if not D.is_zero() else P
         bad = [r.real for r, _m in g.numer().complex_roots() if r.imag.is_zero()] if g.degree() > 0 else []
     finally:
         flint.ctx.prec = old
