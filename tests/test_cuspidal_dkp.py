@@ -116,11 +116,11 @@ _ = find_cusps
 
 
 @pytest.mark.parametrize("name,rho", [("ipc-3rpr", [14.98, 15.38, 12.0]), ("rpr2prr-d1", [1.0, -1.5, 1.5]),
-                                      ("rpr2prr-family", [1.2, -1.1, 1.3]), ("3rrr-symmetric", [0.4, 2.1, -1.3])])
+                                      ("rpr2prr-family", [1.2, -1.1, 1.3])])
 def test_exact_coefficients_are_the_symbolic_polynomial_at_the_exact_input(name, rho):
     """The exact DKP polynomial of solve_dkp (the circles' elimination in flint's Q[t]) is, up to
     a constant factor, sympy's closed form in the inputs (derived separately in a sympy ring) at
-    the same exact rational input; RRR cranks at their exact cosine and sine."""
+    the same exact rational input."""
     flint = pytest.importorskip("flint")
     from cuspidal.dkp import _exact_inputs, exact_coefficients
 
@@ -137,3 +137,22 @@ def test_exact_coefficients_are_the_symbolic_polynomial_at_the_exact_input(name,
     S = flint.fmpq_poly([flint.fmpq(int(c.p), int(c.q)) for c in coeffs])
     assert P.degree() == S.degree() == 6
     assert (P * S.coeffs()[-1] - S * P.coeffs()[-1]).is_zero()
+
+
+def test_exact_coefficients_of_rrr_legs_vanish_at_the_pose_of_their_input():
+    """With RRR legs (the cranks at the exact cosine and sine of ``2 atan`` of a decimal): the exact
+    DKP polynomial at the input of a pose (its inverse kinematics) vanishes at ``tan(theta/2)``,
+    and solve_dkp finds that pose among its certified modes."""
+    flint = pytest.importorskip("flint")
+    from cuspidal.dkp import _exact_inputs, exact_coefficients
+
+    d = load_design("3rrr-symmetric")
+    X = np.array([0.1, -0.2, 0.3])
+    rho = kin.ikp(d, X, (1, 1, 1))
+    assert np.all(np.isfinite(rho))
+    P, _D = exact_coefficients(d, *_exact_inputs(d, rho), flint)
+    c = np.array([float(v) for v in P.coeffs()])
+    t = np.tan(X[2] / 2)
+    assert abs(np.polyval(c[::-1], t)) <= 1e-9 * np.sum(np.abs(c) * np.abs(t) ** np.arange(len(c)))
+    sol = solve_dkp(d, rho)
+    assert sol.certified and np.min(np.max(np.abs(sol.X - X), 1)) < 1e-8
