@@ -311,8 +311,9 @@ def cusps_cmd(design: str = typer.Argument(..., help="design name or file"),
     if found.eliminant is not None:
         e = found.eliminant
         _say(f"eliminant E(x), x = tan(phi/2): degree {e.degree}, {len(e.x_roots)} real roots "
-             f"(isolated exactly); {found.candidates} candidates, not cusps: "
-             + (", ".join(f"{k} {v}" for k, v in sorted(found.rejected.items())) or "none"))
+             f"(isolated exactly); {found.candidates} candidates, not cusps:"
+             + ("".join(f"\n  {v} x {k}" for k, v in sorted(found.rejected.items(), key=lambda kv: (-kv[1], kv[0])))
+                or " none"))
     _say(("certified: " if found.certified else "NOT certified: ") + found.reason)
 
 
