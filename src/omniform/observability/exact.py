@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -441,9 +442,7 @@ class SampleBox:
         return GRID - 1 if (self.symbols or self.circles or self.exps) else p - 1
 
 
-def _fraction(x) -> "Fraction":
-    from fractions import Fraction
-
+def _fraction(x) -> Fraction:
     return Fraction(float(x))
 
 
@@ -1288,8 +1287,6 @@ def constant_kernel(model, exact: ExactRank, seed: int = 0, points: int = 3):
     velocities): exact, from the rows modulo p at a few points, rebuilt as rationals and given
     in the reduced form of :func:`numeric_kernel`. None when the constant fields do not span
     it (then the numbers come from a real point)."""
-    from fractions import Fraction
-
     from .model import resolve_branches
 
     free = list(exact.free_columns)

@@ -4,6 +4,8 @@ number), drawn from saved arrays and :class:`~omniform.observability.monitor.Mon
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -134,7 +136,7 @@ def plot_monitor(data: dict, results: dict, trial: int = 0, weak_fraction: float
     return fig
 
 
-def draw_monitor_figure(run_dir, summary: dict) -> "Path":
+def draw_monitor_figure(run_dir, summary: dict) -> Path:
     """Draw ``RUN_DIR/fig_observability.png`` from a run and its monitor.
 
     Parameters
@@ -144,8 +146,6 @@ def draw_monitor_figure(run_dir, summary: dict) -> "Path":
     summary : dict
         What :func:`omniform.observability.monitor.monitor_run_dir` returned for it.
     """
-    from pathlib import Path
-
     from ..observability.monitor import load_run
 
     run_dir = Path(run_dir)
