@@ -93,17 +93,6 @@ class TrigPoly:
         self._factors = [tuple((k, e) for k, e in enumerate(m) if e) for m, _ in self.terms]
         self._balls = {}
 
-    def floats(self, vals, length: float = 1.0) -> tuple[float, float]:
-        """The value in floating point and a bound of its terms' magnitudes (cosines and sines
-        bounded by 1, inputs by ``max(|r|, length)``), for a relative residual."""
-        v = np.asarray(vals, float)
-        w = np.maximum(np.abs(v), length)
-        w[:4] = 1.0
-        with np.errstate(all="ignore"):
-            t = self._c * np.prod(v ** self._E, axis=1)
-            a = np.abs(self._c) * np.prod(w ** self._E, axis=1)
-        return float(np.sum(t)), float(np.sum(a))
-
     def __call__(self, vals, pw=None) -> arb:
         if pw is None:
             pw = _powers(vals, self.degs)
@@ -192,8 +181,9 @@ class Square:
         return self._packed
 
     def _all_floats(self, z, length: float = 1.0, f_only: bool = False):
-        """Values of ``f`` and ``J`` (``f`` alone with ``f_only``) in floating point, and their
-        terms' magnitudes (see :meth:`TrigPoly.floats`)."""
+        """Values of ``f`` and ``J`` (``f`` alone with ``f_only``) in floating point, and a bound
+        of each one's terms' magnitudes (cosines and sines bounded by 1, inputs by
+        ``max(|r|, length)``), for a relative residual."""
         E, c, starts, empty, nf, top = self._pack()
         npoly = len(starts)
         if f_only:
@@ -202,11 +192,10 @@ class Square:
         v = np.asarray(self._fvals(z), float)
         w = np.maximum(np.abs(v), length)
         w[:4] = 1.0
-        # the powers v_k^e (e <= top) gathered by the exponents: no power function per term
-        rows = np.arange(_NG)
+        # the powers v_k^e (e <= top) once, gathered by the terms' exponents
+        rows, e = np.arange(_NG), np.arange(top + 1)
         with np.errstate(all="ignore"):
-            pv = np.cumprod(np.concatenate([np.ones((_NG, 1)), np.repeat(v[:, None], top, 1)], 1), 1)
-            pa = np.cumprod(np.concatenate([np.ones((_NG, 1)), np.repeat(w[:, None], top, 1)], 1), 1)
+            pv, pa = v[:, None] ** e, w[:, None] ** e
             t = c * np.prod(pv[rows, E], axis=1)
             a = np.abs(c) * np.prod(pa[rows, E], axis=1)
         if len(t) == 0:
