@@ -66,6 +66,25 @@ def test_atan2_on_axes_and_signed_zeros():
     np.testing.assert_array_equal(np.signbit(out[2]), np.signbit(ref))
 
 
+def test_atan2_at_its_sub_interval_edges_and_the_top_of_the_range():
+    """The one division of the reduction, (mn - c mx) / (mx + c mn), against numpy where the
+    sub-interval changes (t = 7/16, 11/16, 1), for both orders of the arguments, all signs, and
+    magnitudes up to the largest double (where mx + mn would overflow unhalved)."""
+    rng = np.random.default_rng(5)
+    t = np.concatenate([[7 / 16, 11 / 16, 1.0, 0.0], rng.uniform(0, 1, 20_000)])
+    t = np.concatenate([t, np.nextafter(t, 0), np.nextafter(t, 2)])
+    t = t[(t >= 0) & (t <= 1)]
+    for mx in (1.0, 3.7e-200, 2.0**1020, 1.7e308, np.finfo(float).max):
+        mn = t * mx
+        for ys, xs in ((mn, mx + 0 * mn), (mx + 0 * mn, mn)):
+            for sy, sx in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                y, x = sy * ys, sx * xs
+                out = np.empty((5, y.size))
+                _apply(x, y, out)
+                assert np.isfinite(out[2]).all()
+                assert _ulps(np.arctan2(y, x), out[2]).max() <= 4, (mx, sy, sx)
+
+
 # ---------------------------------------------------------------- exact mode == simulate
 
 

@@ -5,7 +5,10 @@ Every compiled host -- the lane stages of :mod:`omniform.campaigns.soa`, the sca
 passed in (``cos, sin`` of ``gamma = beta + psi`` and of ``psi``): the scalar host takes them from
 the library, the lane host from its polynomial versions (:mod:`omniform.vmath`), and
 a caller that needs them twice computes them once. Each block is inlined by LLVM into its
-caller (``forceinline``), so it costs nothing beside writing the expression in place.
+caller (``forceinline``), so it costs nothing beside writing the expression in place. The
+blocks divide by ``rho`` once, as ``1 / rho``, and multiply: inlined side by side (the
+prediction's rates and Jacobian), the compiler computes the one reciprocal once, where it
+must keep every division as written.
 
 The readable references are the batched numpy functions of
 :mod:`omniform.models.leader_follower`; the symbolic source is :mod:`omniform.models.symbolic`,
@@ -37,8 +40,9 @@ def polar_rates(rho, vf, wf, vl, wl, d, cg, sg, cp, sp):
     cg, sg, cp, sp : float
         ``cos, sin`` of ``gamma = beta + psi`` and of ``psi``.
     """
+    ir = 1.0 / rho
     return (vf * cg + d * wf * sg - vl * cp,
-            (-vf * sg + d * wf * cg + vl * sp) / rho - wl,
+            (-vf * sg + d * wf * cg + vl * sp) * ir - wl,
             wl - wf)
 
 
@@ -50,7 +54,8 @@ def polar_jacobian(rho, vf, wf, vl, d, cg, sg, cp, sp):
     a = -vf * sg + d * wf * cg
     b = -vf * cg - d * wf * sg
     num = a + vl * sp
-    return num, a, -num / (rho * rho), (b + vl * cp) / rho, b / rho
+    ir = 1.0 / rho
+    return num, a, -num * (ir * ir), (b + vl * cp) * ir, b * ir
 
 
 @nb.njit(**_JIT)
@@ -71,4 +76,4 @@ def det_jbar(rho, vf, wf, vl, d, cg, sg, sp):
     gamma + v_L sin psi) / rho**2``, zero exactly where the leader's view of the follower is
     unobservable. Arguments as :func:`polar_rates` (``psi'`` with ``omega_L = 0``; it does not
     read ``cos psi``)."""
-    return polar_rates(rho, vf, wf, vl, 0.0, d, cg, sg, 0.0, sp)[1] / rho
+    return polar_rates(rho, vf, wf, vl, 0.0, d, cg, sg, 0.0, sp)[1] * (1.0 / rho)

@@ -65,6 +65,7 @@ __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_INV_TWO_PI = 1.0 / _TWO_PI
 _JIT = dict(cache=True, error_model="numpy")
 #: The compiled hooks (overloaded on the class of a parameter bundle): each is one call of a
 #: block, inlined at numba's level into its caller (so no compiled copy of a hook is ever
@@ -108,7 +109,7 @@ def wrap(a):
     """:func:`omniform.geometry.wrap_angle` for one angle (fast exit when already in range)."""
     if a > -_PI and a <= _PI:
         return a
-    w = a - _TWO_PI * np.rint(a / _TWO_PI)
+    w = a - _TWO_PI * np.rint(a * _INV_TWO_PI)
     if w <= -_PI:
         w += _TWO_PI
     return w

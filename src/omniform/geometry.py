@@ -33,6 +33,8 @@ __all__ = [
     "ellipse_axes",
 ]
 
+_INV_TWO_PI = 1.0 / (2.0 * np.pi)
+
 
 def wrap_angle(angle):
     """Wrap angles to the half-open interval ``(-pi, pi]``.
@@ -48,9 +50,11 @@ def wrap_angle(angle):
         Wrapped angles, same shape.
     """
     a = np.asarray(angle, dtype=float)
-    # a - 2 pi rint(a / 2 pi) leaves angles already in range untouched (bit for bit); only
-    # -pi itself (and its odd multiples) must still be moved to +pi.
-    w = a - (2.0 * np.pi) * np.rint(a / (2.0 * np.pi))
+    # a - 2 pi rint(a (1 / 2 pi)) leaves angles already in range untouched (bit for bit: pi
+    # times the rounded 1 / 2 pi rounds to 0.5); only -pi itself (and its odd multiples) must
+    # still be moved to +pi. A product, not a division by 2 pi: the compiled kernels' vwrap
+    # computes the same, and a division is the slowest of their arithmetic.
+    w = a - (2.0 * np.pi) * np.rint(a * _INV_TWO_PI)
     return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
 
 

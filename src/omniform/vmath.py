@@ -6,10 +6,15 @@ turns into SIMD code when inlined into a loop over trials:
 
 * :func:`vsincos` -- Cody-Waite reduction by ``pi/2`` in three parts (exact products for
   ``|x| < 2**20 pi/2``) and the fdlibm kernels on ``[-pi/4, pi/4]``;
-* :func:`vatan2` -- reduction to ``[0, 1]`` by octant, three sub-intervals and the fdlibm
-  arctangent polynomial;
+* :func:`vatan2` -- reduction to ``[0, 1]`` by octant, three sub-intervals (one division for
+  both reductions) and the fdlibm arctangent polynomial;
 * :func:`vlog` -- exponent and mantissa from the bits, ``2 atanh((m - 1)/(m + 1))`` series;
 * :func:`vwrap` -- :func:`omniform.geometry.wrap_angle` without a branch (bit for bit the same).
+
+They are written for the narrowest vector unit numba targets (AVX2, four doubles): no
+conversion between floats and 64-bit integers (AVX2 has none; LLVM then converts lane by lane),
+and a division only where no product serves (a vector division costs the time of about ten
+multiplications).
 
 ``tests/test_soa_kernel.py`` checks them against numpy over the whole range, including the
 wrap points and the quadrant boundaries, to a few units in the last place.
@@ -33,6 +38,9 @@ _JIT = dict(cache=True, error_model="numpy", forceinline=True)
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _TWO_OVER_PI = 6.36619772367581382433e-01
+_INV_TWO_PI = 1.0 / _TWO_PI
+# 1.5 * 2**52: x + this, for an integral |x| < 2**51, holds x in the low bits of its mantissa
+_RINT_MAGIC = 6755399441055744.0
 # pi/2 in three 33-bit pieces (fdlibm's pio2_1, pio2_2 and the tail of their sum)
 _PIO2_1 = 1.57079632673412561417e00
 _PIO2_2 = 6.07710050630396597660e-11
@@ -80,8 +88,12 @@ def double_to_bits(typingctx, x):
 
 @nb.njit(**_JIT)
 def vwrap(a):
-    """Wrap to ``(-pi, pi]``: ``a - 2 pi rint(a / 2 pi)``, then ``-pi`` moved to ``pi``."""
-    w = a - _TWO_PI * _rint(a / _TWO_PI)
+    """Wrap to ``(-pi, pi]``: ``a - 2 pi rint(a (1 / 2 pi))``, then ``-pi`` moved to ``pi``.
+
+    The multiplication by the rounded ``1 / 2 pi``, not a division by ``2 pi`` (which costs
+    about ten multiplications' time), as :func:`omniform.geometry.wrap_angle` does: an angle
+    already in ``(-pi, pi]`` is left as it is (``pi (1 / 2 pi)`` rounds to ``0.5``)."""
+    w = a - _TWO_PI * _rint(a * _INV_TWO_PI)
     return w + _TWO_PI if w <= -_PI else w
 
 
@@ -113,7 +125,9 @@ def vsincos(x):
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
     s = _kernel_sin(r)
     c = _kernel_cos(r)
-    n = int(k) & 3
+    # the quadrant from the bits, not int(k): AVX2 has no vector float-to-int64 conversion,
+    # and int(k) made LLVM convert lane by lane
+    n = double_to_bits(k + _RINT_MAGIC) & 3
     odd = (n & 1) == 1
     sv = c if odd else s
     cv = s if odd else c
@@ -135,14 +149,17 @@ def vcos(x):
 
 
 @nb.njit(**_JIT)
-def _atan01(t):
-    # arctangent of t in [0, 1]: t - c over 1 + c t with c in {0, 1/2, 1} by sub-interval
-    small = t < 0.4375
-    mid = t < 0.6875
+def _atan01(mn, mx):
+    # arctangent of t = mn / mx in [0, 1] (0 <= mn <= mx): x = (t - c) / (1 + c t) with c in
+    # {0, 1/2, 1} by sub-interval, as (mn - c mx) / (mx + c mn), one division instead of two
+    # (the numerator is exact: mn - c mx by Sterbenz's lemma on the sub-intervals of c > 0)
+    small = mn <= 0.4375 * mx
+    mid = mn < 0.6875 * mx
     c = 0.0 if small else (0.5 if mid else 1.0)
     hi = 0.0 if small else (_ATAN_HALF_HI if mid else _ATAN_ONE_HI)
     lo = 0.0 if small else (_ATAN_HALF_LO if mid else _ATAN_ONE_LO)
-    x = (t - c) / (1.0 + c * t)
+    den = mx + c * mn
+    x = (mn - c * mx) / (den if den > 0.0 else 1.0)
     z = x * x
     w = z * z
     s1 = z * (_AT0 + w * (_AT2 + w * (_AT4 + w * (_AT6 + w * (_AT8 + w * _AT10)))))
@@ -158,8 +175,9 @@ def vatan2(y, x):
     swap = ay > ax
     mx = ay if swap else ax
     mn = ax if swap else ay
-    t = mn / (mx if mx > 0.0 else 1.0)
-    a = _atan01(t)
+    # halved near the top of the range, where mx + mn could overflow (t is unchanged)
+    big = mx > 2.0**1020
+    a = _atan01(0.5 * mn if big else mn, 0.5 * mx if big else mx)
     a = (_PIO2_HI - a) + _PIO2_LO if swap else a
     a = (_PI_HI - a) + _PI_LO if math.copysign(1.0, x) < 0.0 else a
     return math.copysign(a, y)

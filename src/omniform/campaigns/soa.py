@@ -291,11 +291,12 @@ def angle_sensor_block(fx, fy, fth, lx, ly, lth, cl, sl, d):
     bx = cl * ddx + sl * ddy
     by = -sl * ddx + cl * ddy
     rho = math.sqrt(bx * bx + by * by)
+    ir = 1.0 / rho
     psi = vatan2(by, bx)
     beta = vwrap(lth - fth)
     xi = vwrap(vatan2(fy - ly, fx - lx) - lth)
     eta = vwrap(xi + beta + _PI)
-    return rho, psi, beta, bx / rho, by / rho, cf, sf, xi, eta
+    return rho, psi, beta, bx * ir, by * ir, cf, sf, xi, eta
 
 
 @nb.njit(**_JIT)
@@ -812,6 +813,7 @@ def control_predict_stage(Z, blk, i, cst, st, fol, ukf):
     reference-count updates) and left the stage scalar (58 against 6.4 ns a lane).
     """
     first, last, dt, d = st.first, st.last, cst.dt, fol.d
+    idt = 1.0 / dt  # the input's rates by a product, not a division in every lane
     vl, wl, cl, sl = st.vl, st.wl, st.cl, st.sl
     rd, pd, g1, g2 = fol.rho_des, fol.psi_des, fol.k1, fol.k2
     lim = Limits(cst.rho_min, cst.v_max, cst.w_max, cst.sat_v, cst.sat_w)
@@ -851,8 +853,8 @@ def control_predict_stage(Z, blk, i, cst, st, fol, ukf):
         # loop metrics of the tract (the previous input's rates from the second step on)
         ef = rho_t - rd
         ep = vwrap(psi_t - pd)
-        dv = (vf - Z[blk, i, _UPV + j]) / dt
-        dw = (wf - Z[blk, i, _UPW + j]) / dt
+        dv = (vf - Z[blk, i, _UPV + j]) * idt
+        dw = (wf - Z[blk, i, _UPW + j]) * idt
         Z[blk, i, _AL0 + j] += ep * ep
         Z[blk, i, _AL1 + j] += vf * vf
         Z[blk, i, _AL2 + j] += wf * wf

@@ -66,7 +66,7 @@ def feedback_linearization_block(s0, s1, ref, k1, k2, d, vl, wl, lim, trig):
     w_rho = -k1 * (rho_c - rho_ref) + rho_ref_dot + vl * cp
     w_psi = -k2 * vwrap(s1 - psi_ref) + psi_ref_dot - vl * sp / rho_c + wl
     vf = cg * w_rho - rho_c * sg * w_psi
-    wf = (sg * w_rho + rho_c * cg * w_psi) / d
+    wf = (sg * w_rho + rho_c * cg * w_psi) * (1.0 / d)  # 1 / d: hoisted out of a loop over lanes
     vf = min(max(vf, -v_max), v_max) if sat_v else vf
     wf = min(max(wf, -w_max), w_max) if sat_w else wf
     return vf, wf

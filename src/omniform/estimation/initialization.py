@@ -291,7 +291,7 @@ def _team_residuals(T, a, b, Da, Db, z, sigma, f, J, with_jacobian):
         dx, dy = xb - xa, yb - ya
         h = math.atan2(dy, dx) - pha
         r = z[i] - h
-        r = r - 2.0 * math.pi * np.rint(r / (2.0 * math.pi))
+        r = r - 2.0 * math.pi * np.rint(r * (0.5 / math.pi))  # as geometry.wrap_angle
         if r <= -math.pi:
             r += 2.0 * math.pi
         f[i] = r / sigma

@@ -176,7 +176,7 @@ def roughen(x, K, normals, min_spread=0.0, shrink=False, angles=()):
 def _wrap1(a):
     if a > -math.pi and a <= math.pi:
         return a
-    w = a - 2.0 * math.pi * np.rint(a / (2.0 * math.pi))
+    w = a - 2.0 * math.pi * np.rint(a * (0.5 / math.pi))  # as geometry.wrap_angle
     if w <= -math.pi:
         w += 2.0 * math.pi
     return w
