@@ -396,3 +396,79 @@ def test_the_sweep_note_names_the_kernel_of_its_scenario(tmp_path):
     assert done.stdout.split() == ["True", "True"]
     assert "compiling the vectorised campaign kernel on each worker" in done.stderr
     assert "compiling the scalar campaign kernel (" in done.stderr
+
+
+# ---------------------------------------------------------------- floating-point licence
+
+#: The modules of the lane kernel and of the blocks it shares with the scalar hosts.
+LICENSED = ("vmath", "blocks", "estimation.blocks", "control.blocks", "campaigns.rng", "campaigns.soa")
+#: Their functions stated unfused: bit for bit numpy's wrap_angle and unicycle recursion.
+UNFUSED = {"vmath.vwrap", "vmath._rint", "campaigns.soa._heading_recursion"}
+
+
+def test_every_function_of_the_lane_kernel_states_its_floating_point_licence():
+    """numba gives a function that states no ``fastmath`` the flags of the caller it is first
+    compiled for, and keeps that code for the signature: each function here must state one."""
+    from numba.core.dispatcher import Dispatcher
+
+    from omniform.vmath import FASTMATH
+
+    seen = set()
+    for short in LICENSED:
+        name = "omniform." + short
+        module = importlib.import_module(name)
+        for value in vars(module).values():
+            if isinstance(value, Dispatcher) and value.py_func.__module__ == name:
+                key = f"{short}.{value.__name__}"
+                assert "fastmath" in value.targetoptions, f"{key} states no fastmath"
+                want = False if key in UNFUSED else FASTMATH
+                assert value.targetoptions["fastmath"] == want, key
+                seen.add(key)
+    assert UNFUSED <= seen and len(seen) > 60
+
+
+FIRST_FROM_A_FUSED_CALLER = """
+import json
+import numba as nb
+import numpy as np
+from omniform.geometry import wrap_angle
+from omniform.vmath import vwrap
+
+@nb.njit(fastmath={{"contract"}})
+def fused_caller(x, out):  # compiles vwrap first, inside a caller with the licence
+    for i in range(x.size):
+        out[i] = 3.0 * vwrap(x[i]) + 1.0
+
+@nb.njit(fastmath={fastmath})
+def plain(x, out):
+    for i in range(x.size):
+        out[i] = vwrap(x[i])
+
+x = np.random.default_rng(3).uniform(-1e6, 1e6, 10_000)
+out = np.empty_like(x)
+fused_caller(x, out)
+plain(x, out)
+print(json.dumps({{"equal": bool(np.array_equal(out, wrap_angle(x)))}}))
+"""
+
+
+def test_a_function_stated_unfused_stays_unfused_when_a_fused_caller_compiles_it_first(tmp_path):
+    """vwrap, compiled first for a caller with the licence, is still numpy's wrap_angle bit for
+    bit, also from the disk cache in the next process. A function of the same body that states
+    no licence inherits the caller's (checked too, so that the test can fail)."""
+    env = _env(tmp_path / "cache")
+    code = FIRST_FROM_A_FUSED_CALLER.format(fastmath="False")
+    assert json.loads(_run(code, env).stdout)["equal"]
+    assert json.loads(_run(code, env).stdout)["equal"]  # from the cache
+    # the hazard: the same vwrap written without a stated licence
+    mod = tmp_path / "pkg"
+    mod.mkdir()
+    src = (ROOT / "vmath.py").read_text()
+    src = src.replace('_EXACT = dict(cache=True, error_model="numpy", forceinline=True, fastmath=False)',
+                      '_EXACT = dict(cache=False, error_model="numpy", forceinline=True)')
+    assert "fastmath=False" not in src.split("_EXACT = dict(")[1].split(")")[0]
+    src = src.replace("from . import jit as _jit", "from omniform import jit as _jit")
+    (mod / "unstated_vmath.py").write_text(src)
+    code = FIRST_FROM_A_FUSED_CALLER.format(fastmath="False").replace(
+        "from omniform.vmath import vwrap", "import sys; sys.path.insert(0, %r)\nfrom unstated_vmath import vwrap" % str(mod))
+    assert not json.loads(_run(code, env).stdout)["equal"]

@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import numba as nb
 from . import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
+from .vmath import FASTMATH
 
 __all__ = ["polar_rates", "polar_jacobian", "euler_transition", "det_jbar"]
 
-_JIT = dict(cache=True, error_model="numpy", forceinline=True)
+_JIT = dict(cache=True, error_model="numpy", forceinline=True, fastmath=FASTMATH)
 
 
 @nb.njit(**_JIT)

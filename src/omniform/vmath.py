@@ -31,9 +31,26 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
-__all__ = ["vsincos", "vsin", "vcos", "vatan2", "vlog", "vwrap", "bits_to_double", "double_to_bits"]
+__all__ = ["vsincos", "vsin", "vcos", "vatan2", "vlog", "vwrap", "bits_to_double", "double_to_bits",
+           "FASTMATH"]
 
-_JIT = dict(cache=True, error_model="numpy", forceinline=True)
+#: Floating-point licence of the lane kernel and of every block it shares with the scalar
+#: hosts (these functions, :mod:`omniform.blocks`, :mod:`omniform.estimation.blocks`,
+#: :mod:`omniform.control.blocks`, :mod:`omniform.campaigns.rng`): fused multiply-adds only
+#: (LLVM's ``contract``; no ``nnan``/``ninf``: the covariance check and divergence detection
+#: test for NaN and infinity; no reassociation: the compensated sums here stay as written).
+#:
+#: Every one of them states its licence. A product and a sum fuse only where both instructions
+#: carry it, and numba gives a function that states none the flags of the caller it is first
+#: compiled for (its ``inherit_if_not_set``), keeping that machine code for the signature and
+#: in the disk cache: a block's code would then depend on which host happened to compile it
+#: first. Defined here, in a compiled module, so that changing it recompiles every cached
+#: function (:mod:`omniform.jit`).
+FASTMATH = {"contract"}
+
+_JIT = dict(cache=True, error_model="numpy", forceinline=True, fastmath=FASTMATH)
+# vwrap and rint stated unfused: bit for bit geometry.wrap_angle (numpy does not fuse)
+_EXACT = dict(cache=True, error_model="numpy", forceinline=True, fastmath=False)
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -86,7 +103,7 @@ def double_to_bits(typingctx, x):
     return types.int64(x), codegen
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_EXACT)
 def vwrap(a):
     """Wrap to ``(-pi, pi]``: ``a - 2 pi rint(a (1 / 2 pi))``, then ``-pi`` moved to ``pi``.
 
@@ -97,7 +114,7 @@ def vwrap(a):
     return w + _TWO_PI if w <= -_PI else w
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_EXACT)
 def _rint(x):
     # round half to even, as numpy.rint (vectorises to one rounding instruction)
     return np.rint(x)

@@ -36,12 +36,12 @@ import numba as nb
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 import numpy as np
 
-from ..vmath import bits_to_double, vlog, vsincos
+from ..vmath import FASTMATH, bits_to_double, vlog, vsincos
 
 __all__ = ["philox4x32", "uniform4", "normal4", "normal", "uniform", "normals", "uniforms",
            "STREAM_MEASUREMENT", "STREAM_PROCESS", "STREAM_FAULT_UNIFORM", "STREAM_FAULT_NORMAL"]
 
-_JIT = dict(cache=True, error_model="numpy", forceinline=True)
+_JIT = dict(cache=True, error_model="numpy", forceinline=True, fastmath=FASTMATH)
 
 STREAM_MEASUREMENT, STREAM_PROCESS, STREAM_FAULT_UNIFORM, STREAM_FAULT_NORMAL = 0, 1, 3, 4
 
@@ -149,7 +149,7 @@ def uniform(seed, trial, step, stream, unit, channel):
     return _pick4(a, b, c, e, channel)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", fastmath=FASTMATH)
 def _fill(out, seed, trials, step0, stream, normal_numbers):
     C, q, n, B = out.shape
     for c in range(C):

@@ -85,14 +85,14 @@ from ..estimation.blocks import (EkfParams, Gate, Gaussian, IekfParams, Inputs, 
                                  iekf_smooth_block, inverse_range_block, lift_eigenvalues,
                                  ukf_predict_block, ukf_update_block)
 from . import rng as crng
-from ..vmath import vatan2, vsincos, vwrap
+from ..vmath import FASTMATH, vatan2, vsincos, vwrap
 
 __all__ = ["BLOCKS", "CAPABILITIES", "run_soa_batch", "RNG_MODES", "LANES", "HEALTH_COUNTS"]
 
-_JIT = dict(cache=True, error_model="numpy", forceinline=True)
-#: Floating-point licence of the kernel: fused multiply-adds only (no ``nnan``/``ninf``: the
-#: covariance check and divergence detection test for NaN and infinity).
-_FASTMATH = {"contract"}
+#: Floating-point licence of the kernel, its stages and the blocks they inline: fused
+#: multiply-adds only (:data:`omniform.vmath.FASTMATH`).
+_FASTMATH = FASTMATH
+_JIT = dict(cache=True, error_model="numpy", forceinline=True, fastmath=_FASTMATH)
 #: The stages of the estimators other than the EKF are compiled on their own and called (not
 #: inlined) from :func:`soa_chunk`: each is compiled once for both noise modes, and the
 #: kernel's compile time stays that of the EKF's (a call per follower and block of lanes costs
@@ -762,7 +762,7 @@ def iekf_keep_stage(Z, blk, i):
 _P_OFF = ((_P00, _P01, _P02), (_P01, _P11, _P12), (_P02, _P12, _P22))
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
 def repair_lane(Z, blk, i, j, floor):
     """Lift the eigenvalues of lane ``j``'s posterior covariance to ``floor`` (the rare repair
     of ``closed_loop_update``; not vectorised, run only on the lanes that need it)."""
@@ -937,7 +937,7 @@ def record_state(Z, rec, r, i, blk):
         rec_follower[r, i, 2, blk, j] = Z[blk, i, _F2 + j]
 
 
-@nb.njit(cache=True, error_model="numpy", nogil=True)
+@nb.njit(cache=True, error_model="numpy", nogil=True, fastmath=_FASTMATH)
 def tract_medians(buf, n, blk, out, tmp):
     """``out[j]`` = the median of ``buf[:n, blk, j]`` for every lane ``j`` (the tract's values
     of one lane gathered into ``tmp``, then :func:`select`: the middle value, or the mean of
@@ -955,7 +955,7 @@ def tract_medians(buf, n, blk, out, tmp):
         out[j] = v
 
 
-@nb.njit(cache=True, error_model="numpy", nogil=True)
+@nb.njit(cache=True, error_model="numpy", nogil=True, fastmath=_FASTMATH)
 def select(a, n, k):
     """The ``k``-th smallest of ``a[:n]`` (Hoare's selection with a median-of-three pivot);
     ``a`` is reordered so that ``a[:k] <= a[k] <= a[k + 1:n]``. Written here rather than
@@ -1217,7 +1217,8 @@ def leader_table(sc, u_leader) -> np.ndarray:
     return LT
 
 
-@nb.njit(cache=True, error_model="numpy")
+# stated unfused: the recursion of unicycle_step (numpy) bit for bit
+@nb.njit(cache=True, error_model="numpy", fastmath=False)
 def _heading_recursion(th0, dth):
     th = np.empty(dth.size + 1)
     th[0] = th0
@@ -1272,7 +1273,7 @@ class _ExactFaultDraws:
         return u, n
 
 
-@nb.njit(cache=True, error_model="numpy", nogil=True)
+@nb.njit(cache=True, error_model="numpy", nogil=True, fastmath=_FASTMATH)
 def _to_lanes(buf, out):
     """Trial-major draws ``buf`` (nblk LANES, C, q, n) as ``out`` (C, q, n, nblk, LANES), one
     block of lanes at a time (its rows stay in cache while the steps advance)."""

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numba as nb
 from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorators below
 
-from ..vmath import vwrap
+from ..vmath import FASTMATH, vwrap
 
 __all__ = ["Limits", "feedback_linearization_block"]
 
@@ -34,7 +34,7 @@ class Limits(NamedTuple):
     sat_w: bool
 
 
-@nb.njit(cache=True, error_model="numpy", forceinline=True)
+@nb.njit(cache=True, error_model="numpy", forceinline=True, fastmath=FASTMATH)
 def feedback_linearization_block(s0, s1, ref, k1, k2, d, vl, wl, lim, trig):
     """Commands ``(v_F, omega_F)`` of eqs. (19)-(20) on the estimate ``(s0, s1) = (rho, psi)``.
 

@@ -51,7 +51,7 @@ from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorat
 import numpy as np
 
 from ..blocks import euler_transition, polar_rates
-from ..vmath import vatan2, vsincos, vwrap
+from ..vmath import FASTMATH, vatan2, vsincos, vwrap
 
 __all__ = ["Gaussian", "Measurement", "Gate", "MeasurementCovariance", "ProcessCovariance", "Inputs", "Trig",
            "UkfWeights", "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "EkfParams", "UkfParams", "IekfParams",
@@ -60,7 +60,7 @@ __all__ = ["Gaussian", "Measurement", "Gate", "MeasurementCovariance", "ProcessC
            "iekf_linearize_block", "ukf_sigma_block", "ukf_update_block", "ukf_predict_block",
            "inverse_range_block", "eigh3", "lift_eigenvalues", "adjugate3", "nees_block"]
 
-_JIT = dict(cache=True, error_model="numpy", forceinline=True)
+_JIT = dict(cache=True, error_model="numpy", forceinline=True, fastmath=FASTMATH)
 
 
 # ---------------------------------------------------------------------------- bundles
@@ -656,7 +656,7 @@ def inverse_range_block(x, p00, p01, p02):
     return 1.0 / x, p00 * a * a, p01 * a, p02 * a
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", fastmath=FASTMATH)
 def eigh3(P):
     """Eigenvalues and eigenvectors (columns) of a symmetric 3x3 matrix by cyclic Jacobi
     rotations, to machine precision -- numba's ``np.linalg.eigh`` would need SciPy's LAPACK."""
@@ -693,7 +693,7 @@ def eigh3(P):
     return w, V
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", fastmath=FASTMATH)
 def lift_eigenvalues(P, floor):
     """The repair of :func:`omniform.estimation.health.repair_covariance` on one covariance
     ``P`` (3, 3), in place: NaN entries set to ``floor``, infinite ones to ``1/floor`` (or 0
