@@ -8,7 +8,12 @@ Each stage is called as the kernel calls it (the whole state array ``Z`` (1, 1, 
 and the block and follower indices) and runs ``--reps`` times on the same block (its state stays finite: the stages are
 run in their order, as a follower-step). Reported: CPU time per lane (one follower-step of one
 trial) and, from the stage's assembly, packed (``ymm``/``zmm``) against scalar (``sd``)
-arithmetic. The sum of the stages is set against the whole kernel's cost per follower-step.
+arithmetic, the packed fused multiply-adds (``fma``) and divisions (``div``) among the packed,
+and the conversions between doubles and integers (``cvt``, one lane at a time on AVX2). The
+last line gives the same counts for the whole kernel (``soa_chunk``) as a paper-sim campaign
+compiles it. The stages state the kernel's floating-point licence themselves
+(:data:`omniform.vmath.FASTMATH`), so the code timed here is the kernel's whatever compiled
+them first.
 """
 
 from __future__ import annotations
@@ -42,8 +47,14 @@ def instruction_mix(f) -> str:
             op = line.split()[0]
             if _OP.match(op):
                 cnt["scalar" if op.endswith("sd") else ("zmm" if "zmm" in line else "ymm" if "ymm" in line else "xmm")] += 1
+                if op.endswith("pd") and (op.startswith("vfm") or op.startswith("vfnm")):
+                    cnt["fma"] += 1  # packed fused multiply-adds (of the packed count)
+                elif op == "vdivpd":
+                    cnt["div"] += 1  # packed divisions (of the packed count)
             elif op.startswith("call"):
                 cnt["calls"] += 1
+            elif "cvt" in op and "ss" not in op:
+                cnt["cvt"] += 1  # conversions between doubles and integers (AVX2: one lane each)
     return " ".join(f"{k} {v}" for k, v in sorted(cnt.items()))
 
 
@@ -160,6 +171,15 @@ def main(argv=None):
     base = by["update + health"] + by["NIS alarm, repair check (none needed)"] + by["control, metrics, prediction, world step"]
     print(f"\nnominal follower-step (sensor, update, alarm and repair check, control):"
           f" counter {base + by['sensor + noise, counter']:.1f} ns, exact {base + by['sensor + noise, exact']:.1f} ns")
+    from omniform.campaigns import run_campaign
+    from omniform.scenarios import load_scenario
+
+    from numba.core.caching import NullCache
+
+    run_campaign(load_scenario("paper-sim", ["duration=1"]), trials=LANES, seed=0, rng="counter", kernel="soa")
+    soa.soa_chunk._cache = NullCache()  # code loaded from the disk cache cannot be inspected
+    soa.soa_chunk.recompile()
+    print(f"whole kernel (soa_chunk, paper-sim, counter noise): {instruction_mix(soa.soa_chunk)}")
     print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
