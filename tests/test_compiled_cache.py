@@ -406,25 +406,29 @@ LICENSED = ("vmath", "blocks", "estimation.blocks", "control.blocks", "campaigns
 UNFUSED = {"vmath.vwrap", "vmath._rint", "campaigns.soa._heading_recursion"}
 
 
-def test_every_function_of_the_lane_kernel_states_its_floating_point_licence():
+def test_every_compiled_function_states_its_floating_point_licence():
     """numba gives a function that states no ``fastmath`` the flags of the caller it is first
-    compiled for, and keeps that code for the signature: each function here must state one."""
+    compiled for, and keeps that code for the signature: every compiled function of omniform
+    states one. The lane kernel and its blocks the licence (``vmath.FASTMATH``) but for the
+    functions that must stay numpy's bit for bit, the scalar hosts none."""
     from numba.core.dispatcher import Dispatcher
 
     from omniform.vmath import FASTMATH
 
-    seen = set()
-    for short in LICENSED:
-        name = "omniform." + short
-        module = importlib.import_module(name)
+    seen = {}
+    for p in jit.jitted_sources():
+        short = ".".join(p.relative_to(ROOT).with_suffix("").parts)
+        module = importlib.import_module("omniform." + short)
         for value in vars(module).values():
-            if isinstance(value, Dispatcher) and value.py_func.__module__ == name:
+            if isinstance(value, Dispatcher) and value.py_func.__module__ == "omniform." + short:
                 key = f"{short}.{value.__name__}"
                 assert "fastmath" in value.targetoptions, f"{key} states no fastmath"
-                want = False if key in UNFUSED else FASTMATH
-                assert value.targetoptions["fastmath"] == want, key
-                seen.add(key)
-    assert UNFUSED <= seen and len(seen) > 60
+                seen[key] = value.targetoptions["fastmath"]
+    for key, flags in seen.items():
+        licensed = key.rsplit(".", 1)[0] in LICENSED and key not in UNFUSED
+        assert flags == (FASTMATH if licensed else False), key
+    assert UNFUSED <= set(seen)
+    assert sum(f == FASTMATH for f in seen.values()) > 60 and sum(f is False for f in seen.values()) > 40
 
 
 FIRST_FROM_A_FUSED_CALLER = """

@@ -66,7 +66,9 @@ __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
-_JIT = dict(cache=True, error_model="numpy")
+# the scalar host states no floating-point licence of its own (its functions unfused; the
+# blocks it inlines state omniform.vmath.FASTMATH): stated, so that no caller lends it one
+_JIT = dict(cache=True, error_model="numpy", fastmath=False)
 #: The compiled hooks (overloaded on the class of a parameter bundle): each is one call of a
 #: block, inlined at numba's level into its caller (so no compiled copy of a hook is ever
 #: called, and LLVM options for it would be moot); the blocks are inlined by LLVM.

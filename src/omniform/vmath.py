@@ -40,11 +40,13 @@ __all__ = ["vsincos", "vsin", "vcos", "vatan2", "vlog", "vwrap", "bits_to_double
 #: (LLVM's ``contract``; no ``nnan``/``ninf``: the covariance check and divergence detection
 #: test for NaN and infinity; no reassociation: the compensated sums here stay as written).
 #:
-#: Every one of them states its licence. A product and a sum fuse only where both instructions
-#: carry it, and numba gives a function that states none the flags of the caller it is first
-#: compiled for (its ``inherit_if_not_set``), keeping that machine code for the signature and
-#: in the disk cache: a block's code would then depend on which host happened to compile it
-#: first. Defined here, in a compiled module, so that changing it recompiles every cached
+#: Every one of them states its licence, and every other compiled function of omniform (the
+#: scalar hosts, the particle filter, the formation filter of recordings) states none,
+#: ``fastmath=False`` (``tests/test_compiled_cache.py`` checks both). A product and a sum fuse
+#: only where both instructions carry the licence, and numba gives a function that states
+#: nothing the flags of the caller it is first compiled for (its ``inherit_if_not_set``),
+#: keeping that machine code for the signature and in the disk cache: a block's code would
+#: then depend on which host happened to compile it first. Defined here, in a compiled module, so that changing it recompiles every cached
 #: function (:mod:`omniform.jit`).
 FASTMATH = {"contract"}
 

@@ -187,7 +187,7 @@ class Records(NamedTuple):
     nis: np.ndarray
 
 
-@nb.njit(cache=True, error_model="numpy", forceinline=True)
+@nb.njit(cache=True, error_model="numpy", forceinline=True, fastmath=False)
 def _cos_sin_sinc(h):
     """``cos h, sin h, sin(h)/h``; Taylor series for the small half-turns of one step (the
     truncation error is below 1e-17 for ``|h| < 0.05``), the library otherwise."""
@@ -200,7 +200,7 @@ def _cos_sin_sinc(h):
     return math.cos(h), s, s / h
 
 
-@nb.njit(cache=True, error_model="numpy", forceinline=True)
+@nb.njit(cache=True, error_model="numpy", forceinline=True, fastmath=False)
 def _fault_angle(a, u_out, n_out, u_sp, u_val, p_out, sig_out, p_sp):
     """An outlier, then a spurious blob, on one view angle (:class:`FaultInjector`'s order)."""
     if u_out < p_out:
@@ -210,7 +210,7 @@ def _fault_angle(a, u_out, n_out, u_sp, u_val, p_out, sig_out, p_sp):
     return a
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", fastmath=False)
 def run_chunk(k0, const, state, noise, acc, rec):
     """Advance a block of trials by ``noise.meas.shape[1]`` steps starting at step ``k0``.
 
@@ -451,7 +451,7 @@ def run_chunk(k0, const, state, noise, acc, rec):
                     _truth_process_noise(b, c, leader, followers, d, proc_chol, proc_noise)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", fastmath=False)
 def _truth_process_noise(b, c, leader, followers, d, chol, noise):
     """Perturb the true polar state by ``chol @ w`` and rebuild the follower poses."""
     lx = leader[b, 0]

@@ -1016,7 +1016,7 @@ def estimator_control_predict(est, Z, blk, i, cst, st, fol):
     raise NotImplementedError("a compiled hook: called from the loop only")
 
 
-@overload(estimator_update, jit_options=dict(cache=True, error_model="numpy"))
+@overload(estimator_update, jit_options=dict(cache=True, error_model="numpy", fastmath=_FASTMATH))
 def _ov_estimator_update(est, Z, ring, blk, i, cst, st, fol):
     cls = params_class(est)
     if cls is EkfParams:
@@ -1041,7 +1041,7 @@ def _ov_estimator_update(est, Z, ring, blk, i, cst, st, fol):
     return impl
 
 
-@overload(estimator_after_update, jit_options=dict(cache=True, error_model="numpy"))
+@overload(estimator_after_update, jit_options=dict(cache=True, error_model="numpy", fastmath=_FASTMATH))
 def _ov_estimator_after_update(est, Z, blk, i):
     if params_class(est) is MpEkfParams:  # the repair acts on P_m; downstream reads polar
         def impl(est, Z, blk, i):
@@ -1054,7 +1054,7 @@ def _ov_estimator_after_update(est, Z, blk, i):
     return impl
 
 
-@overload(estimator_control_predict, jit_options=dict(cache=True, error_model="numpy"))
+@overload(estimator_control_predict, jit_options=dict(cache=True, error_model="numpy", fastmath=_FASTMATH))
 def _ov_estimator_control_predict(est, Z, blk, i, cst, st, fol):
     cls = params_class(est)
     if cls is UkfParams:

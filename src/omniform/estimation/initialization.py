@@ -269,7 +269,7 @@ def _window_tracks(timeline, robots, k0, k1):
     return np.stack(out)
 
 
-@_nb.njit(cache=True)
+@_nb.njit(cache=True, fastmath=False)
 def _team_residuals(T, a, b, Da, Db, z, sigma, f, J, with_jacobian):
     """Residuals ``wrap(z - bearing) / sigma`` of the sightings of :func:`solve_team` and, if
     asked, their Jacobian (n, 3R) in the poses ``T`` (R, 3): each robot's pose at a sighting is
@@ -309,7 +309,7 @@ def _team_residuals(T, a, b, Da, Db, z, sigma, f, J, with_jacobian):
             J[i, ib + 2] += -(gb0 * (-sb * dxb - cb * dyb) + gb1 * (cb * dxb - sb * dyb)) / sigma
 
 
-@_nb.njit(cache=True)
+@_nb.njit(cache=True, fastmath=False)
 def _soft_l1_cost(f, c):
     tot = 0.0
     for i in range(f.shape[0]):
@@ -318,7 +318,7 @@ def _soft_l1_cost(f, c):
     return 0.5 * c * c * tot
 
 
-@_nb.njit(cache=True)
+@_nb.njit(cache=True, fastmath=False)
 def _team_lm(T, a, b, Da, Db, z, sigma, c, max_iter, f, J):
     """Levenberg-Marquardt on the soft-L1 cost (scale ``c``, as ``scipy.optimize.least_squares``'s
     ``soft_l1`` with ``f_scale = c``) of :func:`_team_residuals` over the poses ``T[1:]`` (the

@@ -573,7 +573,7 @@ from ..blocks import euler_transition as _transition_block  # noqa: E402
 from ..vmath import vwrap as _wrap  # noqa: E402
 
 
-@_nb.njit(cache=True)
+@_nb.njit(cache=True, fastmath=False)
 def _predict_kernel(x, P, active, uf, ul, dt, nf, nl, rho_floor, A, L, Qf, T):
     """In place: :func:`network_predict` for every network; ``A`` (q, 3, 3), ``L`` (3q, 2),
     ``Qf`` (q, 3, 3) and ``T`` (3q, 3q) are scratch."""
@@ -646,7 +646,7 @@ def _predict_kernel(x, P, active, uf, ul, dt, nf, nl, rho_floor, A, L, Qf, T):
                 P[n, c, r] = v
 
 
-@_nb.njit(cache=True)
+@_nb.njit(cache=True, fastmath=False)
 def _measure_kernel(x, n, node_a, node_b, H):
     """Predicted bearing of node ``node_b`` from ``node_a`` in network ``n`` (``-1``: the
     leader) and its Jacobian row into ``H`` (3q,)."""
@@ -680,7 +680,7 @@ def _measure_kernel(x, n, node_a, node_b, H):
     return h
 
 
-@_nb.njit(cache=True, forceinline=True)
+@_nb.njit(cache=True, forceinline=True, fastmath=False)
 def _gain_terms(P, n, H, PH, R):
     """``PH = P[n] H`` into ``PH``; returns the innovation variance ``H P H + R``."""
     S = R
@@ -693,7 +693,7 @@ def _gain_terms(P, n, H, PH, R):
     return S
 
 
-@_nb.njit(cache=True)
+@_nb.njit(cache=True, fastmath=False)
 def _update_kernel(x, c, P, node_a, node_b, z, R, use, settings, out, work):
     """In place: :func:`network_update` for every network. ``settings`` is ``(gate,
     iterations, rho_floor)``, ``out`` the arrays ``(nis, refused)`` (N,) written, ``work`` the
@@ -781,7 +781,7 @@ def _update_kernel(x, c, P, node_a, node_b, z, R, use, settings, out, work):
             c[n, i - nb3] = xi[i]
 
 
-@_nb.njit(cache=True)
+@_nb.njit(cache=True, fastmath=False)
 def _predict_kernel_scaled(x, c, P, active, uf, ul, dt, nf, nl, walk, rho_floor, F, Q, T):
     """In place: :func:`network_predict_scaled` (the followers' blocks, then the robots' input
     scales ``c`` (N, 2(q+1)): the leader's first, ``(k_v, k_omega)`` each); ``F``, ``Q``, ``T``
@@ -995,7 +995,7 @@ class NetworkRecords(NamedTuple):
     restarts: np.ndarray
 
 
-@_nb.njit(cache=True)
+@_nb.njit(cache=True, fastmath=False)
 def _network_loop(clk, bel, opt, out, work):
     """The clock loop of :func:`run_network` from ``clk.k_start``: sightings at each clock time
     (robot indices ``sg_a`` observer, ``sg_b`` target, ``-1`` outside the networks), records,

@@ -172,7 +172,7 @@ def roughen(x, K, normals, min_spread=0.0, shrink=False, angles=()):
     return ref + mu + a * (r - mu) + sd * normals
 
 
-@nb.njit(cache=True, forceinline=True)
+@nb.njit(cache=True, forceinline=True, fastmath=False)
 def _wrap1(a):
     if a > -math.pi and a <= math.pi:
         return a
@@ -182,7 +182,7 @@ def _wrap1(a):
     return w
 
 
-@nb.njit(cache=True, forceinline=True)
+@nb.njit(cache=True, forceinline=True, fastmath=False)
 def _set_trig(trig, b, m, psi, beta):
     trig[b, m, 0] = math.cos(psi)
     trig[b, m, 1] = math.sin(psi)
@@ -190,7 +190,7 @@ def _set_trig(trig, b, m, psi, beta):
     trig[b, m, 3] = math.sin(beta)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=False)
 def _trig(x, trig):
     """``trig[b, m] = (cos psi, sin psi, cos beta, sin beta)`` of the particles ``x`` (B, M, 3)."""
     B, M = x.shape[0], x.shape[1]
@@ -199,7 +199,7 @@ def _trig(x, trig):
             _set_trig(trig, b, m, x[b, m, 1], x[b, m, 2])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=False)
 def _moments(x, trig, w, s, P):
     """Weighted mean (circular for the angles, from the cached ``trig``) and covariance
     (wrapped residuals) of the rows of ``x`` (B, M, 3) with weights ``w`` (B, M)."""
@@ -237,7 +237,7 @@ def _moments(x, trig, w, s, P):
         P[b, 2, 2] = c22
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=False)
 def _propagate(x, trig, u, d, dt, L, n, out, out_trig):
     """Euler model of Sec. III-E (eq. 2) on every particle, plus ``L n``; angles wrapped.
 
@@ -272,7 +272,7 @@ def _propagate(x, trig, u, d, dt, L, n, out, out_trig):
             _set_trig(out_trig, b, m, p, q)
 
 
-@nb.njit(cache=True, forceinline=True)
+@nb.njit(cache=True, forceinline=True, fastmath=False)
 def _normalise_row(out_logw, w, ess, b, mx):
     """Normalise the log-weights of block ``b`` (their maximum ``mx``); weights and ESS."""
     M = out_logw.shape[1]
@@ -290,7 +290,7 @@ def _normalise_row(out_logw, w, ess, b, mx):
     ess[b] = 1.0 / sq
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=False)
 def _reweight(x, logw, y, Rinv, out_logw, w, ess):
     """Log-weights plus the log-likelihood of ``y`` (eq. 16), normalised; weights and ESS.
 
@@ -312,7 +312,7 @@ def _reweight(x, logw, y, Rinv, out_logw, w, ess):
         _normalise_row(out_logw, w, ess, b, mx)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=False)
 def _reweight_rows(x, logw, y, Rinv, C, out_logw, w, ess):
     """:func:`_reweight` for a linear measurement ``y = C s`` (mod ``2 pi``) with its own rows.
 
@@ -333,7 +333,7 @@ def _reweight_rows(x, logw, y, Rinv, C, out_logw, w, ess):
         _normalise_row(out_logw, w, ess, b, mx)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=False)
 def _resample_rows(x, w, u, rows, jitter, K, floor, shrink, out, out_trig):
     """Systematic resampling (:func:`systematic_resample`) and roughening (:func:`roughen`) of
     the blocks ``rows`` of ``x`` (B, M, 3) into ``out``, with the trigonometry of the new
