@@ -11,10 +11,10 @@ turns into SIMD code when inlined into a loop over trials:
 * :func:`vlog` -- exponent and mantissa from the bits, ``2 atanh((m - 1)/(m + 1))`` series;
 * :func:`vwrap` -- :func:`omniform.geometry.wrap_angle` without a branch (bit for bit the same).
 
-They are written for the narrowest vector unit numba targets (AVX2, four doubles): no
-conversion between floats and 64-bit integers (AVX2 has none; LLVM then converts lane by lane),
-and a division only where no product serves (a vector division costs the time of about ten
-multiplications).
+They are written to vectorise well on AVX2 (four doubles), which lacks much that AVX-512 has:
+no conversion between floats and 64-bit integers (AVX2 has no vector instruction for it, and
+LLVM then converts lane by lane), and a division only where no product serves (a vector
+division costs the time of about ten multiplications).
 
 ``tests/test_soa_kernel.py`` checks them against numpy over the whole range, including the
 wrap points and the quadrant boundaries, to a few units in the last place.
