@@ -9,7 +9,8 @@ and the block and follower indices) and runs ``--reps`` times on the same block 
 run in their order, as a follower-step). Reported: CPU time per lane (one follower-step of one
 trial) and, from the stage's assembly, packed (``ymm``/``zmm``) against scalar (``sd``)
 arithmetic, the packed fused multiply-adds (``fma``) and divisions (``div``) among the packed,
-and the conversions between doubles and integers (``cvt``, one lane at a time on AVX2). The
+and the scalar conversions between doubles and integers (``cvt``: AVX2 converts a 64-bit
+integer one lane at a time). The
 last line gives the same counts for the whole kernel (``soa_chunk``) as a paper-sim campaign
 compiles it. The stages state the kernel's floating-point licence themselves
 (:data:`omniform.vmath.FASTMATH`), so the code timed here is the kernel's whatever compiled
@@ -34,6 +35,9 @@ import numpy as np  # noqa: E402
 from omniform.campaigns import soa  # noqa: E402
 from omniform.campaigns.soa import LANES  # noqa: E402
 
+#: Scalar conversions between doubles and integers: what AVX2 does for a 64-bit integer, one
+#: lane at a time (its packed int32 conversions, ``vcvtdq2pd``, are not counted).
+_LANE_CVT = {"vcvtsi2sd", "vcvttsd2si", "vcvtsd2si", "cvtsi2sd", "cvttsd2si", "cvtsd2si"}
 _OP = re.compile(r"v?(mul|add|sub|div|fmadd\w*|fmsub\w*|fnmadd\w*|sqrt|min|max|rndscale|round)(pd|sd)$")
 
 
@@ -53,8 +57,8 @@ def instruction_mix(f) -> str:
                     cnt["div"] += 1  # packed divisions (of the packed count)
             elif op.startswith("call"):
                 cnt["calls"] += 1
-            elif "cvt" in op and "ss" not in op:
-                cnt["cvt"] += 1  # conversions between doubles and integers (AVX2: one lane each)
+            elif op in _LANE_CVT:
+                cnt["cvt"] += 1  # a double to or from an integer one lane at a time
     return " ".join(f"{k} {v}" for k, v in sorted(cnt.items()))
 
 
