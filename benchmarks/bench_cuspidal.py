@@ -22,8 +22,10 @@ Baselines
   section of height 0 (rho1 = 1) and one of a four-digit decimal (rho1 = 2.0375 = 163/80).
 * range sweep: the same sweep counting each section with the grid method (201 x 201) against the
   elimination (every sampled section counted completely), and for ``ipc-3rpr`` the exact range.
-* interactive use (``--interactive`` runs only these): the compiled section conditions derived
-  (disk cache off, the named baseline) against read from the disk cache, per design; the command
+* interactive use (``--interactive`` runs only these): the section conditions compiled as
+  before, sympy expressions through ``lambdify`` with common-subexpression elimination (the named
+  baseline), against derived as ring polynomials written by Horner's scheme
+  (:mod:`cuspidal.horner`, disk cache off) and against read from the disk cache, per design; the command
   ``cuspidal cusps ipc-3rpr --rho1 17`` as a new process with an empty disk cache (baseline)
   against a warm one (CPU and wall time of the child process: imports, numba's cached kernels,
   the section); a one-parameter classification of ``ipc-3rpr`` over its platform side (20
@@ -74,6 +76,24 @@ def fsolve_dkp(design, rho, starts=24):
     return found
 
 
+def lambdified_conditions(design):
+    """The named baseline of the derivation: the section conditions as sympy expressions
+    compiled by ``lambdify`` with common-subexpression elimination (how cuspidal compiled them
+    before :mod:`cuspidal.horner`)."""
+    import sympy as sp
+
+    from cuspidal import derive
+    from cuspidal.dkp import RHO
+
+    sp_ = derive.section_polynomials(design)
+    ex = lambda f, **k: derive.to_expr(f, design, torus.PHI, torus.THETA, **k)  # noqa: E731
+    F, N, S, C = tuple(ex(f) for f in sp_.F), [ex(f) for f in sp_.N], ex(sp_.S), ex(sp_.C)
+    jac = [ex(f, d_input=(k % 4) - 1 if k % 4 >= 2 else None) for k, f in enumerate(sp_.jacobian)]
+    args = (torus.PHI, torus.THETA, *RHO, design.param_symbol)
+    lam = lambda e: sp.lambdify(args, e, "numpy", cse=True)  # noqa: E731
+    return {"system": lam([F[0], F[1], S, C]), "jac": lam(jac), "S": lam(S), "C": lam(C), "rows": lam(N)}
+
+
 def _child(args, env=None):
     """CPU (user + system of the child) and wall time of one ``cuspidal`` command in a new process."""
     import resource
@@ -95,19 +115,23 @@ def interactive(rows, quick: bool) -> None:
     from cuspidal.design import load_design as load
 
     for name in ("ipc-3rpr", "3prr-equilateral", "3rrr-symmetric"):
+        design = load(name)
+
         def build(env):
             os.environ["CUSPIDAL_CACHE_DIR"] = env
             cache.clear_derived()
-            return torus.section_conditions(load(name))
+            return torus.section_conditions(design)
 
+        cb, wb, _ = _cost(lambda: lambdified_conditions(design), 1)
         with tempfile.TemporaryDirectory() as folder:
             build(folder)  # fills the cache
-            cb, wb, _ = _cost(lambda: build("off"), 1)
+            cd, wd, _ = _cost(lambda: build("off"), 3)
             c, w, _ = _cost(lambda: build(folder), 3)
         os.environ.pop("CUSPIDAL_CACHE_DIR")
         label = f"derivation {name}"
-        rows.append((label, "baseline derived", cb, wb, "sympy lambdify of the conditions", 1.0))
-        rows.append((label, "cuspidal disk cache", c, w, "compiled source read back", cb / c))
+        rows.append((label, "baseline sympy lambdify", cb, wb, "expressions, lambdify(cse=True), as before", 1.0))
+        rows.append((label, "cuspidal derived", cd, wd, "ring polynomials written by Horner's scheme", cb / cd))
+        rows.append((label, "cuspidal disk cache", c, w, "the polynomials' terms read back", cb / c))
 
     with tempfile.TemporaryDirectory() as folder:
         cmd = ["cusps", "ipc-3rpr", "--rho1", "17", "--json"]

@@ -1,6 +1,6 @@
-"""The on-disk cache of the compiled section conditions: written once, read by later processes,
-the same numbers as a fresh derivation, invalidated when the deriving source changes, and a
-damaged entry derived again."""
+"""The on-disk cache of the section conditions' polynomials: written once, read by later
+processes, the same numbers as a fresh derivation, invalidated when the deriving source changes,
+a damaged entry derived again, and an entry only ever read as data."""
 
 from __future__ import annotations
 
@@ -70,8 +70,13 @@ def test_a_damaged_entry_is_derived_again(cache):
     d = load_design("ipc-3rpr")
     _fresh("ipc-3rpr")
     entry = cache / f"{disk.cache_key(d)}.json"
+    good = json.loads(entry.read_text())
+    short = {**good["functions"], "jac": good["functions"]["jac"][:3]}
+    negative = json.loads(json.dumps(good))
+    negative["functions"]["S"][0]["num"][0][0][0] = -1
     for bad in ("{not json", json.dumps({"key": "other", "functions": {}}),
-                json.dumps({"key": entry.stem, "functions": {k: "def (" for k in ("system", "jac", "S", "C", "rows")}})):
+                json.dumps({"key": entry.stem, "functions": {k: "def (" for k in disk.FUNCTIONS}}),
+                json.dumps({"key": entry.stem, "functions": short}), json.dumps(negative)):
         entry.write_text(bad)
         cond = _fresh("ipc-3rpr")
         assert np.all(np.isfinite(_values(cond, np.random.default_rng(1))))
@@ -89,18 +94,45 @@ def test_a_second_process_skips_the_derivation(cache):
     assert [r.stdout.strip() for r in runs] == ["1", "0"], [r.stderr for r in runs]
 
 
-@pytest.mark.parametrize("where", ["directory", "entry", "symlink"])
-def test_an_entry_others_could_have_written_is_not_executed(cache, tmp_path, where):
-    """A planted entry under the design's key runs nothing when the cache directory or the
-    entry is writable by others, or the entry is a symbolic link: the conditions are derived
-    again (and nothing is written into a directory others can write)."""
+def _zeroed(entry) -> str:
+    """The entry's text with every coefficient set to zero: well-formed data of another derivation."""
+    data = json.loads(entry.read_text())
+    for polys in data["functions"].values():
+        for poly in polys:
+            for part in ("num", "den"):
+                for term in poly[part] or ():
+                    term[1] = (0.0).hex()
+    return json.dumps(data)
+
+
+def test_an_entry_is_data_and_code_put_in_it_never_runs(cache, tmp_path):
+    """An entry holds the polynomials' terms, not code: Python source planted in an entry the user
+    owns (the layout of an older cache, which held ``lambdify``'s source) runs nothing, and the
+    conditions are derived again and the entry rewritten as data."""
     d = load_design("ipc-3rpr")
     _fresh("ipc-3rpr")
     entry = cache / f"{disk.cache_key(d)}.json"
     marker = tmp_path / "ran"
-    planted = json.dumps({"key": entry.stem, "functions": {
-        k: f"def _lambdifygenerated(*a):\n    open({str(marker)!r}, 'w').write('x')\n    return 0\n"
-        for k in ("system", "jac", "S", "C", "rows")}})
+    code = f"def _lambdifygenerated(*a):\n    open({str(marker)!r}, 'w').write('x')\n    return 0\n"
+    entry.write_text(json.dumps({"key": entry.stem, "functions": {k: code for k in disk.FUNCTIONS}}))
+    entry.chmod(0o600)
+    cond = _fresh("ipc-3rpr")
+    assert np.all(np.isfinite(_values(cond, np.random.default_rng(2))))
+    assert not marker.exists()
+    terms = json.loads(entry.read_text())["functions"]["S"][0]["num"]
+    assert terms and all(isinstance(e, list) and isinstance(c, str) for e, c in terms)
+
+
+@pytest.mark.parametrize("where", ["directory", "entry", "symlink"])
+def test_an_entry_others_could_have_written_is_not_read(cache, tmp_path, where):
+    """A planted, well-formed entry under the design's key (every coefficient zero) is not used
+    when the cache directory or the entry is writable by others, or the entry is a symbolic
+    link: the conditions are derived again (and nothing is written into a directory others can
+    write). The control: the same entry with the user's own modes is read."""
+    d = load_design("ipc-3rpr")
+    _fresh("ipc-3rpr")
+    entry = cache / f"{disk.cache_key(d)}.json"
+    planted = _zeroed(entry)
     if where == "symlink":
         target = tmp_path / "elsewhere.json"
         target.write_text(planted)
@@ -109,18 +141,12 @@ def test_an_entry_others_could_have_written_is_not_executed(cache, tmp_path, whe
     else:
         entry.write_text(planted)
         (cache if where == "directory" else entry).chmod(0o777 if where == "directory" else 0o666)
-    cond = _fresh("ipc-3rpr")
-    assert np.all(np.isfinite(_values(cond, np.random.default_rng(2))))
-    assert not marker.exists()
+    values = _values(_fresh("ipc-3rpr"), np.random.default_rng(2))
+    assert np.all(np.isfinite(values)) and np.any(values != 0)
     if where == "directory":  # nothing written into a directory others can write
         assert entry.read_text() == planted
-    if where == "entry":  # rewritten by the derivation; the control: planted with the user's own modes, it runs
-        assert json.loads(entry.read_text())["functions"]["S"] != json.loads(planted)["functions"]["S"]
+    if where == "entry":  # rewritten by the derivation; the control: with the user's own modes, it is read
+        assert entry.read_text() != planted
         entry.write_text(planted)
         entry.chmod(0o644)
-        disk.clear_derived()
-        try:
-            torus.section_conditions(d).S_value(0.0, 0.0, 17.0, 1.0, 1.0, 0.0)
-        except Exception:  # noqa: BLE001 - the planted function returns nonsense; only its running matters
-            pass
-        assert marker.exists()
+        np.testing.assert_array_equal(_values(_fresh("ipc-3rpr"), np.random.default_rng(2)), 0.0)

@@ -182,3 +182,30 @@ def test_a_refused_section_is_bad_input_for_every_command(tmp_path):
         out = res.stdout + res.stderr
         assert res.returncode == 3, out
         assert "fewer significant digits" in out and "Traceback" not in out
+
+
+@pytest.mark.parametrize("field, value, named", [("pivot: [0, 0]}", 'pivot: ["sqrt(2)", 0]}', "legs.0.pivot is sqrt(2)"),
+                                                 ("direction: [1, 0], link: link}\n  - {type: PRR, origin: [0, 0], "
+                                                  "direction: [1, 0]", 'direction: [1, 0], link: link}\n  - {type: '
+                                                  'PRR, origin: [0, 0], direction: [1, "sqrt(3)"]',
+                                                  "legs.2.direction (its slope) is sqrt(3)")])
+def test_an_irrational_dimension_is_bad_input_for_the_closed_forms(tmp_path, field, value, named):
+    """A design file may give a dimension as an algebraic number (``sqrt(2)``); the DKP still
+    solves it (floating point, not certified), but the closed forms are derived over the
+    rationals: every command that needs them exits 3 naming the dimension, never a traceback."""
+    from importlib.resources import files
+
+    text = (files("cuspidal") / "designs" / "rpr2prr-family.yaml").read_text()
+    assert field in text
+    path = tmp_path / "irrational.yaml"
+    path.write_text(text.replace(field, value, 1))
+    dkp = _run("dkp", str(path), "--rho", "1,-0.5,1.5")
+    assert dkp.exit_code == 0 and "not certified" in dkp.output.lower(), dkp.output
+    for cmd in (["cusps", str(path), "--rho1", "1"], ["cusps", str(path), "--rho1", "1", "--method", "grid"],
+                ["range", str(path)], ["family", str(path), "--rho1", "1"], ["conditions", str(path)],
+                ["plot", str(path), "--rho1", "1", "--what", "section", "--out", str(tmp_path / "f")]):
+        res = _run(*cmd)
+        assert res.exit_code == 3, (cmd, res.output)
+        assert named in " ".join(res.output.split()) and "not rational" in res.output, (cmd, res.output)
+    res = _run("analytic", str(path))  # the DKP polynomial's closed form: the dimension as the design holds it
+    assert res.exit_code == 3 and "a dimension is sqrt(" in res.output and "not rational" in res.output, res.output

@@ -35,7 +35,7 @@ import numpy as np
 import sympy as sp
 
 from .cache import derived
-from .design import Design
+from .design import Design, exact_number
 from .dkp import RHO, T, dkp_polynomial, pose_from_theta, taylor_at
 
 __all__ = ["DKPStructure", "dkp_structure", "geometric_class", "FourModePoint", "four_mode_points"]
@@ -71,7 +71,7 @@ class DKPStructure:
 def _exact_dims(design: Design):
     p = design.param_symbol
     sub = {p: sp.Rational(repr(float(design.param_value)))}
-    at = lambda e: sp.nsimplify(e.xreplace(sub)) if getattr(e, "free_symbols", None) else sp.nsimplify(e)  # noqa: E731
+    at = lambda e: exact_number(e.xreplace(sub)) if getattr(e, "free_symbols", None) else exact_number(e)  # noqa: E731
     base = [[at(e) for e in row] for row in design.sym["base"]]
     b = [[at(e) for e in row] for row in design.sym["b"]]
     return base, b
@@ -82,8 +82,8 @@ def geometric_class(design: Design) -> str | None:
     if design.kinds != ("RPR", "RPR", "RPR"):
         return None
     base, b = _exact_dims(design)
-    w = [sp.nsimplify((base[j][0] - base[0][0]) + sp.I * (base[j][1] - base[0][1])) for j in (1, 2)]
-    z = [sp.nsimplify((b[j][0] - b[0][0]) + sp.I * (b[j][1] - b[0][1])) for j in (1, 2)]
+    w = [exact_number((base[j][0] - base[0][0]) + sp.I * (base[j][1] - base[0][1])) for j in (1, 2)]
+    z = [exact_number((b[j][0] - b[0][0]) + sp.I * (b[j][1] - b[0][1])) for j in (1, 2)]
     cross = lambda u: sp.simplify(sp.im(u[0] * sp.conjugate(u[1])))  # noqa: E731
     base_aligned, plat_aligned = cross(w) == 0, cross(z) == 0
     if base_aligned and plat_aligned:
@@ -170,8 +170,8 @@ def _singular_orientations(design: Design):
     if cls not in ("similar base and platform", "congruent base and platform"):
         return []
     base, b = _exact_dims(design)
-    w = sp.nsimplify((base[1][0] - base[0][0]) + sp.I * (base[1][1] - base[0][1]))
-    z = sp.nsimplify((b[1][0] - b[0][0]) + sp.I * (b[1][1] - b[0][1]))
+    w = exact_number((base[1][0] - base[0][0]) + sp.I * (base[1][1] - base[0][1]))
+    z = exact_number((b[1][0] - b[0][0]) + sp.I * (b[1][1] - b[0][1]))
     mu = sp.simplify(z / w)  # platform = mu * base; at theta the platform is e^{i theta} mu * base
     mr, mi = sp.re(mu), sp.im(mu)
     r = sp.sqrt(mr**2 + mi**2)

@@ -17,9 +17,10 @@ here, under the design's content key:
 * :func:`derived` -- a bounded least-recently-used map ``(key, what) -> value`` in this process
   (:data:`MAX_DERIVED` entries): equal designs share their derived data, a design changed by
   ``dataclasses.replace`` gets a new key and so derives its own.
-* the disk cache of the compiled section conditions (:func:`cache_dir`, :func:`cache_key`): the
-  family key with the digest of the deriving source, so later processes skip the derivation.
-  An entry is executed only if the user alone could have written it (:func:`_private`).
+* the disk cache of the section conditions' polynomials (:func:`cache_dir`, :func:`cache_key`):
+  the family key with the digest of the deriving source, so later processes skip the derivation.
+  An entry is data (the terms' exponents and coefficients, :mod:`cuspidal.horner`), never code,
+  and is read only if the user alone could have written it (:func:`_private`).
 """
 
 from __future__ import annotations
@@ -142,32 +143,11 @@ def clear_derived(what=None) -> None:
 # ---------------------------------------------------------------------------------------------
 # the disk cache of the compiled section conditions
 
-def _source(fn) -> str:
-    """The Python source sympy's ``lambdify`` generated for ``fn``."""
-    import inspect
-
-    return inspect.getsource(fn)
-
-
-_NAMESPACE: dict = {}
-
-
-def _compile(source: str, name: str):
-    """A function from source written by ``lambdify`` (from this package's cache), in the
-    namespace ``lambdify`` gives its numpy functions."""
-    if not _NAMESPACE:
-        x = sp.Symbol("x")
-        _NAMESPACE.update(sp.lambdify(x, sp.cos(x), "numpy").__globals__)
-    ns = dict(_NAMESPACE)
-    exec(compile(source, f"<cuspidal cache: {name}>", "exec"), ns)  # noqa: S102 - our own generated code
-    return ns["_lambdifygenerated"]
-
-
 #: Version of the cache's layout; part of the key with the digest of the deriving source.
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 #: The modules whose source derives the compiled conditions: a change in any of them invalidates
 #: every cached entry.
-DERIVING_SOURCES = ("derive.py", "torus.py", "design.py", "cache.py")
+DERIVING_SOURCES = ("derive.py", "torus.py", "design.py", "cache.py", "horner.py")
 
 
 def cache_dir():
@@ -206,10 +186,10 @@ FUNCTIONS = ("system", "jac", "S", "C", "rows")
 
 
 def _private(path, directory: bool) -> bool:
-    """Whether ``path`` can hold cache entries this package may execute: owned by this
-    process's user, writable by no one else (no group or other write bit) and, for an entry,
-    a regular file and not a symbolic link -- so only the user (or the superuser) can have
-    written what is run, the trust of the user's own installed code."""
+    """Whether ``path`` can hold cache entries this package may trust: owned by this process's
+    user, writable by no one else (no group or other write bit) and, for an entry, a regular file
+    and not a symbolic link -- so only the user (or the superuser) can have written the terms
+    read."""
     try:
         st = os.stat(path) if directory else os.lstat(path)
     except OSError:
@@ -219,30 +199,32 @@ def _private(path, directory: bool) -> bool:
 
 
 def load_cached(path):
-    """The compiled functions of the entry ``path``, or ``None`` when it is missing, damaged, stale
-    or in a place others could have written."""
+    """The functions' data of the entry ``path`` (``{function: JSON value}``, as given to
+    :func:`store`), or ``None`` when it is missing, unreadable, for another key or in a place
+    others could have written. An entry is data only (:mod:`cuspidal.torus` stores the terms of
+    polynomials and checks them when it reads them): nothing read from it is executed."""
     if not (_private(path.parent, True) and _private(path, False)):
-        return None  # missing, or a place others could have written: derived again, not run
+        return None  # missing, or a place others could have written: derived again
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
         if data.get("key") != path.stem or set(data.get("functions", {})) != set(FUNCTIONS):
             return None
-        return {k: _compile(v, k) for k, v in data["functions"].items()}
-    except (OSError, ValueError, SyntaxError, KeyError, TypeError):
+        return data["functions"]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None  # unreadable or stale: derived again and rewritten
 
 
 def store(path, key: str, functions: dict) -> None:
-    """Write the source of the compiled ``functions`` as the entry ``path`` (atomically, only into
-    the user's own directory; a cache that cannot be written is not an error)."""
-    sources = {k: _source(f) for k, f in functions.items()}
+    """Write the JSON-able data of the ``functions`` (``{name: value}``) as the entry ``path``
+    (atomically, only into the user's own directory; a cache that cannot be written is not an
+    error)."""
     try:
         path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         if not _private(path.parent, True):
             return  # not the user's own directory: nothing is cached there
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
         with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump({"key": key, "functions": sources}, f)
+            json.dump({"key": key, "functions": functions}, f)
         os.replace(tmp, path)
     except OSError:
         pass  # a cache that cannot be written only costs the derivation next time

@@ -483,9 +483,11 @@ class _Geometry:
     def __init__(self, design, rho1_exact: Fraction, scale):
         import sympy as sp
 
+        from .design import exact_number
+
         p = design.param_symbol
         sub = {p: sp.Rational(repr(float(design.param_value)))}
-        ev = lambda e: _q(sp.nsimplify(e.xreplace(sub)) if getattr(e, "free_symbols", None) else e)  # noqa: E731
+        ev = lambda e: _q(exact_number(e.xreplace(sub)) if getattr(e, "free_symbols", None) else e)  # noqa: E731
         self.kinds = design.kinds
         self.base = [[ev(e) for e in row] for row in design.sym["base"]]
         self.b = [[ev(e) for e in row] for row in design.sym["b"]]
@@ -495,8 +497,8 @@ class _Geometry:
         for i in range(3):
             if design.kinds[i] == "PRR":
                 ux, uy = design.sym["u"][i]
-                k = sp.nsimplify(1 / ux) if ux != 0 else sp.nsimplify(1 / uy)
-                self.ku.append((_q(sp.nsimplify(ux * k)), _q(sp.nsimplify(uy * k))))
+                k = exact_number(1 / ux) if ux != 0 else exact_number(1 / uy)
+                self.ku.append((_q(exact_number(ux * k)), _q(exact_number(uy * k))))
                 self.ksign.append(1 if k > 0 else -1)
             else:
                 self.ku.append((fmpq(0), fmpq(0)))

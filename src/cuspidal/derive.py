@@ -23,11 +23,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import sympy as sp
+from sympy.polys.polyerrors import CoercionFailed
 from sympy.polys.rings import ring
 
-from .design import Design
+from .design import Design, DesignError, exact_number
 
-__all__ = ["SectionPolynomials", "section_polynomials", "to_expr", "ring_generators"]
+__all__ = ["SectionPolynomials", "section_polynomials", "to_expr", "ring_generators", "section_variables",
+           "input_factor"]
 
 CP, SP, CT, ST = sp.symbols("cp sp ct st", real=True)
 RHO = sp.symbols("rho1 rho2 rho3", real=True)
@@ -39,8 +41,8 @@ def prr_scale(design: Design, i: int):
     rational for any rational guide direction, and the ring's variable of the leg is
     ``r_i = rho_i / k`` (``rho u = r (k u)``)."""
     ux, uy = design.sym["u"][i]
-    k = sp.nsimplify(1 / ux) if ux != 0 else sp.nsimplify(1 / uy)
-    return k, (sp.nsimplify(ux * k), sp.nsimplify(uy * k))
+    k = exact_number(1 / ux) if ux != 0 else exact_number(1 / uy)
+    return k, (exact_number(ux * k), exact_number(uy * k))
 
 
 def ring_generators(design: Design) -> tuple:
@@ -85,31 +87,37 @@ def section_polynomials(design: Design) -> SectionPolynomials:
     R, *G = ring(gens, domain)
     g = dict(zip(gens, G))
 
-    def conv(e):
+    def conv(e, where):
         e = sp.sympify(e)
-        if not e.free_symbols or domain != sp.QQ:
-            return R(domain.from_sympy(e))
-        return R.from_expr(e)
+        try:
+            if not e.free_symbols or domain != sp.QQ:
+                return R(domain.from_sympy(e))
+            return R.from_expr(e)
+        except (CoercionFailed, ValueError):
+            raise DesignError(f"{design.name}: {where} is {e}, not rational: the section's cusp conditions are "
+                              "derived over the rationals (give it as a decimal number or a fraction)") from None
 
     cp, s_p, ct, st = g[CP], g[SP], g[CT], g[ST]
 
     def circle(i):
-        base = [conv(v) for v in design.sym["base"][i]]
+        where = f"legs.{i}."
+        base = [conv(v, where + ("pivot" if design.kinds[i] == "RPR" else "origin")) for v in design.sym["base"][i]]
         if design.kinds[i] == "RPR":
             return base, g[RHO[i]]
         if design.kinds[i] == "RRR":
-            l1 = conv(design.sym["crank"][i])
-            return [base[0] + l1 * g[TRIG[2 * i]], base[1] + l1 * g[TRIG[2 * i + 1]]], conv(design.sym["link"][i])
+            l1 = conv(design.sym["crank"][i], where + "crank")
+            link = conv(design.sym["link"][i], where + "link")
+            return [base[0] + l1 * g[TRIG[2 * i]], base[1] + l1 * g[TRIG[2 * i + 1]]], link
         _k, ku = prr_scale(design, i)  # the variable is r_i = rho_i / k
-        u = [conv(v) for v in ku]
-        return [base[0] + g[RHO[i]] * u[0], base[1] + g[RHO[i]] * u[1]], conv(design.sym["link"][i])
+        u = [conv(v, where + "direction (its slope)") for v in ku]
+        return [base[0] + g[RHO[i]] * u[0], base[1] + g[RHO[i]] * u[1]], conv(design.sym["link"][i], where + "link")
 
     def d_angle(f, c, s):  # derivative along an angle whose cosine and sine are the generators c, s
         return -s * f.diff(c) + c * f.diff(s)
 
     a1, r1 = circle(0)
     B1 = [a1[0] + r1 * cp, a1[1] + r1 * s_p]
-    b = [[conv(v) for v in row] for row in design.sym["b"]]
+    b = [[conv(v, f"platform.{i}") for v in row] for i, row in enumerate(design.sym["b"])]
     F, rows = [], []
     for i in (1, 2):
         ex, ey = b[i][0] - b[0][0], b[i][1] - b[0][1]
@@ -134,6 +142,31 @@ def section_polynomials(design: Design) -> SectionPolynomials:
                 jac.append(e.diff(g[RHO[i]]))  # d/dr_i; d/drho_i = (1/k) d/dr_i for PRR (to_expr)
     N = (rows[0][0], rows[0][1], rows[1][0], rows[1][1])
     return SectionPolynomials(R, tuple(gens), tuple(F), N, S, C, tuple(jac), domain, design.param_symbol)
+
+
+def input_factor(design: Design, i: int):
+    """``1/k`` for a PRR leg ``i`` (:func:`prr_scale`): a derivative with respect to the ring's
+    variable ``r_i`` is ``k`` times the one with respect to ``rho_i``; 1 for the other legs."""
+    return 1 / prr_scale(design, i)[0] if design.kinds[i] == "PRR" else sp.Integer(1)
+
+
+def section_variables(design: Design) -> tuple:
+    """The ring's generators (:func:`ring_generators`, and the family parameter last when the
+    coefficients are rational in it) as :class:`cuspidal.horner.Variable` of the section's
+    arguments ``(phi, theta, rho1, rho2, rho3, p)``: ``cos phi``, ..., ``rho_i / k`` for a PRR leg."""
+    from .horner import Variable
+
+    out = [Variable("cos", "phi"), Variable("sin", "phi"), Variable("cos", "theta"), Variable("sin", "theta")]
+    for i in range(3):
+        arg = f"rho{i + 1}"
+        if design.kinds[i] == "RRR":
+            out += [Variable("cos", arg), Variable("sin", arg)]
+        else:
+            out.append(Variable("scale", arg, float(1 / prr_scale(design, i)[0]) if design.kinds[i] == "PRR" else 1.0))
+    domain, gens = _domain_and_gens(design)
+    if len(gens) > len(out) or domain != sp.QQ:
+        out.append(Variable("scale", "p"))  # a generator of the ring, or the variable of its coefficients
+    return tuple(out)
 
 
 def to_expr(poly, design: Design, phi, theta, d_input: int | None = None) -> sp.Expr:

@@ -33,7 +33,7 @@ from omniform.scenarios.expr import MAX_MAGNITUDE, evaluate_exact
 
 from .cache import LABELS, design_key
 
-__all__ = ["Design", "DesignError", "builtin_designs", "load_design", "design_from_dict", "MAX_DESIGN_BYTES",
+__all__ = ["Design", "DesignError", "exact_number", "builtin_designs", "load_design", "design_from_dict", "MAX_DESIGN_BYTES",
            "MAX_PARAM_DEGREE", "MAX_DIMENSION_BITS", "shown"]
 
 #: Largest design file read, bytes (a design is a few hundred bytes).
@@ -63,6 +63,18 @@ Number = Union[StrictInt, StrictFloat, StrictStr]
 Real = Annotated[Union[StrictInt, StrictFloat], AfterValidator(_finite_bounded)]
 #: A line of text of a design file (a name): no control characters.
 Name = Annotated[StrictStr, Field(min_length=1, max_length=200, pattern=r"^[^\x00-\x1f\x7f]*$")]
+
+
+def exact_number(e):
+    """``sympy.nsimplify(e)``, skipped when ``e`` is already a rational or a complex number with
+    rational parts (which ``nsimplify`` returns unchanged, at about a millisecond a call)."""
+    e = sp.sympify(e)
+    if e.is_Rational:
+        return e
+    parts = e.as_coefficients_dict()
+    if set(parts) <= {sp.S.One, sp.I} and all(v.is_Rational for v in parts.values()):
+        return e
+    return sp.nsimplify(e)
 
 
 def shown(text, limit: int = 80) -> str:
@@ -429,7 +441,7 @@ def design_from_dict(data: dict, source: str = "<dict>") -> Design:
             n = sp.sqrt(ux**2 + uy**2)
             if n.is_zero or (n.is_number and float(n) < 1e-12):
                 raise DesignError(f"legs.{i}.direction: must be a non-zero vector")
-            u.append([sp.nsimplify(ux / n), sp.nsimplify(uy / n)])
+            u.append([exact_number(ux / n), exact_number(uy / n)])
             link.append(_sympify(leg.link, f"legs.{i}.link", param, pr))
     b = [[_sympify(v, f"platform.{i}", param, pr) for v in pt] for i, pt in enumerate(f.platform)]
     d = Design(

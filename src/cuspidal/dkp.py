@@ -24,7 +24,7 @@ import sympy as sp
 
 from . import kinematics as kin
 from .cache import derived
-from .design import Design
+from .design import Design, DesignError, exact_number
 
 __all__ = ["DKPPolynomial", "DKPSolutions", "dkp_polynomial", "solve_dkp", "shift_polynomial", "taylor_at",
            "input_variables"]
@@ -71,6 +71,7 @@ def _eliminate(design: Design, with_det: bool = False):
     parameter (whose rational functions are cleared of their denominators by the ring's fraction
     field); RRR inputs enter as ``(cos, sin)`` polynomially, written back as ``cos(rho_i)`` for the
     expressions."""
+    from sympy.polys.polyerrors import CoercionFailed
     from sympy.polys.rings import ring
 
     gens = [T, *input_variables(design)]
@@ -88,11 +89,15 @@ def _eliminate(design: Design, with_det: bool = False):
 
     def conv(e):
         e = sp.sympify(e)
-        if not e.free_symbols:
-            return R(domain.from_sympy(e))
-        if domain != sp.QQ:  # an expression of the parameter alone: an element of the fraction field
-            return R(domain.from_sympy(e))
-        return R.from_expr(e)
+        try:
+            if not e.free_symbols:
+                return R(domain.from_sympy(e))
+            if domain != sp.QQ:  # an expression of the parameter alone: an element of the fraction field
+                return R(domain.from_sympy(e))
+            return R.from_expr(e)
+        except (CoercionFailed, ValueError):
+            raise DesignError(f"{design.name}: a dimension is {e}, not rational: the DKP polynomial's closed form "
+                              "is derived over the rationals (give it as a decimal number or a fraction)") from None
     tt = names[T]
     c, s, w = 1 - tt**2, 2 * tt, 1 + tt**2  # cos, sin times (1 + t^2)
 
@@ -595,7 +600,7 @@ def _derive_exact_dims(design):
     sub = {design.param_symbol: sp.Rational(repr(float(design.param_value)))}
 
     def ev(e):
-        e = sp.nsimplify(e.xreplace(sub)) if getattr(e, "free_symbols", None) else sp.nsimplify(e)
+        e = exact_number(e.xreplace(sub)) if getattr(e, "free_symbols", None) else exact_number(e)
         if not e.is_Rational:
             raise ValueError("irrational dimension")
         return e

@@ -81,7 +81,7 @@ import numpy as np
 import sympy as sp
 
 from .cache import derived
-from .design import Design
+from .design import Design, exact_number
 from . import modular
 from .optional import EliminationError, import_flint
 
@@ -174,7 +174,7 @@ def _build(design: Design) -> TrigSystem:
     Rt, *Gt = ring(list(_SYMS), sp.QQ)
     tg = dict(zip(_SYMS, Gt))
     rv = (tg[r1], tg[r2], tg[r3])
-    conv = lambda e: Rt(sp.QQ.from_sympy(sp.nsimplify(e))) if not getattr(e, "free_symbols", None) \
+    conv = lambda e: Rt(sp.QQ.from_sympy(exact_number(e))) if not getattr(e, "free_symbols", None) \
         else Rt.from_expr(sp.expand(e).xreplace({design.param_symbol: p}))  # noqa: E731
     # the images of the source generators: cosines and sines and the inputs
     image, scale, kinds, pairs = {CP: tg[cp], SP: tg[s_p], CT: tg[ct], ST: tg[st]}, [], [], {}
@@ -215,7 +215,7 @@ def _build(design: Design) -> TrigSystem:
             W = [B1Z[0] + Z1 * (tg[ct] * ex - tg[st] * ey) - Z1 * A[0], B1Z[1] + Z1 * (tg[st] * ex + tg[ct] * ey) - Z1 * A[1]]
             nW = W[0] ** 2 + W[1] ** 2
             l1, L = conv(design.sym["crank"][i]), conv(design.sym["link"][i])
-            K = (nW + Z1**2 * (l1**2 - L**2)) * Rt(sp.QQ(1) / (2 * sp.QQ.from_sympy(sp.nsimplify(design.sym["crank"][i]))))
+            K = (nW + Z1**2 * (l1**2 - L**2)) * Rt(sp.QQ(1) / (2 * sp.QQ.from_sympy(exact_number(design.sym["crank"][i]))))
             r = rv[i]
             pairs[i] = (K * W[0] - r * W[1], K * W[1] + r * W[0], Z1 * nW)
             Frrr[i] = r**2 - (Z1**2 * nW - K**2)

@@ -5,8 +5,9 @@ so the section's configuration space is the torus ``q = (phi, theta)`` and the t
 are explicit, ``(rho2, rho3) = G(phi, theta)`` (:func:`section_map`; two branches for each PRR
 or RRR leg, :func:`branches`). The defining conditions of cusp points on it (the leg
 constraints ``F2, F3``, the singular curve ``S = det N`` and the cusp condition ``C``, see
-:mod:`cuspidal.section`) are derived once per design family (:mod:`cuspidal.derive`), compiled
-by ``lambdify`` and cached on disk (:mod:`cuspidal.cache`).
+:mod:`cuspidal.section`) are derived once per design family (:mod:`cuspidal.derive`), written as
+numpy functions by Horner's scheme (:mod:`cuspidal.horner`) and their terms cached on disk
+(:mod:`cuspidal.cache`).
 
 This module is below everything that works on a section (the cusp search of
 :mod:`cuspidal.section`, the elimination, the interval certificate, the plots): it imports none of
@@ -17,14 +18,15 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 import sympy as sp
 
-from . import derive
+from . import derive, horner
 from . import kinematics as kin
 from .cache import cache_dir, cache_key, derived, load_cached, store
-from .design import Design
+from .design import Design, exact_number
 from .dkp import RHO
 
 __all__ = ["PHI", "THETA", "SectionConditions", "section_conditions", "branches", "branch_label", "section_pose",
@@ -125,27 +127,48 @@ def _leg1_point(design: Design):
     return sp.Matrix([a[0] + r * sp.cos(PHI), a[1] + r * sp.sin(PHI)])
 
 
+def _exact(x):
+    """A sympy number as an exact ``Fraction`` when rational (else a float)."""
+    x = exact_number(x)
+    return Fraction(int(x.p), int(x.q)) if isinstance(x, sp.Rational) else float(x)
+
+
+#: How many polynomials each function returns.
+_COUNTS = {"system": 4, "jac": 16, "S": 1, "C": 1, "rows": 4}
+
+
+def _read(data, nvars: int):
+    """The cached polynomials (:func:`cuspidal.cache.load_cached`), or ``None`` if any is not
+    what :meth:`cuspidal.horner.Poly.as_data` writes."""
+    if data is None:
+        return None
+    try:
+        if any(len(data[k]) != n for k, n in _COUNTS.items()):
+            return None
+        return {k: [horner.Poly.from_data(p, nvars) for p in v] for k, v in data.items()}
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return None  # a damaged entry: derived again and rewritten
+
+
 def _build(design: Design) -> SectionConditions:
-    """The conditions derived as polynomials (:mod:`cuspidal.derive`), written with the section's
-    symbols and compiled by ``lambdify``; the compiled source is cached on disk
+    """The conditions derived as polynomials (:mod:`cuspidal.derive`) and written as numpy
+    functions by Horner's scheme (:mod:`cuspidal.horner`): the polynomials' terms, cached on disk
     (:func:`cache_dir`) under :func:`cache_key`, so later processes skip the derivation."""
+    variables = derive.section_variables(design)
     root = cache_dir()
     key = cache_key(design)
-    fns = load_cached(root / f"{key}.json") if root is not None else None
-    if fns is None:
-        to_expr = derive.to_expr
+    polys = _read(load_cached(root / f"{key}.json"), len(variables)) if root is not None else None
+    if polys is None:
         sp_ = derive.section_polynomials(design)
-        ex = lambda f: to_expr(f, design, PHI, THETA)  # noqa: E731
-        F = tuple(ex(f) for f in sp_.F)
-        N = [ex(f) for f in sp_.N]
-        S, C = ex(sp_.S), ex(sp_.C)
-        jac = [to_expr(f, design, PHI, THETA, d_input=(k % 4) - 1 if k % 4 >= 2 else None)
-               for k, f in enumerate(sp_.jacobian)]
-        args = (PHI, THETA, *RHO, design.param_symbol)
-        lam = lambda e: sp.lambdify(args, e, "numpy", cse=True)  # noqa: E731
-        fns = {"system": lam([F[0], F[1], S, C]), "jac": lam(jac), "S": lam(S), "C": lam(C), "rows": lam(N)}
+        in_field = sp_.domain != sp.QQ
+        conv = lambda f, factor=1: horner.poly_from_ring(f, factor, in_field)  # noqa: E731
+        factor = [1, 1] + [_exact(derive.input_factor(design, i)) for i in (1, 2)]
+        polys = {"system": [conv(f) for f in (*sp_.F, sp_.S, sp_.C)],
+                 "jac": [conv(f, factor[k % 4]) for k, f in enumerate(sp_.jacobian)],
+                 "S": [conv(sp_.S)], "C": [conv(sp_.C)], "rows": [conv(f) for f in sp_.N]}
         if root is not None:
-            store(root / f"{key}.json", key, fns)
+            store(root / f"{key}.json", key, {k: [p.as_data() for p in v] for k, v in polys.items()})
+    fns = {k: horner.compile_function(v, variables, f"section_{k}", single=k in ("S", "C")) for k, v in polys.items()}
     return SectionConditions(_vec_wrap(fns["system"]), _vec_wrap(fns["jac"]), _scalar_wrap(fns["S"]),
                              _scalar_wrap(fns["C"]), _vec_wrap(fns["rows"]), design)
 
