@@ -315,11 +315,33 @@ def test_a_transition_that_does_not_change_mode_is_a_failure(tmp_path, monkeypat
 
 
 # --------------------------------------------------------------------------- interrupts
-def _interrupt(args, cwd, after: float):
+def _children(pid: int) -> list:
+    """The child processes of ``pid`` (Linux's ``/proc``), or ``None`` where it does not say."""
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return f.read().split()
+    except OSError:
+        return None
+
+
+def _interrupt(args, cwd, settle: float, limit: float = 60.0):
+    """Run a command, Ctrl-C it ``settle`` seconds after it has started worker processes (or
+    after ``limit`` seconds where the system does not list a process's children), and return
+    its exit code and output."""
     env = {**os.environ, "PYTHONPATH": SRC}
     p = subprocess.Popen([sys.executable, "-m", "cuspidal.cli", *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
-    time.sleep(after)
+    start = time.monotonic()
+    while time.monotonic() - start < limit and p.poll() is None:
+        kids = _children(p.pid)
+        if kids is None:
+            time.sleep(limit)
+            break
+        if kids:
+            time.sleep(settle)  # the workers are counting sections
+            break
+        time.sleep(0.05)
+    assert p.poll() is None, "the command ended before it could be interrupted"
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=120)
     return p.returncode, out + err
@@ -327,7 +349,9 @@ def _interrupt(args, cwd, after: float):
 
 @pytest.mark.slow
 def test_sigint_during_a_range_sweep_exits_130_and_saves_what_was_counted(tmp_path):
-    rc, text = _interrupt(["range", "rpr2prr-d1", "--out", "sig", "--jobs", "2"], tmp_path, 12.0)
+    """Ctrl-C while the sweep's worker processes count sections: exit 130, no traceback, the
+    partial result and the manifest say they are incomplete."""
+    rc, text = _interrupt(["range", "rpr2prr-d1", "--out", "sig", "--jobs", "2"], tmp_path, 1.5)
     assert rc == 130, text
     assert "interrupted" in text and "Traceback" not in text
     saved = _strict((tmp_path / "sig" / "range.json").read_text())
