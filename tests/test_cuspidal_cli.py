@@ -209,3 +209,29 @@ def test_an_irrational_dimension_is_bad_input_for_the_closed_forms(tmp_path, fie
         assert named in " ".join(res.output.split()) and "not rational" in res.output, (cmd, res.output)
     res = _run("analytic", str(path))  # the DKP polynomial's closed form: the dimension as the design holds it
     assert res.exit_code == 3 and "a dimension is sqrt(" in res.output and "not rational" in res.output, res.output
+
+
+def test_singular_curves_of_crank_angles_are_cut_where_the_angle_wraps(monkeypatch):
+    """An RRR leg's input is an angle in (-pi, pi]: a singular curve leaving the section at
+    rho3 = pi comes back at -pi, and is cut there rather than drawn across the whole axis. The
+    cut loses no point, and the control: the section of 3rrr-symmetric has curves that wrap."""
+    from cuspidal.design import load_design
+    from cuspidal.plots import _split_at_wraps, singular_curves
+
+    d = load_design("3rrr-symmetric")
+    curves = singular_curves(d, -2.5, grid=121)
+    lines = [ln for _, ls in curves for ln in ls]
+    assert lines
+    for ln in lines:
+        steps = np.abs(np.diff(ln[:, 2:], axis=0))
+        assert not np.any(steps[np.isfinite(steps)] > np.pi)
+    joined = [np.concatenate(_split_at_wraps(ln, [2, 3])) for ln in lines]
+    assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(joined, lines))
+    import cuspidal.plots as plots
+
+    monkeypatch.setattr(plots, "_split_at_wraps", lambda line, columns: [line])  # the control: uncut, they jump
+    uncut = [ln for _, ls in plots.singular_curves(d, -2.5, grid=121) for ln in ls]
+    assert any(np.nanmax(np.abs(np.diff(ln[:, 2:], axis=0)), initial=0) > np.pi for ln in uncut)
+    wrapped = np.array([[0.0, 0.0, 0.5, 3.0], [0.1, 0.0, 0.6, 3.1], [0.2, 0.0, 0.7, -3.1], [0.3, 0.0, 0.8, -3.0]])
+    assert [len(p) for p in _split_at_wraps(wrapped, [2, 3])] == [2, 2]
+    assert len(_split_at_wraps(wrapped, [])) == 1  # no angle columns (RPR, PRR legs): never cut

@@ -54,13 +54,15 @@ def singular_curves(design: Design, rho1: float, grid: int = 401):
     Returns
     -------
     list of (branch_label, list of ndarray (m, 4))
-        Polylines with columns ``(phi, theta, rho2, rho3)``; broken where a PRR leg cannot reach.
+        Polylines with columns ``(phi, theta, rho2, rho3)``; broken where a PRR leg cannot reach,
+        and cut where an RRR crank angle wraps around from ``pi`` to ``-pi``.
     """
     import contourpy
 
     cond = section_conditions(design)
     ax = np.linspace(-np.pi, np.pi, grid)
     PH, TH = np.meshgrid(ax, ax)
+    angles = [2 + k for k in (0, 1) if design.kinds[k + 1] == "RRR"]  # columns of crank angles
     out = []
     for br in branches(design):
         r2, r3 = section_map(design, rho1, PH, TH, br)
@@ -69,9 +71,18 @@ def singular_curves(design: Design, rho1: float, grid: int = 401):
         if np.any(np.isfinite(S)):
             for line in contourpy.contour_generator(ax, ax, np.ma.masked_invalid(S)).lines(0.0):
                 l2, l3 = section_map(design, rho1, line[:, 0], line[:, 1], br)
-                lines.append(np.column_stack([line, l2, l3]))
+                lines += _split_at_wraps(np.column_stack([line, l2, l3]), angles)
         out.append((branch_label(design, br), lines))
     return out
+
+
+def _split_at_wraps(line: np.ndarray, columns) -> list:
+    """``line`` cut where one of its angle ``columns`` (an RRR crank angle, in ``(-pi, pi]``)
+    wraps around, so that no segment is drawn across the whole axis."""
+    if not columns or len(line) < 2:
+        return [line]
+    jump = np.any(np.abs(np.diff(line[:, columns], axis=0)) > np.pi, axis=1)
+    return [part for part in np.split(line, np.flatnonzero(jump) + 1) if len(part)]
 
 
 def mode_count_grid(design: Design, rho1: float, r2, r3) -> np.ndarray:
