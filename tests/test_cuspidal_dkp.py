@@ -156,3 +156,46 @@ def test_exact_coefficients_of_rrr_legs_vanish_at_the_pose_of_their_input():
     assert abs(np.polyval(c[::-1], t)) <= 1e-9 * np.sum(np.abs(c) * np.abs(t) ** np.arange(len(c)))
     sol = solve_dkp(d, rho)
     assert sol.certified and np.min(np.max(np.abs(sol.X - X), 1)) < 1e-8
+
+
+@pytest.mark.parametrize("name, rho1, lo, hi", [("ipc-3rpr", 17.0, 5.0, 30.0), ("rpr2prr-d1", 1.0, -3.0, 3.0),
+                                                ("3prr-equilateral", 1.5, -1.0, 4.0),
+                                                ("3rrr-symmetric", -2.5, -3.2, 3.2), ("similar-3rpr", 2.0, 0.1, 4.0)])
+def test_batched_mode_counts_equal_the_per_input_solver(name, rho1, lo, hi):
+    """``mode_counts`` (all inputs at once, the figures' shading) against ``solve_dkp(...,
+    exact=False)`` input by input, on a grid of a section crossing its singular curves (every
+    count from 0 to the design's most appears) and at a batch of other shapes."""
+    from cuspidal.dkp import mode_counts
+
+    d = load_design(name)
+    ax = np.linspace(lo, hi, 31)
+    R2, R3 = np.meshgrid(ax, ax)
+    rho = np.stack([np.full_like(R2, rho1), R2, R3], -1)
+    got = mode_counts(d, rho)
+    ref = np.array([[len(solve_dkp(d, rho[i, j], exact=False)) for j in range(31)] for i in range(31)])
+    np.testing.assert_array_equal(got, ref)
+    assert len(np.unique(ref)) >= 2
+    assert mode_counts(d, rho[0, 0]) == ref[0, 0] and mode_counts(d, rho[:0]).shape == (0, 31)
+
+
+@pytest.mark.parametrize("name", ["ipc-3rpr", "rpr2prr-d1", "similar-3rpr"])
+def test_batched_mode_counts_keep_a_mode_at_theta_pi(name):
+    """Inputs of poses with ``theta = pi``, where ``P``'s leading coefficient vanishes (the root
+    went to ``t = infinity``): the batch adds ``theta = pi`` as the per-input solver does, and
+    counts what it counts (also where that pose is singular and Newton's steps take the
+    pseudo-inverse for that input only)."""
+    from cuspidal.dkp import mode_counts
+
+    d = load_design(name)
+    rng = np.random.default_rng(4)
+    X = np.column_stack([rng.uniform(-0.3, 0.3, (40, 2)) * d.size, np.full(40, np.pi)])
+    rho = kin.ikp(d, X)
+    rho = rho[np.all(np.isfinite(rho), -1)]
+    lead = np.abs(dkp_polynomial(d).coeffs(rho)[:, 0]) / np.max(np.abs(dkp_polynomial(d).coeffs(rho)), -1)
+    assert len(rho) >= 10 and np.all(lead <= 1e-12)
+    ref = [len(solve_dkp(d, r, exact=False)) for r in rho]
+    np.testing.assert_array_equal(mode_counts(d, rho), ref)
+    if name == "ipc-3rpr":  # the control that these inputs take the theta = pi branch (on the two other
+        # designs the pose there is singular, or not fixed by theta (D = 0): the floating-point path,
+        # per input or batched, does not find it; the exact path does)
+        assert all(np.any(np.isclose(np.abs(solve_dkp(d, r, exact=False).X[:, 2]), np.pi)) for r in rho)

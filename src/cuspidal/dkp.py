@@ -26,7 +26,7 @@ from . import kinematics as kin
 from .cache import derived
 from .design import Design, DesignError, exact_number
 
-__all__ = ["DKPPolynomial", "DKPSolutions", "dkp_polynomial", "solve_dkp", "shift_polynomial", "taylor_at",
+__all__ = ["DKPPolynomial", "DKPSolutions", "dkp_polynomial", "solve_dkp", "mode_counts", "shift_polynomial", "taylor_at",
            "input_variables"]
 
 T = sp.Symbol("t", real=True)
@@ -368,7 +368,7 @@ def _pose(design: Design, a, r, theta) -> np.ndarray:
     """:func:`pose_from_theta` given the legs' circles ``a`` (centres), ``r`` (radii)."""
     c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
     e = design.b[1:] - design.b[0]
-    d = a[1:] - a[0]
+    d = a[..., 1:, :] - a[..., :1, :]  # (..., 2, 2): batched over inputs too
     rex, rey = c * e[:, 0] - s * e[:, 1], s * e[:, 0] + c * e[:, 1]  # (..., 2): R e_i
     m0, m1 = 2.0 * (rex - d[..., 0]), 2.0 * (rey - d[..., 1])
     k = -(np.sum(e**2, -1) + np.sum(d**2, -1) - r[..., 1:] ** 2 + r[..., :1] ** 2
@@ -455,6 +455,87 @@ def _polished(design, rho, thetas, tol, extra=()):
     X, res, J = X[keep], res[keep], J[keep]
     jikp = kin.j_ikp(design, X, rho, circles=(a, r))
     return X, np.linalg.det(J), np.prod(jikp, -1), res, int(np.sum(~ok))
+
+
+def mode_counts(design: Design, rho, tol: float = 1e-8) -> np.ndarray:
+    """How many real assembly modes each input of ``rho`` ``(..., 3)`` has: for every input, the
+    number of modes of ``solve_dkp(design, rho_k, tol, exact=False)`` (the floating-point path),
+    computed for all inputs at once (the figures' shading and the counts around a cusp).
+
+    The same steps as that path, batched: the companion matrices' eigenvalues (grouped by how many
+    leading coefficients vanished; ``theta = pi`` added where one did), the poses, Newton steps on
+    the constraints that stop per input once its steps are below ``1e-13`` of its largest
+    coordinate, the residual test and the merging of a double root polished twice.
+    """
+    rho = np.asarray(rho, float)
+    shape = rho.shape[:-1]
+    R = rho.reshape(-1, 3)
+    n_in = len(R)
+    c = dkp_polynomial(design).coeffs(R)
+    scale = np.max(np.abs(c), -1)
+    good = np.isfinite(scale) & (scale > 0) & np.all(np.isfinite(R), -1)
+    c = np.where(good[:, None], c / np.where(good, scale, 1.0)[:, None], 0.0)
+    big = np.abs(c) > 1e-12
+    first = np.where(big.any(-1), np.argmax(big, -1), c.shape[-1])
+    thetas = np.full((n_in, 7), np.nan)
+    for k in np.unique(first[good]):  # at most seven groups: k leading coefficients vanished
+        rows = np.flatnonzero(good & (first == k))
+        n = 6 - int(k)
+        if n >= 1:
+            A = np.zeros((len(rows), n, n))
+            A[:, 1:, :-1] = np.eye(n - 1)
+            A[:, 0, :] = -c[rows, k + 1:] / c[rows, k:k + 1]
+            roots = np.linalg.eigvals(A)
+            real = np.abs(roots.imag) <= 1e-6 * (1 + np.abs(roots))
+            thetas[rows, :n] = np.where(real, 2 * np.arctan(roots.real), np.nan)
+        if k > 0:
+            thetas[rows, 6] = np.pi
+    a, r = kin.circles(design, R)
+    X = _pose(design, a[:, None], r[:, None], thetas)
+    live = np.all(np.isfinite(X), -1)  # (n_in, 7): the candidates _polished keeps
+    rows, cols = np.nonzero(live)
+    Xl, Rl, al, rl = X[rows, cols], R[rows], a[rows], r[rows]
+    act = np.ones(len(rows), bool)
+    for _ in range(4):  # kin.polish, its stopping rule applied to each input's candidates
+        m = np.flatnonzero(act)
+        if not len(m):
+            break
+        f, J = kin.residual_and_jacobian(design, Xl[m], Rl[m], (al[m], rl[m]))
+        step = _solve_per_input(J, f, rows[m])
+        step = np.where(np.isfinite(step), step, 0.0)
+        Xl[m] = Xl[m] - step
+        big_step, big_x = np.zeros(n_in), np.zeros(n_in)
+        np.maximum.at(big_step, rows[m], np.max(np.abs(step), -1))
+        np.maximum.at(big_x, rows[m], np.max(np.abs(Xl[m]), -1))
+        act[m] = ~(big_step < 1e-13 * (1.0 + big_x))[rows[m]]
+    Xl[:, 2] = np.angle(np.exp(1j * Xl[:, 2]))
+    f, _ = kin.residual_and_jacobian(design, Xl, Rl, (al, rl))
+    size = derived(design, "size", lambda d: d.size) + np.max(np.abs(R), -1)
+    res = np.max(np.abs(f), -1) / size[rows] ** 2
+    ok = np.zeros((n_in, 7), bool)
+    ok[rows, cols] = np.isfinite(res) & (res < tol)
+    X = np.zeros((n_in, 7, 3))
+    X[rows, cols] = Xl
+    order = np.argsort(np.where(ok, X[..., 2], np.inf), -1, kind="stable")
+    X, ok = np.take_along_axis(X, order[..., None], 1), np.take_along_axis(ok, order, 1)
+    units = np.stack([size, size, np.ones_like(size)], -1)[:, None, None, :]
+    close = np.max(np.abs(X[:, :, None] - X[:, None]) / units, -1) < 1e-7
+    earlier = np.tril(close & ok[:, None, :], -1).any(-1)
+    return np.sum(ok & ~earlier, -1).reshape(shape)
+
+
+def _solve_per_input(J, f, rows):
+    """``J^-1 f`` for candidates of several inputs (``rows``), as :func:`kinematics._solve` does
+    for one input's candidates: where an input has an exactly singular ``J``, that input's
+    candidates take the pseudo-inverse, the others the solve."""
+    try:
+        return np.linalg.solve(J, f[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        out = np.empty_like(f)
+        for k in np.unique(rows):
+            sel = rows == k
+            out[sel] = kin._solve(J[sel], f[sel])
+        return out
 
 
 def _solve_float(design, rho, tol) -> DKPSolutions:
@@ -720,7 +801,7 @@ def _poses_line_circle(design, rho, theta) -> list:
     a, r = kin.circles(design, rho)
     c, s_ = np.cos(theta), np.sin(theta)
     e = design.b[1:] - design.b[0]
-    d = a[1:] - a[0]
+    d = a[..., 1:, :] - a[..., :1, :]  # (..., 2, 2): batched over inputs too
     rex, rey = c * e[:, 0] - s_ * e[:, 1], s_ * e[:, 0] + c * e[:, 1]
     M = np.stack([2.0 * (rex - d[:, 0]), 2.0 * (rey - d[:, 1])], -1)
     k = -(np.sum(e**2, -1) + np.sum(d**2, -1) - r[1:] ** 2 + r[0] ** 2 - 2.0 * (d[:, 0] * rex + d[:, 1] * rey))

@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 
 from . import kinematics as kin  # noqa: E402
 from .design import Design  # noqa: E402
-from .dkp import solve_dkp  # noqa: E402
+from .dkp import mode_counts  # noqa: E402
 from .torus import branch_label, branches, section_conditions, section_map  # noqa: E402
 
 __all__ = ["singular_curves", "mode_count_grid", "plot_section", "plot_surface", "plot_cusp_curves",
@@ -86,12 +86,10 @@ def _split_at_wraps(line: np.ndarray, columns) -> list:
 
 
 def mode_count_grid(design: Design, rho1: float, r2, r3) -> np.ndarray:
-    """Number of real assembly modes on the grid ``r2 x r3`` of the section."""
-    counts = np.zeros((len(r3), len(r2)), int)
-    for i, b in enumerate(r3):
-        for j, a in enumerate(r2):
-            counts[i, j] = len(solve_dkp(design, [rho1, a, b], exact=False))
-    return counts
+    """Number of real assembly modes on the grid ``r2 x r3`` of the section (rows along ``r3``),
+    all points at once (:func:`cuspidal.dkp.mode_counts`)."""
+    R2, R3 = np.meshgrid(np.asarray(r2, float), np.asarray(r3, float))
+    return mode_counts(design, np.stack([np.full_like(R2, float(rho1)), R2, R3], -1))
 
 
 def _bounds(curves, cusps, pad=0.08):

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import kinematics as kin
 from .design import Design
-from .dkp import solve_dkp
+from .dkp import mode_counts, solve_dkp
 from .section import Cusp, find_cusps
 from .torus import section_map
 
@@ -152,10 +152,8 @@ def wedge_direction(design: Design, cusp: Cusp, radius: float) -> np.ndarray:
     DG = _dg(design, cusp, _branch_signs(cusp))
     col = DG[:, np.argmax(np.linalg.norm(DG, axis=0))]
     v = col / np.linalg.norm(col)
-    counts = []
-    for sgn in (1, -1):
-        rho = np.array([cusp.rho1, cusp.rho2 + sgn * radius * v[0], cusp.rho3 + sgn * radius * v[1]])
-        counts.append(len(solve_dkp(design, rho, exact=False)))
+    rho = np.array([[cusp.rho1, cusp.rho2 + sgn * radius * v[0], cusp.rho3 + sgn * radius * v[1]] for sgn in (1, -1)])
+    counts = mode_counts(design, rho)
     return v if counts[0] >= counts[1] else -v
 
 
@@ -167,8 +165,8 @@ def _wedge_start(design: Design, cusp: Cusp, radius: float, v, samples: int = 24
     """
     ang0 = np.arctan2(v[1], v[0])
     a = ang0 + np.linspace(-np.pi, np.pi, samples, endpoint=False)
-    counts = np.array([len(solve_dkp(design, [cusp.rho1, cusp.rho2 + radius * np.cos(x),
-                                              cusp.rho3 + radius * np.sin(x)], exact=False)) for x in a])
+    counts = mode_counts(design, np.stack([np.full_like(a, cusp.rho1), cusp.rho2 + radius * np.cos(a),
+                                           cusp.rho3 + radius * np.sin(a)], -1))
     k0 = samples // 2  # index of ang0
     target = counts[k0 - samples // 12:k0 + samples // 12 + 1].max()
     cand = np.flatnonzero(counts == target)
@@ -315,8 +313,8 @@ def plan_loop(design: Design, rho1: float, centre, X_centre, radius: float | Non
     seen = []
     for _ in range(shrink):
         ang = np.linspace(-np.pi, np.pi, samples, endpoint=False)
-        counts = np.array([len(solve_dkp(design, [rho1, c[0] + radius * np.cos(a), c[1] + radius * np.sin(a)],
-                                         exact=False)) for a in ang])
+        counts = mode_counts(design, np.stack([np.full_like(ang, rho1), c[0] + radius * np.cos(ang),
+                                               c[1] + radius * np.sin(ang)], -1))
         runs = _runs(counts)
         seen.append((radius, runs))
         if counts.min() == 0:
