@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+import sympy as sp
 import yaml
 from typer.testing import CliRunner
 
@@ -130,3 +131,42 @@ def test_transition_around_a_four_mode_point_is_refused_with_the_reason(tmp_path
     assert not out.exists()
     res = runner.invoke(app, ["transition", "similar-3rpr", "--rho1", "1", "--four-mode", "9"])
     assert res.exit_code == 3 and "out of range" in res.output
+
+
+def test_common_roots_at_an_algebraic_rho2_match_a_float_search_and_solve_both_conditions():
+    """The four-mode conditions' common roots in rho3 at an algebraic root rho2 of their
+    resultant, matched at 50 digits, against the search in floating point (both polynomials'
+    roots by numpy, matched within 1e-7: what the search fell back to before, after a gcd over the
+    root's field that sympy cannot take real roots over): the same roots, and each a root of both
+    conditions at 40 digits."""
+    import mpmath
+
+    from cuspidal import analytic
+
+    d = load_design("similar-3rpr")
+    poly = analytic.dkp_polynomial(d)
+    P = sp.expand(sum(c * analytic.T ** (poly.degree - k) for k, c in enumerate(poly.exprs))
+                  .xreplace({analytic.RHO[0]: sp.Rational(2)}))
+    Prev = sp.expand(analytic.T ** poly.degree * P.xreplace({analytic.T: 1 / analytic.T}))
+    eqs = [Prev.xreplace({analytic.T: 0}), sp.diff(Prev, analytic.T, 2).xreplace({analytic.T: 0})]
+    p1, p2 = (sp.Poly(e, analytic.RHO[1], analytic.RHO[2]) for e in eqs)
+    R = sp.Poly(sp.resultant(p1.as_expr(), p2.as_expr(), analytic.RHO[2]), analytic.RHO[1])
+    algebraic = [r for r in sorted(set(R.real_roots())) if not r.is_Rational]
+    assert algebraic
+    found = 0
+    for r2 in algebraic:
+        s1, s2 = (sp.Poly(p.as_expr().xreplace({analytic.RHO[1]: r2}), analytic.RHO[2]) for p in (p1, p2))
+        a = np.roots([complex(c) for c in s1.all_coeffs()])
+        b = np.roots([complex(c) for c in s2.all_coeffs()])
+        want = sorted({x.real for x in a if abs(x.imag) < 1e-9 and np.min(np.abs(b - x), initial=1.0) < 1e-7})
+        got = sorted(set(analytic._common_real_roots(p1, p2, r2)))
+        np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9)
+        x = sp.Float(r2.evalf(60), 60)
+        for r3 in got:
+            for p in (p1, p2):
+                q = sp.Poly(p.as_expr().xreplace({analytic.RHO[1]: x}), analytic.RHO[2])
+                scale = sum(abs(c) * max(1.0, abs(r3)) ** k for k, c in enumerate(reversed(q.all_coeffs())))
+                with mpmath.workdps(40):
+                    assert abs(q.eval(sp.Float(r3, 40))) <= 1e-12 * scale  # r3 is a double: 1e-12, not 1e-40
+        found += len(got)
+    assert found > 0

@@ -235,7 +235,8 @@ def _four_mode_points(design: Design, rho1: float) -> list[FourModePoint]:
 
 def _solve_pair(eqs, exact: bool) -> list[tuple[float, float]]:
     """Real solutions ``(rho2, rho3)`` of two polynomials with rational coefficients (exact
-    resultant, real roots isolated exactly, then the common roots in ``rho3`` by a gcd)."""
+    resultant, its real roots isolated exactly, then the common roots in ``rho3``: by a gcd over
+    Q at a rational ``rho2``, matched at :data:`COMMON_ROOT_DIGITS` digits at an algebraic one)."""
     p1, p2 = (sp.Poly(e, RHO[1], RHO[2]) for e in eqs)
     if p1.is_zero or p2.is_zero:
         return []
@@ -244,17 +245,46 @@ def _solve_pair(eqs, exact: bool) -> list[tuple[float, float]]:
         return []
     out = []
     for r2 in sorted(set(R.real_roots())) if R.degree() > 0 else []:
-        s1 = sp.Poly(p1.as_expr().xreplace({RHO[1]: r2}), RHO[2])
-        s2 = sp.Poly(p2.as_expr().xreplace({RHO[1]: r2}), RHO[2])
-        try:
+        if r2.is_Rational:  # the common roots in rho3 exactly: a gcd over Q
+            s1 = sp.Poly(p1.as_expr().xreplace({RHO[1]: r2}), RHO[2])
+            s2 = sp.Poly(p2.as_expr().xreplace({RHO[1]: r2}), RHO[2])
             g = sp.gcd(s1, s2)
             r3s = g.real_roots() if g.degree() > 0 else []
-        except (NotImplementedError, sp.PolynomialError):  # algebraic r2: match the roots numerically
-            a = np.roots([complex(c) for c in s1.all_coeffs()])
-            b = np.roots([complex(c) for c in s2.all_coeffs()])
-            r3s = [x.real for x in a if abs(x.imag) < 1e-9 and np.min(np.abs(b - x), initial=1.0) < 1e-7]
+        else:  # an algebraic r2 (a gcd over its field would take seconds): the roots matched numerically
+            r3s = _common_real_roots(p1, p2, r2)
         for r3 in set(float(v) for v in r3s):
             out.append((float(r2), r3))
+    return out
+
+
+#: Working precision (decimal digits) of :func:`_common_real_roots`.
+COMMON_ROOT_DIGITS = 50
+
+
+def _common_real_roots(p1, p2, r2) -> list[float]:
+    """The real ``rho3`` where both ``p1(r2, rho3)`` and ``p2(r2, rho3)`` vanish, for an algebraic
+    ``r2`` (a ``CRootOf``): both polynomials' roots at :data:`COMMON_ROOT_DIGITS` digits, those of
+    the first that are real and are roots of the second within ``10^-(digits/2)`` (relative).
+    Each point found is checked afterwards to be a root of multiplicity four
+    (:func:`_four_mode_points`)."""
+    import mpmath
+
+    digits = COMMON_ROOT_DIGITS
+    x = sp.Float(r2.evalf(digits), digits)
+    roots = []
+    with mpmath.workdps(digits):
+        for p in (p1, p2):
+            coeffs = [mpmath.mpf(str(sp.N(c, digits))) for c in sp.Poly(p.as_expr().xreplace({RHO[1]: x}),
+                                                                          RHO[2]).all_coeffs()]
+            while coeffs and coeffs[0] == 0:
+                coeffs.pop(0)
+            roots.append(mpmath.polyroots(coeffs, maxsteps=400, extraprec=2 * digits) if len(coeffs) > 1 else [])
+        tol = mpmath.mpf(10) ** (-(digits // 2))
+        out = []
+        for z in roots[0]:
+            scale = 1 + abs(z)
+            if abs(mpmath.im(z)) <= tol * scale and any(abs(z - w) <= tol * scale for w in roots[1]):
+                out.append(float(mpmath.re(z)))
     return out
 
 
