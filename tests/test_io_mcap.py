@@ -149,3 +149,16 @@ def test_log_without_control_or_with_bad_message_is_refused(tmp_path):
         w.finish()
     with pytest.raises(LogError, match=r"message 1 on /measurement .*not valid JSON"):
         read_mcap(path)
+
+
+def test_the_log_colours_the_followers_as_the_figures_do():
+    """``/scene`` draws follower ``i`` in the RGB of the figures' colour of follower ``i``
+    (``omniform.plots.colours``), so a log opened beside the run's figures matches them."""
+    from matplotlib.colors import to_rgb
+
+    from omniform.io import mcap_log
+    from omniform.plots.colours import FOLLOWER_COLOURS
+
+    assert len(mcap_log._FOLLOWER_COLOURS) == len(FOLLOWER_COLOURS)
+    for rgb, name in zip(mcap_log._FOLLOWER_COLOURS, FOLLOWER_COLOURS):
+        np.testing.assert_allclose(rgb, to_rgb(name), atol=0.005 + 1e-12)

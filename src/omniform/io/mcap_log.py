@@ -32,6 +32,8 @@ __all__ = ["write_mcap", "read_mcap", "ELLIPSE_SCALE"]
 #: Ellipses in ``/scene`` bound the 95 % region of the position estimate: sqrt(chi2_2(0.95)).
 ELLIPSE_SCALE = math.sqrt(-2.0 * math.log(0.05))
 
+#: The followers' colours in ``/scene`` (RGB of the figures' palette, ``omniform.plots.colours``,
+#: to two decimals; a test checks that they agree).
 _FOLLOWER_COLOURS = (
     (0.12, 0.47, 0.71), (0.17, 0.63, 0.17), (0.58, 0.40, 0.74),
     (1.00, 0.50, 0.05), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76),

@@ -16,11 +16,7 @@ from matplotlib.colors import LogNorm  # noqa: E402
 
 __all__ = ["plot_monitor", "draw_monitor_figure"]
 
-_FOLLOWER_COLOURS = ("tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown")
-
-
-def _colour(i):
-    return _FOLLOWER_COLOURS[i % len(_FOLLOWER_COLOURS)]
+from .colours import follower_colour as _colour  # noqa: E402 - the run's one follower palette
 
 
 def _shade(ax, t, weak, label):
