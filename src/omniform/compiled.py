@@ -59,7 +59,7 @@ __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
            "initial_controller_state", "estimator_update_block", "estimator_predict_block",
            "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "transition_block", "iekf_update",
            "IEKF_STATE_SIZE", "IEKF_COV_COLUMNS", "repair", "loop_step_block", "loop_work",
-           "predict_followers_block", "LOOP_WORK", "gate_thresholds", "load_covariance",
+           "LOOP_WORK", "gate_thresholds", "load_covariance",
            "store_covariance", "Formation", "Limits", "window_sum", "LoopConstants", "NodeState",
            "StepInputs", "StepOutputs", "loop_constants"]
 
@@ -1075,10 +1075,11 @@ def node_step(const, state, inp, out):
 
 
 @nb.njit(**_JIT)
-def predict_followers_block(est, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x, out_Px):
+def node_predict(est, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x, out_Px):
     """Prediction of ``q`` followers from the polar posterior ``(s_post, P_post)`` over ``dt``
-    seconds with process noise ``q_scale Qd`` by the estimator of the parameter bundle ``est``; writes its
-    ``kernel_state`` into ``out_x``, ``out_Px`` (:func:`estimator_predict_block`)."""
+    seconds with process noise ``q_scale Qd`` by the estimator of the parameter bundle ``est``
+    (:func:`estimator_predict_block` per follower); writes its ``kernel_state`` into ``out_x``,
+    ``out_Px`` (:func:`omniform.simulation.closed_loop_predict` with a per-call ``dt``)."""
     for i in range(s_post.shape[0]):
         s0 = s_post[i, 0]
         s1 = s_post[i, 1]
@@ -1088,12 +1089,3 @@ def predict_followers_block(est, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale
                                 Inputs(u_f[i, 0], u_f[i, 1], vl, wl, d[i], dt),
                                 Trig(math.cos(g), math.sin(g), math.cos(s1), math.sin(s1)),
                                 Qd, q_scale, out_x, out_Px)
-
-
-@nb.njit(**_JIT)
-def node_predict(est, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x, out_Px):
-    """Prediction of ``q`` followers from the polar posterior ``(s_post, P_post)`` over ``dt``
-    seconds with process noise ``q_scale Qd`` by the estimator of the parameter bundle ``est``; writes its
-    ``kernel_state`` into ``out_x``, ``out_Px`` (:func:`omniform.simulation.closed_loop_predict`
-    with a per-call ``dt``; :func:`predict_followers_block`)."""
-    predict_followers_block(est, s_post, P_post, u_f, vl, wl, d, dt, Qd, q_scale, out_x, out_Px)
