@@ -1,6 +1,7 @@
 """What the fuzz suites share: derandomised hypothesis settings whose example count an
 environment variable raises, a tally of how each generated case ended, written as JSON at the end
-of a module when another variable names a file, and the leaf paths of a nested mapping."""
+of a module when another variable names a file, the leaf paths of a nested mapping, setting one
+of them, and the strategy of hostile values put there."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, settings
+from hypothesis import strategies as st
 
 
 class FuzzSuite:
@@ -55,3 +57,31 @@ def leaves(node, prefix=()):
             yield from leaves(v, prefix + (str(i),))
     else:
         yield prefix
+
+
+def set_at(data, path, value) -> None:
+    """Put ``value`` at ``path`` (a tuple of keys, list indices as strings) of a nested mapping."""
+    node = data
+    for k in path[:-1]:
+        node = node[int(k)] if isinstance(node, list) else node[k]
+    if isinstance(node, list):
+        node[int(path[-1])] = value
+    else:
+        node[path[-1]] = value
+
+
+def hostile_values(nasty, small: float, inner: int):
+    """Values for a field of a file: huge and small integers, any float (NaN, infinities), floats
+    within ``±small``, booleans, ``None``, the strings ``nasty``, any short text, and lists (of
+    lists of at most ``inner``) and small mappings of those."""
+    scalars = st.one_of(
+        st.integers(min_value=-(10**30), max_value=10**30),
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.floats(min_value=-small, max_value=small),
+        st.booleans(),
+        st.none(),
+        st.sampled_from(nasty),
+        st.text(max_size=20),
+    )
+    return st.one_of(scalars, st.lists(scalars, max_size=4), st.lists(st.lists(scalars, max_size=inner), max_size=3),
+                     st.dictionaries(st.text(max_size=5), scalars, max_size=2))

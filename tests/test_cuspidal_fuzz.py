@@ -23,7 +23,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from fuzzing import FuzzSuite, leaves
+from fuzzing import FuzzSuite, hostile_values, leaves, set_at
 from cuspidal import kinematics as kin
 from cuspidal.cli import app
 from cuspidal.design import DesignError, builtin_designs, design_from_dict, load_design
@@ -43,29 +43,7 @@ NASTY = ["1/0", "10**400", "9**9**9", "((((2**8)**8)**8)**8)**8", "sqrt(-1)", "(
          "{a: 1}", "", " ", "\x00", "[/x]", "[bold]x", "$x$", "__import__('os')", "exec('1')", "true", "0x10",
          "1_000", "-0.0", "1e-320", "1e-300", "../../x", "/x", "link**9", "1/(link-1)", "sqrt(link)", "link",
          "RPR", "PRR", "RRR"]
-SCALARS = st.one_of(
-    st.integers(min_value=-(10**30), max_value=10**30),
-    st.floats(allow_nan=True, allow_infinity=True),
-    st.floats(min_value=-20.0, max_value=20.0),
-    st.booleans(),
-    st.none(),
-    st.sampled_from(NASTY),
-    st.text(max_size=20),
-)
-VALUES = st.one_of(SCALARS, st.lists(SCALARS, max_size=4), st.lists(st.lists(SCALARS, max_size=3), max_size=3),
-                   st.dictionaries(st.text(max_size=5), SCALARS, max_size=2))
-
-
-def _set(data, path, value):
-    node = data
-    for k in path[:-1]:
-        node = node[int(k)] if isinstance(node, list) else node[k]
-    if isinstance(node, list):
-        node[int(path[-1])] = value
-    else:
-        node[path[-1]] = value
-
-
+VALUES = hostile_values(NASTY, 20.0, 3)
 def _named(message: str, path) -> bool:
     """The message names the field: its dotted path, or a prefix of it, or its key."""
     dotted = [".".join(path[:k]) for k in range(len(path), 0, -1)]
@@ -90,7 +68,7 @@ def _check_design(d) -> str:
 def test_fuzz_design_field_values(where, value):
     name, path = where
     data = json.loads(json.dumps(BASES[name]))
-    _set(data, path, value)
+    set_at(data, path, value)
     try:
         outcome = _check_design(design_from_dict(data, "fuzz.yaml"))
     except DesignError as exc:

@@ -19,7 +19,7 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FuzzSuite, leaves
+from fuzzing import FuzzSuite, hostile_values, leaves, set_at
 from omniform.files import dumps_json
 from omniform.scenarios import ScenarioError, load_scenario, scenario_path, validate_scenario
 
@@ -33,29 +33,7 @@ PATHS = sorted(set(leaves(BASE)) - {("sensor", "kind"), ("sensor", "vision")})
 NASTY = ["1/0", "10**400", "9**9**9", "sqrt(-1)", "(-8)**0.5", "1e400", "-1e400", "nan", "inf",
          "pi/0", "2*pi", "1" * 400, "+".join(["1"] * 1500), "e**e**e**e", "[", "{a: 1}", "", " ",
          "\x00", "[/x]", "__import__('os')", "true", "0x10", "1_000", "-0.0", "1e-320"]
-SCALARS = st.one_of(
-    st.integers(min_value=-(10**30), max_value=10**30),
-    st.floats(allow_nan=True, allow_infinity=True),
-    st.floats(min_value=-10.0, max_value=10.0),
-    st.booleans(),
-    st.none(),
-    st.sampled_from(NASTY),
-    st.text(max_size=20),
-)
-VALUES = st.one_of(SCALARS, st.lists(SCALARS, max_size=4), st.lists(st.lists(SCALARS, max_size=4), max_size=3),
-                   st.dictionaries(st.text(max_size=5), SCALARS, max_size=2))
-
-
-def _set(data, path, value):
-    node = data
-    for k in path[:-1]:
-        node = node[int(k)] if isinstance(node, list) else node[k]
-    if isinstance(node, list):
-        node[int(path[-1])] = value
-    else:
-        node[path[-1]] = value
-
-
+VALUES = hostile_values(NASTY, 10.0, 4)
 def _named(message: str, path) -> bool:
     words = [p for p in path if not p.isdigit()]
     return any(w in message for w in words) or "GiB" in message
@@ -91,7 +69,7 @@ def small_budget(monkeypatch):
 @given(path=st.sampled_from(PATHS), value=VALUES)
 def test_fuzz_field_values(small_budget, path, value):
     data = json.loads(json.dumps(BASE))
-    _set(data, path, value)
+    set_at(data, path, value)
     try:
         sc = validate_scenario(data, "fuzz")
         outcome = _run_and_check(sc)
