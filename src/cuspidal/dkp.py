@@ -458,10 +458,23 @@ def _polished(design, rho, thetas, tol, extra=()):
 
 
 def mode_counts(design: Design, rho, tol: float = 1e-8) -> np.ndarray:
-    """How many real assembly modes each input of ``rho`` ``(..., 3)`` has: for every input, the
-    number of modes of ``solve_dkp(design, rho_k, tol, exact=False)`` (the floating-point path),
-    computed for all inputs at once (the figures' shading and the counts around a cusp).
+    """How many real assembly modes each input has, all inputs at once.
 
+    Parameters
+    ----------
+    rho : array_like, shape (..., 3)
+        Inputs (the figures' grids, the points of a loop around a cusp).
+    tol : float
+        Residual bound of a polished pose, as :func:`solve_dkp`'s.
+
+    Returns
+    -------
+    ndarray of int, shape (...)
+        For every input, the number of modes of ``solve_dkp(design, rho_k, tol, exact=False)``
+        (the floating-point path; not certified).
+
+    Notes
+    -----
     The same steps as that path, batched: the companion matrices' eigenvalues (grouped by how many
     leading coefficients vanished; ``theta = pi`` added where one did), the poses, Newton steps on
     the constraints that stop per input once its steps are below ``1e-13`` of its largest

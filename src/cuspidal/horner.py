@@ -95,12 +95,23 @@ def _fraction(c) -> Fraction:
 
 
 def poly_from_ring(element, factor=1, param_in_field: bool = False) -> Poly:
-    """A sympy ring element (:mod:`sympy.polys.rings`) as :class:`Poly`, times the exact rational
-    (or float) ``factor``.
+    """A sympy ring element (:mod:`sympy.polys.rings`) as :class:`Poly`.
 
-    ``param_in_field``: the ring's domain is the rational functions of the family parameter
-    (``QQ.frac_field(p)``); the parameter is then the last variable, after the ring's own, and the
-    polynomial is written over its coefficients' common denominator.
+    Parameters
+    ----------
+    element : PolyElement
+        Over ``QQ`` (or ``ZZ``), or over ``QQ.frac_field(p)`` with ``param_in_field``.
+    factor : int, Fraction or float
+        Multiplies every coefficient: exactly (before rounding to a float) when rational.
+    param_in_field : bool
+        The ring's domain is the rational functions of the family parameter: the parameter is
+        then the last variable, after the ring's own, and the polynomial is written over its
+        coefficients' common denominator (``Poly.denominator``, a polynomial in the parameter).
+
+    Returns
+    -------
+    Poly
+        Float coefficients, each the correctly rounded value of the exact one (times ``factor``).
     """
     exact = isinstance(factor, (int, Fraction))
     scale = Fraction(factor) if exact else 1
@@ -186,9 +197,25 @@ def _summed(terms):
 
 
 def write_function(polys, variables, name: str = "conditions", single: bool = False) -> str:
-    """The source of ``def name(phi, theta, rho1, rho2, rho3, p)`` returning the values of
-    ``polys`` (a tuple, or the one value when ``single``), each a :class:`Poly` in ``variables``
-    (:class:`Variable`)."""
+    """The source of ``def name(phi, theta, rho1, rho2, rho3, p)`` evaluating ``polys``.
+
+    Parameters
+    ----------
+    polys : sequence of Poly
+        Each with one exponent per entry of ``variables``.
+    variables : sequence of Variable
+        What each variable is in the arguments (:data:`ARGS`).
+    name : str
+        The function's name (an identifier).
+    single : bool
+        Return the one value of ``polys[0]`` instead of a tuple.
+
+    Returns
+    -------
+    str
+        The source: the variables, their powers and Horner's temporaries, one statement each,
+        made of :data:`ARGS`, ``np.cos``/``np.sin``, numbers and arithmetic only.
+    """
     if not name.isidentifier():
         raise ValueError(f"not a function name: {name!r}")
     w = _Writer(tuple(variables))
@@ -198,7 +225,8 @@ def write_function(polys, variables, name: str = "conditions", single: bool = Fa
 
 
 def compile_function(polys, variables, name: str = "conditions", single: bool = False):
-    """:func:`write_function`, compiled: a numpy function of the section's arguments."""
+    """:func:`write_function`, compiled: a numpy function of the section's arguments (scalars or
+    broadcasting arrays), with its source as the attribute ``source``."""
     source = write_function(polys, variables, name, single)
     namespace = {"np": np}
     exec(compile(source, f"<cuspidal.horner: {name}>", "exec"), namespace)  # noqa: S102 - written from numbers here
