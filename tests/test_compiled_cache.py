@@ -403,7 +403,7 @@ def test_the_sweep_note_names_the_kernel_of_its_scenario(tmp_path):
 #: The modules of the lane kernel and of the blocks it shares with the scalar hosts.
 LICENSED = ("vmath", "blocks", "estimation.blocks", "control.blocks", "campaigns.rng", "campaigns.soa")
 #: Their functions stated unfused: bit for bit numpy's wrap_angle and unicycle recursion.
-UNFUSED = {"vmath.vwrap", "vmath._rint", "campaigns.soa._heading_recursion"}
+UNFUSED = {"vmath.vwrap", "vmath.wrap", "vmath._rint", "campaigns.soa._heading_recursion"}
 
 
 def test_every_compiled_function_states_its_floating_point_licence():

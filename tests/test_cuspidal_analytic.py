@@ -139,8 +139,6 @@ def test_common_roots_at_an_algebraic_rho2_match_a_float_search_and_solve_both_c
     roots by numpy, matched within 1e-7: what the search fell back to before, after a gcd over the
     root's field that sympy cannot take real roots over): the same roots, and each a root of both
     conditions at 40 digits."""
-    import mpmath
-
     from cuspidal import analytic
 
     d = load_design("similar-3rpr")
@@ -166,7 +164,7 @@ def test_common_roots_at_an_algebraic_rho2_match_a_float_search_and_solve_both_c
             for p in (p1, p2):
                 q = sp.Poly(p.as_expr().xreplace({analytic.RHO[1]: x}), analytic.RHO[2])
                 scale = sum(abs(c) * max(1.0, abs(r3)) ** k for k, c in enumerate(reversed(q.all_coeffs())))
-                with mpmath.workdps(40):
-                    assert abs(q.eval(sp.Float(r3, 40))) <= 1e-12 * scale  # r3 is a double: 1e-12, not 1e-40
+                # evaluated with 40-digit sympy Floats; r3 is a double: 1e-12, not 1e-40
+                assert abs(q.eval(sp.Float(r3, 40))) <= 1e-12 * scale
         found += len(got)
     assert found > 0

@@ -125,10 +125,10 @@ def _section_box(design: Design, rho1: float, n: int = 60):
 
 def _mode_counts(design: Design, rho1: float, r2, r3) -> np.ndarray:
     """Number of real assembly modes at each ``(rho1, r2[k], r3[k])``, in one vectorised pass:
-    real roots of ``P`` (companion matrices batched by actual degree) plus ``theta = pi`` when
-    the degree drops. Floating point (see :func:`max_modes`)."""
+    real roots of ``P`` plus ``theta = pi`` when the degree drops (:func:`cuspidal.dkp.real_thetas`).
+    Floating point (see :func:`max_modes`)."""
     from . import kinematics as kin
-    from .dkp import coefficients_from_circles
+    from .dkp import coefficients_from_circles, real_thetas
 
     r2, r3 = np.ravel(r2), np.ravel(r3)
     rho = np.stack([np.full(r2.size, float(rho1)), r2, r3], -1)
@@ -142,23 +142,9 @@ def _mode_counts(design: Design, rho1: float, r2, r3) -> np.ndarray:
         return counts
     a, r = kin.circles(design, rho[idx])
     P, _ = coefficients_from_circles(design.b, a, r**2)
-    c = P[:, ::-1]
-    scale = np.max(np.abs(c), -1, keepdims=True)
-    c = c / np.where(scale > 0, scale, 1.0)
-    lead = np.argmax(np.abs(c) > 1e-12, -1)
-    for L in np.unique(lead):
-        sel = np.flatnonzero(lead == L)
-        cc = c[sel, L:]
-        n = cc.shape[1] - 1
-        if n < 1:
-            counts[idx[sel]] = 1 if L > 0 else 0
-            continue
-        A = np.zeros((len(sel), n, n))
-        A[:, 0, :] = -cc[:, 1:] / cc[:, :1]
-        A[:, np.arange(1, n), np.arange(n - 1)] = 1.0
-        roots = np.linalg.eigvals(A)
-        real = np.abs(roots.imag) <= 1e-7 * (1 + np.abs(roots))
-        counts[idx[sel]] = np.sum(real, -1) + (1 if L > 0 else 0)
+    # the roots of P, not the poses dkp.mode_counts keeps: just off a fold two nearby roots
+    # are two modes, where Newton's steps from both may reach one pose
+    counts[idx] = np.sum(np.isfinite(real_thetas(P[:, ::-1], imag_tol=1e-7)), -1)
     return counts
 
 

@@ -26,8 +26,8 @@ from . import kinematics as kin
 from .cache import derived
 from .design import Design, DesignError, exact_number
 
-__all__ = ["DKPPolynomial", "DKPSolutions", "dkp_polynomial", "solve_dkp", "mode_counts", "shift_polynomial", "taylor_at",
-           "input_variables"]
+__all__ = ["DKPPolynomial", "DKPSolutions", "dkp_polynomial", "solve_dkp", "mode_counts", "real_thetas",
+           "shift_polynomial", "taylor_at", "input_variables"]
 
 T = sp.Symbol("t", real=True)
 RHO = sp.symbols("rho1 rho2 rho3", real=True)
@@ -383,23 +383,45 @@ def _pose(design: Design, a, r, theta) -> np.ndarray:
     return np.stack([x, y, theta], -1)
 
 
-def _real_thetas(c: np.ndarray) -> np.ndarray:
-    """``theta = 2 atan t`` for the real roots ``t`` of ``P`` (coefficients highest first, scaled
-    to ``max |c| = 1``), plus ``theta = pi`` when the leading coefficient has vanished (the root
-    went to ``t = infinity``). One eigenvalue call on the companion matrix."""
-    nz = np.flatnonzero(np.abs(c) > 1e-12)
-    lead_lost = nz[0] > 0
-    c = c[nz[0]:]
-    n = len(c) - 1
-    if n >= 1:
-        A = np.eye(n, k=-1)
-        A[0] = -c[1:] / c[0]
-        roots = np.linalg.eigvals(A)
-        real = roots.real[np.abs(roots.imag) <= 1e-6 * (1 + np.abs(roots))]
-    else:
-        real = np.zeros(0)
-    th = 2 * np.arctan(real)
-    return np.append(th, np.pi) if lead_lost else th
+def real_thetas(c, imag_tol: float = 1e-6) -> np.ndarray:
+    """``theta = 2 atan t`` for the real roots ``t`` of ``P``, for many coefficient rows at once.
+
+    Parameters
+    ----------
+    c : array_like, shape (N, 7)
+        Coefficients of ``P``, highest first; each row is scaled to ``max |c| = 1`` here (a row
+        that is not finite or all zero has no roots).
+    imag_tol : float
+        A root counts as real where ``|Im t| <= imag_tol (1 + |t|)``.
+
+    Returns
+    -------
+    ndarray, shape (N, 7)
+        The real roots' ``theta`` in the first columns (the companion matrix's eigenvalue order),
+        ``theta = pi`` in the last where the leading coefficient vanished (below ``1e-12``: the
+        root went to ``t = infinity``), NaN elsewhere. One eigenvalue call per number of vanished
+        leading coefficients, on the batch of companion matrices.
+    """
+    c = np.asarray(c, float).reshape(-1, 7)
+    scale = np.max(np.abs(c), -1)
+    good = np.isfinite(scale) & (scale > 0)
+    c = np.where(good[:, None], c / np.where(good, scale, 1.0)[:, None], 0.0)
+    big = np.abs(c) > 1e-12
+    first = np.where(big.any(-1), np.argmax(big, -1), 7)
+    thetas = np.full(c.shape, np.nan)
+    for k in np.unique(first[good]):  # k leading coefficients vanished
+        rows = np.flatnonzero(good & (first == k))
+        n = 6 - int(k)
+        if n >= 1:
+            A = np.zeros((len(rows), n, n))
+            A[:, 1:, :-1] = np.eye(n - 1)
+            A[:, 0, :] = -c[rows, k + 1:] / c[rows, k:k + 1]
+            roots = np.linalg.eigvals(A)
+            real = np.abs(roots.imag) <= imag_tol * (1 + np.abs(roots))
+            thetas[rows, :n] = np.where(real, 2 * np.arctan(roots.real), np.nan)
+        if k > 0:
+            thetas[rows, 6] = np.pi
+    return thetas
 
 
 def _check_rho(rho) -> np.ndarray:
@@ -475,8 +497,8 @@ def mode_counts(design: Design, rho, tol: float = 1e-8) -> np.ndarray:
 
     Notes
     -----
-    The same steps as that path, batched: the companion matrices' eigenvalues (grouped by how many
-    leading coefficients vanished; ``theta = pi`` added where one did), the poses, Newton steps on
+    The same steps as that path, batched: the companion matrices' eigenvalues
+    (:func:`real_thetas`, as that path takes them for one input), the poses, Newton steps on
     the constraints that stop per input once its steps are below ``1e-13`` of its largest
     coordinate, the residual test and the merging of a double root polished twice.
     """
@@ -484,25 +506,7 @@ def mode_counts(design: Design, rho, tol: float = 1e-8) -> np.ndarray:
     shape = rho.shape[:-1]
     R = rho.reshape(-1, 3)
     n_in = len(R)
-    c = dkp_polynomial(design).coeffs(R)
-    scale = np.max(np.abs(c), -1)
-    good = np.isfinite(scale) & (scale > 0) & np.all(np.isfinite(R), -1)
-    c = np.where(good[:, None], c / np.where(good, scale, 1.0)[:, None], 0.0)
-    big = np.abs(c) > 1e-12
-    first = np.where(big.any(-1), np.argmax(big, -1), c.shape[-1])
-    thetas = np.full((n_in, 7), np.nan)
-    for k in np.unique(first[good]):  # at most seven groups: k leading coefficients vanished
-        rows = np.flatnonzero(good & (first == k))
-        n = 6 - int(k)
-        if n >= 1:
-            A = np.zeros((len(rows), n, n))
-            A[:, 1:, :-1] = np.eye(n - 1)
-            A[:, 0, :] = -c[rows, k + 1:] / c[rows, k:k + 1]
-            roots = np.linalg.eigvals(A)
-            real = np.abs(roots.imag) <= 1e-6 * (1 + np.abs(roots))
-            thetas[rows, :n] = np.where(real, 2 * np.arctan(roots.real), np.nan)
-        if k > 0:
-            thetas[rows, 6] = np.pi
+    thetas = real_thetas(dkp_polynomial(design).coeffs(R))
     a, r = kin.circles(design, R)
     X = _pose(design, a[:, None], r[:, None], thetas)
     live = np.all(np.isfinite(X), -1)  # (n_in, 7): the candidates _polished keeps
@@ -552,11 +556,8 @@ def _solve_per_input(J, f, rows):
 
 
 def _solve_float(design, rho, tol) -> DKPSolutions:
-    c = dkp_polynomial(design).coeffs(rho)
-    scale = np.max(np.abs(c))
-    if not np.isfinite(scale) or scale == 0:
-        return _empty(rho)
-    thetas = _real_thetas(c / scale)
+    thetas = real_thetas(dkp_polynomial(design).coeffs(rho))[0]
+    thetas = thetas[np.isfinite(thetas)]
     if not len(thetas):
         return _empty(rho)
     X, dj, di, res, _ = _polished(design, rho, thetas, tol)

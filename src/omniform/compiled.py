@@ -50,7 +50,7 @@ from .estimation.blocks import (EST_EKF, EST_IEKF, EST_MP_EKF, EST_UKF, EkfParam
                                 ekf_predict_block, ekf_update_block, iekf_linearize_block,
                                 iekf_smooth_block, inverse_range_block, lift_eigenvalues,
                                 params_class, ukf_predict_block, ukf_update_block)
-from .vmath import vsincos, vwrap
+from .vmath import vsincos, vwrap, wrap  # wrap: the scalar hosts' (re-exported)
 
 __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
            "pack_params", "CONTROLLER_BUNDLES", "PaperControl", "SinusoidControl", "ActiveControl",
@@ -65,7 +65,6 @@ __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
-_INV_TWO_PI = 1.0 / _TWO_PI
 # the scalar host states no floating-point licence of its own (its functions unfused; the
 # blocks it inlines state omniform.vmath.FASTMATH): stated, so that no caller lends it one
 _JIT = dict(cache=True, error_model="numpy", fastmath=False)
@@ -104,17 +103,6 @@ def unpack_params(fpar):
     sigma_eta, rho_floor, eigenvalue_floor)`` from a :func:`pack_params` vector."""
     return (fpar[0], fpar[1], fpar[2], fpar[3], fpar[4] > 0.5, fpar[5] > 0.5,
             fpar[6], fpar[7], fpar[8], fpar[9], fpar[10])
-
-
-@nb.njit(forceinline=True, **_JIT)
-def wrap(a):
-    """:func:`omniform.geometry.wrap_angle` for one angle (fast exit when already in range)."""
-    if a > -_PI and a <= _PI:
-        return a
-    w = a - _TWO_PI * np.rint(a * _INV_TWO_PI)
-    if w <= -_PI:
-        w += _TWO_PI
-    return w
 
 
 # ---------------------------------------------------------------------------- controllers

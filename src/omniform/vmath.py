@@ -9,7 +9,8 @@ turns into SIMD code when inlined into a loop over trials:
 * :func:`vatan2` -- reduction to ``[0, 1]`` by octant, three sub-intervals (one division for
   both reductions) and the fdlibm arctangent polynomial;
 * :func:`vlog` -- exponent and mantissa from the bits, ``2 atanh((m - 1)/(m + 1))`` series;
-* :func:`vwrap` -- :func:`omniform.geometry.wrap_angle` without a branch (bit for bit the same).
+* :func:`vwrap` -- :func:`omniform.geometry.wrap_angle` without a branch (bit for bit the same);
+  :func:`wrap` the same with a fast exit for the scalar hosts.
 
 They are written to vectorise well on AVX2 (four doubles), which lacks much that AVX-512 has:
 no conversion between floats and 64-bit integers (AVX2 has no vector instruction for it, and
@@ -31,7 +32,7 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
-__all__ = ["vsincos", "vsin", "vcos", "vatan2", "vlog", "vwrap", "bits_to_double", "double_to_bits",
+__all__ = ["vsincos", "vsin", "vcos", "vatan2", "vlog", "vwrap", "wrap", "bits_to_double", "double_to_bits",
            "FASTMATH"]
 
 #: Floating-point licence of the lane kernel and of every block it shares with the scalar
@@ -40,18 +41,19 @@ __all__ = ["vsincos", "vsin", "vcos", "vatan2", "vlog", "vwrap", "bits_to_double
 #: (LLVM's ``contract``; no ``nnan``/``ninf``: the covariance check and divergence detection
 #: test for NaN and infinity; no reassociation: the compensated sums here stay as written).
 #:
-#: Every one of them states its licence, and every other compiled function of omniform (the
-#: scalar hosts, the particle filter, the formation filter of recordings) states none,
-#: ``fastmath=False`` (``tests/test_compiled_cache.py`` checks both). A product and a sum fuse
-#: only where both instructions carry the licence, and numba gives a function that states
-#: nothing the flags of the caller it is first compiled for (its ``inherit_if_not_set``),
-#: keeping that machine code for the signature and in the disk cache: a block's code would
-#: then depend on which host happened to compile it first. Defined here, in a compiled module, so that changing it recompiles every cached
-#: function (:mod:`omniform.jit`).
+#: Every one of them states this licence (but for the few that must stay numpy's bit for bit),
+#: and every other compiled function of omniform (the scalar hosts, the particle filter, the
+#: formation filter of recordings) states ``fastmath=False`` (``tests/test_compiled_cache.py``
+#: checks both). A product and a sum fuse only where both instructions carry the licence, and
+#: numba gives a function that states nothing the flags of the caller it is first compiled for
+#: (its ``inherit_if_not_set``), keeping that machine code for the signature and in the disk
+#: cache: a block's code would then depend on which host happened to compile it first. Defined
+#: here, in a compiled module, so that changing it recompiles every cached function
+#: (:mod:`omniform.jit`).
 FASTMATH = {"contract"}
 
 _JIT = dict(cache=True, error_model="numpy", forceinline=True, fastmath=FASTMATH)
-# vwrap and rint stated unfused: bit for bit geometry.wrap_angle (numpy does not fuse)
+# vwrap, wrap and rint stated unfused: bit for bit geometry.wrap_angle (numpy does not fuse)
 _EXACT = dict(cache=True, error_model="numpy", forceinline=True, fastmath=False)
 
 _PI = math.pi
@@ -112,6 +114,17 @@ def vwrap(a):
     The multiplication by the rounded ``1 / 2 pi``, not a division by ``2 pi`` (which costs
     about ten multiplications' time), as :func:`omniform.geometry.wrap_angle` does: an angle
     already in ``(-pi, pi]`` is left as it is (``pi (1 / 2 pi)`` rounds to ``0.5``)."""
+    w = a - _TWO_PI * _rint(a * _INV_TWO_PI)
+    return w + _TWO_PI if w <= -_PI else w
+
+
+@nb.njit(**_EXACT)
+def wrap(a):
+    """:func:`vwrap` for the scalar hosts: an angle already in ``(-pi, pi]`` returned at once (a
+    branch they predict), so ``-0.0`` stays ``-0.0`` where :func:`vwrap` and
+    :func:`omniform.geometry.wrap_angle` give ``+0.0``; every other angle the same bits."""
+    if a > -_PI and a <= _PI:
+        return a
     w = a - _TWO_PI * _rint(a * _INV_TWO_PI)
     return w + _TWO_PI if w <= -_PI else w
 

@@ -30,6 +30,7 @@ from .. import jit as _jit  # noqa: F401 - the cache locator, before the decorat
 import numpy as np
 
 from ..geometry import wrap_angle
+from ..vmath import wrap as _wrap
 
 __all__ = ["SightingPrior", "mixture_moments", "dead_reckon", "relative_to", "compose", "TeamSolution", "solve_team"]
 
@@ -290,10 +291,7 @@ def _team_residuals(T, a, b, Da, Db, z, sigma, f, J, with_jacobian):
         yb = tb[1] + sb * dxb + cb * dyb
         dx, dy = xb - xa, yb - ya
         h = math.atan2(dy, dx) - pha
-        r = z[i] - h
-        r = r - 2.0 * math.pi * np.rint(r * (0.5 / math.pi))  # as geometry.wrap_angle
-        if r <= -math.pi:
-            r += 2.0 * math.pi
+        r = _wrap(z[i] - h)
         f[i] = r / sigma
         if with_jacobian:
             qq = dx * dx + dy * dy

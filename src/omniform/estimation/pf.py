@@ -37,6 +37,7 @@ import numpy as np
 
 from ..blocks import polar_rates
 from ..geometry import wrap_angle
+from ..vmath import wrap as _wrap1
 from .base import ALL, Estimator, register
 from .ekf import UpdateResult, gate_refusals, measurement_rows
 
@@ -170,16 +171,6 @@ def roughen(x, K, normals, min_spread=0.0, shrink=False, angles=()):
     var = (r * r).mean(axis=-2, keepdims=True) - mu * mu
     a = np.sqrt(np.clip(1.0 - np.divide(sd * sd, var, out=np.full_like(var, np.inf), where=var > 0), 0.0, None))
     return ref + mu + a * (r - mu) + sd * normals
-
-
-@nb.njit(cache=True, forceinline=True, fastmath=False)
-def _wrap1(a):
-    if a > -math.pi and a <= math.pi:
-        return a
-    w = a - 2.0 * math.pi * np.rint(a * (0.5 / math.pi))  # as geometry.wrap_angle
-    if w <= -math.pi:
-        w += 2.0 * math.pi
-    return w
 
 
 @nb.njit(cache=True, forceinline=True, fastmath=False)
