@@ -151,7 +151,7 @@ def main(argv=None):
     fu = np.random.default_rng(2).random((1, 4, 1, 3, 1, LANES))
     fn = np.random.default_rng(3).standard_normal((1, 1, 3, 1, LANES))
     chol = (np.eye(3) * 1e-3)[None]
-    faults = soa.Faults(u=None, n=None, **FAULTS)
+    faults = soa.Faults(on=True, u=None, n=None, **FAULTS)
     rows = []
     z = block_state()
     for name, f, a in (

@@ -98,8 +98,8 @@ def control(ctrl, safe, cst, s_post, u, d, active, A, b, C):
     return v
 
 
-for ctrl, safe in ((compiled.PaperControl(), compiled.NoSafety()),
-                   (compiled.ActiveControl(0.3, 1.0, 0.2, 0.05, 2.0), compiled.SafetyFilter(0.5, 1.0))):
+for ctrl, safe in ((compiled.PaperControl(), compiled.SafetyFilter(False, 0.0, 0.0)),
+                   (compiled.ActiveControl(0.3, 1.0, 0.2, 0.05, 2.0), compiled.SafetyFilter(True, 0.5, 1.0))):
     before = {n: len(getattr(compiled, n).signatures) for n in CONTROL}
     s_post = np.array([[1.0, 0.1, 0.2], [1.5, -0.4, 0.1]])
     control(ctrl, safe, np.zeros((q, 2)), s_post, np.ones((q, 2)), np.full(q, 0.2), np.zeros(q, np.bool_),
@@ -114,7 +114,8 @@ def test_the_scalar_host_compiles_only_the_components_it_is_given(tmp_path):
     bundle type the EKF's blocks and none of the unscented filter's, the iterated EKF's or the
     inverse-range EKF's (the bundle's class chooses them when the host compiles); the UKF's
     bundle, next in the same process, types the UKF's blocks and nothing of the others. The
-    same for the controller's and the safety filter's bundles."""
+    same for the controller's bundle. The safety filter is a switch of its bundle: it compiles
+    with the first loop, switched off, and not again for a loop that switches it on."""
     import json
     import os
     import subprocess
@@ -130,8 +131,9 @@ def test_the_scalar_host_compiles_only_the_components_it_is_given(tmp_path):
     assert ukf["ukf_update_block"] == 1 and ukf["ukf_predict_block"] == 1, ukf
     assert all(ukf[n] == 0 for n in ("ekf_update_block", "iekf_smooth_block", "iekf_linearize_block",
                                      "inverse_range_block")), ukf
-    # the controller and the safety filter likewise: the paper's law without a filter compiles
-    # neither another controller nor the filter; the excitation with a filter compiles those two
-    assert all(v == 0 for v in paper.values()), paper
+    # the controller likewise: the paper's law compiles no other controller; the excitation
+    # compiles its own. The filter (one function, called) compiled with the first loop, off.
+    assert paper == {"_sinusoid_control": 0, "_active_control": 0, "_dynamic_extension_control": 0,
+                     "safety_block": 1}, paper
     assert active == {"_sinusoid_control": 0, "_active_control": 1, "_dynamic_extension_control": 0,
-                      "safety_block": 1}, active
+                      "safety_block": 0}, active

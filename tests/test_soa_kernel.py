@@ -400,9 +400,11 @@ for overrides in groups:
 @pytest.mark.slow
 def test_the_vectorised_loop_compiles_only_what_the_scenario_uses(tmp_path):
     """From an empty cache, the paper's EKF scenario compiles the EKF's stages and none of
-    the other estimators', nor the faults', the truth noise's or the records' (they are
-    chosen by type when the loop compiles); a UKF scenario with faults, run next in the same
-    process, compiles those and nothing of the EKF's again."""
+    the other estimators' (the estimator is chosen by type when the loop compiles); the
+    faults', the truth noise's and the records' stages, switched at run time, compile with
+    the loop. A UKF scenario with faults, run next in the same process, compiles the UKF's
+    stages, and neither the EKF's nor the faults' again: the faults are a switch of the same
+    types, not a specialisation of their own."""
     import json
     import os
     import subprocess
@@ -415,7 +417,8 @@ def test_the_vectorised_loop_compiles_only_what_the_scenario_uses(tmp_path):
     ekf, ukf = (json.loads(line) for line in r.stdout.strip().splitlines()[-2:])
     assert ekf["update_stage"] == 1 and ekf["control_predict_stage"] == 1
     assert all(ekf[n] == 0 for n in ("ukf_update_stage", "control_ukf_predict_stage",
-                                     "iekf_first_stage", "mp_update_stage", "fault_stage",
-                                     "truth_noise_stage", "record_state")), ekf
-    assert ukf["ukf_update_stage"] == 1 and ukf["control_ukf_predict_stage"] == 1 and ukf["fault_stage"] == 1
-    assert ukf["update_stage"] == 0 and ukf["iekf_first_stage"] == 0, ukf
+                                     "iekf_first_stage", "mp_update_stage")), ekf
+    assert all(ekf[n] == 1 for n in ("fault_stage", "truth_noise_stage", "record_state")), ekf
+    assert ukf["ukf_update_stage"] == 1 and ukf["control_ukf_predict_stage"] == 1, ukf
+    assert all(ukf[n] == 0 for n in ("update_stage", "iekf_first_stage", "fault_stage",
+                                     "truth_noise_stage", "record_state")), ukf

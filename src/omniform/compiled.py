@@ -6,8 +6,8 @@ Each block does for one follower what the batched numpy functions do for many:
 * :func:`controller_block` -- every compiled ``controller.kind`` (:mod:`omniform.control`) on
   the law of eqs. (19)-(20) written once in :mod:`omniform.control.blocks`, chosen by the class
   of its parameter bundle (:data:`CONTROLLER_BUNDLES`) when the host compiles, and
-  :func:`safety_block`, the CBF safety filter (:func:`safety_stage`: compiled only for a
-  scenario with one);
+  :func:`safety_block`, the CBF safety filter (:func:`safety_stage`: a switch of its bundle,
+  compiled with every loop);
 * :func:`estimator_update_block`, :func:`estimator_predict_block` -- the update (with the range
   floor and the covariance repair, :func:`repair`) and the prediction of the estimator chosen
   by the class of its parameter bundle when the host compiles
@@ -54,7 +54,7 @@ from .vmath import vsincos, vwrap, wrap  # wrap: the scalar hosts' (re-exported)
 
 __all__ = ["wrap", "update_block", "predict_block", "node_step", "KernelParams",
            "pack_params", "CONTROLLER_BUNDLES", "PaperControl", "SinusoidControl", "ActiveControl",
-           "DynamicExtensionControl", "NoSafety", "SafetyFilter", "safety_stage", "pack_controller",
+           "DynamicExtensionControl", "SafetyFilter", "safety_stage", "pack_controller",
            "controller_block", "safety_block", "CTRL_STATE_DIM", "node_predict",
            "initial_controller_state", "estimator_update_block", "estimator_predict_block",
            "EST_EKF", "EST_MP_EKF", "EST_UKF", "EST_IEKF", "transition_block", "iekf_update",
@@ -107,10 +107,11 @@ def unpack_params(fpar):
 
 # ---------------------------------------------------------------------------- controllers
 #
-# The controller and the safety filter are chosen by the class of their parameter bundles when
-# a host compiles (:func:`pack_controller`): :func:`controller_block` and :func:`safety_stage`
-# are overloaded on it, so a loop compiles its own controller only, and the safety filter only
-# when the scenario has one.
+# The controller is chosen by the class of its parameter bundle when a host compiles
+# (:func:`pack_controller`): :func:`controller_block` is overloaded on it, so a loop compiles
+# its own controller only. The safety filter, a loop feature like the faults, is a switch of
+# its bundle (:class:`SafetyFilter` ``on``): it compiles with every loop, and a scenario with a
+# filter loads the same machine code as one without.
 
 
 class PaperControl(NamedTuple):
@@ -141,14 +142,11 @@ class DynamicExtensionControl(NamedTuple):
     v_min: float
 
 
-class NoSafety(NamedTuple):
-    """No safety filter."""
-
-
 class SafetyFilter(NamedTuple):
-    """The CBF safety filter: the distance it keeps (``safety.distance + safety.margin``, m) and
-    its rate ``alpha`` (1/s)."""
+    """The CBF safety filter, applied when ``on``: the distance it keeps (``safety.distance +
+    safety.margin``, m) and its rate ``alpha`` (1/s)."""
 
+    on: bool
     distance: float
     rate: float
 
@@ -164,7 +162,8 @@ CTRL_STATE_DIM = 2
 def pack_controller(controller, safety=None):
     """``(ctrl, safe)``: the parameter bundles of a :class:`~omniform.control.Controller` and of
     an optional :class:`~omniform.control.SafetyParams` for :func:`controller_block` and
-    :func:`safety_stage` (their classes choose the compiled code).
+    :func:`safety_stage` (the controller's class chooses the compiled code; the filter is a
+    :class:`SafetyFilter` switched off when ``safety`` is ``None``).
 
     Raises ``ValueError`` for a controller without a compiled block (``capabilities.compiled``).
     """
@@ -181,8 +180,8 @@ def pack_controller(controller, safety=None):
         ctrl = DynamicExtensionControl(float(o.v_min))
     else:
         ctrl = PaperControl()
-    safe = NoSafety() if safety is None else SafetyFilter(float(safety.distance + safety.margin),
-                                                          float(safety.rate))
+    safe = (SafetyFilter(False, 0.0, 0.0) if safety is None else
+            SafetyFilter(True, float(safety.distance + safety.margin), float(safety.rate)))
     return ctrl, safe
 
 
@@ -323,25 +322,12 @@ def _dynamic_extension_control(ctrl, cst, i, s0, s1, trig, form, vl, wl, dt, lim
     return v, wf
 
 
+@nb.njit(forceinline=True, **_JIT)
 def safety_stage(safe, s_post, u, vl, d, active, A, b, C):
     """The safety filter of the bundle ``safe`` (:func:`pack_controller`) on the commands ``u``
-    (q, 2) of the ``q`` followers: :func:`safety_block` for a :class:`SafetyFilter`, nothing for
-    :class:`NoSafety` (compiled hook)."""
-    raise NotImplementedError("a compiled hook: called from compiled code only")
-
-
-@overload(safety_stage, **_OVERLOAD)
-def _ov_safety_stage(safe, s_post, u, vl, d, active, A, b, C):
-    cls = params_class(safe)
-    if cls is SafetyFilter:
-        def impl(safe, s_post, u, vl, d, active, A, b, C):
-            safety_block(s_post, u, vl, d, safe.distance, safe.rate, active, A, b, C)
-    elif cls is NoSafety:
-        def impl(safe, s_post, u, vl, d, active, A, b, C):
-            pass
-    else:
-        return None
-    return impl
+    (q, 2) of the ``q`` followers: :func:`safety_block` when ``safe.on``, nothing otherwise."""
+    if safe.on:
+        safety_block(s_post, u, vl, d, safe.distance, safe.rate, active, A, b, C)
 
 
 @nb.njit(**_JIT)

@@ -125,10 +125,15 @@ HEALTH_COUNTS = ("rejected", "lost", "diverging", "repaired")
 # What the compiled loop receives, as typed named tuples rather than positional lists. The
 # scalar bundles (:class:`Consts`, :class:`Step`, :class:`Follower`) are what the stages read;
 # they hold no arrays, so passing them costs nothing (no reference counts) and, the stages
-# being inlined, their fields are registers. The optional parts of a run -- the truth's
-# process noise, the faults, the recorded series -- are ``None`` when off, and the estimator
-# is a bundle of its own class: numba compiles the loop for those types, so the stages of
-# what a scenario does not use are neither typed nor compiled.
+# being inlined, their fields are registers.
+#
+# What numba compiles the loop for is the estimator, a bundle of its own class, and the noise
+# source (the trials' normals, or ``None`` to draw them in place): the stages of the estimators
+# a scenario does not use are neither typed nor compiled. The loop's optional features -- the
+# truth's process noise, the faults, the recorded series -- are switches of their bundles
+# (``on``, ``every``), read once per follower and step: their stages are small, always
+# compiled, and a campaign with faults or records loads the same machine code as one without
+# (one specialisation per estimator and noise source, not per combination of features).
 
 
 class Consts(NamedTuple):
@@ -242,7 +247,8 @@ class Accumulators(NamedTuple):
 
 
 class Records(NamedTuple):
-    """The series recorded every ``every``-th step (lanes split)."""
+    """The series recorded every ``every``-th step (lanes split); none when ``every`` is 0
+    (then the arrays are empty)."""
 
     every: int
     s_true: np.ndarray
@@ -254,18 +260,22 @@ class Records(NamedTuple):
 
 
 class ProcessNoise(NamedTuple):
-    """The truth's process noise: ``chol`` (q, 3, 3) of ``Qd`` and the trials' normals
-    ``normals`` (C, q, 3, blocks, LANES), or ``None`` to draw them in place (counter mode)."""
+    """The truth's process noise, applied when ``on``: ``chol`` (q, 3, 3) of ``Qd`` and the
+    trials' normals ``normals`` (C, q, 3, blocks, LANES; empty when off), or ``None`` to draw
+    them in place (counter mode)."""
 
+    on: bool
     chol: np.ndarray
     normals: object
 
 
 class Faults(NamedTuple):
-    """The injected faults (:class:`omniform.sensing.faults.FaultInjector`): probabilities and
-    size, the lost-blob table ``blob`` (K, q), and the draws ``u`` (C, 4, q, 3, ...) and ``n``
-    (C, q, 3, ...) from the trials' streams, or ``None`` to draw them in place."""
+    """The injected faults (:class:`omniform.sensing.faults.FaultInjector`), applied when
+    ``on``: probabilities and size, the lost-blob table ``blob`` (K, q), and the draws ``u``
+    (C, 4, q, 3, ...) and ``n`` (C, q, 3, ...) from the trials' streams (empty when off), or
+    ``None`` to draw them in place."""
 
+    on: bool
     p_out: float
     sig_out: float
     p_sp: float
@@ -1092,11 +1102,13 @@ def soa_chunk(blocks, k0, C, cst, tab, lanes, acc, est, meas, proc, faults, rec)
     distance, each step's 3q-state NEES, ``|det J_bar|`` of follower 1 at the step's place in
     its tract and at the tract's end its median.
 
-    The run's parts are chosen by type when the loop compiles: ``est`` the estimator's
-    parameter bundle (:data:`~omniform.estimation.blocks.ESTIMATOR_PARAMS`); ``meas`` the
-    measurement normals (C, q, 3, blocks, LANES), or ``None`` to draw them in place from the counter-based generator keyed by
-    ``cst.seed`` and each lane's trial; ``proc`` the truth's :class:`ProcessNoise` or ``None``
-    (none); ``faults`` the :class:`Faults` or ``None``; ``rec`` the :class:`Records` or ``None``.
+    Two of the run's parts are chosen by type when the loop compiles: ``est`` the estimator's
+    parameter bundle (:data:`~omniform.estimation.blocks.ESTIMATOR_PARAMS`) and ``meas`` the
+    measurement normals (C, q, 3, blocks, LANES), or ``None`` to draw them in place from the
+    counter-based generator keyed by ``cst.seed`` and each lane's trial. The others are
+    switched at run time: ``proc`` the truth's :class:`ProcessNoise`, ``faults`` the
+    :class:`Faults` (each applied when ``on``), ``rec`` the :class:`Records` (when ``every``
+    is positive).
     For the iterated EKF the rows of ``Z`` are ``(NZ + NE) * LANES`` long (its own lane
     variables after the others).
     """
@@ -1128,30 +1140,28 @@ def soa_chunk(blocks, k0, C, cst, tab, lanes, acc, est, meas, proc, faults, rec)
                       u_leader[kp, 1], LT[k, 0], LT[k, 1], LT[k, 2], LT[k, 3], LT[k, 4])
             tract_end = last or seg_of_step[kn] != seg
             rec_row = -1  # the row of the recorded series this step writes, if any
-            if rec is not None:
+            if rec.every > 0:
                 if k % rec.every == 0:
                     rec_row = k // rec.every
             for i in range(q):
                 fol = Follower(F[i, 0], F[i, 1], F[i, 2], F[i, 3], F[i, 4], F[i, 5], F[i, 6], F[i, 7],
                                F[i, 8], F[i, 9], F[i, 10], F[i, 11], F[i, 12], F[i, 13])
                 sensor_stage(Z, meas, trials, blk, i, cst, st, fol.d)
-                if faults is not None:
+                if faults.on:
                     fault_stage(Z, faults.u, faults.n, trials, blk, i, cst, st, faults)
                 estimator_update(est, Z, ring, blk, i, cst, st, fol)
                 alarm_repair_stage(Z, blk, i, tab.nis_alarm, cst.eig_floor)
                 estimator_after_update(est, Z, blk, i)
-                if rec is not None:
-                    if rec_row >= 0:
-                        record_state(Z, rec, rec_row, i, blk)
+                if rec_row >= 0:
+                    record_state(Z, rec, rec_row, i, blk)
                 estimator_control_predict(est, Z, blk, i, cst, st, fol)
-                if proc is not None:
+                if proc.on:
                     truth_noise_stage(Z, proc.normals, proc.chol, trials, blk, i, cst, st,
                                       (LT[kn, 0], LT[kn, 1], LT[kn, 2], LT[kn, 3], LT[kn, 4]), fol.d)
-                if rec is not None:
-                    if rec_row >= 0:
-                        for j in range(LANES):
-                            rec.u[rec_row, i, 0, blk, j] = Z[blk, i, _VF + j]
-                            rec.u[rec_row, i, 1, blk, j] = Z[blk, i, _WF + j]
+                if rec_row >= 0:
+                    for j in range(LANES):
+                        rec.u[rec_row, i, 0, blk, j] = Z[blk, i, _VF + j]
+                        rec.u[rec_row, i, 1, blk, j] = Z[blk, i, _WF + j]
             # per-step values of the block: NEES, det J_bar of follower 1, smallest distance
             pos = k - seg_start[seg]
             for j in range(LANES):
@@ -1250,19 +1260,24 @@ def health_params(sc, params) -> HealthParams:
                         eig_floor=float(params.eigenvalue_floor))
 
 
+#: The draws of a switched-off feature in exact mode (the types of the real ones)
 _EMPTY5 = np.zeros((0, 0, 0, 0, 0))
+_EMPTY6 = np.zeros((0, 0, 0, 0, 0, 0))
 
 
 class _ExactFaultDraws:
     """Fault draws of ``FaultInjector`` from the trials' own fault streams, lanes last."""
 
-    def __init__(self, seed, idx, q):
+    def __init__(self, seed, idx, q, nblk):
         from ..simulation.closed_loop import STREAM_FAULTS, stream_generators
 
         self.gens = stream_generators(seed, idx, STREAM_FAULTS)
         self.q = q
+        self.nblk = nblk
 
     def chunk(self, steps):
+        """The next ``steps`` steps' uniforms ``(steps, 4, q, 3, nblk, LANES)`` and normals
+        ``(steps, q, 3, nblk, LANES)``, zero on padded lanes."""
         B, q = len(self.gens), self.q
         u = np.empty((steps, 4, q, 3, B))
         n = np.empty((steps, q, 3, B))
@@ -1270,7 +1285,8 @@ class _ExactFaultDraws:
             for b, g in enumerate(self.gens):
                 u[c, ..., b] = g.random((4, q, 3))
                 n[c, ..., b] = g.standard_normal((q, 3))
-        return u, n
+        return (_noise_lanes(np.moveaxis(u, -1, 0), self.nblk),
+                _noise_lanes(np.moveaxis(n, -1, 0), self.nblk))
 
 
 @nb.njit(cache=True, error_model="numpy", nogil=True, fastmath=_FASTMATH)
@@ -1404,7 +1420,7 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
     has_proc = chol.shape[0] > 0
     faults_on = bool(sc.faults.active)
     streams = _ExactNoise(seed, idx, q, has_proc, C, nblk) if exact else None
-    fdraws = _ExactFaultDraws(seed, idx, q) if exact and faults_on else None
+    fdraws = _ExactFaultDraws(seed, idx, q, nblk) if exact and faults_on else None
     n_threads = max(1, min(int(threads or default_threads()), nblk))
     pool = ThreadPoolExecutor(n_threads) if n_threads > 1 else None
     cuts = np.linspace(0, nblk, n_threads + 1).round().astype(int)
@@ -1414,25 +1430,21 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                  np.ascontiguousarray(params.nis_alarm, dtype=float))
     lanes = Lanes(Z, ring, dmin_run, trials_l)
     acc = Accumulators(acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, det_buf, det_med)
-    records = (Records(int(record_every), rec["s_true"], rec["s_est"], rec["P"], rec["u"],
-                       rec["follower"], rec["nis"]) if record_every > 0 else None)
+    records = Records(max(int(record_every), 0), rec["s_true"], rec["s_est"], rec["P"], rec["u"],
+                      rec["follower"], rec["nis"])
     f = sc.faults
-    proc0 = ProcessNoise(np.ascontiguousarray(chol), None) if has_proc else None
-    faults0 = (Faults(float(f.outlier_probability), float(f.outlier_sigma),
-                      float(f.spurious_probability), float(f.drop_probability), blob, None, None)
-               if faults_on else None)
+    proc0 = ProcessNoise(has_proc, np.ascontiguousarray(chol), None)
+    faults0 = Faults(faults_on, float(f.outlier_probability), float(f.outlier_sigma),
+                     float(f.spurious_probability), float(f.drop_probability), blob, None, None)
     try:
         for k0 in range(0, K, C):
             steps = min(C, K - k0)
             meas, proc, faults = None, proc0, faults0  # counter mode: the draws are made in place
-            if exact:
+            if exact:  # the trials' draws; the switched-off features' are empty arrays
                 meas, pn = streams.chunk(steps)
-                if has_proc:
-                    proc = proc._replace(normals=pn)
-                if fdraws is not None:
-                    u, n = fdraws.chunk(steps)
-                    faults = faults._replace(u=_noise_lanes(np.moveaxis(u, -1, 0), nblk),
-                                             n=_noise_lanes(np.moveaxis(n, -1, 0), nblk))
+                proc = proc._replace(normals=pn)
+                u, n = fdraws.chunk(steps) if fdraws is not None else (_EMPTY6, _EMPTY5)
+                faults = faults._replace(u=u, n=n)
             args = (k0, steps, cst, tab, lanes, acc, est, meas, proc, faults, records)
             if k0 == 0:
                 _jit.compile_note("the vectorised campaign kernel", _jit.COMPILE_TIMES["campaign-soa"],

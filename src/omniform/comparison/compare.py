@@ -100,8 +100,9 @@ def run_estimator(sc: Scenario, kind: str, trials: int, seed: int) -> EstimatorR
     params = LoopParams.from_scenario(sk)
     if check_campaign_scenario(sk) is None:
         t0 = time.perf_counter()
-        # the scalar kernel records the NIS the table reports
-        res = run_campaign(sk, trials=trials, seed=seed, record_every=1, kernel="scalar")
+        # the kernel `omniform campaign` would take, with simulate's noise streams (the rows
+        # equal simulate's to 1e-9); every compiled path records the NIS the table reports
+        res = run_campaign(sk, trials=trials, seed=seed, record_every=1, kernel="auto", rng="exact")
         wall = time.perf_counter() - t0
         ts = res.timeseries
         path, t = "compiled", ts["t"]
