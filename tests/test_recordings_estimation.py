@@ -8,7 +8,8 @@ import sympy as sp
 from omniform.estimation.asynchronous import (AsyncOptions, chi2_quantiles, held_input_integral,
                                               input_process_noise, run_pairwise)
 from omniform.estimation.registry import registry
-from omniform.estimation.initialization import SightingPrior, _team_residuals, compose, mixture_moments
+from omniform.estimation.initialization import (SightingPrior, _spd_solve, _team_residuals, compose,
+                                               mixture_moments)
 from omniform.estimation.network import NetworkSteps, network_from_team, network_predict, network_update, polar_from_poses
 from omniform.estimation.smoother import odometry_increment, odometry_increments
 from omniform.geometry import wrap_angle
@@ -41,6 +42,23 @@ def test_bearings_against_sympy():
         ga, gb = bearing_jacobians(Pa, Pb)
         np.testing.assert_allclose(ga @ node_pose_jacobian(sa), ref[1:4], atol=1e-10)
         np.testing.assert_allclose(gb @ node_pose_jacobian(sb), ref[4:7], atol=1e-10)
+
+
+def test_team_solver_steps_solve_their_normal_equations():
+    """The damped normal equations of the team's Levenberg-Marquardt solved by Cholesky's
+    factorisation equal numpy's solve (random positive definite systems of 3 to 15 unknowns,
+    badly conditioned ones too); a matrix without a positive pivot gives an all-NaN step."""
+    rng = np.random.default_rng(5)
+    for m in (3, 6, 9, 15):
+        for cond in (1.0, 1e6):
+            Q, _ = np.linalg.qr(rng.standard_normal((m, m)))
+            M = Q @ np.diag(np.geomspace(1.0, 1.0 / cond, m)) @ Q.T
+            r = rng.standard_normal(m)
+            want = np.linalg.solve(M, r)
+            got = _spd_solve(M.copy(), r)
+            assert np.max(np.abs(got - want)) <= 1e-12 * cond * np.max(np.abs(want)), (m, cond)
+    indefinite = np.diag([1.0, -1.0, 2.0])
+    assert np.isnan(_spd_solve(indefinite, np.ones(3))).all()
 
 
 def test_one_sided_rows_are_the_bearings():

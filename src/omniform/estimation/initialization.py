@@ -317,6 +317,41 @@ def _soft_l1_cost(f, c):
 
 
 @_nb.njit(cache=True, fastmath=False)
+def _spd_solve(M, r):
+    """``M^-1 r`` for a symmetric positive definite ``M`` by Cholesky's factorisation (``M`` is
+    overwritten by its factor); all NaN when a pivot is not positive. Small systems: written out
+    rather than numba's ``np.linalg.solve``, whose LAPACK binding alone takes seconds to
+    compile."""
+    m = M.shape[0]
+    x = r.copy()
+    for j in range(m):
+        d = M[j, j]
+        for k in range(j):
+            d -= M[j, k] * M[j, k]
+        if not d > 0.0:
+            x[:] = np.nan
+            return x
+        d = math.sqrt(d)
+        M[j, j] = d
+        for i in range(j + 1, m):
+            e = M[i, j]
+            for k in range(j):
+                e -= M[i, k] * M[j, k]
+            M[i, j] = e / d
+    for i in range(m):  # L y = r
+        e = x[i]
+        for k in range(i):
+            e -= M[i, k] * x[k]
+        x[i] = e / M[i, i]
+    for i in range(m - 1, -1, -1):  # L^T x = y
+        e = x[i]
+        for k in range(i + 1, m):
+            e -= M[k, i] * x[k]
+        x[i] = e / M[i, i]
+    return x
+
+
+@_nb.njit(cache=True, fastmath=False)
 def _team_lm(T, a, b, Da, Db, z, sigma, c, max_iter, f, J):
     """Levenberg-Marquardt on the soft-L1 cost (scale ``c``, as ``scipy.optimize.least_squares``'s
     ``soft_l1`` with ``f_scale = c``) of :func:`_team_residuals` over the poses ``T[1:]`` (the
@@ -347,7 +382,9 @@ def _team_lm(T, a, b, Da, Db, z, sigma, c, max_iter, f, J):
             M = A.copy()
             for p in range(m):
                 M[p, p] += lam * (A[p, p] + 1e-9)
-            step = np.linalg.solve(M, -g)
+            # the damped normal equations are positive definite (lam > 0); a step that
+            # rounding leaves without one (NaN) is refused below like a step that costs more
+            step = _spd_solve(M, -g)
             for r in range(1, R):
                 for k in range(3):
                     Tn[r, k] = T[r, k] + step[3 * (r - 1) + k]
