@@ -40,6 +40,30 @@ def test_det_jbar_closed_form(lf1):
     assert sp.simplify(rew - (names["psi_dot"] + names["omega_L"]) / names["rho"]) == 0
 
 
+def test_a_follower_of_a_formation_is_the_formation_of_one_renamed(lf1):
+    """Follower 2's block of a formation of three is the one-follower problem with its symbols
+    renamed (its inputs carry derivatives to the formation's order, 8, which its rows never
+    reach): the same certifying minor and rank-drop conditions, taken from the closed forms
+    of ``q = 1`` without computing any anew."""
+    from omniform.observability import analysis as A
+
+    misses = (A._cached_rank_drop.cache_info().misses, A._cached_minors.cache_info().misses)
+    a3 = S.analyse(S.leader_follower_model(3))
+    assert (A._cached_rank_drop.cache_info().misses, A._cached_minors.cache_info().misses) == misses
+    names = {"rho": "rho_2", "psi": "psi_2", "beta": "beta_2", "v_F": "v_F2", "omega_F": "omega_F2",
+             "d": "d_2", "v_F_dot": "v_F2_dot", "omega_F_dot": "omega_F2_dot"}
+
+    def renamed(e):
+        return e.xreplace({x: sp.Symbol(names[x.name], **x.assumptions0)
+                           for x in e.free_symbols if x.name in names})
+
+    (one,), two = lf1.blocks, a3.blocks[1]
+    assert sp.simplify(renamed(one.certifying_minors[0].determinant) - two.certifying_minors[0].determinant) == 0
+    assert one.rank_drop.all_of and len(one.rank_drop.all_of) == len(two.rank_drop.all_of)
+    for e1, e2 in zip(one.rank_drop.all_of, two.rank_drop.all_of):
+        assert sp.expand(renamed(e1) - e2) == 0
+
+
 def test_row_order_flips_sign():
     m = S.leader_follower_model(1)
     J = S.extended_output_jacobian(m, order=1).matrix  # rows psi, psi', beta, beta'

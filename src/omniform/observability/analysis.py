@@ -361,7 +361,7 @@ def analyse(model: ObservabilityModel, input_derivatives: bool = False, use_bloc
         indep = tuple(row_labels(sub, er.independent_rows))
         minors, drop, directions, before = (), None, None, len(budget.skipped)
         # Identical blocks up to renaming (the q copies of eq. 2) get their closed forms once.
-        canon, back = _canonical(sub)
+        canon, back = _canonical(sub, len(sub.coordinates) - 1 if order is None else order)
         key = (canon.f, canon.h, er.rank, er.free_columns, er.independent_rows)
         if not extras:
             pass
@@ -433,9 +433,15 @@ _cached_directions = lru_cache(maxsize=256)(
     lambda canon, rows, free: tuple(unobservable_directions(canon, rows, free)))
 
 
-def _canonical(sub: ObservabilityModel):
+def _canonical(sub: ObservabilityModel, top: int):
     """Rename a block's symbols positionally; return the renamed model and the inverse map
-    (which also covers the derivative symbols of its inputs and outputs)."""
+    (which also covers the derivative symbols of its inputs and outputs).
+
+    The inputs' derivative orders are capped at ``top``, the block's highest derivative order:
+    its rows (outputs differentiated ``top`` times at most) never reach a higher one. So a block
+    is the same closed-form problem whatever the size of the model it was split from (a
+    follower of a formation of ``q`` is the formation of one, renamed), and the caches below
+    serve them all."""
     fwd, back = {}, {}
     order = sub.n
 
@@ -462,7 +468,7 @@ def _canonical(sub: ObservabilityModel):
         tuple(fwd[x] for x in sub.parameters), names, "block",
         tuple(sorted(((fwd[k], v) for k, v in sub.sample_ranges if k in fwd),
                      key=lambda kv: str(kv[0]))), (),
-        tuple((fwd[u], r) for u, r in sub.input_orders))
+        tuple((fwd[u], min(r, top)) for u, r in sub.input_orders))
     return canon, back
 
 
