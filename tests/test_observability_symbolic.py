@@ -58,6 +58,8 @@ def test_a_follower_of_a_formation_is_the_formation_of_one_renamed(lf1):
                            for x in e.free_symbols if x.name in names})
 
     (one,), two = lf1.blocks, a3.blocks[1]
+    # the same canonical problem (whatever this process analysed before)
+    assert A._canonical(two.model, 2)[0] == A._canonical(one.model, 2)[0]
     assert sp.simplify(renamed(one.certifying_minors[0].determinant) - two.certifying_minors[0].determinant) == 0
     assert one.rank_drop.all_of and len(one.rank_drop.all_of) == len(two.rank_drop.all_of)
     for e1, e2 in zip(one.rank_drop.all_of, two.rank_drop.all_of):

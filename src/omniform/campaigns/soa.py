@@ -131,7 +131,7 @@ HEALTH_COUNTS = ("rejected", "lost", "diverging", "repaired")
 # source (the trials' normals, or ``None`` to draw them in place): the stages of the estimators
 # a scenario does not use are neither typed nor compiled. The loop's optional features -- the
 # truth's process noise, the faults, the recorded series -- are switches of their bundles
-# (``on``, ``every``), read once per follower and step: their stages are small, always
+# (an empty ``chol``, ``on``, ``every``), read once per follower and step: their stages are small, always
 # compiled, and a campaign with faults or records loads the same machine code as one without
 # (one specialisation per estimator and noise source, not per combination of features).
 
@@ -260,11 +260,10 @@ class Records(NamedTuple):
 
 
 class ProcessNoise(NamedTuple):
-    """The truth's process noise, applied when ``on``: ``chol`` (q, 3, 3) of ``Qd`` and the
-    trials' normals ``normals`` (C, q, 3, blocks, LANES; empty when off), or ``None`` to draw
-    them in place (counter mode)."""
+    """The truth's process noise: ``chol`` (q, 3, 3) of ``Qd``, empty (0, 3, 3) when the truth
+    has none, and the trials' normals ``normals`` (C, q, 3, blocks, LANES; empty when off), or
+    ``None`` to draw them in place (counter mode)."""
 
-    on: bool
     chol: np.ndarray
     normals: object
 
@@ -1106,9 +1105,9 @@ def soa_chunk(blocks, k0, C, cst, tab, lanes, acc, est, meas, proc, faults, rec)
     parameter bundle (:data:`~omniform.estimation.blocks.ESTIMATOR_PARAMS`) and ``meas`` the
     measurement normals (C, q, 3, blocks, LANES), or ``None`` to draw them in place from the
     counter-based generator keyed by ``cst.seed`` and each lane's trial. The others are
-    switched at run time: ``proc`` the truth's :class:`ProcessNoise`, ``faults`` the
-    :class:`Faults` (each applied when ``on``), ``rec`` the :class:`Records` (when ``every``
-    is positive).
+    switched at run time: ``proc`` the truth's :class:`ProcessNoise` (applied when its
+    ``chol`` is not empty), ``faults`` the :class:`Faults` (when ``on``), ``rec`` the
+    :class:`Records` (when ``every`` is positive).
     For the iterated EKF the rows of ``Z`` are ``(NZ + NE) * LANES`` long (its own lane
     variables after the others).
     """
@@ -1155,7 +1154,7 @@ def soa_chunk(blocks, k0, C, cst, tab, lanes, acc, est, meas, proc, faults, rec)
                 if rec_row >= 0:
                     record_state(Z, rec, rec_row, i, blk)
                 estimator_control_predict(est, Z, blk, i, cst, st, fol)
-                if proc.on:
+                if proc.chol.shape[0] > 0:
                     truth_noise_stage(Z, proc.normals, proc.chol, trials, blk, i, cst, st,
                                       (LT[kn, 0], LT[kn, 1], LT[kn, 2], LT[kn, 3], LT[kn, 4]), fol.d)
                 if rec_row >= 0:
@@ -1430,10 +1429,10 @@ def run_soa_batch(sc, params, static, seed, idx, record_every, rng="counter", ch
                  np.ascontiguousarray(params.nis_alarm, dtype=float))
     lanes = Lanes(Z, ring, dmin_run, trials_l)
     acc = Accumulators(acc_rho, acc_form, acc_loop, min_dist, acc_nees, nees_lane, det_buf, det_med)
-    records = Records(max(int(record_every), 0), rec["s_true"], rec["s_est"], rec["P"], rec["u"],
+    records = Records(int(record_every), rec["s_true"], rec["s_est"], rec["P"], rec["u"],
                       rec["follower"], rec["nis"])
     f = sc.faults
-    proc0 = ProcessNoise(has_proc, np.ascontiguousarray(chol), None)
+    proc0 = ProcessNoise(np.ascontiguousarray(chol), None)
     faults0 = Faults(faults_on, float(f.outlier_probability), float(f.outlier_sigma),
                      float(f.spurious_probability), float(f.drop_probability), blob, None, None)
     try:
